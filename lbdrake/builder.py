@@ -1,0 +1,295 @@
+"""Turns a Scenario into a Drake Diagram, applying its parts in order (hardware_sim style):
+world and vehicles -> vehicle dynamics -> agent drivers -> perception -> controller -> monitors
+-> logging -> visualization. Every system and exported port is named."""
+
+from __future__ import annotations
+
+import dataclasses as dc
+import math
+
+import numpy as np
+from pydrake.geometry import GeometrySet, Meshcat, MeshcatVisualizer, MeshcatVisualizerParams, Role
+from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
+from pydrake.multibody.parsing import Parser
+from pydrake.multibody.plant import AddMultibodyPlantSceneGraph, MultibodyPlant
+from pydrake.multibody.tree import PlanarJoint
+from pydrake.systems.framework import Diagram, DiagramBuilder
+from pydrake.systems.primitives import MatrixGain, Multiplexer, VectorLogSink
+
+from lbdrake.control.collision_aware_controller import CollisionAwareController, EgoGeometry
+from lbdrake.control.path import Path
+from lbdrake.geometry.scene_raycaster import SceneRaycaster
+from lbdrake.paths import add_lbdrake_package, resolve_model_uri
+from lbdrake.perception.oracle import OraclePerception, OracleTarget, shape_samples
+from lbdrake.scenario import Scenario
+from lbdrake.sim.collision_monitor import CollisionMonitor
+from lbdrake.vehicle.path_driver import PathDriver, PathDriverConfig
+from lbdrake.vehicle.vehicle_forces import VehicleForces, stopping_distance
+from lbdrake.viz.meshcat_scene import PerceptionVisualizer, draw_static_scene
+
+
+@dc.dataclass
+class Vehicle:
+    name: str
+    instance: object
+    body: object
+    joint: PlanarJoint
+    path: Path
+    forces: VehicleForces
+    start_xy_yaw: tuple[float, float, float]
+    start_speed: float
+    half_length: float
+    half_width: float
+
+
+@dc.dataclass
+class BuiltScenario:
+    scenario: Scenario
+    diagram: Diagram
+    plant: MultibodyPlant
+    scene_graph: object
+    ego: Vehicle
+    agents: list[Vehicle]
+    controller: CollisionAwareController
+    perception: OraclePerception
+    monitor: CollisionMonitor
+    loggers: dict
+    visualizer: MeshcatVisualizer | None
+    meshcat: Meshcat | None
+
+    def set_initial_conditions(self, root_context) -> None:
+        """Places every vehicle at its start, at its start speed, actuators in steady state."""
+        plant_context = self.plant.GetMyMutableContextFromRoot(root_context)
+        for v in [self.ego] + self.agents:
+            x, y, yaw = v.start_xy_yaw
+            v.joint.set_pose(plant_context, [x, y], yaw)
+            v.joint.set_translational_velocity(plant_context, [v.start_speed * math.cos(yaw),
+                                                               v.start_speed * math.sin(yaw)])
+            v.joint.set_angular_velocity(plant_context, 0.0)
+            v.forces.set_initial_actuator(v.forces.GetMyMutableContextFromRoot(root_context))
+
+
+def _body_samples(plant, scene_graph, body, spacing: float) -> np.ndarray:
+    """Surface sample points of a body's collision shapes (and of bodies welded to it, except the
+    world), in the body frame."""
+    inspector = scene_graph.model_inspector()
+    ctx = plant.CreateDefaultContext()
+    bodies = [b for b in plant.GetBodiesWeldedTo(body) if not _is_world(plant, b)]
+    if any(_is_world(plant, b) for b in plant.GetBodiesWeldedTo(body)):
+        bodies = [body]          # static bodies: only their own shapes
+    samples = []
+    for b in bodies:
+        X_BBi = plant.CalcRelativeTransform(ctx, body.body_frame(), b.body_frame())
+        for gid in plant.GetCollisionGeometriesForBody(b):
+            samples.append(shape_samples(inspector.GetShape(gid), X_BBi @ inspector.GetPoseInFrame(gid), spacing))
+    return np.concatenate(samples)
+
+
+def _footprint(samples_B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Centre and half extents (x, y) of the sample points' bounding box in the body frame."""
+    lo, hi = samples_B[:, :2].min(axis=0), samples_B[:, :2].max(axis=0)
+    return 0.5 * (lo + hi), 0.5 * (hi - lo)
+
+
+def _is_world(plant, body) -> bool:
+    return body.index() == plant.world_body().index()
+
+
+def _start_pose(path: Path, start_s_front: float, half_length: float) -> tuple[float, float, float]:
+    s_body = start_s_front - half_length
+    p = path.point_at(s_body)
+    return float(p[0]), float(p[1]), path.heading_at(s_body)
+
+
+def build(scenario: Scenario, meshcat: Meshcat | None = None) -> BuiltScenario:
+    s = scenario
+    builder = DiagramBuilder()
+    plant, scene_graph = AddMultibodyPlantSceneGraph(builder, time_step=s.simulation.plant_time_step_s)
+    plant.set_name("plant")
+    scene_graph.set_name("scene_graph")
+    parser = Parser(plant)
+    add_lbdrake_package(parser.package_map())
+
+    def load(uri: str, name: str):
+        (instance,) = parser.AddModels(str(resolve_model_uri(uri)))
+        plant.RenameModelInstance(instance, name)
+        return instance
+
+    world_instance = load(s.world, "world_scene")
+    # Vehicles move in the plane on PlanarJoints (x, y, yaw) to the world.
+    vehicle_specs = [(s.ego.name, s.ego.model, s.ego.path, s.ego.start_s_m, s.ego.cruise_speed_mps)]
+    vehicle_specs += [(a.name, a.model, a.path, a.start_s_m, a.speed_mps) for a in s.agents]
+    loaded = []
+    for name, model, path_pts, start_s, speed in vehicle_specs:
+        instance = load(model, name)
+        body = plant.GetBodyByName("body", instance)
+        joint = plant.AddJoint(PlanarJoint(f"{name}_planar", plant.world_frame(), body.body_frame()))
+        loaded.append((name, instance, body, joint, Path(path_pts), start_s, speed))
+    for agent, (_, _, body, *_rest) in zip(s.agents, loaded[1:]):
+        if agent.foam_block:
+            foam = load("package://lbdrake/rc_car_foam_block.sdf", f"{agent.name}_foam_block")
+            plant.WeldFrames(body.body_frame(), plant.GetBodyByName("foam", foam).body_frame())
+    static_bodies = []
+    for obj in s.static_objects:
+        instance = load(obj.model, obj.name)
+        body = plant.GetBodyByName("body", instance)
+        x, y, yaw_deg = obj.pose
+        plant.WeldFrames(plant.world_frame(), body.body_frame(),
+                         RigidTransform(RotationMatrix.MakeZRotation(math.radians(yaw_deg)), [x, y, 0.0]))
+        static_bodies.append(body)
+    plant.Finalize()
+
+    # --- vehicle dynamics --------------------------------------------------------------------
+    dynamics = [s.ego.dynamics] + [a.dynamics for a in s.agents]
+    vehicles: list[Vehicle] = []
+    for (name, instance, body, joint, path, start_s, speed), dyn in zip(loaded, dynamics):
+        mass = sum(b.default_mass() for b in plant.GetBodiesWeldedTo(body) if not _is_world(plant, b))
+        forces = builder.AddSystem(VehicleForces(dyn, mass, s.friction_mu, name=name))
+        builder.Connect(plant.get_state_output_port(instance), forces.get_input_port(1))
+        centre, half = _footprint(_body_samples(plant, scene_graph, body, 0.05))
+        half_length = float(half[0] + centre[0])   # body origin to front
+        vehicles.append(Vehicle(name, instance, body, joint, path, forces,
+                                _start_pose(path, start_s, half_length), speed,
+                                half_length, float(half[1])))
+    # Generalized forces of all vehicles -> the plant, in the plant's velocity order.
+    nv = plant.num_velocities()
+    P = np.zeros((nv, 3 * len(vehicles)))
+    for k, v in enumerate(vehicles):
+        P[v.joint.velocity_start():v.joint.velocity_start() + 3, 3 * k:3 * k + 3] = np.eye(3)
+    mux = builder.AddSystem(Multiplexer([3] * len(vehicles)))
+    mux.set_name("vehicle_forces_mux")
+    to_plant = builder.AddSystem(MatrixGain(P))
+    to_plant.set_name("vehicle_forces_to_plant")
+    for k, v in enumerate(vehicles):
+        builder.Connect(v.forces.GetOutputPort("generalized_force"), mux.get_input_port(k))
+    builder.Connect(mux.get_output_port(), to_plant.get_input_port())
+    builder.Connect(to_plant.get_output_port(), plant.get_applied_generalized_force_input_port())
+    ego, agents = vehicles[0], vehicles[1:]
+
+    # --- agents drive their own paths --------------------------------------------------------
+    for agent_cfg, v in zip(s.agents, agents):
+        driver = builder.AddSystem(PathDriver(v.path, PathDriverConfig(speed_mps=agent_cfg.speed_mps),
+                                              agent_cfg.dynamics.wheelbase_m,
+                                              agent_cfg.dynamics.max_accel_mps2, name=v.name))
+        builder.Connect(plant.get_state_output_port(v.instance), driver.get_input_port())
+        builder.Connect(driver.get_output_port(), v.forces.GetInputPort("command"))
+
+    # --- perception (oracle reference) -------------------------------------------------------
+    inspector = scene_graph.model_inspector()
+    plant_context = plant.CreateDefaultContext()
+    static_poses = {}
+    for b in plant.GetBodiesWeldedTo(plant.world_body()):
+        fid = plant.GetBodyFrameIdIfExists(b.index())
+        if fid is not None:
+            static_poses[fid] = plant.EvalBodyPoseInWorld(plant_context, b)
+    ego_frames = [plant.GetBodyFrameIdOrThrow(b.index()) for b in plant.GetBodiesWeldedTo(ego.body)]
+    raycaster_onboard = SceneRaycaster(inspector, static_poses, exclude_frames=ego_frames)
+    targets = []
+    for b in plant.GetBodiesWeldedTo(plant.world_body()):
+        gids = plant.GetCollisionGeometriesForBody(b)
+        if not gids or _is_world(plant, b):
+            continue
+        targets.append(_target(plant, scene_graph, b, len(targets), static=True,
+                               spacing=s.oracle.sample_spacing_m))
+    for v in agents:
+        # Agents are small: sample them finely enough to resolve the lidar's rings on them.
+        targets.append(_target(plant, scene_graph, v.body, len(targets), static=False,
+                               spacing=min(s.oracle.sample_spacing_m, 0.03), name=v.name))
+    mount = s.ego.lidar_mount
+    X_BS = RigidTransform(RollPitchYaw(np.radians(mount.rpy_deg)), np.asarray(mount.xyz, float))
+    connected = s.policy == "connected"
+    raycaster_camera = SceneRaycaster(inspector, static_poses) if connected else None
+    perception = builder.AddSystem(OraclePerception(
+        s.oracle, raycaster_onboard, targets, plant.GetBodyFrameIdOrThrow(ego.body.index()), X_BS,
+        camera=s.infrastructure_camera if connected else None, raycaster_camera=raycaster_camera,
+        camera_latency_s=s.v2i.latency_s))
+    builder.Connect(scene_graph.get_query_output_port(), perception.GetInputPort("query"))
+    builder.Connect(plant.get_body_spatial_velocities_output_port(),
+                    perception.GetInputPort("body_spatial_velocities"))
+
+    # --- controller --------------------------------------------------------------------------
+    mu = s.friction_mu
+    controller = builder.AddSystem(CollisionAwareController(
+        s.controller, ego.path, s.ego.cruise_speed_mps,
+        EgoGeometry(ego.half_length, ego.half_width, s.ego.dynamics.wheelbase_m),
+        max_decel_mps2=min(s.ego.dynamics.max_decel_mps2, mu * 9.81),
+        max_accel_mps2=s.ego.dynamics.max_accel_mps2,
+        stopping_distance=lambda v, d=s.ego.dynamics: stopping_distance(v, d, mu)))
+    builder.Connect(plant.get_state_output_port(ego.instance), controller.GetInputPort("ego_state"))
+    builder.Connect(perception.GetOutputPort("obstacles"), controller.GetInputPort("obstacles"))
+    builder.Connect(controller.GetOutputPort("command"), ego.forces.GetInputPort("command"))
+
+    # --- monitors ----------------------------------------------------------------------------
+    others = []
+    for v in agents:
+        others.append((v.name, _collision_ids(plant, v.body), int(v.body.index()), True))
+    for b in plant.GetBodiesWeldedTo(plant.world_body()):
+        gids = plant.GetCollisionGeometriesForBody(b)
+        if gids and not _is_world(plant, b):
+            others.append((b.name() if b.model_instance() == world_instance else
+                           plant.GetModelInstanceName(b.model_instance()), gids, None, False))
+    monitor = builder.AddSystem(CollisionMonitor(_collision_ids(plant, ego.body), int(ego.body.index()), others))
+    builder.Connect(scene_graph.get_query_output_port(), monitor.GetInputPort("query"))
+    builder.Connect(plant.get_body_spatial_velocities_output_port(),
+                    monitor.GetInputPort("body_spatial_velocities"))
+
+    # --- logging -----------------------------------------------------------------------------
+    period = 1.0 / s.simulation.log_rate_hz
+    loggers = {}
+
+    def log(name, port):
+        sink = builder.AddSystem(VectorLogSink(port.size(), period))
+        sink.set_name(f"log_{name}")
+        builder.Connect(port, sink.get_input_port())
+        loggers[name] = sink
+
+    log("ego_state", plant.get_state_output_port(ego.instance))
+    log("ego_actuator", ego.forces.GetOutputPort("actuator"))
+    log("controller_status", controller.GetOutputPort("status"))
+    log("controller_command", controller.GetOutputPort("command"))
+    log("observable", perception.GetOutputPort("observable"))
+    log("gaps", monitor.GetOutputPort("gaps"))
+    for v in agents:
+        log(f"{v.name}_state", plant.get_state_output_port(v.instance))
+
+    # --- exported ports (for users wiring this diagram into something bigger) ---------------
+    builder.ExportOutput(plant.get_state_output_port(ego.instance), "ego_state")
+    builder.ExportOutput(perception.GetOutputPort("obstacles"), "obstacles")
+    builder.ExportOutput(controller.GetOutputPort("command"), "ego_command")
+    builder.ExportOutput(controller.GetOutputPort("status"), "controller_status")
+    builder.ExportOutput(monitor.GetOutputPort("contact"), "contact")
+    builder.ExportOutput(scene_graph.get_query_output_port(), "query")
+
+    # --- visualization -----------------------------------------------------------------------
+    visualizer = None
+    if meshcat is not None:
+        params = MeshcatVisualizerParams(publish_period=1.0 / s.visualization.publish_rate_hz,
+                                         role=Role.kIllustration, prefix="scene")
+        visualizer = MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat, params)
+        draw_static_scene(meshcat, s, [ego] + agents)
+        if s.visualization.show_perceived:
+            pv = builder.AddSystem(PerceptionVisualizer(meshcat, 1.0 / s.visualization.publish_rate_hz))
+            builder.Connect(perception.GetOutputPort("obstacles"), pv.get_input_port())
+
+    diagram = builder.Build()
+    diagram.set_name("lbdrake_" + s.policy)
+    return BuiltScenario(s, diagram, plant, scene_graph, ego, agents, controller, perception, monitor,
+                         loggers, visualizer, meshcat)
+
+
+def _collision_ids(plant, body) -> list:
+    ids = []
+    for b in plant.GetBodiesWeldedTo(body):
+        if not _is_world(plant, b):
+            ids.extend(plant.GetCollisionGeometriesForBody(b))
+    return ids
+
+
+def _target(plant, scene_graph, body, idx, static, spacing, name=None) -> OracleTarget:
+    p = _body_samples(plant, scene_graph, body, spacing)
+    centre, half = _footprint(p)
+    return OracleTarget(id=idx, name=name or body.name(),
+                        frame_id=plant.GetBodyFrameIdOrThrow(body.index()),
+                        body_index=int(body.index()), samples_B=p,
+                        footprint_center_B=(float(centre[0]), float(centre[1])),
+                        half_extents=(float(half[0]), float(half[1])), static=static)

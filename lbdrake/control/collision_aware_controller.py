@@ -1,0 +1,205 @@
+"""The rover's collision-aware controller (v0): path following, cruise speed, braking on obstacles.
+
+* Path following: pure pursuit on the rover's path.
+* Static obstacles: the free distance along the path to the first obstacle footprint that the
+  rover's corridor meets; when it shrinks to the stopping distance plus ``stop_margin_m`` the
+  rover brakes at full deceleration and halts about ``stop_margin_m`` in front of it.
+* Moving obstacles: the rover (along its path at its current speed) and each obstacle
+  (constant velocity from its capture time) are predicted over ``horizon_s``; a risk exists when
+  the predicted centres come closer than both footprint radii plus ``safety_distance_m`` (seed 003
+  eq. 2, Euclidean distance of predicted positions). A risk whose conflict is further away than
+  the time needed to stop plus ``slow_margin_s`` slows the rover; a nearer one stops it.
+* Hysteresis: the mode only relaxes after ``resume_clear_s`` without the risk that set it.
+
+Modes: 0 cruise, 1 slow, 2 stop.
+"""
+
+from __future__ import annotations
+
+import dataclasses as dc
+import math
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import LeafSystem
+
+from lbdrake.control.path import Path, pure_pursuit_steer
+from lbdrake.perception.obstacles import ObstacleList
+
+CRUISE, SLOW, STOP = 0, 1, 2
+MODE_NAMES = {CRUISE: "cruise", SLOW: "slow", STOP: "stop"}
+
+
+@dc.dataclass
+class ControllerConfig:
+    rate_hz: float = 50.0
+    lookahead_m: float = 0.8
+    speed_gain_per_s: float = 2.0
+    # Comfortable acceleration / deceleration for speed changes outside emergencies.
+    comfort_accel_mps2: float = 1.0
+    # Distance kept in front of static obstacles when stopping for them.
+    stop_margin_m: float = 0.6
+    # Extra half-width of the corridor the rover checks for static obstacles.
+    corridor_margin_m: float = 0.15
+    # Seed 003 eq. 2 threshold, on top of both footprint radii.
+    safety_distance_m: float = 0.3
+    horizon_s: float = 3.0
+    prediction_step_s: float = 0.05
+    slow_margin_s: float = 1.0
+    slow_speed_fraction: float = 0.5
+    resume_clear_s: float = 1.0
+    # Above this commanded deceleration the command counts as brake onset in the metrics.
+    brake_onset_decel_mps2: float = 0.5
+
+    def validate(self, prefix: str = "controller") -> None:
+        from lbdrake.scenario import ScenarioError
+        for f in dc.fields(self):
+            v = getattr(self, f.name)
+            if f.name in ("stop_margin_m", "corridor_margin_m", "safety_distance_m", "slow_margin_s",
+                          "resume_clear_s"):
+                ok = v >= 0
+            elif f.name == "slow_speed_fraction":
+                ok = 0 < v <= 1
+            else:
+                ok = v > 0
+            if not ok:
+                raise ScenarioError(f"field '{prefix}.{f.name}': invalid value {v!r}")
+
+
+@dc.dataclass(frozen=True)
+class EgoGeometry:
+    half_length_m: float
+    half_width_m: float
+    wheelbase_m: float
+
+    @property
+    def radius(self) -> float:
+        return math.hypot(self.half_length_m, self.half_width_m)
+
+
+class CollisionAwareController(LeafSystem):
+    """Inputs: ``ego_state`` [x, y, yaw, vx, vy, yaw_rate] (estimate), ``obstacles`` (ObstacleList).
+    Outputs: ``command`` [accel, steer]; ``status`` [mode, threat_id (-1 none), free_distance_m,
+    min_predicted_gap_m]."""
+
+    def __init__(self, config: ControllerConfig, path: Path, cruise_speed_mps: float,
+                 ego: EgoGeometry, max_decel_mps2: float, max_accel_mps2: float,
+                 stopping_distance, name: str = "controller"):
+        super().__init__()
+        self.set_name(name)
+        self._config = config
+        self._path = path
+        self._cruise = cruise_speed_mps
+        self._ego = ego
+        self._max_decel = max_decel_mps2
+        self._max_accel = max_accel_mps2
+        self._stopping_distance = stopping_distance   # v -> distance from brake command to rest
+        self._ego_state = self.DeclareVectorInputPort("ego_state", 6)
+        self._obstacles = self.DeclareAbstractInputPort("obstacles", AbstractValue.Make(ObstacleList()))
+        # Discrete state: [accel, steer, mode, threat_id, free_distance, min_gap, time the mode was
+        # last demanded].
+        self._xd = self.DeclareDiscreteState(np.array([0.0, 0.0, CRUISE, -1.0, np.inf, np.inf, -np.inf]))
+        self.DeclarePeriodicDiscreteUpdateEvent(1.0 / config.rate_hz, 0.0, self._update)
+        self.DeclareVectorOutputPort("command", 2, self._calc_command,
+                                     prerequisites_of_calc={self.xd_ticket()})
+        self.DeclareVectorOutputPort("status", 4, self._calc_status,
+                                     prerequisites_of_calc={self.xd_ticket()})
+
+    # -- risk ------------------------------------------------------------------------------------
+
+    def free_distance(self, s_front: float, obstacles) -> tuple[float, int]:
+        """Distance along the path from the rover's front to the first static obstacle that its
+        corridor meets, and that obstacle's id."""
+        reach = self._stopping_distance(self._cruise) + self._config.stop_margin_m + 5.0
+        ds = np.arange(0.0, reach, 0.05)
+        pts = np.array([self._path.point_at(s_front + d) for d in ds])
+        inflate = self._ego.half_width_m + self._config.corridor_margin_m
+        best, best_id = math.inf, -1
+        for ob in obstacles:
+            if not ob.static:
+                continue
+            c, s = math.cos(ob.yaw), math.sin(ob.yaw)
+            rel = pts - np.asarray(ob.p_W)
+            lx = rel[:, 0] * c + rel[:, 1] * s
+            ly = -rel[:, 0] * s + rel[:, 1] * c
+            inside = (np.abs(lx) <= ob.half_extents[0] + inflate) & (np.abs(ly) <= ob.half_extents[1] + inflate)
+            if np.any(inside):
+                d = float(ds[np.argmax(inside)])
+                if d < best:
+                    best, best_id = d, ob.id
+        return best, best_id
+
+    def moving_risk(self, t_now: float, s_body: float, speed: float, obstacles):
+        """Earliest predicted conflict with a moving obstacle: (time from now or inf, id, min gap)."""
+        cfg = self._config
+        ts = np.arange(0.0, cfg.horizon_s + 1e-9, cfg.prediction_step_s)
+        ego = np.array([self._path.point_at(s_body + speed * t) for t in ts])
+        first, first_id, min_gap = math.inf, -1, math.inf
+        for ob in obstacles:
+            if ob.static:
+                continue
+            centres = np.asarray(ob.p_W) + np.outer(ts + (t_now - ob.stamp), ob.v_W)
+            gap = np.linalg.norm(ego - centres, axis=1) - self._ego.radius - ob.radius
+            min_gap = min(min_gap, float(gap.min()))
+            hit = gap < cfg.safety_distance_m
+            if np.any(hit):
+                t_c = float(ts[np.argmax(hit)])
+                if t_c < first:
+                    first, first_id = t_c, ob.id
+        return first, first_id, min_gap
+
+    # -- update ----------------------------------------------------------------------------------
+
+    def _update(self, context, discrete_state):
+        cfg = self._config
+        x = context.get_discrete_state(self._xd).get_value().copy()
+        mode_prev, last_high = int(x[2]), x[6]
+        px, py, yaw, vx, vy, _ = self._ego_state.Eval(context)
+        obstacles = self._obstacles.Eval(context)
+        t = context.get_time()
+        speed = math.cos(yaw) * vx + math.sin(yaw) * vy
+        s_body, _ = self._path.project((px, py))
+        s_front = s_body + self._ego.half_length_m
+
+        free, static_id = self.free_distance(s_front, obstacles)
+        t_conflict, moving_id, min_gap = self.moving_risk(t, s_body, max(speed, 0.0), obstacles)
+
+        v = max(speed, 0.0)
+        need = self._stopping_distance(v) + v / cfg.rate_hz + cfg.stop_margin_m
+        mode, threat = CRUISE, -1
+        if free <= need:
+            mode, threat = STOP, static_id
+        if math.isfinite(t_conflict):
+            t_stop = self._stopping_distance(v) / max(v, 0.1)
+            risk_mode = SLOW if t_conflict > t_stop + cfg.slow_margin_s else STOP
+            if risk_mode > mode:
+                mode, threat = risk_mode, moving_id
+        # Hysteresis: relax to a lower mode only after resume_clear_s without the higher one.
+        if mode >= mode_prev:
+            last_high = t
+        elif t - last_high < cfg.resume_clear_s:
+            mode, threat = mode_prev, int(x[3])
+        else:
+            last_high = t
+
+        if mode == STOP:
+            accel = -self._max_decel
+        else:
+            target = self._cruise * (cfg.slow_speed_fraction if mode == SLOW else 1.0)
+            accel = cfg.speed_gain_per_s * (target - speed)
+            accel = min(max(accel, -cfg.comfort_accel_mps2), min(cfg.comfort_accel_mps2, self._max_accel))
+        steer = pure_pursuit_steer(px, py, yaw, self._path, cfg.lookahead_m, self._ego.wheelbase_m)
+        discrete_state.get_mutable_vector(self._xd).SetFromVector(
+            [accel, steer, mode, threat, free, min_gap, last_high])
+
+    def _calc_command(self, context, output):
+        output.SetFromVector(context.get_discrete_state(self._xd).get_value()[:2])
+
+    def _calc_status(self, context, output):
+        x = context.get_discrete_state(self._xd).get_value()
+        output.SetFromVector([x[2], x[3], min(x[4], 1e3), min(x[5], 1e3)])
+
+    def set_initial_command(self, context, accel: float = 0.0) -> None:
+        x = context.get_discrete_state(self._xd).get_value().copy()
+        x[0] = accel
+        context.get_mutable_discrete_state(self._xd).SetFromVector(x)

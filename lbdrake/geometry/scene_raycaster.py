@@ -1,0 +1,168 @@
+"""Ray casting against a SceneGraph scene with Open3D's RaycastingScene.
+
+Drake has no ray-cast query, so lbdrake mirrors the scene's geometry into Open3D once, at build
+time: everything fixed to the world goes into one static scene; each moving frame (a vehicle
+body) gets a scene of its own in its frame coordinates. A cast transforms the rays into each
+moving frame (rigid transforms keep the ray parameter t) and keeps the nearest hit, so moving
+bodies cost a transform, never a rebuild.
+"""
+
+from __future__ import annotations
+
+import dataclasses as dc
+
+import numpy as np
+import open3d as o3d
+from pydrake.geometry import (Box, Capsule, Convex, Cylinder, Ellipsoid, GeometrySet, HalfSpace,
+                              Mesh, Role, SceneGraphInspector, Sphere)
+from pydrake.math import RigidTransform
+
+# A half-space is mirrored as a square this wide (m); far beyond any sensor's range here.
+_HALF_SPACE_EXTENT = 2000.0
+DEFAULT_REFLECTIVITY = 0.5
+
+
+@dc.dataclass(frozen=True)
+class GeometryInfo:
+    geometry_id: object        # pydrake GeometryId
+    frame_id: object           # pydrake FrameId
+    name: str                  # scoped geometry name, e.g. "rover::chassis"
+    frame_name: str            # scoped frame (body) name, e.g. "rover::body"
+    reflectivity: float        # lidar reflectivity in [0, 1]
+
+
+@dc.dataclass
+class RayHits:
+    t_hit: np.ndarray          # (N,) distance along the unit ray, inf where nothing was hit
+    geometry: np.ndarray       # (N,) index into SceneRaycaster.geometries, -1 where no hit
+    normal_W: np.ndarray       # (N, 3) unit surface normal in the world frame (zeros where no hit)
+
+
+def shape_to_open3d(shape) -> o3d.geometry.TriangleMesh:
+    """A triangle mesh of a Drake shape in the shape's own frame."""
+    if isinstance(shape, Box):
+        m = o3d.geometry.TriangleMesh.create_box(shape.width(), shape.depth(), shape.height())
+        m.translate(-0.5 * np.array([shape.width(), shape.depth(), shape.height()]))
+        return m
+    if isinstance(shape, Cylinder):
+        return o3d.geometry.TriangleMesh.create_cylinder(shape.radius(), shape.length(), 48)
+    if isinstance(shape, Sphere):
+        return o3d.geometry.TriangleMesh.create_sphere(shape.radius(), 24)
+    if isinstance(shape, Ellipsoid):
+        m = o3d.geometry.TriangleMesh.create_sphere(1.0, 24)
+        v = np.asarray(m.vertices) * np.array([shape.a(), shape.b(), shape.c()])
+        m.vertices = o3d.utility.Vector3dVector(v)
+        return m
+    if isinstance(shape, Capsule):
+        r, length = shape.radius(), shape.length()
+        m = o3d.geometry.TriangleMesh.create_cylinder(r, length, 48)
+        for z in (-0.5 * length, 0.5 * length):
+            cap = o3d.geometry.TriangleMesh.create_sphere(r, 24)
+            cap.translate([0.0, 0.0, z])
+            m += cap
+        return m
+    if isinstance(shape, HalfSpace):
+        e = _HALF_SPACE_EXTENT
+        m = o3d.geometry.TriangleMesh()
+        m.vertices = o3d.utility.Vector3dVector([[-e, -e, 0], [e, -e, 0], [e, e, 0], [-e, e, 0]])
+        m.triangles = o3d.utility.Vector3iVector([[0, 1, 2], [0, 2, 3]])
+        return m
+    if isinstance(shape, (Mesh, Convex)):
+        m = o3d.io.read_triangle_mesh(shape.filename())
+        if len(m.triangles) == 0:
+            raise ValueError(f"cannot read a triangle mesh from '{shape.filename()}'")
+        scale = np.asarray(shape.scale3()) if hasattr(shape, "scale3") else shape.scale()
+        m.vertices = o3d.utility.Vector3dVector(np.asarray(m.vertices) * scale)
+        if isinstance(shape, Convex):
+            m, _ = m.compute_convex_hull()
+        return m
+    raise ValueError(f"no ray-cast support for shape {type(shape).__name__}")
+
+
+def _reflectivity(inspector: SceneGraphInspector, gid, role) -> float:
+    props = inspector.GetPerceptionProperties(gid) if role == Role.kPerception else None
+    if props is not None and props.HasProperty("lidar", "reflectivity"):
+        return float(props.GetProperty("lidar", "reflectivity"))
+    return DEFAULT_REFLECTIVITY
+
+
+class SceneRaycaster:
+    """Casts world-frame rays against a SceneGraph scene.
+
+    ``static_poses`` maps each FrameId that never moves to its pose X_WF; every other frame with
+    geometry of ``role`` is treated as moving and its pose must be given to ``cast``."""
+
+    def __init__(self, inspector: SceneGraphInspector, static_poses: dict, role=Role.kPerception,
+                 exclude_frames=()):
+        self.geometries: list[GeometryInfo] = []
+        self._static = o3d.t.geometry.RaycastingScene()
+        self._static_ids: dict[int, int] = {}   # open3d geometry id -> index into geometries
+        self._dynamic: dict = {}                 # frame_id -> (scene, {o3d id: index})
+        exclude = set(exclude_frames)
+        world = inspector.world_frame_id()
+        all_ids = GeometrySet(inspector.GetAllGeometryIds())
+        # Sorted so that the mirrored scene (and every hit index) is the same from run to run.
+        for gid in sorted(inspector.GetGeometryIds(all_ids, role), key=lambda g: g.get_value()):
+            frame = inspector.GetFrameId(gid)
+            if frame in exclude:
+                continue
+            mesh = shape_to_open3d(inspector.GetShape(gid))
+            X_FG = inspector.GetPoseInFrame(gid)
+            idx = len(self.geometries)
+            self.geometries.append(GeometryInfo(
+                geometry_id=gid, frame_id=frame, name=inspector.GetName(gid),
+                frame_name=inspector.GetName(frame), reflectivity=_reflectivity(inspector, gid, role)))
+            if frame == world or frame in static_poses:
+                X_WF = static_poses.get(frame, RigidTransform())
+                mesh.transform((X_WF @ X_FG).GetAsMatrix4())
+                o3d_id = self._static.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(mesh))
+                self._static_ids[o3d_id] = idx
+            else:
+                mesh.transform(X_FG.GetAsMatrix4())
+                scene, ids = self._dynamic.setdefault(frame, (o3d.t.geometry.RaycastingScene(), {}))
+                ids[scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(mesh))] = idx
+        self._static_lut = _lookup(self._static_ids)
+        self._dynamic_luts = {f: _lookup(ids) for f, (_, ids) in self._dynamic.items()}
+
+    @property
+    def dynamic_frames(self) -> list:
+        return list(self._dynamic)
+
+    def cast(self, origins_W: np.ndarray, directions_W: np.ndarray, X_WF: dict | None = None) -> RayHits:
+        """Casts rays p = o + t d (d unit length, both (N, 3), world frame). ``X_WF`` gives the
+        current pose of every moving frame."""
+        o = np.ascontiguousarray(origins_W, dtype=np.float32).reshape(-1, 3)
+        d = np.ascontiguousarray(directions_W, dtype=np.float32).reshape(-1, 3)
+        if len(o) == 1 and len(d) > 1:
+            o = np.broadcast_to(o, d.shape)
+        rays = np.concatenate([o, d], axis=1)
+        res = self._static.cast_rays(o3d.core.Tensor(rays))
+        t = res["t_hit"].numpy().astype(np.float64)
+        gid = res["geometry_ids"].numpy()
+        geometry = np.where(np.isfinite(t), self._static_lut[np.minimum(gid, len(self._static_lut) - 1)], -1)
+        normal = res["primitive_normals"].numpy().astype(np.float64)
+        for frame, (scene, _) in self._dynamic.items():
+            X = (X_WF or {}).get(frame)
+            if X is None:
+                raise KeyError(f"no pose given for moving frame {frame}")
+            R_FW = X.rotation().matrix().T
+            o_F = (o - X.translation()) @ R_FW.T
+            d_F = d @ R_FW.T
+            r = scene.cast_rays(o3d.core.Tensor(np.concatenate([o_F, d_F], axis=1).astype(np.float32)))
+            t_f = r["t_hit"].numpy().astype(np.float64)
+            closer = t_f < t
+            if np.any(closer):
+                lut = self._dynamic_luts[frame]
+                t[closer] = t_f[closer]
+                g = r["geometry_ids"].numpy()[closer]
+                geometry[closer] = lut[np.minimum(g, len(lut) - 1)]
+                normal[closer] = r["primitive_normals"].numpy()[closer] @ R_FW
+        normal[~np.isfinite(t)] = 0.0
+        return RayHits(t_hit=t, geometry=geometry, normal_W=normal)
+
+
+def _lookup(ids: dict[int, int]) -> np.ndarray:
+    lut = np.full(max(ids, default=0) + 1, -1, dtype=np.int64)
+    for k, v in ids.items():
+        lut[k] = v
+    return lut

@@ -1,0 +1,338 @@
+"""Oracle perception: ground truth filtered by what the configured sensors could see.
+
+This is a labelled *reference*, not the realistic stack. Each capture tests, by ray casting
+against the scene (so walls really occlude), which bodies a sensor has a line of sight to:
+
+* ``onboard`` (every policy): the rover's lidar — sample points on each body's collision shapes
+  within range and inside the lidar's vertical field of view, with the first hit on that body;
+* ``camera`` (policy ``connected``): the pole camera — moving bodies inside its view frustum,
+  within range, in line of sight; delivered after the V2I latency.
+
+A capture taken at t is delivered at t + latency. The ``obstacles`` output holds, per channel,
+the newest delivered capture; ``observable`` flags, per agent, whether the newest capture of any
+channel (before latency) saw it, for the response-time metric.
+"""
+
+from __future__ import annotations
+
+import dataclasses as dc
+import math
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.geometry import Box, Cylinder, QueryObject, Sphere
+from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.multibody.math import SpatialVelocity
+from pydrake.systems.framework import LeafSystem
+
+from lbdrake.perception.obstacles import Obstacle, ObstacleList
+
+
+@dc.dataclass
+class OracleConfig:
+    # The rover's lidar pipeline: scan rate and the latency from a scan to a confirmed obstacle
+    # (scan period + detection + track confirmation over a few scans).
+    onboard_rate_hz: float = 10.0
+    onboard_latency_s: float = 0.3
+    lidar_range_m: float = 100.0
+    # Beam elevations of the rover's lidar: VLP-16, -15..+15 deg every 2 deg (seed 003 table 3).
+    lidar_beam_elevations_deg: list[float] = dc.field(
+        default_factory=lambda: [float(e) for e in range(-15, 16, 2)])
+    # The detector removes returns below this height as ground, then needs returns from
+    # lidar_min_rings beams on what is left of an object (fewer look like curbs or clutter).
+    # On the 0.15 m RC car at most two VLP-16 rings survive from the rover's mount at any
+    # distance: the "faint, curved line segment" that seed 003 §2.1.2 could not classify.
+    # With its foam block it shows three or more from about 3 m in.
+    lidar_ground_clearance_m: float = 0.1
+    lidar_min_rings: int = 3
+    # Camera-side detection and tracking time; the V2I latency comes on top.
+    camera_processing_s: float = 0.05
+    # Spacing of the visibility sample points on large faces.
+    sample_spacing_m: float = 0.25
+
+    def validate(self, prefix: str = "oracle") -> None:
+        from lbdrake.scenario import ScenarioError
+        if not self.lidar_beam_elevations_deg:
+            raise ScenarioError(f"field '{prefix}.lidar_beam_elevations_deg': empty beam table")
+        if any(not -90 < e < 90 for e in self.lidar_beam_elevations_deg):
+            raise ScenarioError(f"field '{prefix}.lidar_beam_elevations_deg': elevations must be "
+                                "within (-90, 90) deg")
+        if self.lidar_min_rings < 1:
+            raise ScenarioError(f"field '{prefix}.lidar_min_rings': must be >= 1")
+        for name in ("onboard_rate_hz", "lidar_range_m", "sample_spacing_m"):
+            if not getattr(self, name) > 0:
+                raise ScenarioError(f"field '{prefix}.{name}': must be > 0, got {getattr(self, name)}")
+        for name in ("onboard_latency_s", "camera_processing_s", "lidar_ground_clearance_m"):
+            if not getattr(self, name) >= 0:
+                raise ScenarioError(f"field '{prefix}.{name}': must be >= 0, got {getattr(self, name)}")
+
+
+@dc.dataclass
+class OracleTarget:
+    """A body the oracle may report. Sample points and footprint are in the body frame B."""
+
+    id: int
+    name: str
+    frame_id: object
+    body_index: int              # into the plant's body spatial velocities
+    samples_B: np.ndarray        # (K, 3) points on the body's collision shapes
+    footprint_center_B: tuple[float, float]
+    half_extents: tuple[float, float]
+    static: bool
+
+
+def shape_samples(shape, X_BG: RigidTransform, spacing: float) -> np.ndarray:
+    """Points on the surface of a collision shape, in the body frame: corners, edges and a grid
+    over the faces no coarser than ``spacing``."""
+    if isinstance(shape, Box):
+        half = 0.5 * np.array([shape.width(), shape.depth(), shape.height()])
+        axes = [np.linspace(-h, h, max(2, int(math.ceil(2 * h / spacing)) + 1)) for h in half]
+        pts = []
+        for k in range(3):
+            i, j = [a for a in range(3) if a != k]
+            ui, uj = np.meshgrid(axes[i], axes[j], indexing="ij")
+            for sgn in (-1.0, 1.0):
+                p = np.zeros((ui.size, 3))
+                p[:, i], p[:, j], p[:, k] = ui.ravel(), uj.ravel(), sgn * half[k]
+                pts.append(p)
+        p_G = np.unique(np.concatenate(pts), axis=0) * 0.999   # a hair inside the surface
+    elif isinstance(shape, Cylinder):
+        r, h = shape.radius(), shape.length()
+        n = max(8, int(math.ceil(2 * math.pi * r / spacing)))
+        zs = np.linspace(-h / 2, h / 2, max(2, int(math.ceil(h / spacing)) + 1))
+        th = np.linspace(0, 2 * math.pi, n, endpoint=False)
+        T, Z = np.meshgrid(th, zs, indexing="ij")
+        p_G = 0.999 * np.stack([r * np.cos(T.ravel()), r * np.sin(T.ravel()), Z.ravel()], axis=1)
+    elif isinstance(shape, Sphere):
+        r = shape.radius()
+        d = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], float)
+        p_G = 0.999 * r * d
+    else:
+        raise ValueError(f"oracle visibility has no sampling for {type(shape).__name__}")
+    return (X_BG.rotation().matrix() @ p_G.T).T + X_BG.translation()
+
+
+def camera_rotation(position, look_at) -> RotationMatrix:
+    """R_WC of a camera at ``position`` looking at ``look_at`` (C: x right, y down, z forward)."""
+    f = np.asarray(look_at, float) - np.asarray(position, float)
+    f /= np.linalg.norm(f)
+    right = np.cross(f, [0.0, 0.0, 1.0])
+    if np.linalg.norm(right) < 1e-9:         # looking straight down or up
+        right = np.array([0.0, -1.0, 0.0])
+    right /= np.linalg.norm(right)
+    down = np.cross(f, right)
+    return RotationMatrix(np.column_stack([right, down, f]))
+
+
+class OraclePerception(LeafSystem):
+    """Inputs: ``query`` (SceneGraph QueryObject), ``body_spatial_velocities`` (plant).
+    Outputs: ``obstacles`` (ObstacleList), ``observable`` (one flag per dynamic target)."""
+
+    def __init__(self, config: OracleConfig, raycaster_onboard, targets: list[OracleTarget],
+                 ego_frame_id, X_BS: RigidTransform, camera=None, raycaster_camera=None,
+                 camera_latency_s: float = 0.0, name: str = "oracle_perception"):
+        super().__init__()
+        self.set_name(name)
+        self._config = config
+        self._rc_onboard = raycaster_onboard
+        self._rc_camera = raycaster_camera
+        self._targets = targets
+        self._dynamic_targets = [t for t in targets if not t.static]
+        self._ego_frame = ego_frame_id
+        self._X_BS = X_BS
+        self._camera = camera
+        self._latency = {"onboard": config.onboard_latency_s,
+                         "camera": camera_latency_s + config.camera_processing_s}
+        self._beams = np.sort(np.radians(config.lidar_beam_elevations_deg))
+        self._tan_min = math.tan(self._beams[0])
+        self._tan_max = math.tan(self._beams[-1])
+        if camera is not None:
+            self._X_WC = RigidTransform(camera_rotation(camera.position, camera.look_at),
+                                        np.asarray(camera.position, float))
+            self._tan_h = math.tan(math.radians(camera.hfov_deg) / 2)
+            self._tan_v = self._tan_h * camera.height / camera.width
+
+        self._query = self.DeclareAbstractInputPort("query", AbstractValue.Make(QueryObject()))
+        self._velocities = self.DeclareAbstractInputPort(
+            "body_spatial_velocities", AbstractValue.Make([SpatialVelocity()]))
+        # State per channel: newest captures not yet superseded by a delivered one.
+        self._captures = self.DeclareAbstractState(AbstractValue.Make(_Captures()))
+        self.DeclarePeriodicUnrestrictedUpdateEvent(1.0 / config.onboard_rate_hz, 0.0,
+                                                    self._capture_onboard)
+        if camera is not None:
+            self.DeclarePeriodicUnrestrictedUpdateEvent(1.0 / camera.rate_hz, 0.0,
+                                                        self._capture_camera)
+        self.DeclareAbstractOutputPort("obstacles", lambda: AbstractValue.Make(ObstacleList()),
+                                       self._calc_obstacles,
+                                       prerequisites_of_calc={self.time_ticket(), self.xa_ticket()})
+        self.DeclareVectorOutputPort("observable", max(1, len(self._dynamic_targets)),
+                                     self._calc_observable,
+                                     prerequisites_of_calc={self.xa_ticket()})
+
+    @property
+    def dynamic_target_names(self) -> list[str]:
+        return [t.name for t in self._dynamic_targets]
+
+    @property
+    def target_names(self) -> list[str]:
+        """Names of all targets, indexed by obstacle id."""
+        return [t.name for t in self._targets]
+
+    def target_is_static(self, target_id: int) -> bool:
+        return 0 <= target_id < len(self._targets) and self._targets[target_id].static
+
+    # -- visibility ------------------------------------------------------------------------------
+
+    def _target_poses(self, query):
+        poses = {}
+        for frame in self._rc_onboard.dynamic_frames + (
+                self._rc_camera.dynamic_frames if self._rc_camera is not None else []):
+            poses[frame] = query.GetPoseInWorld(frame)
+        return poses
+
+    def _visible_samples(self, raycaster, X_WS: RigidTransform, targets, poses, query, in_fov):
+        """Per target: its sample points in the world frame and which of them pass ``in_fov`` and
+        are in line of sight (the first hit along the ray is on that target)."""
+        out = []
+        if not targets:
+            return out
+        p_WSo = X_WS.translation()
+        chunks = []
+        for t in targets:
+            X_WB = query.GetPoseInWorld(t.frame_id)
+            chunks.append((X_WB.rotation().matrix() @ t.samples_B.T).T + X_WB.translation())
+        p_W = np.concatenate(chunks)
+        owner = np.concatenate([np.full(len(c), k) for k, c in enumerate(chunks)])
+        delta = p_W - p_WSo
+        dist = np.linalg.norm(delta, axis=1)
+        ok = (dist > 1e-6) & in_fov(delta @ X_WS.rotation().matrix(), dist)
+        idx = np.flatnonzero(ok)
+        if len(idx):
+            hits = raycaster.cast(p_WSo[None, :], delta[idx] / dist[idx, None], poses)
+            frames = [raycaster.geometries[g].frame_id if g >= 0 else None for g in hits.geometry]
+            own = np.array([f == targets[owner[i]].frame_id for f, i in zip(frames, idx)], dtype=bool)
+            ok[idx] = own & (hits.t_hit <= dist[idx] + 0.01)
+        for k, c in enumerate(chunks):
+            out.append((c, ok[owner == k]))
+        return out
+
+    def _rings_on(self, X_WS: RigidTransform, p_W: np.ndarray, seen: np.ndarray) -> int:
+        """Number of lidar beams that hit the visible part of a body above the ground clearance:
+        per vertical column of samples (same x, y), the beams whose elevation lies within the
+        column's visible span."""
+        seen = seen & (p_W[:, 2] >= self._config.lidar_ground_clearance_m)
+        if not np.any(seen):
+            return 0
+        d_S = (p_W[seen] - X_WS.translation()) @ X_WS.rotation().matrix()
+        el = np.arctan2(d_S[:, 2], np.hypot(d_S[:, 0], d_S[:, 1]))
+        keys = np.round(p_W[seen, :2] / 0.01).astype(np.int64)
+        _, col = np.unique(keys, axis=0, return_inverse=True)
+        rings = np.zeros(len(self._beams), dtype=bool)
+        for c in np.unique(col):
+            e = el[col == c]
+            rings |= (self._beams >= e.min() - 1e-9) & (self._beams <= e.max() + 1e-9)
+        return int(rings.sum())
+
+    def _lidar_fov(self, d_S, dist):
+        horiz = np.hypot(d_S[:, 0], d_S[:, 1])
+        tan_el = d_S[:, 2] / np.maximum(horiz, 1e-9)
+        return (dist <= self._config.lidar_range_m) & (tan_el >= self._tan_min) & (tan_el <= self._tan_max)
+
+    def _camera_fov(self, d_C, dist):
+        z = d_C[:, 2]
+        zs = np.maximum(z, 1e-9)
+        return ((z > 0) & (np.abs(d_C[:, 0] / zs) <= self._tan_h) & (np.abs(d_C[:, 1] / zs) <= self._tan_v)
+                & (dist <= self._camera.max_range_m))
+
+    def _report(self, targets, flags, query, velocities, source, t) -> tuple:
+        out = []
+        for tgt, seen in zip(targets, flags):
+            if not seen:
+                continue
+            X_WB = query.GetPoseInWorld(tgt.frame_id)
+            c_B = np.array([*tgt.footprint_center_B, 0.0])
+            p = X_WB @ c_B
+            yaw = _yaw_of(X_WB)
+            v = (0.0, 0.0)
+            if not tgt.static:
+                V = velocities[tgt.body_index].translational()
+                v = (float(V[0]), float(V[1]))
+            out.append(Obstacle(id=tgt.id, name=tgt.name, source=source, stamp=t,
+                                p_W=(float(p[0]), float(p[1])), yaw=yaw,
+                                half_extents=tgt.half_extents, v_W=v, static=tgt.static))
+        return tuple(out)
+
+    def _capture_onboard(self, context, state):
+        query = self._query.Eval(context)
+        velocities = self._velocities.Eval(context)
+        poses = self._target_poses(query)
+        X_WS = query.GetPoseInWorld(self._ego_frame) @ self._X_BS
+        per_target = self._visible_samples(self._rc_onboard, X_WS, self._targets, poses, query,
+                                           self._lidar_fov)
+        need = self._config.lidar_min_rings
+        flags = [self._rings_on(X_WS, p, seen) >= need for p, seen in per_target]
+        obs = self._report(self._targets, flags, query, velocities, "lidar", context.get_time())
+        seen = tuple(t.id for t, f in zip(self._targets, flags) if f and not t.static)
+        self._store(context, state, "onboard", obs, seen)
+
+    def _capture_camera(self, context, state):
+        query = self._query.Eval(context)
+        velocities = self._velocities.Eval(context)
+        poses = self._target_poses(query)
+        per_target = self._visible_samples(self._rc_camera, self._X_WC, self._dynamic_targets, poses,
+                                           query, self._camera_fov)
+        flags = [bool(np.any(seen)) for _, seen in per_target]
+        obs = self._report(self._dynamic_targets, flags, query, velocities, "camera", context.get_time())
+        seen = tuple(t.id for t, f in zip(self._dynamic_targets, flags) if f)
+        self._store(context, state, "camera", obs, seen)
+
+    def _store(self, context, state, channel, obs, seen):
+        # Read the state being updated, not the context: simultaneous captures of both channels
+        # run in one update and each must see the other's changes.
+        slot = state.get_mutable_abstract_state(self._captures)
+        old = slot.get_value()
+        t = context.get_time()
+        latency = self._latency[channel]
+        # Keep the newest capture already delivered at t plus everything still in flight.
+        kept = [c for c in old.pending.get(channel, ()) if c[0] + latency > t]
+        delivered = [c for c in old.pending.get(channel, ()) if c[0] + latency <= t]
+        if delivered:
+            kept.insert(0, delivered[-1])
+        kept.append((t, obs))
+        pending = dict(old.pending)
+        pending[channel] = tuple(kept)
+        seen_now = dict(old.seen)
+        seen_now[channel] = seen
+        slot.set_value(_Captures(pending, seen_now))
+
+    # -- outputs -----------------------------------------------------------------------------------
+
+    def _calc_obstacles(self, context, output):
+        captures = context.get_abstract_state(self._captures).get_value()
+        t = context.get_time()
+        out = []
+        for channel, items in captures.pending.items():
+            latency = self._latency[channel]
+            ready = [obs for (stamp, obs) in items if stamp + latency <= t + 1e-9]
+            if ready:
+                out.extend(ready[-1])
+        output.set_value(ObstacleList(tuple(out)))
+
+    def _calc_observable(self, context, output):
+        captures = context.get_abstract_state(self._captures).get_value()
+        seen = set()
+        for ids in captures.seen.values():
+            seen.update(ids)
+        flags = [1.0 if t.id in seen else 0.0 for t in self._dynamic_targets]
+        output.SetFromVector(flags if flags else [0.0])
+
+
+def _yaw_of(X: RigidTransform) -> float:
+    R = X.rotation().matrix()
+    return math.atan2(R[1, 0], R[0, 0])
+
+
+@dc.dataclass(frozen=True)
+class _Captures:
+    pending: dict = dc.field(default_factory=dict)   # channel -> ((stamp, obstacles), ...)
+    seen: dict = dc.field(default_factory=dict)      # channel -> ids seen in the newest capture

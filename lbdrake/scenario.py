@@ -1,0 +1,411 @@
+"""Scenarios as data: typed configs loaded from ``diagrams/*.yaml`` (Drake's hardware_sim pattern).
+
+A scenario file holds named scenarios at its root::
+
+    condition_1:
+      policy: onboard
+      ego: {start_s_m: -1.0}
+
+``load_scenario(file, name, overrides)`` checks every key and value against the dataclasses
+below (so that a mistake names the file, the scenario and the field), loads them with
+``pydrake.common.yaml.yaml_load_typed`` and validates the values before anything is built.
+"""
+
+from __future__ import annotations
+
+import dataclasses as dc
+import difflib
+import math
+import typing
+from pathlib import Path
+
+import yaml
+from pydrake.common.yaml import yaml_load_typed
+
+from lbdrake.control.collision_aware_controller import ControllerConfig
+from lbdrake.perception.oracle import OracleConfig
+from lbdrake.vehicle.vehicle_forces import VehicleDynamicsConfig
+
+POLICIES = ("onboard", "connected")
+PERCEPTION_SOURCES = ("oracle",)
+
+
+class ScenarioError(ValueError):
+    """A scenario file, name or field is wrong; the message is one line meant for the user."""
+
+
+@dc.dataclass
+class MountConfig:
+    """Pose of a sensor frame S on a vehicle body B (X_BS): translation in m, roll-pitch-yaw in deg."""
+
+    xyz: list[float] = dc.field(default_factory=lambda: [0.0, 0.0, 0.586])
+    rpy_deg: list[float] = dc.field(default_factory=lambda: [0.0, 0.0, 0.0])
+
+
+def _rover_dynamics() -> VehicleDynamicsConfig:
+    return VehicleDynamicsConfig()
+
+
+def _rc_car_dynamics() -> VehicleDynamicsConfig:
+    # A hobby RC car: short wheelbase, strong motor, no real braking need (it never brakes here).
+    return VehicleDynamicsConfig(
+        wheelbase_m=0.3, cg_to_front_axle_m=0.15, max_accel_mps2=4.0, max_decel_mps2=4.0,
+        dead_time_s=0.02, lag_time_constant_s=0.05)
+
+
+@dc.dataclass
+class EgoConfig:
+    """The rover under test. ``start_s_m`` is the arc length of its front along ``path``;
+    the blind-corner paths start at the corner line, so a negative value is the distance before it."""
+
+    name: str = "rover"
+    model: str = "package://lbdrake/rover.sdf"
+    path: list[list[float]] = dc.field(default_factory=lambda: [[0.0, 0.0], [5.5, 0.0]])
+    start_s_m: float = -1.0
+    cruise_speed_mps: float = 1.2
+    lidar_mount: MountConfig = dc.field(default_factory=MountConfig)
+    dynamics: VehicleDynamicsConfig = dc.field(default_factory=_rover_dynamics)
+
+
+@dc.dataclass
+class AgentConfig:
+    """A vehicle that drives its own path at a set speed, unaware of the rover (the RC car)."""
+
+    name: str = "rc_car"
+    model: str = "package://lbdrake/rc_car.sdf"
+    path: list[list[float]] = dc.field(default_factory=lambda: [[1.75, 0.75], [1.75, -12.0]])
+    start_s_m: float = -4.5
+    # Seed 003 table 1: global baseline 2.975 ± 0.681 m/s.
+    speed_mps: float = 2.975
+    foam_block: bool = False
+    dynamics: VehicleDynamicsConfig = dc.field(default_factory=_rc_car_dynamics)
+
+
+@dc.dataclass
+class StaticObjectConfig:
+    """A model welded to the world at ``pose`` = [x, y, yaw_deg] (e.g. a parked car as occluder)."""
+
+    name: str = "parked_car"
+    model: str = "package://lbdrake/parked_car.sdf"
+    pose: list[float] = dc.field(default_factory=lambda: [-3.0, -1.5, 0.0])
+
+
+@dc.dataclass
+class InfrastructureCameraConfig:
+    """The pole camera of seed 003 §2.4-2.6 / §3.2 (2.5 m high, 640 x 480, 30 fps, 90° FOV)."""
+
+    # On a 0.2 m bracket off the pole (pole axis at x 5.6, y -4.8), so rays clear the pole.
+    position: list[float] = dc.field(default_factory=lambda: [5.45, -4.65, 2.5])
+    look_at: list[float] = dc.field(default_factory=lambda: [0.8, 2.0, 0.0])
+    hfov_deg: float = 90.0
+    width: int = 640
+    height: int = 480
+    rate_hz: float = 30.0
+    max_range_m: float = 30.0
+
+
+@dc.dataclass
+class V2iConfig:
+    """The infrastructure-to-rover link."""
+
+    latency_s: float = 0.1
+
+
+@dc.dataclass
+class SimulationConfig:
+    duration_s: float = 10.0
+    # Discrete MultibodyPlant step; vehicle actuators update at their own period.
+    plant_time_step_s: float = 0.001
+    # End the run early once the rover has stood still this long (and nothing moves near it).
+    end_after_standstill_s: float = 1.0
+    # Rate of the time series written to disk.
+    log_rate_hz: float = 50.0
+
+
+@dc.dataclass
+class VisualizationConfig:
+    # Rate of the Meshcat recording frames.
+    publish_rate_hz: float = 30.0
+    show_paths: bool = True
+    show_perceived: bool = True
+
+
+@dc.dataclass
+class Scenario:
+    world: str = "package://lbdrake/blind_corner.sdf"
+    # Tyre-road friction coefficient: dry 0.85, wet 0.5.
+    friction_mu: float = 0.85
+    seed: int = 0
+    policy: str = "onboard"
+    perception_source: str = "oracle"
+    simulation: SimulationConfig = dc.field(default_factory=SimulationConfig)
+    ego: EgoConfig = dc.field(default_factory=EgoConfig)
+    agents: list[AgentConfig] = dc.field(default_factory=lambda: [AgentConfig()])
+    static_objects: list[StaticObjectConfig] = dc.field(default_factory=list)
+    infrastructure_camera: InfrastructureCameraConfig = dc.field(
+        default_factory=InfrastructureCameraConfig)
+    v2i: V2iConfig = dc.field(default_factory=V2iConfig)
+    oracle: OracleConfig = dc.field(default_factory=OracleConfig)
+    controller: ControllerConfig = dc.field(default_factory=ControllerConfig)
+    visualization: VisualizationConfig = dc.field(default_factory=VisualizationConfig)
+
+
+# --------------------------------------------------------------------------------------------
+# Schema check of raw YAML: names the field, before yaml_load_typed sees the data.
+
+
+def _type_name(tp) -> str:
+    return {float: "a number", int: "an integer", str: "a string", bool: "true or false"}.get(
+        tp, getattr(tp, "__name__", str(tp)))
+
+
+def _check_node(value, tp, path: str) -> None:
+    origin = typing.get_origin(tp)
+    if dc.is_dataclass(tp):
+        if not isinstance(value, dict):
+            raise ScenarioError(f"field '{path}': expected a mapping of {tp.__name__} fields, "
+                                f"got {value!r}")
+        hints = typing.get_type_hints(tp)
+        for key, sub in value.items():
+            sub_path = f"{path}.{key}" if path else str(key)
+            if key not in hints:
+                close = difflib.get_close_matches(str(key), list(hints), n=1)
+                hint = f" (did you mean '{close[0]}'?)" if close else ""
+                raise ScenarioError(f"unknown field '{sub_path}'{hint}")
+            _check_node(sub, hints[key], sub_path)
+        return
+    if origin is list:
+        (item_tp,) = typing.get_args(tp)
+        if not isinstance(value, list):
+            raise ScenarioError(f"field '{path}': expected a list, got {value!r}")
+        for i, item in enumerate(value):
+            _check_node(item, item_tp, f"{path}[{i}]")
+        return
+    if tp is bool:
+        ok = isinstance(value, bool)
+    elif tp is int:
+        ok = isinstance(value, int) and not isinstance(value, bool)
+    elif tp is float:
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+    elif tp is str:
+        ok = isinstance(value, str)
+    else:  # pragma: no cover - every schema type is listed above
+        raise TypeError(f"unsupported schema type {tp} at {path}")
+    if not ok:
+        raise ScenarioError(f"field '{path}': expected {_type_name(tp)}, got {value!r}")
+
+
+def _expand_dotted(data: dict, base: Scenario) -> dict:
+    """Turns ``{'ego.cruise_speed_mps': 2}`` and ``{'agents[0].speed_mps': 3}`` into nested YAML
+    mappings. A list element is rewritten in full, starting from its current value."""
+    out: dict = {}
+    for key, value in data.items():
+        if not isinstance(key, str) or ("." not in key and "[" not in key):
+            out[key] = value
+            continue
+        parts = key.replace("]", "").replace("[", ".").split(".")
+        node, current = out, base
+        for i, part in enumerate(parts):
+            last = i == len(parts) - 1
+            if part.isdigit():
+                raise ScenarioError(f"field '{key}': a list index must follow a list field")
+            nxt = parts[i + 1] if not last else None
+            if last:
+                node[part] = value
+            elif nxt is not None and nxt.isdigit():
+                items = getattr(current, part, None)
+                idx = int(nxt)
+                if not isinstance(items, list) or idx >= len(items):
+                    raise ScenarioError(f"field '{key}': no element {idx} in '{part}'")
+                lst = node.setdefault(part, [dc.asdict(x) for x in items])
+                elem = lst[idx]
+                rest = ".".join(parts[i + 2:])
+                if not rest:
+                    lst[idx] = value
+                else:
+                    sub = _expand_dotted({rest: value}, items[idx])
+                    _deep_merge(elem, sub)
+                break
+            else:
+                node = node.setdefault(part, {})
+                current = getattr(current, part, None)
+    return out
+
+
+def _deep_merge(dst: dict, src: dict) -> None:
+    for k, v in src.items():
+        if isinstance(v, dict) and isinstance(dst.get(k), dict):
+            _deep_merge(dst[k], v)
+        else:
+            dst[k] = v
+
+
+# --------------------------------------------------------------------------------------------
+# Value checks after loading.
+
+
+def _validate(s: Scenario) -> None:
+    from lbdrake.paths import resolve_model_uri
+
+    def positive(path, v):
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+            raise ScenarioError(f"field '{path}': must be > 0, got {v!r}")
+
+    def non_negative(path, v):
+        if not (math.isfinite(v) and v >= 0):
+            raise ScenarioError(f"field '{path}': must be >= 0, got {v!r}")
+
+    def model_exists(path, uri):
+        try:
+            resolve_model_uri(uri)
+        except FileNotFoundError as e:
+            raise ScenarioError(f"field '{path}': {e}") from None
+
+    def check_path(path, pts):
+        if len(pts) < 2 or any(len(p) != 2 for p in pts):
+            raise ScenarioError(f"field '{path}': needs at least two [x, y] points")
+        for a, b in zip(pts, pts[1:]):
+            if math.dist(a, b) < 1e-6:
+                raise ScenarioError(f"field '{path}': repeated point {a}")
+
+    def check_dynamics(path, d: VehicleDynamicsConfig):
+        for f in dc.fields(d):
+            v = getattr(d, f.name)
+            if f.name in ("dead_time_s",):
+                non_negative(f"{path}.{f.name}", v)
+            else:
+                positive(f"{path}.{f.name}", v)
+        if d.cg_to_front_axle_m >= d.wheelbase_m:
+            raise ScenarioError(f"field '{path}.cg_to_front_axle_m': must be less than the "
+                                f"wheelbase ({d.wheelbase_m} m)")
+
+    if s.policy not in POLICIES:
+        raise ScenarioError(f"field 'policy': unknown policy '{s.policy}' "
+                            f"(one of {', '.join(POLICIES)})")
+    if s.perception_source not in PERCEPTION_SOURCES:
+        raise ScenarioError(f"field 'perception_source': unknown source '{s.perception_source}' "
+                            f"(one of {', '.join(PERCEPTION_SOURCES)})")
+    positive("friction_mu", s.friction_mu)
+    if s.friction_mu > 2.0:
+        raise ScenarioError(f"field 'friction_mu': {s.friction_mu} is not a tyre-road friction "
+                            "coefficient (expected 0 < mu <= 2)")
+    if s.seed < 0:
+        raise ScenarioError(f"field 'seed': must be >= 0, got {s.seed}")
+    model_exists("world", s.world)
+    positive("simulation.duration_s", s.simulation.duration_s)
+    positive("simulation.plant_time_step_s", s.simulation.plant_time_step_s)
+    positive("simulation.end_after_standstill_s", s.simulation.end_after_standstill_s)
+    positive("simulation.log_rate_hz", s.simulation.log_rate_hz)
+    positive("visualization.publish_rate_hz", s.visualization.publish_rate_hz)
+
+    model_exists("ego.model", s.ego.model)
+    check_path("ego.path", s.ego.path)
+    non_negative("ego.cruise_speed_mps", s.ego.cruise_speed_mps)
+    if len(s.ego.lidar_mount.xyz) != 3 or len(s.ego.lidar_mount.rpy_deg) != 3:
+        raise ScenarioError("field 'ego.lidar_mount': xyz and rpy_deg need three numbers each")
+    check_dynamics("ego.dynamics", s.ego.dynamics)
+    names = {s.ego.name}
+    for i, a in enumerate(s.agents):
+        p = f"agents[{i}]"
+        if a.name in names:
+            raise ScenarioError(f"field '{p}.name': duplicate name '{a.name}'")
+        names.add(a.name)
+        model_exists(f"{p}.model", a.model)
+        check_path(f"{p}.path", a.path)
+        non_negative(f"{p}.speed_mps", a.speed_mps)
+        check_dynamics(f"{p}.dynamics", a.dynamics)
+    for i, o in enumerate(s.static_objects):
+        p = f"static_objects[{i}]"
+        if o.name in names:
+            raise ScenarioError(f"field '{p}.name': duplicate name '{o.name}'")
+        names.add(o.name)
+        model_exists(f"{p}.model", o.model)
+        if len(o.pose) != 3:
+            raise ScenarioError(f"field '{p}.pose': expected [x, y, yaw_deg]")
+
+    cam = s.infrastructure_camera
+    if len(cam.position) != 3 or len(cam.look_at) != 3:
+        raise ScenarioError("field 'infrastructure_camera': position and look_at need [x, y, z]")
+    if not 0 < cam.hfov_deg < 180:
+        raise ScenarioError(f"field 'infrastructure_camera.hfov_deg': must be in (0, 180), "
+                            f"got {cam.hfov_deg}")
+    positive("infrastructure_camera.width", cam.width)
+    positive("infrastructure_camera.height", cam.height)
+    positive("infrastructure_camera.rate_hz", cam.rate_hz)
+    positive("infrastructure_camera.max_range_m", cam.max_range_m)
+    if math.dist(cam.position, cam.look_at) < 1e-6:
+        raise ScenarioError("field 'infrastructure_camera.look_at': equals the camera position")
+    non_negative("v2i.latency_s", s.v2i.latency_s)
+    s.oracle.validate(prefix="oracle")
+    s.controller.validate(prefix="controller")
+
+
+# --------------------------------------------------------------------------------------------
+
+
+def scenario_names(filename: str | Path) -> list[str]:
+    data = _read_file(Path(filename))
+    return list(data)
+
+
+def _read_file(path: Path) -> dict:
+    if not path.is_file():
+        raise ScenarioError(f"{path}: no such scenario file")
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as e:
+        raise ScenarioError(f"{path}: not valid YAML ({str(e).splitlines()[0]})") from None
+    if not isinstance(data, dict) or not data:
+        raise ScenarioError(f"{path}: expected a mapping of named scenarios at the root")
+    return data
+
+
+def load_scenario(filename: str | Path, name: str, overrides: typing.Sequence[str] = ()) -> Scenario:
+    """Loads scenario ``name`` from ``filename`` and applies YAML ``overrides`` in order.
+
+    Raises ScenarioError with one line naming the file, the scenario and the field."""
+    path = Path(filename)
+    data = _read_file(path)
+    where = f"{path}: scenario '{name}'"
+    if name not in data:
+        close = difflib.get_close_matches(name, list(data), n=1)
+        hint = f" (did you mean '{close[0]}'?)" if close else ""
+        raise ScenarioError(f"{path}: unknown scenario '{name}'{hint}; "
+                            f"available: {', '.join(map(str, data))}")
+    raw = data[name] if data[name] is not None else {}
+    try:
+        _check_node(raw, Scenario, "")
+        scenario = yaml_load_typed(schema=Scenario, filename=str(path), child_name=name,
+                                   defaults=Scenario())
+    except ScenarioError as e:
+        raise ScenarioError(f"{where}: {e}") from None
+    for text in overrides:
+        scenario = apply_override(scenario, text, where=f"{where}: --set '{text}'")
+    try:
+        _validate(scenario)
+    except ScenarioError as e:
+        raise ScenarioError(f"{where}: {e}") from None
+    return scenario
+
+
+def apply_override(scenario: Scenario, text: str, where: str = "override") -> Scenario:
+    """Applies one YAML mapping (``'policy: connected'``, ``'ego.cruise_speed_mps: 2.0'``)."""
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as e:
+        raise ScenarioError(f"{where}: not valid YAML ({str(e).splitlines()[0]})") from None
+    if not isinstance(data, dict):
+        raise ScenarioError(f"{where}: expected 'field: value'")
+    try:
+        data = _expand_dotted(data, scenario)
+        _check_node(data, Scenario, "")
+    except ScenarioError as e:
+        raise ScenarioError(f"{where}: {e}") from None
+    return yaml_load_typed(schema=Scenario, data=yaml.safe_dump(data), defaults=scenario)
+
+
+def validate_scenario(scenario: Scenario, where: str = "scenario") -> None:
+    try:
+        _validate(scenario)
+    except ScenarioError as e:
+        raise ScenarioError(f"{where}: {e}") from None

@@ -1,0 +1,222 @@
+"""Runs a built scenario: simulate, detect the end of the run, compute the outcome, write files."""
+
+from __future__ import annotations
+
+import dataclasses as dc
+import json
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import EventStatus
+
+from lbdrake.builder import BuiltScenario, build
+from lbdrake.control.collision_aware_controller import MODE_NAMES, STOP, SLOW
+from lbdrake.scenario import Scenario
+
+STANDSTILL_SPEED = 0.02
+
+
+@dc.dataclass
+class Outcome:
+    scenario: str
+    policy: str
+    perception_source: str
+    seed: int
+    collision: bool
+    collision_with: str | None
+    collision_speed_mps: float | None
+    stopped: bool
+    min_gap_m: float | None
+    stop_gap_m: float | None
+    threat: str | None
+    threat_first_observable_s: float | None
+    brake_onset_s: float | None
+    brake_cause: str | None
+    response_time_s: float | None
+    braking_distance_m: float | None
+    ego_speed_at_brake_mps: float | None
+    sim_time_s: float
+    wall_time_s: float
+    real_time_factor: float
+    end_reason: str
+
+    def to_json(self) -> dict:
+        def clean(v):
+            if isinstance(v, float) and not math.isfinite(v):
+                return None
+            return v
+        return {k: clean(v) for k, v in dc.asdict(self).items()}
+
+
+@dc.dataclass
+class RunResult:
+    outcome: Outcome
+    series: dict          # name -> (times, data rows)
+    built: BuiltScenario
+
+
+def simulate(scenario: Scenario, name: str = "scenario", meshcat=None, record: bool = False) -> RunResult:
+    built = build(scenario, meshcat=meshcat)
+    simulator = Simulator(built.diagram)
+    context = simulator.get_mutable_context()
+    built.set_initial_conditions(context)
+    monitor_context = built.monitor.GetMyContextFromRoot(context)
+    ego_context = built.plant.GetMyContextFromRoot(context)
+    status_context = built.controller.GetMyContextFromRoot(context)
+    contact_port = built.monitor.GetOutputPort("contact")
+    state_port = built.plant.get_state_output_port(built.ego.instance)
+    status_port = built.controller.GetOutputPort("status")
+    end = {"reason": "duration", "contact": None, "still_since": None}
+    standstill_s = scenario.simulation.end_after_standstill_s
+
+    def monitor(root_context):
+        c = contact_port.Eval(monitor_context)
+        t = root_context.get_time()
+        if c[0] > 0.5:
+            end.update(reason="collision", contact=(t, int(c[1]), float(c[2])))
+            return EventStatus.ReachedTermination(built.diagram, "collision")
+        x = state_port.Eval(ego_context)
+        speed = math.hypot(x[3], x[4])
+        status = status_port.Eval(status_context)
+        # A stop for a static obstacle (e.g. the far wall) that has lasted ends the run.
+        threat = int(status[1])
+        static_stop = status[0] >= STOP and threat >= 0 and built.perception.target_is_static(threat)
+        if speed < STANDSTILL_SPEED and static_stop:
+            if end["still_since"] is None:
+                end["still_since"] = t
+            elif t - end["still_since"] >= standstill_s:
+                end["reason"] = "stopped"
+                return EventStatus.ReachedTermination(built.diagram, "stopped")
+        else:
+            end["still_since"] = None
+        return EventStatus.Succeeded()
+
+    simulator.set_monitor(monitor)
+    if record and built.visualizer is not None:
+        built.visualizer.StartRecording(False)
+    simulator.Initialize()
+    wall0 = time.perf_counter()
+    simulator.AdvanceTo(scenario.simulation.duration_s)
+    wall = time.perf_counter() - wall0
+    if record and built.visualizer is not None:
+        built.visualizer.StopRecording()
+        built.visualizer.PublishRecording()
+    series = {k: (log.FindLog(context).sample_times().copy(), log.FindLog(context).data().copy())
+              for k, log in built.loggers.items()}
+    outcome = compute_outcome(built, series, end, context.get_time(), wall, name)
+    return RunResult(outcome, series, built)
+
+
+def compute_outcome(built: BuiltScenario, series: dict, end: dict, t_end: float, wall: float,
+                    name: str) -> Outcome:
+    s = built.scenario
+    t, x = series["ego_state"]
+    speed = np.hypot(x[3], x[4])
+    ts, status = series["controller_status"]
+    tc, cmd = series["controller_command"]
+    to, observable = series["observable"]
+    tg, gaps = series["gaps"]
+    names = built.perception.target_names
+
+    collision = end["reason"] == "collision"
+    collision_with = collision_speed = None
+    t_stop_limit = t_end
+    if collision:
+        t_c, other, rel = end["contact"]
+        collision_with = built.monitor.other_names[other]
+        collision_speed = rel
+        t_stop_limit = t_c
+
+    # The threat: the first agent the rover could observe (else the first agent).
+    dyn_names = built.perception.dynamic_target_names
+    threat = first_obs = None
+    for k, n in enumerate(dyn_names):
+        hits = np.flatnonzero(observable[k] > 0.5)
+        if len(hits) and (first_obs is None or to[hits[0]] < first_obs):
+            threat, first_obs = n, float(to[hits[0]])
+    if threat is None and dyn_names:
+        threat = dyn_names[0]
+
+    # Brake onset: the first control period that commanded braking (slow or stop mode).
+    braking = np.flatnonzero((status[0] >= SLOW) & (cmd[0] <= -s.controller.brake_onset_decel_mps2))
+    brake_onset = brake_cause = None
+    braking_distance = v_brake = None
+    stopped = False
+    stop_gap = None
+    if len(braking):
+        i = braking[0]
+        brake_onset = float(ts[i])
+        threat_id = int(status[1, i])
+        brake_cause = names[threat_id] if 0 <= threat_id < len(names) else None
+        k0 = int(np.searchsorted(t, brake_onset))
+        v_brake = float(speed[min(k0, len(speed) - 1)])
+        after = np.flatnonzero((t >= brake_onset) & (speed < STANDSTILL_SPEED) & (t <= t_stop_limit))
+        if len(after) and not collision:
+            k1 = after[0]
+            stopped = True
+            braking_distance = float(np.sum(np.hypot(np.diff(x[0, k0:k1 + 1]), np.diff(x[1, k0:k1 + 1]))))
+            g = gaps[:, min(int(np.searchsorted(tg, t[k1])), gaps.shape[1] - 1)]
+            stop_gap = float(min(g))
+    # Response time counts from the first moment the threat was observable to a brake for it.
+    response = None
+    if threat is not None and first_obs is not None:
+        for i in braking:
+            tid = int(status[1, i])
+            if 0 <= tid < len(names) and names[tid] == threat:
+                response = float(ts[i]) - first_obs
+                break
+    min_gap = float(np.min(gaps[0])) if gaps.size and np.min(gaps[0]) < 1e3 else None
+    if collision:
+        min_gap = 0.0
+    sim_time = float(t_end)
+    return Outcome(
+        scenario=name, policy=s.policy, perception_source=s.perception_source, seed=s.seed,
+        collision=collision, collision_with=collision_with, collision_speed_mps=collision_speed,
+        stopped=stopped, min_gap_m=min_gap, stop_gap_m=stop_gap, threat=threat,
+        threat_first_observable_s=first_obs, brake_onset_s=brake_onset, brake_cause=brake_cause,
+        response_time_s=response, braking_distance_m=braking_distance, ego_speed_at_brake_mps=v_brake,
+        sim_time_s=sim_time, wall_time_s=wall, real_time_factor=sim_time / max(wall, 1e-9),
+        end_reason=end["reason"])
+
+
+def write_outputs(result: RunResult, out_dir: Path) -> dict:
+    """Writes summary.json and timeseries.npz (and replay.html when recorded); returns paths."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = {}
+    summary = out_dir / "summary.json"
+    summary.write_text(json.dumps(result.outcome.to_json(), indent=2) + "\n")
+    paths["summary"] = summary
+    arrays = {}
+    for k, (t, d) in result.series.items():
+        arrays[f"{k}__t"] = t
+        arrays[f"{k}__data"] = d
+    series = out_dir / "timeseries.npz"
+    np.savez_compressed(series, **arrays)
+    paths["timeseries"] = series
+    if result.built.meshcat is not None:
+        html = out_dir / "replay.html"
+        html.write_text(result.built.meshcat.StaticHtml())
+        paths["replay"] = html
+    return paths
+
+
+def format_outcome(o: Outcome) -> str:
+    def f(v, unit="", fmt="{:.2f}"):
+        return "n/a" if v is None else fmt.format(v) + unit
+    verdict = (f"COLLISION with {o.collision_with} at {f(o.collision_speed_mps, ' m/s')}" if o.collision
+               else "STOPPED without collision" if o.stopped else "no collision, did not stop")
+    lines = [
+        f"scenario {o.scenario}  policy {o.policy}  perception {o.perception_source}  seed {o.seed}",
+        f"  outcome           {verdict}",
+        f"  threat            {o.threat or 'n/a'} (first observable at {f(o.threat_first_observable_s, ' s')})",
+        f"  brake onset       {f(o.brake_onset_s, ' s')} for {o.brake_cause or 'n/a'} at {f(o.ego_speed_at_brake_mps, ' m/s')}",
+        f"  response time     {f(o.response_time_s, ' s')}",
+        f"  braking distance  {f(o.braking_distance_m, ' m')}",
+        f"  min gap to agent  {f(o.min_gap_m, ' m')}   stop gap {f(o.stop_gap_m, ' m')}",
+        f"  simulated         {o.sim_time_s:.2f} s in {o.wall_time_s:.2f} s wall "
+        f"({o.real_time_factor:.1f}x real time), ended by {o.end_reason}",
+    ]
+    return "\n".join(lines)
