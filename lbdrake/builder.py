@@ -288,8 +288,10 @@ def _collision_ids(plant, body) -> list:
 def _target(plant, scene_graph, body, idx, static, spacing, name=None) -> OracleTarget:
     p = _body_samples(plant, scene_graph, body, spacing)
     centre, half = _footprint(p)
+    bodies = [body] if static else [b for b in plant.GetBodiesWeldedTo(body) if not _is_world(plant, b)]
     return OracleTarget(id=idx, name=name or body.name(),
                         frame_id=plant.GetBodyFrameIdOrThrow(body.index()),
                         body_index=int(body.index()), samples_B=p,
                         footprint_center_B=(float(centre[0]), float(centre[1])),
-                        half_extents=(float(half[0]), float(half[1])), static=static)
+                        half_extents=(float(half[0]), float(half[1])), static=static,
+                        frame_ids=frozenset(plant.GetBodyFrameIdOrThrow(b.index()) for b in bodies))

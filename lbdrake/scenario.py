@@ -11,7 +11,6 @@ below (so that a mistake names the file, the scenario and the field), loads them
 ``pydrake.common.yaml.yaml_load_typed`` and validates the values before anything is built.
 """
 
-from __future__ import annotations
 
 import dataclasses as dc
 import difflib

@@ -1,7 +1,7 @@
 """The rover's collision-aware controller (v0): path following, cruise speed, braking on obstacles.
 
 * Path following: pure pursuit on the rover's path.
-* Static obstacles: the free distance along the path to the first obstacle footprint that the
+* Obstacles at rest (static, or slower than ``at_rest_speed_mps``): the free distance along the path to the first obstacle footprint that the
   rover's corridor meets; when it shrinks to the stopping distance plus ``stop_margin_m`` the
   rover brakes at full deceleration and halts about ``stop_margin_m`` in front of it.
 * Moving obstacles: the rover (along its path at its current speed) and each obstacle
@@ -14,7 +14,6 @@
 Modes: 0 cruise, 1 slow, 2 stop.
 """
 
-from __future__ import annotations
 
 import dataclasses as dc
 import math
@@ -48,6 +47,12 @@ class ControllerConfig:
     slow_margin_s: float = 1.0
     slow_speed_fraction: float = 0.5
     resume_clear_s: float = 1.0
+    # Moving obstacles that are no longer observed are kept (predicted at constant velocity)
+    # this long; obstacles observed at rest are kept until observed again. A low object that
+    # drops out of view close in (seed 003 §2.1.2) must not make the rover drive into it.
+    obstacle_memory_s: float = 2.0
+    # Below this speed an obstacle counts as at rest.
+    at_rest_speed_mps: float = 0.1
     # Above this commanded deceleration the command counts as brake onset in the metrics.
     brake_onset_decel_mps2: float = 0.5
 
@@ -56,7 +61,7 @@ class ControllerConfig:
         for f in dc.fields(self):
             v = getattr(self, f.name)
             if f.name in ("stop_margin_m", "corridor_margin_m", "safety_distance_m", "slow_margin_s",
-                          "resume_clear_s"):
+                          "resume_clear_s", "obstacle_memory_s", "at_rest_speed_mps"):
                 ok = v >= 0
             elif f.name == "slow_speed_fraction":
                 ok = 0 < v <= 1
@@ -80,7 +85,7 @@ class EgoGeometry:
 class CollisionAwareController(LeafSystem):
     """Inputs: ``ego_state`` [x, y, yaw, vx, vy, yaw_rate] (estimate), ``obstacles`` (ObstacleList).
     Outputs: ``command`` [accel, steer]; ``status`` [mode, threat_id (-1 none), free_distance_m,
-    min_predicted_gap_m]."""
+    min_predicted_gap_m, threat_at_rest (0/1)]."""
 
     def __init__(self, config: ControllerConfig, path: Path, cruise_speed_mps: float,
                  ego: EgoGeometry, max_decel_mps2: float, max_accel_mps2: float,
@@ -97,18 +102,24 @@ class CollisionAwareController(LeafSystem):
         self._ego_state = self.DeclareVectorInputPort("ego_state", 6)
         self._obstacles = self.DeclareAbstractInputPort("obstacles", AbstractValue.Make(ObstacleList()))
         # Discrete state: [accel, steer, mode, threat_id, free_distance, min_gap, time the mode was
-        # last demanded].
-        self._xd = self.DeclareDiscreteState(np.array([0.0, 0.0, CRUISE, -1.0, np.inf, np.inf, -np.inf]))
+        # last demanded, threat_at_rest].
+        self._xd = self.DeclareDiscreteState(np.array([0.0, 0.0, CRUISE, -1.0, np.inf, np.inf, -np.inf, 0.0]))
+        # Obstacles remembered from earlier inputs, by (source, id).
+        self._memory = self.DeclareAbstractState(AbstractValue.Make(ObstacleList()))
         self.DeclarePeriodicDiscreteUpdateEvent(1.0 / config.rate_hz, 0.0, self._update)
+        self.DeclarePeriodicUnrestrictedUpdateEvent(1.0 / config.rate_hz, 0.0, self._remember)
         self.DeclareVectorOutputPort("command", 2, self._calc_command,
                                      prerequisites_of_calc={self.xd_ticket()})
-        self.DeclareVectorOutputPort("status", 4, self._calc_status,
+        self.DeclareVectorOutputPort("status", 5, self._calc_status,
                                      prerequisites_of_calc={self.xd_ticket()})
 
     # -- risk ------------------------------------------------------------------------------------
 
+    def _at_rest(self, ob) -> bool:
+        return ob.static or math.hypot(*ob.v_W) < self._config.at_rest_speed_mps
+
     def free_distance(self, s_front: float, obstacles) -> tuple[float, int]:
-        """Distance along the path from the rover's front to the first static obstacle that its
+        """Distance along the path from the rover's front to the first obstacle at rest that its
         corridor meets, and that obstacle's id."""
         reach = self._stopping_distance(self._cruise) + self._config.stop_margin_m + 5.0
         ds = np.arange(0.0, reach, 0.05)
@@ -116,7 +127,7 @@ class CollisionAwareController(LeafSystem):
         inflate = self._ego.half_width_m + self._config.corridor_margin_m
         best, best_id = math.inf, -1
         for ob in obstacles:
-            if not ob.static:
+            if not self._at_rest(ob):
                 continue
             c, s = math.cos(ob.yaw), math.sin(ob.yaw)
             rel = pts - np.asarray(ob.p_W)
@@ -136,7 +147,7 @@ class CollisionAwareController(LeafSystem):
         ego = np.array([self._path.point_at(s_body + speed * t) for t in ts])
         first, first_id, min_gap = math.inf, -1, math.inf
         for ob in obstacles:
-            if ob.static:
+            if self._at_rest(ob):
                 continue
             centres = np.asarray(ob.p_W) + np.outer(ts + (t_now - ob.stamp), ob.v_W)
             gap = np.linalg.norm(ego - centres, axis=1) - self._ego.radius - ob.radius
@@ -150,12 +161,29 @@ class CollisionAwareController(LeafSystem):
 
     # -- update ----------------------------------------------------------------------------------
 
+    def _merged_obstacles(self, context) -> list:
+        """The current input plus remembered obstacles it no longer contains."""
+        current = list(self._obstacles.Eval(context))
+        keys = {(o.source, o.id) for o in current}
+        t = context.get_time()
+        cfg = self._config
+        for o in context.get_abstract_state(self._memory).get_value():
+            if (o.source, o.id) in keys:
+                continue
+            if self._at_rest(o) or t - o.stamp <= cfg.obstacle_memory_s:
+                current.append(o)
+        return current
+
+    def _remember(self, context, state):
+        state.get_mutable_abstract_state(self._memory).set_value(
+            ObstacleList(tuple(self._merged_obstacles(context))))
+
     def _update(self, context, discrete_state):
         cfg = self._config
         x = context.get_discrete_state(self._xd).get_value().copy()
         mode_prev, last_high = int(x[2]), x[6]
         px, py, yaw, vx, vy, _ = self._ego_state.Eval(context)
-        obstacles = self._obstacles.Eval(context)
+        obstacles = self._merged_obstacles(context)
         t = context.get_time()
         speed = math.cos(yaw) * vx + math.sin(yaw) * vy
         s_body, _ = self._path.project((px, py))
@@ -189,15 +217,16 @@ class CollisionAwareController(LeafSystem):
             accel = cfg.speed_gain_per_s * (target - speed)
             accel = min(max(accel, -cfg.comfort_accel_mps2), min(cfg.comfort_accel_mps2, self._max_accel))
         steer = pure_pursuit_steer(px, py, yaw, self._path, cfg.lookahead_m, self._ego.wheelbase_m)
+        at_rest = any(o.id == threat and self._at_rest(o) for o in obstacles)
         discrete_state.get_mutable_vector(self._xd).SetFromVector(
-            [accel, steer, mode, threat, free, min_gap, last_high])
+            [accel, steer, mode, threat, free, min_gap, last_high, float(at_rest)])
 
     def _calc_command(self, context, output):
         output.SetFromVector(context.get_discrete_state(self._xd).get_value()[:2])
 
     def _calc_status(self, context, output):
         x = context.get_discrete_state(self._xd).get_value()
-        output.SetFromVector([x[2], x[3], min(x[4], 1e3), min(x[5], 1e3)])
+        output.SetFromVector([x[2], x[3], min(x[4], 1e3), min(x[5], 1e3), x[7]])
 
     def set_initial_command(self, context, accel: float = 0.0) -> None:
         x = context.get_discrete_state(self._xd).get_value().copy()

@@ -13,7 +13,6 @@ the newest delivered capture; ``observable`` flags, per agent, whether the newes
 channel (before latency) saw it, for the response-time metric.
 """
 
-from __future__ import annotations
 
 import dataclasses as dc
 import math
@@ -73,12 +72,15 @@ class OracleTarget:
 
     id: int
     name: str
-    frame_id: object
+    frame_id: object             # the body's frame: sample points and footprint are in it
     body_index: int              # into the plant's body spatial velocities
     samples_B: np.ndarray        # (K, 3) points on the body's collision shapes
     footprint_center_B: tuple[float, float]
     half_extents: tuple[float, float]
     static: bool
+    # Frames of every geometry that belongs to the target (the body and bodies welded to it,
+    # e.g. the RC car's foam block): a ray that first hits any of them sees the target.
+    frame_ids: frozenset = frozenset()
 
 
 def shape_samples(shape, X_BG: RigidTransform, spacing: float) -> np.ndarray:
@@ -210,7 +212,7 @@ class OraclePerception(LeafSystem):
         if len(idx):
             hits = raycaster.cast(p_WSo[None, :], delta[idx] / dist[idx, None], poses)
             frames = [raycaster.geometries[g].frame_id if g >= 0 else None for g in hits.geometry]
-            own = np.array([f == targets[owner[i]].frame_id for f, i in zip(frames, idx)], dtype=bool)
+            own = np.array([f in targets[owner[i]].frame_ids for f, i in zip(frames, idx)], dtype=bool)
             ok[idx] = own & (hits.t_hit <= dist[idx] + 0.01)
         for k, c in enumerate(chunks):
             out.append((c, ok[owner == k]))

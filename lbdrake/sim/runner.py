@@ -33,6 +33,7 @@ class Outcome:
     stop_gap_m: float | None
     threat: str | None
     threat_first_observable_s: float | None
+    slow_onset_s: float | None
     brake_onset_s: float | None
     brake_cause: str | None
     response_time_s: float | None
@@ -81,10 +82,9 @@ def simulate(scenario: Scenario, name: str = "scenario", meshcat=None, record: b
         x = state_port.Eval(ego_context)
         speed = math.hypot(x[3], x[4])
         status = status_port.Eval(status_context)
-        # A stop for a static obstacle (e.g. the far wall) that has lasted ends the run.
-        threat = int(status[1])
-        static_stop = status[0] >= STOP and threat >= 0 and built.perception.target_is_static(threat)
-        if speed < STANDSTILL_SPEED and static_stop:
+        # A stop that has lasted, for an obstacle that does not move (the far wall, a parked
+        # car), ends the run; a stop for a moving agent waits for it to pass.
+        if speed < STANDSTILL_SPEED and status[0] >= STOP and status[4] > 0.5:
             if end["still_since"] is None:
                 end["still_since"] = t
             elif t - end["still_since"] >= standstill_s:
@@ -140,8 +140,11 @@ def compute_outcome(built: BuiltScenario, series: dict, end: dict, t_end: float,
     if threat is None and dyn_names:
         threat = dyn_names[0]
 
-    # Brake onset: the first control period that commanded braking (slow or stop mode).
-    braking = np.flatnonzero((status[0] >= SLOW) & (cmd[0] <= -s.controller.brake_onset_decel_mps2))
+    # Brake onset: the first control period that commanded a stop (slowing down is reported
+    # separately as slow onset).
+    slowing = np.flatnonzero(status[0] == SLOW)
+    slow_onset = float(ts[slowing[0]]) if len(slowing) else None
+    braking = np.flatnonzero((status[0] >= STOP) & (cmd[0] <= -s.controller.brake_onset_decel_mps2))
     brake_onset = brake_cause = None
     braking_distance = v_brake = None
     stopped = False
@@ -176,7 +179,7 @@ def compute_outcome(built: BuiltScenario, series: dict, end: dict, t_end: float,
         scenario=name, policy=s.policy, perception_source=s.perception_source, seed=s.seed,
         collision=collision, collision_with=collision_with, collision_speed_mps=collision_speed,
         stopped=stopped, min_gap_m=min_gap, stop_gap_m=stop_gap, threat=threat,
-        threat_first_observable_s=first_obs, brake_onset_s=brake_onset, brake_cause=brake_cause,
+        threat_first_observable_s=first_obs, slow_onset_s=slow_onset, brake_onset_s=brake_onset, brake_cause=brake_cause,
         response_time_s=response, braking_distance_m=braking_distance, ego_speed_at_brake_mps=v_brake,
         sim_time_s=sim_time, wall_time_s=wall, real_time_factor=sim_time / max(wall, 1e-9),
         end_reason=end["reason"])
@@ -212,6 +215,7 @@ def format_outcome(o: Outcome) -> str:
         f"scenario {o.scenario}  policy {o.policy}  perception {o.perception_source}  seed {o.seed}",
         f"  outcome           {verdict}",
         f"  threat            {o.threat or 'n/a'} (first observable at {f(o.threat_first_observable_s, ' s')})",
+        f"  slow onset        {f(o.slow_onset_s, ' s')}",
         f"  brake onset       {f(o.brake_onset_s, ' s')} for {o.brake_cause or 'n/a'} at {f(o.ego_speed_at_brake_mps, ' m/s')}",
         f"  response time     {f(o.response_time_s, ' s')}",
         f"  braking distance  {f(o.braking_distance_m, ' m')}",

@@ -3,7 +3,6 @@
 It knows nothing of the rover: seed 003's RC car is driven through the junction at a steady
 speed whatever happens there."""
 
-from __future__ import annotations
 
 import dataclasses as dc
 import math

@@ -13,7 +13,6 @@ With dead time t_d, lag tau and deceleration a = min(mu*g, a_max), braking from 
 v*t_d + v*tau - a*tau^2/2 + v^2/(2a) (exact when the stop takes much longer than tau).
 """
 
-from __future__ import annotations
 
 import dataclasses as dc
 import math

@@ -1,0 +1,65 @@
+# Blind-corner braking after seed 003 (Technologies 2026, 14, 338), tables 1, 2 and 8.
+#
+# World: models/blind_corner.sdf. Origin where the rover's path meets the blind-corner line;
+# the rover drives +x along y = 0, 0.75 m from the inside-corner wall; the RC car comes down
+# the hidden arm of the cross road (-y) at x = 1.75 m. Paths start at the blind corner, so
+# start_s_m is minus the distance of the vehicle's front from it (seed 003 table 2).
+#
+# Policies: onboard (the rover's own lidar only) and connected (+ the pole camera over V2I).
+# perception_source: oracle is ground truth filtered by what those sensors could see (line of
+# sight, range, the lidar's beams); it is a labelled reference, not the realistic stack.
+
+# Condition 1: robot 1.0 m / RC car 4.5 m from the blind corner (both vehicles far).
+condition_1:
+  policy: onboard
+  perception_source: oracle
+  seed: 1
+  ego:
+    start_s_m: -1.0
+    cruise_speed_mps: 1.2
+  agents:
+    - name: rc_car
+      start_s_m: -4.5
+      speed_mps: 2.975
+
+# Condition 2: robot 1.0 m / RC car 3.0 m (RC car near the corner).
+condition_2:
+  policy: onboard
+  perception_source: oracle
+  seed: 2
+  ego:
+    start_s_m: -1.0
+    cruise_speed_mps: 1.2
+  agents:
+    - name: rc_car
+      start_s_m: -3.0
+      speed_mps: 2.975
+
+# Condition 3: robot 0.5 m / RC car 4.5 m (robot near the corner): seed 003 collides 10/10.
+condition_3:
+  policy: onboard
+  perception_source: oracle
+  seed: 3
+  ego:
+    start_s_m: -0.5
+    cruise_speed_mps: 1.2
+  agents:
+    - name: rc_car
+      start_s_m: -4.5
+      speed_mps: 2.975
+
+# Seed 003 §2.1.2 in line of sight and table 8 case 9: the RC car with its foam block at rest
+# across the rover's path, 3.2 m ahead, on a wet floor (mu 0.5); the rover's lidar sees it.
+foam_block_wet:
+  policy: onboard
+  friction_mu: 0.5
+  seed: 4
+  ego:
+    start_s_m: -3.0
+    cruise_speed_mps: 1.2
+  agents:
+    - name: rc_car
+      path: [[0.3, 1.0], [0.3, -12.0]]
+      start_s_m: 1.225
+      speed_mps: 0.0
+      foam_block: true
