@@ -190,7 +190,7 @@ def build(scenario: Scenario, meshcat: Meshcat | None = None) -> BuiltScenario:
         if not gids or _is_world(plant, b):
             continue
         targets.append(_target(plant, scene_graph, b, len(targets), static=True,
-                               spacing=s.oracle.sample_spacing_m))
+                               spacing=s.oracle.sample_spacing_m, name=_label(plant, b, world_instance)))
     for v in agents:
         # Agents are small: sample them finely enough to resolve the lidar's rings on them.
         targets.append(_target(plant, scene_graph, v.body, len(targets), static=False,
@@ -226,8 +226,7 @@ def build(scenario: Scenario, meshcat: Meshcat | None = None) -> BuiltScenario:
     for b in plant.GetBodiesWeldedTo(plant.world_body()):
         gids = plant.GetCollisionGeometriesForBody(b)
         if gids and not _is_world(plant, b):
-            others.append((b.name() if b.model_instance() == world_instance else
-                           plant.GetModelInstanceName(b.model_instance()), gids, None, False))
+            others.append((_label(plant, b, world_instance), gids, None, False))
     monitor = builder.AddSystem(CollisionMonitor(_collision_ids(plant, ego.body), int(ego.body.index()), others))
     builder.Connect(scene_graph.get_query_output_port(), monitor.GetInputPort("query"))
     builder.Connect(plant.get_body_spatial_velocities_output_port(),
@@ -275,6 +274,13 @@ def build(scenario: Scenario, meshcat: Meshcat | None = None) -> BuiltScenario:
     diagram.set_name("lbdrake_" + s.policy)
     return BuiltScenario(s, diagram, plant, scene_graph, ego, agents, controller, perception, monitor,
                          loggers, visualizer, meshcat)
+
+
+def _label(plant, body, world_instance) -> str:
+    """World links by their link name (far_wall), other models by their instance name."""
+    if body.model_instance() == world_instance:
+        return body.name()
+    return plant.GetModelInstanceName(body.model_instance())
 
 
 def _collision_ids(plant, body) -> list:

@@ -108,6 +108,9 @@ class CollisionAwareController(LeafSystem):
         self._memory = self.DeclareAbstractState(AbstractValue.Make(ObstacleList()))
         self.DeclarePeriodicDiscreteUpdateEvent(1.0 / config.rate_hz, 0.0, self._update)
         self.DeclarePeriodicUnrestrictedUpdateEvent(1.0 / config.rate_hz, 0.0, self._remember)
+        # Forced versions, for unit tests and stepping by hand.
+        self.DeclareForcedDiscreteUpdateEvent(self._update)
+        self.DeclareForcedUnrestrictedUpdateEvent(self._remember)
         self.DeclareVectorOutputPort("command", 2, self._calc_command,
                                      prerequisites_of_calc={self.xd_ticket()})
         self.DeclareVectorOutputPort("status", 5, self._calc_status,
@@ -118,24 +121,21 @@ class CollisionAwareController(LeafSystem):
     def _at_rest(self, ob) -> bool:
         return ob.static or math.hypot(*ob.v_W) < self._config.at_rest_speed_mps
 
-    def free_distance(self, s_front: float, obstacles) -> tuple[float, int]:
-        """Distance along the path from the rover's front to the first obstacle at rest that its
-        corridor meets, and that obstacle's id."""
+    def free_distance(self, s_body: float, obstacles) -> tuple[float, int]:
+        """How far the rover can drive along its path before its footprint, widened by
+        ``corridor_margin_m`` on each side, meets an obstacle at rest; and that obstacle's id."""
         reach = self._stopping_distance(self._cruise) + self._config.stop_margin_m + 5.0
-        ds = np.arange(0.0, reach, 0.05)
-        pts = np.array([self._path.point_at(s_front + d) for d in ds])
-        inflate = self._ego.half_width_m + self._config.corridor_margin_m
+        ds = np.arange(0.0, reach, 0.02)
+        centres = np.array([self._path.point_at(s_body + d) for d in ds])
+        headings = np.array([self._path.heading_at(s_body + d) for d in ds])
+        ego_half = (self._ego.half_length_m, self._ego.half_width_m + self._config.corridor_margin_m)
         best, best_id = math.inf, -1
         for ob in obstacles:
             if not self._at_rest(ob):
                 continue
-            c, s = math.cos(ob.yaw), math.sin(ob.yaw)
-            rel = pts - np.asarray(ob.p_W)
-            lx = rel[:, 0] * c + rel[:, 1] * s
-            ly = -rel[:, 0] * s + rel[:, 1] * c
-            inside = (np.abs(lx) <= ob.half_extents[0] + inflate) & (np.abs(ly) <= ob.half_extents[1] + inflate)
-            if np.any(inside):
-                d = float(ds[np.argmax(inside)])
+            hit = _rectangles_overlap(centres, headings, ego_half, np.asarray(ob.p_W), ob.yaw, ob.half_extents)
+            if np.any(hit):
+                d = float(ds[np.argmax(hit)])
                 if d < best:
                     best, best_id = d, ob.id
         return best, best_id
@@ -187,9 +187,8 @@ class CollisionAwareController(LeafSystem):
         t = context.get_time()
         speed = math.cos(yaw) * vx + math.sin(yaw) * vy
         s_body, _ = self._path.project((px, py))
-        s_front = s_body + self._ego.half_length_m
 
-        free, static_id = self.free_distance(s_front, obstacles)
+        free, static_id = self.free_distance(s_body, obstacles)
         t_conflict, moving_id, min_gap = self.moving_risk(t, s_body, max(speed, 0.0), obstacles)
 
         v = max(speed, 0.0)
@@ -232,3 +231,19 @@ class CollisionAwareController(LeafSystem):
         x = context.get_discrete_state(self._xd).get_value().copy()
         x[0] = accel
         context.get_mutable_discrete_state(self._xd).SetFromVector(x)
+
+
+def _rectangles_overlap(centres, headings, half, c_b, yaw_b, half_b) -> np.ndarray:
+    """Separating-axis test of many rectangles A (centres (N, 2), headings (N,), common half
+    extents) against one rectangle B; True where they overlap."""
+    ua = np.stack([np.cos(headings), np.sin(headings)], axis=1)       # A's x axes
+    va = np.stack([-ua[:, 1], ua[:, 0]], axis=1)                      # A's y axes
+    ub = np.array([math.cos(yaw_b), math.sin(yaw_b)])
+    vb = np.array([-ub[1], ub[0]])
+    d = c_b[None, :] - centres
+    overlap = np.ones(len(centres), dtype=bool)
+    for axis in (ua, va, np.broadcast_to(ub, ua.shape), np.broadcast_to(vb, ua.shape)):
+        ra = half[0] * np.abs(np.sum(ua * axis, 1)) + half[1] * np.abs(np.sum(va * axis, 1))
+        rb = half_b[0] * np.abs(axis @ ub) + half_b[1] * np.abs(axis @ vb)
+        overlap &= np.abs(np.sum(d * axis, 1)) <= ra + rb
+    return overlap

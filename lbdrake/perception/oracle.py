@@ -10,7 +10,8 @@ against the scene (so walls really occlude), which bodies a sensor has a line of
 
 A capture taken at t is delivered at t + latency. The ``obstacles`` output holds, per channel,
 the newest delivered capture; ``observable`` flags, per agent, whether the newest capture of any
-channel (before latency) saw it, for the response-time metric.
+channel (before latency) saw it, and ``first_observed_s`` the time of the first capture that
+did, for the response-time metric.
 """
 
 
@@ -164,11 +165,15 @@ class OraclePerception(LeafSystem):
         if camera is not None:
             self.DeclarePeriodicUnrestrictedUpdateEvent(1.0 / camera.rate_hz, 0.0,
                                                         self._capture_camera)
+        self.DeclareForcedUnrestrictedUpdateEvent(self._capture_all)
         self.DeclareAbstractOutputPort("obstacles", lambda: AbstractValue.Make(ObstacleList()),
                                        self._calc_obstacles,
                                        prerequisites_of_calc={self.time_ticket(), self.xa_ticket()})
         self.DeclareVectorOutputPort("observable", max(1, len(self._dynamic_targets)),
                                      self._calc_observable,
+                                     prerequisites_of_calc={self.xa_ticket()})
+        self.DeclareVectorOutputPort("first_observed_s", max(1, len(self._dynamic_targets)),
+                                     self._calc_first_observed,
                                      prerequisites_of_calc={self.xa_ticket()})
 
     @property
@@ -288,6 +293,12 @@ class OraclePerception(LeafSystem):
         seen = tuple(t.id for t, f in zip(self._dynamic_targets, flags) if f)
         self._store(context, state, "camera", obs, seen)
 
+    def _capture_all(self, context, state):
+        """Forced update (tests, stepping by hand): a capture on every channel now."""
+        self._capture_onboard(context, state)
+        if self._camera is not None:
+            self._capture_camera(context, state)
+
     def _store(self, context, state, channel, obs, seen):
         # Read the state being updated, not the context: simultaneous captures of both channels
         # run in one update and each must see the other's changes.
@@ -305,7 +316,10 @@ class OraclePerception(LeafSystem):
         pending[channel] = tuple(kept)
         seen_now = dict(old.seen)
         seen_now[channel] = seen
-        slot.set_value(_Captures(pending, seen_now))
+        first = dict(old.first_seen)
+        for i in seen:
+            first.setdefault(i, t)
+        slot.set_value(_Captures(pending, seen_now, first))
 
     # -- outputs -----------------------------------------------------------------------------------
 
@@ -319,6 +333,11 @@ class OraclePerception(LeafSystem):
             if ready:
                 out.extend(ready[-1])
         output.set_value(ObstacleList(tuple(out)))
+
+    def _calc_first_observed(self, context, output):
+        first = context.get_abstract_state(self._captures).get_value().first_seen
+        values = [first.get(t.id, np.inf) for t in self._dynamic_targets]
+        output.SetFromVector(values if values else [np.inf])
 
     def _calc_observable(self, context, output):
         captures = context.get_abstract_state(self._captures).get_value()
@@ -338,3 +357,4 @@ def _yaw_of(X: RigidTransform) -> float:
 class _Captures:
     pending: dict = dc.field(default_factory=dict)   # channel -> ((stamp, obstacles), ...)
     seen: dict = dc.field(default_factory=dict)      # channel -> ids seen in the newest capture
+    first_seen: dict = dc.field(default_factory=dict)  # id -> time of the first capture that saw it

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.geometry import QueryObject
@@ -15,7 +13,7 @@ class CollisionMonitor(LeafSystem):
     """Inputs: ``query``, ``body_spatial_velocities``.
 
     Outputs: ``contact`` [in_contact (0/1), other (index into ``others``, -1), relative speed (m/s)]
-    and ``gaps`` [signed distance rover to the nearest agent, to the nearest static body] (m).
+    and ``gaps``: the signed distance (m) from the rover to each of ``others``.
 
     ``ego_geometries`` are the rover's collision geometries; ``others`` is a list of
     (name, geometry ids, body index or None for static, is_agent)."""
@@ -35,11 +33,15 @@ class CollisionMonitor(LeafSystem):
         self._velocities = self.DeclareAbstractInputPort(
             "body_spatial_velocities", AbstractValue.Make([SpatialVelocity()]))
         self.DeclareVectorOutputPort("contact", 3, self._calc_contact)
-        self.DeclareVectorOutputPort("gaps", 2, self._calc_gaps)
+        self.DeclareVectorOutputPort("gaps", len(others), self._calc_gaps)
 
     @property
     def other_names(self) -> list[str]:
         return [o[0] for o in self._others]
+
+    @property
+    def agent_slots(self) -> list[int]:
+        return [k for k, o in enumerate(self._others) if o[3]]
 
     def _calc_contact(self, context, output):
         query = self._query.Eval(context)
@@ -59,11 +61,6 @@ class CollisionMonitor(LeafSystem):
 
     def _calc_gaps(self, context, output):
         query = self._query.Eval(context)
-        gaps = [math.inf, math.inf]
-        for _, gids, _, is_agent in self._others:
-            slot = 0 if is_agent else 1
-            for g in gids:
-                for e in self._ego:
-                    d = query.ComputeSignedDistancePairClosestPoints(e, g).distance
-                    gaps[slot] = min(gaps[slot], d)
-        output.SetFromVector([min(g, 1e3) for g in gaps])
+        gaps = [min(query.ComputeSignedDistancePairClosestPoints(e, g).distance
+                    for g in gids for e in self._ego) for _, gids, _, _ in self._others]
+        output.SetFromVector(gaps)

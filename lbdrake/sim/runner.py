@@ -106,18 +106,19 @@ def simulate(scenario: Scenario, name: str = "scenario", meshcat=None, record: b
         built.visualizer.PublishRecording()
     series = {k: (log.FindLog(context).sample_times().copy(), log.FindLog(context).data().copy())
               for k, log in built.loggers.items()}
-    outcome = compute_outcome(built, series, end, context.get_time(), wall, name)
+    first_observed = built.perception.GetOutputPort("first_observed_s").Eval(
+        built.perception.GetMyContextFromRoot(context)).copy()
+    outcome = compute_outcome(built, series, end, context.get_time(), wall, name, first_observed)
     return RunResult(outcome, series, built)
 
 
 def compute_outcome(built: BuiltScenario, series: dict, end: dict, t_end: float, wall: float,
-                    name: str) -> Outcome:
+                    name: str, first_observed: np.ndarray) -> Outcome:
     s = built.scenario
     t, x = series["ego_state"]
     speed = np.hypot(x[3], x[4])
     ts, status = series["controller_status"]
     tc, cmd = series["controller_command"]
-    to, observable = series["observable"]
     tg, gaps = series["gaps"]
     names = built.perception.target_names
 
@@ -134,9 +135,8 @@ def compute_outcome(built: BuiltScenario, series: dict, end: dict, t_end: float,
     dyn_names = built.perception.dynamic_target_names
     threat = first_obs = None
     for k, n in enumerate(dyn_names):
-        hits = np.flatnonzero(observable[k] > 0.5)
-        if len(hits) and (first_obs is None or to[hits[0]] < first_obs):
-            threat, first_obs = n, float(to[hits[0]])
+        if math.isfinite(first_observed[k]) and (first_obs is None or first_observed[k] < first_obs):
+            threat, first_obs = n, float(first_observed[k])
     if threat is None and dyn_names:
         threat = dyn_names[0]
 
@@ -161,17 +161,22 @@ def compute_outcome(built: BuiltScenario, series: dict, end: dict, t_end: float,
             k1 = after[0]
             stopped = True
             braking_distance = float(np.sum(np.hypot(np.diff(x[0, k0:k1 + 1]), np.diff(x[1, k0:k1 + 1]))))
-            g = gaps[:, min(int(np.searchsorted(tg, t[k1])), gaps.shape[1] - 1)]
-            stop_gap = float(min(g))
-    # Response time counts from the first moment the threat was observable to a brake for it.
+            others = built.monitor.other_names
+            if brake_cause in others:
+                k_gap = min(int(np.searchsorted(tg, t[k1])), gaps.shape[1] - 1)
+                stop_gap = float(gaps[others.index(brake_cause), k_gap])
+    # Response time counts from the first moment the threat was observable to the first
+    # reaction to it (slowing down or braking).
     response = None
     if threat is not None and first_obs is not None:
-        for i in braking:
+        reacting = np.flatnonzero(status[0] >= SLOW)
+        for i in reacting:
             tid = int(status[1, i])
             if 0 <= tid < len(names) and names[tid] == threat:
                 response = float(ts[i]) - first_obs
                 break
-    min_gap = float(np.min(gaps[0])) if gaps.size and np.min(gaps[0]) < 1e3 else None
+    agent_gaps = gaps[built.monitor.agent_slots]
+    min_gap = float(np.min(agent_gaps)) if agent_gaps.size else None
     if collision:
         min_gap = 0.0
     sim_time = float(t_end)

@@ -35,6 +35,7 @@ class PathDriver(LeafSystem):
         self._state = self.DeclareVectorInputPort("state", 6)
         self._command = self.DeclareDiscreteState(2)
         self.DeclarePeriodicDiscreteUpdateEvent(1.0 / config.rate_hz, 0.0, self._update)
+        self.DeclareForcedDiscreteUpdateEvent(self._update)
         self.DeclareStateOutputPort("command", self._command)
 
     def _update(self, context, discrete_state):

@@ -86,6 +86,7 @@ class VehicleForces(LeafSystem):
         # Discrete state: [dead-time buffer (n_delay), accel_applied, steer_applied].
         self._xd = self.DeclareDiscreteState(self._n_delay + 2)
         self.DeclarePeriodicDiscreteUpdateEvent(dt, 0.0, self._update)
+        self.DeclareForcedDiscreteUpdateEvent(self._update)
         self.DeclareVectorOutputPort("generalized_force", 3, self._calc_force,
                                      prerequisites_of_calc={self.xd_ticket(), self.input_port_ticket(self._state.get_index())})
         self.DeclareVectorOutputPort("actuator", 2, self._calc_actuator,

@@ -17,7 +17,8 @@ _SLOTS = 8
 def draw_static_scene(meshcat: Meshcat, scenario, vehicles) -> None:
     """Paths, the pole camera and a viewpoint over the junction."""
     if scenario.visualization.show_paths:
-        colours = [Rgba(1.0, 0.45, 0.0, 1.0)] + [Rgba(0.85, 0.05, 0.05, 1.0)] * (len(vehicles) - 1)
+        # Ego path yellow, agents red (the rover itself is orange).
+        colours = [Rgba(1.0, 0.9, 0.1, 1.0)] + [Rgba(0.85, 0.05, 0.05, 1.0)] * (len(vehicles) - 1)
         for v, colour in zip(vehicles, colours):
             s = np.linspace(-3.0, v.path.length, 200)
             pts = np.array([v.path.point_at(x) for x in s])

@@ -1,0 +1,108 @@
+"""CollisionAwareController through its ports (FixValue, forced updates)."""
+
+import math
+
+import numpy as np
+import pytest
+from pydrake.common.value import AbstractValue
+
+from lbdrake.control.collision_aware_controller import (CRUISE, SLOW, STOP, CollisionAwareController,
+                                                        ControllerConfig, EgoGeometry)
+from lbdrake.control.path import Path
+from lbdrake.perception.obstacles import Obstacle, ObstacleList
+from lbdrake.vehicle.vehicle_forces import VehicleDynamicsConfig, stopping_distance
+
+DYN = VehicleDynamicsConfig()
+MU = 0.85
+
+
+def _controller(**cfg):
+    c = CollisionAwareController(ControllerConfig(**cfg), Path([[-10, 0], [10, 0]]), 1.2,
+                                 EgoGeometry(0.3, 0.225, DYN.wheelbase_m), max_decel_mps2=2.5,
+                                 max_accel_mps2=1.5, stopping_distance=lambda v: stopping_distance(v, DYN, MU))
+    return c, c.CreateDefaultContext()
+
+
+def _step(c, ctx, ego, obstacles=(), t=0.0):
+    ctx.SetTime(t)
+    c.GetInputPort("ego_state").FixValue(ctx, ego)
+    c.GetInputPort("obstacles").FixValue(ctx, AbstractValue.Make(ObstacleList(tuple(obstacles))))
+    c.ExecuteForcedEvents(ctx)
+    return c.GetOutputPort("command").Eval(ctx), c.GetOutputPort("status").Eval(ctx)
+
+
+def _wall(x, id=7):
+    return Obstacle(id=id, name="wall", source="lidar", stamp=0.0, p_W=(x, 0.0), yaw=0.0,
+                    half_extents=(0.15, 3.0), static=True)
+
+
+def test_clear_path_cruises_and_tracks_speed():
+    c, ctx = _controller()
+    cmd, status = _step(c, ctx, [0, 0, 0, 0.5, 0, 0])
+    assert status[0] == CRUISE and cmd[0] > 0                 # below cruise speed: accelerate
+    cmd, status = _step(c, ctx, [0, 0, 0, 1.2, 0, 0])
+    assert cmd[0] == pytest.approx(0.0, abs=1e-9) and cmd[1] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_steers_back_to_the_path():
+    c, ctx = _controller()
+    cmd, _ = _step(c, ctx, [0, 0.3, 0, 1.2, 0, 0])
+    assert cmd[1] < 0
+
+
+def test_wall_beyond_stopping_distance_is_ignored_and_within_it_stops():
+    c, ctx = _controller()
+    need = stopping_distance(1.2, DYN, MU) + ControllerConfig().stop_margin_m
+    # Rover front at x = 0.3; wall face at x - 0.15.
+    far = 0.3 + need + 0.5 + 0.15
+    _, status = _step(c, ctx, [0, 0, 0, 1.2, 0, 0], [_wall(far)])
+    assert status[0] == CRUISE and status[2] == pytest.approx(need + 0.5, abs=0.06)
+    c, ctx = _controller()
+    near = 0.3 + need - 0.1 + 0.15
+    cmd, status = _step(c, ctx, [0, 0, 0, 1.2, 0, 0], [_wall(near)])
+    assert status[0] == STOP and status[1] == 7 and cmd[0] == -2.5
+
+
+def test_crossing_target_stops_and_distant_conflict_slows():
+    c, ctx = _controller()
+    # An RC car 1.2 m to the left of the path at x = 0.8, coming at 3 m/s: conflict in ~0.3 s.
+    rc = Obstacle(id=3, name="rc", source="camera", stamp=0.0, p_W=(0.8, 1.2), yaw=-math.pi / 2,
+                  half_extents=(0.225, 0.1), v_W=(0.0, -3.0))
+    cmd, status = _step(c, ctx, [0, 0, 0, 1.2, 0, 0], [rc])
+    assert status[0] == STOP and status[1] == 3 and cmd[0] == -2.5
+    # The same car 7 m away at 3 m/s: conflict in about 2 s, more than the stop needs.
+    c, ctx = _controller()
+    far = Obstacle(id=3, name="rc", source="camera", stamp=0.0, p_W=(2.5, 7.0), yaw=-math.pi / 2,
+                   half_extents=(0.225, 0.1), v_W=(0.0, -3.0))
+    cmd, status = _step(c, ctx, [0, 0, 0, 1.2, 0, 0], [far])
+    assert status[0] == SLOW and cmd[0] < 0
+
+
+def test_target_that_passes_behind_is_no_risk():
+    c, ctx = _controller()
+    gone = Obstacle(id=3, name="rc", source="lidar", stamp=0.0, p_W=(1.5, -2.0), yaw=-math.pi / 2,
+                    half_extents=(0.225, 0.1), v_W=(0.0, -3.0))
+    _, status = _step(c, ctx, [0, 0, 0, 1.2, 0, 0], [gone])
+    assert status[0] == CRUISE
+
+
+def test_hysteresis_holds_stop_until_clear_long_enough():
+    c, ctx = _controller(resume_clear_s=1.0, obstacle_memory_s=0.0)
+    rc = Obstacle(id=3, name="rc", source="lidar", stamp=0.0, p_W=(0.8, 1.2), yaw=-math.pi / 2,
+                  half_extents=(0.225, 0.1), v_W=(0.0, -3.0))
+    _, status = _step(c, ctx, [0, 0, 0, 1.2, 0, 0], [rc], t=0.0)
+    assert status[0] == STOP
+    _, status = _step(c, ctx, [0, 0, 0, 0.0, 0, 0], [], t=0.5)
+    assert status[0] == STOP
+    _, status = _step(c, ctx, [0, 0, 0, 0.0, 0, 0], [], t=1.1)
+    assert status[0] == CRUISE
+
+
+def test_obstacle_at_rest_is_remembered_when_it_drops_out_of_view():
+    c, ctx = _controller()
+    parked = Obstacle(id=5, name="rc", source="lidar", stamp=0.0, p_W=(1.2, 0.0), yaw=-math.pi / 2,
+                      half_extents=(0.225, 0.1))
+    _, status = _step(c, ctx, [0, 0, 0, 1.2, 0, 0], [parked], t=0.0)
+    assert status[0] == STOP and status[4] == 1.0
+    _, status = _step(c, ctx, [0.4, 0, 0, 0.0, 0, 0], [], t=5.0)     # out of view, long after
+    assert status[0] == STOP and status[1] == 5

@@ -1,0 +1,39 @@
+import math
+
+import numpy as np
+import pytest
+
+from lbdrake.control.path import Path, pure_pursuit_steer
+
+
+def test_arc_length_and_extension():
+    p = Path([[0, 0], [3, 0], [3, 4]])
+    assert p.length == pytest.approx(7.0)
+    np.testing.assert_allclose(p.point_at(5.0), [3, 2])
+    np.testing.assert_allclose(p.point_at(-1.5), [-1.5, 0])     # before the first point
+    np.testing.assert_allclose(p.point_at(8.0), [3, 5])          # after the last
+    assert p.heading_at(5.0) == pytest.approx(math.pi / 2)
+
+
+def test_project_gives_arc_length_and_signed_offset():
+    p = Path([[0, 0], [3, 0], [3, 4]])
+    s, lat = p.project([1.0, 0.5])
+    assert s == pytest.approx(1.0) and lat == pytest.approx(0.5)   # left of the path is +
+    s, lat = p.project([-2.0, -0.2])
+    assert s == pytest.approx(-2.0) and lat == pytest.approx(-0.2)
+    s, lat = p.project([3.5, 2.0])
+    assert s == pytest.approx(5.0) and lat == pytest.approx(-0.5)
+
+
+def test_pure_pursuit_steers_toward_the_path():
+    p = Path([[0, 0], [10, 0]])
+    assert pure_pursuit_steer(0, 0, 0, p, 1.0, 0.4) == pytest.approx(0.0)
+    assert pure_pursuit_steer(0, 0.5, 0, p, 1.0, 0.4) < 0      # left of the path: steer right
+    assert pure_pursuit_steer(0, -0.5, 0, p, 1.0, 0.4) > 0
+
+
+def test_bad_paths_are_rejected():
+    with pytest.raises(ValueError):
+        Path([[0, 0]])
+    with pytest.raises(ValueError):
+        Path([[0, 0], [0, 0], [1, 1]])

@@ -1,0 +1,34 @@
+"""A real browser opens replay.html: headless Chromium renders the rover."""
+
+import subprocess
+
+import cv2
+import numpy as np
+import pytest
+from pydrake.geometry import Meshcat
+
+from conftest import DIAGRAMS, chromium_path
+from lbdrake.scenario import load_scenario
+from lbdrake.sim.runner import simulate, write_outputs
+
+ROVER_BGR = np.array([0, 115, 255])    # rover.sdf diffuse 1.0 0.45 0.0
+
+
+def test_replay_renders_in_headless_chromium(tmp_path):
+    chromium = chromium_path()
+    assert chromium, "Debian chromium is needed (README set-up installs it)"
+    scenario = load_scenario(DIAGRAMS / "blind_corner.yaml", "condition_1", ["simulation.duration_s: 1.0"])
+    result = simulate(scenario, name="condition_1", meshcat=Meshcat(), record=True)
+    html = write_outputs(result, tmp_path)["replay"]
+    shot = tmp_path / "shot.png"
+    subprocess.run([chromium, "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+                    "--disable-component-update", "--no-first-run", f"--user-data-dir={tmp_path / 'profile'}",
+                    "--window-size=1024,768", "--virtual-time-budget=10000", f"--screenshot={shot}",
+                    html.as_uri()], check=True, capture_output=True, timeout=120)
+    img = cv2.imread(str(shot))
+    assert img is not None and img.shape[:2] == (768, 1024)
+    assert img.std() > 10, "blank screenshot"
+    # Pixels of the rover's orange (any shading of it).
+    hsv = cv2.cvtColor(img, cv2.COLOR_BGR2HSV)
+    orange = cv2.inRange(hsv, (8, 150, 90), (22, 255, 255))
+    assert np.count_nonzero(orange) > 100, "the rover is not in the picture"
