@@ -126,8 +126,8 @@ class CollisionAwareController(LeafSystem):
         ``corridor_margin_m`` on each side, meets an obstacle at rest; and that obstacle's id."""
         reach = self._stopping_distance(self._cruise) + self._config.stop_margin_m + 5.0
         ds = np.arange(0.0, reach, 0.02)
-        centres = np.array([self._path.point_at(s_body + d) for d in ds])
-        headings = np.array([self._path.heading_at(s_body + d) for d in ds])
+        centres = self._path.points_at(s_body + ds)
+        headings = self._path.headings_at(s_body + ds)
         ego_half = (self._ego.half_length_m, self._ego.half_width_m + self._config.corridor_margin_m)
         best, best_id = math.inf, -1
         for ob in obstacles:
@@ -144,7 +144,7 @@ class CollisionAwareController(LeafSystem):
         """Earliest predicted conflict with a moving obstacle: (time from now or inf, id, min gap)."""
         cfg = self._config
         ts = np.arange(0.0, cfg.horizon_s + 1e-9, cfg.prediction_step_s)
-        ego = np.array([self._path.point_at(s_body + speed * t) for t in ts])
+        ego = self._path.points_at(s_body + speed * ts)
         first, first_id, min_gap = math.inf, -1, math.inf
         for ob in obstacles:
             if self._at_rest(ob):

@@ -27,7 +27,8 @@ class Path:
         self.length = float(self.s_points[-1])
 
     def _segment(self, s: float) -> int:
-        return int(np.clip(np.searchsorted(self.s_points, s, side="right") - 1, 0, len(self._seg) - 1))
+        i = int(np.searchsorted(self.s_points, s, side="right")) - 1
+        return min(max(i, 0), len(self._seg) - 1)
 
     def point_at(self, s: float) -> np.ndarray:
         i = self._segment(s)
@@ -36,6 +37,16 @@ class Path:
     def heading_at(self, s: float) -> float:
         d = self._dir[self._segment(s)]
         return math.atan2(d[1], d[0])
+
+    def points_at(self, s: np.ndarray) -> np.ndarray:
+        """point_at for an array of arc lengths: (N, 2)."""
+        s = np.asarray(s, dtype=float)
+        i = np.clip(np.searchsorted(self.s_points, s, side="right") - 1, 0, len(self._seg) - 1)
+        return self.points[i] + self._dir[i] * (s - self.s_points[i])[:, None]
+
+    def headings_at(self, s: np.ndarray) -> np.ndarray:
+        i = np.clip(np.searchsorted(self.s_points, np.asarray(s, float), side="right") - 1, 0, len(self._seg) - 1)
+        return np.arctan2(self._dir[i, 1], self._dir[i, 0])
 
     def project(self, p) -> tuple[float, float]:
         """Returns (s, signed lateral offset, left positive) of the point closest to p, allowing

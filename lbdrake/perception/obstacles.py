@@ -32,6 +32,9 @@ class Obstacle:
     def radius(self) -> float:
         return math.hypot(*self.half_extents)
 
+    def __deepcopy__(self, memo):
+        return self          # immutable: Drake's Value copies need not copy it
+
 
 @dc.dataclass(frozen=True)
 class ObstacleList:
@@ -42,3 +45,6 @@ class ObstacleList:
 
     def __iter__(self):
         return iter(self.obstacles)
+
+    def __deepcopy__(self, memo):
+        return self          # immutable

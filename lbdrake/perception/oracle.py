@@ -82,6 +82,14 @@ class OracleTarget:
     # Frames of every geometry that belongs to the target (the body and bodies welded to it,
     # e.g. the RC car's foam block): a ray that first hits any of them sees the target.
     frame_ids: frozenset = frozenset()
+    # Per sample, the index of its vertical column (samples with the same x, y in B).
+    columns: np.ndarray = dc.field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+
+    def __post_init__(self):
+        if len(self.columns) != len(self.samples_B):
+            keys = np.round(self.samples_B[:, :2] / 0.005).astype(np.int64)
+            _, self.columns = np.unique(keys, axis=0, return_inverse=True)
+            self.columns = self.columns.ravel()
 
 
 def shape_samples(shape, X_BG: RigidTransform, spacing: float) -> np.ndarray:
@@ -147,6 +155,7 @@ class OraclePerception(LeafSystem):
         self._latency = {"onboard": config.onboard_latency_s,
                          "camera": camera_latency_s + config.camera_processing_s}
         self._beams = np.sort(np.radians(config.lidar_beam_elevations_deg))
+        self._owner_tables = {}
         self._tan_min = math.tan(self._beams[0])
         self._tan_max = math.tan(self._beams[-1])
         if camera is not None:
@@ -216,14 +225,25 @@ class OraclePerception(LeafSystem):
         idx = np.flatnonzero(ok)
         if len(idx):
             hits = raycaster.cast(p_WSo[None, :], delta[idx] / dist[idx, None], poses)
-            frames = [raycaster.geometries[g].frame_id if g >= 0 else None for g in hits.geometry]
-            own = np.array([f in targets[owner[i]].frame_ids for f, i in zip(frames, idx)], dtype=bool)
-            ok[idx] = own & (hits.t_hit <= dist[idx] + 0.01)
+            # Which target each hit geometry belongs to (-1: none of them).
+            hit_owner = self._geometry_owner(raycaster, targets)[hits.geometry]
+            ok[idx] = (hit_owner == owner[idx]) & (hits.t_hit <= dist[idx] + 0.01)
         for k, c in enumerate(chunks):
             out.append((c, ok[owner == k]))
         return out
 
-    def _rings_on(self, X_WS: RigidTransform, p_W: np.ndarray, seen: np.ndarray) -> int:
+    def _geometry_owner(self, raycaster, targets) -> np.ndarray:
+        """Per raycaster geometry index (and -1 for a miss, the last entry), the index of the
+        target in ``targets`` it belongs to, or -1. Cached per (raycaster, target list)."""
+        key = (id(raycaster), tuple(t.id for t in targets))
+        table = self._owner_tables.get(key)
+        if table is None:
+            by_frame = {f: k for k, t in enumerate(targets) for f in t.frame_ids}
+            table = np.array([by_frame.get(g.frame_id, -1) for g in raycaster.geometries] + [-1])
+            self._owner_tables[key] = table
+        return table
+
+    def _rings_on(self, X_WS: RigidTransform, target: OracleTarget, p_W: np.ndarray, seen: np.ndarray) -> int:
         """Number of lidar beams that hit the visible part of a body above the ground clearance:
         per vertical column of samples (same x, y), the beams whose elevation lies within the
         column's visible span."""
@@ -232,13 +252,14 @@ class OraclePerception(LeafSystem):
             return 0
         d_S = (p_W[seen] - X_WS.translation()) @ X_WS.rotation().matrix()
         el = np.arctan2(d_S[:, 2], np.hypot(d_S[:, 0], d_S[:, 1]))
-        keys = np.round(p_W[seen, :2] / 0.01).astype(np.int64)
-        _, col = np.unique(keys, axis=0, return_inverse=True)
-        rings = np.zeros(len(self._beams), dtype=bool)
-        for c in np.unique(col):
-            e = el[col == c]
-            rings |= (self._beams >= e.min() - 1e-9) & (self._beams <= e.max() + 1e-9)
-        return int(rings.sum())
+        col = target.columns[seen]
+        lo = np.full(target.columns.max() + 1, np.inf)
+        hi = np.full_like(lo, -np.inf)
+        np.minimum.at(lo, col, el)
+        np.maximum.at(hi, col, el)
+        used = np.isfinite(lo)
+        inside = (self._beams[None, :] >= lo[used, None] - 1e-9) & (self._beams[None, :] <= hi[used, None] + 1e-9)
+        return int(np.count_nonzero(inside.any(axis=0)))
 
     def _lidar_fov(self, d_S, dist):
         horiz = np.hypot(d_S[:, 0], d_S[:, 1])
@@ -277,7 +298,7 @@ class OraclePerception(LeafSystem):
         per_target = self._visible_samples(self._rc_onboard, X_WS, self._targets, poses, query,
                                            self._lidar_fov)
         need = self._config.lidar_min_rings
-        flags = [self._rings_on(X_WS, p, seen) >= need for p, seen in per_target]
+        flags = [self._rings_on(X_WS, t, p, seen) >= need for t, (p, seen) in zip(self._targets, per_target)]
         obs = self._report(self._targets, flags, query, velocities, "lidar", context.get_time())
         seen = tuple(t.id for t, f in zip(self._targets, flags) if f and not t.static)
         self._store(context, state, "onboard", obs, seen)
@@ -355,6 +376,11 @@ def _yaw_of(X: RigidTransform) -> float:
 
 @dc.dataclass(frozen=True)
 class _Captures:
+    """Oracle state; never mutated in place (each update stores a new one)."""
+
     pending: dict = dc.field(default_factory=dict)   # channel -> ((stamp, obstacles), ...)
     seen: dict = dc.field(default_factory=dict)      # channel -> ids seen in the newest capture
     first_seen: dict = dc.field(default_factory=dict)  # id -> time of the first capture that saw it
+
+    def __deepcopy__(self, memo):
+        return self

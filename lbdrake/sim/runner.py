@@ -217,7 +217,8 @@ def format_outcome(o: Outcome) -> str:
     verdict = (f"COLLISION with {o.collision_with} at {f(o.collision_speed_mps, ' m/s')}" if o.collision
                else "STOPPED without collision" if o.stopped else "no collision, did not stop")
     lines = [
-        f"scenario {o.scenario}  policy {o.policy}  perception {o.perception_source}  seed {o.seed}",
+        f"scenario {o.scenario}  policy {o.policy}  perception {o.perception_source}"
+        f"{' (reference)' if o.perception_source == 'oracle' else ''}  seed {o.seed}",
         f"  outcome           {verdict}",
         f"  threat            {o.threat or 'n/a'} (first observable at {f(o.threat_first_observable_s, ' s')})",
         f"  slow onset        {f(o.slow_onset_s, ' s')}",
