@@ -63,3 +63,19 @@ foam_block_wet:
       start_s_m: 1.225
       speed_mps: 0.0
       foam_block: true
+
+# A parked car as an extra occluder (seed 003 figure 3 places a small car this way): it stands
+# in the hidden arm along the inside corner, and the RC car passes beside it at x = 2.4 m.
+parked_car_occluder:
+  policy: onboard
+  seed: 5
+  ego:
+    start_s_m: -0.5
+  agents:
+    - name: rc_car
+      path: [[2.4, 0.75], [2.4, -12.0]]
+      start_s_m: -4.5
+  static_objects:
+    - name: parked_car
+      model: package://lbdrake/parked_car.sdf
+      pose: [0.95, 3.3, 90.0]

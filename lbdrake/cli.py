@@ -26,14 +26,18 @@ def _run(args) -> int:
     out = Path(args.out or Path("out") / args.scenario)
     meshcat = Meshcat()
     if args.meshcat:
-        print(f"Meshcat live at {meshcat.web_url()}", flush=True)
-    result = simulate(scenario, name=args.scenario, meshcat=meshcat, record=True)
+        print(f"Meshcat live at {meshcat.web_url()} (simulating in real time)", flush=True)
+    result = simulate(scenario, name=args.scenario, meshcat=meshcat, record=True,
+                      realtime_rate=1.0 if args.meshcat else 0.0)
     paths = write_outputs(result, out)
     print(format_outcome(result.outcome))
     for k, p in paths.items():
         print(f"  {k:<17} {p}")
     if args.meshcat:
-        input("Replay is live in Meshcat; press Enter to exit. ")
+        try:
+            input(f"The recording is live at {meshcat.web_url()}; press Enter to exit. ")
+        except EOFError:
+            pass
     return 0
 
 

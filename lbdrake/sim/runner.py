@@ -59,7 +59,8 @@ class RunResult:
     built: BuiltScenario
 
 
-def simulate(scenario: Scenario, name: str = "scenario", meshcat=None, record: bool = False) -> RunResult:
+def simulate(scenario: Scenario, name: str = "scenario", meshcat=None, record: bool = False,
+             realtime_rate: float = 0.0) -> RunResult:
     built = build(scenario, meshcat=meshcat)
     simulator = Simulator(built.diagram)
     context = simulator.get_mutable_context()
@@ -95,6 +96,7 @@ def simulate(scenario: Scenario, name: str = "scenario", meshcat=None, record: b
         return EventStatus.Succeeded()
 
     simulator.set_monitor(monitor)
+    simulator.set_target_realtime_rate(realtime_rate)
     if record and built.visualizer is not None:
         built.visualizer.StartRecording(False)
     simulator.Initialize()
