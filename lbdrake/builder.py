@@ -20,12 +20,16 @@ from lbdrake.control.collision_aware_controller import CollisionAwareController,
 from lbdrake.control.path import Path
 from lbdrake.geometry.scene_raycaster import SceneRaycaster
 from lbdrake.paths import add_lbdrake_package, resolve_model_uri
+from lbdrake.perception.deskew import Deskew
+from lbdrake.perception.obstacle_detector import ObstacleDetector
+from lbdrake.perception.obstacle_merger import ObstacleMerger
 from lbdrake.perception.oracle import OraclePerception, OracleTarget, shape_samples
+from lbdrake.sensors.lidar import Lidar
 from lbdrake.scenario import Scenario
 from lbdrake.sim.collision_monitor import CollisionMonitor
 from lbdrake.vehicle.path_driver import PathDriver, PathDriverConfig
 from lbdrake.vehicle.vehicle_forces import VehicleForces, stopping_distance
-from lbdrake.viz.meshcat_scene import PerceptionVisualizer, draw_static_scene
+from lbdrake.viz.meshcat_scene import LidarCloudRecorder, PerceptionVisualizer, draw_static_scene
 
 
 @dc.dataclass
@@ -56,6 +60,8 @@ class BuiltScenario:
     loggers: dict
     visualizer: MeshcatVisualizer | None
     meshcat: Meshcat | None
+    lidars: list
+    detector: object | None
 
     def set_initial_conditions(self, root_context) -> None:
         """Places every vehicle at its start, at its start speed, actuators in steady state."""
@@ -195,17 +201,44 @@ def build(scenario: Scenario, meshcat: Meshcat | None = None) -> BuiltScenario:
         # Agents are small: sample them finely enough to resolve the lidar's rings on them.
         targets.append(_target(plant, scene_graph, v.body, len(targets), static=False,
                                spacing=min(s.oracle.sample_spacing_m, 0.03), name=v.name))
-    mount = s.ego.lidar_mount
-    X_BS = RigidTransform(RollPitchYaw(np.radians(mount.rpy_deg)), np.asarray(mount.xyz, float))
     connected = s.policy == "connected"
+    first_lidar = s.ego.lidars[0]
+    spec = first_lidar.resolved()
     raycaster_camera = SceneRaycaster(inspector, static_poses) if connected else None
+    ego_frame = plant.GetBodyFrameIdOrThrow(ego.body.index())
+    # The oracle always runs: with sensor perception its lidar channel only tells the metrics
+    # what the lidar could have seen.
     perception = builder.AddSystem(OraclePerception(
-        s.oracle, raycaster_onboard, targets, plant.GetBodyFrameIdOrThrow(ego.body.index()), X_BS,
+        s.oracle, raycaster_onboard, targets, ego_frame, first_lidar.mount.transform(),
+        beam_elevations_deg=spec.elevations_deg, lidar_range_m=spec.max_range_m,
         camera=s.infrastructure_camera if connected else None, raycaster_camera=raycaster_camera,
-        camera_latency_s=s.v2i.latency_s))
+        camera_latency_s=s.v2i.latency_s, report_onboard=s.perception_source == "oracle"))
     builder.Connect(scene_graph.get_query_output_port(), perception.GetInputPort("query"))
     builder.Connect(plant.get_body_spatial_velocities_output_port(),
                     perception.GetInputPort("body_spatial_velocities"))
+
+    # --- sensors -----------------------------------------------------------------------------
+    lidars = []
+    for i, cfg in enumerate(s.ego.lidars):
+        lidar = builder.AddSystem(Lidar(cfg, raycaster_onboard, ego_frame, seed=s.seed, index=i,
+                                        reflectivity=s.surface_reflectivity,
+                                        default_reflectivity=s.default_reflectivity))
+        builder.Connect(scene_graph.get_query_output_port(), lidar.GetInputPort("query"))
+        lidars.append(lidar)
+    obstacles_port = perception.GetOutputPort("obstacles")
+    detector = None
+    if s.perception_source == "sensors":
+        deskewer = builder.AddSystem(Deskew(lidars[0].X_BS, name=f"{first_lidar.name}_deskew"))
+        builder.Connect(lidars[0].GetOutputPort("scan"), deskewer.GetInputPort("scan"))
+        builder.Connect(plant.get_state_output_port(ego.instance), deskewer.GetInputPort("ego_state"))
+        detector = builder.AddSystem(ObstacleDetector(s.obstacle_detector, lidars[0].X_BS,
+                                                      rate_hz=lidars[0].spec.rotation_rate_hz))
+        builder.Connect(deskewer.GetOutputPort("scan"), detector.GetInputPort("scan"))
+        builder.Connect(plant.get_state_output_port(ego.instance), detector.GetInputPort("ego_state"))
+        merger = builder.AddSystem(ObstacleMerger(["lidar", "oracle_camera"]))
+        builder.Connect(detector.GetOutputPort("obstacles"), merger.GetInputPort("obstacles_lidar"))
+        builder.Connect(perception.GetOutputPort("obstacles"), merger.GetInputPort("obstacles_oracle_camera"))
+        obstacles_port = merger.GetOutputPort("obstacles")
 
     # --- controller --------------------------------------------------------------------------
     mu = s.friction_mu
@@ -216,7 +249,7 @@ def build(scenario: Scenario, meshcat: Meshcat | None = None) -> BuiltScenario:
         max_accel_mps2=s.ego.dynamics.max_accel_mps2,
         stopping_distance=lambda v, d=s.ego.dynamics: stopping_distance(v, d, mu)))
     builder.Connect(plant.get_state_output_port(ego.instance), controller.GetInputPort("ego_state"))
-    builder.Connect(perception.GetOutputPort("obstacles"), controller.GetInputPort("obstacles"))
+    builder.Connect(obstacles_port, controller.GetInputPort("obstacles"))
     builder.Connect(controller.GetOutputPort("command"), ego.forces.GetInputPort("command"))
 
     # --- monitors ----------------------------------------------------------------------------
@@ -253,7 +286,9 @@ def build(scenario: Scenario, meshcat: Meshcat | None = None) -> BuiltScenario:
 
     # --- exported ports (for users wiring this diagram into something bigger) ---------------
     builder.ExportOutput(plant.get_state_output_port(ego.instance), "ego_state")
-    builder.ExportOutput(perception.GetOutputPort("obstacles"), "obstacles")
+    builder.ExportOutput(obstacles_port, "obstacles")
+    for lidar in lidars:
+        builder.ExportOutput(lidar.GetOutputPort("scan"), f"{lidar.get_name()}_scan")
     builder.ExportOutput(controller.GetOutputPort("command"), "ego_command")
     builder.ExportOutput(controller.GetOutputPort("status"), "controller_status")
     builder.ExportOutput(monitor.GetOutputPort("contact"), "contact")
@@ -268,12 +303,18 @@ def build(scenario: Scenario, meshcat: Meshcat | None = None) -> BuiltScenario:
         draw_static_scene(meshcat, s, [ego] + agents)
         if s.visualization.show_perceived:
             pv = builder.AddSystem(PerceptionVisualizer(meshcat, 1.0 / s.visualization.publish_rate_hz))
-            builder.Connect(perception.GetOutputPort("obstacles"), pv.get_input_port())
+            builder.Connect(obstacles_port, pv.get_input_port())
+        if s.visualization.show_lidar:
+            for cfg, lidar in zip(s.ego.lidars, lidars):
+                rec = builder.AddSystem(LidarCloudRecorder(
+                    meshcat, cfg.name, 1.0 / lidar.spec.rotation_rate_hz,
+                    every=s.visualization.lidar_replay_every, colour_by=cfg.colour_by))
+                builder.Connect(lidar.GetOutputPort("scan"), rec.get_input_port())
 
     diagram = builder.Build()
     diagram.set_name("lbdrake_" + s.policy)
     return BuiltScenario(s, diagram, plant, scene_graph, ego, agents, controller, perception, monitor,
-                         loggers, visualizer, meshcat)
+                         loggers, visualizer, meshcat, lidars, detector)
 
 
 def _label(plant, body, world_instance) -> str:

@@ -60,6 +60,55 @@ def _diagram(args) -> int:
     return 0
 
 
+def _scan(args) -> int:
+    import numpy as np
+    from pydrake.systems.analysis import Simulator
+
+    from lbdrake.builder import build
+
+    scenario = load_scenario(args.file, args.scenario, args.overrides)
+    built = build(scenario)
+    sim = Simulator(built.diagram)
+    ctx = sim.get_mutable_context()
+    built.set_initial_conditions(ctx)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    # A scan is published at the first slice after its revolution: run until each has one
+    # that started at or after --at.
+    period = max(l.spec.rotation_rate_hz ** -1 for l in built.lidars)
+    sim.AdvanceTo(args.at + period * 1.05 + 0.01)
+    for lidar in built.lidars:
+        scan = lidar.GetOutputPort("scan").Eval(lidar.GetMyContextFromRoot(ctx))
+        path = out / f"{lidar.get_name()}.npz"
+        X = scan.X_WS_start.GetAsMatrix4()
+        np.savez_compressed(path, xyz=scan.xyz, intensity=scan.intensity, ring=scan.ring, time=scan.time,
+                            range=scan.range, stamp=scan.stamp, X_WS_start=X, X_BS=lidar.X_BS.GetAsMatrix4())
+        print(f"{lidar.get_name()}: {len(scan)} points from t = {scan.stamp:.3f} s -> {path}")
+    return 0
+
+
+def _calibrate(args) -> int:
+    import numpy as np
+    from pydrake.math import RigidTransform, RollPitchYaw
+
+    from lbdrake.calibration.lidar_calibration import calibrate_lidar_pair, load_points
+
+    try:
+        guess = [float(v) for v in args.guess.split()]
+    except ValueError:
+        guess = []
+    if len(guess) != 6:
+        raise ScenarioError(f"--guess: expected 'x y z roll pitch yaw' (m, deg), got '{args.guess}'")
+    X_guess = RigidTransform(RollPitchYaw(np.radians(guess[3:])), guess[:3])
+    try:
+        source, target = load_points(args.source), load_points(args.target)
+    except (OSError, ValueError, KeyError) as e:
+        raise ScenarioError(f"cannot read the scans: {e}") from None
+    result = calibrate_lidar_pair(source, target, X_guess, ndt_voxel_m=args.voxel)
+    print(result.describe())
+    return 0
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="lbdrake", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -73,6 +122,18 @@ def main(argv=None) -> int:
     _add_scenario_args(dia)
     dia.add_argument("--out", required=True, help="output file (.svg, .png or .dot)")
     dia.set_defaults(func=_diagram)
+    scan = sub.add_parser("scan", help="write one scan of every rover lidar (sensor frame) as .npz")
+    _add_scenario_args(scan)
+    scan.add_argument("--at", type=float, default=0.0, help="simulation time of the scan start (s)")
+    scan.add_argument("--out", required=True, help="output folder")
+    scan.set_defaults(func=_scan)
+    cal = sub.add_parser("calibrate-lidars", help="lidar-lidar extrinsics by NDT (seed 001 §4.3): "
+                                                  "pose of SOURCE's frame in TARGET's frame")
+    cal.add_argument("source", help="scan of the source lidar (.npz from 'lbdrake scan', .pcd, .ply, .npy)")
+    cal.add_argument("target", help="scan of the target lidar, taken at the same time")
+    cal.add_argument("--guess", required=True, help="initial X_TS as 'x y z roll pitch yaw' (m, deg)")
+    cal.add_argument("--voxel", type=float, default=0.5, help="NDT voxel size (m), seed 001: 0.5")
+    cal.set_defaults(func=_calibrate)
     args = parser.parse_args(argv)
     try:
         return args.func(args)

@@ -22,23 +22,19 @@ import yaml
 from pydrake.common.yaml import yaml_load_typed
 
 from lbdrake.control.collision_aware_controller import ControllerConfig
+from lbdrake.perception.obstacle_detector import ObstacleDetectorConfig
 from lbdrake.perception.oracle import OracleConfig
+from lbdrake.sensors.lidar import LidarConfig, MountConfig
 from lbdrake.vehicle.vehicle_forces import VehicleDynamicsConfig
 
 POLICIES = ("onboard", "connected")
-PERCEPTION_SOURCES = ("oracle",)
+# oracle: ground truth filtered by visibility (reference); sensors: the rover's lidar and the
+# obstacle detector (the connected camera channel stays oracle until its own block exists).
+PERCEPTION_SOURCES = ("oracle", "sensors")
 
 
 class ScenarioError(ValueError):
     """A scenario file, name or field is wrong; the message is one line meant for the user."""
-
-
-@dc.dataclass
-class MountConfig:
-    """Pose of a sensor frame S on a vehicle body B (X_BS): translation in m, roll-pitch-yaw in deg."""
-
-    xyz: list[float] = dc.field(default_factory=lambda: [0.0, 0.0, 0.586])
-    rpy_deg: list[float] = dc.field(default_factory=lambda: [0.0, 0.0, 0.0])
 
 
 def _rover_dynamics() -> VehicleDynamicsConfig:
@@ -62,7 +58,9 @@ class EgoConfig:
     path: list[list[float]] = dc.field(default_factory=lambda: [[0.0, 0.0], [5.5, 0.0]])
     start_s_m: float = -1.0
     cruise_speed_mps: float = 1.2
-    lidar_mount: MountConfig = dc.field(default_factory=MountConfig)
+    # The rover's lidars; the first is the one onboard perception uses. Seed 003: one VLP-16
+    # on the top mount.
+    lidars: list[LidarConfig] = dc.field(default_factory=lambda: [LidarConfig()])
     dynamics: VehicleDynamicsConfig = dc.field(default_factory=_rover_dynamics)
 
 
@@ -127,6 +125,9 @@ class VisualizationConfig:
     publish_rate_hz: float = 30.0
     show_paths: bool = True
     show_perceived: bool = True
+    show_lidar: bool = True
+    # Record every n-th lidar scan into the replay (the live view shows them all).
+    lidar_replay_every: int = 2
 
 
 @dc.dataclass
@@ -145,6 +146,11 @@ class Scenario:
         default_factory=InfrastructureCameraConfig)
     v2i: V2iConfig = dc.field(default_factory=V2iConfig)
     oracle: OracleConfig = dc.field(default_factory=OracleConfig)
+    obstacle_detector: ObstacleDetectorConfig = dc.field(default_factory=ObstacleDetectorConfig)
+    # Lidar reflectivity per geometry: glob over scoped geometry or body names -> rho in [0, 1].
+    surface_reflectivity: dict[str, float] = dc.field(default_factory=lambda: {
+        "*rc_car*": 0.8, "*far_wall*": 0.6, "*camera_pole*": 0.3})
+    default_reflectivity: float = 0.5
     controller: ControllerConfig = dc.field(default_factory=ControllerConfig)
     visualization: VisualizationConfig = dc.field(default_factory=VisualizationConfig)
 
@@ -300,8 +306,20 @@ def _validate(s: Scenario) -> None:
     model_exists("ego.model", s.ego.model)
     check_path("ego.path", s.ego.path)
     non_negative("ego.cruise_speed_mps", s.ego.cruise_speed_mps)
-    if len(s.ego.lidar_mount.xyz) != 3 or len(s.ego.lidar_mount.rpy_deg) != 3:
-        raise ScenarioError("field 'ego.lidar_mount': xyz and rpy_deg need three numbers each")
+    if not s.ego.lidars:
+        raise ScenarioError("field 'ego.lidars': the rover needs at least one lidar")
+    lidar_names = set()
+    for i, lidar in enumerate(s.ego.lidars):
+        lidar.validate(prefix=f"ego.lidars[{i}]")
+        if lidar.name in lidar_names:
+            raise ScenarioError(f"field 'ego.lidars[{i}].name': duplicate name '{lidar.name}'")
+        lidar_names.add(lidar.name)
+    for pat, rho in s.surface_reflectivity.items():
+        if not 0.0 <= rho <= 1.0:
+            raise ScenarioError(f"field 'surface_reflectivity.{pat}': reflectivity must be in [0, 1]")
+    if not 0.0 <= s.default_reflectivity <= 1.0:
+        raise ScenarioError("field 'default_reflectivity': must be in [0, 1]")
+    s.obstacle_detector.validate(prefix="obstacle_detector")
     check_dynamics("ego.dynamics", s.ego.dynamics)
     names = {s.ego.name}
     for i, a in enumerate(s.agents):

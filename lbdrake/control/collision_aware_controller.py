@@ -48,7 +48,7 @@ class ControllerConfig:
     slow_speed_fraction: float = 0.5
     resume_clear_s: float = 1.0
     # Moving obstacles that are no longer observed are kept (predicted at constant velocity)
-    # this long; obstacles observed at rest are kept until observed again. A low object that
+    # this long; obstacles known to be at rest are kept until observed again. A low object that
     # drops out of view close in (seed 003 §2.1.2) must not make the rover drive into it.
     obstacle_memory_s: float = 2.0
     # Below this speed an obstacle counts as at rest.
@@ -124,21 +124,29 @@ class CollisionAwareController(LeafSystem):
     def free_distance(self, s_body: float, obstacles) -> tuple[float, int]:
         """How far the rover can drive along its path before its footprint, widened by
         ``corridor_margin_m`` on each side, meets an obstacle at rest; and that obstacle's id."""
+        still = [ob for ob in obstacles if self._at_rest(ob)]
+        if not still:
+            return math.inf, -1
         reach = self._stopping_distance(self._cruise) + self._config.stop_margin_m + 5.0
         ds = np.arange(0.0, reach, 0.02)
         centres = self._path.points_at(s_body + ds)
         headings = self._path.headings_at(s_body + ds)
         ego_half = (self._ego.half_length_m, self._ego.half_width_m + self._config.corridor_margin_m)
-        best, best_id = math.inf, -1
-        for ob in obstacles:
-            if not self._at_rest(ob):
-                continue
-            hit = _rectangles_overlap(centres, headings, ego_half, np.asarray(ob.p_W), ob.yaw, ob.half_extents)
-            if np.any(hit):
-                d = float(ds[np.argmax(hit)])
-                if d < best:
-                    best, best_id = d, ob.id
-        return best, best_id
+        c_b = np.array([ob.p_W for ob in still])
+        half_b = np.array([ob.half_extents for ob in still])
+        yaw_b = np.array([ob.yaw for ob in still])
+        # Only obstacles within reach of the swept corridor need the exact test.
+        near = np.min(np.linalg.norm(centres[::10, None, :] - c_b[None], axis=2), axis=0) <= (
+            np.hypot(*ego_half) + np.hypot(half_b[:, 0], half_b[:, 1]) + 0.2 + 10 * 0.02)
+        if not np.any(near):
+            return math.inf, -1
+        idx = np.flatnonzero(near)
+        hit = _rectangles_overlap(centres, headings, ego_half, c_b[idx], yaw_b[idx], half_b[idx])
+        if not np.any(hit):
+            return math.inf, -1
+        first = np.where(hit.any(axis=0), hit.argmax(axis=0), len(ds))
+        j = int(np.argmin(first))
+        return float(ds[first[j]]), still[idx[j]].id
 
     def moving_risk(self, t_now: float, s_body: float, speed: float, obstacles):
         """Earliest predicted conflict with a moving obstacle: (time from now or inf, id, min gap)."""
@@ -170,7 +178,8 @@ class CollisionAwareController(LeafSystem):
         for o in context.get_abstract_state(self._memory).get_value():
             if (o.source, o.id) in keys:
                 continue
-            if self._at_rest(o) or t - o.stamp <= cfg.obstacle_memory_s:
+            known_at_rest = o.static or (o.velocity_known and self._at_rest(o))
+            if known_at_rest or t - o.stamp <= cfg.obstacle_memory_s:
                 current.append(o)
         return current
 
@@ -234,16 +243,18 @@ class CollisionAwareController(LeafSystem):
 
 
 def _rectangles_overlap(centres, headings, half, c_b, yaw_b, half_b) -> np.ndarray:
-    """Separating-axis test of many rectangles A (centres (N, 2), headings (N,), common half
-    extents) against one rectangle B; True where they overlap."""
-    ua = np.stack([np.cos(headings), np.sin(headings)], axis=1)       # A's x axes
-    va = np.stack([-ua[:, 1], ua[:, 0]], axis=1)                      # A's y axes
-    ub = np.array([math.cos(yaw_b), math.sin(yaw_b)])
-    vb = np.array([-ub[1], ub[0]])
-    d = c_b[None, :] - centres
-    overlap = np.ones(len(centres), dtype=bool)
-    for axis in (ua, va, np.broadcast_to(ub, ua.shape), np.broadcast_to(vb, ua.shape)):
-        ra = half[0] * np.abs(np.sum(ua * axis, 1)) + half[1] * np.abs(np.sum(va * axis, 1))
-        rb = half_b[0] * np.abs(axis @ ub) + half_b[1] * np.abs(axis @ vb)
-        overlap &= np.abs(np.sum(d * axis, 1)) <= ra + rb
+    """Separating-axis test of rectangles A (centres (N, 2), headings (N,), common half extents)
+    against rectangles B (centres (M, 2), yaws (M,), half extents (M, 2)): (N, M), True where
+    they overlap."""
+    ua = np.stack([np.cos(headings), np.sin(headings)], axis=1)[:, None, :]       # (N, 1, 2)
+    va = np.stack([-ua[..., 1], ua[..., 0]], axis=-1)
+    ub = np.stack([np.cos(yaw_b), np.sin(yaw_b)], axis=1)[None, :, :]             # (1, M, 2)
+    vb = np.stack([-ub[..., 1], ub[..., 0]], axis=-1)
+    d = c_b[None, :, :] - centres[:, None, :]                                      # (N, M, 2)
+    hb0, hb1 = half_b[None, :, 0], half_b[None, :, 1]
+    overlap = np.ones(d.shape[:2], dtype=bool)
+    for axis in (ua, va, ub, vb):
+        ra = half[0] * np.abs(np.sum(ua * axis, -1)) + half[1] * np.abs(np.sum(va * axis, -1))
+        rb = hb0 * np.abs(np.sum(ub * axis, -1)) + hb1 * np.abs(np.sum(vb * axis, -1))
+        overlap &= np.abs(np.sum(d * axis, -1)) <= ra + rb
     return overlap

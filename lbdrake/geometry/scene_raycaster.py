@@ -33,9 +33,9 @@ class GeometryInfo:
 
 @dc.dataclass
 class RayHits:
-    t_hit: np.ndarray          # (N,) distance along the unit ray, inf where nothing was hit
+    t_hit: np.ndarray          # (N,) float32 distance along the unit ray, inf where nothing was hit
     geometry: np.ndarray       # (N,) index into SceneRaycaster.geometries, -1 where no hit
-    normal_W: np.ndarray       # (N, 3) unit surface normal in the world frame (zeros where no hit)
+    normal_W: np.ndarray       # (N, 3) float32 unit surface normal, world frame (0 where no hit)
 
 
 def shape_to_open3d(shape) -> o3d.geometry.TriangleMesh:
@@ -45,9 +45,10 @@ def shape_to_open3d(shape) -> o3d.geometry.TriangleMesh:
         m.translate(-0.5 * np.array([shape.width(), shape.depth(), shape.height()]))
         return m
     if isinstance(shape, Cylinder):
-        return o3d.geometry.TriangleMesh.create_cylinder(shape.radius(), shape.length(), 48)
+        # 256 facets: the chord error of a 1 m radius stays below 0.1 mm.
+        return o3d.geometry.TriangleMesh.create_cylinder(shape.radius(), shape.length(), 256)
     if isinstance(shape, Sphere):
-        return o3d.geometry.TriangleMesh.create_sphere(shape.radius(), 24)
+        return o3d.geometry.TriangleMesh.create_sphere(shape.radius(), 64)
     if isinstance(shape, Ellipsoid):
         m = o3d.geometry.TriangleMesh.create_sphere(1.0, 24)
         v = np.asarray(m.vertices) * np.array([shape.a(), shape.b(), shape.c()])
@@ -100,6 +101,7 @@ class SceneRaycaster:
         self._dynamic: dict = {}                 # frame_id -> (scene, {o3d id: index})
         exclude = set(exclude_frames)
         world = inspector.world_frame_id()
+        vertices = {}
         all_ids = GeometrySet(inspector.GetAllGeometryIds())
         # Sorted so that the mirrored scene (and every hit index) is the same from run to run.
         for gid in sorted(inspector.GetGeometryIds(all_ids, role), key=lambda g: g.get_value()):
@@ -119,45 +121,103 @@ class SceneRaycaster:
                 self._static_ids[o3d_id] = idx
             else:
                 mesh.transform(X_FG.GetAsMatrix4())
+                vertices.setdefault(frame, []).append(np.asarray(mesh.vertices))
                 scene, ids = self._dynamic.setdefault(frame, (o3d.t.geometry.RaycastingScene(), {}))
                 ids[scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(mesh))] = idx
         self._static_lut = _lookup(self._static_ids)
         self._dynamic_luts = {f: _lookup(ids) for f, (_, ids) in self._dynamic.items()}
+        # Bounding sphere (centre in F, radius) of each moving frame's geometry.
+        self._sphere = {}
+        for frame, verts in vertices.items():
+            v = np.concatenate(verts)
+            c = 0.5 * (v.min(axis=0) + v.max(axis=0))
+            self._sphere[frame] = (c, float(np.linalg.norm(v - c, axis=1).max()) + 1e-3)
 
     @property
     def dynamic_frames(self) -> list:
         return list(self._dynamic)
 
     def cast(self, origins_W: np.ndarray, directions_W: np.ndarray, X_WF: dict | None = None) -> RayHits:
-        """Casts rays p = o + t d (d unit length, both (N, 3), world frame). ``X_WF`` gives the
-        current pose of every moving frame."""
-        o = np.ascontiguousarray(origins_W, dtype=np.float32).reshape(-1, 3)
-        d = np.ascontiguousarray(directions_W, dtype=np.float32).reshape(-1, 3)
-        if len(o) == 1 and len(d) > 1:
-            o = np.broadcast_to(o, d.shape)
-        rays = np.concatenate([o, d], axis=1)
-        res = self._static.cast_rays(o3d.core.Tensor(rays))
-        t = res["t_hit"].numpy().astype(np.float64)
+        """Casts rays p = o + t d (d unit length, both (N, 3) or o (1, 3); world frame). ``X_WF``
+        gives the current pose of every moving frame."""
+        d = np.asarray(directions_W, dtype=np.float64).reshape(-1, 3)
+        o = np.asarray(origins_W, dtype=np.float64).reshape(-1, 3)
+        return self.cast_segments(o, d, np.array([0, len(d)]), [X_WF or {}])
+
+    def cast_segments(self, origins_W: np.ndarray, directions_W: np.ndarray, seg_start: np.ndarray,
+                      X_WF_per_segment: list) -> RayHits:
+        """Casts rays in segments: rays seg_start[k]:seg_start[k+1] start at origins_W[k] and see
+        the moving frames at X_WF_per_segment[k] (e.g. the slices of a spinning lidar, each cast
+        from the sensor pose of its slice time). With a single segment, origins_W may also give
+        one origin per ray. The static scene is cast once for all rays."""
+        origins_W = np.asarray(origins_W, dtype=np.float32).reshape(-1, 3)
+        rays = np.empty((len(directions_W), 6), dtype=np.float32)
+        rays[:, 3:] = directions_W
+        if len(seg_start) == 2 and len(origins_W) == len(rays):
+            rays[:, :3] = origins_W
+        else:
+            for k, (lo, hi) in enumerate(zip(seg_start[:-1], seg_start[1:])):
+                rays[lo:hi, :3] = origins_W[k]
+        frames = {}
+        for frame in self._dynamic:
+            try:
+                frames[frame] = np.array([X_WF[frame].GetAsMatrix4() for X_WF in X_WF_per_segment])
+            except KeyError:
+                raise KeyError(f"no pose given for moving frame {frame}") from None
+        return self.cast_prepared(rays, seg_start, frames)
+
+    def cast_prepared(self, rays: np.ndarray, seg_start: np.ndarray, X_WF: dict,
+                      segment_cones=None) -> RayHits:
+        """cast_segments on a ready (N, 6) float32 [origin, direction] array, with each moving
+        frame's poses as X_WF[frame] = (S, 4, 4) matrices, one per segment. ``segment_cones``
+        = (axes_W (S, 3), half_angles (S,)) bounds each segment's directions, so that a moving
+        body is only tested against the rays of segments that point at it."""
+        res = self._static.cast_rays(o3d.core.Tensor.from_numpy(rays))
+        t = res["t_hit"].numpy()
         gid = res["geometry_ids"].numpy()
         geometry = np.where(np.isfinite(t), self._static_lut[np.minimum(gid, len(self._static_lut) - 1)], -1)
-        normal = res["primitive_normals"].numpy().astype(np.float64)
+        normal = res["primitive_normals"].numpy()          # zeros where nothing was hit
+        o, d = rays[:, :3], rays[:, 3:]
         for frame, (scene, _) in self._dynamic.items():
-            X = (X_WF or {}).get(frame)
-            if X is None:
+            if frame not in X_WF:
                 raise KeyError(f"no pose given for moving frame {frame}")
-            R_FW = X.rotation().matrix().T
-            o_F = (o - X.translation()) @ R_FW.T
-            d_F = d @ R_FW.T
-            r = scene.cast_rays(o3d.core.Tensor(np.concatenate([o_F, d_F], axis=1).astype(np.float32)))
-            t_f = r["t_hit"].numpy().astype(np.float64)
-            closer = t_f < t
+            M = X_WF[frame]
+            centre_F, radius = self._sphere[frame]
+            centres = (M[:, :3, :3] @ centre_F + M[:, :3, 3]).astype(np.float32)
+            segs = np.arange(len(M))
+            if segment_cones is not None:
+                axes, half = segment_cones
+                seg_origin = rays[seg_start[:-1], :3]
+                to_c = centres - seg_origin
+                dist = np.linalg.norm(to_c, axis=1)
+                cos_a = np.einsum("ij,ij->i", to_c, axes) / np.maximum(dist, 1e-9)
+                ang = np.arccos(np.clip(cos_a, -1.0, 1.0))
+                spread = np.arcsin(np.clip(radius / np.maximum(dist, 1e-9), 0.0, 1.0))
+                segs = np.flatnonzero((dist <= radius) | (ang <= half + spread + 1e-3))
+                if not len(segs):
+                    continue
+            idx = np.concatenate([np.arange(seg_start[k], seg_start[k + 1]) for k in segs])
+            seg_of = np.repeat(segs, np.diff(seg_start)[segs])
+            # Only rays that pass the frame's bounding sphere can hit it.
+            w = centres[seg_of] - o[idx]
+            tc = np.einsum("ij,ij->i", w, d[idx])
+            near = (np.einsum("ij,ij->i", w, w) - tc * tc <= radius * radius) & (tc >= -radius) & (tc - radius < t[idx])
+            if not np.any(near):
+                continue
+            idx, seg_of = idx[near], seg_of[near]
+            R_FW = M[seg_of, :3, :3].transpose(0, 2, 1).astype(np.float32)
+            p_WF = M[seg_of, :3, 3].astype(np.float32)
+            o_F = np.einsum("nij,nj->ni", R_FW, o[idx] - p_WF)
+            d_F = np.einsum("nij,nj->ni", R_FW, d[idx])
+            hit = scene.cast_rays(o3d.core.Tensor(np.concatenate([o_F, d_F], axis=1)))
+            t_f = hit["t_hit"].numpy()
+            closer = t_f < t[idx]
             if np.any(closer):
+                j = idx[closer]
                 lut = self._dynamic_luts[frame]
-                t[closer] = t_f[closer]
-                g = r["geometry_ids"].numpy()[closer]
-                geometry[closer] = lut[np.minimum(g, len(lut) - 1)]
-                normal[closer] = r["primitive_normals"].numpy()[closer] @ R_FW
-        normal[~np.isfinite(t)] = 0.0
+                t[j] = t_f[closer]
+                geometry[j] = lut[np.minimum(hit["geometry_ids"].numpy()[closer], len(lut) - 1)]
+                normal[j] = np.einsum("nji,nj->ni", R_FW[closer], hit["primitive_normals"].numpy()[closer])
         return RayHits(t_hit=t, geometry=geometry, normal_W=normal)
 
 

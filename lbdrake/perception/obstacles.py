@@ -21,7 +21,8 @@ class Obstacle:
     yaw: float                   # footprint orientation (rad)
     half_extents: tuple[float, float]  # footprint half length / half width (m)
     v_W: tuple[float, float] = (0.0, 0.0)  # ground velocity (m/s)
-    static: bool = False
+    static: bool = False         # part of the fixed structure (walls)
+    velocity_known: bool = True  # False for a new detection whose velocity is not estimated yet
 
     def predicted_center(self, t: float) -> np.ndarray:
         """Footprint centre at simulation time t, constant velocity from the capture time."""

@@ -34,10 +34,6 @@ class OracleConfig:
     # (scan period + detection + track confirmation over a few scans).
     onboard_rate_hz: float = 10.0
     onboard_latency_s: float = 0.3
-    lidar_range_m: float = 100.0
-    # Beam elevations of the rover's lidar: VLP-16, -15..+15 deg every 2 deg (seed 003 table 3).
-    lidar_beam_elevations_deg: list[float] = dc.field(
-        default_factory=lambda: [float(e) for e in range(-15, 16, 2)])
     # The detector removes returns below this height as ground, then needs returns from
     # lidar_min_rings beams on what is left of an object (fewer look like curbs or clutter).
     # On the 0.15 m RC car at most two VLP-16 rings survive from the rover's mount at any
@@ -52,14 +48,9 @@ class OracleConfig:
 
     def validate(self, prefix: str = "oracle") -> None:
         from lbdrake.scenario import ScenarioError
-        if not self.lidar_beam_elevations_deg:
-            raise ScenarioError(f"field '{prefix}.lidar_beam_elevations_deg': empty beam table")
-        if any(not -90 < e < 90 for e in self.lidar_beam_elevations_deg):
-            raise ScenarioError(f"field '{prefix}.lidar_beam_elevations_deg': elevations must be "
-                                "within (-90, 90) deg")
         if self.lidar_min_rings < 1:
             raise ScenarioError(f"field '{prefix}.lidar_min_rings': must be >= 1")
-        for name in ("onboard_rate_hz", "lidar_range_m", "sample_spacing_m"):
+        for name in ("onboard_rate_hz", "sample_spacing_m"):
             if not getattr(self, name) > 0:
                 raise ScenarioError(f"field '{prefix}.{name}': must be > 0, got {getattr(self, name)}")
         for name in ("onboard_latency_s", "camera_processing_s", "lidar_ground_clearance_m"):
@@ -140,8 +131,9 @@ class OraclePerception(LeafSystem):
     Outputs: ``obstacles`` (ObstacleList), ``observable`` (one flag per dynamic target)."""
 
     def __init__(self, config: OracleConfig, raycaster_onboard, targets: list[OracleTarget],
-                 ego_frame_id, X_BS: RigidTransform, camera=None, raycaster_camera=None,
-                 camera_latency_s: float = 0.0, name: str = "oracle_perception"):
+                 ego_frame_id, X_BS: RigidTransform, beam_elevations_deg, lidar_range_m: float,
+                 camera=None, raycaster_camera=None, camera_latency_s: float = 0.0,
+                 report_onboard: bool = True, name: str = "oracle_perception"):
         super().__init__()
         self.set_name(name)
         self._config = config
@@ -154,7 +146,11 @@ class OraclePerception(LeafSystem):
         self._camera = camera
         self._latency = {"onboard": config.onboard_latency_s,
                          "camera": camera_latency_s + config.camera_processing_s}
-        self._beams = np.sort(np.radians(config.lidar_beam_elevations_deg))
+        self._beams = np.sort(np.radians(beam_elevations_deg))
+        self._lidar_range = lidar_range_m
+        # With sensor perception the onboard channel only feeds the metrics (what the lidar
+        # could have seen), not the obstacles output.
+        self._report_onboard = report_onboard
         self._owner_tables = {}
         self._tan_min = math.tan(self._beams[0])
         self._tan_max = math.tan(self._beams[-1])
@@ -264,7 +260,7 @@ class OraclePerception(LeafSystem):
     def _lidar_fov(self, d_S, dist):
         horiz = np.hypot(d_S[:, 0], d_S[:, 1])
         tan_el = d_S[:, 2] / np.maximum(horiz, 1e-9)
-        return (dist <= self._config.lidar_range_m) & (tan_el >= self._tan_min) & (tan_el <= self._tan_max)
+        return (dist <= self._lidar_range) & (tan_el >= self._tan_min) & (tan_el <= self._tan_max)
 
     def _camera_fov(self, d_C, dist):
         z = d_C[:, 2]
@@ -349,6 +345,8 @@ class OraclePerception(LeafSystem):
         t = context.get_time()
         out = []
         for channel, items in captures.pending.items():
+            if channel == "onboard" and not self._report_onboard:
+                continue
             latency = self._latency[channel]
             ready = [obs for (stamp, obs) in items if stamp + latency <= t + 1e-9]
             if ready:

@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.geometry import Box, Meshcat, Rgba, Sphere
+from pydrake.geometry import Box, Meshcat, Rgba
+from pydrake.perception import BaseField, Fields, PointCloud
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import LeafSystem
 
 from lbdrake.perception.obstacles import ObstacleList
+from lbdrake.sensors.lidar import LidarScan, colour_points
 
 _SOURCE_COLOURS = {"lidar": Rgba(1.0, 0.1, 0.1, 0.45), "camera": Rgba(0.1, 0.8, 1.0, 0.45)}
 _SLOTS = 8
@@ -61,3 +63,50 @@ class PerceptionVisualizer(LeafSystem):
                                           list(_SOURCE_COLOURS.get(o.source, _SOURCE_COLOURS["lidar"]).rgba),
                                           time_in_recording=t)
             self._meshcat.SetProperty(path, "visible", k < len(moving), time_in_recording=t)
+
+
+class LidarCloudRecorder(LeafSystem):
+    """Shows each new lidar scan in Meshcat, in the world frame (each slice placed with the pose
+    it was cast from), and records it into the replay: every ``every``-th scan becomes its own
+    cloud object, visible from its scan's end until the next recorded one."""
+
+    def __init__(self, meshcat: Meshcat, sensor: str, period_s: float, every: int = 2,
+                 voxel_m: float = 0.05, colour_by: str = "intensity", point_size: float = 0.03):
+        super().__init__()
+        self.set_name(f"{sensor}_cloud_recorder")
+        self._meshcat = meshcat
+        self._prefix = f"/lidar/{sensor}"
+        self._every = max(1, int(every))
+        self._voxel = voxel_m
+        self._colour_by = colour_by
+        self._point_size = point_size
+        self._scan = self.DeclareAbstractInputPort("scan", AbstractValue.Make(LidarScan.empty()))
+        self._seen = {"count": 0, "last_stamp": None, "last_path": None}
+        self.DeclarePeriodicPublishEvent(period_s, 0.0, self._publish)
+
+    def _publish(self, context):
+        scan = self._scan.Eval(context)
+        seen = self._seen      # publish-side bookkeeping only; outputs never depend on it
+        if len(scan) == 0 or scan.stamp == seen["last_stamp"]:
+            return
+        seen["last_stamp"] = scan.stamp
+        k = seen["count"]
+        seen["count"] += 1
+        if k % self._every:
+            return
+        p = scan.points_world()
+        keys = np.floor(p / self._voxel).astype(np.int64)
+        _, first = np.unique(keys, axis=0, return_index=True)
+        rgb = colour_points(scan, self._colour_by)[first]
+        cloud = PointCloud(len(first), Fields(BaseField.kXYZs | BaseField.kRGBs))
+        cloud.mutable_xyzs()[:] = p[first].T
+        cloud.mutable_rgbs()[:] = rgb.T
+        path = f"{self._prefix}/{k // self._every}"
+        t = context.get_time()
+        self._meshcat.SetObject(path, cloud, self._point_size)
+        self._meshcat.SetProperty(path, "visible", False, time_in_recording=0.0)
+        self._meshcat.SetProperty(path, "visible", True, time_in_recording=t)
+        if seen["last_path"] is not None:
+            self._meshcat.SetProperty(seen["last_path"], "visible", False, time_in_recording=t)
+            self._meshcat.SetProperty(seen["last_path"], "visible", False)
+        seen["last_path"] = path

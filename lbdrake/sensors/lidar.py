@@ -1,0 +1,423 @@
+"""A ray-cast lidar for Drake: real beam tables, per-point time, motion distortion.
+
+A spinning lidar fires its columns over the rotation period (clockwise seen from above, as
+Velodyne and Hesai units turn), each column's lasers one after another. The ``Lidar`` system
+casts a revolution in ``slices_per_revolution`` slices, each from the sensor pose at the slice's
+mid time, so a moving vehicle gets the motion-distorted scan a real unit delivers (seed 001
+§4.4). Every point carries its firing time since the scan start.
+
+Measurement model: range noise N(0, sigma) at the preset's accuracy; no return inside the
+minimum range, beyond the maximum range or from open sky; received power
+P = rho cos(theta) / R^2 (seed 001 eq. 2.2, rho the surface reflectivity, theta the incidence
+angle, R in m) reported as ``intensity``; the return probability is a logistic function of
+log P centred where a ``max_range_reflectivity`` target at normal incidence sits at max range.
+All randomness comes from the scenario seed, the lidar index and the scan and slice number.
+
+The slice events only record the sensor and moving-body poses; the whole revolution is cast
+in one batch once its last slice time has passed (the static scene once for all rays, each
+moving body with its pose at each ray's slice), and published at the first slice of the next
+revolution, in the sensor frame as fired (points of different slices are in the sensor frame at their own times: raw, not
+deskewed), with the true sensor poses at the slice times for mapping and tests.
+"""
+
+import dataclasses as dc
+import fnmatch
+import math
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.geometry import QueryObject
+from pydrake.math import RigidTransform, RollPitchYaw
+from pydrake.perception import BaseField, Fields, PointCloud
+from pydrake.systems.framework import LeafSystem
+
+from lbdrake.sensors.lidar_presets import PRESETS, LidarPreset
+
+
+@dc.dataclass
+class MountConfig:
+    """Pose of a sensor frame S on a vehicle body B (X_BS): translation in m, roll-pitch-yaw in deg."""
+
+    xyz: list[float] = dc.field(default_factory=lambda: [0.0, 0.0, 0.586])
+    rpy_deg: list[float] = dc.field(default_factory=lambda: [0.0, 0.0, 0.0])
+
+    def transform(self) -> RigidTransform:
+        return RigidTransform(RollPitchYaw(np.radians(self.rpy_deg)), np.asarray(self.xyz, float))
+
+
+@dc.dataclass
+class LidarConfig:
+    name: str = "top_lidar"
+    # One of lidar_presets.PRESETS, or "custom" with beam_elevations_deg.
+    preset: str = "VLP-16"
+    mount: MountConfig = dc.field(default_factory=MountConfig)
+    # Overrides of the preset (0 or empty: the preset's value).
+    beam_elevations_deg: list[float] = dc.field(default_factory=list)
+    azimuth_step_deg: float = 0.0
+    rotation_rate_hz: float = 0.0
+    horizontal_fov_deg: float = 0.0
+    min_range_m: float = 0.0
+    max_range_m: float = 0.0
+    range_sigma_m: float = -1.0
+    # Centre of the horizontal field of view, from the sensor's x axis, counter-clockwise.
+    fov_center_deg: float = 0.0
+    # Azimuth where a revolution starts (the driver's cut angle); 180: behind the sensor.
+    scan_start_azimuth_deg: float = 180.0
+    slices_per_revolution: int = 36
+    range_noise: bool = True
+    # Width of the return-probability step in natural-log units of received power.
+    detection_softness: float = 0.5
+    # Colour of the Meshcat cloud: "intensity" or "ring".
+    colour_by: str = "intensity"
+
+    def validate(self, prefix: str) -> None:
+        from lbdrake.scenario import ScenarioError
+        if self.preset != "custom" and self.preset not in PRESETS:
+            raise ScenarioError(f"field '{prefix}.preset': unknown lidar preset '{self.preset}' "
+                                f"(one of {', '.join(PRESETS)}, or custom)")
+        if self.preset == "custom" and not self.beam_elevations_deg:
+            raise ScenarioError(f"field '{prefix}.beam_elevations_deg': empty beam table "
+                                "(a custom lidar needs one)")
+        if any(not (-90.0 < e < 90.0) for e in self.beam_elevations_deg):
+            raise ScenarioError(f"field '{prefix}.beam_elevations_deg': elevations must lie "
+                                "within (-90, 90) deg")
+        m = self.mount
+        if len(m.xyz) != 3 or len(m.rpy_deg) != 3 or not all(map(math.isfinite, [*m.xyz, *m.rpy_deg])):
+            raise ScenarioError(f"field '{prefix}.mount': not a valid transform (xyz and rpy_deg "
+                                "need three finite numbers each)")
+        for name in ("azimuth_step_deg", "rotation_rate_hz", "min_range_m", "max_range_m"):
+            if getattr(self, name) < 0:
+                raise ScenarioError(f"field '{prefix}.{name}': must be > 0, got {getattr(self, name)}")
+        if self.horizontal_fov_deg < 0 or self.horizontal_fov_deg > 360:
+            raise ScenarioError(f"field '{prefix}.horizontal_fov_deg': must be in (0, 360], "
+                                f"got {self.horizontal_fov_deg}")
+        if self.preset == "custom" and (self.azimuth_step_deg <= 0 or self.rotation_rate_hz <= 0
+                                         or self.horizontal_fov_deg <= 0 or self.max_range_m <= 0):
+            raise ScenarioError(f"field '{prefix}': a custom lidar needs azimuth_step_deg, "
+                                "rotation_rate_hz, horizontal_fov_deg and max_range_m > 0")
+        if self.slices_per_revolution < 1:
+            raise ScenarioError(f"field '{prefix}.slices_per_revolution': must be >= 1")
+        if self.detection_softness <= 0:
+            raise ScenarioError(f"field '{prefix}.detection_softness': must be > 0")
+        if self.colour_by not in ("intensity", "ring"):
+            raise ScenarioError(f"field '{prefix}.colour_by': 'intensity' or 'ring'")
+        spec = self.resolved()
+        if spec.min_range_m >= spec.max_range_m:
+            raise ScenarioError(f"field '{prefix}.min_range_m': must be below max_range_m")
+
+    def resolved(self) -> LidarPreset:
+        """The preset with this config's overrides applied."""
+        if self.preset == "custom":
+            base = LidarPreset(name="custom", elevations_deg=(), azimuth_step_deg=1.0, rotation_rate_hz=10.0,
+                               horizontal_fov_deg=360.0, min_range_m=0.1, max_range_m=100.0,
+                               range_sigma_m=0.02, laser_firing_dt_s=0.0)
+        else:
+            base = PRESETS[self.preset]
+        over = {}
+        if self.beam_elevations_deg:
+            over["elevations_deg"] = tuple(float(e) for e in self.beam_elevations_deg)
+        for name in ("azimuth_step_deg", "rotation_rate_hz", "horizontal_fov_deg", "min_range_m", "max_range_m"):
+            if getattr(self, name) > 0:
+                over[name] = float(getattr(self, name))
+        if self.range_sigma_m >= 0:
+            over["range_sigma_m"] = self.range_sigma_m
+        return dc.replace(base, **over)
+
+
+@dc.dataclass(frozen=True)
+class BeamPattern:
+    """Every ray of one revolution in firing order."""
+
+    directions_S: np.ndarray   # (N, 3) unit vectors in the sensor frame
+    time: np.ndarray           # (N,) firing time since scan start (s)
+    ring: np.ndarray           # (N,) beam rank by elevation, 0 lowest
+    slice_start: np.ndarray    # (slices + 1,) index of the first ray of each slice
+    period_s: float
+    slices: int
+
+
+def beam_pattern(spec: LidarPreset, config: LidarConfig) -> BeamPattern:
+    elev = np.radians(np.asarray(spec.elevations_deg, float))
+    n_beams = len(elev)
+    ring = np.argsort(np.argsort(elev, kind="stable"), kind="stable")
+    period = 1.0 / spec.rotation_rate_hz
+    step = math.radians(spec.azimuth_step_deg)
+    if spec.spinning:
+        n_cols = int(round(2 * math.pi / step))
+        col_dt = period / n_cols
+        start = math.radians(config.scan_start_azimuth_deg)
+        t_col = np.arange(n_cols) * col_dt
+        t = (t_col[:, None] + np.arange(n_beams)[None, :] * spec.laser_firing_dt_s).ravel()
+        az = start - 2 * math.pi * t / period                    # clockwise
+        fov = math.radians(spec.horizontal_fov_deg)
+        centre = math.radians(config.fov_center_deg)
+        rel = (az - centre + math.pi) % (2 * math.pi) - math.pi
+        keep = np.abs(rel) <= fov / 2 + 1e-9 if spec.horizontal_fov_deg < 360 else np.ones(len(t), bool)
+    else:
+        # Solid state: columns swept left to right across the field of view over the frame.
+        fov = math.radians(spec.horizontal_fov_deg)
+        n_cols = int(round(fov / step)) + 1
+        col_dt = period / n_cols
+        t = (np.arange(n_cols)[:, None] * col_dt + np.zeros(n_beams)[None, :]).ravel()
+        az = (math.radians(config.fov_center_deg) + fov / 2 - np.arange(n_cols) * step)
+        az = np.repeat(az, n_beams)
+        keep = np.ones(len(t), bool)
+    el = np.tile(elev, n_cols)
+    rings = np.tile(ring, n_cols)
+    t, az, el, rings = t[keep], az[keep], el[keep], rings[keep]
+    d = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], axis=1).astype(np.float32)
+    slices = config.slices_per_revolution
+    edges = np.searchsorted(t, np.arange(slices + 1) * period / slices - 1e-12)
+    edges[-1] = len(t)
+    return BeamPattern(directions_S=d, time=t.astype(np.float32), ring=rings.astype(np.uint16), slice_start=edges,
+                       period_s=period, slices=slices)
+
+
+@dc.dataclass(frozen=True)
+class LidarScan:
+    """One revolution (frame) of points in XYZIRT layout plus range, in the sensor frame."""
+
+    sensor: str
+    stamp: float                     # scan start time (simulation clock, s)
+    xyz: np.ndarray                  # (N, 3) float32, sensor frame at each point's firing time
+    intensity: np.ndarray            # (N,) float32, rho cos(theta) / R^2
+    ring: np.ndarray                 # (N,) uint16
+    time: np.ndarray                 # (N,) float32, s since stamp
+    range: np.ndarray                # (N,) float32, measured range (m)
+    slice_times: np.ndarray = dc.field(default_factory=lambda: np.zeros(0))   # (S,) absolute
+    slice_poses: tuple = ()          # (S,) true X_WS at the slice times (RigidTransform)
+    period_s: float = 0.1
+    truth_range: np.ndarray = dc.field(default_factory=lambda: np.zeros(0, np.float32))  # noiseless
+
+    def __len__(self) -> int:
+        return len(self.xyz)
+
+    def __deepcopy__(self, memo):
+        return self                  # never mutated: Drake's value copies may share it
+
+    @property
+    def X_WS_start(self) -> RigidTransform:
+        return self.slice_poses[0] if self.slice_poses else RigidTransform()
+
+    @property
+    def X_WS_end(self) -> RigidTransform:
+        return self.slice_poses[-1] if self.slice_poses else RigidTransform()
+
+    def points_world(self) -> np.ndarray:
+        """Each point placed with the true pose of its slice (what a perfect deskew gives)."""
+        if not self.slice_poses:
+            return self.xyz.astype(float)
+        out = np.empty((len(self), 3))
+        n = len(self.slice_poses)
+        k = np.clip((self.time / (self.period_s / n)).astype(int), 0, n - 1)
+        for i, X in enumerate(self.slice_poses):
+            m = k == i
+            if np.any(m):
+                out[m] = self.xyz[m] @ X.rotation().matrix().T + X.translation()
+        return out
+
+    def to_point_cloud(self, colour_by: str = "intensity") -> PointCloud:
+        cloud = PointCloud(len(self), Fields(BaseField.kXYZs | BaseField.kRGBs))
+        if len(self):
+            cloud.mutable_xyzs()[:] = self.xyz.T
+            cloud.mutable_rgbs()[:] = colour_points(self, colour_by).T
+        return cloud
+
+    @staticmethod
+    def from_parts(sensor, stamp, part, slice_times, slice_poses, period) -> "LidarScan":
+        xyz, intensity, ring, time, rng, truth = part
+        return LidarScan(sensor=sensor, stamp=stamp, xyz=xyz, intensity=intensity, ring=ring, time=time,
+                         range=rng, slice_times=slice_times, slice_poses=tuple(slice_poses),
+                         period_s=period, truth_range=truth)
+
+    @staticmethod
+    def empty(sensor: str = "") -> "LidarScan":
+        z = np.zeros(0, np.float32)
+        return LidarScan(sensor=sensor, stamp=0.0, xyz=np.zeros((0, 3), np.float32), intensity=z,
+                         ring=np.zeros(0, np.uint16), time=z, range=z)
+
+
+def colour_points(scan: LidarScan, colour_by: str) -> np.ndarray:
+    """(N, 3) uint8 colours: a blue-to-yellow ramp over log intensity, or over the ring."""
+    if colour_by == "ring":
+        v = scan.ring / max(1.0, float(scan.ring.max(initial=1)))
+    else:
+        li = np.log10(np.maximum(scan.intensity, 1e-6))
+        v = np.clip((li + 4.0) / 4.0, 0.0, 1.0)      # 1e-4 .. 1
+    r = np.clip(255 * (1.5 * v - 0.25), 0, 255)
+    g = np.clip(255 * (1.2 * v), 0, 255)
+    b = np.clip(255 * (1.0 - v), 0, 255)
+    return np.stack([r, g, b], axis=1).astype(np.uint8)
+
+
+def reflectivity_table(geometries, patterns: dict, default: float) -> np.ndarray:
+    """Per raycaster geometry, the reflectivity of the first matching glob in ``patterns``
+    (matched against the scoped geometry name, then the frame name), else ``default``."""
+    out = np.full(len(geometries) + 1, default, dtype=float)   # last entry: misses
+    for k, g in enumerate(geometries):
+        for pat, rho in patterns.items():
+            if fnmatch.fnmatch(g.name, pat) or fnmatch.fnmatch(g.frame_name, pat):
+                out[k] = rho
+                break
+    return out
+
+
+class Lidar(LeafSystem):
+    """Input ``query`` (SceneGraph QueryObject). Outputs ``scan`` (LidarScan), ``point_cloud``
+    (Drake PointCloud in the sensor frame, coloured by intensity or ring) and ``X_WS`` (true
+    sensor pose at the end of the scan, to place the cloud)."""
+
+    def __init__(self, config: LidarConfig, raycaster, body_frame_id, seed: int, index: int = 0,
+                 reflectivity: dict | None = None, default_reflectivity: float = 0.5):
+        super().__init__()
+        self.set_name(config.name)
+        self._config = config
+        self._spec = config.resolved()
+        self._pattern = beam_pattern(self._spec, config)
+        self._raycaster = raycaster
+        self._body_frame = body_frame_id
+        self._X_BS = config.mount.transform()
+        self._seed = int(seed)
+        self._index = int(index)
+        self._rho = reflectivity_table(raycaster.geometries, reflectivity or {}, default_reflectivity)
+        spec = self._spec
+        self._log_p50 = math.log(spec.max_range_reflectivity / spec.max_range_m ** 2)
+        # Above this power (z > 9) the return probability exceeds 0.9998: kept without a draw.
+        self._p_sure = math.exp(self._log_p50 + 9.0 * config.detection_softness)
+        self._rho32 = self._rho.astype(np.float32)
+        self._slice_dt = self._pattern.period_s / self._pattern.slices
+        # A cone around each slice's directions (sensor frame), to cull moving bodies per slice.
+        p = self._pattern
+        self._equal_slices = bool(np.all(np.diff(p.slice_start) == len(p.time) // p.slices))
+        self._cone_axes = np.zeros((p.slices, 3))
+        self._cone_half = np.zeros(p.slices)
+        for k in range(p.slices):
+            d = p.directions_S[p.slice_start[k]:p.slice_start[k + 1]].astype(float)
+            if len(d):
+                a = d.mean(axis=0)
+                a /= max(np.linalg.norm(a), 1e-9)
+                self._cone_axes[k] = a
+                self._cone_half[k] = float(np.arccos(np.clip(d @ a, -1, 1)).max())
+
+        self._query = self.DeclareAbstractInputPort("query", AbstractValue.Make(QueryObject()))
+        self._partial = self.DeclareAbstractState(AbstractValue.Make(_Partial()))
+        self._scan = self.DeclareAbstractState(AbstractValue.Make(LidarScan.empty(config.name)))
+        self.DeclarePeriodicUnrestrictedUpdateEvent(self._slice_dt, 0.5 * self._slice_dt, self._on_slice)
+        self.DeclareAbstractOutputPort("scan", lambda: AbstractValue.Make(LidarScan.empty(config.name)),
+                                       self._calc_scan, prerequisites_of_calc={self.xa_ticket()})
+        self.DeclareAbstractOutputPort("point_cloud", lambda: AbstractValue.Make(PointCloud()),
+                                       self._calc_cloud, prerequisites_of_calc={self.xa_ticket()})
+        self.DeclareAbstractOutputPort("X_WS", lambda: AbstractValue.Make(RigidTransform()),
+                                       self._calc_pose, prerequisites_of_calc={self.xa_ticket()})
+
+    @property
+    def spec(self) -> LidarPreset:
+        return self._spec
+
+    @property
+    def pattern(self) -> BeamPattern:
+        return self._pattern
+
+    @property
+    def X_BS(self) -> RigidTransform:
+        return self._X_BS
+
+    @property
+    def rays_per_revolution(self) -> int:
+        return len(self._pattern.time)
+
+    # -- casting ---------------------------------------------------------------------------------
+
+    def cast_revolution(self, X_WS: np.ndarray, X_WF: dict, scan_index: int):
+        """Casts all slices of one revolution, slice k from sensor pose X_WS[k] (S, 4, 4) with
+        every moving frame at X_WF[frame][k]: (xyz_S, intensity, ring, time, range, truth)."""
+        p = self._pattern
+        R = X_WS[:, :3, :3].astype(np.float32)
+        rays = np.empty((len(p.time), 6), dtype=np.float32)
+        if self._equal_slices:
+            n = len(p.time) // p.slices
+            d = np.matmul(p.directions_S.reshape(p.slices, n, 3), R.transpose(0, 2, 1))
+            rays[:, 3:] = d.reshape(-1, 3)
+            rays[:, :3] = np.repeat(X_WS[:, :3, 3], n, axis=0)
+        else:
+            for k in range(p.slices):
+                lo, hi = p.slice_start[k], p.slice_start[k + 1]
+                rays[lo:hi, :3] = X_WS[k, :3, 3]
+                rays[lo:hi, 3:] = p.directions_S[lo:hi] @ R[k].T
+        axes = np.einsum("kij,kj->ki", X_WS[:, :3, :3], self._cone_axes)
+        hits = self._raycaster.cast_prepared(rays, p.slice_start, X_WF, segment_cones=(axes, self._cone_half))
+        return self._measure(hits, p.directions_S, rays[:, 3:], p.ring, p.time,
+                             np.random.default_rng([self._seed, self._index, scan_index]))
+
+    def _measure(self, hits, d_S, d_W, ring, t, rng):
+        spec = self._spec
+        r = hits.t_hit                                   # inf where nothing was hit
+        ok = (r >= spec.min_range_m) & (r <= spec.max_range_m)
+        nrm = hits.normal_W
+        cos_inc = np.abs(nrm[:, 0] * d_W[:, 0] + nrm[:, 1] * d_W[:, 1] + nrm[:, 2] * d_W[:, 2])
+        with np.errstate(invalid="ignore"):
+            power = self._rho32[hits.geometry] * cos_inc / (r * r)
+        # Return with probability sigmoid((ln P - ln P50) / softness). Far above the threshold
+        # (z > 9) that is above 0.9998, so only the weak returns draw a random number.
+        keep = ok & (power > self._p_sure)
+        weak = np.flatnonzero(ok & ~keep)
+        if len(weak):
+            with np.errstate(divide="ignore", over="ignore"):
+                z = (np.log(np.maximum(power[weak], 1e-30)) - self._log_p50) / self._config.detection_softness
+            u = rng.random(len(weak), dtype=np.float32)
+            keep[weak] = u < 1.0 / (1.0 + np.exp(-np.clip(z, -50, 50)))
+        idx = np.flatnonzero(keep)
+        truth = r[idx]
+        r_meas = truth + rng.standard_normal(len(idx), dtype=np.float32) * np.float32(spec.range_sigma_m) \
+            if self._config.range_noise else truth
+        xyz = d_S[idx] * r_meas[:, None]
+        return xyz, power[idx], ring[idx], t[idx], r_meas, truth
+
+    def _on_slice(self, context, state):
+        """Records the sensor and moving-body poses at a slice's mid time; once a revolution's
+        poses are all in (at the first slice of the next one), casts and publishes it."""
+        t = context.get_time()
+        p = self._pattern
+        n = int(round((t - 0.5 * self._slice_dt) / self._slice_dt))
+        k, scan_index = n % p.slices, n // p.slices
+        partial = state.get_mutable_abstract_state(self._partial).get_value()
+        if k == 0 and len(partial.poses) == p.slices:
+            X_WS_all = np.array([X.GetAsMatrix4() for X in partial.poses])
+            X_WF_all = {f: np.array([d[f].GetAsMatrix4() for d in partial.dynamic])
+                        for f in self._raycaster.dynamic_frames}
+            part = self.cast_revolution(X_WS_all, X_WF_all, scan_index - 1)
+            state.get_mutable_abstract_state(self._scan).set_value(
+                LidarScan.from_parts(self._config.name, partial.stamp, part, np.asarray(partial.times),
+                                     partial.poses, p.period_s))
+        if k == 0:
+            partial = _Partial(stamp=t - 0.5 * self._slice_dt)
+        query = self._query.Eval(context)
+        X_WS = query.GetPoseInWorld(self._body_frame) @ self._X_BS
+        poses = {f: query.GetPoseInWorld(f) for f in self._raycaster.dynamic_frames}
+        state.get_mutable_abstract_state(self._partial).set_value(
+            _Partial(partial.stamp, partial.times + (t,), partial.poses + (X_WS,), partial.dynamic + (poses,)))
+
+    # -- outputs ---------------------------------------------------------------------------------
+
+    def _calc_scan(self, context, output):
+        output.set_value(context.get_abstract_state(self._scan).get_value())
+
+    def _calc_cloud(self, context, output):
+        scan = context.get_abstract_state(self._scan).get_value()
+        output.set_value(scan.to_point_cloud(self._config.colour_by))
+
+    def _calc_pose(self, context, output):
+        output.set_value(context.get_abstract_state(self._scan).get_value().X_WS_end)
+
+
+@dc.dataclass(frozen=True)
+class _Partial:
+    """The revolution under way: the poses recorded at its slice times so far."""
+
+    stamp: float = 0.0
+    times: tuple = ()
+    poses: tuple = ()      # X_WS per slice
+    dynamic: tuple = ()    # {frame: X_WF} per slice
+
+    def __deepcopy__(self, memo):
+        return self
