@@ -6,7 +6,8 @@ The scene is the blind-corner world with the RC car in view. The baseline puts e
 (static and the RC car at its current pose) into one RaycastingScene and casts all the rays of
 one revolution in one call. Ours casts the same revolution through Lidar.cast_revolution
 (sensor pose per slice, moving bodies per slice, plus the measurement model) for several
-slice counts. Printed: median ms per scan, rays per second and the ratio of throughputs.
+slice counts. Printed: median ms per scan, rays per second, the ratio of throughputs
+(bare time / our time) and our time split into ray building + casting and the measurement model.
 """
 
 import argparse
@@ -69,8 +70,14 @@ def run(preset: str, repeat: int, slices_list):
         scene = _combined_scene(built, ctx)
         bare = _median_ms(lambda: scene.cast_rays(rays), repeat)
         ours = _median_ms(lambda: lidar.cast_revolution(poses, dynamic, 0), repeat)
+        # Where our time goes: the measurement model (noise, intensity, return probability);
+        # the rest is building the rays per slice and casting (static scene + moving bodies).
+        prepared = rays.numpy().copy()
+        hits = lidar._raycaster.cast_prepared(prepared, lidar.pattern.slice_start, dynamic)
+        model = _median_ms(lambda: lidar._measure(hits, lidar.pattern.directions_S, prepared[:, 3:], lidar.pattern.ring,
+                                                  lidar.pattern.time, np.random.default_rng(0)), repeat)
         n = lidar.rays_per_revolution
-        rows.append((preset, slices, n, bare, ours, bare / ours))
+        rows.append((preset, slices, n, bare, ours, bare / ours, ours - model, model))
     return rows
 
 
@@ -79,12 +86,12 @@ def main():
     ap.add_argument("--repeat", type=int, default=30)
     args = ap.parse_args()
     print(f"{'preset':<10} {'slices':>6} {'rays':>7} {'bare ms':>8} {'ours ms':>8} "
-          f"{'Mrays/s':>8} {'ours/bare throughput':>21}")
+          f"{'Mrays/s':>8} {'ours/bare':>10} {'rays+cast':>10} {'model':>6}")
     for preset, slices_list in (("VLP-16", (1, 10, 36, 72)), ("Pandar40", (36,)),
                                 ("Livox-HAP", (10,))):
-        for preset_, slices, n, bare, ours, ratio in run(preset, args.repeat, slices_list):
+        for preset_, slices, n, bare, ours, ratio, cast, model in run(preset, args.repeat, slices_list):
             print(f"{preset_:<10} {slices:>6} {n:>7} {bare:>8.2f} {ours:>8.2f} {n / ours / 1e3:>8.2f} "
-                  f"{ratio:>21.2f}")
+                  f"{ratio:>10.2f} {cast:>10.2f} {model:>6.2f}")
 
 
 if __name__ == "__main__":

@@ -12,7 +12,7 @@ from pydrake.geometry import GeometrySet, Meshcat, MeshcatVisualizer, MeshcatVis
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import AddMultibodyPlantSceneGraph, MultibodyPlant
-from pydrake.multibody.tree import PlanarJoint
+from pydrake.multibody.tree import BodyIndex, PlanarJoint
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import MatrixGain, Multiplexer, VectorLogSink
 
@@ -62,6 +62,9 @@ class BuiltScenario:
     meshcat: Meshcat | None
     lidars: list
     detector: object | None
+    # Ground-truth footprints of static bodies: (name, centre_xy, yaw, half_extents), to name
+    # what a sensor-based obstacle was (metrics only).
+    static_footprints: list = dc.field(default_factory=list)
 
     def set_initial_conditions(self, root_context) -> None:
         """Places every vehicle at its start, at its start speed, actuators in steady state."""
@@ -313,8 +316,16 @@ def build(scenario: Scenario, meshcat: Meshcat | None = None) -> BuiltScenario:
 
     diagram = builder.Build()
     diagram.set_name("lbdrake_" + s.policy)
+    static_footprints = []
+    for tgt in targets:
+        if tgt.static:
+            body = plant.get_body(BodyIndex(tgt.body_index))
+            X_WB = plant.EvalBodyPoseInWorld(plant_context, body)
+            c = X_WB @ np.array([*tgt.footprint_center_B, 0.0])
+            yaw = math.atan2(X_WB.rotation().matrix()[1, 0], X_WB.rotation().matrix()[0, 0])
+            static_footprints.append((tgt.name, (float(c[0]), float(c[1])), yaw, tgt.half_extents))
     return BuiltScenario(s, diagram, plant, scene_graph, ego, agents, controller, perception, monitor,
-                         loggers, visualizer, meshcat, lidars, detector)
+                         loggers, visualizer, meshcat, lidars, detector, static_footprints)
 
 
 def _label(plant, body, world_instance) -> str:

@@ -127,7 +127,7 @@ class VisualizationConfig:
     show_perceived: bool = True
     show_lidar: bool = True
     # Record every n-th lidar scan into the replay (the live view shows them all).
-    lidar_replay_every: int = 2
+    lidar_replay_every: int = 3
 
 
 @dc.dataclass

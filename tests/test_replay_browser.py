@@ -18,12 +18,15 @@ def test_replay_renders_in_headless_chromium(tmp_path):
     chromium = chromium_path()
     assert chromium, "Debian chromium is needed (README set-up installs it)"
     scenario = load_scenario(DIAGRAMS / "blind_corner.yaml", "condition_1", ["simulation.duration_s: 1.0"])
-    result = simulate(scenario, name="condition_1", meshcat=Meshcat(), record=True)
+    meshcat = Meshcat()
+    result = simulate(scenario, name="condition_1", meshcat=meshcat, record=True)
+    # The lidar's scans are in the scene (and its recording), one cloud per recorded scan.
+    assert meshcat.HasPath("/lidar/top_lidar/0") and meshcat.HasPath("/lidar/top_lidar/2")
     html = write_outputs(result, tmp_path)["replay"]
     shot = tmp_path / "shot.png"
     subprocess.run([chromium, "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
                     "--disable-component-update", "--no-first-run", f"--user-data-dir={tmp_path / 'profile'}",
-                    "--window-size=1024,768", "--virtual-time-budget=10000", f"--screenshot={shot}",
+                    "--window-size=1024,768", "--timeout=15000", f"--screenshot={shot}",
                     html.as_uri()], check=True, capture_output=True, timeout=120)
     img = cv2.imread(str(shot))
     assert img is not None and img.shape[:2] == (768, 1024)

@@ -85,7 +85,7 @@ class EgoGeometry:
 class CollisionAwareController(LeafSystem):
     """Inputs: ``ego_state`` [x, y, yaw, vx, vy, yaw_rate] (estimate), ``obstacles`` (ObstacleList).
     Outputs: ``command`` [accel, steer]; ``status`` [mode, threat_id (-1 none), free_distance_m,
-    min_predicted_gap_m, threat_at_rest (0/1)]."""
+    min_predicted_gap_m, threat_at_rest (0/1), threat_x, threat_y]."""
 
     def __init__(self, config: ControllerConfig, path: Path, cruise_speed_mps: float,
                  ego: EgoGeometry, max_decel_mps2: float, max_accel_mps2: float,
@@ -102,8 +102,9 @@ class CollisionAwareController(LeafSystem):
         self._ego_state = self.DeclareVectorInputPort("ego_state", 6)
         self._obstacles = self.DeclareAbstractInputPort("obstacles", AbstractValue.Make(ObstacleList()))
         # Discrete state: [accel, steer, mode, threat_id, free_distance, min_gap, time the mode was
-        # last demanded, threat_at_rest].
-        self._xd = self.DeclareDiscreteState(np.array([0.0, 0.0, CRUISE, -1.0, np.inf, np.inf, -np.inf, 0.0]))
+        # last demanded, threat_at_rest, threat_x, threat_y].
+        self._xd = self.DeclareDiscreteState(np.array([0.0, 0.0, CRUISE, -1.0, np.inf, np.inf, -np.inf, 0.0,
+                                                       np.nan, np.nan]))
         # Obstacles remembered from earlier inputs, by (source, id).
         self._memory = self.DeclareAbstractState(AbstractValue.Make(ObstacleList()))
         self.DeclarePeriodicDiscreteUpdateEvent(1.0 / config.rate_hz, 0.0, self._update)
@@ -113,7 +114,7 @@ class CollisionAwareController(LeafSystem):
         self.DeclareForcedUnrestrictedUpdateEvent(self._remember)
         self.DeclareVectorOutputPort("command", 2, self._calc_command,
                                      prerequisites_of_calc={self.xd_ticket()})
-        self.DeclareVectorOutputPort("status", 5, self._calc_status,
+        self.DeclareVectorOutputPort("status", 7, self._calc_status,
                                      prerequisites_of_calc={self.xd_ticket()})
 
     # -- risk ------------------------------------------------------------------------------------
@@ -225,16 +226,18 @@ class CollisionAwareController(LeafSystem):
             accel = cfg.speed_gain_per_s * (target - speed)
             accel = min(max(accel, -cfg.comfort_accel_mps2), min(cfg.comfort_accel_mps2, self._max_accel))
         steer = pure_pursuit_steer(px, py, yaw, self._path, cfg.lookahead_m, self._ego.wheelbase_m)
-        at_rest = any(o.id == threat and self._at_rest(o) for o in obstacles)
+        ob = next((o for o in obstacles if o.id == threat), None)
+        at_rest = ob is not None and self._at_rest(ob)
+        where = ob.predicted_center(t) if ob is not None else (x[8], x[9])
         discrete_state.get_mutable_vector(self._xd).SetFromVector(
-            [accel, steer, mode, threat, free, min_gap, last_high, float(at_rest)])
+            [accel, steer, mode, threat, free, min_gap, last_high, float(at_rest), where[0], where[1]])
 
     def _calc_command(self, context, output):
         output.SetFromVector(context.get_discrete_state(self._xd).get_value()[:2])
 
     def _calc_status(self, context, output):
         x = context.get_discrete_state(self._xd).get_value()
-        output.SetFromVector([x[2], x[3], min(x[4], 1e3), min(x[5], 1e3), x[7]])
+        output.SetFromVector([x[2], x[3], min(x[4], 1e3), min(x[5], 1e3), x[7], x[8], x[9]])
 
     def set_initial_command(self, context, accel: float = 0.0) -> None:
         x = context.get_discrete_state(self._xd).get_value().copy()

@@ -3,8 +3,8 @@
 Pipeline per scan: points to the vehicle body frame (mount X_BS) -> drop the rover's own
 footprint, points beyond ``max_range_m`` and the ground (a height cut, or a RANSAC plane with
 Open3D ``segment_plane``) -> voxel downsampling -> Euclidean clustering with Open3D DBSCAN ->
-per cluster: point count, rings, centroid and oriented footprint (OpenCV ``minAreaRect``) in
-the world frame from the vehicle pose input. Clusters with fewer than ``min_points`` points or
+per cluster: point count, rings, centroid and oriented footprint (L-shape fit; OpenCV
+``minAreaRect`` for the extent) in the world frame from the vehicle pose input. Clusters with fewer than ``min_points`` points or
 ``min_rings`` rings are dropped (a few points on one ring look like curbs and clutter; seed 003
 §2.1.2). Clusters larger than ``max_cluster_extent_m`` are structure (walls): they are split
 into grid cells and reported as static obstacles with ids fixed to their cell. The rest are
@@ -121,14 +121,59 @@ def segment(points_B: np.ndarray, rings: np.ndarray, X_WB: RigidTransform,
     return out
 
 
+def l_shape_footprint(xy: np.ndarray, step_deg: float = 0.5, trim: float = 1.0) -> tuple:
+    """Oriented footprint (centre, yaw, half extents) of an object seen from one side, by
+    L-shape fitting with the variance criterion (Zhang et al., IV 2017): the box orientation for
+    which the points split into two edge sets of least spread. A seen face's edge is the median
+    of its points, the others the ``trim`` / 100 - ``trim`` percentiles, so range noise does not
+    inflate or shift the box. (A minimum-area
+    rectangle cannot tell an L of two box faces from a diagonal rectangle of the same area.)"""
+    if len(xy) < 3:
+        c = xy.mean(axis=0)
+        return (float(c[0]), float(c[1])), 0.0, (0.05, 0.05)
+    theta = np.radians(np.arange(0.0, 90.0, step_deg))
+    e1 = np.stack([np.cos(theta), np.sin(theta)], axis=1)
+    e2 = np.stack([-e1[:, 1], e1[:, 0]], axis=1)
+    c1, c2 = xy @ e1.T, xy @ e2.T                                  # (N, A)
+    lo1, hi1 = np.percentile(c1, [trim, 100 - trim], axis=0)
+    lo2, hi2 = np.percentile(c2, [trim, 100 - trim], axis=0)
+    # Distance of each point to the nearer of the two edges on each axis.
+    d1 = np.minimum(hi1 - c1, c1 - lo1)
+    d2 = np.minimum(hi2 - c2, c2 - lo2)
+    on1 = d1 < d2
+    n1 = np.maximum(on1.sum(axis=0), 1)
+    n2 = np.maximum((~on1).sum(axis=0), 1)
+    def var(d, m, n):
+        mean = np.where(m, d, 0.0).sum(axis=0) / n
+        return np.where(m, (d - mean) ** 2, 0.0).sum(axis=0) / n
+    cost = var(d1, on1, n1) + var(d2, ~on1, n2)
+    k = int(np.argmin(cost))
+    u, v = e1[k], e2[k]
+    edges = [[lo1[k], hi1[k]], [lo2[k], hi2[k]]]
+    # A seen face is a noisy line: put its edge at the median of the points on it.
+    for axis, (c, on) in enumerate(((c1[:, k], on1[:, k]), (c2[:, k], ~on1[:, k]))):
+        if on.sum() >= 3:
+            face = c[on]
+            lo, hi = edges[axis]
+            side = 0 if abs(np.median(face) - lo) < abs(np.median(face) - hi) else 1
+            edges[axis][side] = float(np.median(face))
+    (lo_1, hi_1), (lo_2, hi_2) = edges
+    centre = u * (lo_1 + hi_1) / 2 + v * (lo_2 + hi_2) / 2
+    half = (max(hi_1 - lo_1, 0.05) / 2, max(hi_2 - lo_2, 0.05) / 2)
+    yaw = float(theta[k])
+    if half[1] > half[0]:
+        half, yaw = (half[1], half[0]), yaw + math.pi / 2
+    return (float(centre[0]), float(centre[1])), yaw, half
+
+
 def _footprints(pw: np.ndarray, n: int, rings: int, config) -> list[Cluster]:
-    (cx, cy), (w, h), ang = cv2.minAreaRect(pw[:, :2].astype(np.float32))
+    (_, _), (w, h), _ = cv2.minAreaRect(pw[:, :2].astype(np.float32))
     if max(w, h) <= config.max_cluster_extent_m:
-        yaw = math.radians(ang)
-        if w < h:
-            w, h, yaw = h, w, yaw + math.pi / 2
-        return [Cluster((float(cx), float(cy)), yaw, (max(w, 0.05) / 2, max(h, 0.05) / 2),
-                        tuple(pw.mean(axis=0)), n, rings, float(pw[:, 2].max()))]
+        xy = pw[:, :2]
+        if len(xy) > 400:     # the fit needs the shape, not every point
+            xy = xy[np.linspace(0, len(xy) - 1, 400).astype(int)]
+        centre, yaw, half = l_shape_footprint(xy)
+        return [Cluster(centre, yaw, half, tuple(pw.mean(axis=0)), n, rings, float(pw[:, 2].max()))]
     # Structure: one static footprint per occupied grid cell.
     keys = _cell_keys(pw[:, :2], config.structure_cell_m)
     order = np.argsort(keys, kind="stable")

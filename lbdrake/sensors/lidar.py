@@ -151,8 +151,11 @@ def beam_pattern(spec: LidarPreset, config: LidarConfig) -> BeamPattern:
         az = start - 2 * math.pi * t / period                    # clockwise
         fov = math.radians(spec.horizontal_fov_deg)
         centre = math.radians(config.fov_center_deg)
-        rel = (az - centre + math.pi) % (2 * math.pi) - math.pi
-        keep = np.abs(rel) <= fov / 2 + 1e-9 if spec.horizontal_fov_deg < 360 else np.ones(len(t), bool)
+        # Whole columns in or out of the sector [centre - fov/2, centre + fov/2).
+        az_col = start - 2 * math.pi * t_col / period
+        rel = (az_col - centre + math.pi) % (2 * math.pi) - math.pi
+        in_col = (rel >= -fov / 2 - 1e-9) & (rel < fov / 2 - 1e-9)
+        keep = np.repeat(in_col, n_beams) if spec.horizontal_fov_deg < 360 else np.ones(len(t), bool)
     else:
         # Solid state: columns swept left to right across the field of view over the frame.
         fov = math.radians(spec.horizontal_fov_deg)

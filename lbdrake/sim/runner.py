@@ -154,8 +154,7 @@ def compute_outcome(built: BuiltScenario, series: dict, end: dict, t_end: float,
     if len(braking):
         i = braking[0]
         brake_onset = float(ts[i])
-        threat_id = int(status[1, i])
-        brake_cause = names[threat_id] if 0 <= threat_id < len(names) else None
+        brake_cause = _name_threat(built, series, status, i)
         k0 = int(np.searchsorted(t, brake_onset))
         v_brake = float(speed[min(k0, len(speed) - 1)])
         after = np.flatnonzero((t >= brake_onset) & (speed < STANDSTILL_SPEED) & (t <= t_stop_limit))
@@ -173,8 +172,7 @@ def compute_outcome(built: BuiltScenario, series: dict, end: dict, t_end: float,
     if threat is not None and first_obs is not None:
         reacting = np.flatnonzero(status[0] >= SLOW)
         for i in reacting:
-            tid = int(status[1, i])
-            if 0 <= tid < len(names) and names[tid] == threat:
+            if _name_threat(built, series, status, i) == threat:
                 response = float(ts[i]) - first_obs
                 break
     agent_gaps = gaps[built.monitor.agent_slots]
@@ -190,6 +188,34 @@ def compute_outcome(built: BuiltScenario, series: dict, end: dict, t_end: float,
         response_time_s=response, braking_distance_m=braking_distance, ego_speed_at_brake_mps=v_brake,
         sim_time_s=sim_time, wall_time_s=wall, real_time_factor=sim_time / max(wall, 1e-9),
         end_reason=end["reason"])
+
+
+def _name_threat(built: BuiltScenario, series: dict, status: np.ndarray, i: int) -> str | None:
+    """What the controller's threat at status sample i was: the oracle's name for it, or, for a
+    sensor-based obstacle, the ground-truth body nearest its position (within 1 m)."""
+    names = built.perception.target_names
+    tid = int(status[1, i])
+    if 0 <= tid < len(names):
+        return names[tid]
+    p = status[5:7, i]
+    if tid < 0 or not np.all(np.isfinite(p)):
+        return None
+    t = series["controller_status"][0][i]
+    best, best_d = None, 1.0
+    for name, c, yaw, half in built.static_footprints:
+        cs, sn = math.cos(yaw), math.sin(yaw)
+        dx, dy = p[0] - c[0], p[1] - c[1]
+        lx, ly = abs(cs * dx + sn * dy) - half[0], abs(-sn * dx + cs * dy) - half[1]
+        d = math.hypot(max(lx, 0.0), max(ly, 0.0))
+        if d < best_d:
+            best, best_d = name, d
+    for v in built.agents:
+        ta, xa = series[f"{v.name}_state"]
+        k = min(int(np.searchsorted(ta, t)), len(ta) - 1)
+        d = max(0.0, math.hypot(p[0] - xa[0, k], p[1] - xa[1, k]) - math.hypot(v.half_length, v.half_width))
+        if d < best_d:
+            best, best_d = v.name, d
+    return best
 
 
 def write_outputs(result: RunResult, out_dir: Path) -> dict:

@@ -71,7 +71,7 @@ class LidarCloudRecorder(LeafSystem):
     cloud object, visible from its scan's end until the next recorded one."""
 
     def __init__(self, meshcat: Meshcat, sensor: str, period_s: float, every: int = 2,
-                 voxel_m: float = 0.05, colour_by: str = "intensity", point_size: float = 0.03):
+                 voxel_m: float = 0.1, colour_by: str = "intensity", point_size: float = 0.04):
         super().__init__()
         self.set_name(f"{sensor}_cloud_recorder")
         self._meshcat = meshcat

@@ -1,0 +1,188 @@
+"""The Lidar block: analytic ranges, beam tables, noise, time and motion distortion, deskew,
+seed 003's low RC car, bad configurations."""
+
+import math
+
+import numpy as np
+import pytest
+from pydrake.geometry import Box, Cylinder
+from pydrake.math import RigidTransform
+
+from lidar_scenes import first_scan, lidar_rig, room
+from lbdrake.perception.deskew import Deskew, deskew, sensor_twist
+from lbdrake.scenario import ScenarioError
+from lbdrake.sensors.lidar import LidarConfig, MountConfig, beam_pattern
+from lbdrake.sensors.lidar_presets import PRESETS
+
+
+def _cfg(**kw):
+    kw.setdefault("mount", MountConfig(xyz=[0, 0, 0], rpy_deg=[0, 0, 0]))
+    return LidarConfig(**kw)
+
+
+def test_noiseless_ranges_to_plane_box_and_cylinder_are_analytic():
+    shapes = [
+        ("plane_ahead", Box(0.2, 40.0, 40.0), RigidTransform([6.1, 0, 0])),          # face x = 6
+        ("box_left", Box(1.0, 1.0, 1.0), RigidTransform([0.0, 3.5, 0.0])),           # face y = 3
+        ("cylinder_behind", Cylinder(0.5, 4.0), RigidTransform([-4.0, 0.0, 0.0])),
+    ]
+    sim, lidar, _ = lidar_rig(_cfg(range_noise=False), shapes)
+    scan = first_scan(sim, lidar)
+    d = scan.xyz.astype(float) / np.linalg.norm(scan.xyz, axis=1, keepdims=True)
+    r = scan.range.astype(float)
+    ahead = d[:, 0] > 0.99 * np.linalg.norm(d[:, :2], axis=1)
+    np.testing.assert_allclose(r[ahead], 6.0 / d[ahead, 0], atol=1e-3)
+    left = (np.abs(scan.xyz[:, 0]) < 0.45) & (scan.xyz[:, 1] > 2.5) & (np.abs(scan.xyz[:, 2]) < 0.45)
+    assert left.sum() > 10
+    np.testing.assert_allclose(r[left], 3.0 / d[left, 1], atol=1e-3)
+    behind = (scan.xyz[:, 0] < -2.0) & (np.abs(scan.xyz[:, 1]) < 0.3)
+    assert behind.sum() > 10
+    # Ray o + t d against the circle (x + 4)^2 + y^2 = 0.25 in the plane.
+    a = d[behind, 0] ** 2 + d[behind, 1] ** 2
+    b = 2 * 4.0 * d[behind, 0]
+    c = 16.0 - 0.25
+    t = (-b - np.sqrt(b * b - 4 * a * c)) / (2 * a)
+    np.testing.assert_allclose(r[behind], t, atol=1e-3)
+
+
+@pytest.mark.parametrize("preset", list(PRESETS))
+def test_preset_rings_and_point_count_match_the_table(preset):
+    spec = PRESETS[preset]
+    sim, lidar, _ = lidar_rig(_cfg(preset=preset, range_noise=False, slices_per_revolution=10),
+                              room(half=8.0, height=5.0))   # close enough that no return is weak
+    scan = first_scan(sim, lidar)
+    cols = int(round((360.0 if spec.spinning else spec.horizontal_fov_deg) / spec.azimuth_step_deg))
+    cols += 0 if spec.spinning else 1
+    assert len(scan) == cols * spec.channels                      # every ray returns in a closed room
+    el = np.degrees(np.arcsin(scan.xyz[:, 2] / np.linalg.norm(scan.xyz, axis=1)))
+    table = np.sort(spec.elevations_deg)
+    for ring in range(spec.channels):
+        np.testing.assert_allclose(el[scan.ring == ring], table[ring], atol=1e-3)
+    assert scan.time.min() >= 0 and scan.time.max() < 1.0 / spec.rotation_rate_hz
+
+
+def test_seed_tables():
+    assert PRESETS["VLP-16"].elevations_deg[:4] == (-15.0, 1.0, -13.0, 3.0)      # laser order
+    assert sorted(PRESETS["VLP-16"].elevations_deg) == [float(e) for e in range(-15, 16, 2)]
+    assert len(PRESETS["VLP-16"].elevations_deg) * PRESETS["VLP-16"].columns == 28_800
+    p40, p20 = PRESETS["Pandar40"], PRESETS["Pandar20B"]
+    assert (p40.channels, min(p40.elevations_deg), max(p40.elevations_deg)) == (40, -16.0, 7.0)
+    assert (p20.channels, min(p20.elevations_deg), max(p20.elevations_deg)) == (20, -19.0, 3.0)
+    steps40 = np.diff(np.sort(p40.elevations_deg))
+    assert steps40.min() == pytest.approx(1 / 3, abs=0.01) and steps40.max() == pytest.approx(1.0)
+    steps20 = np.diff(np.sort(p20.elevations_deg))
+    assert steps20.min() == pytest.approx(0.33, abs=0.01) and steps20.max() == pytest.approx(5.0)
+    hap = PRESETS["Livox-HAP"]
+    assert hap.horizontal_fov_deg == 120 and (max(hap.elevations_deg) - min(hap.elevations_deg)) == pytest.approx(25)
+    assert hap.azimuth_step_deg == 0.18 and np.diff(hap.elevations_deg).mean() == pytest.approx(0.23, abs=0.005)
+
+
+@pytest.mark.parametrize("preset", ["VLP-16", "Pandar40"])
+def test_range_noise_matches_the_preset_accuracy(preset):
+    sim, lidar, _ = lidar_rig(_cfg(preset=preset), room())
+    scan = first_scan(sim, lidar)
+    err = scan.range.astype(float) - scan.truth_range.astype(float)
+    assert np.std(err) == pytest.approx(PRESETS[preset].range_sigma_m, rel=0.10)
+    assert abs(np.mean(err)) < 3 * PRESETS[preset].range_sigma_m / math.sqrt(len(err)) + 1e-4
+
+
+def test_same_seed_same_scan_and_other_seed_differs():
+    a = first_scan(*lidar_rig(_cfg(), room(), seed=7)[:2])
+    b = first_scan(*lidar_rig(_cfg(), room(), seed=7)[:2])
+    c = first_scan(*lidar_rig(_cfg(), room(), seed=8)[:2])
+    np.testing.assert_array_equal(a.xyz, b.xyz)
+    assert not np.array_equal(a.xyz, c.xyz)
+
+
+def test_open_sky_min_range_and_intensity_falloff():
+    # Only a wall ahead at 5 m and a post inside the blind zone: everything else is sky.
+    shapes = [("wall", Box(0.2, 4.0, 4.0), RigidTransform([5.1, 0, 0])),
+              ("post", Box(0.05, 0.05, 4.0), RigidTransform([0.0, 0.3, 0.0]))]
+    sim, lidar, _ = lidar_rig(_cfg(range_noise=False), shapes)
+    scan = first_scan(sim, lidar)
+    assert len(scan) > 0 and scan.range.min() >= lidar.spec.min_range_m
+    assert np.all(scan.xyz[:, 0] > 4.9)                             # no sky, no blind-zone post
+    # P = rho cos(theta) / R^2 with the default reflectivity 0.5 on a plane x = 5.
+    cos_theta = 5.0 / scan.range
+    np.testing.assert_allclose(scan.intensity, 0.5 * cos_theta / scan.range ** 2, rtol=1e-4)
+
+
+@pytest.mark.parametrize("scale,expected", [(1.0, 0.5), (0.25, 0.0), (4.0, 1.0)])
+def test_return_probability_falls_with_power(scale, expected):
+    # A 10 % reflector at the VLP-16's 100 m max range sits at the 50 % point; a quarter of that
+    # power almost never returns, four times it almost always does.
+    R = 95.0
+    shapes = [("far_wall", Box(0.2, 400.0, 400.0), RigidTransform([R + 0.1, 0, 0]))]
+    sim, lidar, _ = lidar_rig(_cfg(range_noise=False, horizontal_fov_deg=10.0,
+                                   detection_softness=0.2), shapes)
+    rho = scale * 0.1 * (R / 100.0) ** 2
+    lidar._rho[:] = rho
+    lidar._rho32[:] = rho
+    scan = first_scan(sim, lidar)
+    # Rays within 2 deg of the wall normal: P = rho cos / R^2 within 0.1 % of nominal.
+    d = lidar.pattern.directions_S
+    on_axis = d[:, 0] > math.cos(math.radians(2.0))
+    seen = np.linalg.norm(scan.xyz[:, 1:], axis=1) < R * math.tan(math.radians(2.0))
+    frac = seen.sum() / on_axis.sum()
+    assert frac == pytest.approx(expected, abs=0.08)
+
+
+def test_horizontal_fov_sector():
+    sim, lidar, _ = lidar_rig(_cfg(horizontal_fov_deg=180.0, range_noise=False), room(half=8.0, height=5.0))
+    scan = first_scan(sim, lidar)
+    assert len(scan) == 16 * 900
+    # The forward half only (a column's lasers fire over 35 us, turning it by < 0.2 deg).
+    az = np.degrees(np.arctan2(scan.xyz[:, 1], scan.xyz[:, 0]))
+    assert np.all(np.abs(az) <= 90.2)
+
+
+def test_motion_distortion_is_v_over_f_and_deskew_removes_it():
+    v = 10.0
+    cfg = _cfg(range_noise=False, scan_start_azimuth_deg=0.0, slices_per_revolution=72)
+    wall = [("wall", Box(0.2, 60.0, 20.0), RigidTransform([20.1, 0, 0]))]       # face x = 20
+    sim, lidar, mover = lidar_rig(cfg, wall, v=(v, 0.0, 0.0))
+    scan = first_scan(sim, lidar)
+    f = lidar.spec.rotation_rate_hz
+    x = scan.xyz[:, 0].astype(float)
+    # Raw: each point in the sensor frame at its own firing time, 20 - v t from the face.
+    smear = x.max() - x.min()
+    assert smear == pytest.approx(v / f, rel=0.1)
+    x_end = 20.0 - mover.pose(scan.stamp + scan.period_s).translation()[0]
+    raw_error = np.mean(np.abs(x - x_end))
+    omega, v_S = sensor_twist([0, 0, 0, v, 0, 0], lidar.X_BS)
+    fixed = deskew(scan, omega, v_S)
+    error = np.mean(np.abs(fixed.xyz[:, 0] - x_end))
+    assert error <= 0.1 * raw_error
+    assert fixed.xyz[:, 0].max() - fixed.xyz[:, 0].min() < 0.1 * smear
+
+
+def test_deskew_system_through_its_ports_with_rotation():
+    # Yawing in place: a point fired a quarter period before the end moves by -yaw_rate * T/4.
+    from lbdrake.sensors.lidar import LidarScan
+    T, wz = 0.1, 2.0
+    scan = LidarScan(sensor="s", stamp=0.0, xyz=np.array([[5.0, 0.0, 0.0]], np.float32),
+                     intensity=np.ones(1, np.float32), ring=np.zeros(1, np.uint16),
+                     time=np.array([0.75 * T], np.float32), range=np.array([5.0], np.float32), period_s=T)
+    sys = Deskew(RigidTransform())
+    ctx = sys.CreateDefaultContext()
+    from pydrake.common.value import AbstractValue
+    sys.GetInputPort("scan").FixValue(ctx, AbstractValue.Make(scan))
+    sys.GetInputPort("ego_state").FixValue(ctx, [0, 0, 0, 0, 0, wz])
+    out = sys.GetOutputPort("scan").Eval(ctx)
+    ang = -wz * 0.25 * T
+    np.testing.assert_allclose(out.xyz[0], [5 * math.cos(ang), 5 * math.sin(ang), 0.0], atol=1e-5)
+
+
+@pytest.mark.parametrize("override,field", [
+    ("ego.lidars[0].preset: VLP-99", "ego.lidars[0].preset"),
+    ("ego.lidars[0]: {preset: custom}", "ego.lidars[0].beam_elevations_deg"),
+    ("ego.lidars[0].horizontal_fov_deg: -90", "ego.lidars[0].horizontal_fov_deg"),
+    ("ego.lidars[0].rotation_rate_hz: -10", "ego.lidars[0].rotation_rate_hz"),
+    ("ego.lidars[0].mount: {xyz: [0, 0]}", "ego.lidars[0].mount"),
+    ("ego.lidars[0].slices_per_revolution: 0", "ego.lidars[0].slices_per_revolution"),
+])
+def test_bad_lidar_config_names_the_field(override, field):
+    from conftest import DIAGRAMS
+    from lbdrake.scenario import load_scenario
+    with pytest.raises(ScenarioError, match=field.replace("[", r"\[").replace("]", r"\]")):
+        load_scenario(DIAGRAMS / "blind_corner.yaml", "condition_1", [override])
