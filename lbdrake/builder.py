@@ -14,7 +14,7 @@ from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import AddMultibodyPlantSceneGraph, MultibodyPlant
 from pydrake.multibody.tree import BodyIndex, PlanarJoint
 from pydrake.systems.framework import Diagram, DiagramBuilder
-from pydrake.systems.primitives import MatrixGain, Multiplexer, VectorLogSink
+from pydrake.systems.primitives import ConstantVectorSource, MatrixGain, Multiplexer, VectorLogSink
 
 from lbdrake.control.collision_aware_controller import CollisionAwareController, EgoGeometry
 from lbdrake.control.path import Path
@@ -25,7 +25,13 @@ from lbdrake.perception.obstacle_detector import ObstacleDetector
 from lbdrake.perception.obstacle_merger import ObstacleMerger
 from lbdrake.perception.oracle import OraclePerception, OracleTarget, shape_samples
 from lbdrake.sensors.lidar import Lidar
-from lbdrake.scenario import Scenario
+from lbdrake.estimation.body_pose import BodyPose
+from lbdrake.estimation.ekf import Ekf
+from lbdrake.estimation.scan_matcher import ScanMatcher
+from lbdrake.mapping.prior_map import PriorMap, build_prior_map
+from lbdrake.scenario import Scenario, ScenarioError
+from lbdrake.sensors.gnss import Gnss
+from lbdrake.sensors.imu import Imu
 from lbdrake.sim.collision_monitor import CollisionMonitor
 from lbdrake.vehicle.path_driver import PathDriver, PathDriverConfig
 from lbdrake.vehicle.vehicle_forces import VehicleForces, stopping_distance
@@ -44,6 +50,18 @@ class Vehicle:
     start_speed: float
     half_length: float
     half_width: float
+    height: float = 0.5
+
+
+@dc.dataclass
+class Localization:
+    imu: Imu
+    gnss: Gnss | None
+    deskew: Deskew
+    matcher: ScanMatcher
+    ekf: Ekf
+    prior_map: PriorMap
+    truth_pose: object
 
 
 @dc.dataclass
@@ -65,6 +83,8 @@ class BuiltScenario:
     # Ground-truth footprints of static bodies: (name, centre_xy, yaw, half_extents), to name
     # what a sensor-based obstacle was (metrics only).
     static_footprints: list = dc.field(default_factory=list)
+    localization: Localization | None = None
+
 
     def set_initial_conditions(self, root_context) -> None:
         """Places every vehicle at its start, at its start speed, actuators in steady state."""
@@ -76,6 +96,51 @@ class BuiltScenario:
                                                                v.start_speed * math.sin(yaw)])
             v.joint.set_angular_velocity(plant_context, 0.0)
             v.forces.set_initial_actuator(v.forces.GetMyMutableContextFromRoot(root_context))
+
+
+def _add_localization(builder, s: Scenario, plant, scene_graph, ego: Vehicle, lidar: Lidar,
+                      static_poses: dict, inspector) -> Localization:
+    """IMU, GNSS, deskew -> scan matcher against the prior map -> EKF (seeds 000, 002, 003)."""
+    body_index = int(ego.body.index())
+    prior = build_prior_map(inspector, static_poses, s.prior_map)
+    lo, hi = prior.bounds
+    for k, p in enumerate(ego.path.points):
+        if not prior.covers(p, margin=1.0):
+            raise ScenarioError(f"field 'prior_map': the map ({lo[0]:.1f}..{hi[0]:.1f}, {lo[1]:.1f}.."
+                                f"{hi[1]:.1f} m) does not cover the rover's path point "
+                                f"[{p[0]:.1f}, {p[1]:.1f}]")
+    imu = builder.AddSystem(Imu(s.ego.imu, body_index, seed=s.seed))
+    for port in ("body_poses", "body_spatial_velocities", "body_spatial_accelerations"):
+        builder.Connect(plant.GetOutputPort(port), imu.GetInputPort(port))
+    gnss = None
+    if s.gnss.enabled:
+        gnss = builder.AddSystem(Gnss(s.gnss, body_index, seed=s.seed))
+        builder.Connect(plant.get_body_poses_output_port(), gnss.GetInputPort("body_poses"))
+    x, y, yaw = ego.start_xy_yaw
+    X_WB0 = RigidTransform(RotationMatrix.MakeZRotation(yaw), [x, y, 0.0])
+    v0 = [ego.start_speed * math.cos(yaw), ego.start_speed * math.sin(yaw), 0.0]
+    ekf = builder.AddSystem(Ekf(s.ekf, s.ego.imu.grade, s.ego.imu.rate_hz, X_WB0, v0,
+                                imu_noise_scale=s.ego.imu.noise_scale))
+    builder.Connect(imu.GetOutputPort("measurement"), ekf.GetInputPort("imu"))
+    if gnss is not None:
+        builder.Connect(gnss.GetOutputPort("fix"), ekf.GetInputPort("gnss"))
+    else:
+        no_fix = builder.AddSystem(ConstantVectorSource([0, 0, 0, 0, 1, 1, -1.0]))
+        no_fix.set_name("no_gnss")
+        builder.Connect(no_fix.get_output_port(), ekf.GetInputPort("gnss"))
+    deskew = builder.AddSystem(Deskew(lidar.X_BS, name=f"{lidar.get_name()}_deskew"))
+    builder.Connect(lidar.GetOutputPort("scan"), deskew.GetInputPort("scan"))
+    builder.Connect(ekf.GetOutputPort("ego_state"), deskew.GetInputPort("ego_state"))
+    period = 1.0 / lidar.spec.rotation_rate_hz
+    matcher = builder.AddSystem(ScanMatcher(s.scan_matcher, prior, lidar.X_BS, period,
+                                            offset_s=period / lidar.pattern.slices + 1e-3))
+    builder.Connect(deskew.GetOutputPort("scan"), matcher.GetInputPort("scan"))
+    builder.Connect(ekf.GetOutputPort("pose"), matcher.GetInputPort("guess"))
+    builder.Connect(matcher.GetOutputPort("measurement"), ekf.GetInputPort("scan_pose"))
+    builder.Connect(matcher.GetOutputPort("covariance"), ekf.GetInputPort("scan_covariance"))
+    truth = builder.AddSystem(BodyPose(body_index))
+    builder.Connect(plant.get_body_poses_output_port(), truth.get_input_port())
+    return Localization(imu, gnss, deskew, matcher, ekf, prior, truth)
 
 
 def _body_samples(plant, scene_graph, body, spacing: float) -> np.ndarray:
@@ -155,11 +220,12 @@ def build(scenario: Scenario, meshcat: Meshcat | None = None) -> BuiltScenario:
         mass = sum(b.default_mass() for b in plant.GetBodiesWeldedTo(body) if not _is_world(plant, b))
         forces = builder.AddSystem(VehicleForces(dyn, mass, s.friction_mu, name=name))
         builder.Connect(plant.get_state_output_port(instance), forces.get_input_port(1))
-        centre, half = _footprint(_body_samples(plant, scene_graph, body, 0.05))
+        samples = _body_samples(plant, scene_graph, body, 0.05)
+        centre, half = _footprint(samples)
         half_length = float(half[0] + centre[0])   # body origin to front
         vehicles.append(Vehicle(name, instance, body, joint, path, forces,
                                 _start_pose(path, start_s, half_length), speed,
-                                half_length, float(half[1])))
+                                half_length, float(half[1]), float(samples[:, 2].max())))
     # Generalized forces of all vehicles -> the plant, in the plant's velocity order.
     nv = plant.num_velocities()
     P = np.zeros((nv, 3 * len(vehicles)))
@@ -221,6 +287,7 @@ def build(scenario: Scenario, meshcat: Meshcat | None = None) -> BuiltScenario:
                     perception.GetInputPort("body_spatial_velocities"))
 
     # --- sensors -----------------------------------------------------------------------------
+    truth_state = plant.get_state_output_port(ego.instance)
     lidars = []
     for i, cfg in enumerate(s.ego.lidars):
         lidar = builder.AddSystem(Lidar(cfg, raycaster_onboard, ego_frame, seed=s.seed, index=i,
@@ -228,16 +295,27 @@ def build(scenario: Scenario, meshcat: Meshcat | None = None) -> BuiltScenario:
                                         default_reflectivity=s.default_reflectivity))
         builder.Connect(scene_graph.get_query_output_port(), lidar.GetInputPort("query"))
         lidars.append(lidar)
+    # --- localization: ground truth, or IMU + lidar scan matching (+ GNSS) in the EKF --------
+    loc = None
+    if s.localization in ("ekf", "ekf_passive"):
+        loc = _add_localization(builder, s, plant, scene_graph, ego, lidars[0], static_poses, inspector)
+    if s.localization == "ekf":
+        ego_state = loc.ekf.GetOutputPort("ego_state")
+        deskewer = loc.deskew
+    else:
+        ego_state = truth_state
+        deskewer = None
     obstacles_port = perception.GetOutputPort("obstacles")
     detector = None
     if s.perception_source == "sensors":
-        deskewer = builder.AddSystem(Deskew(lidars[0].X_BS, name=f"{first_lidar.name}_deskew"))
-        builder.Connect(lidars[0].GetOutputPort("scan"), deskewer.GetInputPort("scan"))
-        builder.Connect(plant.get_state_output_port(ego.instance), deskewer.GetInputPort("ego_state"))
+        if deskewer is None:
+            deskewer = builder.AddSystem(Deskew(lidars[0].X_BS, name=f"{first_lidar.name}_deskew"))
+            builder.Connect(lidars[0].GetOutputPort("scan"), deskewer.GetInputPort("scan"))
+            builder.Connect(ego_state, deskewer.GetInputPort("ego_state"))
         detector = builder.AddSystem(ObstacleDetector(s.obstacle_detector, lidars[0].X_BS,
                                                       rate_hz=lidars[0].spec.rotation_rate_hz))
         builder.Connect(deskewer.GetOutputPort("scan"), detector.GetInputPort("scan"))
-        builder.Connect(plant.get_state_output_port(ego.instance), detector.GetInputPort("ego_state"))
+        builder.Connect(ego_state, detector.GetInputPort("ego_state"))
         merger = builder.AddSystem(ObstacleMerger(["lidar", "oracle_camera"]))
         builder.Connect(detector.GetOutputPort("obstacles"), merger.GetInputPort("obstacles_lidar"))
         builder.Connect(perception.GetOutputPort("obstacles"), merger.GetInputPort("obstacles_oracle_camera"))
@@ -247,11 +325,11 @@ def build(scenario: Scenario, meshcat: Meshcat | None = None) -> BuiltScenario:
     mu = s.friction_mu
     controller = builder.AddSystem(CollisionAwareController(
         s.controller, ego.path, s.ego.cruise_speed_mps,
-        EgoGeometry(ego.half_length, ego.half_width, s.ego.dynamics.wheelbase_m),
+        EgoGeometry(ego.half_length, ego.half_width, s.ego.dynamics.wheelbase_m, ego.height),
         max_decel_mps2=min(s.ego.dynamics.max_decel_mps2, mu * 9.81),
         max_accel_mps2=s.ego.dynamics.max_accel_mps2,
         stopping_distance=lambda v, d=s.ego.dynamics: stopping_distance(v, d, mu)))
-    builder.Connect(plant.get_state_output_port(ego.instance), controller.GetInputPort("ego_state"))
+    builder.Connect(ego_state, controller.GetInputPort("ego_state"))
     builder.Connect(obstacles_port, controller.GetInputPort("obstacles"))
     builder.Connect(controller.GetOutputPort("command"), ego.forces.GetInputPort("command"))
 
@@ -278,7 +356,18 @@ def build(scenario: Scenario, meshcat: Meshcat | None = None) -> BuiltScenario:
         builder.Connect(port, sink.get_input_port())
         loggers[name] = sink
 
-    log("ego_state", plant.get_state_output_port(ego.instance))
+    log("ego_state", truth_state)
+    if loc is not None:
+        log("ekf_pose", loc.ekf.GetOutputPort("pose"))
+        log("ekf_ego_state", loc.ekf.GetOutputPort("ego_state"))
+        log("ekf_innovation", loc.ekf.GetOutputPort("innovation"))
+        log("ekf_covariance", loc.ekf.GetOutputPort("covariance"))
+        log("ekf_state", loc.ekf.GetOutputPort("state"))
+        log("scan_match", loc.matcher.GetOutputPort("measurement"))
+        log("scan_match_diagnostics", loc.matcher.GetOutputPort("diagnostics"))
+        log("truth_pose", loc.truth_pose.get_output_port())
+        if loc.gnss is not None:
+            log("gnss", loc.gnss.GetOutputPort("fix"))
     log("ego_actuator", ego.forces.GetOutputPort("actuator"))
     log("controller_status", controller.GetOutputPort("status"))
     log("controller_command", controller.GetOutputPort("command"))
@@ -288,7 +377,8 @@ def build(scenario: Scenario, meshcat: Meshcat | None = None) -> BuiltScenario:
         log(f"{v.name}_state", plant.get_state_output_port(v.instance))
 
     # --- exported ports (for users wiring this diagram into something bigger) ---------------
-    builder.ExportOutput(plant.get_state_output_port(ego.instance), "ego_state")
+    builder.ExportOutput(truth_state, "ego_state_truth")
+    builder.ExportOutput(ego_state, "ego_state")
     builder.ExportOutput(obstacles_port, "obstacles")
     for lidar in lidars:
         builder.ExportOutput(lidar.GetOutputPort("scan"), f"{lidar.get_name()}_scan")
@@ -325,7 +415,7 @@ def build(scenario: Scenario, meshcat: Meshcat | None = None) -> BuiltScenario:
             yaw = math.atan2(X_WB.rotation().matrix()[1, 0], X_WB.rotation().matrix()[0, 0])
             static_footprints.append((tgt.name, (float(c[0]), float(c[1])), yaw, tgt.half_extents))
     return BuiltScenario(s, diagram, plant, scene_graph, ego, agents, controller, perception, monitor,
-                         loggers, visualizer, meshcat, lidars, detector, static_footprints)
+                         loggers, visualizer, meshcat, lidars, detector, static_footprints, loc)
 
 
 def _label(plant, body, world_instance) -> str:
@@ -347,7 +437,9 @@ def _target(plant, scene_graph, body, idx, static, spacing, name=None) -> Oracle
     p = _body_samples(plant, scene_graph, body, spacing)
     centre, half = _footprint(p)
     bodies = [body] if static else [b for b in plant.GetBodiesWeldedTo(body) if not _is_world(plant, b)]
-    return OracleTarget(id=idx, name=name or body.name(),
+    X_WB = plant.EvalBodyPoseInWorld(plant.CreateDefaultContext(), body) if static else RigidTransform()
+    z = (X_WB @ p.T).T[:, 2] if static else p[:, 2]
+    return OracleTarget(id=idx, name=name or body.name(), z_range=(float(z.min()), float(z.max())),
                         frame_id=plant.GetBodyFrameIdOrThrow(body.index()),
                         body_index=int(body.index()), samples_B=p,
                         footprint_center_B=(float(centre[0]), float(centre[1])),

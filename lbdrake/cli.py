@@ -109,6 +109,24 @@ def _calibrate(args) -> int:
     return 0
 
 
+def _eval_localization(args) -> int:
+    from lbdrake.estimation.scan_matcher import MATCHERS
+    from lbdrake.evaluation.localization import evaluate, format_table
+
+    matchers = [m.strip() for m in args.matchers.split(",") if m.strip()]
+    for m in matchers:
+        if m != "none" and m not in MATCHERS:
+            raise ScenarioError(f"--matchers: unknown matcher '{m}' (one of {', '.join(MATCHERS)}, or none)")
+    load_scenario(args.file, args.scenario, args.overrides)          # bad input fails here, first
+    out = Path(args.out or Path("out") / "localization" / args.scenario)
+    rows = evaluate(args.file, args.scenario, matchers, args.overrides, out)
+    table = format_table(rows)
+    print(table)
+    (out / "table.txt").write_text(table + "\n")
+    print(f"  wrote {out}/<matcher>/{{truth,estimate}}.tum, path.png, error.png, stats.json and {out}/table.txt")
+    return 0
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="lbdrake", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -134,6 +152,13 @@ def main(argv=None) -> int:
     cal.add_argument("--guess", required=True, help="initial X_TS as 'x y z roll pitch yaw' (m, deg)")
     cal.add_argument("--voxel", type=float, default=0.5, help="NDT voxel size (m), seed 001: 0.5")
     cal.set_defaults(func=_calibrate)
+    ev = sub.add_parser("eval-localization", help="run the drive per matcher; print ME, MAE, MSE, SD, "
+                                                   "RMSE per axis and heading; write TUM files and plots")
+    _add_scenario_args(ev)
+    ev.add_argument("--matchers", default="ndt,icp,gicp",
+                    help="comma-separated: ndt, icp, icp_plane, gicp, ndt_icp, or none (INS/GNSS only)")
+    ev.add_argument("--out", help="output folder (default out/localization/SCENARIO)")
+    ev.set_defaults(func=_eval_localization)
     args = parser.parse_args(argv)
     try:
         return args.func(args)

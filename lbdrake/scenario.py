@@ -22,6 +22,11 @@ import yaml
 from pydrake.common.yaml import yaml_load_typed
 
 from lbdrake.control.collision_aware_controller import ControllerConfig
+from lbdrake.estimation.ekf import EkfConfig
+from lbdrake.estimation.scan_matcher import ScanMatcherConfig
+from lbdrake.mapping.prior_map import PriorMapConfig
+from lbdrake.sensors.gnss import GnssConfig
+from lbdrake.sensors.imu import ImuConfig
 from lbdrake.perception.obstacle_detector import ObstacleDetectorConfig
 from lbdrake.perception.oracle import OracleConfig
 from lbdrake.sensors.lidar import LidarConfig, MountConfig
@@ -31,6 +36,10 @@ POLICIES = ("onboard", "connected")
 # oracle: ground truth filtered by visibility (reference); sensors: the rover's lidar and the
 # obstacle detector (the connected camera channel stays oracle until its own block exists).
 PERCEPTION_SOURCES = ("oracle", "sensors")
+# ground_truth: the controller reads the plant's state; ekf: IMU + lidar scan matching (+ GNSS)
+# and the controller reads the estimate; ekf_passive: the EKF runs but the rover drives on
+# ground truth, so that estimator variants are compared on one and the same drive.
+LOCALIZATIONS = ("ground_truth", "ekf", "ekf_passive")
 
 
 class ScenarioError(ValueError):
@@ -61,6 +70,8 @@ class EgoConfig:
     # The rover's lidars; the first is the one onboard perception uses. Seed 003: one VLP-16
     # on the top mount.
     lidars: list[LidarConfig] = dc.field(default_factory=lambda: [LidarConfig()])
+    # Seed 003's Pixhawk-class IMU inside the chassis: tactical MEMS by default.
+    imu: ImuConfig = dc.field(default_factory=ImuConfig)
     dynamics: VehicleDynamicsConfig = dc.field(default_factory=_rover_dynamics)
 
 
@@ -138,6 +149,7 @@ class Scenario:
     seed: int = 0
     policy: str = "onboard"
     perception_source: str = "oracle"
+    localization: str = "ground_truth"
     simulation: SimulationConfig = dc.field(default_factory=SimulationConfig)
     ego: EgoConfig = dc.field(default_factory=EgoConfig)
     agents: list[AgentConfig] = dc.field(default_factory=lambda: [AgentConfig()])
@@ -152,6 +164,10 @@ class Scenario:
         "*rc_car*": 0.8, "*far_wall*": 0.6, "*camera_pole*": 0.3})
     default_reflectivity: float = 0.5
     controller: ControllerConfig = dc.field(default_factory=ControllerConfig)
+    gnss: GnssConfig = dc.field(default_factory=GnssConfig)
+    prior_map: PriorMapConfig = dc.field(default_factory=PriorMapConfig)
+    scan_matcher: ScanMatcherConfig = dc.field(default_factory=ScanMatcherConfig)
+    ekf: EkfConfig = dc.field(default_factory=EkfConfig)
     visualization: VisualizationConfig = dc.field(default_factory=VisualizationConfig)
 
 
@@ -290,6 +306,14 @@ def _validate(s: Scenario) -> None:
     if s.perception_source not in PERCEPTION_SOURCES:
         raise ScenarioError(f"field 'perception_source': unknown source '{s.perception_source}' "
                             f"(one of {', '.join(PERCEPTION_SOURCES)})")
+    if s.localization not in LOCALIZATIONS:
+        raise ScenarioError(f"field 'localization': unknown localization '{s.localization}' "
+                            f"(one of {', '.join(LOCALIZATIONS)})")
+    s.ego.imu.validate("ego.imu")
+    s.gnss.validate("gnss")
+    s.prior_map.validate("prior_map")
+    s.scan_matcher.validate("scan_matcher")
+    s.ekf.validate("ekf", s.ego.imu.rate_hz)
     positive("friction_mu", s.friction_mu)
     if s.friction_mu > 2.0:
         raise ScenarioError(f"field 'friction_mu': {s.friction_mu} is not a tyre-road friction "

@@ -26,6 +26,7 @@ from lbdrake.control.path import Path, pure_pursuit_steer
 from lbdrake.perception.obstacles import ObstacleList
 
 CRUISE, SLOW, STOP = 0, 1, 2
+GOAL = -2           # threat id of the end of the path
 MODE_NAMES = {CRUISE: "cruise", SLOW: "slow", STOP: "stop"}
 
 
@@ -53,6 +54,10 @@ class ControllerConfig:
     obstacle_memory_s: float = 2.0
     # Below this speed an obstacle counts as at rest.
     at_rest_speed_mps: float = 0.1
+    # Stop at the end of the path (a goal), as in front of an obstacle but without margin.
+    stop_at_path_end: bool = True
+    # Obstacles whose bottom is this far above the rover's top are passed under.
+    overhead_clearance_m: float = 0.2
     # Above this commanded deceleration the command counts as brake onset in the metrics.
     brake_onset_decel_mps2: float = 0.5
 
@@ -60,8 +65,10 @@ class ControllerConfig:
         from lbdrake.scenario import ScenarioError
         for f in dc.fields(self):
             v = getattr(self, f.name)
+            if f.name == "stop_at_path_end":
+                continue
             if f.name in ("stop_margin_m", "corridor_margin_m", "safety_distance_m", "slow_margin_s",
-                          "resume_clear_s", "obstacle_memory_s", "at_rest_speed_mps"):
+                          "resume_clear_s", "obstacle_memory_s", "at_rest_speed_mps", "overhead_clearance_m"):
                 ok = v >= 0
             elif f.name == "slow_speed_fraction":
                 ok = 0 < v <= 1
@@ -76,6 +83,7 @@ class EgoGeometry:
     half_length_m: float
     half_width_m: float
     wheelbase_m: float
+    height_m: float = 0.65
 
     @property
     def radius(self) -> float:
@@ -171,8 +179,10 @@ class CollisionAwareController(LeafSystem):
     # -- update ----------------------------------------------------------------------------------
 
     def _merged_obstacles(self, context) -> list:
-        """The current input plus remembered obstacles it no longer contains."""
-        current = list(self._obstacles.Eval(context))
+        """The current input plus remembered obstacles it no longer contains; obstacles whose
+        bottom is above the rover (a ceiling, a lintel, a sign) are not in its way."""
+        clear = self._ego.height_m + self._config.overhead_clearance_m
+        current = [o for o in self._obstacles.Eval(context) if o.z_range[0] <= clear]
         keys = {(o.source, o.id) for o in current}
         t = context.get_time()
         cfg = self._config
@@ -199,6 +209,10 @@ class CollisionAwareController(LeafSystem):
         s_body, _ = self._path.project((px, py))
 
         free, static_id = self.free_distance(s_body, obstacles)
+        if cfg.stop_at_path_end:
+            to_goal = self._path.length - (s_body + self._ego.half_length_m) + cfg.stop_margin_m
+            if to_goal < free:
+                free, static_id = to_goal, GOAL
         t_conflict, moving_id, min_gap = self.moving_risk(t, s_body, max(speed, 0.0), obstacles)
 
         v = max(speed, 0.0)
@@ -227,7 +241,7 @@ class CollisionAwareController(LeafSystem):
             accel = min(max(accel, -cfg.comfort_accel_mps2), min(cfg.comfort_accel_mps2, self._max_accel))
         steer = pure_pursuit_steer(px, py, yaw, self._path, cfg.lookahead_m, self._ego.wheelbase_m)
         ob = next((o for o in obstacles if o.id == threat), None)
-        at_rest = ob is not None and self._at_rest(ob)
+        at_rest = threat == GOAL or (ob is not None and self._at_rest(ob))
         where = ob.predicted_center(t) if ob is not None else (x[8], x[9])
         discrete_state.get_mutable_vector(self._xd).SetFromVector(
             [accel, steer, mode, threat, free, min_gap, last_high, float(at_rest), where[0], where[1]])

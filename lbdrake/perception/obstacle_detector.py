@@ -74,6 +74,7 @@ class Cluster:
     rings: int
     height_m: float
     structure: bool = False      # a cell of a cluster too large to be an object (a wall)
+    z_min: float = 0.0
 
 
 def segment(points_B: np.ndarray, rings: np.ndarray, X_WB: RigidTransform,
@@ -173,7 +174,8 @@ def _footprints(pw: np.ndarray, n: int, rings: int, config) -> list[Cluster]:
         if len(xy) > 400:     # the fit needs the shape, not every point
             xy = xy[np.linspace(0, len(xy) - 1, 400).astype(int)]
         centre, yaw, half = l_shape_footprint(xy)
-        return [Cluster(centre, yaw, half, tuple(pw.mean(axis=0)), n, rings, float(pw[:, 2].max()))]
+        return [Cluster(centre, yaw, half, tuple(pw.mean(axis=0)), n, rings, float(pw[:, 2].max()),
+                        z_min=float(pw[:, 2].min()))]
     # Structure: one static footprint per occupied grid cell.
     keys = _cell_keys(pw[:, :2], config.structure_cell_m)
     order = np.argsort(keys, kind="stable")
@@ -186,7 +188,7 @@ def _footprints(pw: np.ndarray, n: int, rings: int, config) -> list[Cluster]:
         half = np.maximum(0.5 * (hi - lo), 0.05)
         out.append(Cluster((float(c[0]), float(c[1])), 0.0, (float(half[0]), float(half[1])),
                            tuple(q.mean(axis=0)), len(group), rings, float(q[:, 2].max()),
-                           structure=True))
+                           structure=True, z_min=float(q[:, 2].min())))
     return out
 
 
@@ -251,7 +253,7 @@ class ObstacleDetector(LeafSystem):
         for c in big:
             obstacles.append(Obstacle(id=structure_id(c.p_W, cfg.structure_cell_m), name="", source="lidar",
                                       stamp=t_scan, p_W=c.p_W, yaw=c.yaw, half_extents=c.half_extents,
-                                      static=True))
+                                      static=True, z_range=(c.z_min, c.height_m)))
         for tr in tracker.tracks:
             if tr.last_update != t_scan:
                 continue      # coasting tracks are the controller's memory to keep

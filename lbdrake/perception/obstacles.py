@@ -23,6 +23,7 @@ class Obstacle:
     v_W: tuple[float, float] = (0.0, 0.0)  # ground velocity (m/s)
     static: bool = False         # part of the fixed structure (walls)
     velocity_known: bool = True  # False for a new detection whose velocity is not estimated yet
+    z_range: tuple[float, float] = (0.0, math.inf)   # bottom and top above the ground (m)
 
     def predicted_center(self, t: float) -> np.ndarray:
         """Footprint centre at simulation time t, constant velocity from the capture time."""

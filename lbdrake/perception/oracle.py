@@ -75,6 +75,7 @@ class OracleTarget:
     frame_ids: frozenset = frozenset()
     # Per sample, the index of its vertical column (samples with the same x, y in B).
     columns: np.ndarray = dc.field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    z_range: tuple = (0.0, math.inf)     # bottom and top of the body (world z at rest)
 
     def __post_init__(self):
         if len(self.columns) != len(self.samples_B):
@@ -283,7 +284,8 @@ class OraclePerception(LeafSystem):
                 v = (float(V[0]), float(V[1]))
             out.append(Obstacle(id=tgt.id, name=tgt.name, source=source, stamp=t,
                                 p_W=(float(p[0]), float(p[1])), yaw=yaw,
-                                half_extents=tgt.half_extents, v_W=v, static=tgt.static))
+                                half_extents=tgt.half_extents, v_W=v, static=tgt.static,
+                                z_range=tgt.z_range))
         return tuple(out)
 
     def _capture_onboard(self, context, state):

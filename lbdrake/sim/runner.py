@@ -198,6 +198,8 @@ def _name_threat(built: BuiltScenario, series: dict, status: np.ndarray, i: int)
     if 0 <= tid < len(names):
         return names[tid]
     p = status[5:7, i]
+    if tid == -2:
+        return "goal"
     if tid < 0 or not np.all(np.isfinite(p)):
         return None
     t = series["controller_status"][0][i]

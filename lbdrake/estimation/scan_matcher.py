@@ -1,0 +1,235 @@
+"""Scan-to-map registration: the lidar pose in the prior map.
+
+Each new (deskewed) scan is moved to the body frame, voxel-filtered and registered against the
+map cropped around the initial guess, with Open3D: NDT (``registration_ndt``), ICP point-to-point,
+ICP point-to-plane or generalized ICP. The initial guess is the EKF prediction (seed 002). The
+result comes with a covariance: the inverse of the point-to-plane information of the final
+alignment scaled by the fit's squared RMS and ``covariance_scale``, a fitness score, a converged flag and the
+compute time. A result that jumps further from the prediction than the gates, or fits too few
+points, is rejected and counted, as Autoware's NDT matcher does; the filter then keeps going on
+the IMU.
+"""
+
+import dataclasses as dc
+import math
+import time
+
+import numpy as np
+import open3d as o3d
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform, RollPitchYaw
+from pydrake.systems.framework import LeafSystem
+
+from lbdrake.mapping.prior_map import PriorMap
+from lbdrake.sensors.lidar import LidarScan
+
+reg = o3d.pipelines.registration
+# ndt_icp: NDT from the guess, then point-to-plane ICP from NDT's result (coarse to fine).
+MATCHERS = ("ndt", "icp", "icp_plane", "gicp", "ndt_icp")
+
+
+@dc.dataclass
+class ScanMatcherConfig:
+    method: str = "ndt"
+    voxel_size_m: float = 0.4               # scan downsampling
+    # NDT cell sizes, coarse to fine (multi-resolution NDT, Magnusson 2009).
+    ndt_resolutions_m: list[float] = dc.field(default_factory=lambda: [1.0])
+    max_correspondence_m: float = 1.0       # ICP family
+    max_iterations: int = 30
+    map_voxel_m: float = 0.4                # the map as registration target
+    crop_radius_m: float = 30.0             # map cropped around the guess (re-cropped after
+                                            # the guess moved a quarter of it)
+    max_translation_jump_m: float = 0.5     # gates against the prediction
+    max_rotation_jump_deg: float = 5.0
+    min_fitness: float = 0.3
+    # The information-matrix covariance assumes independent point errors; registration errors
+    # are correlated (discretisation, local minima), so it is inflated (x25 = sigma x5) and floored.
+    covariance_scale: float = 25.0
+    min_sigma_m: float = 0.01
+    min_sigma_rad: float = 0.001
+
+    def validate(self, prefix: str) -> None:
+        from lbdrake.scenario import ScenarioError
+        if self.method not in MATCHERS:
+            raise ScenarioError(f"field '{prefix}.method': unknown matcher '{self.method}' "
+                                f"(one of {', '.join(MATCHERS)})")
+        if not self.ndt_resolutions_m or any(r <= 0 for r in self.ndt_resolutions_m):
+            raise ScenarioError(f"field '{prefix}.ndt_resolutions_m': needs cell sizes > 0")
+        for f in dc.fields(self):
+            v = getattr(self, f.name)
+            if f.name not in ("method", "ndt_resolutions_m") and not v > 0:
+                raise ScenarioError(f"field '{prefix}.{f.name}': must be > 0, got {v}")
+        if self.min_fitness > 1:
+            raise ScenarioError(f"field '{prefix}.min_fitness': a fraction in (0, 1]")
+
+
+@dc.dataclass(frozen=True)
+class MatchResult:
+    X_WB: RigidTransform
+    covariance: np.ndarray      # 6 x 6, order [x, y, z, roll, pitch, yaw] (world translation,
+                                # body-frame rotation error)
+    fitness: float
+    rmse: float
+    converged: bool
+    rejected: bool
+    reason: str
+    compute_ms: float
+
+
+class MapIndex:
+    """The map as Open3D clouds, with normals, cropped around a point on demand."""
+
+    def __init__(self, prior: PriorMap, voxel_m: float = 0.0):
+        self.prior = prior
+        self.cloud = prior.cloud()
+        if voxel_m > 0:
+            self.cloud = self.cloud.voxel_down_sample(voxel_m)
+        self._xy = np.asarray(self.cloud.points)[:, :2]
+
+        self._cached = None      # (centre, radius, cloud)
+
+    def crop(self, center_xy, radius: float) -> o3d.geometry.PointCloud:
+        c = np.asarray(center_xy, float)[:2]
+        if self._cached is not None:
+            c0, r0, cloud = self._cached
+            if r0 == radius and np.hypot(*(c - c0)) <= radius / 4:
+                return cloud
+        d2 = np.sum((self._xy - c) ** 2, axis=1)
+        cloud = self.cloud.select_by_index(np.flatnonzero(d2 <= (1.25 * radius) ** 2))
+        self._cached = (c, radius, cloud)
+        return cloud
+
+
+def register(points_B: np.ndarray, map_index: MapIndex, X_WB_guess: RigidTransform,
+             config: ScanMatcherConfig, method: str | None = None) -> MatchResult:
+    """Registers body-frame scan points against the map from a guess; gates the result."""
+    method = method or config.method
+    t0 = time.perf_counter()
+    src = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points_B, float)))
+    src = src.voxel_down_sample(config.voxel_size_m)
+    tgt = map_index.crop(X_WB_guess.translation(), config.crop_radius_m)
+    init = X_WB_guess.GetAsMatrix4()
+    if len(src.points) < 20 or len(tgt.points) < 20:
+        return MatchResult(X_WB_guess, np.eye(6) * 1e6, 0.0, math.inf, False, True, "too few points",
+                           1e3 * (time.perf_counter() - t0))
+    crit = reg.ICPConvergenceCriteria(max_iteration=config.max_iterations)
+    if method in ("ndt", "ndt_icp"):
+        for res in config.ndt_resolutions_m:
+            opt = reg.NormalDistributionsTransformOption()
+            opt.voxel_size = res
+            opt.max_iteration = config.max_iterations
+            result = reg.registration_ndt(src, tgt, opt, init)
+            init = np.asarray(result.transformation)
+        if method == "ndt_icp":
+            result = reg.registration_icp(src, tgt, config.max_correspondence_m, init,
+                                          reg.TransformationEstimationPointToPlane(), crit)
+    elif method == "icp":
+        result = reg.registration_icp(src, tgt, config.max_correspondence_m, init,
+                                      reg.TransformationEstimationPointToPoint(), crit)
+    elif method == "icp_plane":
+        result = reg.registration_icp(src, tgt, config.max_correspondence_m, init,
+                                      reg.TransformationEstimationPointToPlane(), crit)
+    elif method == "gicp":
+        result = reg.registration_generalized_icp(src, tgt, config.max_correspondence_m, init,
+                                                  reg.TransformationEstimationForGeneralizedICP(), crit)
+    else:
+        raise ValueError(f"unknown matcher '{method}'")
+    T = np.asarray(result.transformation)
+    compute_ms = 1e3 * (time.perf_counter() - t0)
+    X = RigidTransform(T)
+    fitness, rmse = float(result.fitness), float(result.inlier_rmse)
+    corr = np.asarray(result.correspondence_set)
+    cov = _covariance(src, tgt, T, rmse, config, corr if len(corr) else None)
+    jump = X_WB_guess.inverse() @ X
+    d_trans = float(np.linalg.norm(jump.translation()))
+    d_rot = math.degrees(jump.rotation().ToAngleAxis().angle())
+    rejected, reason = False, ""
+    if fitness < config.min_fitness:
+        rejected, reason = True, f"fitness {fitness:.2f} < {config.min_fitness}"
+    elif d_trans > config.max_translation_jump_m:
+        rejected, reason = True, f"jump {d_trans:.2f} m from the prediction"
+    elif d_rot > config.max_rotation_jump_deg:
+        rejected, reason = True, f"jump {d_rot:.1f} deg from the prediction"
+    return MatchResult(X, cov, fitness, rmse, fitness > 0, rejected, reason, compute_ms)
+
+
+def _covariance(src, tgt, T, rmse, config, corr=None) -> np.ndarray:
+    """Pose covariance from the point-to-plane information of the final alignment: for each
+    correspondence (source point p moved by T, target normal n) J = [p x n; n] on a left
+    perturbation [dtheta_W; dt] of T, info = sum J J^T, cov = sigma^2 info^-1 with sigma the
+    point-to-plane RMS. Unlike a point-to-point information matrix this sees degenerate
+    directions (a corridor's length) and leaves them uncertain. Returned in the EKF's order:
+    body position, then body-frame rotation."""
+    if corr is None:
+        corr = np.asarray(reg.evaluate_registration(src, tgt, config.max_correspondence_m, T).correspondence_set)
+    if len(corr) < 10 or not tgt.has_normals():
+        return np.eye(6) * 1e6
+    p = np.asarray(src.points)[corr[:, 0]] @ T[:3, :3].T + T[:3, 3]
+    q = np.asarray(tgt.points)[corr[:, 1]]
+    n = np.asarray(tgt.normals)[corr[:, 1]]
+    J = np.concatenate([np.cross(p, n), n], axis=1)                  # (N, 6): [rotation, translation]
+    info = J.T @ J
+    resid = np.einsum("ij,ij->i", p - q, n)
+    sigma2 = max(float(np.sqrt(np.mean(resid ** 2))), config.min_sigma_m) ** 2 * config.covariance_scale
+    cov_rt = sigma2 * np.linalg.pinv(info + 1e-9 * np.eye(6), rcond=1e-12)
+    P = np.zeros((6, 6))
+    P[:3, :3], P[3:, 3:] = cov_rt[3:, 3:], cov_rt[:3, :3]
+    P[:3, 3:], P[3:, :3] = cov_rt[3:, :3], cov_rt[:3, 3:]
+    # [dt; dth_W] about the world origin -> body position dp = dt + dth_W x p_WB, body-frame
+    # rotation R^T dth_W.
+    R, t = T[:3, :3], T[:3, 3]
+    G = np.eye(6)
+    G[:3, 3:] = -np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]])
+    G[3:, 3:] = R.T
+    P = G @ P @ G.T
+    floor = np.array([config.min_sigma_m] * 3 + [config.min_sigma_rad] * 3) ** 2
+    P[np.diag_indices(6)] = np.maximum(np.diag(P), floor)
+    return 0.5 * (P + P.T)
+
+
+class ScanMatcher(LeafSystem):
+    """Inputs ``scan`` (deskewed LidarScan), ``guess`` [x, y, z, roll, pitch, yaw] (the EKF's
+    predicted body pose). Outputs ``measurement`` [stamp, accepted, x, y, z, roll, pitch, yaw]
+    (body pose at the scan end; stamp -1 before the first), ``covariance`` (36, row major) and
+    ``diagnostics`` [fitness, rmse, compute_ms, converged, accepted_count, rejected_count]."""
+
+    def __init__(self, config: ScanMatcherConfig, prior: PriorMap, X_BS: RigidTransform,
+                 period_s: float, offset_s: float, name: str = "scan_matcher"):
+        super().__init__()
+        self.set_name(name)
+        self._config = config
+        self._map = MapIndex(prior, config.map_voxel_m)
+        self._X_BS = X_BS
+        self._scan = self.DeclareAbstractInputPort("scan", AbstractValue.Make(LidarScan.empty()))
+        self._guess = self.DeclareVectorInputPort("guess", 6)
+        # Discrete state: measurement (8), covariance (36), diagnostics (6), last scan stamp.
+        x0 = np.concatenate([[-1.0, 0, 0, 0, 0, 0, 0, 0], np.eye(6).ravel() * 1e6, np.zeros(6), [-1.0]])
+        self._xd = self.DeclareDiscreteState(x0)
+        self.DeclarePeriodicDiscreteUpdateEvent(period_s, offset_s, self._update)
+        self.DeclareForcedDiscreteUpdateEvent(self._update)
+        get = lambda lo, hi: (lambda c, o: o.SetFromVector(c.get_discrete_state(self._xd).value()[lo:hi]))
+        self.DeclareVectorOutputPort("measurement", 8, get(0, 8), prerequisites_of_calc={self.xd_ticket()})
+        self.DeclareVectorOutputPort("covariance", 36, get(8, 44), prerequisites_of_calc={self.xd_ticket()})
+        self.DeclareVectorOutputPort("diagnostics", 6, get(44, 50), prerequisites_of_calc={self.xd_ticket()})
+
+    @property
+    def map_index(self) -> MapIndex:
+        return self._map
+
+    def _update(self, context, discrete_state):
+        x = context.get_discrete_state(self._xd).get_value().copy()
+        scan = self._scan.Eval(context)
+        if len(scan) == 0 or scan.stamp == x[50]:
+            return
+        g = self._guess.Eval(context)
+        X_guess = RigidTransform(RollPitchYaw(g[3:6]), g[:3])
+        points_B = scan.xyz.astype(float) @ self._X_BS.rotation().matrix().T + self._X_BS.translation()
+        r = register(points_B, self._map, X_guess, self._config)
+        rpy = RollPitchYaw(r.X_WB.rotation()).vector()
+        accepted_count, rejected_count = x[48] + (not r.rejected), x[49] + r.rejected
+        x[:8] = [scan.stamp + scan.period_s, 0.0 if r.rejected else 1.0, *r.X_WB.translation(), *rpy]
+        x[8:44] = r.covariance.ravel()
+        x[44:50] = [r.fitness, r.rmse if math.isfinite(r.rmse) else -1, r.compute_ms, float(r.converged),
+                    accepted_count, rejected_count]
+        x[50] = scan.stamp
+        discrete_state.get_mutable_vector(self._xd).SetFromVector(x)

@@ -1,0 +1,170 @@
+"""Localization accuracy: error statistics, TUM trajectories, plots, and the evaluation command.
+
+Statistics per axis follow seed 000 table 2 (ME, MAE, MSE, SD) and seed 002 table 4 (mean,
+STD, RMSE), plus the heading error in degrees. Trajectories are written in TUM format
+(``t x y z qx qy qz qw``) so that ``evo_ape tum truth.tum estimate.tum`` reads them; no alignment
+is needed (the map fixes the frame).
+"""
+
+import dataclasses as dc
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+from pydrake.math import RollPitchYaw
+
+AXES = ("east", "north", "up")
+
+
+@dc.dataclass
+class AxisStats:
+    ME: float
+    MAE: float
+    MSE: float
+    SD: float
+    RMSE: float
+    max_abs: float
+
+    @staticmethod
+    def of(e: np.ndarray) -> "AxisStats":
+        if len(e) == 0:
+            return AxisStats(*(math.nan,) * 6)
+        return AxisStats(float(e.mean()), float(np.abs(e).mean()), float((e ** 2).mean()), float(e.std()),
+                         float(np.sqrt((e ** 2).mean())), float(np.abs(e).max()))
+
+
+@dc.dataclass
+class LocalizationStats:
+    label: str
+    samples: int
+    axes: dict            # axis -> AxisStats
+    horizontal_rmse_m: float
+    heading: AxisStats    # degrees
+
+    def to_json(self) -> dict:
+        return {"label": self.label, "samples": self.samples, "horizontal_rmse_m": self.horizontal_rmse_m,
+                "axes": {k: dc.asdict(v) for k, v in self.axes.items()}, "heading_deg": dc.asdict(self.heading)}
+
+
+def errors(series: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(t, estimate, truth, error) with error[:, :3] position (m) and error[:, 3] heading (deg)."""
+    te, est = series["ekf_pose"]
+    tt, truth = series["truth_pose"]
+    n = min(len(te), len(tt))
+    est, truth, t = est[:, :n], truth[:, :n], te[:n]
+    e = np.zeros((n, 4))
+    e[:, :3] = (est[:3] - truth[:3]).T
+    e[:, 3] = np.degrees((est[5] - truth[5] + math.pi) % (2 * math.pi) - math.pi)
+    return t, est, truth, e
+
+
+def stats(label: str, e: np.ndarray, mask: np.ndarray | None = None) -> LocalizationStats:
+    if mask is not None:
+        e = e[mask]
+    return LocalizationStats(label, len(e), {a: AxisStats.of(e[:, i]) for i, a in enumerate(AXES)},
+                             float(np.sqrt(np.mean(e[:, 0] ** 2 + e[:, 1] ** 2))) if len(e) else math.nan,
+                             AxisStats.of(e[:, 3]))
+
+
+def write_tum(path: Path, t: np.ndarray, pose: np.ndarray) -> None:
+    """pose: (6, N) [x, y, z, roll, pitch, yaw]."""
+    rows = []
+    for k in range(len(t)):
+        q = RollPitchYaw(pose[3:6, k]).ToQuaternion()
+        rows.append(f"{t[k]:.6f} {pose[0, k]:.6f} {pose[1, k]:.6f} {pose[2, k]:.6f} "
+                    f"{q.x():.9f} {q.y():.9f} {q.z():.9f} {q.w():.9f}")
+    path.write_text("\n".join(rows) + "\n")
+
+
+def plot(out: Path, label: str, t, est, truth, e, zones=()) -> list[Path]:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    paths = []
+    fig, ax = plt.subplots(figsize=(8, 5))
+    for z in zones:
+        x0, y0, x1, y1 = z.box
+        ax.add_patch(plt.Rectangle((x0, y0), x1 - x0, y1 - y0, color="0.85", zorder=0,
+                                   label=f"GNSS {z.mode}: {z.name}"))
+    ax.plot(truth[0], truth[1], "k-", lw=2, label="truth")
+    ax.plot(est[0], est[1], "r--", lw=1.2, label=f"estimate ({label})")
+    ax.set_aspect("equal")
+    ax.set_xlabel("east x [m]")
+    ax.set_ylabel("north y [m]")
+    ax.legend(loc="best", fontsize=8)
+    ax.set_title(f"path: truth vs estimate, {label}")
+    p = out / "path.png"
+    fig.tight_layout()
+    fig.savefig(p, dpi=110)
+    plt.close(fig)
+    paths.append(p)
+    fig, axs = plt.subplots(4, 1, figsize=(8, 7), sharex=True)
+    for i, name in enumerate(("east [m]", "north [m]", "up [m]", "heading [deg]")):
+        axs[i].plot(t, e[:, i], lw=1)
+        axs[i].axhline(0, color="k", lw=0.5)
+        axs[i].set_ylabel(name)
+    axs[-1].set_xlabel("time [s]")
+    axs[0].set_title(f"estimate - truth, {label}")
+    p = out / "error.png"
+    fig.tight_layout()
+    fig.savefig(p, dpi=110)
+    plt.close(fig)
+    paths.append(p)
+    return paths
+
+
+def outage_mask(truth: np.ndarray, zones) -> np.ndarray:
+    m = np.zeros(truth.shape[1], bool)
+    for z in zones:
+        if z.mode == "outage":
+            m |= np.array([z.contains(x, y) for x, y in zip(truth[0], truth[1])])
+    return m
+
+
+def format_table(rows: list[LocalizationStats]) -> str:
+    head = (f"{'run':<28} {'axis':<8} {'ME':>8} {'MAE':>8} {'MSE':>9} {'SD':>8} {'RMSE':>8} {'max':>8}")
+    lines = [head, "-" * len(head)]
+    for r in rows:
+        for a in AXES:
+            s = r.axes[a]
+            lines.append(f"{r.label:<28} {a:<8} {s.ME:8.4f} {s.MAE:8.4f} {s.MSE:9.5f} {s.SD:8.4f} {s.RMSE:8.4f} {s.max_abs:8.4f}")
+        h = r.heading
+        lines.append(f"{r.label:<28} {'yaw deg':<8} {h.ME:8.4f} {h.MAE:8.4f} {h.MSE:9.5f} {h.SD:8.4f} {h.RMSE:8.4f} {h.max_abs:8.4f}")
+    return "\n".join(lines)
+
+
+def evaluate(file, scenario_name: str, matchers: list[str], overrides, out: Path) -> list[LocalizationStats]:
+    """Runs the scenario once per matcher ('none' = INS/GNSS without scan matching) and writes,
+    per run, truth.tum, estimate.tum, path.png, error.png and stats.json under out/<matcher>/."""
+    from lbdrake.scenario import load_scenario
+    from lbdrake.sim.runner import simulate
+
+    rows = []
+    for m in matchers:
+        extra = ["ekf.use_scan_matching: false"] if m == "none" else [f"scan_matcher.method: {m}"]
+        s = load_scenario(file, scenario_name, list(overrides) + extra)
+        if s.localization == "ground_truth":
+            s = load_scenario(file, scenario_name, list(overrides) + extra + ["localization: ekf_passive"])
+        result = simulate(s, name=scenario_name)
+        t, est, truth, e = errors(result.series)
+        d = out / m
+        d.mkdir(parents=True, exist_ok=True)
+        write_tum(d / "truth.tum", t, truth)
+        write_tum(d / "estimate.tum", t, est)
+        zones = s.gnss.zones if s.gnss.enabled else []
+        plot(d, "INS/GNSS" if m == "none" else m, t, est, truth, e, zones)
+        label = "INS/GNSS" if m == "none" else m
+        run = [stats(f"{label} all", e)]
+        mask = outage_mask(truth, zones) if zones else None
+        if mask is not None and mask.any():
+            run.append(stats(f"{label} GNSS outage", e, mask))
+        ti, inn = result.series["ekf_innovation"]
+        diag_t, diag = result.series["scan_match_diagnostics"]
+        extra_info = {"scan_accepted": float(inn[4, -1]), "scan_gated_by_ekf": float(inn[5, -1]),
+                      "matcher_rejected": float(diag[5, -1]), "matcher_median_ms": float(np.median(diag[2][diag[2] > 0])) if np.any(diag[2] > 0) else None,
+                      "gnss_accepted": float(inn[6, -1]), "gnss_gated": float(inn[7, -1]),
+                      "collision": result.outcome.collision, "sim_time_s": result.outcome.sim_time_s}
+        (d / "stats.json").write_text(json.dumps({"runs": [r.to_json() for r in run], **extra_info}, indent=2) + "\n")
+        rows.extend(run)
+    return rows

@@ -1,0 +1,154 @@
+"""A strapdown IMU: specific force and angular rate of a vehicle body, with a noise model.
+
+True signals come from the plant's kinematics (body spatial velocity and acceleration, shifted
+to the IMU's mount point): f_I = R_WI^T (a_WI - g_W), omega_I = R_WI^T omega_WB. At rest the
+accelerometer reads -g, i.e. +9.81 m/s^2 along the body z axis.
+
+Noise per axis, at the sample period dt: white noise sigma = N / sqrt(dt) from the noise density
+N (ARW for gyros, VRW for accelerometers); a turn-on bias drawn once; a bias random walk with
+density K (sigma K sqrt(dt) per sample); an optional scale-factor error; saturation. Presets
+follow seed 002 tables 1-2 and seed 000 §3.2. All randomness from the scenario seed.
+"""
+
+import dataclasses as dc
+import math
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.multibody.math import SpatialAcceleration, SpatialVelocity
+from pydrake.systems.framework import LeafSystem
+
+from lbdrake.sensors.lidar import MountConfig
+
+G = 9.80665
+_DEG_H = math.pi / 180.0 / 3600.0           # deg/h -> rad/s
+_DEG_SQRT_H = math.pi / 180.0 / 60.0        # deg/sqrt(h) -> rad/sqrt(s)
+_MPS_SQRT_H = 1.0 / 60.0                    # m/s/sqrt(h) -> m/s/sqrt(s)
+_UG = 1e-6 * G                              # micro-g -> m/s^2
+
+
+@dc.dataclass(frozen=True)
+class ImuGrade:
+    name: str
+    gyro_noise_density: float        # rad/s/sqrt(Hz)  (angle random walk)
+    accel_noise_density: float       # m/s^2/sqrt(Hz)  (velocity random walk)
+    gyro_bias_sigma: float           # rad/s, turn-on and bias-instability scale
+    accel_bias_sigma: float          # m/s^2
+    gyro_bias_random_walk: float     # rad/s^2/sqrt(Hz)
+    accel_bias_random_walk: float    # m/s^3/sqrt(Hz)
+    source: str
+
+
+def _grade(name, arw_deg_sqrt_h, vrw_mps_sqrt_h, gyro_bi_deg_h, accel_bi_ug, source, tau_s=300.0):
+    # Bias instability read as the 1-sigma bias; its random walk chosen so that the walk reaches
+    # that size over tau_s (a common approximation when only bias instability is given).
+    gb, ab = gyro_bi_deg_h * _DEG_H, accel_bi_ug * _UG
+    return ImuGrade(name, arw_deg_sqrt_h * _DEG_SQRT_H, vrw_mps_sqrt_h * _MPS_SQRT_H, gb, ab,
+                    gb / math.sqrt(tau_s), ab / math.sqrt(tau_s), source)
+
+
+IMU_GRADES = {
+    "navigation": _grade("navigation", 0.0015, 0.0004, 0.002, 10.0,
+                         "seed 002 table 1, iMAR iNAV-RQH-10018 (upper bounds taken as values)"),
+    "tactical": _grade("tactical", 0.06, 0.025, 0.8, 12.0, "seed 002 table 2, NovAtel PwrPak7D-E2"),
+    "consumer": _grade("consumer", 0.3, 0.1, 2.0, 200.0,
+                       "seed 000 §3.2 (WHEELTEC N300: 2 deg/h fused gyro bias stability); ARW, VRW "
+                       "and accelerometer bias are typical consumer-MEMS datasheet values"),
+}
+
+
+@dc.dataclass
+class ImuConfig:
+    grade: str = "tactical"
+    rate_hz: float = 200.0
+    mount: MountConfig = dc.field(default_factory=lambda: MountConfig(xyz=[0.0, 0.0, 0.2], rpy_deg=[0.0, 0.0, 0.0]))
+    # Multiply the grade's noise (0 gives an ideal IMU).
+    noise_scale: float = 1.0
+    turn_on_bias: bool = True
+    bias_random_walk: bool = True
+    scale_factor_ppm: float = 0.0
+    gyro_range_dps: float = 450.0
+    accel_range_g: float = 8.0
+
+    def validate(self, prefix: str) -> None:
+        from lbdrake.scenario import ScenarioError
+        if self.grade not in IMU_GRADES:
+            raise ScenarioError(f"field '{prefix}.grade': unknown IMU grade '{self.grade}' "
+                                f"(one of {', '.join(IMU_GRADES)})")
+        if not 100.0 <= self.rate_hz <= 1000.0:
+            raise ScenarioError(f"field '{prefix}.rate_hz': {self.rate_hz} Hz is outside 100-1000 Hz")
+        if self.noise_scale < 0 or self.gyro_range_dps <= 0 or self.accel_range_g <= 0:
+            raise ScenarioError(f"field '{prefix}': noise_scale >= 0 and ranges > 0 required")
+        m = self.mount
+        if len(m.xyz) != 3 or len(m.rpy_deg) != 3:
+            raise ScenarioError(f"field '{prefix}.mount': xyz and rpy_deg need three numbers each")
+
+    @property
+    def spec(self) -> ImuGrade:
+        return IMU_GRADES[self.grade]
+
+
+class Imu(LeafSystem):
+    """Inputs ``body_poses``, ``body_spatial_velocities``, ``body_spatial_accelerations`` (the
+    plant's). Output ``measurement`` [f_x, f_y, f_z, w_x, w_y, w_z, stamp] in the IMU frame,
+    held between samples; ``true_measurement`` the same without errors."""
+
+    def __init__(self, config: ImuConfig, body_index: int, seed: int, index: int = 0, name: str = "imu"):
+        super().__init__()
+        self.set_name(name)
+        self._config = config
+        self._body = int(body_index)
+        self._X_BI = config.mount.transform()
+        self._dt = 1.0 / config.rate_hz
+        self._seed, self._index = int(seed), int(index)
+        spec, k = config.spec, config.noise_scale
+        self._white = k * np.array([spec.accel_noise_density] * 3 + [spec.gyro_noise_density] * 3) / math.sqrt(self._dt)
+        self._rw = (k * np.array([spec.accel_bias_random_walk] * 3 + [spec.gyro_bias_random_walk] * 3)
+                    * math.sqrt(self._dt) * (1.0 if config.bias_random_walk else 0.0))
+        self._bias0 = k * np.array([spec.accel_bias_sigma] * 3 + [spec.gyro_bias_sigma] * 3) * (
+            1.0 if config.turn_on_bias else 0.0)
+        self._limit = np.array([config.accel_range_g * G] * 3 + [math.radians(config.gyro_range_dps)] * 3)
+        from pydrake.math import RigidTransform
+        self._poses = self.DeclareAbstractInputPort("body_poses", AbstractValue.Make([RigidTransform()]))
+        self._vel = self.DeclareAbstractInputPort("body_spatial_velocities", AbstractValue.Make([SpatialVelocity()]))
+        self._acc = self.DeclareAbstractInputPort("body_spatial_accelerations", AbstractValue.Make([SpatialAcceleration()]))
+        # Discrete state: [measurement (6), stamp, bias (6), true (6), sample count].
+        self._xd = self.DeclareDiscreteState(np.concatenate([[0.0, 0.0, G, 0, 0, 0, -1.0], np.full(6, np.nan),
+                                                             [0.0, 0.0, G, 0, 0, 0], [0.0]]))
+        self.DeclarePeriodicDiscreteUpdateEvent(self._dt, 0.0, self._update)
+        self.DeclareForcedDiscreteUpdateEvent(self._update)
+        self.DeclareVectorOutputPort("measurement", 7, lambda c, o: o.SetFromVector(c.get_discrete_state(self._xd).value()[:7]),
+                                     prerequisites_of_calc={self.xd_ticket()})
+        self.DeclareVectorOutputPort("true_measurement", 6,
+                                     lambda c, o: o.SetFromVector(c.get_discrete_state(self._xd).value()[13:19]),
+                                     prerequisites_of_calc={self.xd_ticket()})
+
+    @property
+    def period_s(self) -> float:
+        return self._dt
+
+    def true_signals(self, context) -> np.ndarray:
+        X_WB = self._poses.Eval(context)[self._body]
+        V = self._vel.Eval(context)[self._body]
+        A = self._acc.Eval(context)[self._body]
+        R_WB = X_WB.rotation().matrix()
+        p_BI_W = R_WB @ self._X_BI.translation()
+        w, alpha = V.rotational(), A.rotational()
+        a_I = A.translational() + np.cross(alpha, p_BI_W) + np.cross(w, np.cross(w, p_BI_W))
+        R_WI = R_WB @ self._X_BI.rotation().matrix()
+        f = R_WI.T @ (a_I - np.array([0.0, 0.0, -G]))
+        return np.concatenate([f, R_WI.T @ w])
+
+    def _update(self, context, discrete_state):
+        x = context.get_discrete_state(self._xd).get_value()
+        n = int(x[19])
+        rng = np.random.default_rng([self._seed, 7919 + self._index, n])
+        bias = x[7:13]
+        if np.isnan(bias[0]):
+            bias = self._bias0 * np.random.default_rng([self._seed, 7919 + self._index, 1 << 30]).standard_normal(6)
+        bias = bias + self._rw * rng.standard_normal(6)
+        true = self.true_signals(context)
+        meas = true * (1.0 + 1e-6 * self._config.scale_factor_ppm) + bias + self._white * rng.standard_normal(6)
+        meas = np.clip(meas, -self._limit, self._limit)
+        discrete_state.get_mutable_vector(self._xd).SetFromVector(
+            np.concatenate([meas, [context.get_time()], bias, true, [n + 1]]))
