@@ -96,7 +96,8 @@ class _Layout:
     last_scan, last_gnss, last_imu, last_nhc = hist_i + 1, hist_i + 2, hist_i + 3, hist_i + 4
     counts = slice(hist_i + 5, hist_i + 9)     # scan accepted, scan gated, gnss accepted, gnss gated
     nis = slice(hist_i + 9, hist_i + 13)       # scan NIS, its dof, gnss NIS, nhc NIS
-    size = hist_i + 13
+    time = hist_i + 13                         # the time the nominal state refers to
+    size = hist_i + 14
 
 
 L = _Layout
@@ -201,12 +202,16 @@ class Ekf(LeafSystem):
         P = x[L.P].reshape(15, 15)
         t = context.get_time()
         imu = self._imu.Eval(context)
-        dt = self._dt
+        # The update at t integrates the newest IMU sample up to t + dt (from wherever the state
+        # was: before the first sample arrives it just waits).
+        dt = t + self._dt - x[L.time]
         R = self.rotation(x)
-        if imu[6] >= 0:
+        if imu[6] >= 0 and dt > 0:
             f = imu[0:3] - x[L.ba]
             w = imu[3:6] - x[L.bg]
-            a_W = R @ f + np.array([0.0, 0.0, -G])
+            # Specific force rotated with the mid-step attitude: plain Euler would leave the
+            # velocity of a turning vehicle a constant half step behind its heading.
+            a_W = R @ so3_exp(0.5 * w * dt) @ f + np.array([0.0, 0.0, -G])
             x[L.p] += x[L.v] * dt + 0.5 * a_W * dt * dt
             x[L.v] += a_W * dt
             R_new = R @ so3_exp(w * dt)
@@ -217,12 +222,13 @@ class Ekf(LeafSystem):
             Phi[3:6, 9:12] = -R * dt
             Phi[6:9, 6:9] = so3_exp(-w * dt)
             Phi[6:9, 12:15] = -np.eye(3) * dt
-            P = Phi @ P @ Phi.T + self._Q
+            P = Phi @ P @ Phi.T + self._Q * (dt / self._dt)
             x[L.last_imu] = imu[6]
+            x[L.time] = t + self._dt
         # History of nominal poses for measurements that refer to the past.
         i = int(x[L.hist_i]) % _HIST
         h = x[L.hist].reshape(_HIST, 8)
-        h[i] = [t, *x[L.p], *x[L.q]]
+        h[i] = [x[L.time], *x[L.p], *x[L.q]]
         x[L.hist] = h.ravel()
         x[L.hist_i] = i + 1
 

@@ -35,6 +35,8 @@ class ScanMatcherConfig:
     # NDT cell sizes, coarse to fine (multi-resolution NDT, Magnusson 2009).
     ndt_resolutions_m: list[float] = dc.field(default_factory=lambda: [1.0])
     max_correspondence_m: float = 1.0       # ICP family
+    # The ICP family finishes with a pass at this tighter correspondence distance.
+    refine_correspondence_m: float = 0.3
     max_iterations: int = 30
     map_voxel_m: float = 0.4                # the map as registration target
     crop_radius_m: float = 30.0             # map cropped around the guess (re-cropped after
@@ -81,10 +83,19 @@ class MapIndex:
 
     def __init__(self, prior: PriorMap, voxel_m: float = 0.0):
         self.prior = prior
-        self.cloud = prior.cloud()
+        pts, nrm = prior.points, prior.normals
         if voxel_m > 0:
-            self.cloud = self.cloud.voxel_down_sample(voxel_m)
-        self._xy = np.asarray(self.cloud.points)[:, :2]
+            # One map point per voxel and facing direction, chosen, not averaged: averaging
+            # would merge the two faces of a thin wall into a surface inside it.
+            v = np.floor(pts / voxel_m).astype(np.int64) + (1 << 19)
+            face = np.argmax(np.abs(nrm), axis=1) * 2 + (nrm[np.arange(len(nrm)), np.argmax(np.abs(nrm), axis=1)] > 0)
+            key = (((v[:, 0] << 20) | v[:, 1]) << 20 | v[:, 2]) * 8 + face
+            _, first = np.unique(key, return_index=True)
+            first.sort()
+            pts, nrm = pts[first], nrm[first]
+        self.cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
+        self.cloud.normals = o3d.utility.Vector3dVector(nrm)
+        self._xy = pts[:, :2]
 
         self._cached = None      # (centre, radius, cloud)
 
@@ -134,6 +145,13 @@ def register(points_B: np.ndarray, map_index: MapIndex, X_WB_guess: RigidTransfo
                                                   reg.TransformationEstimationForGeneralizedICP(), crit)
     else:
         raise ValueError(f"unknown matcher '{method}'")
+    if method != "ndt":
+        est = {"icp": reg.TransformationEstimationPointToPoint(),
+               "gicp": reg.TransformationEstimationForGeneralizedICP()}.get(method, reg.TransformationEstimationPointToPlane())
+        fine = (reg.registration_generalized_icp if method == "gicp" else reg.registration_icp)(
+            src, tgt, config.refine_correspondence_m, np.asarray(result.transformation), est, crit)
+        if fine.fitness > 0:
+            result = fine
     T = np.asarray(result.transformation)
     compute_ms = 1e3 * (time.perf_counter() - t0)
     X = RigidTransform(T)
