@@ -68,7 +68,8 @@ def run(preset: str, repeat: int, slices_list):
         rays = o3d.core.Tensor(np.concatenate(
             [np.broadcast_to(X_WS.translation(), d_W.shape), d_W], axis=1).astype(np.float32))
         scene = _combined_scene(built, ctx)
-        bare = _median_ms(lambda: scene.cast_rays(rays), repeat)
+        from lbdrake.geometry.scene_raycaster import RAYCAST_THREADS
+        bare = _median_ms(lambda: scene.cast_rays(rays, nthreads=RAYCAST_THREADS), repeat)
         ours = _median_ms(lambda: lidar.cast_revolution(poses, dynamic, 0), repeat)
         # Where our time goes: the measurement model (noise, intensity, return probability);
         # the rest is building the rays per slice and casting (static scene + moving bodies).

@@ -8,11 +8,14 @@
 # Policies: onboard (the rover's own lidar only) and connected (+ the pole camera over V2I).
 # perception_source: oracle is ground truth filtered by what those sensors could see (line of
 # sight, range, the lidar's beams); it is a labelled reference, not the realistic stack.
+# localization: ekf — the controller drives on the EKF estimate (IMU + lidar scan matching
+# against the prior map, seed 003 §2.3); ground truth only enters the metrics.
 
 # Condition 1: robot 1.0 m / RC car 4.5 m from the blind corner (both vehicles far).
 condition_1:
   policy: onboard
   perception_source: oracle
+  localization: ekf
   seed: 1
   ego:
     start_s_m: -1.0
@@ -26,6 +29,7 @@ condition_1:
 condition_2:
   policy: onboard
   perception_source: oracle
+  localization: ekf
   seed: 2
   ego:
     start_s_m: -1.0
@@ -39,6 +43,7 @@ condition_2:
 condition_3:
   policy: onboard
   perception_source: oracle
+  localization: ekf
   seed: 3
   ego:
     start_s_m: -0.5

@@ -20,6 +20,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.systems.framework import LeafSystem
 
+from lbdrake.geometry.open3d_threads import one_thread
 from lbdrake.mapping.prior_map import PriorMap
 from lbdrake.sensors.lidar import LidarScan
 
@@ -30,7 +31,9 @@ MATCHERS = ("ndt", "icp", "icp_plane", "gicp", "ndt_icp")
 
 @dc.dataclass
 class ScanMatcherConfig:
-    method: str = "ndt"
+    # ndt_icp (default): NDT, then point-to-plane ICP; plain "ndt" is Open3D's NDT alone, which
+    # leaves several centimetres of error in the car park (README, localization).
+    method: str = "ndt_icp"
     voxel_size_m: float = 0.4               # scan downsampling
     # NDT cell sizes, coarse to fine (multi-resolution NDT, Magnusson 2009).
     ndt_resolutions_m: list[float] = dc.field(default_factory=lambda: [1.0])
@@ -114,6 +117,11 @@ class MapIndex:
 def register(points_B: np.ndarray, map_index: MapIndex, X_WB_guess: RigidTransform,
              config: ScanMatcherConfig, method: str | None = None) -> MatchResult:
     """Registers body-frame scan points against the map from a guess; gates the result."""
+    with one_thread():
+        return _register(points_B, map_index, X_WB_guess, config, method)
+
+
+def _register(points_B, map_index, X_WB_guess, config, method) -> MatchResult:
     method = method or config.method
     t0 = time.perf_counter()
     src = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points_B, float)))

@@ -10,6 +10,7 @@ bodies cost a transform, never a rebuild.
 from __future__ import annotations
 
 import dataclasses as dc
+import os
 
 import numpy as np
 import open3d as o3d
@@ -20,6 +21,9 @@ from pydrake.math import RigidTransform
 # A half-space is mirrored as a square this wide (m); far beyond any sensor's range here.
 _HALF_SPACE_EXTENT = 2000.0
 DEFAULT_REFLECTIVITY = 0.5
+# Every ray is independent, so ray casting may use all cores and stay deterministic (unlike
+# registration, which runs on one thread; see estimation/scan_matcher.py). 0: Open3D's choice.
+RAYCAST_THREADS = int(os.environ.get("LBDRAKE_RAYCAST_THREADS", "0"))
 
 
 @dc.dataclass(frozen=True)
@@ -172,7 +176,7 @@ class SceneRaycaster:
         frame's poses as X_WF[frame] = (S, 4, 4) matrices, one per segment. ``segment_cones``
         = (axes_W (S, 3), half_angles (S,)) bounds each segment's directions, so that a moving
         body is only tested against the rays of segments that point at it."""
-        res = self._static.cast_rays(o3d.core.Tensor.from_numpy(rays))
+        res = self._static.cast_rays(o3d.core.Tensor.from_numpy(rays), nthreads=RAYCAST_THREADS)
         t = res["t_hit"].numpy()
         gid = res["geometry_ids"].numpy()
         geometry = np.where(np.isfinite(t), self._static_lut[np.minimum(gid, len(self._static_lut) - 1)], -1)
@@ -209,7 +213,7 @@ class SceneRaycaster:
             p_WF = M[seg_of, :3, 3].astype(np.float32)
             o_F = np.einsum("nij,nj->ni", R_FW, o[idx] - p_WF)
             d_F = np.einsum("nij,nj->ni", R_FW, d[idx])
-            hit = scene.cast_rays(o3d.core.Tensor(np.concatenate([o_F, d_F], axis=1)))
+            hit = scene.cast_rays(o3d.core.Tensor(np.concatenate([o_F, d_F], axis=1)), nthreads=RAYCAST_THREADS)
             t_f = hit["t_hit"].numpy()
             closer = t_f < t[idx]
             if np.any(closer):

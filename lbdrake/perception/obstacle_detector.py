@@ -21,6 +21,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import LeafSystem
 
+from lbdrake.geometry.open3d_threads import one_thread
 from lbdrake.perception import tracking
 from lbdrake.perception.obstacles import Obstacle, ObstacleList
 from lbdrake.sensors.lidar import LidarScan
@@ -227,7 +228,8 @@ class ObstacleDetector(LeafSystem):
 
     def detect(self, scan: LidarScan, X_WB: RigidTransform) -> list[Cluster]:
         points_B = scan.xyz.astype(float) @ self._X_BS.rotation().matrix().T + self._X_BS.translation()
-        return segment(points_B, scan.ring, X_WB, self._config)
+        with one_thread():
+            return segment(points_B, scan.ring, X_WB, self._config)
 
     def _update(self, context, state):
         slot = state.get_mutable_abstract_state(self._state)
