@@ -119,8 +119,10 @@ def _add_localization(builder, s: Scenario, plant, scene_graph, ego: Vehicle, li
     x, y, yaw = ego.start_xy_yaw
     X_WB0 = RigidTransform(RotationMatrix.MakeZRotation(yaw), [x, y, 0.0])
     v0 = [ego.start_speed * math.cos(yaw), ego.start_speed * math.sin(yaw), 0.0]
+    d = s.ego.dynamics
+    rear_axle_B = (-(d.wheelbase_m - d.cg_to_front_axle_m), 0.0, 0.0)
     ekf = builder.AddSystem(Ekf(s.ekf, s.ego.imu.grade, s.ego.imu.rate_hz, X_WB0, v0,
-                                imu_noise_scale=s.ego.imu.noise_scale))
+                                imu_noise_scale=s.ego.imu.noise_scale, nonholonomic_point_B=rear_axle_B))
     builder.Connect(imu.GetOutputPort("measurement"), ekf.GetInputPort("imu"))
     if gnss is not None:
         builder.Connect(gnss.GetOutputPort("fix"), ekf.GetInputPort("gnss"))

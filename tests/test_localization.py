@@ -170,7 +170,7 @@ def _run_ekf(seconds, grade="tactical", p0_error=(0.0, 0.0), pose_sigma=(0.02, 0
         if k % 20 == 0:
             x = ekf.GetOutputPort("state").Eval(ctx)
             P = ekf.GetOutputPort("covariance").Eval(ctx).reshape(15, 15)
-            p, v, R = drive.truth(t + dt)          # the update at t propagates to t + dt
+            p, v, R = drive.truth(t)               # the update at t brings the estimate to t
             R_est = Ekf.rotation(x)
             from lbdrake.estimation.ekf import so3_log
             # Estimate minus truth throughout (the attitude as Log(R_true^T R_est)), so that the

@@ -8,7 +8,7 @@ and the Joseph-form covariance update (seed 001 table 2.1):
 * scan-matcher pose (position and full attitude, or position and heading), with the matcher's
   covariance, applied at the scan's time through a short history of nominal poses;
 * GNSS position when a valid fix arrives;
-* non-holonomic constraint: no lateral or vertical body velocity (a ground vehicle).
+* non-holonomic constraint: no lateral or vertical velocity at the rear axle (a ground vehicle).
 Rejected (gated) measurements are counted and the filter coasts on the IMU.
 """
 
@@ -37,7 +37,8 @@ class EkfConfig:
     use_scan_matching: bool = True
     use_gnss: bool = True
     use_nonholonomic: bool = True
-    nonholonomic_sigma_mps: float = 0.05
+    # Tyres slip a little in turns (the rover: ~0.08 m/s at the rear axle at 1.5 m/s^2).
+    nonholonomic_sigma_mps: float = 0.1
     nonholonomic_rate_hz: float = 20.0
     gate_probability: float = 0.999
     # Process noise relative to the IMU grade's datasheet values.
@@ -112,11 +113,14 @@ class Ekf(LeafSystem):
     accepted, gnss gated]."""
 
     def __init__(self, config: EkfConfig, imu_grade: str, imu_rate_hz: float, X_WB0: RigidTransform,
-                 v_W0, imu_noise_scale: float = 1.0, name: str = "ekf"):
+                 v_W0, imu_noise_scale: float = 1.0, nonholonomic_point_B=(0.0, 0.0, 0.0), name: str = "ekf"):
         super().__init__()
         self.set_name(name)
         self._config = config
         self._dt = 1.0 / imu_rate_hz
+        # Where the body has no sideways velocity: the rear axle of a car-like vehicle (the
+        # body origin slips sideways in a turn by the sideslip angle).
+        self._r_nhc = np.asarray(nonholonomic_point_B, float)
         spec = IMU_GRADES[imu_grade]
         k = config.process_noise_scale * max(imu_noise_scale, 1e-3)
         dt = self._dt
@@ -202,9 +206,9 @@ class Ekf(LeafSystem):
         P = x[L.P].reshape(15, 15)
         t = context.get_time()
         imu = self._imu.Eval(context)
-        # The update at t integrates the newest IMU sample up to t + dt (from wherever the state
-        # was: before the first sample arrives it just waits).
-        dt = t + self._dt - x[L.time]
+        # The update at t integrates the newest IMU sample (taken at t - dt) from the state's
+        # time up to t, so the estimate refers to now (before the first sample it waits).
+        dt = t - x[L.time]
         R = self.rotation(x)
         if imu[6] >= 0 and dt > 0:
             f = imu[0:3] - x[L.ba]
@@ -224,7 +228,7 @@ class Ekf(LeafSystem):
             Phi[6:9, 12:15] = -np.eye(3) * dt
             P = Phi @ P @ Phi.T + self._Q * (dt / self._dt)
             x[L.last_imu] = imu[6]
-            x[L.time] = t + self._dt
+            x[L.time] = t
         # History of nominal poses for measurements that refer to the past.
         i = int(x[L.hist_i]) % _HIST
         h = x[L.hist].reshape(_HIST, 8)
@@ -253,12 +257,16 @@ class Ekf(LeafSystem):
             x[L.last_nhc] = t
             Rn = self.rotation(x)
             v_B = Rn.T @ x[L.v]
+            w_B = imu[3:6] - x[L.bg] if imu[6] >= 0 else np.zeros(3)
+            r = self._r_nhc
+            v_pt = v_B + np.cross(w_B, r)            # velocity of the no-slip point, body frame
             C = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
             Hn = np.zeros((2, 15))
             Hn[:, 3:6] = C @ Rn.T
             Hn[:, 6:9] = C @ skew(v_B)
+            Hn[:, 12:15] = C @ skew(r)               # d(w x r)/d(db_g), with w = w_m - b_g
             Rn_ = np.eye(2) * cfg.nonholonomic_sigma_mps ** 2
-            x, P, nis, _ = self._correct(x, P, -C @ v_B, Hn, Rn_, 2)
+            x, P, nis, _ = self._correct(x, P, -C @ v_pt, Hn, Rn_, 2)
             x[L.nis.start + 3] = nis
         x[L.P] = P.ravel()
         discrete_state.get_mutable_vector(self._xd).SetFromVector(x)

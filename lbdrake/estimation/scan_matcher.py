@@ -44,8 +44,10 @@ class ScanMatcherConfig:
     map_voxel_m: float = 0.4                # the map as registration target
     crop_radius_m: float = 30.0             # map cropped around the guess (re-cropped after
                                             # the guess moved a quarter of it)
-    max_translation_jump_m: float = 0.5     # gates against the prediction
-    max_rotation_jump_deg: float = 5.0
+    # Gates against the prediction for gross failures; finer consistency is the EKF's
+    # Mahalanobis gate, which knows how uncertain the prediction is.
+    max_translation_jump_m: float = 2.0
+    max_rotation_jump_deg: float = 10.0
     min_fitness: float = 0.3
     # The information-matrix covariance assumes independent point errors; registration errors
     # are correlated (discretisation, local minima), so it is inflated (x25 = sigma x5) and floored.
@@ -153,6 +155,9 @@ def _register(points_B, map_index, X_WB_guess, config, method) -> MatchResult:
                                                   reg.TransformationEstimationForGeneralizedICP(), crit)
     else:
         raise ValueError(f"unknown matcher '{method}'")
+    # Fitness (fraction of scan points with a map point within max_correspondence_m) is judged
+    # on the main stage: the tight final pass counts fewer by design.
+    fitness = float(result.fitness)
     if method != "ndt":
         est = {"icp": reg.TransformationEstimationPointToPoint(),
                "gicp": reg.TransformationEstimationForGeneralizedICP()}.get(method, reg.TransformationEstimationPointToPlane())
@@ -163,9 +168,10 @@ def _register(points_B, map_index, X_WB_guess, config, method) -> MatchResult:
     T = np.asarray(result.transformation)
     compute_ms = 1e3 * (time.perf_counter() - t0)
     X = RigidTransform(T)
-    fitness, rmse = float(result.fitness), float(result.inlier_rmse)
-    corr = np.asarray(result.correspondence_set)
-    cov = _covariance(src, tgt, T, rmse, config, corr if len(corr) else None)
+    rmse = float(result.inlier_rmse)
+    # The covariance is judged at the main correspondence distance for every method, so that the
+    # tight final pass does not discard the far surfaces that constrain a corridor's length.
+    cov = _covariance(src, tgt, T, rmse, config)
     jump = X_WB_guess.inverse() @ X
     d_trans = float(np.linalg.norm(jump.translation()))
     d_rot = math.degrees(jump.rotation().ToAngleAxis().angle())

@@ -43,6 +43,12 @@ class Outcome:
     wall_time_s: float
     real_time_factor: float
     end_reason: str
+    localization: str = "ground_truth"
+    localization_rmse_m: float | None = None       # horizontal, EKF vs truth
+    heading_rmse_deg: float | None = None
+    scan_matches_accepted: int | None = None
+    scan_matches_rejected: int | None = None       # by the matcher's own gates
+    scan_matches_gated: int | None = None          # by the EKF's Mahalanobis gate
 
     def to_json(self) -> dict:
         def clean(v):
@@ -180,6 +186,16 @@ def compute_outcome(built: BuiltScenario, series: dict, end: dict, t_end: float,
     if collision:
         min_gap = 0.0
     sim_time = float(t_end)
+    loc = {}
+    if "ekf_pose" in series:
+        from lbdrake.evaluation.localization import errors
+        _, _, _, e = errors(series)
+        inn = series["ekf_innovation"][1][:, -1]
+        diag = series["scan_match_diagnostics"][1][:, -1]
+        loc = dict(localization_rmse_m=float(np.sqrt(np.mean(e[:, 0] ** 2 + e[:, 1] ** 2))),
+                   heading_rmse_deg=float(np.sqrt(np.mean(e[:, 3] ** 2))),
+                   scan_matches_accepted=int(inn[4]), scan_matches_rejected=int(diag[5]),
+                   scan_matches_gated=int(inn[5]))
     return Outcome(
         scenario=name, policy=s.policy, perception_source=s.perception_source, seed=s.seed,
         collision=collision, collision_with=collision_with, collision_speed_mps=collision_speed,
@@ -187,7 +203,7 @@ def compute_outcome(built: BuiltScenario, series: dict, end: dict, t_end: float,
         threat_first_observable_s=first_obs, slow_onset_s=slow_onset, brake_onset_s=brake_onset, brake_cause=brake_cause,
         response_time_s=response, braking_distance_m=braking_distance, ego_speed_at_brake_mps=v_brake,
         sim_time_s=sim_time, wall_time_s=wall, real_time_factor=sim_time / max(wall, 1e-9),
-        end_reason=end["reason"])
+        end_reason=end["reason"], localization=s.localization, **loc)
 
 
 def _name_threat(built: BuiltScenario, series: dict, status: np.ndarray, i: int) -> str | None:
@@ -256,6 +272,10 @@ def format_outcome(o: Outcome) -> str:
         f"  response time     {f(o.response_time_s, ' s')}",
         f"  braking distance  {f(o.braking_distance_m, ' m')}",
         f"  min gap to agent  {f(o.min_gap_m, ' m')}   stop gap {f(o.stop_gap_m, ' m')}",
+        *([f"  localization      {o.localization}: EKF vs truth {f(o.localization_rmse_m, ' m', '{:.3f}')} "
+           f"horizontal RMSE, heading {f(o.heading_rmse_deg, ' deg', '{:.3f}')}; scan matches "
+           f"{o.scan_matches_accepted} used, {o.scan_matches_rejected} rejected by the matcher, "
+           f"{o.scan_matches_gated} gated by the EKF"] if o.localization_rmse_m is not None else []),
         f"  simulated         {o.sim_time_s:.2f} s in {o.wall_time_s:.2f} s wall "
         f"({o.real_time_factor:.1f}x real time), ended by {o.end_reason}",
     ]
