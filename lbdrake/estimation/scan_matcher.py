@@ -158,6 +158,7 @@ def _register(points_B, map_index, X_WB_guess, config, method) -> MatchResult:
     # Fitness (fraction of scan points with a map point within max_correspondence_m) is judged
     # on the main stage: the tight final pass counts fewer by design.
     fitness = float(result.fitness)
+    main_corr = np.asarray(result.correspondence_set)
     if method != "ndt":
         est = {"icp": reg.TransformationEstimationPointToPoint(),
                "gicp": reg.TransformationEstimationForGeneralizedICP()}.get(method, reg.TransformationEstimationPointToPlane())
@@ -169,9 +170,10 @@ def _register(points_B, map_index, X_WB_guess, config, method) -> MatchResult:
     compute_ms = 1e3 * (time.perf_counter() - t0)
     X = RigidTransform(T)
     rmse = float(result.inlier_rmse)
-    # The covariance is judged at the main correspondence distance for every method, so that the
-    # tight final pass does not discard the far surfaces that constrain a corridor's length.
-    cov = _covariance(src, tgt, T, rmse, config)
+    # The covariance is judged at the main correspondence distance for every method (the main
+    # ICP stage's correspondences; NDT has none, they are searched), so that the tight final
+    # pass does not discard the far surfaces that constrain a corridor's length.
+    cov = _covariance(src, tgt, T, rmse, config, main_corr if len(main_corr) else None)
     jump = X_WB_guess.inverse() @ X
     d_trans = float(np.linalg.norm(jump.translation()))
     d_rot = math.degrees(jump.rotation().ToAngleAxis().angle())
