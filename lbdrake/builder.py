@@ -20,11 +20,14 @@ from lbdrake.control.collision_aware_controller import CollisionAwareController,
 from lbdrake.control.path import Path
 from lbdrake.geometry.scene_raycaster import SceneRaycaster
 from lbdrake.paths import add_lbdrake_package, resolve_model_uri
+from lbdrake.estimation.body_pose import BodyPose7
 from lbdrake.perception.deskew import Deskew
+from lbdrake.perception.lidar_stereo_fusion import FusionConfig, LidarStereoFusion
 from lbdrake.perception.obstacle_detector import ObstacleDetector
 from lbdrake.perception.obstacle_merger import ObstacleMerger
 from lbdrake.perception.oracle import OraclePerception, OracleTarget, shape_samples
 from lbdrake.sensors.lidar import Lidar
+from lbdrake.sensors.stereo_camera import add_stereo_camera
 from lbdrake.estimation.body_pose import BodyPose
 from lbdrake.estimation.ekf import Ekf
 from lbdrake.estimation.scan_matcher import ScanMatcher
@@ -309,6 +312,7 @@ def build(scenario: Scenario, meshcat: Meshcat | None = None) -> BuiltScenario:
         deskewer = None
     obstacles_port = perception.GetOutputPort("obstacles")
     detector = None
+    stereo_points = None
     if s.perception_source == "sensors":
         if deskewer is None:
             deskewer = builder.AddSystem(Deskew(lidars[0].X_BS, name=f"{first_lidar.name}_deskew"))
@@ -316,7 +320,20 @@ def build(scenario: Scenario, meshcat: Meshcat | None = None) -> BuiltScenario:
             builder.Connect(ego_state, deskewer.GetInputPort("ego_state"))
         detector = builder.AddSystem(ObstacleDetector(s.obstacle_detector, lidars[0].X_BS,
                                                       rate_hz=lidars[0].spec.rotation_rate_hz))
-        builder.Connect(deskewer.GetOutputPort("scan"), detector.GetInputPort("scan"))
+        detector_input = deskewer.GetOutputPort("scan")
+        if s.ego.stereo.enabled:
+            # Seed 000: lidar + binocular camera; stereo sees what falls under the lidar's beams.
+            pose7 = builder.AddSystem(BodyPose7(int(ego.body.index())))
+            builder.Connect(plant.get_body_poses_output_port(), pose7.get_input_port())
+            _, _, stereo = add_stereo_camera(builder, scene_graph, s.ego.stereo, ego_frame, s.seed,
+                                             pose_port=pose7.get_output_port())
+            fusion = builder.AddSystem(LidarStereoFusion(FusionConfig(), s.ego.stereo,
+                                                         lidars[0].X_BS.inverse() @ stereo.X_BC))
+            builder.Connect(deskewer.GetOutputPort("scan"), fusion.GetInputPort("lidar_scan"))
+            builder.Connect(stereo.GetOutputPort("points"), fusion.GetInputPort("stereo_points"))
+            detector_input = fusion.GetOutputPort("points")
+            stereo_points = stereo.GetOutputPort("points")
+        builder.Connect(detector_input, detector.GetInputPort("scan"))
         builder.Connect(ego_state, detector.GetInputPort("ego_state"))
         merger = builder.AddSystem(ObstacleMerger(["lidar", "oracle_camera"]))
         builder.Connect(detector.GetOutputPort("obstacles"), merger.GetInputPort("obstacles_lidar"))
@@ -405,6 +422,11 @@ def build(scenario: Scenario, meshcat: Meshcat | None = None) -> BuiltScenario:
                     meshcat, cfg.name, 1.0 / lidar.spec.rotation_rate_hz,
                     every=s.visualization.lidar_replay_every, colour_by=cfg.colour_by))
                 builder.Connect(lidar.GetOutputPort("scan"), rec.get_input_port())
+        if s.visualization.show_stereo and stereo_points is not None:
+            rec = builder.AddSystem(LidarCloudRecorder(
+                meshcat, s.ego.stereo.name, 1.0 / s.ego.stereo.rate_hz,
+                every=s.visualization.lidar_replay_every, colour_by="intensity", point_size=0.03))
+            builder.Connect(stereo_points, rec.get_input_port())
 
     diagram = builder.Build()
     diagram.set_name("lbdrake_" + s.policy)

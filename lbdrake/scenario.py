@@ -30,6 +30,7 @@ from lbdrake.sensors.imu import ImuConfig
 from lbdrake.perception.obstacle_detector import ObstacleDetectorConfig
 from lbdrake.perception.oracle import OracleConfig
 from lbdrake.sensors.lidar import LidarConfig, MountConfig
+from lbdrake.sensors.stereo_camera import StereoCameraConfig
 from lbdrake.vehicle.vehicle_forces import VehicleDynamicsConfig
 
 POLICIES = ("onboard", "connected")
@@ -72,6 +73,8 @@ class EgoConfig:
     lidars: list[LidarConfig] = dc.field(default_factory=lambda: [LidarConfig()])
     # Seed 003's Pixhawk-class IMU inside the chassis: tactical MEMS by default.
     imu: ImuConfig = dc.field(default_factory=ImuConfig)
+    # Seed 000's binocular camera (D455); used by perception_source: sensors.
+    stereo: StereoCameraConfig = dc.field(default_factory=StereoCameraConfig)
     dynamics: VehicleDynamicsConfig = dc.field(default_factory=_rover_dynamics)
 
 
@@ -137,6 +140,7 @@ class VisualizationConfig:
     show_paths: bool = True
     show_perceived: bool = True
     show_lidar: bool = True
+    show_stereo: bool = True
     # Record every n-th lidar scan into the replay (the live view shows them all).
     lidar_replay_every: int = 3
 
@@ -310,6 +314,7 @@ def _validate(s: Scenario) -> None:
         raise ScenarioError(f"field 'localization': unknown localization '{s.localization}' "
                             f"(one of {', '.join(LOCALIZATIONS)})")
     s.ego.imu.validate("ego.imu")
+    s.ego.stereo.validate("ego.stereo")
     s.gnss.validate("gnss")
     s.prior_map.validate("prior_map")
     s.scan_matcher.validate("scan_matcher")

@@ -112,12 +112,15 @@ def test_calibration_recovers_the_mount_transform():
     assert math.degrees(err.rotation().ToAngleAxis().angle()) < 0.2
 
 
-def test_sensor_loop_condition_3_onboard_collides():
-    o = simulate(load_scenario(FILE, "condition_3", ["perception_source: sensors", "policy: onboard"])).outcome
+@pytest.mark.parametrize("stereo", ["false", "true"])
+def test_sensor_loop_condition_3_onboard_collides(stereo):
+    # Lidar alone and lidar + stereo: neither sees around the corner in time.
+    o = simulate(load_scenario(FILE, "condition_3", ["perception_source: sensors", "policy: onboard",
+                                                     f"ego.stereo.enabled: {stereo}"])).outcome
     assert o.collision and o.collision_with == "rc_car"
 
 
-def test_sensor_loop_condition_1_stops_at_the_far_wall():
-    o = simulate(load_scenario(FILE, "condition_1", ["perception_source: sensors"])).outcome
+def test_sensor_loop_condition_1_lidar_only_stops_at_the_far_wall():
+    o = simulate(load_scenario(FILE, "condition_1", ["perception_source: sensors", "ego.stereo.enabled: false"])).outcome
     assert not o.collision and o.stopped and o.brake_cause == "far_wall"
     assert o.stop_gap_m == pytest.approx(0.6, abs=0.15)

@@ -17,11 +17,13 @@ ROVER_BGR = np.array([0, 115, 255])    # rover.sdf diffuse 1.0 0.45 0.0
 def test_replay_renders_in_headless_chromium(tmp_path):
     chromium = chromium_path()
     assert chromium, "Debian chromium is needed (README set-up installs it)"
-    scenario = load_scenario(DIAGRAMS / "blind_corner.yaml", "condition_1", ["simulation.duration_s: 1.0"])
+    scenario = load_scenario(DIAGRAMS / "blind_corner.yaml", "condition_1", ["simulation.duration_s: 1.0",
+                                                                             "perception_source: sensors"])
     meshcat = Meshcat()
     result = simulate(scenario, name="condition_1", meshcat=meshcat, record=True)
-    # The lidar's scans are in the scene (and its recording), one cloud per recorded scan.
-    assert meshcat.HasPath("/lidar/top_lidar/0") and meshcat.HasPath("/lidar/top_lidar/2")
+    # The lidar's scans and the stereo clouds are in the scene (and its recording).
+    assert meshcat.HasPath("/sensors/stereo/0")
+    assert meshcat.HasPath("/sensors/top_lidar/0") and meshcat.HasPath("/sensors/top_lidar/2")
     html = write_outputs(result, tmp_path)["replay"]
     shot = tmp_path / "shot.png"
     subprocess.run([chromium, "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",

@@ -19,3 +19,18 @@ class BodyPose(LeafSystem):
     def _calc(self, context, output):
         X = self._poses.Eval(context)[self._body]
         output.SetFromVector(np.concatenate([X.translation(), RollPitchYaw(X.rotation()).vector()]))
+
+
+class BodyPose7(LeafSystem):
+    """Input ``body_poses``; output ``pose`` [x, y, z, qw, qx, qy, qz] (display only)."""
+
+    def __init__(self, body_index: int, name: str = "truth_pose7"):
+        super().__init__()
+        self.set_name(name)
+        self._body = int(body_index)
+        self._poses = self.DeclareAbstractInputPort("body_poses", AbstractValue.Make([RigidTransform()]))
+        self.DeclareVectorOutputPort("pose", 7, self._calc)
+
+    def _calc(self, context, output):
+        X = self._poses.Eval(context)[self._body]
+        output.SetFromVector(np.concatenate([X.translation(), X.rotation().ToQuaternion().wxyz()]))

@@ -19,7 +19,7 @@ from pydrake.geometry import GeometrySet, HalfSpace, Role
 
 from lbdrake.geometry.scene_raycaster import shape_to_open3d
 
-_VERSION = 2    # bump when the sampling changes: it is part of the cache key
+_VERSION = 3    # bump when the sampling changes: it is part of the cache key
 
 
 @dc.dataclass
@@ -28,14 +28,14 @@ class PriorMapConfig:
     ground_resolution_m: float = 0.3
     # How far beyond the structure the ground is mapped.
     ground_margin_m: float = 3.0
-    # Thin slabs larger than this (m^2) with their top at ground level are the ground: sampled
-    # at the ground resolution, upward faces only, around the structure.
-    large_area_m2: float = 400.0
+    # Thin slabs or tiles larger than this (m^2) with their top at ground level are the ground:
+    # sampled at the ground resolution, upward faces only, around the structure.
+    ground_min_area_m2: float = 4.0
     use_cache: bool = True
 
     def validate(self, prefix: str) -> None:
         from lbdrake.scenario import ScenarioError
-        for name in ("resolution_m", "ground_resolution_m", "large_area_m2"):
+        for name in ("resolution_m", "ground_resolution_m", "ground_min_area_m2"):
             if not getattr(self, name) > 0:
                 raise ScenarioError(f"field '{prefix}.{name}': must be > 0")
 
@@ -102,7 +102,7 @@ def build_prior_map(inspector, static_poses: dict, config: PriorMapConfig) -> Pr
         # The ground: a half-space, or a large thin slab whose top is at ground level.
         top = np.asarray(mesh.vertices)[:, 2].max()
         is_large = isinstance(shape, HalfSpace) or (
-            area > config.large_area_m2 and np.ptp(np.asarray(mesh.vertices)[:, 2]) <= 0.3 and top <= 0.05)
+            area > config.ground_min_area_m2 and np.ptp(np.asarray(mesh.vertices)[:, 2]) <= 0.3 and top <= 0.05)
         res = config.ground_resolution_m if is_large else config.resolution_m
         n = max(10, int(area / res ** 2))
         if is_large and isinstance(shape, HalfSpace):

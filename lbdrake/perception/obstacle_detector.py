@@ -41,6 +41,9 @@ class ObstacleDetectorConfig:
     cluster_eps_m: float = 0.3
     min_points: int = 5
     min_rings: int = 3
+    # Stereo points (ring >= 1000, see lidar_stereo_fusion) have no rings: a cluster with this
+    # many of them counts as detected too.
+    min_stereo_points: int = 15
     max_cluster_extent_m: float = 2.0
     structure_cell_m: float = 1.0
     # Half extents of the box around the body origin whose points are the rover itself.
@@ -115,9 +118,12 @@ def segment(points_B: np.ndarray, rings: np.ndarray, X_WB: RigidTransform,
     for lab in range(labels.max() + 1 if len(labels) else 0):
         m = full_label == lab
         n = int(m.sum())
-        rings_seen = len(np.unique(rings[m]))
-        if n < config.min_points or rings_seen < config.min_rings:
+        r = rings[m]
+        lidar_rings = len(np.unique(r[r < 1000]))
+        stereo_points = int(np.count_nonzero(r >= 1000))
+        if n < config.min_points or (lidar_rings < config.min_rings and stereo_points < config.min_stereo_points):
             continue
+        rings_seen = lidar_rings
         pw = p[m] @ R.T + X_WB.translation()
         out.extend(_footprints(pw, n, rings_seen, config))
     return out

@@ -75,7 +75,7 @@ class LidarCloudRecorder(LeafSystem):
         super().__init__()
         self.set_name(f"{sensor}_cloud_recorder")
         self._meshcat = meshcat
-        self._prefix = f"/lidar/{sensor}"
+        self._prefix = f"/sensors/{sensor}"
         self._every = max(1, int(every))
         self._voxel = voxel_m
         self._colour_by = colour_by

@@ -1,0 +1,85 @@
+"""Stereo frame cost at 640 x 480 in the blind-corner world, one core:
+
+    .venv/bin/python bench/bench_stereo.py [--repeat N]
+
+full mode: render left and right colour images (RenderEngineVtk), SGBM, back-projection;
+fast mode: render the left depth image, disparity noise, back-projection. Also the share of real
+time at the camera rate (10 Hz)."""
+
+import argparse
+import dataclasses as dc
+import statistics
+import time
+
+import numpy as np
+from pydrake.systems.analysis import Simulator
+
+from lbdrake.builder import build
+from lbdrake.paths import DIAGRAMS_DIR
+from lbdrake.scenario import load_scenario
+from lbdrake.sensors.stereo_camera import disparity_fast, disparity_full, grey
+
+
+def _ms(fn, repeat):
+    fn()
+    ts = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t0)
+    return 1e3 * statistics.median(ts)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--repeat", type=int, default=20)
+    args = ap.parse_args()
+    s = load_scenario(DIAGRAMS_DIR / "blind_corner.yaml", "condition_1",
+                      ["perception_source: sensors", "localization: ground_truth", "ego.cruise_speed_mps: 0.0"])
+    b = build(s)
+    sim = Simulator(b.diagram)
+    ctx = sim.get_mutable_context()
+    b.set_initial_conditions(ctx)
+    sim.AdvanceTo(0.01)
+    systems = {x.get_name(): x for x in b.diagram.GetSystems()}
+    left, right, stereo = systems["stereo_left"], systems["stereo_right"], systems["stereo_depth"]
+    cfg = stereo.config
+    lc, rc = left.GetMyContextFromRoot(ctx), right.GetMyContextFromRoot(ctx)
+    bump = [0]
+
+    def fresh():
+        bump[0] += 1
+        ctx.SetTime(0.01 + 1e-6 * bump[0])     # invalidates the cached images: a new render
+
+    def render_pair():
+        fresh()
+        return left.color_image_output_port().Eval(lc).data, right.color_image_output_port().Eval(rc).data
+
+    def render_depth():
+        fresh()
+        return left.depth_image_32F_output_port().Eval(lc).data
+
+    l_img, r_img = render_pair()
+    rng = np.random.default_rng(0)
+    gl, gr = grey(l_img, cfg.image_noise_std, rng), grey(r_img, cfg.image_noise_std, rng)
+    d = disparity_full(gl, gr, stereo._matcher, cfg.min_texture)
+    t_render = _ms(render_pair, args.repeat)
+    t_sgbm = _ms(lambda: disparity_full(gl, gr, stereo._matcher, cfg.min_texture), args.repeat)
+    t_points = _ms(lambda: stereo.points_from(d, gl, 0.0, stereo.X_BC), args.repeat)
+    depth = render_depth()[:, :, 0]
+    t_render_depth = _ms(render_depth, args.repeat)
+    t_fast = _ms(lambda: disparity_fast(depth, cfg, rng), args.repeat)
+    full = t_render + t_sgbm + t_points
+    fast = t_render_depth + t_fast + t_points
+    print(f"{'step':<42} {'ms':>7}")
+    print(f"{'full: render left + right colour':<42} {t_render:7.1f}")
+    print(f"{'full: SGBM (' + str(cfg.num_disparities) + ' disparities, block ' + str(cfg.block_size) + ')':<42} {t_sgbm:7.1f}")
+    print(f"{'back-projection (stride ' + str(cfg.point_stride) + ')':<42} {t_points:7.1f}")
+    print(f"{'full: frame':<42} {full:7.1f}   {full * cfg.rate_hz / 10:.0f} % of real time at {cfg.rate_hz:g} Hz")
+    print(f"{'fast: render left depth':<42} {t_render_depth:7.1f}")
+    print(f"{'fast: disparity noise + quantisation':<42} {t_fast:7.1f}")
+    print(f"{'fast: frame':<42} {fast:7.1f}   {fast * cfg.rate_hz / 10:.0f} % of real time at {cfg.rate_hz:g} Hz")
+
+
+if __name__ == "__main__":
+    main()

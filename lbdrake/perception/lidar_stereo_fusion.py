@@ -1,0 +1,103 @@
+"""Lidar-stereo fusion, geometric (seed 000 fuses sparse lidar depth into the stereo cost volume;
+we do it on the results): lidar points are projected into the left image; stereo depths that
+disagree with a lidar depth in the same image neighbourhood by more than ``gate_sigma`` times the
+stereo depth error (Z^2 sigma_d / f B, at least ``min_gate_m``) are rejected as outliers; where
+stereo found nothing the lidar point stands alone (it fills the hole). The output is one point
+set in the lidar frame, the stereo points' ring set to 1000 + their row band so a detector can
+still count distinct rows, which ``ObstacleDetector`` takes like a scan.
+"""
+
+import dataclasses as dc
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform
+from pydrake.systems.framework import LeafSystem
+
+from lbdrake.sensors.lidar import LidarScan
+from lbdrake.sensors.stereo_camera import StereoCameraConfig
+
+STEREO_RING_OFFSET = 1000
+
+
+@dc.dataclass
+class FusionConfig:
+    gate_sigma: float = 4.0
+    min_gate_m: float = 0.15
+    # Image grid (px) on which lidar depths vet the stereo points of the 3 x 3 cells around them.
+    window_px: int = 8
+
+
+def fuse(lidar: LidarScan, stereo: LidarScan, X_SC: RigidTransform, cam: StereoCameraConfig,
+         config: FusionConfig) -> tuple[LidarScan, np.ndarray]:
+    """Returns (fused point set in the lidar frame S, mask of the stereo points kept)."""
+    keep = np.ones(len(stereo), bool)
+    if len(stereo) and len(lidar):
+        # Lidar points in the camera frame, projected.
+        X_CS = X_SC.inverse()
+        pl = lidar.xyz.astype(float) @ X_CS.rotation().matrix().T + X_CS.translation()
+        front = pl[:, 2] > cam.min_depth_m
+        pl = pl[front]
+        ul = cam.fx * pl[:, 0] / pl[:, 2] + cam.cx
+        vl = cam.fy * pl[:, 1] / pl[:, 2] + cam.cy
+        inside = (ul >= 0) & (ul < cam.width) & (vl >= 0) & (vl < cam.height)
+        ul, vl, zl = ul[inside], vl[inside], pl[inside, 2]
+        ps = stereo.xyz.astype(float)
+        us = cam.fx * ps[:, 0] / ps[:, 2] + cam.cx
+        vs = cam.fy * ps[:, 1] / ps[:, 2] + cam.cy
+        zs = ps[:, 2]
+        if len(zl):
+            # Lidar depths binned on an image grid of window_px cells: per cell the nearest and
+            # farthest return. A stereo point is vetted by the 3 x 3 cells around it, and kept if
+            # it lies within the gate of that depth span (edges see two surfaces).
+            w = config.window_px
+            key = lambda iu, iv: (iu.astype(np.int64) << 20) + iv.astype(np.int64)
+            cells, inv = np.unique(key(np.floor(ul / w), np.floor(vl / w)), return_inverse=True)
+            inv = inv.ravel()
+            zmin = np.full(len(cells), np.inf)
+            zmax = np.full(len(cells), -np.inf)
+            np.minimum.at(zmin, inv, zl)
+            np.maximum.at(zmax, inv, zl)
+            iu, iv = np.floor(us / w), np.floor(vs / w)
+            lo = np.full(len(zs), np.inf)
+            hi = np.full(len(zs), -np.inf)
+            for du in (-1, 0, 1):
+                for dv in (-1, 0, 1):
+                    k = key(iu + du, iv + dv)
+                    j = np.clip(np.searchsorted(cells, k), 0, len(cells) - 1)
+                    hit = cells[j] == k
+                    lo[hit] = np.minimum(lo[hit], zmin[j[hit]])
+                    hi[hit] = np.maximum(hi[hit], zmax[j[hit]])
+            vetted = np.isfinite(lo)
+            sigma = zs ** 2 * cam.disparity_sigma_px / (cam.fx * cam.baseline_m)
+            gate = np.maximum(config.gate_sigma * sigma, config.min_gate_m)
+            keep = ~vetted | ((zs >= lo - gate) & (zs <= hi + gate))
+    ps_S = stereo.xyz[keep].astype(float) @ X_SC.rotation().matrix().T + X_SC.translation()
+    fused = LidarScan(
+        sensor=f"{lidar.sensor}+{stereo.sensor}", stamp=lidar.stamp,
+        xyz=np.concatenate([lidar.xyz, ps_S.astype(np.float32)]),
+        intensity=np.concatenate([lidar.intensity, stereo.intensity[keep]]),
+        ring=np.concatenate([lidar.ring.astype(np.uint16), (stereo.ring[keep] + STEREO_RING_OFFSET).astype(np.uint16)]),
+        time=np.concatenate([lidar.time, np.full(int(keep.sum()), lidar.period_s, np.float32)]),
+        range=np.concatenate([lidar.range, np.linalg.norm(ps_S, axis=1).astype(np.float32)]),
+        slice_times=lidar.slice_times, slice_poses=lidar.slice_poses, period_s=lidar.period_s)
+    return fused, keep
+
+
+class LidarStereoFusion(LeafSystem):
+    """Inputs ``lidar_scan`` (deskewed, lidar frame S) and ``stereo_points`` (left camera frame C).
+    Output ``points``: the fused set in S. X_SC is the camera's pose in the lidar frame."""
+
+    def __init__(self, config: FusionConfig, camera: StereoCameraConfig, X_SC: RigidTransform,
+                 name: str = "lidar_stereo_fusion"):
+        super().__init__()
+        self.set_name(name)
+        self._config, self._camera, self._X_SC = config, camera, X_SC
+        self._lidar = self.DeclareAbstractInputPort("lidar_scan", AbstractValue.Make(LidarScan.empty()))
+        self._stereo = self.DeclareAbstractInputPort("stereo_points", AbstractValue.Make(LidarScan.empty()))
+        self.DeclareAbstractOutputPort("points", lambda: AbstractValue.Make(LidarScan.empty()), self._calc)
+
+    def _calc(self, context, output):
+        fused, _ = fuse(self._lidar.Eval(context), self._stereo.Eval(context), self._X_SC, self._camera,
+                        self._config)
+        output.set_value(fused)

@@ -1,0 +1,284 @@
+"""A binocular (stereo) camera: two rendered Drake cameras, OpenCV SGBM, depth Z = f B / d.
+
+Seed 000 §2.3 (its eq. 1) takes depth from disparity, Z = f T / d. ``add_stereo_camera`` puts two
+``RgbdSensor`` cameras (RenderEngineVtk) on a body, parallel optical axes a baseline B apart (so the
+pair is rectified by construction), and a ``StereoDepth`` system that, at the camera rate, runs
+``cv2.StereoSGBM`` on the pair (``mode: full``) or — for sweeps — turns the left camera's rendered
+depth into a disparity with sub-pixel noise sigma_d and OpenCV's 1/16 px quantisation
+(``mode: fast``), so the depth error grows as Z^2 sigma_d / (f B) in both modes. Invalid pixels
+(no match, too little texture, out of range, sky) are dropped; the texture model of the fast mode
+is that every rendered surface is textured (lbdrake's models are) and the sky is not. Output: a point set in the left camera frame C
+(x right, y down, z forward) in the same ``LidarScan`` layout the lidar uses (intensity = grey
+level, ring = 16-pixel row band, range = depth Z), and the disparity image.
+
+Preset D455 (seed 000 §4.2.1, DESIGN): baseline 95 mm, depth FOV about 87 x 58 deg, 0.6-6 m ideal;
+640 x 480 by default (non-square pixels keep both FOVs).
+"""
+
+import dataclasses as dc
+import math
+
+import cv2
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.geometry import (ClippingRange, ColorRenderCamera, DepthRange, DepthRenderCamera,
+                              RenderCameraCore)
+from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.systems.framework import LeafSystem
+from pydrake.systems.sensors import CameraInfo, ImageDepth32F, ImageRgba8U, RgbdSensor
+
+from lbdrake.sensors.lidar import LidarScan, MountConfig
+
+RENDERER = "lbdrake_vtk"
+
+# Camera frame C (x right, y down, z forward) in a body frame B (x forward, y left, z up).
+R_BC = RotationMatrix(np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]]))
+
+
+@dc.dataclass
+class StereoCameraConfig:
+    enabled: bool = True
+    name: str = "stereo"
+    preset: str = "D455"
+    # Left camera on the body: the rig's optical centre; the right one is baseline_m to its right.
+    mount: MountConfig = dc.field(default_factory=lambda: MountConfig(xyz=[0.28, 0.0475, 0.40], rpy_deg=[0.0, 12.0, 0.0]))
+    baseline_m: float = 0.095
+    width: int = 640
+    height: int = 480
+    hfov_deg: float = 87.0
+    vfov_deg: float = 58.0
+    rate_hz: float = 10.0
+    mode: str = "full"                    # "full" (render both, SGBM) or "fast" (depth + noise)
+    min_depth_m: float = 0.5
+    max_depth_m: float = 8.0
+    # SGBM
+    # Multiple of 16. 64 reaches down to f B / 64 = 0.5 m (the D455 is specified from 0.6 m).
+    num_disparities: int = 64
+    block_size: int = 5                   # odd
+    uniqueness_ratio: int = 10
+    speckle_window: int = 100
+    speckle_range: int = 2
+    # Image sensor noise added to both rendered images (grey levels, 1 sigma): renders are
+    # noise-free, real cameras are not, and SGBM's error depends on it.
+    image_noise_std: float = 2.0
+    # Disparity noise of the fast mode (px, 1 sigma): what full-mode SGBM gives on lbdrake's
+    # textures with the image noise above (0.18-0.24 px over 1-8 m, tests/test_stereo.py).
+    disparity_sigma_px: float = 0.22
+    fast_dropout: float = 0.0
+    # Texture gate: pixels whose mean horizontal gradient over a 7 x 7 window is below this
+    # (grey levels per pixel) are invalid; SGBM returns noise on blank sky and flat paint.
+    min_texture: float = 3.0
+    # Output every point_stride-th pixel in each direction.
+    point_stride: int = 4
+
+    def validate(self, prefix: str) -> None:
+        from lbdrake.scenario import ScenarioError
+        if self.preset != "D455":
+            raise ScenarioError(f"field '{prefix}.preset': unknown stereo preset '{self.preset}' (D455)")
+        if not self.baseline_m > 0:
+            raise ScenarioError(f"field '{prefix}.baseline_m': must be > 0, got {self.baseline_m}")
+        if self.width < 16 or self.height < 16:
+            raise ScenarioError(f"field '{prefix}.width': resolution {self.width} x {self.height} is too small")
+        for name in ("hfov_deg", "vfov_deg"):
+            if not 0 < getattr(self, name) < 170:
+                raise ScenarioError(f"field '{prefix}.{name}': must be in (0, 170) deg")
+        if self.num_disparities <= 0 or self.num_disparities % 16:
+            raise ScenarioError(f"field '{prefix}.num_disparities': must be a positive multiple of 16, "
+                                f"got {self.num_disparities}")
+        if self.block_size < 1 or self.block_size % 2 == 0:
+            raise ScenarioError(f"field '{prefix}.block_size': must be odd, got {self.block_size}")
+        if self.mode not in ("full", "fast"):
+            raise ScenarioError(f"field '{prefix}.mode': 'full' or 'fast', got '{self.mode}'")
+        if not 0 < self.min_depth_m < self.max_depth_m:
+            raise ScenarioError(f"field '{prefix}.min_depth_m': needs 0 < min_depth_m < max_depth_m")
+        if not self.rate_hz > 0 or self.point_stride < 1 or not 0 <= self.fast_dropout < 1:
+            raise ScenarioError(f"field '{prefix}': rate_hz > 0, point_stride >= 1, fast_dropout in [0, 1)")
+
+    @property
+    def fx(self) -> float:
+        return 0.5 * self.width / math.tan(math.radians(self.hfov_deg) / 2)
+
+    @property
+    def fy(self) -> float:
+        return 0.5 * self.height / math.tan(math.radians(self.vfov_deg) / 2)
+
+    @property
+    def cx(self) -> float:
+        return 0.5 * (self.width - 1)
+
+    @property
+    def cy(self) -> float:
+        return 0.5 * (self.height - 1)
+
+    def camera_info(self) -> CameraInfo:
+        return CameraInfo(self.width, self.height, self.fx, self.fy, self.cx, self.cy)
+
+    def X_BC_left(self) -> RigidTransform:
+        X_BR = self.mount.transform()          # the rig, x forward
+        return RigidTransform(X_BR.rotation() @ R_BC, X_BR.translation())
+
+    def X_BC_right(self) -> RigidTransform:
+        X_BR = self.mount.transform()
+        return RigidTransform(X_BR.rotation() @ R_BC, X_BR @ np.array([0.0, -self.baseline_m, 0.0]))
+
+
+def depth_from_disparity(d: np.ndarray, fx: float, baseline: float) -> np.ndarray:
+    """Z = f B / d (seed 000 eq. 1); d in px (> 0), Z in m; inf where d <= 0."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(d > 0, fx * baseline / d, np.inf)
+
+
+def sgbm(config: StereoCameraConfig):
+    bs = config.block_size
+    return cv2.StereoSGBM_create(minDisparity=0, numDisparities=config.num_disparities, blockSize=bs,
+                                 P1=8 * bs * bs, P2=32 * bs * bs, disp12MaxDiff=1,
+                                 uniquenessRatio=config.uniqueness_ratio,
+                                 speckleWindowSize=config.speckle_window, speckleRange=config.speckle_range,
+                                 mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)
+
+
+def grey(rgba: np.ndarray, noise_std: float = 0.0, rng=None) -> np.ndarray:
+    g = cv2.cvtColor(np.ascontiguousarray(rgba[:, :, :3]), cv2.COLOR_RGB2GRAY)
+    if noise_std > 0:
+        g = np.clip(g + rng.standard_normal(g.shape) * noise_std, 0, 255).astype(np.uint8)
+    return g
+
+
+def texture(grey_image: np.ndarray) -> np.ndarray:
+    """Mean absolute horizontal gradient over a 7 x 7 window (grey levels per pixel)."""
+    g = cv2.Sobel(grey_image, cv2.CV_32F, 1, 0, ksize=3) / 8.0
+    return cv2.boxFilter(np.abs(g), -1, (7, 7))
+
+
+def disparity_full(left_grey: np.ndarray, right_grey: np.ndarray, matcher, min_texture: float = 0.0) -> np.ndarray:
+    """SGBM disparity in px (float32); OpenCV's fixed-point 1/16 px undone; <= 0 is invalid,
+    and so is every pixel with less texture than ``min_texture``."""
+    d = matcher.compute(left_grey, right_grey).astype(np.float32) / 16.0
+    if min_texture > 0:
+        d[texture(left_grey) < min_texture] = -1.0
+    return d
+
+
+def disparity_fast(depth: np.ndarray, config: StereoCameraConfig, rng) -> np.ndarray:
+    """Disparity from a rendered depth image: f B / Z + N(0, sigma_d), quantised to 1/16 px."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        d = np.where(np.isfinite(depth) & (depth > 0), config.fx * config.baseline_m / depth, 0.0)
+    d = d + rng.standard_normal(d.shape).astype(np.float32) * config.disparity_sigma_px
+    d = np.round(d * 16.0) / 16.0
+    if config.fast_dropout > 0:
+        d[rng.random(d.shape) < config.fast_dropout] = 0.0
+    d[d >= config.num_disparities] = 0.0      # beyond SGBM's search range: no match either
+    return d.astype(np.float32)
+
+
+class StereoDepth(LeafSystem):
+    """Inputs ``left_image``, ``right_image`` (RGBA, full mode), ``left_depth`` (fast mode).
+    Outputs ``points`` (LidarScan layout, left camera frame, stamp = capture time) and
+    ``disparity`` (float32 H x W, px, <= 0 invalid), held between frames."""
+
+    def __init__(self, config: StereoCameraConfig, seed: int, X_BC: RigidTransform, body_frame_id=None,
+                 name: str = "stereo_depth"):
+        super().__init__()
+        self.set_name(name)
+        self._config = config
+        self._seed = int(seed)
+        self._X_BC = X_BC
+        self._matcher = sgbm(config)
+        h, w = config.height, config.width
+        self._left = self.DeclareAbstractInputPort("left_image", AbstractValue.Make(ImageRgba8U(w, h)))
+        self._right = self.DeclareAbstractInputPort("right_image", AbstractValue.Make(ImageRgba8U(w, h)))
+        self._depth = self.DeclareAbstractInputPort("left_depth", AbstractValue.Make(ImageDepth32F(w, h)))
+        # Optional [x, y, z, qw, qx, qy, qz] of the body, only to place the cloud for display.
+        self._pose = self.DeclareVectorInputPort("X_WB", 7)
+        s = config.point_stride
+        v, u = np.mgrid[0:h:s, 0:w:s]
+        self._uv = (u.ravel(), v.ravel())
+        self._rays = np.stack([(u.ravel() - config.cx) / config.fx, (v.ravel() - config.cy) / config.fy,
+                               np.ones(u.size)], axis=1).astype(np.float32)
+        self._state = self.DeclareAbstractState(AbstractValue.Make(_Frame()))
+        self.DeclarePeriodicUnrestrictedUpdateEvent(1.0 / config.rate_hz, 0.0, self._update)
+        self.DeclareForcedUnrestrictedUpdateEvent(self._update)
+        self.DeclareAbstractOutputPort("points", lambda: AbstractValue.Make(LidarScan.empty(config.name)),
+                                       lambda c, o: o.set_value(c.get_abstract_state(self._state).get_value().points),
+                                       prerequisites_of_calc={self.xa_ticket()})
+        self.DeclareAbstractOutputPort("disparity", lambda: AbstractValue.Make(np.zeros((h, w), np.float32)),
+                                       lambda c, o: o.set_value(c.get_abstract_state(self._state).get_value().disparity),
+                                       prerequisites_of_calc={self.xa_ticket()})
+
+    @property
+    def config(self) -> StereoCameraConfig:
+        return self._config
+
+    @property
+    def X_BC(self) -> RigidTransform:
+        return self._X_BC
+
+    def disparity(self, context) -> tuple[np.ndarray, np.ndarray]:
+        """(disparity, left grey image) for the current frame."""
+        cfg = self._config
+        n = int(round(context.get_time() * cfg.rate_hz))
+        rng = np.random.default_rng([self._seed, 31337, n])
+        if cfg.mode == "full":
+            gl = grey(self._left.Eval(context).data, cfg.image_noise_std, rng)
+            gr = grey(self._right.Eval(context).data, cfg.image_noise_std, rng)
+            return disparity_full(gl, gr, self._matcher, cfg.min_texture), gl
+        depth = self._depth.Eval(context).data[:, :, 0]
+        return disparity_fast(depth, cfg, rng), np.full(depth.shape, 128, np.uint8)
+
+    def points_from(self, disparity: np.ndarray, grey: np.ndarray, stamp: float, X_WC) -> LidarScan:
+        cfg = self._config
+        u, v = self._uv
+        d = disparity[v, u]
+        z = depth_from_disparity(d, cfg.fx, cfg.baseline_m)
+        ok = (z >= cfg.min_depth_m) & (z <= cfg.max_depth_m)
+        p = self._rays[ok] * z[ok, None].astype(np.float32)
+        return LidarScan(sensor=cfg.name, stamp=stamp, xyz=p.astype(np.float32),
+                         intensity=grey[v[ok], u[ok]].astype(np.float32) / 255.0,
+                         ring=(v[ok] // 16).astype(np.uint16), time=np.zeros(int(ok.sum()), np.float32),
+                         range=z[ok].astype(np.float32), slice_times=np.array([stamp]),
+                         slice_poses=(X_WC,), period_s=1.0 / cfg.rate_hz,
+                         truth_range=np.zeros(0, np.float32))
+
+    def _update(self, context, state):
+        disparity, grey = self.disparity(context)
+        X_WB = RigidTransform()
+        if self._pose.HasValue(context):
+            from pydrake.common.eigen_geometry import Quaternion
+            q = self._pose.Eval(context)
+            X_WB = RigidTransform(Quaternion(q[3:7] / max(np.linalg.norm(q[3:7]), 1e-12)), q[:3])
+        pts = self.points_from(disparity, grey, context.get_time(), X_WB @ self._X_BC)
+        state.get_mutable_abstract_state(self._state).set_value(_Frame(pts, disparity))
+
+
+@dc.dataclass(frozen=True)
+class _Frame:
+    points: LidarScan = dc.field(default_factory=lambda: LidarScan.empty("stereo"))
+    disparity: np.ndarray = dc.field(default_factory=lambda: np.zeros((1, 1), np.float32))
+
+    def __deepcopy__(self, memo):
+        return self
+
+
+def add_stereo_camera(builder, scene_graph, config: StereoCameraConfig, body_frame_id, seed: int,
+                      pose_port=None):
+    """Adds the left and right RgbdSensors (on the body frame) and the StereoDepth system;
+    returns (left, right, stereo). Registers lbdrake's VTK renderer on first use."""
+    from pydrake.geometry import MakeRenderEngineVtk, RenderEngineVtkParams
+    if not scene_graph.HasRenderer(RENDERER):
+        scene_graph.AddRenderer(RENDERER, MakeRenderEngineVtk(RenderEngineVtkParams()))
+    core = RenderCameraCore(RENDERER, config.camera_info(), ClippingRange(0.05, 100.0), RigidTransform())
+    color = ColorRenderCamera(core, False)
+    depth = DepthRenderCamera(core, DepthRange(0.1, 50.0))
+    left = builder.AddSystem(RgbdSensor(body_frame_id, config.X_BC_left(), color, depth))
+    left.set_name(f"{config.name}_left")
+    right = builder.AddSystem(RgbdSensor(body_frame_id, config.X_BC_right(), color, depth))
+    right.set_name(f"{config.name}_right")
+    for cam in (left, right):
+        builder.Connect(scene_graph.get_query_output_port(), cam.query_object_input_port())
+    stereo = builder.AddSystem(StereoDepth(config, seed, config.X_BC_left(), name=f"{config.name}_depth"))
+    builder.Connect(left.color_image_output_port(), stereo.GetInputPort("left_image"))
+    builder.Connect(right.color_image_output_port(), stereo.GetInputPort("right_image"))
+    builder.Connect(left.depth_image_32F_output_port(), stereo.GetInputPort("left_depth"))
+    if pose_port is not None:
+        builder.Connect(pose_port, stereo.GetInputPort("X_WB"))
+    return left, right, stereo
