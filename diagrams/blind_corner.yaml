@@ -5,17 +5,31 @@
 # the hidden arm of the cross road (-y) at x = 1.75 m. Paths start at the blind corner, so
 # start_s_m is minus the distance of the vehicle's front from it (seed 003 table 2).
 #
-# Policies: onboard (the rover's own lidar only) and connected (+ the pole camera over V2I).
-# perception_source: oracle is ground truth filtered by what those sensors could see (line of
-# sight, range, the lidar's beams); it is a labelled reference, not the realistic stack.
+# Policies: onboard (the rover's lidar + stereo camera), onboard_cautious (+ occlusion-aware
+# caution at the hidden approach), connected (+ the pole camera's tracks over the V2I link),
+# connected_cautious (connected, with caution whenever the V2I data is stale or missing).
+# perception_source: sensors (default here) — every obstacle comes from a simulated sensor:
+# lidar + stereo detection on the rover, OpenCV detection + homography + MLR + tracking on the
+# pole camera's rendered images. oracle is ground truth filtered by what those sensors could see
+# (line of sight, range, the lidar's beams): a labelled reference, not the realistic stack.
 # localization: ekf — the controller drives on the EKF estimate (IMU + lidar scan matching
 # against the prior map, seed 003 §2.3); ground truth only enters the metrics.
 
+# What every scenario here shares (merged into each with '<<: *junction').
+junction: &junction
+  policy: onboard
+  perception_source: sensors
+  localization: ekf
+  seed: 0
+  # The cross road's near lane, from where it meets the rover's path out into the hidden arm:
+  # the rover's map knows it, so caution can ask how much of it the rover sees.
+  occlusion_approaches:
+    - name: cross_road
+      lane: [[1.75, 0.0], [1.75, 12.0]]
+
 # Condition 1: robot 1.0 m / RC car 4.5 m from the blind corner (both vehicles far).
 condition_1:
-  policy: onboard
-  perception_source: oracle
-  localization: ekf
+  <<: *junction
   seed: 1
   ego:
     start_s_m: -1.0
@@ -27,9 +41,7 @@ condition_1:
 
 # Condition 2: robot 1.0 m / RC car 3.0 m (RC car near the corner).
 condition_2:
-  policy: onboard
-  perception_source: oracle
-  localization: ekf
+  <<: *junction
   seed: 2
   ego:
     start_s_m: -1.0
@@ -41,9 +53,7 @@ condition_2:
 
 # Condition 3: robot 0.5 m / RC car 4.5 m (robot near the corner): seed 003 collides 10/10.
 condition_3:
-  policy: onboard
-  perception_source: oracle
-  localization: ekf
+  <<: *junction
   seed: 3
   ego:
     start_s_m: -0.5
@@ -56,7 +66,7 @@ condition_3:
 # Seed 003 §2.1.2 in line of sight and table 8 case 9: the RC car with its foam block at rest
 # across the rover's path, 3.2 m ahead, on a wet floor (mu 0.5); the rover's lidar sees it.
 foam_block_wet:
-  policy: onboard
+  <<: *junction
   friction_mu: 0.5
   seed: 4
   ego:
@@ -72,7 +82,7 @@ foam_block_wet:
 # A parked car as an extra occluder (seed 003 figure 3 places a small car this way): it stands
 # in the hidden arm along the inside corner, and the RC car passes beside it at x = 2.4 m.
 parked_car_occluder:
-  policy: onboard
+  <<: *junction
   seed: 5
   ego:
     start_s_m: -0.5

@@ -25,7 +25,12 @@ from lbdrake.perception.deskew import Deskew
 from lbdrake.perception.lidar_stereo_fusion import FusionConfig, LidarStereoFusion
 from lbdrake.perception.obstacle_detector import ObstacleDetector
 from lbdrake.perception.obstacle_merger import ObstacleMerger
+from lbdrake.comms.v2i_link import V2iLink
+from lbdrake.perception.camera_detector import CameraDetector
+from lbdrake.perception.occlusion_monitor import CameraCoverage, LidarCoverage, OcclusionMonitor
 from lbdrake.perception.oracle import OraclePerception, OracleTarget, shape_samples
+from lbdrake.sensors.infrastructure_camera import (add_infrastructure_camera, calibrate,
+                                                   calibration_placements, check_sees_junction)
 from lbdrake.sensors.lidar import Lidar
 from lbdrake.sensors.stereo_camera import add_stereo_camera
 from lbdrake.estimation.body_pose import BodyPose
@@ -54,6 +59,7 @@ class Vehicle:
     half_length: float
     half_width: float
     height: float = 0.5
+    rear_length: float = 0.0       # body origin to the rear
 
 
 @dc.dataclass
@@ -230,7 +236,8 @@ def build(scenario: Scenario, meshcat: Meshcat | None = None) -> BuiltScenario:
         half_length = float(half[0] + centre[0])   # body origin to front
         vehicles.append(Vehicle(name, instance, body, joint, path, forces,
                                 _start_pose(path, start_s, half_length), speed,
-                                half_length, float(half[1]), float(samples[:, 2].max())))
+                                half_length, float(half[1]), float(samples[:, 2].max()),
+                                float(half[0] - centre[0])))
     # Generalized forces of all vehicles -> the plant, in the plant's velocity order.
     nv = plant.num_velocities()
     P = np.zeros((nv, 3 * len(vehicles)))
@@ -275,18 +282,19 @@ def build(scenario: Scenario, meshcat: Meshcat | None = None) -> BuiltScenario:
         # Agents are small: sample them finely enough to resolve the lidar's rings on them.
         targets.append(_target(plant, scene_graph, v.body, len(targets), static=False,
                                spacing=min(s.oracle.sample_spacing_m, 0.03), name=v.name))
-    connected = s.policy == "connected"
+    connected = s.policy in ("connected", "connected_cautious")
     first_lidar = s.ego.lidars[0]
     spec = first_lidar.resolved()
     raycaster_camera = SceneRaycaster(inspector, static_poses) if connected else None
     ego_frame = plant.GetBodyFrameIdOrThrow(ego.body.index())
-    # The oracle always runs: with sensor perception its lidar channel only tells the metrics
-    # what the lidar could have seen.
+    # The oracle always runs: with sensor perception its channels only tell the metrics what
+    # the lidar and the pole camera could have seen (first observable), they report nothing.
     perception = builder.AddSystem(OraclePerception(
         s.oracle, raycaster_onboard, targets, ego_frame, first_lidar.mount.transform(),
         beam_elevations_deg=spec.elevations_deg, lidar_range_m=spec.max_range_m,
         camera=s.infrastructure_camera if connected else None, raycaster_camera=raycaster_camera,
-        camera_latency_s=s.v2i.latency_s, report_onboard=s.perception_source == "oracle"))
+        camera_latency_s=s.v2i.latency_s, report_onboard=s.perception_source == "oracle",
+        report_camera=s.perception_source == "oracle"))
     builder.Connect(scene_graph.get_query_output_port(), perception.GetInputPort("query"))
     builder.Connect(plant.get_body_spatial_velocities_output_port(),
                     perception.GetInputPort("body_spatial_velocities"))
@@ -312,6 +320,7 @@ def build(scenario: Scenario, meshcat: Meshcat | None = None) -> BuiltScenario:
         deskewer = None
     obstacles_port = perception.GetOutputPort("obstacles")
     detector = None
+    v2i = camera_detector = pole_camera = None
     stereo_points = None
     if s.perception_source == "sensors":
         if deskewer is None:
@@ -335,10 +344,42 @@ def build(scenario: Scenario, meshcat: Meshcat | None = None) -> BuiltScenario:
             stereo_points = stereo.GetOutputPort("points")
         builder.Connect(detector_input, detector.GetInputPort("scan"))
         builder.Connect(ego_state, detector.GetInputPort("ego_state"))
-        merger = builder.AddSystem(ObstacleMerger(["lidar", "oracle_camera"]))
-        builder.Connect(detector.GetOutputPort("obstacles"), merger.GetInputPort("obstacles_lidar"))
-        builder.Connect(perception.GetOutputPort("obstacles"), merger.GetInputPort("obstacles_oracle_camera"))
+        channels = {"lidar": detector.GetOutputPort("obstacles")}
+        if connected:
+            # Pole camera -> OpenCV detection, homography, MLR, tracking -> V2I link -> rover.
+            check_sees_junction(s.infrastructure_camera)
+            pole_camera = add_infrastructure_camera(builder, scene_graph, s.infrastructure_camera)
+            cam = s.infrastructure_camera
+            camera_detector = builder.AddSystem(CameraDetector(cam.detector, cam.rate_hz, cam.brightness,
+                                                               cam.noise_sigma, s.seed))
+            builder.Connect(pole_camera.color_image_output_port(), camera_detector.GetInputPort("image"))
+            v2i = builder.AddSystem(V2iLink(s.v2i, s.seed))
+            builder.Connect(camera_detector.GetOutputPort("tracks"), v2i.GetInputPort("tracks"))
+            channels["v2i"] = v2i.GetOutputPort("received")
+        merger = builder.AddSystem(ObstacleMerger(list(channels)))
+        for channel, port in channels.items():
+            builder.Connect(port, merger.GetInputPort(f"obstacles_{channel}"))
         obstacles_port = merger.GetOutputPort("obstacles")
+
+    # --- occlusion-aware caution: how much of each hidden approach the rover sees -------------
+    caution = {"onboard_cautious": "always", "connected_cautious": "when_v2i_stale"}.get(s.policy, "off")
+    occlusion = None
+    if caution != "off":
+        if not s.occlusion_approaches:
+            raise ScenarioError(f"field 'occlusion_approaches': policy '{s.policy}' needs the hidden "
+                                f"approaches of the map (none given)")
+        # What can vouch for a hidden lane: the lidar where enough rings cross a phantom, and
+        # the stereo camera inside its frustum.
+        coverages = [LidarCoverage(lidars[0].X_BS, np.radians(np.asarray(spec.elevations_deg, float)),
+                                   s.obstacle_detector.ground_clearance_m, s.obstacle_detector.min_rings,
+                                   min(spec.max_range_m, s.obstacle_detector.max_range_m))]
+        if stereo is not None:
+            st = s.ego.stereo
+            coverages.append(CameraCoverage(stereo.X_BC, math.tan(math.radians(st.hfov_deg) / 2),
+                                            math.tan(math.radians(st.vfov_deg) / 2), st.max_depth_m))
+        occlusion = builder.AddSystem(OcclusionMonitor(s.occlusion_approaches, raycaster_onboard, ego_frame,
+                                                       coverages, rate_hz=s.controller.rate_hz))
+        builder.Connect(scene_graph.get_query_output_port(), occlusion.GetInputPort("query"))
 
     # --- controller --------------------------------------------------------------------------
     mu = s.friction_mu
@@ -347,8 +388,15 @@ def build(scenario: Scenario, meshcat: Meshcat | None = None) -> BuiltScenario:
         EgoGeometry(ego.half_length, ego.half_width, s.ego.dynamics.wheelbase_m, ego.height),
         max_decel_mps2=min(s.ego.dynamics.max_decel_mps2, mu * 9.81),
         max_accel_mps2=s.ego.dynamics.max_accel_mps2,
-        stopping_distance=lambda v, d=s.ego.dynamics: stopping_distance(v, d, mu)))
+        stopping_distance=lambda v, d=s.ego.dynamics: stopping_distance(v, d, mu),
+        caution=caution, conflict_points=[a.lane[0] for a in s.occlusion_approaches] if occlusion else (),
+        response_time_s=s.ego.dynamics.dead_time_s + s.ego.dynamics.lag_time_constant_s
+        + 1.0 / s.controller.rate_hz))
     builder.Connect(ego_state, controller.GetInputPort("ego_state"))
+    if occlusion is not None:
+        builder.Connect(occlusion.GetOutputPort("visible_length"), controller.GetInputPort("visible_length"))
+    if v2i is not None:
+        builder.Connect(v2i.GetOutputPort("stats"), controller.GetInputPort("v2i_stats"))
     builder.Connect(obstacles_port, controller.GetInputPort("obstacles"))
     builder.Connect(controller.GetOutputPort("command"), ego.forces.GetInputPort("command"))
 
@@ -392,6 +440,10 @@ def build(scenario: Scenario, meshcat: Meshcat | None = None) -> BuiltScenario:
     log("controller_command", controller.GetOutputPort("command"))
     log("observable", perception.GetOutputPort("observable"))
     log("gaps", monitor.GetOutputPort("gaps"))
+    if v2i is not None:
+        log("v2i_stats", v2i.GetOutputPort("stats"))
+    if occlusion is not None:
+        log("visible_length", occlusion.GetOutputPort("visible_length"))
     for v in agents:
         log(f"{v.name}_state", plant.get_state_output_port(v.instance))
 
@@ -430,6 +482,9 @@ def build(scenario: Scenario, meshcat: Meshcat | None = None) -> BuiltScenario:
 
     diagram = builder.Build()
     diagram.set_name("lbdrake_" + s.policy)
+    if camera_detector is not None:
+        camera_detector.set_calibration(_calibrate_pole_camera(diagram, plant, scene_graph, s, pole_camera,
+                                                               [ego] + agents))
     static_footprints = []
     for tgt in targets:
         if tgt.static:
@@ -440,6 +495,20 @@ def build(scenario: Scenario, meshcat: Meshcat | None = None) -> BuiltScenario:
             static_footprints.append((tgt.name, (float(c[0]), float(c[1])), yaw, tgt.half_extents))
     return BuiltScenario(s, diagram, plant, scene_graph, ego, agents, controller, perception, monitor,
                          loggers, visualizer, meshcat, lidars, detector, static_footprints, loc)
+
+
+def _calibrate_pole_camera(diagram, plant, scene_graph, s: Scenario, pole_camera, vehicles):
+    """Seed 003's set-up before the trials: background, grid homography, and the MLR fitted on
+    the first agent (the RC car) placed along its own path where the camera sees it."""
+    cam = s.infrastructure_camera
+    placements, sample = [], None
+    if len(vehicles) > 1:
+        car = vehicles[1]
+        centre_B, _ = _footprint(_body_samples(plant, scene_graph, car.body, 0.05))
+        placements = calibration_placements(car.path, cam, s_from=min(0.0, s.agents[0].start_s_m - 1.0))
+        sample = (car.joint, (float(centre_B[0]), float(centre_B[1])))
+    return calibrate(diagram, pole_camera, plant, cam, cam.detector, [v.joint for v in vehicles],
+                     placements, sample, s.seed)
 
 
 def _label(plant, body, world_instance) -> str:

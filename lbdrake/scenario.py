@@ -21,7 +21,10 @@ from pathlib import Path
 import yaml
 from pydrake.common.yaml import yaml_load_typed
 
+from lbdrake.comms.v2i_link import V2iConfig
 from lbdrake.control.collision_aware_controller import ControllerConfig
+from lbdrake.perception.camera_detector import CameraDetectorConfig
+from lbdrake.perception.occlusion_monitor import ApproachConfig
 from lbdrake.estimation.ekf import EkfConfig
 from lbdrake.estimation.scan_matcher import ScanMatcherConfig
 from lbdrake.mapping.prior_map import PriorMapConfig
@@ -33,7 +36,9 @@ from lbdrake.sensors.lidar import LidarConfig, MountConfig
 from lbdrake.sensors.stereo_camera import StereoCameraConfig
 from lbdrake.vehicle.vehicle_forces import VehicleDynamicsConfig
 
-POLICIES = ("onboard", "connected")
+# onboard: the rover's own sensors; onboard_cautious: + occlusion-aware caution; connected:
+# + the pole camera over V2I; connected_cautious: + caution whenever the V2I data is stale.
+POLICIES = ("onboard", "onboard_cautious", "connected", "connected_cautious")
 # oracle: ground truth filtered by visibility (reference); sensors: the rover's lidar and the
 # obstacle detector (the connected camera channel stays oracle until its own block exists).
 PERCEPTION_SOURCES = ("oracle", "sensors")
@@ -113,13 +118,11 @@ class InfrastructureCameraConfig:
     height: int = 480
     rate_hz: float = 30.0
     max_range_m: float = 30.0
-
-
-@dc.dataclass
-class V2iConfig:
-    """The infrastructure-to-rover link."""
-
-    latency_s: float = 0.1
+    # Image brightness relative to normal light (seed 003 table 8 case 5: low light).
+    brightness: float = 1.0
+    # Read noise of the image (1 sigma, grey levels of 255).
+    noise_sigma: float = 2.0
+    detector: CameraDetectorConfig = dc.field(default_factory=CameraDetectorConfig)
 
 
 @dc.dataclass
@@ -161,6 +164,8 @@ class Scenario:
     infrastructure_camera: InfrastructureCameraConfig = dc.field(
         default_factory=InfrastructureCameraConfig)
     v2i: V2iConfig = dc.field(default_factory=V2iConfig)
+    # Hidden approaches the rover knows from its map (for occlusion-aware caution).
+    occlusion_approaches: list[ApproachConfig] = dc.field(default_factory=list)
     oracle: OracleConfig = dc.field(default_factory=OracleConfig)
     obstacle_detector: ObstacleDetectorConfig = dc.field(default_factory=ObstacleDetectorConfig)
     # Lidar reflectivity per geometry: glob over scoped geometry or body names -> rho in [0, 1].
@@ -381,7 +386,16 @@ def _validate(s: Scenario) -> None:
     positive("infrastructure_camera.max_range_m", cam.max_range_m)
     if math.dist(cam.position, cam.look_at) < 1e-6:
         raise ScenarioError("field 'infrastructure_camera.look_at': equals the camera position")
-    non_negative("v2i.latency_s", s.v2i.latency_s)
+    s.v2i.validate("v2i")
+    if not 0 < cam.brightness <= 2:
+        raise ScenarioError(f"field 'infrastructure_camera.brightness': in (0, 2], got {cam.brightness}")
+    for i, a in enumerate(s.occlusion_approaches):
+        if len(a.lane) < 2 or any(len(p) != 2 for p in a.lane):
+            raise ScenarioError(f"field 'occlusion_approaches[{i}].lane': needs two or more [x, y] points")
+    non_negative("infrastructure_camera.noise_sigma", cam.noise_sigma)
+    if s.policy.startswith("connected"):
+        from lbdrake.sensors.infrastructure_camera import check_sees_junction
+        check_sees_junction(cam)
     s.oracle.validate(prefix="oracle")
     s.controller.validate(prefix="controller")
 

@@ -1,4 +1,6 @@
-"""Whole blind-corner scenarios in closed loop (oracle perception): seed 003's outcomes."""
+"""Whole blind-corner scenarios in closed loop on the oracle reference perception (ground truth
+filtered by what the sensors could see): seed 003's outcomes as the upper bound of perception.
+The sensor-perception runs are in test_connected.py and test_lidar_perception.py."""
 
 import json
 import subprocess
@@ -14,8 +16,11 @@ from lbdrake.vehicle.vehicle_forces import stopping_distance
 FILE = DIAGRAMS / "blind_corner.yaml"
 
 
+ORACLE = "perception_source: oracle"
+
+
 def _run(name, *overrides):
-    return simulate(load_scenario(FILE, name, list(overrides)), name=name).outcome
+    return simulate(load_scenario(FILE, name, [ORACLE, *overrides]), name=name).outcome
 
 
 def test_onboard_condition_3_collides_with_the_hidden_rc_car():
@@ -43,7 +48,7 @@ def test_connected_stops_without_collision(name):
 
 def test_connected_condition_3_brakes_for_the_rc_car_within_a_few_tenths():
     o = _run("condition_3", "policy: connected")
-    s = load_scenario(FILE, "condition_3", ["policy: connected"])
+    s = load_scenario(FILE, "condition_3", [ORACLE, "policy: connected"])
     assert o.brake_cause == "rc_car"
     # Camera frame + processing + V2I latency + one control period, at most.
     bound = 1 / 30 + s.oracle.camera_processing_s + s.v2i.latency_s + 1 / s.controller.rate_hz + 1e-6
@@ -62,7 +67,7 @@ def test_same_scenario_and_seed_give_the_same_outcome():
 
 def test_cli_run_writes_summary_series_and_replay(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "lbdrake.cli", "run", str(FILE), "--scenario", "condition_3",
-                           "--set", "policy: onboard", "--out", str(tmp_path)],
+                           "--set", "policy: onboard", "--set", ORACLE, "--out", str(tmp_path)],
                           capture_output=True, text=True, cwd=REPO, timeout=300)
     assert proc.returncode == 0, proc.stderr
     assert "COLLISION with rc_car" in proc.stdout

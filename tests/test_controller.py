@@ -106,3 +106,80 @@ def test_obstacle_at_rest_is_remembered_when_it_drops_out_of_view():
     assert status[0] == STOP and status[4] == 1.0
     _, status = _step(c, ctx, [0.4, 0, 0, 0.0, 0, 0], [], t=5.0)     # out of view, long after
     assert status[0] == STOP and status[1] == 5
+
+
+# -- occlusion-aware caution (Autoware occlusion_spot style) ------------------------------------
+
+def _cautious(caution, **cfg):
+    # A hidden lane crosses the path at x = 2.0.
+    c = CollisionAwareController(ControllerConfig(**cfg), Path([[-10, 0], [10, 0]]), 1.2,
+                                 EgoGeometry(0.3, 0.225, DYN.wheelbase_m), max_decel_mps2=2.5,
+                                 max_accel_mps2=1.5, stopping_distance=lambda v: stopping_distance(v, DYN, MU),
+                                 caution=caution, conflict_points=[[2.0, 0.0]], response_time_s=0.15)
+    return c, c.CreateDefaultContext()
+
+
+def _cautious_step(c, ctx, x, visible, v2i_age=None, speed=1.2):
+    c.GetInputPort("visible_length").FixValue(ctx, [visible])
+    if v2i_age is not None:
+        c.GetInputPort("v2i_stats").FixValue(ctx, [10, 10, 0, 0, v2i_age])
+    return _step(c, ctx, [x, 0, 0, speed, 0, 0])
+
+
+def test_caution_limit_lets_the_rover_stop_before_the_hidden_lane():
+    cfg = ControllerConfig()
+    c, ctx = _cautious("always")
+    # Body at x = 1.0 (arc length 11), front at 1.3, lane edge at 2.0 - 0.15: room = 0.55 - margin.
+    v = c.caution_speed(_fix(c, ctx, 0.5), 11.0, 1.2)
+    room = 2.0 - 1.3 - cfg.phantom_half_width_m - cfg.caution_margin_m
+    # v t_r + v^2 / (2 a) = room exactly.
+    assert v * 0.15 + v * v / (2 * 2.5) == pytest.approx(room, rel=1e-9)
+
+
+def _fix(c, ctx, visible):
+    c.GetInputPort("visible_length").FixValue(ctx, [visible])
+    return ctx
+
+
+def test_caution_slows_when_the_hidden_lane_is_not_seen_far_enough():
+    c, ctx = _cautious("always")
+    cmd, status = _cautious_step(c, ctx, 1.0, visible=0.5)      # phantom 0.5 m away: no time
+    assert status[0] == SLOW and status[1] == -3                  # the phantom is the threat
+    assert cmd[0] == pytest.approx(-2.5)                          # above the limit: full braking
+    # Seeing far down the lane, the rover clears the junction before a phantom could arrive.
+    c, ctx = _cautious("always")
+    cmd, status = _cautious_step(c, ctx, 1.0, visible=12.0)
+    assert status[0] == CRUISE
+
+
+def test_stale_v2i_turns_caution_on_and_fresh_v2i_off():
+    c, ctx = _cautious("when_v2i_stale")
+    _, status = _cautious_step(c, ctx, 1.0, visible=0.5, v2i_age=0.1)
+    assert status[0] == CRUISE                                    # fresh V2I covers the lane
+    c, ctx = _cautious("when_v2i_stale")
+    _, status = _cautious_step(c, ctx, 1.0, visible=0.5, v2i_age=2.0)
+    assert status[0] == SLOW and status[1] == -3                  # stale: caution as fallback
+    c, ctx = _cautious("when_v2i_stale")
+    _, status = _cautious_step(c, ctx, 1.0, visible=0.5, v2i_age=math.inf)
+    assert status[0] == SLOW                                      # nothing ever received
+
+
+def test_caution_is_off_for_plain_policies_and_past_the_lane():
+    c, ctx = _cautious("off")
+    _, status = _cautious_step(c, ctx, 1.0, visible=0.0)
+    assert status[0] == CRUISE
+    c, ctx = _cautious("always")
+    _, status = _cautious_step(c, ctx, 3.0, visible=0.0)           # rear beyond the lane
+    assert status[0] == CRUISE
+
+
+def test_camera_track_on_the_rover_is_not_an_obstacle():
+    c, ctx = _controller()
+    me = Obstacle(id=500000, name="", source="camera", stamp=0.0, p_W=(-0.4, 0.5), yaw=0.0,
+                  half_extents=(0.25, 0.12), v_W=(1.2, 0.0))
+    _, status = _step(c, ctx, [0, 0, 0, 1.2, 0, 0], [me])
+    assert status[0] == CRUISE
+    other = Obstacle(id=500001, name="", source="camera", stamp=0.0, p_W=(1.2, 0.0), yaw=0.0,
+                     half_extents=(0.25, 0.12), v_W=(0.0, 0.0))
+    _, status = _step(c, ctx, [0, 0, 0, 1.2, 0, 0], [other])
+    assert status[0] == STOP

@@ -18,7 +18,8 @@ def test_conditions_follow_seed_003_table_2():
     s = load_scenario(FILE, "condition_1")
     assert s.ego.cruise_speed_mps == pytest.approx(1.2)
     assert s.agents[0].speed_mps == pytest.approx(2.975)      # seed 003 table 1
-    assert s.policy == "onboard" and s.perception_source == "oracle"
+    assert s.policy == "onboard" and s.perception_source == "sensors" and s.localization == "ekf"
+    assert s.occlusion_approaches[0].lane[0] == [1.75, 0.0]
 
 
 def test_overrides_apply_in_order_and_keep_other_fields():

@@ -27,6 +27,7 @@ from lbdrake.perception.obstacles import ObstacleList
 
 CRUISE, SLOW, STOP = 0, 1, 2
 GOAL = -2           # threat id of the end of the path
+CAUTION = -3        # threat id of a phantom behind an occlusion
 MODE_NAMES = {CRUISE: "cruise", SLOW: "slow", STOP: "stop"}
 
 
@@ -58,6 +59,23 @@ class ControllerConfig:
     stop_at_path_end: bool = True
     # Obstacles whose bottom is this far above the rover's top are passed under.
     overhead_clearance_m: float = 0.2
+    # Occlusion-aware caution (Autoware occlusion_spot style): a phantom agent at the edge of
+    # what the rover can see of a hidden approach, moving at phantom_speed_mps; unless the rover
+    # clears the conflict before it could arrive, its speed is limited so that it can stop
+    # caution_margin_m before the conflict point. With connected policies it applies only while
+    # the V2I data is older than v2i_fresh_s (or missing).
+    phantom_speed_mps: float = 3.0
+    phantom_half_width_m: float = 0.15
+    caution_margin_m: float = 0.3
+    v2i_fresh_s: float = 0.5
+    # Growth of a predicted obstacle's position sigma (m per s of prediction), and how many
+    # sigmas are added to the safety distance.
+    prediction_sigma_rate_mps: float = 0.2
+    prediction_sigmas: float = 1.0
+    # Camera tracks within the rover's radius plus this of its estimated position are the rover
+    # (its box centre maps beyond it on the ground: the rover is taller than the RC car the MLR
+    # was fitted on).
+    self_detection_margin_m: float = 0.6
     # Above this commanded deceleration the command counts as brake onset in the metrics.
     brake_onset_decel_mps2: float = 0.5
 
@@ -65,10 +83,12 @@ class ControllerConfig:
         from lbdrake.scenario import ScenarioError
         for f in dc.fields(self):
             v = getattr(self, f.name)
-            if f.name == "stop_at_path_end":
+            if f.name in ("stop_at_path_end",):
                 continue
             if f.name in ("stop_margin_m", "corridor_margin_m", "safety_distance_m", "slow_margin_s",
-                          "resume_clear_s", "obstacle_memory_s", "at_rest_speed_mps", "overhead_clearance_m"):
+                          "resume_clear_s", "obstacle_memory_s", "at_rest_speed_mps", "overhead_clearance_m",
+                          "caution_margin_m", "prediction_sigma_rate_mps", "prediction_sigmas", "phantom_half_width_m",
+                          "self_detection_margin_m"):
                 ok = v >= 0
             elif f.name == "slow_speed_fraction":
                 ok = 0 < v <= 1
@@ -97,7 +117,8 @@ class CollisionAwareController(LeafSystem):
 
     def __init__(self, config: ControllerConfig, path: Path, cruise_speed_mps: float,
                  ego: EgoGeometry, max_decel_mps2: float, max_accel_mps2: float,
-                 stopping_distance, name: str = "controller"):
+                 stopping_distance, caution: str = "off", conflict_points=(), response_time_s: float = 0.15,
+                 name: str = "controller"):
         super().__init__()
         self.set_name(name)
         self._config = config
@@ -107,8 +128,15 @@ class CollisionAwareController(LeafSystem):
         self._max_decel = max_decel_mps2
         self._max_accel = max_accel_mps2
         self._stopping_distance = stopping_distance   # v -> distance from brake command to rest
+        # caution: "off", "always" (onboard_cautious) or "when_v2i_stale" (connected_cautious).
+        self._caution = caution
+        self._conflict_s = [path.project(p)[0] for p in conflict_points]
+        self._response = response_time_s              # dead time + lag + a control period
         self._ego_state = self.DeclareVectorInputPort("ego_state", 6)
         self._obstacles = self.DeclareAbstractInputPort("obstacles", AbstractValue.Make(ObstacleList()))
+        # Optional: visible length of each hidden approach, and the V2I link's stats.
+        self._visible = self.DeclareVectorInputPort("visible_length", max(1, len(conflict_points)))
+        self._v2i = self.DeclareVectorInputPort("v2i_stats", 5)
         # Discrete state: [accel, steer, mode, threat_id, free_distance, min_gap, time the mode was
         # last demanded, threat_at_rest, threat_x, threat_y].
         self._xd = self.DeclareDiscreteState(np.array([0.0, 0.0, CRUISE, -1.0, np.inf, np.inf, -np.inf, 0.0,
@@ -166,8 +194,12 @@ class CollisionAwareController(LeafSystem):
         for ob in obstacles:
             if self._at_rest(ob):
                 continue
-            centres = np.asarray(ob.p_W) + np.outer(ts + (t_now - ob.stamp), ob.v_W)
-            gap = np.linalg.norm(ego - centres, axis=1) - self._ego.radius - ob.radius
+            ages = ts + (t_now - ob.stamp)
+            centres = np.asarray(ob.p_W) + np.outer(ages, ob.v_W)
+            # Prediction uncertainty grows with the age of the information.
+            sigma = ob.position_sigma + cfg.prediction_sigma_rate_mps * np.maximum(ages, 0.0)
+            gap = (np.linalg.norm(ego - centres, axis=1) - self._ego.radius - ob.radius
+                   - cfg.prediction_sigmas * sigma)
             min_gap = min(min_gap, float(gap.min()))
             hit = gap < cfg.safety_distance_m
             if np.any(hit):
@@ -176,16 +208,46 @@ class CollisionAwareController(LeafSystem):
                     first, first_id = t_c, ob.id
         return first, first_id, min_gap
 
+    def caution_speed(self, context, s_body: float, speed: float) -> float:
+        """Speed limit from the hidden approaches (inf when none applies)."""
+        cfg = self._config
+        if self._caution == "off" or not self._conflict_s:
+            return math.inf
+        if self._caution == "when_v2i_stale" and self._v2i.HasValue(context):
+            if self._v2i.Eval(context)[4] <= cfg.v2i_fresh_s:
+                return math.inf
+        visible = self._visible.Eval(context) if self._visible.HasValue(context) else np.zeros(len(self._conflict_s))
+        a = self._max_decel
+        limit = math.inf
+        s_front = s_body + self._ego.half_length_m
+        for s_c, seen in zip(self._conflict_s, visible):
+            D = s_c - s_front - cfg.phantom_half_width_m    # to where the phantom's lane begins
+            clear = D + 2 * self._ego.half_length_m + 2 * cfg.phantom_half_width_m + 0.2
+            if clear < 0:
+                continue                                   # the rover's rear is past the lane
+            # Until the phantom, from the edge of what is observed, reaches the rover's side.
+            t_phantom = max(seen - self._ego.half_width_m, 0.0) / max(cfg.phantom_speed_mps, 1e-6)
+            if speed > 0.05 and clear / speed < t_phantom:
+                continue                                   # through before a phantom could come
+            room = max(D - cfg.caution_margin_m, 0.0)
+            # v t_r + v^2 / (2a) <= room
+            tr = self._response
+            v = -a * tr + math.sqrt((a * tr) ** 2 + 2 * a * room)
+            limit = min(limit, v)
+        return limit
+
     # -- update ----------------------------------------------------------------------------------
 
     def _merged_obstacles(self, context) -> list:
         """The current input plus remembered obstacles it no longer contains; obstacles whose
         bottom is above the rover (a ceiling, a lintel, a sign) are not in its way."""
         clear = self._ego.height_m + self._config.overhead_clearance_m
-        current = [o for o in self._obstacles.Eval(context) if o.z_range[0] <= clear]
-        keys = {(o.source, o.id) for o in current}
         t = context.get_time()
         cfg = self._config
+        px, py, _, vx, vy, _ = self._ego_state.Eval(context)
+        current = [o for o in self._obstacles.Eval(context)
+                   if o.z_range[0] <= clear and not self._is_self(o, px, py, vx, vy, t)]
+        keys = {(o.source, o.id) for o in current}
         for o in context.get_abstract_state(self._memory).get_value():
             if (o.source, o.id) in keys:
                 continue
@@ -193,6 +255,19 @@ class CollisionAwareController(LeafSystem):
             if known_at_rest or t - o.stamp <= cfg.obstacle_memory_s:
                 current.append(o)
         return current
+
+    def _is_self(self, ob, px: float, py: float, vx: float, vy: float, t: float) -> bool:
+        """The pole camera sees the rover too: a camera track where the rover is is the rover
+        itself (self-detection), not an obstacle; so is one a little further out that moves with
+        it (the rover's image blob can split in two near the camera)."""
+        if ob.source != "camera":
+            return False
+        p = ob.predicted_center(t)
+        d = math.hypot(p[0] - px, p[1] - py)
+        margin = self._config.self_detection_margin_m
+        if d < self._ego.radius + margin:
+            return True
+        return d < self._ego.radius + 2 * margin and math.hypot(ob.v_W[0] - vx, ob.v_W[1] - vy) < 0.6
 
     def _remember(self, context, state):
         state.get_mutable_abstract_state(self._memory).set_value(
@@ -233,12 +308,21 @@ class CollisionAwareController(LeafSystem):
         else:
             last_high = t
 
+        v_caution = self.caution_speed(context, s_body, max(speed, 0.0))
         if mode == STOP:
             accel = -self._max_decel
         else:
             target = self._cruise * (cfg.slow_speed_fraction if mode == SLOW else 1.0)
+            if v_caution < target:
+                target = v_caution
+                mode = max(mode, SLOW)
+                threat = threat if threat >= 0 else CAUTION
             accel = cfg.speed_gain_per_s * (target - speed)
             accel = min(max(accel, -cfg.comfort_accel_mps2), min(cfg.comfort_accel_mps2, self._max_accel))
+            if speed > v_caution + 0.02:
+                # The caution limit is the fastest speed from which the rover can still stop
+                # short of the hidden lane: above it, only full braking keeps that true.
+                accel = -self._max_decel
         steer = pure_pursuit_steer(px, py, yaw, self._path, cfg.lookahead_m, self._ego.wheelbase_m)
         ob = next((o for o in obstacles if o.id == threat), None)
         at_rest = threat == GOAL or (ob is not None and self._at_rest(ob))

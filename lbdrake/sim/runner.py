@@ -49,6 +49,13 @@ class Outcome:
     scan_matches_accepted: int | None = None
     scan_matches_rejected: int | None = None       # by the matcher's own gates
     scan_matches_gated: int | None = None          # by the EKF's Mahalanobis gate
+    # When the rover's rear had passed the first hidden approach's lane (0.5 m beyond its
+    # conflict point): the time to clear the junction.
+    junction_clear_s: float | None = None
+    v2i_sent: int | None = None
+    v2i_delivered: int | None = None
+    v2i_lost: int | None = None
+    v2i_stale: int | None = None
 
     def to_json(self) -> dict:
         def clean(v):
@@ -196,6 +203,17 @@ def compute_outcome(built: BuiltScenario, series: dict, end: dict, t_end: float,
                    heading_rmse_deg=float(np.sqrt(np.mean(e[:, 3] ** 2))),
                    scan_matches_accepted=int(inn[4]), scan_matches_rejected=int(diag[5]),
                    scan_matches_gated=int(inn[5]))
+    extra = {}
+    if s.occlusion_approaches and not collision:
+        s_c, _ = built.ego.path.project(s.occlusion_approaches[0].lane[0])
+        s_body = np.array([built.ego.path.project((px, py))[0] for px, py in zip(x[0], x[1])])
+        past = np.flatnonzero(s_body - built.ego.rear_length >= s_c + 0.5)
+        if len(past):
+            extra["junction_clear_s"] = float(t[past[0]])
+    if "v2i_stats" in series:
+        last = series["v2i_stats"][1][:, -1]
+        extra.update(v2i_sent=int(last[0]), v2i_delivered=int(last[1]), v2i_lost=int(last[2]),
+                     v2i_stale=int(last[3]))
     return Outcome(
         scenario=name, policy=s.policy, perception_source=s.perception_source, seed=s.seed,
         collision=collision, collision_with=collision_with, collision_speed_mps=collision_speed,
@@ -203,7 +221,7 @@ def compute_outcome(built: BuiltScenario, series: dict, end: dict, t_end: float,
         threat_first_observable_s=first_obs, slow_onset_s=slow_onset, brake_onset_s=brake_onset, brake_cause=brake_cause,
         response_time_s=response, braking_distance_m=braking_distance, ego_speed_at_brake_mps=v_brake,
         sim_time_s=sim_time, wall_time_s=wall, real_time_factor=sim_time / max(wall, 1e-9),
-        end_reason=end["reason"], localization=s.localization, **loc)
+        end_reason=end["reason"], localization=s.localization, **loc, **extra)
 
 
 def _name_threat(built: BuiltScenario, series: dict, status: np.ndarray, i: int) -> str | None:
@@ -276,6 +294,9 @@ def format_outcome(o: Outcome) -> str:
            f"horizontal RMSE, heading {f(o.heading_rmse_deg, ' deg', '{:.3f}')}; scan matches "
            f"{o.scan_matches_accepted} used, {o.scan_matches_rejected} rejected by the matcher, "
            f"{o.scan_matches_gated} gated by the EKF"] if o.localization_rmse_m is not None else []),
+        *([f"  junction cleared  {f(o.junction_clear_s, ' s')}"] if o.junction_clear_s is not None else []),
+        *([f"  V2I messages      {o.v2i_sent} sent, {o.v2i_delivered} delivered, {o.v2i_lost} lost, "
+           f"{o.v2i_stale} arrived out of date"] if o.v2i_sent is not None else []),
         f"  simulated         {o.sim_time_s:.2f} s in {o.wall_time_s:.2f} s wall "
         f"({o.real_time_factor:.1f}x real time), ended by {o.end_reason}",
     ]
