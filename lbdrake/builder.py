@@ -41,9 +41,11 @@ from lbdrake.scenario import Scenario, ScenarioError
 from lbdrake.sensors.gnss import Gnss
 from lbdrake.sensors.imu import Imu
 from lbdrake.sim.collision_monitor import CollisionMonitor
+from lbdrake.sim.detection_recorder import DetectionRecorder
 from lbdrake.vehicle.path_driver import PathDriver, PathDriverConfig
 from lbdrake.vehicle.vehicle_forces import VehicleForces, stopping_distance
-from lbdrake.viz.meshcat_scene import LidarCloudRecorder, PerceptionVisualizer, draw_static_scene
+from lbdrake.viz.meshcat_scene import (ControllerVisualizer, LidarCloudRecorder, PerceptionVisualizer,
+                                      draw_junction, draw_static_scene)
 
 
 @dc.dataclass
@@ -93,6 +95,8 @@ class BuiltScenario:
     # what a sensor-based obstacle was (metrics only).
     static_footprints: list = dc.field(default_factory=list)
     localization: Localization | None = None
+    # First time each sensor channel reported each agent (sensor perception only).
+    detections: DetectionRecorder | None = None
 
 
     def set_initial_conditions(self, root_context) -> None:
@@ -319,9 +323,9 @@ def build(scenario: Scenario, meshcat: Meshcat | None = None) -> BuiltScenario:
         ego_state = truth_state
         deskewer = None
     obstacles_port = perception.GetOutputPort("obstacles")
-    detector = None
+    detector = detections = None
     v2i = camera_detector = pole_camera = None
-    stereo_points = None
+    stereo_points = stereo = None
     if s.perception_source == "sensors":
         if deskewer is None:
             deskewer = builder.AddSystem(Deskew(lidars[0].X_BS, name=f"{first_lidar.name}_deskew"))
@@ -359,6 +363,17 @@ def build(scenario: Scenario, meshcat: Meshcat | None = None) -> BuiltScenario:
         merger = builder.AddSystem(ObstacleMerger(list(channels)))
         for channel, port in channels.items():
             builder.Connect(port, merger.GetInputPort(f"obstacles_{channel}"))
+        # Metrics: when each channel first reported each agent; the pole camera's own tracks
+        # (before the link) give the time of first observation at the infrastructure.
+        recorded = dict(channels)
+        if camera_detector is not None:
+            recorded["pole_camera"] = camera_detector.GetOutputPort("tracks")
+        detections = builder.AddSystem(DetectionRecorder(
+            list(recorded), [(int(v.body.index()), math.hypot(v.half_length, v.half_width)) for v in agents],
+            int(ego.body.index()), rate_hz=s.controller.rate_hz))
+        builder.Connect(plant.get_body_poses_output_port(), detections.GetInputPort("body_poses"))
+        for channel, port in recorded.items():
+            builder.Connect(port, detections.GetInputPort(f"obstacles_{channel}"))
         obstacles_port = merger.GetOutputPort("obstacles")
 
     # --- occlusion-aware caution: how much of each hidden approach the rover sees -------------
@@ -391,7 +406,8 @@ def build(scenario: Scenario, meshcat: Meshcat | None = None) -> BuiltScenario:
         stopping_distance=lambda v, d=s.ego.dynamics: stopping_distance(v, d, mu),
         caution=caution, conflict_points=[a.lane[0] for a in s.occlusion_approaches] if occlusion else (),
         response_time_s=s.ego.dynamics.dead_time_s + s.ego.dynamics.lag_time_constant_s
-        + 1.0 / s.controller.rate_hz))
+        + 1.0 / s.controller.rate_hz,
+        camera_position=s.infrastructure_camera.position if connected else None))
     builder.Connect(ego_state, controller.GetInputPort("ego_state"))
     if occlusion is not None:
         builder.Connect(occlusion.GetOutputPort("visible_length"), controller.GetInputPort("visible_length"))
@@ -465,6 +481,15 @@ def build(scenario: Scenario, meshcat: Meshcat | None = None) -> BuiltScenario:
                                          role=Role.kIllustration, prefix="scene")
         visualizer = MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat, params)
         draw_static_scene(meshcat, s, [ego] + agents)
+        draw_junction(meshcat, s)
+        cv = builder.AddSystem(ControllerVisualizer(
+            meshcat, 1.0 / s.visualization.publish_rate_hz, s.controller.horizon_s,
+            approaches=s.occlusion_approaches if occlusion is not None else ()))
+        builder.Connect(controller.GetOutputPort("status"), cv.GetInputPort("status"))
+        builder.Connect(ego_state, cv.GetInputPort("ego_state"))
+        builder.Connect(obstacles_port, cv.GetInputPort("obstacles"))
+        if occlusion is not None:
+            builder.Connect(occlusion.GetOutputPort("visible_length"), cv.GetInputPort("visible_length"))
         if s.visualization.show_perceived:
             pv = builder.AddSystem(PerceptionVisualizer(meshcat, 1.0 / s.visualization.publish_rate_hz))
             builder.Connect(obstacles_port, pv.get_input_port())
@@ -494,7 +519,7 @@ def build(scenario: Scenario, meshcat: Meshcat | None = None) -> BuiltScenario:
             yaw = math.atan2(X_WB.rotation().matrix()[1, 0], X_WB.rotation().matrix()[0, 0])
             static_footprints.append((tgt.name, (float(c[0]), float(c[1])), yaw, tgt.half_extents))
     return BuiltScenario(s, diagram, plant, scene_graph, ego, agents, controller, perception, monitor,
-                         loggers, visualizer, meshcat, lidars, detector, static_footprints, loc)
+                         loggers, visualizer, meshcat, lidars, detector, static_footprints, loc, detections)
 
 
 def _calibrate_pole_camera(diagram, plant, scene_graph, s: Scenario, pole_camera, vehicles):

@@ -132,6 +132,11 @@ class SimulationConfig:
     plant_time_step_s: float = 0.001
     # End the run early once the rover has stood still this long (and nothing moves near it).
     end_after_standstill_s: float = 1.0
+    # End the run once the rover's rear is through the first hidden approach's lane (sweeps).
+    end_when_junction_cleared: bool = False
+    # End it when the rover has stood this long held by caution alone (nothing can vouch for
+    # the hidden lane, so it would wait for ever); <= 0: never.
+    end_after_caution_standstill_s: float = 3.0
     # Rate of the time series written to disk.
     log_rate_hz: float = 50.0
 

@@ -55,6 +55,8 @@ class ControllerConfig:
     obstacle_memory_s: float = 2.0
     # Below this speed an obstacle counts as at rest.
     at_rest_speed_mps: float = 0.1
+    # ... or below this many sigmas of its own velocity uncertainty.
+    moving_sigmas: float = 2.0
     # Stop at the end of the path (a goal), as in front of an obstacle but without margin.
     stop_at_path_end: bool = True
     # Obstacles whose bottom is this far above the rover's top are passed under.
@@ -118,7 +120,7 @@ class CollisionAwareController(LeafSystem):
     def __init__(self, config: ControllerConfig, path: Path, cruise_speed_mps: float,
                  ego: EgoGeometry, max_decel_mps2: float, max_accel_mps2: float,
                  stopping_distance, caution: str = "off", conflict_points=(), response_time_s: float = 0.15,
-                 name: str = "controller"):
+                 camera_position=None, name: str = "controller"):
         super().__init__()
         self.set_name(name)
         self._config = config
@@ -132,6 +134,8 @@ class CollisionAwareController(LeafSystem):
         self._caution = caution
         self._conflict_s = [path.project(p)[0] for p in conflict_points]
         self._response = response_time_s              # dead time + lag + a control period
+        # Where the infrastructure camera is (x, y, z), for telling its tracks of the rover itself.
+        self._camera = None if camera_position is None else np.asarray(camera_position, float)
         self._ego_state = self.DeclareVectorInputPort("ego_state", 6)
         self._obstacles = self.DeclareAbstractInputPort("obstacles", AbstractValue.Make(ObstacleList()))
         # Optional: visible length of each hidden approach, and the V2I link's stats.
@@ -156,7 +160,11 @@ class CollisionAwareController(LeafSystem):
     # -- risk ------------------------------------------------------------------------------------
 
     def _at_rest(self, ob) -> bool:
-        return ob.static or math.hypot(*ob.v_W) < self._config.at_rest_speed_mps
+        # A track whose speed is within its own uncertainty is not known to move: a cluster
+        # centroid that wanders over a parked object must not look like a crossing agent.
+        speed = math.hypot(*ob.v_W)
+        return (ob.static or speed < self._config.at_rest_speed_mps
+                or speed < self._config.moving_sigmas * ob.velocity_sigma)
 
     def free_distance(self, s_body: float, obstacles) -> tuple[float, int]:
         """How far the rover can drive along its path before its footprint, widened by
@@ -264,6 +272,17 @@ class CollisionAwareController(LeafSystem):
             return False
         p = ob.predicted_center(t)
         d = math.hypot(p[0] - px, p[1] - py)
+        if self._camera is not None:
+            # The camera maps the rover's image box centre to the ground where its ray through
+            # the rover's mid-height lands: beyond the rover, away from the camera, by a factor
+            # H / (H - h/2) of the horizontal distance (0.8 m at 8 m). Measure to that segment.
+            c, H = self._camera[:2], self._camera[2]
+            h = min(self._ego.height_m / 2, 0.9 * H)
+            q0 = np.array([px, py])
+            q1 = c + (q0 - c) * H / (H - h)
+            seg = q1 - q0
+            u = float(np.clip(np.dot(p - q0, seg) / max(float(np.dot(seg, seg)), 1e-9), 0.0, 1.0))
+            d = min(d, float(np.linalg.norm(p - (q0 + u * seg))))
         margin = self._config.self_detection_margin_m
         if d < self._ego.radius + margin:
             return True

@@ -121,14 +121,23 @@ class ReadNoise:
         return np.roll(self._bank[i], (dy, dx), axis=(0, 1))
 
 
+# The most the camera's automatic gain amplifies (18 dB, a typical security camera's limit).
+MAX_GAIN = 8.0
+
+
 def expose(image_rgba: np.ndarray, brightness: float = 1.0, noise=None) -> np.ndarray:
     """The RGB image the camera delivers: the rendered scene scaled by the light level, plus
-    read noise (an int16 image or None; in low light the signal drops and the noise stays)."""
+    read noise (an int16 image or None), then the camera's automatic gain restoring the exposure.
+    In low light the signal drops and the read noise stays, so the gain amplifies the noise and
+    the quantisation of the dark image (brightness 0.35: noise x 2.9, 90 grey levels left); below
+    1 / MAX_GAIN the image stays dark."""
     rgb = cv2.cvtColor(image_rgba, cv2.COLOR_RGBA2RGB)
     if brightness != 1.0:
         rgb = cv2.convertScaleAbs(rgb, alpha=brightness)
     if noise is not None:
         rgb = cv2.add(rgb.astype(np.int16), noise).clip(0, 255).astype(np.uint8)
+    if brightness < 1.0:
+        rgb = cv2.convertScaleAbs(rgb, alpha=min(1.0 / brightness, MAX_GAIN))
     return rgb
 
 
@@ -196,7 +205,8 @@ class CameraDetector(LeafSystem):
             yaw = math.atan2(v[1], v[0]) if math.hypot(*v) > 0.2 else 0.0
             out.append(Obstacle(id=_CAMERA_TRACK_ID_BASE + tr.id, name="", source="camera", stamp=tr.stamp,
                                 p_W=(float(tr.x[0]), float(tr.x[1])), yaw=yaw, half_extents=tuple(cfg.half_extents),
-                                v_W=v, position_sigma=sigma))
+                                v_W=v, position_sigma=sigma,
+                velocity_sigma=float(math.sqrt(max(tr.P[2, 2], tr.P[3, 3])))))
         slot.set_value(_DetState(tracker, ObstacleList(tuple(out)), len(dets)))
 
 

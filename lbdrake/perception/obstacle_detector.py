@@ -50,7 +50,10 @@ class ObstacleDetectorConfig:
     self_box_half_m: list[float] = dc.field(default_factory=lambda: [0.35, 0.28])
     # Detection + tracking time after the scan ends.
     processing_latency_s: float = 0.1
-    tracker: tracking.TrackerConfig = dc.field(default_factory=tracking.TrackerConfig)
+    # Cluster centroids of partly seen objects wander by ~0.1-0.3 m from scan to scan (the lidar
+    # and stereo see different faces): a looser measurement model keeps their velocities calm.
+    tracker: tracking.TrackerConfig = dc.field(
+        default_factory=lambda: tracking.TrackerConfig(measurement_sigma_m=0.15))
 
     def validate(self, prefix: str) -> None:
         from lbdrake.scenario import ScenarioError
@@ -270,7 +273,9 @@ class ObstacleDetector(LeafSystem):
                                       p_W=(float(tr.x[0]), float(tr.x[1])), yaw=tr.yaw,
                                       half_extents=tr.half_extents,
                                       v_W=(float(tr.x[2]), float(tr.x[3])) if known else (0.0, 0.0),
-                                      velocity_known=known))
+                                      velocity_known=known,
+                                      position_sigma=float(math.sqrt(max(tr.P[0, 0], tr.P[1, 1]))),
+                                      velocity_sigma=float(math.sqrt(max(tr.P[2, 2], tr.P[3, 3])))))
         result = ObstacleList(tuple(obstacles))
         slot.set_value(_DetectorState(last_stamp=scan.stamp, tracker=tracker, pending=result,
                                       pending_time=t + cfg.processing_latency_s, delivered=delivered))

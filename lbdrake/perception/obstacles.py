@@ -25,6 +25,7 @@ class Obstacle:
     velocity_known: bool = True  # False for a new detection whose velocity is not estimated yet
     z_range: tuple[float, float] = (0.0, math.inf)   # bottom and top above the ground (m)
     position_sigma: float = 0.0  # 1-sigma position uncertainty at the capture time (m)
+    velocity_sigma: float = 0.0  # 1-sigma velocity uncertainty (m/s), per axis, worst axis
 
     def predicted_center(self, t: float) -> np.ndarray:
         """Footprint centre at simulation time t, constant velocity from the capture time."""

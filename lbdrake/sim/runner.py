@@ -13,10 +13,13 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import EventStatus
 
 from lbdrake.builder import BuiltScenario, build
-from lbdrake.control.collision_aware_controller import MODE_NAMES, STOP, SLOW
+from lbdrake.control.collision_aware_controller import CAUTION, MODE_NAMES, STOP, SLOW
 from lbdrake.scenario import Scenario
+from lbdrake.vehicle.vehicle_forces import stopping_distance
 
 STANDSTILL_SPEED = 0.02
+# The junction is cleared when the rover's rear is this far past the hidden lane's conflict point.
+JUNCTION_CLEAR_M = 0.5
 
 
 @dc.dataclass
@@ -56,6 +59,20 @@ class Outcome:
     v2i_delivered: int | None = None
     v2i_lost: int | None = None
     v2i_stale: int | None = None
+    # Seed 003 table 2's events for the threat: first reported by the rover's own sensors
+    # (lidar + stereo) and by the pole camera over V2I, and when it was in front of the rover
+    # (its footprint on the rover's path, ahead of the rover's front), with the rover's speed.
+    onboard_found_s: float | None = None
+    camera_found_s: float | None = None
+    pole_camera_found_s: float | None = None      # first tracked by the pole camera, before the link
+    in_front_s: float | None = None
+    ego_speed_at_found_mps: float | None = None
+    ego_speed_at_in_front_mps: float | None = None
+    ego_speed_at_reaction_mps: float | None = None
+    # "first report" (reaction - first report by any channel) or "stopping envelope" (brake
+    # command - when braking became necessary by ground truth, for an obstacle at rest).
+    response_basis: str | None = None
+    gap_at_brake_m: float | None = None            # true gap to the brake cause at brake onset
 
     def to_json(self) -> dict:
         def clean(v):
@@ -84,8 +101,12 @@ def simulate(scenario: Scenario, name: str = "scenario", meshcat=None, record: b
     contact_port = built.monitor.GetOutputPort("contact")
     state_port = built.plant.get_state_output_port(built.ego.instance)
     status_port = built.controller.GetOutputPort("status")
-    end = {"reason": "duration", "contact": None, "still_since": None}
+    end = {"reason": "duration", "contact": None, "still_since": None, "held_since": None}
+    caution_standstill_s = scenario.simulation.end_after_caution_standstill_s
     standstill_s = scenario.simulation.end_after_standstill_s
+    s_junction = None
+    if scenario.simulation.end_when_junction_cleared and scenario.occlusion_approaches:
+        s_junction = built.ego.path.project(scenario.occlusion_approaches[0].lane[0])[0] + JUNCTION_CLEAR_M
 
     def monitor(root_context):
         c = contact_port.Eval(monitor_context)
@@ -95,6 +116,9 @@ def simulate(scenario: Scenario, name: str = "scenario", meshcat=None, record: b
             return EventStatus.ReachedTermination(built.diagram, "collision")
         x = state_port.Eval(ego_context)
         speed = math.hypot(x[3], x[4])
+        if s_junction is not None and built.ego.path.project(x[:2])[0] - built.ego.rear_length >= s_junction + 0.05:
+            end["reason"] = "junction cleared"
+            return EventStatus.ReachedTermination(built.diagram, "junction cleared")
         status = status_port.Eval(status_context)
         # A stop that has lasted, for an obstacle that does not move (the far wall, a parked
         # car), ends the run; a stop for a moving agent waits for it to pass.
@@ -106,6 +130,14 @@ def simulate(scenario: Scenario, name: str = "scenario", meshcat=None, record: b
                 return EventStatus.ReachedTermination(built.diagram, "stopped")
         else:
             end["still_since"] = None
+        if caution_standstill_s > 0 and speed < STANDSTILL_SPEED and int(status[1]) == CAUTION:
+            if end["held_since"] is None:
+                end["held_since"] = t
+            elif t - end["held_since"] >= caution_standstill_s:
+                end["reason"] = "held by caution"
+                return EventStatus.ReachedTermination(built.diagram, "held by caution")
+        else:
+            end["held_since"] = None
         return EventStatus.Succeeded()
 
     simulator.set_monitor(monitor)
@@ -123,12 +155,14 @@ def simulate(scenario: Scenario, name: str = "scenario", meshcat=None, record: b
               for k, log in built.loggers.items()}
     first_observed = built.perception.GetOutputPort("first_observed_s").Eval(
         built.perception.GetMyContextFromRoot(context)).copy()
-    outcome = compute_outcome(built, series, end, context.get_time(), wall, name, first_observed)
+    found = (built.detections.first_found(built.detections.GetMyContextFromRoot(context))
+             if built.detections is not None else {})
+    outcome = compute_outcome(built, series, end, context.get_time(), wall, name, first_observed, found)
     return RunResult(outcome, series, built)
 
 
 def compute_outcome(built: BuiltScenario, series: dict, end: dict, t_end: float, wall: float,
-                    name: str, first_observed: np.ndarray) -> Outcome:
+                    name: str, first_observed: np.ndarray, found: dict | None = None) -> Outcome:
     s = built.scenario
     t, x = series["ego_state"]
     speed = np.hypot(x[3], x[4])
@@ -181,13 +215,55 @@ def compute_outcome(built: BuiltScenario, series: dict, end: dict, t_end: float,
                 stop_gap = float(gaps[others.index(brake_cause), k_gap])
     # Response time counts from the first moment the threat was observable to the first
     # reaction to it (slowing down or braking).
-    response = None
-    if threat is not None and first_obs is not None:
+    t_react = None
+    if threat is not None:
         reacting = np.flatnonzero(status[0] >= SLOW)
         for i in reacting:
             if _name_threat(built, series, status, i) == threat:
-                response = float(ts[i]) - first_obs
+                t_react = float(ts[i])
                 break
+
+    def speed_at(tq):
+        return None if tq is None else float(speed[min(int(np.searchsorted(t, tq)), len(speed) - 1)])
+
+    events = {}
+    agent_names = [v.name for v in built.agents]
+    if threat in agent_names:
+        a = agent_names.index(threat)
+        for key, channel in (("onboard_found_s", "lidar"), ("camera_found_s", "v2i")):
+            tf = (found or {}).get(channel, [math.inf] * len(agent_names))[a]
+            events[key] = tf if math.isfinite(tf) else None
+        tp = (found or {}).get("pole_camera", [math.inf] * len(agent_names))[a]
+        events["pole_camera_found_s"] = tp if math.isfinite(tp) else None
+        events["in_front_s"] = _in_front_time(built, series, built.agents[a])
+        events["ego_speed_at_found_mps"] = speed_at(events["onboard_found_s"])
+        events["ego_speed_at_in_front_mps"] = speed_at(events["in_front_s"])
+    events["ego_speed_at_reaction_mps"] = speed_at(t_react)
+    # Response time: from the first moment the threat was observable (oracle), or, with sensor
+    # perception, first reported by any channel (seed 003: "reaction after found"), to the
+    # first reaction to it (slowing down or braking).
+    t_known = first_obs
+    if s.perception_source == "sensors":
+        reported = [events.get(k) for k in ("onboard_found_s", "pole_camera_found_s") if events.get(k) is not None]
+        t_known = min(reported) if reported else None
+    response = t_react - t_known if t_react is not None and t_known is not None else None
+    response_basis = "first report" if response is not None else None
+    # An obstacle at rest that was known long before it mattered (the pole camera sees it from
+    # the start) is answered when the rover's stopping envelope reaches it: the response time is
+    # then from when braking became necessary by ground truth (true gap <= the controller's own
+    # stopping need) to the brake command, the latency of localization, perception and control.
+    gap_at_brake = None
+    others = built.monitor.other_names
+    if brake_onset is not None and brake_cause in others:
+        g = gaps[others.index(brake_cause)]
+        gap_at_brake = float(g[min(int(np.searchsorted(tg, brake_onset)), len(g) - 1)])
+        if brake_cause == threat and status[4, braking[0]] > 0.5:
+            mu, dyn, cfg = s.friction_mu, s.ego.dynamics, s.controller
+            v_g = np.interp(tg, t, speed)
+            need = np.array([stopping_distance(v, dyn, mu) for v in v_g]) + v_g / cfg.rate_hz + cfg.stop_margin_m
+            hit = np.flatnonzero(g <= need)
+            if len(hit):
+                response, response_basis = brake_onset - float(tg[hit[0]]), "stopping envelope"
     agent_gaps = gaps[built.monitor.agent_slots]
     min_gap = float(np.min(agent_gaps)) if agent_gaps.size else None
     if collision:
@@ -207,7 +283,7 @@ def compute_outcome(built: BuiltScenario, series: dict, end: dict, t_end: float,
     if s.occlusion_approaches and not collision:
         s_c, _ = built.ego.path.project(s.occlusion_approaches[0].lane[0])
         s_body = np.array([built.ego.path.project((px, py))[0] for px, py in zip(x[0], x[1])])
-        past = np.flatnonzero(s_body - built.ego.rear_length >= s_c + 0.5)
+        past = np.flatnonzero(s_body - built.ego.rear_length >= s_c + JUNCTION_CLEAR_M)
         if len(past):
             extra["junction_clear_s"] = float(t[past[0]])
     if "v2i_stats" in series:
@@ -221,7 +297,25 @@ def compute_outcome(built: BuiltScenario, series: dict, end: dict, t_end: float,
         threat_first_observable_s=first_obs, slow_onset_s=slow_onset, brake_onset_s=brake_onset, brake_cause=brake_cause,
         response_time_s=response, braking_distance_m=braking_distance, ego_speed_at_brake_mps=v_brake,
         sim_time_s=sim_time, wall_time_s=wall, real_time_factor=sim_time / max(wall, 1e-9),
-        end_reason=end["reason"], localization=s.localization, **loc, **extra)
+        end_reason=end["reason"], localization=s.localization, **loc, **extra, **events,
+        response_basis=response_basis, gap_at_brake_m=gap_at_brake)
+
+
+def _in_front_time(built: BuiltScenario, series: dict, agent) -> float | None:
+    """First time the agent's footprint was on the rover's path, ahead of the rover's front."""
+    t, x = series["ego_state"]
+    ta, xa = series[f"{agent.name}_state"]
+    path = built.ego.path
+    # The agent crosses or stands in any orientation: its larger half extent, both ways.
+    half = max(agent.half_length, agent.half_width)
+    reach = built.ego.half_width + half
+    for k in range(len(ta)):
+        s_a, d_a = path.project((xa[0, k], xa[1, k]))
+        j = min(int(np.searchsorted(t, ta[k])), len(t) - 1)
+        s_front = path.project((x[0, j], x[1, j]))[0] + built.ego.half_length
+        if abs(d_a) <= reach and s_a + half >= s_front:
+            return float(ta[k])
+    return None
 
 
 def _name_threat(built: BuiltScenario, series: dict, status: np.ndarray, i: int) -> str | None:
@@ -287,13 +381,16 @@ def format_outcome(o: Outcome) -> str:
         f"  threat            {o.threat or 'n/a'} (first observable at {f(o.threat_first_observable_s, ' s')})",
         f"  slow onset        {f(o.slow_onset_s, ' s')}",
         f"  brake onset       {f(o.brake_onset_s, ' s')} for {o.brake_cause or 'n/a'} at {f(o.ego_speed_at_brake_mps, ' m/s')}",
-        f"  response time     {f(o.response_time_s, ' s')}",
-        f"  braking distance  {f(o.braking_distance_m, ' m')}",
+        f"  response time     {f(o.response_time_s, ' s')}{f' (from {o.response_basis})' if o.response_basis else ''}",
+        f"  braking distance  {f(o.braking_distance_m, ' m')} from a gap of {f(o.gap_at_brake_m, ' m')}",
         f"  min gap to agent  {f(o.min_gap_m, ' m')}   stop gap {f(o.stop_gap_m, ' m')}",
         *([f"  localization      {o.localization}: EKF vs truth {f(o.localization_rmse_m, ' m', '{:.3f}')} "
            f"horizontal RMSE, heading {f(o.heading_rmse_deg, ' deg', '{:.3f}')}; scan matches "
            f"{o.scan_matches_accepted} used, {o.scan_matches_rejected} rejected by the matcher, "
            f"{o.scan_matches_gated} gated by the EKF"] if o.localization_rmse_m is not None else []),
+        *([f"  found by sensors  onboard {f(o.onboard_found_s, ' s')} (rover at {f(o.ego_speed_at_found_mps, ' m/s')}), "
+           f"pole camera {f(o.pole_camera_found_s, ' s')} (at the rover {f(o.camera_found_s, ' s')}); in front of the rover {f(o.in_front_s, ' s')}"]
+          if o.perception_source == "sensors" else []),
         *([f"  junction cleared  {f(o.junction_clear_s, ' s')}"] if o.junction_clear_s is not None else []),
         *([f"  V2I messages      {o.v2i_sent} sent, {o.v2i_delivered} delivered, {o.v2i_lost} lost, "
            f"{o.v2i_stale} arrived out of date"] if o.v2i_sent is not None else []),

@@ -110,3 +110,96 @@ class LidarCloudRecorder(LeafSystem):
             self._meshcat.SetProperty(seen["last_path"], "visible", False, time_in_recording=t)
             self._meshcat.SetProperty(seen["last_path"], "visible", False)
         seen["last_path"] = path
+
+
+_MODE_COLOURS = [Rgba(0.1, 0.8, 0.2, 0.9), Rgba(1.0, 0.8, 0.0, 0.9), Rgba(0.9, 0.1, 0.1, 0.9)]
+
+
+def draw_junction(meshcat: Meshcat, scenario) -> None:
+    """The conflict zone of each hidden approach (where its lane crosses the rover's path) and
+    the pole camera's view frustum on the ground."""
+    from lbdrake.sensors.infrastructure_camera import camera_pose, intrinsics
+
+    for a in scenario.occlusion_approaches:
+        p0 = np.asarray(a.lane[0], float)
+        meshcat.SetObject(f"/junction/conflict_zone/{a.name}", Box(0.6, 0.9, 0.01), Rgba(1.0, 0.85, 0.0, 0.35))
+        meshcat.SetTransform(f"/junction/conflict_zone/{a.name}", RigidTransform([p0[0], p0[1], 0.012]))
+    if scenario.policy.startswith("connected"):
+        cam = scenario.infrastructure_camera
+        X_WC = camera_pose(cam)
+        fx, fy, cx, cy = intrinsics(cam)
+        p_W = X_WC.translation()
+        starts, ends = [], []
+        corners = []
+        for u, v in ((0, 0), (cam.width, 0), (cam.width, cam.height), (0, cam.height)):
+            d = X_WC.rotation().multiply(np.array([(u - cx) / fx, (v - cy) / fy, 1.0]))
+            d /= np.linalg.norm(d)
+            reach = min(-p_W[2] / d[2] if d[2] < -1e-6 else np.inf, cam.max_range_m)
+            corners.append(p_W + reach * d)
+        for k, c in enumerate(corners):
+            starts += [p_W, c]
+            ends += [c, corners[(k + 1) % 4]]
+        meshcat.SetLineSegments("/infrastructure/camera_frustum", np.array(starts).T, np.array(ends).T,
+                                1.5, Rgba(0.1, 0.8, 1.0, 0.8))
+
+
+class ControllerVisualizer(LeafSystem):
+    """The controller's view, recorded into the replay: its mode as a lamp over the rover (green
+    cruise, amber slow, red stop), each moving obstacle's predicted motion over the controller's
+    horizon (a bar from where it is to where it will be), and, under caution, the phantom agent
+    at the edge of what the rover sees of each hidden approach."""
+
+    def __init__(self, meshcat: Meshcat, period_s: float, horizon_s: float, approaches=(),
+                 prefix: str = "/controller"):
+        super().__init__()
+        self.set_name("controller_visualizer")
+        self._meshcat = meshcat
+        self._prefix = prefix
+        self._horizon = horizon_s
+        self._approaches = list(approaches)
+        self._status = self.DeclareVectorInputPort("status", 7)
+        self._ego = self.DeclareVectorInputPort("ego_state", 6)
+        self._obstacles = self.DeclareAbstractInputPort("obstacles", AbstractValue.Make(ObstacleList()))
+        self._visible = self.DeclareVectorInputPort("visible_length", max(1, len(self._approaches)))
+        meshcat.SetObject(f"{prefix}/mode", Box(0.15, 0.15, 0.15), _MODE_COLOURS[0])
+        for k in range(_SLOTS):
+            meshcat.SetObject(f"{prefix}/prediction/{k}", Box(1.0, 1.0, 1.0), Rgba(1.0, 0.4, 1.0, 0.5))
+            meshcat.SetProperty(f"{prefix}/prediction/{k}", "visible", False)
+        for a in self._approaches:
+            meshcat.SetObject(f"{prefix}/phantom/{a.name}", Box(0.45, 0.3, a.height_m), Rgba(0.6, 0.2, 0.9, 0.6))
+            meshcat.SetProperty(f"{prefix}/phantom/{a.name}", "visible", False)
+        self.DeclarePeriodicPublishEvent(period_s, 0.0, self._publish)
+
+    def _publish(self, context):
+        t = context.get_time()
+        m = self._meshcat
+        status = self._status.Eval(context)
+        x = self._ego.Eval(context)
+        mode = int(np.clip(status[0], 0, 2))
+        m.SetTransform(f"{self._prefix}/mode", RigidTransform([x[0], x[1], 0.9]), time_in_recording=t)
+        m.SetProperty(f"{self._prefix}/mode", "color", list(_MODE_COLOURS[mode].rgba), time_in_recording=t)
+        moving = [o for o in self._obstacles.Eval(context)
+                  if not o.static and np.hypot(*o.v_W) > 0.1][:_SLOTS]
+        for k in range(_SLOTS):
+            path = f"{self._prefix}/prediction/{k}"
+            if k < len(moving):
+                o = moving[k]
+                p0 = o.predicted_center(t)
+                p1 = o.predicted_center(t + self._horizon)
+                d = p1 - p0
+                length = float(np.linalg.norm(d))
+                mid = (p0 + p1) / 2
+                X = RigidTransform(RotationMatrix.MakeZRotation(float(np.arctan2(d[1], d[0]))), [mid[0], mid[1], 0.05])
+                m.SetTransform(path, X, time_in_recording=t)
+                m.SetProperty(path, "scale", [max(length, 0.01), 0.06, 0.02], time_in_recording=t)
+            m.SetProperty(path, "visible", k < len(moving), time_in_recording=t)
+        if self._approaches and self._visible.HasValue(context):
+            seen = self._visible.Eval(context)
+            for a, s_seen in zip(self._approaches, seen):
+                lane = np.asarray(a.lane, float)
+                u = (lane[-1] - lane[0]) / np.linalg.norm(lane[-1] - lane[0])
+                p = lane[0] + u * min(float(s_seen), float(np.linalg.norm(lane[-1] - lane[0])))
+                path = f"{self._prefix}/phantom/{a.name}"
+                m.SetTransform(path, RigidTransform(RotationMatrix.MakeZRotation(float(np.arctan2(u[1], u[0]))),
+                                                    [p[0], p[1], a.height_m / 2]), time_in_recording=t)
+                m.SetProperty(path, "visible", True, time_in_recording=t)
