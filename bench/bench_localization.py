@@ -72,14 +72,10 @@ def bare_call(method, src, tgt, init, cfg):
                                 reg.TransformationEstimationPointToPoint(), crit)
 
 
-def main():
-    ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--repeat", type=int, default=10)
-    args = ap.parse_args()
-    scans = _scans()
-    print(f"{'matcher':<10} {'bare ms':>8} {'ours ms':>8} {'overhead':>9}   (median over {len(scans)} scans x {args.repeat})")
-    rng = np.random.default_rng(0)
-    for method in ("ndt", "icp", "icp_plane", "gicp", "ndt_icp"):
+def measure_matchers(scans, methods, repeat):
+    """{method: (bare ms, ours ms)}, medians over the scans."""
+    out = {}
+    for method in methods:
         bare, ours = [], []
         for pts, X, m, cfg, _ in scans:
             guess = RigidTransform(X.rotation(), X.translation() + np.array([0.1, -0.05, 0.0]))
@@ -100,12 +96,14 @@ def main():
                     if method == "ndt_icp":
                         r = bare_call("icp_plane", src, tgt, np.asarray(r.transformation), cfg)
                     return bare_call(fine, src, tgt, np.asarray(r.transformation), tight)
-            bare.append(_median_ms(bare_fn, args.repeat))
-            ours.append(_median_ms(lambda: register(pts, m, guess, cfg, method), args.repeat))
-        b, o = statistics.median(bare), statistics.median(ours)
-        print(f"{method:<10} {b:8.1f} {o:8.1f} {100 * (o / b - 1):8.0f} %")
-    # EKF step cost, through the forced update.
-    ekf = scans[0][4]
+            bare.append(_median_ms(bare_fn, repeat))
+            ours.append(_median_ms(lambda: register(pts, m, guess, cfg, method), repeat))
+        out[method] = (statistics.median(bare), statistics.median(ours))
+    return out
+
+
+def measure_ekf(ekf):
+    """Median ms of one EKF step (propagation), and of one with a scan-pose update."""
     ctx = ekf.CreateDefaultContext()
     ekf.GetInputPort("imu").FixValue(ctx, [0, 0, 9.81, 0, 0, 0.01, 0.0])
     ekf.GetInputPort("gnss").FixValue(ctx, [0, 0, 0, 0, 1, 1, -1.0])
@@ -128,6 +126,18 @@ def main():
         ekf.ExecuteForcedEvents(ctx)
 
     upd = _median_ms(step_with_scan, 200)
+    return prop, upd
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--repeat", type=int, default=10)
+    args = ap.parse_args()
+    scans = _scans()
+    print(f"{'matcher':<10} {'bare ms':>8} {'ours ms':>8} {'overhead':>9}   (median over {len(scans)} scans x {args.repeat})")
+    for method, (b, o) in measure_matchers(scans, ("ndt", "icp", "icp_plane", "gicp", "ndt_icp"), args.repeat).items():
+        print(f"{method:<10} {b:8.1f} {o:8.1f} {100 * (o / b - 1):8.0f} %")
+    prop, upd = measure_ekf(scans[0][4])
     print(f"EKF step (propagation + non-holonomic) {1e3 * prop:.0f} us;  with a scan-pose update {1e3 * upd:.0f} us")
     print(f"EKF at 200 Hz: {prop * 200 / 10:.1f} % of one core")
 

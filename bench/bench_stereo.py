@@ -30,10 +30,8 @@ def _ms(fn, repeat):
     return 1e3 * statistics.median(ts)
 
 
-def main():
-    ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--repeat", type=int, default=20)
-    args = ap.parse_args()
+def measure(repeat: int = 20) -> dict:
+    """Median ms per step of a full-mode and a fast-mode stereo frame."""
     s = load_scenario(DIAGRAMS_DIR / "blind_corner.yaml", "condition_1",
                       ["perception_source: sensors", "localization: ground_truth", "ego.cruise_speed_mps: 0.0"])
     b = build(s)
@@ -63,12 +61,29 @@ def main():
     rng = np.random.default_rng(0)
     gl, gr = grey(l_img, cfg.image_noise_std, rng), grey(r_img, cfg.image_noise_std, rng)
     d = disparity_full(gl, gr, stereo._matcher, cfg.min_texture)
-    t_render = _ms(render_pair, args.repeat)
-    t_sgbm = _ms(lambda: disparity_full(gl, gr, stereo._matcher, cfg.min_texture), args.repeat)
-    t_points = _ms(lambda: stereo.points_from(d, gl, 0.0, stereo.X_BC), args.repeat)
+    t_render = _ms(render_pair, repeat)
+    t_sgbm = _ms(lambda: disparity_full(gl, gr, stereo._matcher, cfg.min_texture), repeat)
+    t_points = _ms(lambda: stereo.points_from(d, gl, 0.0, stereo.X_BC), repeat)
     depth = render_depth()[:, :, 0]
-    t_render_depth = _ms(render_depth, args.repeat)
-    t_fast = _ms(lambda: disparity_fast(depth, cfg, rng), args.repeat)
+    t_render_depth = _ms(render_depth, repeat)
+    t_fast = _ms(lambda: disparity_fast(depth, cfg, rng), repeat)
+    return dict(render_pair=t_render, sgbm=t_sgbm, points=t_points, render_depth=t_render_depth,
+                fast_noise=t_fast, full=t_render + t_sgbm + t_points, fast=t_render_depth + t_fast + t_points,
+                rate_hz=cfg.rate_hz, num_disparities=cfg.num_disparities, block_size=cfg.block_size,
+                point_stride=cfg.point_stride)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--repeat", type=int, default=20)
+    args = ap.parse_args()
+    m = measure(args.repeat)
+    t_render, t_sgbm, t_points = m["render_pair"], m["sgbm"], m["points"]
+    t_render_depth, t_fast = m["render_depth"], m["fast_noise"]
+
+    class cfg:                      # what the printout names
+        rate_hz, num_disparities, block_size, point_stride = (m["rate_hz"], m["num_disparities"],
+                                                              m["block_size"], m["point_stride"])
     full = t_render + t_sgbm + t_points
     fast = t_render_depth + t_fast + t_points
     print(f"{'step':<42} {'ms':>7}")

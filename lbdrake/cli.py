@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
@@ -127,6 +128,57 @@ def _eval_localization(args) -> int:
     return 0
 
 
+def _reproduce(args) -> int:
+    from lbdrake.evaluation import seed003
+
+    if args.paper != "seed003":
+        raise ScenarioError(f"reproduce: unknown paper '{args.paper}' (available: seed003)")
+    parts = seed003.PARTS if args.only is None else tuple(p.strip() for p in args.only.split(","))
+    for p in parts:
+        if p not in seed003.PARTS:
+            raise ScenarioError(f"--only: unknown part '{p}' (one of {', '.join(seed003.PARTS)})")
+    for name, v in (("--trials", args.trials), ("--matrix-trials", args.matrix_trials), ("--jobs", args.jobs)):
+        if v <= 0:
+            raise ScenarioError(f"{name}: must be > 0, got {v}")
+    models = tuple(m.strip() for m in args.rc_speeds.split(",") if m.strip())
+    for m in models:
+        if m not in seed003.RC_SPEED_MODELS:
+            raise ScenarioError(f"--rc-speeds: unknown model '{m}' (one of {', '.join(seed003.RC_SPEED_MODELS)})")
+    out = Path(args.out)
+    report = seed003.reproduce(out, parts, args.trials, args.matrix_trials, args.jobs,
+                               progress=lambda m: print(m, flush=True), rc_speed_models=models)
+    print()
+    print(report)
+    print(f"\nEvery trial's record is in {out}/<part>/<trial>.json; the tables in {out}/report.txt. "
+          f"Run again to resume: finished trials are not repeated.")
+    return 0
+
+
+def _sweep(args) -> int:
+    from lbdrake.evaluation.sweep import SweepPlan, parse_vary, sweep
+
+    plan = SweepPlan(file=args.file, scenario=args.scenario, sets=tuple(args.overrides),
+                     vary=parse_vary(args.vary), trials=args.trials, seed=args.seed)
+    if args.workers <= 0:
+        raise ScenarioError(f"--workers: must be > 0, got {args.workers}")
+    sweep(plan, Path(args.out), workers=args.workers, scheduler=args.scheduler, resume=args.resume,
+          progress=not args.no_progress, log=lambda m: print(m, flush=True))
+    if args.report:
+        from lbdrake.evaluation.report import write_report
+        for p in write_report(Path(args.out)):
+            print(f"  wrote {p}")
+    return 0
+
+
+def _report(args) -> int:
+    from lbdrake.evaluation.report import write_report
+
+    paths = write_report(Path(args.dir))
+    for p in paths:
+        print(f"  wrote {p}")
+    return 0
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="lbdrake", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -159,6 +211,37 @@ def main(argv=None) -> int:
                     help="comma-separated: ndt, icp, icp_plane, gicp, ndt_icp, or none (INS/GNSS only)")
     ev.add_argument("--out", help="output folder (default out/localization/SCENARIO)")
     ev.set_defaults(func=_eval_localization)
+    rep = sub.add_parser("reproduce", help="reproduce a paper's closed-loop results: seed003 = tables 2 and 8 "
+                                           "and the V2I latency x loss robustness matrix")
+    rep.add_argument("paper", help="seed003")
+    rep.add_argument("--only", help="comma-separated parts: table2, table8, matrix (default all)")
+    rep.add_argument("--trials", type=int, default=10, help="trials per condition / case (paper: 10)")
+    rep.add_argument("--rc-speeds", default="normal,table1",
+                     help="table 2's RC car speeds: normal = drawn from N(2.975, 0.681) m/s, table1 = "
+                          "table 1's ten trial means; comma-separated (default both)")
+    rep.add_argument("--matrix-trials", type=int, default=3, help="trials per matrix cell")
+    rep.add_argument("--jobs", type=int, default=max(1, min(2, os.cpu_count() or 1)),
+                     help="trials run in parallel, one process each (default: up to 2)")
+    rep.add_argument("--out", default="out/seed003", help="results folder (resumes from what is there)")
+    rep.set_defaults(func=_reproduce)
+    sw = sub.add_parser("sweep", help="Monte Carlo sweep on Dask: sampled overrides per trial, one "
+                                      "diagram per trial, results appended to DIR/results.csv")
+    _add_scenario_args(sw)
+    sw.add_argument("--vary", action="append", default=[], metavar="KEY=DIST",
+                    help="e.g. 'agents[0].speed_mps=normal(2.975, 0.681, 1.5, 4.5)', "
+                         "'v2i.latency_s=uniform(0, 0.5)', 'policy=choice(onboard, connected)', 'seed=randint(0, 9)'")
+    sw.add_argument("--trials", type=int, required=True)
+    sw.add_argument("--workers", type=int, default=2, help="local Dask worker processes (default 2)")
+    sw.add_argument("--scheduler", help="address of an existing Dask scheduler (tcp://host:8786)")
+    sw.add_argument("--seed", type=int, default=0, help="sweep seed: trial i samples with [seed, i], runs seed + i")
+    sw.add_argument("--out", required=True, help="results folder")
+    sw.add_argument("--resume", action="store_true", help="continue the sweep in --out, skipping recorded trials")
+    sw.add_argument("--no-progress", action="store_true", help="no progress bar")
+    sw.add_argument("--report", action="store_true", help="write the report (lbdrake report) when done")
+    sw.set_defaults(func=_sweep)
+    rp = sub.add_parser("report", help="plots and an HTML page for a sweep folder")
+    rp.add_argument("dir", help="the sweep's --out folder")
+    rp.set_defaults(func=_report)
     args = parser.parse_args(argv)
     try:
         return args.func(args)

@@ -1,0 +1,135 @@
+"""The benchmark table: every cost next to its baseline, measured in the same run.
+
+    .venv/bin/python bench/run_all.py [--repeat N] [--skip-sweep]
+
+Rows: lidar throughput vs one bare Open3D cast_rays call on the same rays; scan matcher vs the
+bare Open3D registration calls; stereo frame cost (full SGBM and fast); EKF step; closed-loop
+real-time factor of the blind corner in full fidelity, in fast mode and on the oracle reference,
+with a profile of where the fast mode's time goes; sweep throughput on 1 and 2 Dask workers.
+"""
+
+import argparse
+import cProfile
+import pstats
+import sys
+import tempfile
+import time
+from collections import defaultdict
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import bench_lidar          # noqa: E402
+import bench_localization   # noqa: E402
+import bench_stereo         # noqa: E402
+
+from lbdrake.paths import DIAGRAMS_DIR  # noqa: E402
+from lbdrake.scenario import load_scenario  # noqa: E402
+from lbdrake.sim.runner import simulate  # noqa: E402
+
+FILE = DIAGRAMS_DIR / "blind_corner.yaml"
+# Full fidelity: SGBM stereo, the 640 x 480 pole camera at 30 fps, lidar, EKF.
+FULL = ("policy: connected",)
+# Fast mode: stereo depth + noise law, the pole camera at 15 fps. (At 320 x 240 the far RC car
+# shrinks below the detector's 3 x 3 opening and the connected rover brakes too late.)
+FAST = ("policy: connected", "ego.stereo.mode: fast", "infrastructure_camera.rate_hz: 15.0")
+# The labelled reference: ground-truth visibility filter instead of sensors, truth localization.
+ORACLE = ("policy: connected", "perception_source: oracle", "localization: ground_truth")
+CHEAP_SWEEP = ("perception_source: oracle", "localization: ground_truth",
+               "simulation: {duration_s: 8.0, end_when_junction_cleared: true}")
+
+
+def closed_loop(overrides, duration=4.0):
+    s = load_scenario(FILE, "condition_3", list(overrides) + [f"simulation.duration_s: {duration}"])
+    t0 = time.perf_counter()
+    o = simulate(s, name="condition_3").outcome
+    total = time.perf_counter() - t0
+    return o.sim_time_s / o.wall_time_s, o.sim_time_s, o.wall_time_s, total - o.wall_time_s
+
+
+def profile(overrides, duration=3.0):
+    """Share of the simulation's time per lbdrake module (own time), plus Drake/other."""
+    s = load_scenario(FILE, "condition_3", list(overrides) + [f"simulation.duration_s: {duration}"])
+    prof = cProfile.Profile()
+    prof.enable()
+    simulate(s, name="condition_3")
+    prof.disable()
+    stats = pstats.Stats(prof)
+    by = defaultdict(float)
+    total = 0.0
+    for (file, _, func), (_, _, tottime, _, _) in stats.stats.items():
+        total += tottime
+        if "/lbdrake/" in file:
+            key = file.split("/lbdrake/")[-1]
+        elif "open3d" in file or "open3d" in func:
+            key = "open3d"
+        elif "cv2" in func or "cv2" in file:
+            key = "opencv"
+        elif "pydrake" in file or "drake" in func or file == "~":
+            key = "drake (C++ via bindings: plant, renderer, framework)"
+        else:
+            key = "other python"
+        by[key] += tottime
+    return sorted(((k, v / total) for k, v in by.items()), key=lambda kv: -kv[1])[:10], total
+
+
+def sweep_rate(workers, trials):
+    from lbdrake.evaluation.sweep import SweepPlan, parse_vary, sweep
+    plan = SweepPlan(str(FILE), "condition_3", CHEAP_SWEEP,
+                     parse_vary(["agents[0].speed_mps=normal(2.975, 0.681, 1.5, 4.5)",
+                                 "policy=choice(onboard, connected)"]), trials, 0)
+    with tempfile.TemporaryDirectory() as d:
+        t0 = time.perf_counter()
+        sweep(plan, Path(d), workers=workers, progress=False, log=lambda m: None)
+        return trials / (time.perf_counter() - t0)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--repeat", type=int, default=20)
+    ap.add_argument("--sweep-trials", type=int, default=16)
+    ap.add_argument("--skip-sweep", action="store_true")
+    args = ap.parse_args()
+    rows = []
+
+    (_, slices, n, bare, ours, ratio, cast, model), = bench_lidar.run("VLP-16", args.repeat, (36,))
+    rows.append(("lidar VLP-16 scan (36 slices, 28,800 rays)", f"{ours:.2f} ms", f"bare cast_rays {bare:.2f} ms",
+                 f"{ratio:.2f}x throughput", "goal >= 0.7x"))
+    scans = bench_localization._scans(3)
+    for method, (b, o) in bench_localization.measure_matchers(scans, ("ndt", "ndt_icp"), max(3, args.repeat // 4)).items():
+        rows.append((f"scan matcher {method} (car park, 0.11 m guess)", f"{o:.1f} ms", f"bare Open3D {b:.1f} ms",
+                     f"{o / b:.2f}x time", "goal <= 25 ms, overhead <= 10 %"))
+    st = bench_stereo.measure(args.repeat)
+    rows.append(("stereo frame, full (render pair + SGBM)", f"{st['full']:.1f} ms", f"render pair {st['render_pair']:.1f} ms",
+                 f"{st['full'] * st['rate_hz'] / 10:.0f} % of real time at {st['rate_hz']:g} Hz", "goal <= 40 %"))
+    rows.append(("stereo frame, fast (depth + noise law)", f"{st['fast']:.1f} ms", f"render depth {st['render_depth']:.1f} ms",
+                 f"{st['fast'] * st['rate_hz'] / 10:.0f} % of real time", ""))
+    prop, upd = bench_localization.measure_ekf(scans[0][4])
+    rows.append(("EKF step (200 Hz)", f"{1e3 * prop:.0f} us", f"with scan update {1e3 * upd:.0f} us",
+                 f"{prop * 200 / 10:.1f} % of a core", ""))
+    rtf = {}
+    for name, ov in (("full fidelity", FULL), ("fast mode", FAST), ("oracle reference", ORACLE)):
+        r, sim_t, wall, build = closed_loop(ov)
+        rtf[name] = r
+        goal = {"full fidelity": "goal >= 2x", "fast mode": "goal >= 30x"}.get(name, "")
+        rows.append((f"closed loop condition 3 connected, {name}", f"{r:.2f}x real time",
+                     f"{sim_t:.1f} s simulated in {wall:.1f} s", f"build + calibration {build:.1f} s", goal))
+    if not args.skip_sweep:
+        r1 = sweep_rate(1, args.sweep_trials)
+        r2 = sweep_rate(2, args.sweep_trials)
+        rows.append(("sweep, oracle reference trials (1 worker)", f"{r1:.2f} trials/s", "", "", ""))
+        rows.append(("sweep, oracle reference trials (2 workers)", f"{r2:.2f} trials/s", "",
+                     f"scaling {100 * r2 / (2 * r1):.0f} %", "goal >= 80 %"))
+        rows.append(("  -> 1,000 trials at 2 workers", f"{1000 / r2 / 60:.1f} min", "", "", "goal <= 10 min"))
+    w = [max(len(r[i]) for r in rows) for i in range(5)]
+    for r in rows:
+        print("  ".join(c.ljust(w[i]) for i, c in enumerate(r)))
+    print()
+    shares, total = profile(FAST)
+    print(f"where the fast mode's time goes (cProfile own time, {total:.1f} s):")
+    for k, v in shares:
+        print(f"  {100 * v:5.1f} %  {k}")
+
+
+if __name__ == "__main__":
+    main()

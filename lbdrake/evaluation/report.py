@@ -1,0 +1,188 @@
+"""``lbdrake report DIR``: plots and an HTML page for a sweep folder (results.csv + sweep.json).
+
+Outcome maps (collision rate over the two first numeric varied keys, one panel per policy),
+distributions of minimum gap, response time and braking distance, localization errors, a
+summary table per policy, the errors, and the sweep's settings and versions."""
+
+from __future__ import annotations
+
+import html
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from lbdrake.evaluation.sweep import RESULTS, SETTINGS, TIMING, read_rows
+
+
+def _num(v):
+    try:
+        x = float(v)
+    except (TypeError, ValueError):
+        return None
+    return x if math.isfinite(x) else None
+
+
+def _flag(v) -> bool:
+    return str(v).lower() == "true"
+
+
+def _policy(r: dict) -> str:
+    return r.get("vary:policy") or r.get("policy") or "-"
+
+
+def summarize(rows: list[dict]) -> list[dict]:
+    out = []
+    for policy in sorted({_policy(r) for r in rows}):
+        rs = [r for r in rows if _policy(r) == policy]
+        ok = [r for r in rs if r["status"] == "ok"]
+        coll = [r for r in ok if _flag(r["collision"])]
+        gaps = [g for g in (_num(r["min_gap_m"]) for r in ok) if g is not None]
+        resp = [g for g in (_num(r["response_time_s"]) for r in ok) if g is not None]
+        clear = [g for g in (_num(r.get("junction_clear_s")) for r in ok) if g is not None]
+        n = max(len(ok), 1)
+        p = len(coll) / n
+        # Wilson 95 % interval of the collision rate.
+        z = 1.96
+        centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+        half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+        out.append(dict(policy=policy, trials=len(rs), errors=len(rs) - len(ok), collisions=len(coll),
+                        collision_rate=p, ci_lo=max(0.0, centre - half), ci_hi=min(1.0, centre + half),
+                        stopped=sum(_flag(r["stopped"]) for r in ok),
+                        min_gap_median_m=float(np.median(gaps)) if gaps else None,
+                        response_median_s=float(np.median(resp)) if resp else None,
+                        junction_clear_median_s=float(np.median(clear)) if clear else None,
+                        junction_cleared=len(clear)))
+    return out
+
+
+def _numeric_vary_keys(rows: list[dict]) -> list[str]:
+    keys = []
+    for k in rows[0]:
+        if k.startswith("vary:") and k != "vary:policy":
+            vals = [_num(r[k]) for r in rows]
+            if all(v is not None for v in vals) and len(set(vals)) > 1:
+                keys.append(k)
+    return keys
+
+
+def write_report(folder: Path) -> list[Path]:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    folder = Path(folder)
+    results = folder / RESULTS
+    if not results.exists():
+        from lbdrake.scenario import ScenarioError
+        raise ScenarioError(f"report: {folder} holds no sweep ({RESULTS} is missing)")
+    _, rows = read_rows(results)
+    settings = json.loads((folder / SETTINGS).read_text()) if (folder / SETTINGS).exists() else {}
+    _, timing = read_rows(folder / TIMING)
+    ok = [r for r in rows if r["status"] == "ok"]
+    policies = sorted({_policy(r) for r in ok}) or ["-"]
+    written = []
+
+    # Outcome map: collision rate over the first two numeric varied keys (or one), per policy.
+    keys = _numeric_vary_keys(ok) if ok else []
+    fig, axes = plt.subplots(1, len(policies), figsize=(4.8 * len(policies), 4.0), squeeze=False)
+    for ax, policy in zip(axes[0], policies):
+        rs = [r for r in ok if _policy(r) == policy]
+        coll = np.array([_flag(r["collision"]) for r in rs], float)
+        if len(keys) >= 2 and rs:
+            x = np.array([_num(r[keys[0]]) for r in rs])
+            y = np.array([_num(r[keys[1]]) for r in rs])
+            bx = np.linspace(x.min(), x.max() + 1e-9, 9)
+            by = np.linspace(y.min(), y.max() + 1e-9, 9)
+            n, _, _ = np.histogram2d(x, y, [bx, by])
+            c, _, _ = np.histogram2d(x, y, [bx, by], weights=coll)
+            rate = np.where(n > 0, c / np.maximum(n, 1), np.nan)
+            im = ax.pcolormesh(bx, by, rate.T, vmin=0, vmax=1, cmap="Reds", shading="flat")
+            ax.set_xlabel(keys[0][5:])
+            ax.set_ylabel(keys[1][5:])
+            fig.colorbar(im, ax=ax, label="collision rate")
+        elif len(keys) == 1 and rs:
+            x = np.array([_num(r[keys[0]]) for r in rs])
+            bx = np.linspace(x.min(), x.max() + 1e-9, 11)
+            idx = np.clip(np.digitize(x, bx) - 1, 0, len(bx) - 2)
+            rate = [coll[idx == i].mean() if np.any(idx == i) else np.nan for i in range(len(bx) - 1)]
+            ax.step(bx[:-1], rate, where="post")
+            ax.set_ylim(-0.05, 1.05)
+            ax.set_xlabel(keys[0][5:])
+            ax.set_ylabel("collision rate")
+        else:
+            ax.bar(["collision", "no collision"], [coll.sum(), len(coll) - coll.sum()])
+        ax.set_title(f"policy {policy} ({len(rs)} trials)")
+    fig.tight_layout()
+    p = folder / "outcome_map.png"
+    fig.savefig(p, dpi=110)
+    plt.close(fig)
+    written.append(p)
+
+    # Distributions.
+    metrics = [("min_gap_m", "minimum gap to an agent (m)"), ("response_time_s", "response time (s)"),
+               ("braking_distance_m", "braking distance (m)")]
+    fig, axes = plt.subplots(1, 3, figsize=(14, 3.8))
+    for ax, (key, label) in zip(axes, metrics):
+        for policy in policies:
+            v = [x for x in (_num(r[key]) for r in ok if _policy(r) == policy) if x is not None]
+            if v:
+                ax.hist(v, bins=30, alpha=0.55, label=f"{policy} (n={len(v)})")
+        ax.set_xlabel(label)
+        ax.set_ylabel("trials")
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    p = folder / "distributions.png"
+    fig.savefig(p, dpi=110)
+    plt.close(fig)
+    written.append(p)
+
+    loc = [(_num(r.get("localization_rmse_m")), _num(r.get("heading_rmse_deg"))) for r in ok]
+    loc = [(a, b) for a, b in loc if a is not None and b is not None]
+    if loc:
+        fig, axes = plt.subplots(1, 2, figsize=(9, 3.6))
+        axes[0].hist([a * 100 for a, _ in loc], bins=30)
+        axes[0].set_xlabel("EKF horizontal RMSE (cm)")
+        axes[1].hist([b for _, b in loc], bins=30)
+        axes[1].set_xlabel("EKF heading RMSE (deg)")
+        for ax in axes:
+            ax.set_ylabel("trials")
+        fig.tight_layout()
+        p = folder / "localization.png"
+        fig.savefig(p, dpi=110)
+        plt.close(fig)
+        written.append(p)
+
+    summary = summarize(rows)
+    (folder / "summary.json").write_text(json.dumps(dict(summary=summary, settings=settings), indent=1) + "\n")
+    written.append(folder / "summary.json")
+
+    def fmt(v, f="{:.2f}"):
+        return "-" if v is None else f.format(v)
+
+    walls = [x for x in (_num(t.get("trial_wall_s")) for t in timing) if x is not None]
+    rows_html = "".join(
+        f"<tr><td>{html.escape(s['policy'])}</td><td>{s['trials']}</td><td>{s['errors']}</td><td>{s['collisions']}</td>"
+        f"<td>{s['collision_rate']:.3f} [{s['ci_lo']:.3f}, {s['ci_hi']:.3f}]</td><td>{s['stopped']}</td>"
+        f"<td>{fmt(s['min_gap_median_m'])}</td><td>{fmt(s['response_median_s'])}</td>"
+        f"<td>{fmt(s['junction_clear_median_s'])} ({s['junction_cleared']})</td></tr>" for s in summary)
+    errors = [r for r in rows if r["status"] != "ok"]
+    err_html = "".join(f"<li>trial {html.escape(r['trial'])}: {html.escape(r['error'])}</li>" for r in errors[:50])
+    images = "".join(f'<p><img src="{q.name}" style="max-width:100%"></p>' for q in written if q.suffix == ".png")
+    page = f"""<!doctype html><html><head><meta charset="utf-8"><title>lbdrake sweep report</title>
+<style>body{{font-family:sans-serif;max-width:1200px;margin:2em auto}}td,th{{padding:2px 8px;border-bottom:1px solid #ddd}}
+pre{{background:#f6f6f6;padding:1em;overflow:auto}}</style></head><body>
+<h1>Sweep {html.escape(str(settings.get('plan', {}).get('scenario', '')))}</h1>
+<p>{len(rows)} trials ({len(errors)} with an error); median trial wall time {fmt(float(np.median(walls)) if walls else None)} s.</p>
+<table><tr><th>policy</th><th>trials</th><th>errors</th><th>collisions</th><th>collision rate [95 % Wilson]</th>
+<th>stopped</th><th>median min gap m</th><th>median response s</th><th>median junction clear s (n)</th></tr>{rows_html}</table>
+{images}
+<h2>Errors</h2><ul>{err_html or '<li>none</li>'}</ul>
+<h2>Settings and versions</h2><pre>{html.escape(json.dumps(settings, indent=1))}</pre>
+</body></html>
+"""
+    p = folder / "report.html"
+    p.write_text(page)
+    written.append(p)
+    return written

@@ -1,0 +1,107 @@
+"""Sweeps on Dask: completion, kill + resume, failing trials, the report, and bad input."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from conftest import DIAGRAMS, REPO
+from lbdrake.evaluation.sweep import SweepPlan, parse_vary, read_rows, sweep
+from lbdrake.scenario import ScenarioError
+
+FILE = str(DIAGRAMS / "blind_corner.yaml")
+# Cheap trials: the oracle reference and ground-truth localization, 2 s of condition 3.
+CHEAP = ("perception_source: oracle", "localization: ground_truth", "simulation.duration_s: 2.0")
+VARY = ["agents[0].speed_mps=normal(2.975, 0.681, 1.5, 4.5)", "policy=choice(onboard, connected)"]
+
+
+def _plan(trials, seed=0, sets=CHEAP, vary=VARY):
+    return SweepPlan(FILE, "condition_3", tuple(sets), parse_vary(vary), trials, seed)
+
+
+def _cli(out, trials, *extra):
+    cmd = [sys.executable, "-m", "lbdrake.cli", "sweep", FILE, "--scenario", "condition_3", "--trials", str(trials),
+           "--workers", "1", "--out", str(out), "--no-progress"]
+    for s in CHEAP:
+        cmd += ["--set", s]
+    for v in VARY:
+        cmd += ["--vary", v]
+    return cmd + list(extra)
+
+
+def test_sweep_killed_midway_and_resumed_gives_the_uninterrupted_file(tmp_path):
+    whole, killed = tmp_path / "whole", tmp_path / "killed"
+    sweep(_plan(5), whole, workers=2, progress=False, log=lambda m: None)
+    cols, rows = read_rows(whole / "results.csv")
+    assert [int(r["trial"]) for r in rows] == list(range(5))
+    assert all(r["status"] == "ok" for r in rows)
+    assert {r["vary:policy"] for r in rows} <= {"onboard", "connected"}
+
+    proc = subprocess.Popen(_cli(killed, 5), cwd=REPO, start_new_session=True,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.time() + 240
+        while time.time() < deadline:
+            _, done = read_rows(killed / "results.csv") if (killed / "results.csv").exists() else ([], [])
+            if len(done) >= 2:
+                break
+            time.sleep(0.2)
+        assert proc.poll() is None, "the sweep finished before it could be killed"
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+    _, partial = read_rows(killed / "results.csv")
+    assert 2 <= len(partial) < 5
+    resumed = subprocess.run(_cli(killed, 5, "--resume"), cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert resumed.returncode == 0, resumed.stderr
+    assert f"{len(partial)} on disk, {5 - len(partial)} to run" in resumed.stdout
+    assert (killed / "results.csv").read_bytes() == (whole / "results.csv").read_bytes()
+
+
+def test_a_failing_trial_is_recorded_and_the_sweep_goes_on(tmp_path):
+    # A camera detector that can never fire fails calibration when its trial builds (sensor perception); oracle
+    # trials of the same sweep run. Pick a sweep seed whose first three trials mix both.
+    vary = ["perception_source=choice(oracle, sensors)"]
+    sets = ("policy: connected", "localization: ground_truth", "infrastructure_camera.detector.diff_threshold: 255",
+            "simulation.duration_s: 1.0", "ego.stereo.mode: fast")
+    seed = next(s for s in range(50) if len({_plan(3, s, sets, vary).trial_overrides(i)[1]["perception_source"]
+                                             for i in range(3)}) == 2)
+    sweep(_plan(3, seed, sets, vary), tmp_path, workers=2, progress=False, log=lambda m: None)
+    _, rows = read_rows(tmp_path / "results.csv")
+    assert len(rows) == 3
+    for r in rows:
+        if r["vary:perception_source"] == "sensors":
+            assert r["status"] == "error" and "calibration found the RC car" in r["error"]
+        else:
+            assert r["status"] == "ok" and r["collision"] in ("true", "false")
+
+    from lbdrake.evaluation.report import write_report
+    paths = write_report(tmp_path)
+    assert (tmp_path / "report.html").exists() and (tmp_path / "outcome_map.png").stat().st_size > 1000
+    assert "calibration found the RC car" in (tmp_path / "report.html").read_text()
+    assert any(p.name == "distributions.png" for p in paths)
+
+
+@pytest.mark.parametrize("vary, trials, message", [
+    (["agents[0].sped_mps=uniform(1, 2)"], 3, "unknown field 'agents[0].sped_mps'"),
+    (["friction_mu=uniform(0.9, 0.1)"], 3, "uniform(a, b) needs two numbers a < b"),
+    (["friction_mu=gauss(1, 2)"], 3, "unknown distribution"),
+    (["friction_mu=uniform(-1, 0.5)"], 3, "friction_mu"),
+    (["policy=choice(onboard, teleport)"], 3, "policy"),
+    (["friction_mu"], 3, "expected 'key=distribution'"),
+    ([], 0, "--trials: must be > 0"),
+])
+def test_bad_sweep_input_fails_before_any_trial(tmp_path, vary, trials, message):
+    with pytest.raises(ScenarioError) as e:
+        sweep(_plan(trials, vary=vary), tmp_path, progress=False, log=lambda m: None)
+    assert message in str(e.value)
+    assert not (tmp_path / "results.csv").exists()
+
+
+def test_unreachable_scheduler_is_a_clear_error(tmp_path):
+    with pytest.raises(ScenarioError, match="cannot reach the Dask scheduler"):
+        sweep(_plan(2), tmp_path, scheduler="tcp://127.0.0.1:9", progress=False, log=lambda m: None)
+    assert not (tmp_path / "results.csv").exists()
