@@ -108,6 +108,21 @@ def test_obstacle_at_rest_is_remembered_when_it_drops_out_of_view():
     assert status[0] == STOP and status[1] == 5
 
 
+def test_a_track_at_rest_only_within_its_uncertainty_is_treated_as_static_but_forgotten():
+    # 0.3 m/s with 0.5 m/s sigma: not known to move (no crossing predicted from noise), so the
+    # rover stops short of it; but not known to stand still either: once it has been out of the
+    # input for longer than the memory, it no longer holds the rover.
+    c, ctx = _controller(resume_clear_s=0.0)
+    ghost = Obstacle(id=7, name="", source="camera", stamp=0.0, p_W=(1.2, 0.0), yaw=0.0,
+                     half_extents=(0.25, 0.12), v_W=(0.0, -0.3), velocity_sigma=0.5)
+    _, status = _step(c, ctx, [0, 0, 0, 1.2, 0, 0], [ghost], t=0.0)
+    assert status[0] == STOP and status[1] == 7 and status[4] == 1.0
+    _, status = _step(c, ctx, [0.4, 0, 0, 0.0, 0, 0], [], t=1.0)     # within the 2 s memory
+    assert status[0] == STOP
+    _, status = _step(c, ctx, [0.4, 0, 0, 0.0, 0, 0], [], t=5.0)
+    assert status[0] == CRUISE
+
+
 # -- occlusion-aware caution (Autoware occlusion_spot style) ------------------------------------
 
 def _cautious(caution, **cfg):

@@ -259,7 +259,9 @@ class CollisionAwareController(LeafSystem):
         for o in context.get_abstract_state(self._memory).get_value():
             if (o.source, o.id) in keys:
                 continue
-            known_at_rest = o.static or (o.velocity_known and self._at_rest(o))
+            # Kept for good only when known to stand still: a track whose speed is merely within
+            # its uncertainty (a short-lived ghost of a passing car) is forgotten like a moving one.
+            known_at_rest = o.static or (o.velocity_known and math.hypot(*o.v_W) < cfg.at_rest_speed_mps)
             if known_at_rest or t - o.stamp <= cfg.obstacle_memory_s:
                 current.append(o)
         return current
