@@ -297,8 +297,8 @@ def build(scenario: Scenario, meshcat: Meshcat | None = None) -> BuiltScenario:
         s.oracle, raycaster_onboard, targets, ego_frame, first_lidar.mount.transform(),
         beam_elevations_deg=spec.elevations_deg, lidar_range_m=spec.max_range_m,
         camera=s.infrastructure_camera if connected else None, raycaster_camera=raycaster_camera,
-        camera_latency_s=s.v2i.latency_s, report_onboard=s.perception_source == "oracle",
-        report_camera=s.perception_source == "oracle"))
+        # The camera channel's delay here is its processing only: the V2I link adds its own.
+        camera_latency_s=0.0, report_onboard=s.perception_source == "oracle", report_camera=False))
     builder.Connect(scene_graph.get_query_output_port(), perception.GetInputPort("query"))
     builder.Connect(plant.get_body_spatial_velocities_output_port(),
                     perception.GetInputPort("body_spatial_velocities"))
@@ -374,6 +374,15 @@ def build(scenario: Scenario, meshcat: Meshcat | None = None) -> BuiltScenario:
         builder.Connect(plant.get_body_poses_output_port(), detections.GetInputPort("body_poses"))
         for channel, port in recorded.items():
             builder.Connect(port, detections.GetInputPort(f"obstacles_{channel}"))
+        obstacles_port = merger.GetOutputPort("obstacles")
+    elif connected:
+        # The oracle reference: its camera channel travels over the same V2I link (latency,
+        # loss, staleness for connected_cautious) as the pole camera's tracks do.
+        v2i = builder.AddSystem(V2iLink(s.v2i, s.seed))
+        builder.Connect(perception.GetOutputPort("camera_obstacles"), v2i.GetInputPort("tracks"))
+        merger = builder.AddSystem(ObstacleMerger(["onboard", "v2i"]))
+        builder.Connect(perception.GetOutputPort("obstacles"), merger.GetInputPort("obstacles_onboard"))
+        builder.Connect(v2i.GetOutputPort("received"), merger.GetInputPort("obstacles_v2i"))
         obstacles_port = merger.GetOutputPort("obstacles")
 
     # --- occlusion-aware caution: how much of each hidden approach the rover sees -------------

@@ -50,8 +50,9 @@ def test_connected_condition_3_brakes_for_the_rc_car_within_a_few_tenths():
     o = _run("condition_3", "policy: connected")
     s = load_scenario(FILE, "condition_3", [ORACLE, "policy: connected"])
     assert o.brake_cause == "rc_car"
-    # Camera frame + processing + V2I latency + one control period, at most.
-    bound = 1 / 30 + s.oracle.camera_processing_s + s.v2i.latency_s + 1 / s.controller.rate_hz + 1e-6
+    # Camera frame + processing + the link's message period + V2I latency + one control period, at most.
+    bound = (1 / 30 + s.oracle.camera_processing_s + 1 / s.v2i.rate_hz + s.v2i.latency_s
+             + 1 / s.controller.rate_hz + 1e-6)
     assert 0 < o.response_time_s <= bound
     # It was already slowing when it braked, so it stops within the full-brake distance.
     a = min(s.ego.dynamics.max_decel_mps2, 9.81 * s.friction_mu)

@@ -23,7 +23,9 @@ def _perceive(policy="onboard", ego_xy=(-3.0, 0.0), rc_xy=(1.75, 4.0), rc_yaw=-m
     oracle.ExecuteForcedEvents(octx)              # one capture on every channel, now
     # Deliver it: evaluate after the largest latency.
     ctx.SetTime(ctx.get_time() + 1.0)
-    obstacles = oracle.GetOutputPort("obstacles").Eval(octx)
+    # The onboard channel and the camera channel (which the V2I link carries on).
+    obstacles = list(oracle.GetOutputPort("obstacles").Eval(octx))
+    obstacles += list(oracle.GetOutputPort("camera_obstacles").Eval(octx))
     observable = oracle.GetOutputPort("observable").Eval(octx)
     return {(o.name, o.source): o for o in obstacles}, observable
 
@@ -77,9 +79,11 @@ def test_delivery_waits_for_the_latency():
     oracle = built.perception
     octx = oracle.GetMyMutableContextFromRoot(ctx)
     oracle.ExecuteForcedEvents(octx)
-    latency = s.v2i.latency_s + s.oracle.camera_processing_s
+    # The camera channel leaves the oracle after the processing time (the link adds its own).
+    latency = s.oracle.camera_processing_s
     ctx.SetTime(latency - 0.01)
-    assert not [o for o in oracle.GetOutputPort("obstacles").Eval(octx) if o.source == "camera"]
+    assert not list(oracle.GetOutputPort("camera_obstacles").Eval(octx))
     ctx.SetTime(latency + 0.01)
-    cams = [o for o in oracle.GetOutputPort("obstacles").Eval(octx) if o.source == "camera"]
-    assert [o.name for o in cams] == ["rc_car"] and cams[0].stamp == 0.0
+    cams = list(oracle.GetOutputPort("camera_obstacles").Eval(octx))
+    assert [o.name for o in cams] == ["rc_car"] and cams[0].stamp == 0.0 and cams[0].source == "camera"
+    assert not [o for o in oracle.GetOutputPort("obstacles").Eval(octx) if o.source == "camera"]

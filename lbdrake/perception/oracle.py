@@ -176,6 +176,10 @@ class OraclePerception(LeafSystem):
         self.DeclareAbstractOutputPort("obstacles", lambda: AbstractValue.Make(ObstacleList()),
                                        self._calc_obstacles,
                                        prerequisites_of_calc={self.time_ticket(), self.xa_ticket()})
+        # The camera channel alone (for the V2I link to carry, when the camera is modelled here).
+        self.DeclareAbstractOutputPort("camera_obstacles", lambda: AbstractValue.Make(ObstacleList()),
+                                       self._calc_camera_obstacles,
+                                       prerequisites_of_calc={self.time_ticket(), self.xa_ticket()})
         self.DeclareVectorOutputPort("observable", max(1, len(self._dynamic_targets)),
                                      self._calc_observable,
                                      prerequisites_of_calc={self.xa_ticket()})
@@ -356,6 +360,13 @@ class OraclePerception(LeafSystem):
             if ready:
                 out.extend(ready[-1])
         output.set_value(ObstacleList(tuple(out)))
+
+    def _calc_camera_obstacles(self, context, output):
+        captures = context.get_abstract_state(self._captures).get_value()
+        t = context.get_time()
+        ready = [obs for (stamp, obs) in captures.pending.get("camera", ())
+                 if stamp + self._latency["camera"] <= t + 1e-9]
+        output.set_value(ObstacleList(tuple(ready[-1]) if ready else ()))
 
     def _calc_first_observed(self, context, output):
         first = context.get_abstract_state(self._captures).get_value().first_seen
