@@ -242,7 +242,7 @@ def run_specs(specs: list[TrialSpec], out: Path, jobs: int = 1, progress=print) 
                     records[spec.key] = rec
                     continue
             except json.JSONDecodeError:
-                pass
+                rec = None          # a torn file (a killed run): the trial runs again
         todo.append(spec)
     for part in {s.part for s in specs}:
         (out / part).mkdir(parents=True, exist_ok=True)
