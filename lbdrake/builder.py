@@ -298,7 +298,7 @@ def build(scenario: Scenario, meshcat: Meshcat | None = None) -> BuiltScenario:
         beam_elevations_deg=spec.elevations_deg, lidar_range_m=spec.max_range_m,
         camera=s.infrastructure_camera if connected else None, raycaster_camera=raycaster_camera,
         # The camera channel's delay here is its processing only: the V2I link adds its own.
-        camera_latency_s=0.0, report_onboard=s.perception_source == "oracle", report_camera=False))
+        camera_latency_s=0.0, report_onboard=s.perception_source == "oracle"))
     builder.Connect(scene_graph.get_query_output_port(), perception.GetInputPort("query"))
     builder.Connect(plant.get_body_spatial_velocities_output_port(),
                     perception.GetInputPort("body_spatial_velocities"))

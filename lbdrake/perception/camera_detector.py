@@ -200,13 +200,11 @@ class CameraDetector(LeafSystem):
             if tr.hits < cfg.tracker.confirm_hits:
                 continue
             # The newest estimate, stamped with its time (coasting tracks keep their last update).
-            sigma = float(math.sqrt(max(tr.P[0, 0], tr.P[1, 1])))
             v = (float(tr.x[2]), float(tr.x[3]))
             yaw = math.atan2(v[1], v[0]) if math.hypot(*v) > 0.2 else 0.0
             out.append(Obstacle(id=_CAMERA_TRACK_ID_BASE + tr.id, name="", source="camera", stamp=tr.stamp,
                                 p_W=(float(tr.x[0]), float(tr.x[1])), yaw=yaw, half_extents=tuple(cfg.half_extents),
-                                v_W=v, position_sigma=sigma,
-                velocity_sigma=float(math.sqrt(max(tr.P[2, 2], tr.P[3, 3])))))
+                                v_W=v, position_sigma=tr.position_sigma, velocity_sigma=tr.velocity_sigma))
         slot.set_value(_DetState(tracker, ObstacleList(tuple(out)), len(dets)))
 
 

@@ -274,8 +274,7 @@ class ObstacleDetector(LeafSystem):
                                       half_extents=tr.half_extents,
                                       v_W=(float(tr.x[2]), float(tr.x[3])) if known else (0.0, 0.0),
                                       velocity_known=known,
-                                      position_sigma=float(math.sqrt(max(tr.P[0, 0], tr.P[1, 1]))),
-                                      velocity_sigma=float(math.sqrt(max(tr.P[2, 2], tr.P[3, 3])))))
+                                      position_sigma=tr.position_sigma, velocity_sigma=tr.velocity_sigma))
         result = ObstacleList(tuple(obstacles))
         slot.set_value(_DetectorState(last_stamp=scan.stamp, tracker=tracker, pending=result,
                                       pending_time=t + cfg.processing_latency_s, delivered=delivered))

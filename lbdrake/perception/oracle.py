@@ -134,7 +134,7 @@ class OraclePerception(LeafSystem):
     def __init__(self, config: OracleConfig, raycaster_onboard, targets: list[OracleTarget],
                  ego_frame_id, X_BS: RigidTransform, beam_elevations_deg, lidar_range_m: float,
                  camera=None, raycaster_camera=None, camera_latency_s: float = 0.0,
-                 report_onboard: bool = True, report_camera: bool = True, name: str = "oracle_perception"):
+                 report_onboard: bool = True, name: str = "oracle_perception"):
         super().__init__()
         self.set_name(name)
         self._config = config
@@ -152,7 +152,6 @@ class OraclePerception(LeafSystem):
         # With sensor perception the onboard channel only feeds the metrics (what the lidar
         # could have seen), not the obstacles output.
         self._report_onboard = report_onboard
-        self._report_camera = report_camera
         self._owner_tables = {}
         self._tan_min = math.tan(self._beams[0])
         self._tan_max = math.tan(self._beams[-1])
@@ -352,8 +351,8 @@ class OraclePerception(LeafSystem):
         t = context.get_time()
         out = []
         for channel, items in captures.pending.items():
-            if ((channel == "onboard" and not self._report_onboard)
-                    or (channel == "camera" and not self._report_camera)):
+            # The camera channel leaves by camera_obstacles (the V2I link carries it on).
+            if channel == "camera" or (channel == "onboard" and not self._report_onboard):
                 continue
             latency = self._latency[channel]
             ready = [obs for (stamp, obs) in items if stamp + latency <= t + 1e-9]

@@ -33,6 +33,16 @@ class Track:
     half_extents: tuple
     yaw: float
 
+    @property
+    def position_sigma(self) -> float:
+        """1-sigma position uncertainty (m), worst axis."""
+        return float(np.sqrt(max(self.P[0, 0], self.P[1, 1])))
+
+    @property
+    def velocity_sigma(self) -> float:
+        """1-sigma velocity uncertainty (m/s), worst axis."""
+        return float(np.sqrt(max(self.P[2, 2], self.P[3, 3])))
+
     def __deepcopy__(self, memo):
         return self
 

@@ -101,7 +101,8 @@ def simulate(scenario: Scenario, name: str = "scenario", meshcat=None, record: b
     contact_port = built.monitor.GetOutputPort("contact")
     state_port = built.plant.get_state_output_port(built.ego.instance)
     status_port = built.controller.GetOutputPort("status")
-    end = {"reason": "duration", "contact": None, "still_since": None, "held_since": None}
+    end = {"reason": "duration", "contact": None}
+    since = {}                     # end reason -> when its condition began to hold
     caution_standstill_s = scenario.simulation.end_after_caution_standstill_s
     standstill_s = scenario.simulation.end_after_standstill_s
     s_junction = None
@@ -120,24 +121,19 @@ def simulate(scenario: Scenario, name: str = "scenario", meshcat=None, record: b
             end["reason"] = "junction cleared"
             return EventStatus.ReachedTermination(built.diagram, "junction cleared")
         status = status_port.Eval(status_context)
+        still = speed < STANDSTILL_SPEED
         # A stop that has lasted, for an obstacle that does not move (the far wall, a parked
-        # car), ends the run; a stop for a moving agent waits for it to pass.
-        if speed < STANDSTILL_SPEED and status[0] >= STOP and status[4] > 0.5:
-            if end["still_since"] is None:
-                end["still_since"] = t
-            elif t - end["still_since"] >= standstill_s:
-                end["reason"] = "stopped"
-                return EventStatus.ReachedTermination(built.diagram, "stopped")
-        else:
-            end["still_since"] = None
-        if caution_standstill_s > 0 and speed < STANDSTILL_SPEED and int(status[1]) == CAUTION:
-            if end["held_since"] is None:
-                end["held_since"] = t
-            elif t - end["held_since"] >= caution_standstill_s:
-                end["reason"] = "held by caution"
-                return EventStatus.ReachedTermination(built.diagram, "held by caution")
-        else:
-            end["held_since"] = None
+        # car), ends the run; a stop for a moving agent waits for it to pass. So does a rover
+        # held by caution alone (nothing can vouch for the hidden lane: it would wait for ever).
+        for reason, holds, duration in (
+                ("stopped", still and status[0] >= STOP and status[4] > 0.5, standstill_s),
+                ("held by caution", caution_standstill_s > 0 and still and int(status[1]) == CAUTION,
+                 caution_standstill_s)):
+            if not holds:
+                since.pop(reason, None)
+            elif t - since.setdefault(reason, t) >= duration:
+                end["reason"] = reason
+                return EventStatus.ReachedTermination(built.diagram, reason)
         return EventStatus.Succeeded()
 
     simulator.set_monitor(monitor)
@@ -230,11 +226,10 @@ def compute_outcome(built: BuiltScenario, series: dict, end: dict, t_end: float,
     agent_names = [v.name for v in built.agents]
     if threat in agent_names:
         a = agent_names.index(threat)
-        for key, channel in (("onboard_found_s", "lidar"), ("camera_found_s", "v2i")):
+        for key, channel in (("onboard_found_s", "lidar"), ("camera_found_s", "v2i"),
+                             ("pole_camera_found_s", "pole_camera")):
             tf = (found or {}).get(channel, [math.inf] * len(agent_names))[a]
             events[key] = tf if math.isfinite(tf) else None
-        tp = (found or {}).get("pole_camera", [math.inf] * len(agent_names))[a]
-        events["pole_camera_found_s"] = tp if math.isfinite(tp) else None
         events["in_front_s"] = _in_front_time(built, series, built.agents[a])
         events["ego_speed_at_found_mps"] = speed_at(events["onboard_found_s"])
         events["ego_speed_at_in_front_mps"] = speed_at(events["in_front_s"])
@@ -260,7 +255,7 @@ def compute_outcome(built: BuiltScenario, series: dict, end: dict, t_end: float,
         if brake_cause == threat and status[4, braking[0]] > 0.5:
             mu, dyn, cfg = s.friction_mu, s.ego.dynamics, s.controller
             v_g = np.interp(tg, t, speed)
-            need = np.array([stopping_distance(v, dyn, mu) for v in v_g]) + v_g / cfg.rate_hz + cfg.stop_margin_m
+            need = stopping_distance(v_g, dyn, mu) + v_g / cfg.rate_hz + cfg.stop_margin_m
             hit = np.flatnonzero(g <= need)
             if len(hit):
                 response, response_basis = brake_onset - float(tg[hit[0]]), "stopping envelope"
