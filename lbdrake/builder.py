@@ -233,7 +233,8 @@ def build(scenario: Scenario, meshcat: Meshcat | None = None) -> BuiltScenario:
     vehicles: list[Vehicle] = []
     for (name, instance, body, joint, path, start_s, speed), dyn in zip(loaded, dynamics):
         mass = sum(b.default_mass() for b in plant.GetBodiesWeldedTo(body) if not _is_world(plant, b))
-        forces = builder.AddSystem(VehicleForces(dyn, mass, s.friction_mu, name=name))
+        forces = builder.AddSystem(VehicleForces(dyn, mass, s.friction_mu, name=name,
+                                                 plant_time_step_s=s.simulation.plant_time_step_s))
         builder.Connect(plant.get_state_output_port(instance), forces.get_input_port(1))
         samples = _body_samples(plant, scene_graph, body, 0.05)
         centre, half = _footprint(samples)
@@ -306,7 +307,12 @@ def build(scenario: Scenario, meshcat: Meshcat | None = None) -> BuiltScenario:
     # --- sensors -----------------------------------------------------------------------------
     truth_state = plant.get_state_output_port(ego.instance)
     lidars = []
-    for i, cfg in enumerate(s.ego.lidars):
+    # The oracle reference on ground truth reads no lidar: it is simulated only when shown (or
+    # asked for), which makes sweeps on the reference ~15 % cheaper and changes no result.
+    lidar_needed = (s.perception_source == "sensors" or s.localization != "ground_truth"
+                    or s.simulation.always_simulate_lidar
+                    or (meshcat is not None and s.visualization.show_lidar))
+    for i, cfg in enumerate(s.ego.lidars if lidar_needed else ()):
         lidar = builder.AddSystem(Lidar(cfg, raycaster_onboard, ego_frame, seed=s.seed, index=i,
                                         reflectivity=s.surface_reflectivity,
                                         default_reflectivity=s.default_reflectivity))
@@ -394,7 +400,7 @@ def build(scenario: Scenario, meshcat: Meshcat | None = None) -> BuiltScenario:
                                 f"approaches of the map (none given)")
         # What can vouch for a hidden lane: the lidar where enough rings cross a phantom, and
         # the stereo camera inside its frustum.
-        coverages = [LidarCoverage(lidars[0].X_BS, np.radians(np.asarray(spec.elevations_deg, float)),
+        coverages = [LidarCoverage(first_lidar.mount.transform(), np.radians(np.asarray(spec.elevations_deg, float)),
                                    s.obstacle_detector.ground_clearance_m, s.obstacle_detector.min_rings,
                                    min(spec.max_range_m, s.obstacle_detector.max_range_m))]
         if stereo is not None:

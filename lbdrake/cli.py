@@ -67,7 +67,9 @@ def _scan(args) -> int:
 
     from lbdrake.builder import build
 
-    scenario = load_scenario(args.file, args.scenario, args.overrides)
+    # The scan is the point here, whatever reads it in the scenario's own loop.
+    scenario = load_scenario(args.file, args.scenario,
+                             list(args.overrides) + ["simulation.always_simulate_lidar: true"])
     built = build(scenario)
     sim = Simulator(built.diagram)
     ctx = sim.get_mutable_context()
@@ -157,23 +159,30 @@ def _reproduce(args) -> int:
 def _sweep(args) -> int:
     from lbdrake.evaluation.sweep import SweepPlan, parse_vary, sweep
 
+    from lbdrake.evaluation.report import parse_map, write_report
+
     plan = SweepPlan(file=args.file, scenario=args.scenario, sets=tuple(args.overrides),
                      vary=parse_vary(args.vary), trials=args.trials, seed=args.seed)
     if args.workers <= 0:
         raise ScenarioError(f"--workers: must be > 0, got {args.workers}")
+    maps = [parse_map(m) for m in args.maps]
+    for kx, ky, _ in maps:                 # a bad map fails now, not after the sweep
+        for key in (kx, ky):
+            if key not in plan.vary or key == "policy":
+                raise ScenarioError(f"--map: '{key}' is not a --vary key of this sweep "
+                                    f"({', '.join(k for k in plan.vary if k != 'policy') or 'none'})")
     sweep(plan, Path(args.out), workers=args.workers, scheduler=args.scheduler, resume=args.resume,
           progress=not args.no_progress, log=lambda m: print(m, flush=True))
     if args.report:
-        from lbdrake.evaluation.report import write_report
-        for p in write_report(Path(args.out)):
+        for p in write_report(Path(args.out), maps):
             print(f"  wrote {p}")
     return 0
 
 
 def _report(args) -> int:
-    from lbdrake.evaluation.report import write_report
+    from lbdrake.evaluation.report import parse_map, write_report
 
-    paths = write_report(Path(args.dir))
+    paths = write_report(Path(args.dir), [parse_map(m) for m in args.maps])
     for p in paths:
         print(f"  wrote {p}")
     return 0
@@ -238,9 +247,13 @@ def main(argv=None) -> int:
     sw.add_argument("--resume", action="store_true", help="continue the sweep in --out, skipping recorded trials")
     sw.add_argument("--no-progress", action="store_true", help="no progress bar")
     sw.add_argument("--report", action="store_true", help="write the report (lbdrake report) when done")
+    map_help = ("outcome map 'KEY_X,KEY_Y[,collision|cleared|stopped]' over two --vary keys, one panel per "
+                "policy (repeatable; default: collision rate over the first two numeric keys)")
+    sw.add_argument("--map", dest="maps", action="append", default=[], metavar="X,Y[,RATE]", help=map_help)
     sw.set_defaults(func=_sweep)
     rp = sub.add_parser("report", help="plots and an HTML page for a sweep folder")
     rp.add_argument("dir", help="the sweep's --out folder")
+    rp.add_argument("--map", dest="maps", action="append", default=[], metavar="X,Y[,RATE]", help=map_help)
     rp.set_defaults(func=_report)
     args = parser.parse_args(argv)
     try:

@@ -139,6 +139,9 @@ class SimulationConfig:
     end_after_caution_standstill_s: float = 3.0
     # Rate of the time series written to disk.
     log_rate_hz: float = 50.0
+    # With oracle perception on ground truth nothing reads the lidar; it is then simulated only
+    # when shown in Meshcat, unless this is set (e.g. to export its scan port).
+    always_simulate_lidar: bool = False
 
 
 @dc.dataclass
@@ -306,7 +309,7 @@ def _validate(s: Scenario) -> None:
     def check_dynamics(path, d: VehicleDynamicsConfig):
         for f in dc.fields(d):
             v = getattr(d, f.name)
-            if f.name in ("dead_time_s",):
+            if f.name in ("dead_time_s", "actuator_period_s"):
                 non_negative(f"{path}.{f.name}", v)
             else:
                 positive(f"{path}.{f.name}", v)

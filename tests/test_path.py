@@ -25,6 +25,19 @@ def test_project_gives_arc_length_and_signed_offset():
     assert s == pytest.approx(5.0) and lat == pytest.approx(-0.5)
 
 
+def test_project_is_the_closest_point_of_a_dense_sampling():
+    rng = np.random.default_rng(7)
+    for _ in range(20):
+        path = Path(np.cumsum(rng.normal(size=(rng.integers(2, 6), 2)) * 3.0, axis=0))
+        s_dense = np.linspace(-20.0, path.length + 20.0, 40001)       # includes both extensions
+        dense = path.points_at(s_dense)
+        for q in rng.normal(size=(20, 2)) * 6.0:
+            s, lat = path.project(q)
+            d_best = np.min(np.linalg.norm(dense - q, axis=1))
+            assert np.linalg.norm(path.point_at(s) - q) == pytest.approx(d_best, abs=2e-3)
+            assert abs(lat) <= np.linalg.norm(path.point_at(s) - q) + 1e-9
+
+
 def test_pure_pursuit_steers_toward_the_path():
     p = Path([[0, 0], [10, 0]])
     assert pure_pursuit_steer(0, 0, 0, p, 1.0, 0.4) == pytest.approx(0.0)

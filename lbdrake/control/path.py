@@ -25,6 +25,10 @@ class Path:
         self._dir = seg / seg_len[:, None]
         self.s_points = np.concatenate([[0.0], np.cumsum(seg_len)])
         self.length = float(self.s_points[-1])
+        # Plain floats for the scalar projection (called at control rates: numpy's per-call
+        # overhead on a handful of segments would cost 10x the arithmetic).
+        self._segments = [(float(a[0]), float(a[1]), float(u[0]), float(u[1]), float(l), float(s0))
+                          for a, u, l, s0 in zip(p[:-1], self._dir, seg_len, self.s_points[:-1])]
 
     def _segment(self, s: float) -> int:
         i = int(np.searchsorted(self.s_points, s, side="right")) - 1
@@ -51,17 +55,21 @@ class Path:
     def project(self, p) -> tuple[float, float]:
         """Returns (s, signed lateral offset, left positive) of the point closest to p, allowing
         the extensions beyond both ends."""
-        p = np.asarray(p, dtype=float)
-        rel = p - self.points[:-1]
-        t = np.einsum("ij,ij->i", rel, self._dir)
-        t_clip = t.copy()
-        t_clip[1:] = np.maximum(t_clip[1:], 0.0)
-        t_clip[:-1] = np.minimum(t_clip[:-1], self._seg_len[:-1])
-        closest = self.points[:-1] + self._dir * t_clip[:, None]
-        d2 = np.sum((p - closest) ** 2, axis=1)
-        i = int(np.argmin(d2))
-        lateral = self._dir[i, 0] * rel[i, 1] - self._dir[i, 1] * rel[i, 0]
-        return float(self.s_points[i] + t_clip[i]), float(lateral)
+        px, py = float(p[0]), float(p[1])
+        last = len(self._segments) - 1
+        best = (math.inf, 0.0, 0.0)
+        for k, (ax, ay, ux, uy, length, s0) in enumerate(self._segments):
+            rx, ry = px - ax, py - ay
+            t = rx * ux + ry * uy
+            if k > 0 and t < 0.0:
+                t = 0.0
+            if k < last and t > length:
+                t = length
+            dx, dy = px - (ax + ux * t), py - (ay + uy * t)    # rounding as a + u t: decides vertex ties
+            d2 = dx * dx + dy * dy
+            if d2 < best[0]:
+                best = (d2, s0 + t, ux * ry - uy * rx)
+        return best[1], best[2]
 
 
 def pure_pursuit_steer(x: float, y: float, yaw: float, path: Path, lookahead_m: float,

@@ -302,8 +302,12 @@ def connect(scheduler: str | None, workers: int):
             raise ScenarioError(f"--scheduler: cannot reach the Dask scheduler at '{scheduler}' ({e})") from None
     if workers <= 0:
         raise ScenarioError(f"--workers: must be > 0, got {workers}")
+    # One core per worker: Open3D's ray casting would otherwise start a thread per core in
+    # every worker and the workers would fight over the cores.
     cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                           dashboard_address=None, silence_logs=40)
+                           dashboard_address=None, silence_logs=40,
+                           env={"LBDRAKE_RAYCAST_THREADS": os.environ.get("LBDRAKE_RAYCAST_THREADS", "1"),
+                                "OMP_NUM_THREADS": "1"})
     return Client(cluster), cluster
 
 
