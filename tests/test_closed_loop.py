@@ -60,6 +60,30 @@ def test_connected_condition_3_brakes_for_the_rc_car_within_a_few_tenths():
     assert v ** 2 / (2 * a) < o.braking_distance_m <= stopping_distance(v, s.ego.dynamics, s.friction_mu)
 
 
+@pytest.mark.parametrize("policy", ["onboard", "connected"])
+def test_fast_dynamics_keep_the_outcome(policy):
+    # make sweep runs the plant and the actuators at 4 ms: the outcome, the gap and the impact
+    # speed must be those of the 1 ms default.
+    ref = _run("condition_3", f"policy: {policy}", "localization: ground_truth")
+    fast = _run("condition_3", f"policy: {policy}", "localization: ground_truth",
+                "simulation.plant_time_step_s: 0.004")
+    assert (fast.collision, fast.stopped, fast.end_reason) == (ref.collision, ref.stopped, ref.end_reason)
+    assert fast.min_gap_m == pytest.approx(ref.min_gap_m, abs=0.02)
+    if ref.collision:
+        assert fast.collision_speed_mps == pytest.approx(ref.collision_speed_mps, abs=0.1)
+    else:
+        assert fast.brake_onset_s == pytest.approx(ref.brake_onset_s, abs=0.02)
+
+
+def test_oracle_reference_on_ground_truth_simulates_no_lidar():
+    from lbdrake.builder import build
+    s = load_scenario(FILE, "condition_3", [ORACLE, "localization: ground_truth"])
+    assert build(s).lidars == []                     # nothing reads it: not simulated
+    s = load_scenario(FILE, "condition_3", [ORACLE, "localization: ground_truth",
+                                             "simulation.always_simulate_lidar: true"])
+    assert len(build(s).lidars) == len(s.ego.lidars)
+
+
 def test_same_scenario_and_seed_give_the_same_outcome():
     a, b = _run("condition_1", "policy: connected"), _run("condition_1", "policy: connected")
     strip = lambda o: {k: v for k, v in o.to_json().items() if k not in ("wall_time_s", "real_time_factor")}

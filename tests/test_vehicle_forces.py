@@ -46,10 +46,10 @@ def test_dead_time_then_first_order_lag():
     sys, ctx = _forces(cfg)
     sys.GetInputPort("command").FixValue(ctx, [-10.0, 0.0])   # clipped to -3
     sys.GetInputPort("state").FixValue(ctx, [0, 0, 0, 1.0, 0, 0])
-    n_dead = round(cfg.dead_time_s / cfg.actuator_period_s)
+    n_dead = round(cfg.dead_time_s / sys.period_s)
     _step(sys, ctx, n_dead)
     assert sys.GetOutputPort("actuator").Eval(ctx)[0] == 0.0          # nothing during dead time
-    n_tau = round(cfg.lag_time_constant_s / cfg.actuator_period_s)
+    n_tau = round(cfg.lag_time_constant_s / sys.period_s)
     _step(sys, ctx, n_tau)
     a = sys.GetOutputPort("actuator").Eval(ctx)[0]
     assert a == pytest.approx(-3.0 * (1 - math.exp(-1)), rel=1e-6)   # 63 % after one tau
@@ -77,16 +77,17 @@ def test_lateral_slip_is_opposed_and_saturates():
     assert f[1] == pytest.approx(-0.85 * MASS * GRAVITY, rel=1e-6)       # both axles at mu*N
 
 
-def _braking_run(v0, mu, cfg):
+def _braking_run(v0, mu, cfg, time_step=1e-3):
     builder = DiagramBuilder()
-    plant, _ = AddMultibodyPlantSceneGraph(builder, time_step=1e-3)
+    plant, _ = AddMultibodyPlantSceneGraph(builder, time_step=time_step)
     parser = Parser(plant)
     add_lbdrake_package(parser.package_map())
     (rover,) = parser.AddModels(url="package://lbdrake/rover.sdf")
     body = plant.GetBodyByName("body", rover)
     joint = plant.AddJoint(PlanarJoint("planar", plant.world_frame(), body.body_frame()))
     plant.Finalize()
-    forces = builder.AddSystem(VehicleForces(cfg, body.default_mass(), mu, name="rover"))
+    forces = builder.AddSystem(VehicleForces(cfg, body.default_mass(), mu, name="rover",
+                                             plant_time_step_s=time_step))
     brake = builder.AddSystem(ConstantVectorSource([-100.0, 0.0]))   # full brake from t = 0
     builder.Connect(brake.get_output_port(), forces.GetInputPort("command"))
     builder.Connect(plant.get_state_output_port(rover), forces.GetInputPort("state"))
@@ -103,10 +104,12 @@ def _braking_run(v0, mu, cfg):
 
 @pytest.mark.parametrize("mu", [0.85, 0.5])
 @pytest.mark.parametrize("v0", [1.2, 2.5])
-def test_stopping_distance_matches_formula(mu, v0):
+# 1 ms: the default; 4 ms: the sweeps' fast dynamics (the actuator follows the plant's step).
+@pytest.mark.parametrize("time_step", [1e-3, 4e-3])
+def test_stopping_distance_matches_formula(mu, v0, time_step):
     # a_max = 6 m/s^2: the brake limits on dry floor (mu g = 8.3), friction limits on wet (4.9).
     cfg = VehicleDynamicsConfig(max_decel_mps2=6.0, dead_time_s=0.1, lag_time_constant_s=0.05)
-    distance, v_end = _braking_run(v0, mu, cfg)
+    distance, v_end = _braking_run(v0, mu, cfg, time_step)
     a = min(mu * GRAVITY, cfg.max_decel_mps2)
     tau, td = cfg.lag_time_constant_s, cfg.dead_time_s
     expected = v0 * td + v0 * tau - a * tau ** 2 / 2 + v0 ** 2 / (2 * a)

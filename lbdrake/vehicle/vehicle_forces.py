@@ -38,8 +38,9 @@ class VehicleDynamicsConfig:
     steer_time_constant_s: float = 0.05
     # Relaxation time of the tyres' lateral slip velocity, sets the cornering stiffness.
     lateral_slip_time_constant_s: float = 0.05
-    # Update period of the actuator's discrete state (dead-time buffer and lags).
-    actuator_period_s: float = 0.001
+    # Update period of the actuator's discrete state (dead-time buffer and lags); 0: the plant's
+    # time step (so simulation.plant_time_step_s sets the rate of the whole vehicle model).
+    actuator_period_s: float = 0.0
 
 
 def stopping_distance(v: float, config: VehicleDynamicsConfig, mu: float) -> float:
@@ -61,7 +62,8 @@ class VehicleForces(LeafSystem):
     # instead of reversing it.
     _BRAKE_HOLD_SPEED = 0.02
 
-    def __init__(self, config: VehicleDynamicsConfig, mass_kg: float, mu: float, name: str = "vehicle"):
+    def __init__(self, config: VehicleDynamicsConfig, mass_kg: float, mu: float, name: str = "vehicle",
+                 plant_time_step_s: float = 0.001):
         super().__init__()
         self.set_name(f"{name}_forces")
         self._config = config
@@ -69,7 +71,8 @@ class VehicleForces(LeafSystem):
         self._mu = float(mu)
         self._l_f = config.cg_to_front_axle_m
         self._l_r = config.wheelbase_m - config.cg_to_front_axle_m
-        dt = config.actuator_period_s
+        dt = config.actuator_period_s if config.actuator_period_s > 0 else plant_time_step_s
+        self._period = dt
         self._n_delay = int(round(config.dead_time_s / dt))
         self._alpha = 1.0 - math.exp(-dt / config.lag_time_constant_s)
         self._beta = 1.0 - math.exp(-dt / config.steer_time_constant_s)
@@ -95,6 +98,11 @@ class VehicleForces(LeafSystem):
     @property
     def config(self) -> VehicleDynamicsConfig:
         return self._config
+
+    @property
+    def period_s(self) -> float:
+        """Update period of the actuator state."""
+        return self._period
 
     def set_initial_actuator(self, context, accel_mps2: float = 0.0, steer_rad: float = 0.0) -> None:
         """Starts the actuator in steady state at the given command (e.g. cruising)."""
