@@ -6,6 +6,7 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
 
 from conftest import DIAGRAMS, REPO
@@ -105,3 +106,44 @@ def test_unreachable_scheduler_is_a_clear_error(tmp_path):
     with pytest.raises(ScenarioError, match="cannot reach the Dask scheduler"):
         sweep(_plan(2), tmp_path, scheduler="tcp://127.0.0.1:9", progress=False, log=lambda m: None)
     assert not (tmp_path / "results.csv").exists()
+
+
+def _synthetic_sweep(folder, n=200):
+    """A sweep folder whose rover clears the junction exactly when the V2I latency is < 0.25 s."""
+    from lbdrake.evaluation.sweep import RESULTS, TIMING, outcome_fields
+    rng = np.random.default_rng(3)
+    cols = ["trial", "status", "error", "seed", "vary:policy", "vary:v2i.latency_s", "vary:v2i.loss", *outcome_fields()]
+    lines = [",".join(cols)]
+    for i in range(n):
+        lat, loss = rng.uniform(0, 0.5), rng.uniform(0, 0.5)
+        row = dict(trial=i, status="ok", seed=i, **{"vary:policy": "connected_cautious", "vary:v2i.latency_s": lat,
+                   "vary:v2i.loss": loss, "collision": "false", "stopped": "true",
+                   "junction_clear_s": 5.0 if lat < 0.25 else ""})
+        lines.append(",".join(str(row.get(c, "")) for c in cols))
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / RESULTS).write_text("\n".join(lines) + "\n")
+    (folder / TIMING).write_text("trial,wall_time_s,real_time_factor,trial_wall_s,worker\n")
+    return folder
+
+
+def test_report_maps_the_requested_rate_over_the_requested_keys(tmp_path):
+    from lbdrake.evaluation.report import map_rates, parse_map, write_report
+    folder = _synthetic_sweep(tmp_path / "s")
+    _, rows = read_rows(folder / "results.csv")
+    bx, by, rate = map_rates(rows, "v2i.latency_s", "v2i.loss", "cleared", bins=2)
+    assert bx[1] == pytest.approx(0.25, abs=0.01)           # two latency bins, split near 0.25 s
+    assert np.allclose(rate[0], 1.0, atol=0.05) and np.allclose(rate[1], 0.0, atol=0.05)
+    paths = write_report(folder, [parse_map("v2i.latency_s,v2i.loss,collision"),
+                                  parse_map("v2i.latency_s,v2i.loss,cleared")])
+    assert {"outcome_map.png", "outcome_map_2.png", "report.html"} <= {p.name for p in paths}
+    with pytest.raises(ScenarioError, match="'v2i.latency' is not a numeric --vary key"):
+        write_report(folder, [parse_map("v2i.latency,v2i.loss")])
+    with pytest.raises(ScenarioError, match="unknown rate 'speed'"):
+        parse_map("v2i.latency_s,v2i.loss,speed")
+
+
+def test_sweep_with_a_bad_map_fails_before_any_trial(tmp_path):
+    r = subprocess.run(_cli(tmp_path / "s", 2, "--report", "--map", "friction_mu,v2i.loss"), cwd=REPO,
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "--map: 'friction_mu' is not a --vary key of this sweep" in r.stderr
+    assert not (tmp_path / "s" / "results.csv").exists()

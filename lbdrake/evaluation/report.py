@@ -1,6 +1,7 @@
 """``lbdrake report DIR``: plots and an HTML page for a sweep folder (results.csv + sweep.json).
 
-Outcome maps (collision rate over the two first numeric varied keys, one panel per policy),
+Outcome maps (collision, junction-cleared or stopped rate over two varied keys, one panel per
+policy; by default the collision rate over the first two numeric ones),
 distributions of minimum gap, response time and braking distance, localization errors, a
 summary table per policy, the errors, and the sweep's settings and versions."""
 
@@ -67,15 +68,78 @@ def _numeric_vary_keys(rows: list[dict]) -> list[str]:
     return keys
 
 
-def write_report(folder: Path) -> list[Path]:
+# Rates an outcome map can show: name -> (label, does this trial count).
+MAP_METRICS = {
+    "collision": ("collision rate", lambda r: _flag(r["collision"])),
+    "cleared": ("junction-cleared rate", lambda r: _num(r.get("junction_clear_s")) is not None),
+    "stopped": ("stopped rate", lambda r: _flag(r["stopped"])),
+}
+
+
+def parse_map(text: str) -> tuple[str, str, str]:
+    """'KEY_X,KEY_Y[,METRIC]' -> (KEY_X, KEY_Y, METRIC); keys as given to --vary."""
+    from lbdrake.scenario import ScenarioError
+    parts = [p.strip() for p in text.split(",")]
+    if len(parts) not in (2, 3) or not all(parts):
+        raise ScenarioError(f"--map '{text}': expected 'KEY_X,KEY_Y[,{'|'.join(MAP_METRICS)}]'")
+    metric = parts[2] if len(parts) == 3 else "collision"
+    if metric not in MAP_METRICS:
+        raise ScenarioError(f"--map '{text}': unknown rate '{metric}' (one of {', '.join(MAP_METRICS)})")
+    return parts[0], parts[1], metric
+
+
+def map_rates(rs: list[dict], kx: str, ky: str, metric: str, bins: int = 8):
+    """The outcome map's cells: x and y bin edges and the rate per cell (x, y), masked where no
+    trial fell."""
+    counts = MAP_METRICS[metric][1]
+    hit = np.array([counts(r) for r in rs], float)
+    x = np.array([_num(r[f"vary:{kx}"]) for r in rs])
+    y = np.array([_num(r[f"vary:{ky}"]) for r in rs])
+    bx = np.linspace(x.min(), x.max() + 1e-9, bins + 1)
+    by = np.linspace(y.min(), y.max() + 1e-9, bins + 1)
+    n, _, _ = np.histogram2d(x, y, [bx, by])
+    c, _, _ = np.histogram2d(x, y, [bx, by], weights=hit)
+    return bx, by, np.ma.masked_where(n == 0, c / np.maximum(n, 1))
+
+
+def _draw_map(fig, ax, rs: list[dict], kx: str | None, ky: str | None, metric: str) -> None:
+    label, counts = MAP_METRICS[metric]
+    hit = np.array([counts(r) for r in rs], float)
+    if kx and ky and rs:
+        bx, by, rate = map_rates(rs, kx, ky, metric)
+        import matplotlib.pyplot as plt
+        # Grey: no trial fell in the cell.
+        cmap = plt.get_cmap("Reds" if metric == "collision" else "Greens").with_extremes(bad="#d0d0d0")
+        im = ax.pcolormesh(bx, by, rate.T, vmin=0, vmax=1, cmap=cmap, shading="flat")
+        ax.set_xlabel(kx)
+        ax.set_ylabel(ky)
+        fig.colorbar(im, ax=ax, label=label)
+    elif kx and rs:
+        x = np.array([_num(r[f"vary:{kx}"]) for r in rs])
+        bx = np.linspace(x.min(), x.max() + 1e-9, 11)
+        idx = np.clip(np.digitize(x, bx) - 1, 0, len(bx) - 2)
+        rate = [hit[idx == i].mean() if np.any(idx == i) else np.nan for i in range(len(bx) - 1)]
+        ax.step(bx[:-1], rate, where="post")
+        ax.set_ylim(-0.05, 1.05)
+        ax.set_xlabel(kx)
+        ax.set_ylabel(label)
+    else:
+        ax.bar([metric, "not"], [hit.sum(), len(hit) - hit.sum()])
+
+
+def write_report(folder: Path, maps=()) -> list[Path]:
+    """Writes the report into ``folder``. ``maps``: (key_x, key_y, metric) outcome maps; by default
+    the collision rate over the first two numeric varied keys. The first map is outcome_map.png,
+    further ones outcome_map_2.png, ..."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from lbdrake.scenario import ScenarioError
+
     folder = Path(folder)
     results = folder / RESULTS
     if not results.exists():
-        from lbdrake.scenario import ScenarioError
         raise ScenarioError(f"report: {folder} holds no sweep ({RESULTS} is missing)")
     _, rows = read_rows(results)
     settings = json.loads((folder / SETTINGS).read_text()) if (folder / SETTINGS).exists() else {}
@@ -84,41 +148,25 @@ def write_report(folder: Path) -> list[Path]:
     policies = sorted({_policy(r) for r in ok}) or ["-"]
     written = []
 
-    # Outcome map: collision rate over the first two numeric varied keys (or one), per policy.
-    keys = _numeric_vary_keys(ok) if ok else []
-    fig, axes = plt.subplots(1, len(policies), figsize=(4.8 * len(policies), 4.0), squeeze=False)
-    for ax, policy in zip(axes[0], policies):
-        rs = [r for r in ok if _policy(r) == policy]
-        coll = np.array([_flag(r["collision"]) for r in rs], float)
-        if len(keys) >= 2 and rs:
-            x = np.array([_num(r[keys[0]]) for r in rs])
-            y = np.array([_num(r[keys[1]]) for r in rs])
-            bx = np.linspace(x.min(), x.max() + 1e-9, 9)
-            by = np.linspace(y.min(), y.max() + 1e-9, 9)
-            n, _, _ = np.histogram2d(x, y, [bx, by])
-            c, _, _ = np.histogram2d(x, y, [bx, by], weights=coll)
-            rate = np.where(n > 0, c / np.maximum(n, 1), np.nan)
-            im = ax.pcolormesh(bx, by, rate.T, vmin=0, vmax=1, cmap="Reds", shading="flat")
-            ax.set_xlabel(keys[0][5:])
-            ax.set_ylabel(keys[1][5:])
-            fig.colorbar(im, ax=ax, label="collision rate")
-        elif len(keys) == 1 and rs:
-            x = np.array([_num(r[keys[0]]) for r in rs])
-            bx = np.linspace(x.min(), x.max() + 1e-9, 11)
-            idx = np.clip(np.digitize(x, bx) - 1, 0, len(bx) - 2)
-            rate = [coll[idx == i].mean() if np.any(idx == i) else np.nan for i in range(len(bx) - 1)]
-            ax.step(bx[:-1], rate, where="post")
-            ax.set_ylim(-0.05, 1.05)
-            ax.set_xlabel(keys[0][5:])
-            ax.set_ylabel("collision rate")
-        else:
-            ax.bar(["collision", "no collision"], [coll.sum(), len(coll) - coll.sum()])
-        ax.set_title(f"policy {policy} ({len(rs)} trials)")
-    fig.tight_layout()
-    p = folder / "outcome_map.png"
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
-    written.append(p)
+    # Outcome maps, one panel per policy.
+    numeric = [k[5:] for k in _numeric_vary_keys(ok)] if ok else []
+    for kx, ky, _ in maps:
+        for key in (kx, ky):
+            if key not in numeric:
+                raise ScenarioError(f"--map: '{key}' is not a numeric --vary key of this sweep "
+                                    f"(numeric: {', '.join(numeric) or 'none'})")
+    maps = list(maps) or [((numeric + [None, None])[0], (numeric + [None, None])[1], "collision")]
+    for m, (kx, ky, metric) in enumerate(maps):
+        fig, axes = plt.subplots(1, len(policies), figsize=(4.8 * len(policies), 4.0), squeeze=False)
+        for ax, policy in zip(axes[0], policies):
+            rs = [r for r in ok if _policy(r) == policy]
+            _draw_map(fig, ax, rs, kx, ky, metric)
+            ax.set_title(f"policy {policy} ({len(rs)} trials)")
+        fig.tight_layout()
+        p = folder / ("outcome_map.png" if m == 0 else f"outcome_map_{m + 1}.png")
+        fig.savefig(p, dpi=110)
+        plt.close(fig)
+        written.append(p)
 
     # Distributions.
     metrics = [("min_gap_m", "minimum gap to an agent (m)"), ("response_time_s", "response time (s)"),
@@ -131,7 +179,10 @@ def write_report(folder: Path) -> list[Path]:
                 ax.hist(v, bins=30, alpha=0.55, label=f"{policy} (n={len(v)})")
         ax.set_xlabel(label)
         ax.set_ylabel("trials")
-        ax.legend(fontsize=8)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=8)
+        else:
+            ax.text(0.5, 0.5, "no trial has this value", ha="center", va="center", transform=ax.transAxes)
     fig.tight_layout()
     p = folder / "distributions.png"
     fig.savefig(p, dpi=110)
