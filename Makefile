@@ -22,16 +22,18 @@ test: $(STAMP)
 reproduce: $(STAMP)
 	$(VENV)/bin/lbdrake reproduce seed003 --jobs 2 --out out/seed003
 
-# The 1,000-trial blind-corner sweep on the oracle reference, with its report (resumes).
+# The 1,000-trial blind-corner sweep on the oracle reference with fast dynamics (4 ms plant and
+# actuator step; outcomes agree with 1 ms, README), with its report (resumes).
 sweep: $(STAMP)
 	$(VENV)/bin/lbdrake sweep diagrams/blind_corner.yaml --scenario condition_3 \
 	  --set 'perception_source: oracle' --set 'localization: ground_truth' \
-	  --set 'simulation: {duration_s: 8.0, end_when_junction_cleared: true}' \
+	  --set 'simulation: {duration_s: 8.0, end_when_junction_cleared: true, plant_time_step_s: 0.004}' \
 	  --vary 'policy=choice(onboard, onboard_cautious, connected, connected_cautious)' \
 	  --vary 'agents[0].speed_mps=normal(2.975, 0.681, 1.5, 4.5)' \
 	  --vary 'agents[0].start_s_m=uniform(-6.0, -3.0)' --vary 'ego.start_s_m=uniform(-1.5, -0.3)' \
 	  --vary 'friction_mu=uniform(0.5, 0.85)' --vary 'v2i.latency_s=uniform(0.0, 0.5)' \
-	  --vary 'v2i.loss=uniform(0.0, 0.5)' --trials 1000 --workers 2 --out out/sweep --resume --report
+	  --vary 'v2i.loss=uniform(0.0, 0.5)' --trials 1000 --workers 2 --out out/sweep --resume --report \
+	  --map 'agents[0].speed_mps,agents[0].start_s_m,collision' --map 'v2i.latency_s,v2i.loss,cleared'
 
 bench: $(STAMP)
 	$(VENV)/bin/python bench/run_all.py
