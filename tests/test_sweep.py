@@ -1,5 +1,6 @@
 """Sweeps on Dask: completion, kill + resume, failing trials, the report, and bad input."""
 
+import json
 import os
 import signal
 import subprocess
@@ -60,6 +61,9 @@ def test_sweep_killed_midway_and_resumed_gives_the_uninterrupted_file(tmp_path):
     assert resumed.returncode == 0, resumed.stderr
     assert f"{len(partial)} on disk, {5 - len(partial)} to run" in resumed.stdout
     assert (killed / "results.csv").read_bytes() == (whole / "results.csv").read_bytes()
+    runs = json.loads((killed / "sweep.json").read_text())["runs"]      # one record per invocation
+    assert len(runs) == 2 and "finished" not in runs[0]                 # the killed one never finished
+    assert runs[1]["trials_on_disk"] == len(partial) and runs[1]["trials_run"] == 5 - len(partial)
 
 
 def test_a_failing_trial_is_recorded_and_the_sweep_goes_on(tmp_path):

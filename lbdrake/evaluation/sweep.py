@@ -321,6 +321,7 @@ def sweep(plan: SweepPlan, out: Path, workers: int = 2, scheduler: str | None = 
     settings_path = out / SETTINGS
     check_plan(plan)
     done: set[int] = set()
+    earlier_runs = []
     if results.exists() and results.stat().st_size > 0:
         if not resume:
             raise ScenarioError(f"--out: {out} already holds a sweep ({RESULTS}); pass --resume to continue it "
@@ -333,14 +334,17 @@ def sweep(plan: SweepPlan, out: Path, workers: int = 2, scheduler: str | None = 
         if cols != columns:
             raise ScenarioError(f"--resume: {results} has other columns than this sweep writes")
         done = {int(r["trial"]) for r in rows}
+        earlier_runs = old.get("runs", [])
     todo = [i for i in range(plan.trials) if i not in done]
     # Connect before touching the folder: an unreachable scheduler leaves nothing behind.
     client = cluster = None
     if todo:
         client, cluster = connect(scheduler, workers)
     out.mkdir(parents=True, exist_ok=True)
-    settings = dict(plan=plan.settings(), trials=plan.trials, workers=workers, scheduler=scheduler,
-                    versions=versions(), started=time.strftime("%Y-%m-%dT%H:%M:%S%z"))
+    # One record per invocation: a resumed sweep keeps the record of the runs before it.
+    this_run = dict(workers=workers, scheduler=scheduler, versions=versions(),
+                    started=time.strftime("%Y-%m-%dT%H:%M:%S%z"), trials_on_disk=len(done))
+    settings = dict(plan=plan.settings(), trials=plan.trials, runs=earlier_runs + [this_run])
     settings_path.write_text(json.dumps(settings, indent=1) + "\n")
     log(f"sweep {plan.file} / {plan.scenario}: {plan.trials} trials, {len(done)} on disk, {len(todo)} to run")
     fields = outcome_fields()
@@ -383,7 +387,7 @@ def sweep(plan: SweepPlan, out: Path, workers: int = 2, scheduler: str | None = 
     if len({int(r["trial"]) for r in rows}) >= plan.trials:
         _rewrite_sorted(results)
     wall = time.perf_counter() - t0
-    settings.update(finished=time.strftime("%Y-%m-%dT%H:%M:%S%z"), wall_time_s=wall, trials_run=len(todo))
+    this_run.update(finished=time.strftime("%Y-%m-%dT%H:%M:%S%z"), wall_time_s=wall, trials_run=len(todo))
     settings_path.write_text(json.dumps(settings, indent=1) + "\n")
     errors = sum(r["status"] != "ok" for r in rows)
     log(f"{len(todo)} trials in {wall:.1f} s ({len(todo) / max(wall, 1e-9):.2f} trials/s); {errors} recorded with "
