@@ -27,10 +27,11 @@ from lbdrake.perception.obstacle_detector import ObstacleDetector
 from lbdrake.perception.obstacle_merger import ObstacleMerger
 from lbdrake.comms.v2i_link import V2iLink
 from lbdrake.perception.camera_detector import CameraDetector
-from lbdrake.perception.occlusion_monitor import CameraCoverage, LidarCoverage, OcclusionMonitor
+from lbdrake.perception.occlusion_monitor import (CameraCoverage, LidarCoverage, OcclusionMonitor,
+                                                  fixed_sensor_visible_lengths)
 from lbdrake.perception.oracle import OraclePerception, OracleTarget, shape_samples
 from lbdrake.sensors.infrastructure_camera import (add_infrastructure_camera, calibrate,
-                                                   calibration_placements, check_sees_junction)
+                                                   calibration_placements, camera_pose, check_sees_junction)
 from lbdrake.sensors.lidar import Lidar
 from lbdrake.sensors.stereo_camera import add_stereo_camera
 from lbdrake.estimation.body_pose import BodyPose
@@ -422,7 +423,8 @@ def build(scenario: Scenario, meshcat: Meshcat | None = None) -> BuiltScenario:
         caution=caution, conflict_points=[a.lane[0] for a in s.occlusion_approaches] if occlusion else (),
         response_time_s=s.ego.dynamics.dead_time_s + s.ego.dynamics.lag_time_constant_s
         + 1.0 / s.controller.rate_hz,
-        camera_position=s.infrastructure_camera.position if connected else None))
+        camera_position=s.infrastructure_camera.position if connected else None,
+        v2i_coverage_m=_pole_camera_lane_coverage(s, raycaster_camera) if caution == "when_v2i_stale" else ()))
     builder.Connect(ego_state, controller.GetInputPort("ego_state"))
     if occlusion is not None:
         builder.Connect(occlusion.GetOutputPort("visible_length"), controller.GetInputPort("visible_length"))
@@ -535,6 +537,14 @@ def build(scenario: Scenario, meshcat: Meshcat | None = None) -> BuiltScenario:
             static_footprints.append((tgt.name, (float(c[0]), float(c[1])), yaw, tgt.half_extents))
     return BuiltScenario(s, diagram, plant, scene_graph, ego, agents, controller, perception, monitor,
                          loggers, visualizer, meshcat, lidars, detector, static_footprints, loc, detections)
+
+
+def _pole_camera_lane_coverage(s: Scenario, raycaster) -> list[float]:
+    """How far along each hidden approach the pole camera sees (frustum, range, walls)."""
+    cam = s.infrastructure_camera
+    tan_h = math.tan(math.radians(cam.hfov_deg) / 2)
+    coverage = CameraCoverage(camera_pose(cam), tan_h, tan_h * cam.height / cam.width, cam.max_range_m)
+    return list(fixed_sensor_visible_lengths(s.occlusion_approaches, raycaster, camera_pose(cam), coverage))
 
 
 def _calibrate_pole_camera(diagram, plant, scene_graph, s: Scenario, pole_camera, vehicles):

@@ -217,3 +217,30 @@ def test_policy_connected_cautious_survives_a_lossy_link():
     o = _run("connected_cautious", 3.0, "v2i.loss: 0.5", "v2i.latency_s: 0.3")
     assert not o.collision
     assert o.v2i_lost > 0
+
+
+def test_pole_camera_lane_coverage_is_cut_by_its_depth_range():
+    from lbdrake.builder import _pole_camera_lane_coverage
+    s = load_scenario(FILE, "condition_3", ["policy: connected_cautious", "perception_source: oracle",
+                                            "localization: ground_truth"])
+    built = build(s)
+    rc = built.perception._rc_camera
+    lane = s.occlusion_approaches[0]
+    assert _pole_camera_lane_coverage(s, rc) == [pytest.approx(12.0)]    # sees the whole mapped lane
+    # With a 8 m depth range: the first lane sample whose depth along the optical axis exceeds it.
+    s.infrastructure_camera.max_range_m = 8.0
+    X_WC = camera_pose(s.infrastructure_camera)
+    samples = np.arange(0.0, 12.0 + 1e-9, 0.25)
+    p = np.column_stack([np.full(len(samples), lane.lane[0][0]), samples, np.full(len(samples), lane.height_m / 2)])
+    depth = (p - X_WC.translation()) @ X_WC.rotation().matrix()[:, 2]
+    expected = samples[np.argmax(depth > 8.0)]
+    assert 0.5 < expected < 11.0
+    assert _pole_camera_lane_coverage(s, rc) == [pytest.approx(expected)]
+
+
+def test_policy_connected_cautious_gets_through_on_half_second_old_v2i():
+    # Every message is older than v2i_fresh_s: the camera's stretch of the lane, less what a phantom
+    # could have covered since, still lets the rover through (it used to wait for ever).
+    o = _run("connected_cautious", 8.0, "v2i.latency_s: 0.45", "simulation.end_when_junction_cleared: true",
+             "perception_source: oracle", "localization: ground_truth")
+    assert not o.collision and o.end_reason == "junction cleared"

@@ -125,12 +125,13 @@ def test_a_track_at_rest_only_within_its_uncertainty_is_treated_as_static_but_fo
 
 # -- occlusion-aware caution (Autoware occlusion_spot style) ------------------------------------
 
-def _cautious(caution, **cfg):
+def _cautious(caution, v2i_coverage_m=(), **cfg):
     # A hidden lane crosses the path at x = 2.0.
     c = CollisionAwareController(ControllerConfig(**cfg), Path([[-10, 0], [10, 0]]), 1.2,
                                  EgoGeometry(0.3, 0.225, DYN.wheelbase_m), max_decel_mps2=2.5,
                                  max_accel_mps2=1.5, stopping_distance=lambda v: stopping_distance(v, DYN, MU),
-                                 caution=caution, conflict_points=[[2.0, 0.0]], response_time_s=0.15)
+                                 caution=caution, conflict_points=[[2.0, 0.0]], response_time_s=0.15,
+                                 v2i_coverage_m=v2i_coverage_m)
     return c, c.CreateDefaultContext()
 
 
@@ -177,6 +178,43 @@ def test_stale_v2i_turns_caution_on_and_fresh_v2i_off():
     c, ctx = _cautious("when_v2i_stale")
     _, status = _cautious_step(c, ctx, 1.0, visible=0.5, v2i_age=math.inf)
     assert status[0] == SLOW                                      # nothing ever received
+
+
+def test_stale_v2i_still_vouches_for_the_cameras_stretch_less_what_a_phantom_covered_since():
+    # The pole camera sees 12 m of the lane. 0.8 s old: a phantom at 3 m/s could be 2.4 m closer,
+    # 9.6 m is still vouched for: the rover goes on. 4 s old: nothing is left, caution holds.
+    c, ctx = _cautious("when_v2i_stale", v2i_coverage_m=[12.0])
+    _, status = _cautious_step(c, ctx, 1.0, visible=0.5, v2i_age=0.8)
+    assert status[0] == CRUISE
+    c, ctx = _cautious("when_v2i_stale", v2i_coverage_m=[12.0])
+    _, status = _cautious_step(c, ctx, 1.0, visible=0.5, v2i_age=4.0)
+    assert status[0] == SLOW and status[1] == -3
+
+
+def test_time_to_drive_is_response_then_comfort_acceleration_to_cruise():
+    c, _ = _cautious("always")                     # response 0.15 s, comfort 1.0 m/s^2, cruise 1.2 m/s
+    assert c._time_to_drive(0.5, 0.0) == pytest.approx(0.15 + math.sqrt(2 * 0.5 / 1.0))
+    assert c._time_to_drive(2.0, 0.0) == pytest.approx(0.15 + 1.2 + (2.0 - 0.72) / 1.2)
+    assert c._time_to_drive(2.4, 1.2) == pytest.approx(2.0)          # at cruise: d / v
+
+
+def test_from_standstill_the_rover_goes_only_when_it_gets_through_before_a_phantom():
+    cfg = ControllerConfig()
+    x_stop = 2.0 - cfg.phantom_half_width_m - cfg.caution_margin_m - 0.3     # front at the stop point
+    c, ctx = _cautious("always")
+    cmd, status = _cautious_step(c, ctx, x_stop, visible=0.5, speed=0.0)
+    assert status[0] == SLOW and status[1] == -3 and cmd[0] <= 0.0           # held
+    c, ctx = _cautious("always")
+    cmd, status = _cautious_step(c, ctx, x_stop, visible=12.0, speed=0.0)
+    assert status[0] == CRUISE and cmd[0] > 0.0                               # 4 s of phantom: goes
+
+
+def test_past_its_stop_point_a_moving_rover_is_committed():
+    cfg = ControllerConfig()
+    x_past = 2.0 - cfg.phantom_half_width_m - 0.1 - 0.3    # front 0.1 m from the lane, inside the margin
+    c, ctx = _cautious("always")
+    _, status = _cautious_step(c, ctx, x_past, visible=0.0, speed=1.0)
+    assert status[0] == CRUISE                            # braking now would stop it in the lane
 
 
 def test_caution_is_off_for_plain_policies_and_past_the_lane():

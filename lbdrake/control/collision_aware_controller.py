@@ -65,7 +65,10 @@ class ControllerConfig:
     # what the rover can see of a hidden approach, moving at phantom_speed_mps; unless the rover
     # clears the conflict before it could arrive, its speed is limited so that it can stop
     # caution_margin_m before the conflict point. With connected policies it applies only while
-    # the V2I data is older than v2i_fresh_s (or missing).
+    # the V2I data is older than v2i_fresh_s (or missing); then the pole camera's view of the lane
+    # still counts, shortened by how far a phantom could have come since (phantom speed x age).
+    # From standstill the rover goes when it can get through (response, then comfort acceleration
+    # to cruise) before a phantom could arrive; once past its caution stop point it is committed.
     phantom_speed_mps: float = 3.0
     phantom_half_width_m: float = 0.15
     caution_margin_m: float = 0.3
@@ -120,7 +123,7 @@ class CollisionAwareController(LeafSystem):
     def __init__(self, config: ControllerConfig, path: Path, cruise_speed_mps: float,
                  ego: EgoGeometry, max_decel_mps2: float, max_accel_mps2: float,
                  stopping_distance, caution: str = "off", conflict_points=(), response_time_s: float = 0.15,
-                 camera_position=None, name: str = "controller"):
+                 camera_position=None, v2i_coverage_m=(), name: str = "controller"):
         super().__init__()
         self.set_name(name)
         self._config = config
@@ -134,6 +137,9 @@ class CollisionAwareController(LeafSystem):
         self._caution = caution
         self._conflict_s = [path.project(p)[0] for p in conflict_points]
         self._response = response_time_s              # dead time + lag + a control period
+        # Per approach: how far along the hidden lane the pole camera sees (its V2I data vouches
+        # for that stretch as of the message's capture time).
+        self._v2i_coverage = [float(c) for c in v2i_coverage_m]
         # Where the infrastructure camera is (x, y, z), for telling its tracks of the rover itself.
         self._camera = None if camera_position is None else np.asarray(camera_position, float)
         self._ego_state = self.DeclareVectorInputPort("ego_state", 6)
@@ -221,21 +227,27 @@ class CollisionAwareController(LeafSystem):
         cfg = self._config
         if self._caution == "off" or not self._conflict_s:
             return math.inf
+        v2i_age = math.inf
         if self._caution == "when_v2i_stale" and self._v2i.HasValue(context):
-            if self._v2i.Eval(context)[4] <= cfg.v2i_fresh_s:
+            v2i_age = float(self._v2i.Eval(context)[4])
+            if v2i_age <= cfg.v2i_fresh_s:
                 return math.inf
         visible = self._visible.Eval(context) if self._visible.HasValue(context) else np.zeros(len(self._conflict_s))
         a = self._max_decel
         limit = math.inf
         s_front = s_body + self._ego.half_length_m
-        for s_c, seen in zip(self._conflict_s, visible):
+        for k, (s_c, seen) in enumerate(zip(self._conflict_s, visible)):
             D = s_c - s_front - cfg.phantom_half_width_m    # to where the phantom's lane begins
             clear = D + 2 * self._ego.half_length_m + 2 * cfg.phantom_half_width_m + 0.2
             if clear < 0:
                 continue                                   # the rover's rear is past the lane
+            if D < cfg.caution_margin_m and speed > 0.05:
+                continue                                   # committed: braking now stops in the lane
+            if k < len(self._v2i_coverage) and math.isfinite(v2i_age):
+                seen = max(seen, self._v2i_coverage[k] - cfg.phantom_speed_mps * v2i_age)
             # Until the phantom, from the edge of what is observed, reaches the rover's side.
             t_phantom = max(seen - self._ego.half_width_m, 0.0) / max(cfg.phantom_speed_mps, 1e-6)
-            if speed > 0.05 and clear / speed < t_phantom:
+            if self._time_to_drive(clear, speed) < t_phantom:
                 continue                                   # through before a phantom could come
             room = max(D - cfg.caution_margin_m, 0.0)
             # v t_r + v^2 / (2a) <= room
@@ -243,6 +255,19 @@ class CollisionAwareController(LeafSystem):
             v = -a * tr + math.sqrt((a * tr) ** 2 + 2 * a * room)
             limit = min(limit, v)
         return limit
+
+    def _time_to_drive(self, d: float, v0: float) -> float:
+        """Time to cover d from speed v0: the response time at v0, then the comfort acceleration
+        up to cruise (what the rover does once caution lets it go)."""
+        a = min(self._config.comfort_accel_mps2, self._max_accel)
+        v_top = max(self._cruise, v0)
+        rest = d - v0 * self._response
+        if rest <= 0.0:
+            return d / max(v0, 1e-9)
+        d_acc = (v_top * v_top - v0 * v0) / (2 * a)
+        if rest <= d_acc:
+            return self._response + (math.sqrt(v0 * v0 + 2 * a * rest) - v0) / a
+        return self._response + (v_top - v0) / a + (rest - d_acc) / v_top
 
     # -- update ----------------------------------------------------------------------------------
 

@@ -62,6 +62,42 @@ class CameraCoverage:
                     & (np.abs(centre_S[:, 1] / z) <= self.tan_half_v) & (z <= self.max_range_m))
 
 
+def _lane_samples(approach: ApproachConfig, spacing_m: float):
+    """(arc lengths from the conflict point, (N, 2) ground points, phantom height) of a lane."""
+    pts = np.asarray(approach.lane, float)
+    seg = np.diff(pts, axis=0)
+    seg_len = np.linalg.norm(seg, axis=1)
+    s = np.arange(0.0, seg_len.sum() + 1e-9, spacing_m)
+    cum = np.concatenate([[0.0], np.cumsum(seg_len)])
+    i = np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(seg) - 1)
+    xy = pts[i] + seg[i] / seg_len[i, None] * (s - cum[i])[:, None]
+    return s, xy, float(approach.height_m)
+
+
+def fixed_sensor_visible_lengths(approaches, raycaster, X_WS: RigidTransform, coverage: CameraCoverage,
+                                 spacing_m: float = 0.25) -> np.ndarray:
+    """Visible length of each approach from a world-fixed camera (the pole camera): along the
+    lane from the conflict point to the first point outside its frustum or depth range, or hidden
+    from it by the static scene."""
+    far = RigidTransform([0.0, 0.0, -1e4])          # moving bodies out of the way: walls only
+    poses = {f: far for f in raycaster.dynamic_frames}
+    o = X_WS.translation()
+    R = X_WS.rotation().matrix()
+    out = []
+    for a in approaches:
+        s, xy, h = _lane_samples(a, spacing_m)
+        target = np.column_stack([xy, np.full(len(xy), 0.5 * h)])
+        foot = np.column_stack([xy, np.zeros(len(xy))])
+        seen = coverage.detects((foot - o) @ R, (target - o) @ R, h, float(o[2]))
+        d = target - o
+        dist = np.linalg.norm(d, axis=1)
+        hits = raycaster.cast(o[None, :], d / dist[:, None], poses)
+        seen &= ~((hits.geometry >= 0) & (hits.t_hit < dist - 0.05))
+        hidden = np.flatnonzero(~seen)
+        out.append(float(s[hidden[0]]) if len(hidden) else float(s[-1]))
+    return np.asarray(out)
+
+
 class OcclusionMonitor(LeafSystem):
     """Input ``query``. Output ``visible_length`` (m, one per approach)."""
 
@@ -72,16 +108,7 @@ class OcclusionMonitor(LeafSystem):
         self._rc = raycaster
         self._ego = ego_frame_id
         self._coverages = list(coverages)
-        self._samples = []
-        for a in approaches:
-            pts = np.asarray(a.lane, float)
-            seg = np.diff(pts, axis=0)
-            seg_len = np.linalg.norm(seg, axis=1)
-            s = np.arange(0.0, seg_len.sum() + 1e-9, spacing_m)
-            cum = np.concatenate([[0.0], np.cumsum(seg_len)])
-            i = np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(seg) - 1)
-            xy = pts[i] + seg[i] / seg_len[i, None] * (s - cum[i])[:, None]
-            self._samples.append((s, xy, float(a.height_m)))
+        self._samples = [_lane_samples(a, spacing_m) for a in approaches]
         self._query = self.DeclareAbstractInputPort("query", AbstractValue.Make(QueryObject()))
         n = max(1, len(approaches))
         self._xd = self.DeclareDiscreteState(np.zeros(n))
