@@ -172,6 +172,10 @@ class CollisionAwareController(LeafSystem):
         return (ob.static or speed < self._config.at_rest_speed_mps
                 or speed < self._config.moving_sigmas * ob.velocity_sigma)
 
+    def _known_at_rest(self, ob) -> bool:
+        # Static, or a track whose velocity is known and small: what the rover may wait for for good.
+        return ob.static or (ob.velocity_known and math.hypot(*ob.v_W) < self._config.at_rest_speed_mps)
+
     def free_distance(self, s_body: float, obstacles) -> tuple[float, int]:
         """How far the rover can drive along its path before its footprint, widened by
         ``corridor_margin_m`` on each side, meets an obstacle at rest; and that obstacle's id."""
@@ -286,8 +290,7 @@ class CollisionAwareController(LeafSystem):
                 continue
             # Kept for good only when known to stand still: a track whose speed is merely within
             # its uncertainty (a short-lived ghost of a passing car) is forgotten like a moving one.
-            known_at_rest = o.static or (o.velocity_known and math.hypot(*o.v_W) < cfg.at_rest_speed_mps)
-            if known_at_rest or t - o.stamp <= cfg.obstacle_memory_s:
+            if self._known_at_rest(o) or t - o.stamp <= cfg.obstacle_memory_s:
                 current.append(o)
         return current
 
@@ -371,7 +374,9 @@ class CollisionAwareController(LeafSystem):
                 accel = -self._max_decel
         steer = pure_pursuit_steer(px, py, yaw, self._path, cfg.lookahead_m, self._ego.wheelbase_m)
         ob = next((o for o in obstacles if o.id == threat), None)
-        at_rest = threat == GOAL or (ob is not None and self._at_rest(ob))
+        # Reported: is the threat something that will stay (the run may end on a lasting stop for
+        # it), not merely a track at rest within its uncertainty (a car that will move on).
+        at_rest = threat == GOAL or (ob is not None and self._known_at_rest(ob))
         where = ob.predicted_center(t) if ob is not None else (x[8], x[9])
         discrete_state.get_mutable_vector(self._xd).SetFromVector(
             [accel, steer, mode, threat, free, min_gap, last_high, float(at_rest), where[0], where[1]])
