@@ -116,11 +116,11 @@ def test_a_track_at_rest_only_within_its_uncertainty_is_treated_as_static_but_fo
     ghost = Obstacle(id=7, name="", source="camera", stamp=0.0, p_W=(1.2, 0.0), yaw=0.0,
                      half_extents=(0.25, 0.12), v_W=(0.0, -0.3), velocity_sigma=0.5)
     _, status = _step(c, ctx, [0, 0, 0, 1.2, 0, 0], [ghost], t=0.0)
-    # Stopped for, but not reported as staying (a lasting stop for it must not end a run).
-    assert status[0] == STOP and status[1] == 7 and status[4] == 0.0
+    # Treated as at rest, but not reported as staying (a lasting stop for it must not end a run).
+    assert status[0] == STOP and status[1] == 7 and status[4] == 1.0 and status[7] == 0.0
     c2, ctx2 = _controller()
     _, status = _step(c2, ctx2, [0, 0, 0, 1.2, 0, 0], [_wall(1.2)], t=0.0)
-    assert status[0] == STOP and status[4] == 1.0                  # a wall stays
+    assert status[0] == STOP and status[4] == 1.0 and status[7] == 1.0     # a wall stays
     _, status = _step(c, ctx, [0.4, 0, 0, 0.0, 0, 0], [], t=1.0)     # within the 2 s memory
     assert status[0] == STOP
     _, status = _step(c, ctx, [0.4, 0, 0, 0.0, 0, 0], [], t=5.0)

@@ -118,7 +118,9 @@ class EgoGeometry:
 class CollisionAwareController(LeafSystem):
     """Inputs: ``ego_state`` [x, y, yaw, vx, vy, yaw_rate] (estimate), ``obstacles`` (ObstacleList).
     Outputs: ``command`` [accel, steer]; ``status`` [mode, threat_id (-1 none), free_distance_m,
-    min_predicted_gap_m, threat_at_rest (0/1), threat_x, threat_y]."""
+    min_predicted_gap_m, threat_at_rest (0/1: treated as at rest, also when only within its
+    velocity uncertainty), threat_x, threat_y, threat_stays (0/1: known to stand still, what the
+    rover may wait for for good)]."""
 
     def __init__(self, config: ControllerConfig, path: Path, cruise_speed_mps: float,
                  ego: EgoGeometry, max_decel_mps2: float, max_accel_mps2: float,
@@ -148,9 +150,9 @@ class CollisionAwareController(LeafSystem):
         self._visible = self.DeclareVectorInputPort("visible_length", max(1, len(conflict_points)))
         self._v2i = self.DeclareVectorInputPort("v2i_stats", 5)
         # Discrete state: [accel, steer, mode, threat_id, free_distance, min_gap, time the mode was
-        # last demanded, threat_at_rest, threat_x, threat_y].
+        # last demanded, threat_at_rest, threat_x, threat_y, threat_stays].
         self._xd = self.DeclareDiscreteState(np.array([0.0, 0.0, CRUISE, -1.0, np.inf, np.inf, -np.inf, 0.0,
-                                                       np.nan, np.nan]))
+                                                       np.nan, np.nan, 0.0]))
         # Obstacles remembered from earlier inputs, by (source, id).
         self._memory = self.DeclareAbstractState(AbstractValue.Make(ObstacleList()))
         self.DeclarePeriodicDiscreteUpdateEvent(1.0 / config.rate_hz, 0.0, self._update)
@@ -160,7 +162,7 @@ class CollisionAwareController(LeafSystem):
         self.DeclareForcedUnrestrictedUpdateEvent(self._remember)
         self.DeclareVectorOutputPort("command", 2, self._calc_command,
                                      prerequisites_of_calc={self.xd_ticket()})
-        self.DeclareVectorOutputPort("status", 7, self._calc_status,
+        self.DeclareVectorOutputPort("status", 8, self._calc_status,
                                      prerequisites_of_calc={self.xd_ticket()})
 
     # -- risk ------------------------------------------------------------------------------------
@@ -374,19 +376,20 @@ class CollisionAwareController(LeafSystem):
                 accel = -self._max_decel
         steer = pure_pursuit_steer(px, py, yaw, self._path, cfg.lookahead_m, self._ego.wheelbase_m)
         ob = next((o for o in obstacles if o.id == threat), None)
-        # Reported: is the threat something that will stay (the run may end on a lasting stop for
-        # it), not merely a track at rest within its uncertainty (a car that will move on).
-        at_rest = threat == GOAL or (ob is not None and self._known_at_rest(ob))
+        at_rest = threat == GOAL or (ob is not None and self._at_rest(ob))
+        # Will it stay (a lasting stop for it may end a run), not merely a track at rest within
+        # its uncertainty (a car that will move on)?
+        stays = threat == GOAL or (ob is not None and self._known_at_rest(ob))
         where = ob.predicted_center(t) if ob is not None else (x[8], x[9])
         discrete_state.get_mutable_vector(self._xd).SetFromVector(
-            [accel, steer, mode, threat, free, min_gap, last_high, float(at_rest), where[0], where[1]])
+            [accel, steer, mode, threat, free, min_gap, last_high, float(at_rest), where[0], where[1], float(stays)])
 
     def _calc_command(self, context, output):
         output.SetFromVector(context.get_discrete_state(self._xd).get_value()[:2])
 
     def _calc_status(self, context, output):
         x = context.get_discrete_state(self._xd).get_value()
-        output.SetFromVector([x[2], x[3], min(x[4], 1e3), min(x[5], 1e3), x[7], x[8], x[9]])
+        output.SetFromVector([x[2], x[3], min(x[4], 1e3), min(x[5], 1e3), x[7], x[8], x[9], x[10]])
 
     def set_initial_command(self, context, accel: float = 0.0) -> None:
         x = context.get_discrete_state(self._xd).get_value().copy()

@@ -141,7 +141,7 @@ def simulate(scenario: Scenario, name: str = "scenario", meshcat=None, record: b
         # car), ends the run; a stop for a moving agent waits for it to pass. So does a rover
         # held by caution alone (nothing can vouch for the hidden lane: it would wait for ever).
         for reason, holds, duration in (
-                ("stopped", still and status[0] >= STOP and status[4] > 0.5, standstill_s),
+                ("stopped", still and status[0] >= STOP and status[7] > 0.5, standstill_s),
                 ("held by caution", caution_standstill_s > 0 and still and int(status[1]) == CAUTION,
                  caution_standstill_s)):
             if not holds:

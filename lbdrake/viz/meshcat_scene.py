@@ -157,7 +157,7 @@ class ControllerVisualizer(LeafSystem):
         self._prefix = prefix
         self._horizon = horizon_s
         self._approaches = list(approaches)
-        self._status = self.DeclareVectorInputPort("status", 7)
+        self._status = self.DeclareVectorInputPort("status", 8)
         self._ego = self.DeclareVectorInputPort("ego_state", 6)
         self._obstacles = self.DeclareAbstractInputPort("obstacles", AbstractValue.Make(ObstacleList()))
         self._visible = self.DeclareVectorInputPort("visible_length", max(1, len(self._approaches)))
