@@ -544,7 +544,7 @@ def _pole_camera_lane_coverage(s: Scenario, raycaster) -> list[float]:
     cam = s.infrastructure_camera
     tan_h = math.tan(math.radians(cam.hfov_deg) / 2)
     coverage = CameraCoverage(camera_pose(cam), tan_h, tan_h * cam.height / cam.width, cam.max_range_m)
-    return list(fixed_sensor_visible_lengths(s.occlusion_approaches, raycaster, camera_pose(cam), coverage))
+    return list(fixed_sensor_visible_lengths(s.occlusion_approaches, raycaster, [coverage]))
 
 
 def _calibrate_pole_camera(diagram, plant, scene_graph, s: Scenario, pole_camera, vehicles):

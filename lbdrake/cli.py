@@ -159,18 +159,14 @@ def _reproduce(args) -> int:
 def _sweep(args) -> int:
     from lbdrake.evaluation.sweep import SweepPlan, parse_vary, sweep
 
-    from lbdrake.evaluation.report import parse_map, write_report
+    from lbdrake.evaluation.report import check_map_keys, parse_map, write_report
 
     plan = SweepPlan(file=args.file, scenario=args.scenario, sets=tuple(args.overrides),
                      vary=parse_vary(args.vary), trials=args.trials, seed=args.seed)
     if args.workers <= 0:
         raise ScenarioError(f"--workers: must be > 0, got {args.workers}")
     maps = [parse_map(m) for m in args.maps]
-    for kx, ky, _ in maps:                 # a bad map fails now, not after the sweep
-        for key in (kx, ky):
-            if key not in plan.vary or key == "policy":
-                raise ScenarioError(f"--map: '{key}' is not a --vary key of this sweep "
-                                    f"({', '.join(k for k in plan.vary if k != 'policy') or 'none'})")
+    check_map_keys(maps, [k for k in plan.vary if k != "policy"])     # fails now, not after the sweep
     sweep(plan, Path(args.out), workers=args.workers, scheduler=args.scheduler, resume=args.resume,
           progress=not args.no_progress, log=lambda m: print(m, flush=True))
     if args.report:

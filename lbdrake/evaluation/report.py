@@ -88,6 +88,15 @@ def parse_map(text: str) -> tuple[str, str, str]:
     return parts[0], parts[1], metric
 
 
+def check_map_keys(maps, keys: list[str], what: str = "a --vary key of this sweep") -> None:
+    """Every key of the (key_x, key_y, metric) maps is one of ``keys``; else a ScenarioError."""
+    from lbdrake.scenario import ScenarioError
+    for kx, ky, _ in maps:
+        for key in (kx, ky):
+            if key not in keys:
+                raise ScenarioError(f"--map: '{key}' is not {what} ({', '.join(keys) or 'none'})")
+
+
 def map_rates(rs: list[dict], kx: str, ky: str, metric: str, bins: int = 8):
     """The outcome map's cells: x and y bin edges and the rate per cell (x, y), masked where no
     trial fell."""
@@ -104,7 +113,6 @@ def map_rates(rs: list[dict], kx: str, ky: str, metric: str, bins: int = 8):
 
 def _draw_map(fig, ax, rs: list[dict], kx: str | None, ky: str | None, metric: str) -> None:
     label, counts = MAP_METRICS[metric]
-    hit = np.array([counts(r) for r in rs], float)
     if kx and ky and rs:
         bx, by, rate = map_rates(rs, kx, ky, metric)
         import matplotlib.pyplot as plt
@@ -114,7 +122,9 @@ def _draw_map(fig, ax, rs: list[dict], kx: str | None, ky: str | None, metric: s
         ax.set_xlabel(kx)
         ax.set_ylabel(ky)
         fig.colorbar(im, ax=ax, label=label)
-    elif kx and rs:
+        return
+    hit = np.array([counts(r) for r in rs], float)
+    if kx and rs:
         x = np.array([_num(r[f"vary:{kx}"]) for r in rs])
         bx = np.linspace(x.min(), x.max() + 1e-9, 11)
         idx = np.clip(np.digitize(x, bx) - 1, 0, len(bx) - 2)
@@ -150,12 +160,8 @@ def write_report(folder: Path, maps=()) -> list[Path]:
 
     # Outcome maps, one panel per policy.
     numeric = [k[5:] for k in _numeric_vary_keys(ok)] if ok else []
-    for kx, ky, _ in maps:
-        for key in (kx, ky):
-            if key not in numeric:
-                raise ScenarioError(f"--map: '{key}' is not a numeric --vary key of this sweep "
-                                    f"(numeric: {', '.join(numeric) or 'none'})")
-    maps = list(maps) or [((numeric + [None, None])[0], (numeric + [None, None])[1], "collision")]
+    check_map_keys(maps, numeric, "a numeric --vary key of this sweep")
+    maps = list(maps) or [(*(numeric + [None, None])[:2], "collision")]
     for m, (kx, ky, metric) in enumerate(maps):
         fig, axes = plt.subplots(1, len(policies), figsize=(4.8 * len(policies), 4.0), squeeze=False)
         for ax, policy in zip(axes[0], policies):

@@ -74,27 +74,54 @@ def _lane_samples(approach: ApproachConfig, spacing_m: float):
     return s, xy, float(approach.height_m)
 
 
-def fixed_sensor_visible_lengths(approaches, raycaster, X_WS: RigidTransform, coverage: CameraCoverage,
-                                 spacing_m: float = 0.25) -> np.ndarray:
-    """Visible length of each approach from a world-fixed camera (the pole camera): along the
-    lane from the conflict point to the first point outside its frustum or depth range, or hidden
-    from it by the static scene."""
+def _static_geometry(raycaster) -> np.ndarray:
+    """Per raycaster geometry index, and for a miss (-1, the last entry): part of the static scene?"""
+    moving = set(raycaster.dynamic_frames)
+    return np.array([g.frame_id not in moving for g in raycaster.geometries] + [False])
+
+
+def observed_points(raycaster, is_static: np.ndarray, X_WB: RigidTransform, coverages, poses: dict,
+                    xy: np.ndarray, height_m: float) -> np.ndarray:
+    """Which ground points (N, 2) some sensor (coverages, mounted at X_BS on a body at X_WB) sees
+    and could detect a phantom at. Only the static scene hides a lane: a moving body would be
+    seen itself. ``poses``: every moving frame's pose, for the ray cast."""
+    target = np.column_stack([xy, np.full(len(xy), 0.5 * height_m)])
+    foot = np.column_stack([xy, np.zeros(len(xy))])
+    out = np.zeros(len(xy), bool)
+    for cov in coverages:
+        X_WS = X_WB @ cov.X_BS
+        o = X_WS.translation()
+        R = X_WS.rotation().matrix()
+        ok = cov.detects((foot - o) @ R, (target - o) @ R, height_m, float(o[2]))
+        idx = np.flatnonzero(ok & ~out)
+        if len(idx) == 0:
+            continue
+        d = target[idx] - o
+        dist = np.linalg.norm(d, axis=1)
+        hits = raycaster.cast(o[None, :], d / dist[:, None], poses)
+        blocked = is_static[hits.geometry] & (hits.t_hit < dist - 0.05)
+        out[idx[~blocked]] = True
+    return out
+
+
+def _visible_length(s: np.ndarray, seen: np.ndarray) -> float:
+    """Arc length of the first sample not observed (the whole lane when all are)."""
+    hidden = np.flatnonzero(~seen)
+    return float(s[hidden[0]]) if len(hidden) else float(s[-1])
+
+
+def fixed_sensor_visible_lengths(approaches, raycaster, coverages, spacing_m: float = 0.25) -> np.ndarray:
+    """Visible length of each approach from world-fixed sensors (the pole camera; each coverage's
+    X_BS is its pose in the world): along the lane from the conflict point to the first point
+    outside their frustum or depth range, or hidden from them by the static scene."""
     far = RigidTransform([0.0, 0.0, -1e4])          # moving bodies out of the way: walls only
     poses = {f: far for f in raycaster.dynamic_frames}
-    o = X_WS.translation()
-    R = X_WS.rotation().matrix()
+    is_static = _static_geometry(raycaster)
     out = []
     for a in approaches:
         s, xy, h = _lane_samples(a, spacing_m)
-        target = np.column_stack([xy, np.full(len(xy), 0.5 * h)])
-        foot = np.column_stack([xy, np.zeros(len(xy))])
-        seen = coverage.detects((foot - o) @ R, (target - o) @ R, h, float(o[2]))
-        d = target - o
-        dist = np.linalg.norm(d, axis=1)
-        hits = raycaster.cast(o[None, :], d / dist[:, None], poses)
-        seen &= ~((hits.geometry >= 0) & (hits.t_hit < dist - 0.05))
-        hidden = np.flatnonzero(~seen)
-        out.append(float(s[hidden[0]]) if len(hidden) else float(s[-1]))
+        out.append(_visible_length(s, observed_points(raycaster, is_static, RigidTransform(), coverages,
+                                                      poses, xy, h)))
     return np.asarray(out)
 
 
@@ -109,6 +136,7 @@ class OcclusionMonitor(LeafSystem):
         self._ego = ego_frame_id
         self._coverages = list(coverages)
         self._samples = [_lane_samples(a, spacing_m) for a in approaches]
+        self._is_static = _static_geometry(raycaster)
         self._query = self.DeclareAbstractInputPort("query", AbstractValue.Make(QueryObject()))
         n = max(1, len(approaches))
         self._xd = self.DeclareDiscreteState(np.zeros(n))
@@ -117,34 +145,13 @@ class OcclusionMonitor(LeafSystem):
         self.DeclareStateOutputPort("visible_length", self._xd)
 
     def observed(self, query, xy: np.ndarray, height_m: float) -> np.ndarray:
-        """Which ground points (N, 2) some sensor sees and could detect a phantom at."""
-        X_WB = query.GetPoseInWorld(self._ego)
+        """Which ground points (N, 2) some rover sensor sees and could detect a phantom at."""
         poses = {f: query.GetPoseInWorld(f) for f in self._rc.dynamic_frames}
-        target = np.column_stack([xy, np.full(len(xy), 0.5 * height_m)])
-        foot = np.column_stack([xy, np.zeros(len(xy))])
-        out = np.zeros(len(xy), bool)
-        for cov in self._coverages:
-            X_WS = X_WB @ cov.X_BS
-            o = X_WS.translation()
-            R = X_WS.rotation().matrix()
-            ok = cov.detects((foot - o) @ R, (target - o) @ R, height_m, float(o[2]))
-            idx = np.flatnonzero(ok & ~out)
-            if len(idx) == 0:
-                continue
-            d = target[idx] - o
-            dist = np.linalg.norm(d, axis=1)
-            hits = self._rc.cast(o[None, :], d / dist[:, None], poses)
-            # Only the static scene hides a lane (a moving body would be seen itself).
-            blocked = np.array([g >= 0 and self._rc.geometries[g].frame_id not in poses for g in hits.geometry])
-            blocked &= hits.t_hit < dist - 0.05
-            out[idx[~blocked]] = True
-        return out
+        return observed_points(self._rc, self._is_static, query.GetPoseInWorld(self._ego), self._coverages,
+                               poses, xy, height_m)
 
     def visible_lengths(self, query) -> np.ndarray:
-        out = []
-        for s, xy, h in self._samples:
-            hidden = np.flatnonzero(~self.observed(query, xy, h))
-            out.append(float(s[hidden[0]]) if len(hidden) else float(s[-1]))
+        out = [_visible_length(s, self.observed(query, xy, h)) for s, xy, h in self._samples]
         return np.asarray(out if out else [0.0])
 
     def _update(self, context, discrete_state):

@@ -347,25 +347,18 @@ class OraclePerception(LeafSystem):
     # -- outputs -----------------------------------------------------------------------------------
 
     def _calc_obstacles(self, context, output):
-        captures = context.get_abstract_state(self._captures).get_value()
-        t = context.get_time()
-        out = []
-        for channel, items in captures.pending.items():
-            # The camera channel leaves by camera_obstacles (the V2I link carries it on).
-            if channel == "camera" or (channel == "onboard" and not self._report_onboard):
-                continue
-            latency = self._latency[channel]
-            ready = [obs for (stamp, obs) in items if stamp + latency <= t + 1e-9]
-            if ready:
-                out.extend(ready[-1])
-        output.set_value(ObstacleList(tuple(out)))
+        # The camera channel leaves by camera_obstacles (the V2I link carries it on).
+        output.set_value(ObstacleList(self._newest_ready(context, "onboard") if self._report_onboard else ()))
 
     def _calc_camera_obstacles(self, context, output):
-        captures = context.get_abstract_state(self._captures).get_value()
+        output.set_value(ObstacleList(self._newest_ready(context, "camera")))
+
+    def _newest_ready(self, context, channel: str) -> tuple:
+        """The channel's newest capture whose latency has passed (empty before the first)."""
+        items = context.get_abstract_state(self._captures).get_value().pending.get(channel, ())
         t = context.get_time()
-        ready = [obs for (stamp, obs) in captures.pending.get("camera", ())
-                 if stamp + self._latency["camera"] <= t + 1e-9]
-        output.set_value(ObstacleList(tuple(ready[-1]) if ready else ()))
+        ready = [obs for (stamp, obs) in items if stamp + self._latency[channel] <= t + 1e-9]
+        return tuple(ready[-1]) if ready else ()
 
     def _calc_first_observed(self, context, output):
         first = context.get_abstract_state(self._captures).get_value().first_seen

@@ -112,24 +112,25 @@ def simulate(scenario: Scenario, name: str = "scenario", meshcat=None, record: b
     # The monitor runs after every step of every event source (plant, lidar slices, cameras...).
     # Contact can change only when the plant steps; the end rules are checked at the
     # controller's rate (they are about seconds-long holds and a 5 cm margin).
-    checked_step = [-1]
-    next_rules = [0.0]
+    checked_step = -1
+    next_rules = 0.0
     plant_dt = scenario.simulation.plant_time_step_s
     rules_dt = 1.0 / scenario.controller.rate_hz
 
     def monitor(root_context):
+        nonlocal checked_step, next_rules
         t = root_context.get_time()
         step = int(t / plant_dt + 1e-6)          # the plant step whose state this is
-        if step == checked_step[0]:
+        if step == checked_step:
             return EventStatus.Succeeded()
-        checked_step[0] = step
+        checked_step = step
         c = contact_port.Eval(monitor_context)
         if c[0] > 0.5:
             end.update(reason="collision", contact=(t, int(c[1]), float(c[2])))
             return EventStatus.ReachedTermination(built.diagram, "collision")
-        if t < next_rules[0]:
+        if t < next_rules:
             return EventStatus.Succeeded()
-        next_rules[0] = t + 0.999 * rules_dt
+        next_rules = t + 0.999 * rules_dt
         x = state_port.Eval(ego_context)
         speed = math.hypot(x[3], x[4])
         if s_junction is not None and built.ego.path.project(x[:2])[0] - built.ego.rear_length >= s_junction + 0.05:
