@@ -38,7 +38,8 @@ from lbdrake.estimation.body_pose import BodyPose
 from lbdrake.estimation.ekf import Ekf
 from lbdrake.estimation.scan_matcher import ScanMatcher
 from lbdrake.mapping.prior_map import PriorMap, build_prior_map
-from lbdrake.scenario import Scenario, ScenarioError
+from lbdrake.errors import ScenarioError
+from lbdrake.scenario import Scenario
 from lbdrake.sensors.gnss import Gnss
 from lbdrake.sensors.imu import Imu
 from lbdrake.sim.collision_monitor import CollisionMonitor

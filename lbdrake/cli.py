@@ -7,7 +7,8 @@ import os
 import sys
 from pathlib import Path
 
-from lbdrake.scenario import ScenarioError, load_scenario
+from lbdrake.errors import ScenarioError
+from lbdrake.scenario import load_scenario
 
 
 def _add_scenario_args(p: argparse.ArgumentParser) -> None:

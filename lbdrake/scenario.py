@@ -21,6 +21,7 @@ from pathlib import Path
 import yaml
 from pydrake.common.yaml import yaml_load_typed
 
+from lbdrake.errors import ScenarioError  # noqa: F401  (re-exported: lbdrake.scenario.ScenarioError)
 from lbdrake.comms.v2i_link import V2iConfig
 from lbdrake.control.collision_aware_controller import ControllerConfig
 from lbdrake.perception.camera_detector import CameraDetectorConfig
@@ -46,10 +47,6 @@ PERCEPTION_SOURCES = ("oracle", "sensors")
 # and the controller reads the estimate; ekf_passive: the EKF runs but the rover drives on
 # ground truth, so that estimator variants are compared on one and the same drive.
 LOCALIZATIONS = ("ground_truth", "ekf", "ekf_passive")
-
-
-class ScenarioError(ValueError):
-    """A scenario file, name or field is wrong; the message is one line meant for the user."""
 
 
 def _rover_dynamics() -> VehicleDynamicsConfig:

@@ -6,7 +6,9 @@ import numpy as np
 import pytest
 from pydrake.common.value import AbstractValue
 
-from lbdrake.control.collision_aware_controller import (CRUISE, SLOW, STOP, CollisionAwareController,
+from lbdrake.control.collision_aware_controller import Mode
+CRUISE, SLOW, STOP = Mode.CRUISE, Mode.SLOW, Mode.STOP  # temporary: the test helper rewrites this file
+from lbdrake.control.collision_aware_controller import (CollisionAwareController,
                                                         ControllerConfig, EgoGeometry)
 from lbdrake.control.path import Path
 from lbdrake.perception.obstacles import Obstacle, ObstacleList

@@ -11,10 +11,12 @@ ignores older ones that arrive late (counted). All randomness from the scenario 
 import dataclasses as dc
 
 import numpy as np
+from pydrake.common.containers import namedview
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
 from lbdrake.perception.obstacles import ObstacleList
+from lbdrake.errors import ScenarioError
 
 
 @dc.dataclass
@@ -30,7 +32,6 @@ class V2iConfig:
     burst_loss: float = 1.0
 
     def validate(self, prefix: str) -> None:
-        from lbdrake.scenario import ScenarioError
         if not self.rate_hz > 0:
             raise ScenarioError(f"field '{prefix}.rate_hz': must be > 0, got {self.rate_hz}")
         if self.latency_s < 0 or self.jitter_s < 0:
@@ -57,10 +58,14 @@ class _LinkState:
         return self
 
 
+# The ``stats`` output: messages sent, delivered, lost, arrived out of date (overtaken by a newer
+# one), and the age of the newest received data (s since its capture; inf before any).
+V2iStats = namedview("V2iStats", ["sent", "delivered", "lost", "stale_arrivals", "data_age_s"])
+
+
 class V2iLink(LeafSystem):
     """Input ``tracks`` (ObstacleList, sender side). Outputs ``received`` (the newest delivered
-    message's ObstacleList) and ``stats`` [sent, delivered, lost, stale arrivals, age of the
-    newest received data (s, inf before any)]."""
+    message's ObstacleList) and ``stats`` (``V2iStats``)."""
 
     def __init__(self, config: V2iConfig, seed: int, name: str = "v2i_link"):
         super().__init__()
@@ -76,7 +81,7 @@ class V2iLink(LeafSystem):
         self.DeclareAbstractOutputPort("received", lambda: AbstractValue.Make(ObstacleList()),
                                        lambda c, o: o.set_value(c.get_abstract_state(self._state).get_value().received),
                                        prerequisites_of_calc={self.xa_ticket()})
-        self.DeclareVectorOutputPort("stats", 5, self._calc_stats,
+        self.DeclareVectorOutputPort("stats", len(V2iStats.get_fields()), self._calc_stats,
                                      prerequisites_of_calc={self.xa_ticket(), self.time_ticket()})
 
     def _send(self, context, state):
@@ -117,5 +122,7 @@ class V2iLink(LeafSystem):
 
     def _calc_stats(self, context, output):
         s: _LinkState = context.get_abstract_state(self._state).get_value()
-        output.SetFromVector([s.sent, s.delivered, s.lost, s.stale_arrivals,
-                              context.get_time() - s.received_capture])
+        stats = V2iStats(np.zeros(len(V2iStats.get_fields())))
+        stats.sent, stats.delivered, stats.lost, stats.stale_arrivals = s.sent, s.delivered, s.lost, s.stale_arrivals
+        stats.data_age_s = context.get_time() - s.received_capture
+        output.SetFromVector(stats[:])

@@ -1,4 +1,4 @@
-"""The rover's collision-aware controller (v0): path following, cruise speed, braking on obstacles.
+"""The rover's collision-aware controller: path following, cruise speed, braking on obstacles.
 
 * Path following: pure pursuit on the rover's path.
 * Obstacles at rest (static, or slower than ``at_rest_speed_mps``): the free distance along the path to the first obstacle footprint that the
@@ -11,24 +11,52 @@
   the time needed to stop plus ``slow_margin_s`` slows the rover; a nearer one stops it.
 * Hysteresis: the mode only relaxes after ``resume_clear_s`` without the risk that set it.
 
-Modes: 0 cruise, 1 slow, 2 stop.
+Modes (``Mode``): cruise, slow, stop. The threat is an obstacle id, or one of ``ThreatMarker``
+(none, the end of the path, a phantom behind an occlusion). ``ControllerStatus`` names the
+``status`` output's fields; ``ControllerState`` the discrete state's.
 """
 
 
 import dataclasses as dc
+import enum
 import math
 
 import numpy as np
+from pydrake.common.containers import namedview
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
+from lbdrake.comms.v2i_link import V2iStats
 from lbdrake.control.path import Path, pure_pursuit_steer
 from lbdrake.perception.obstacles import ObstacleList
+from lbdrake.errors import ScenarioError
 
-CRUISE, SLOW, STOP = 0, 1, 2
-GOAL = -2           # threat id of the end of the path
-CAUTION = -3        # threat id of a phantom behind an occlusion
-MODE_NAMES = {CRUISE: "cruise", SLOW: "slow", STOP: "stop"}
+
+
+class Mode(enum.IntEnum):
+    """What the controller does; ordered: a higher mode is more restrictive."""
+    CRUISE = 0
+    SLOW = 1
+    STOP = 2
+
+
+class ThreatMarker(enum.IntEnum):
+    """Threat ids that are not obstacles (obstacle ids are >= 0)."""
+    NONE = -1
+    GOAL = -2           # the end of the path
+    CAUTION = -3        # a phantom agent behind an occlusion
+
+
+# The ``status`` output: mode, threat id, free distance along the path (m), minimum predicted gap
+# (m), threat treated as at rest (0/1: also when only within its velocity uncertainty), where the
+# threat is (x, y), threat known to stand still (0/1: what the rover may wait for for good).
+ControllerStatus = namedview("ControllerStatus", [
+    "mode", "threat_id", "free_distance_m", "min_predicted_gap_m", "threat_at_rest", "threat_x", "threat_y",
+    "threat_stays"])
+# The discrete state: the command, the status fields and when the current mode was last demanded.
+ControllerState = namedview("ControllerState", [
+    "accel", "steer", "mode", "threat_id", "free_distance_m", "min_gap_m", "last_demanded_s", "threat_at_rest",
+    "threat_x", "threat_y", "threat_stays"])
 
 
 @dc.dataclass
@@ -85,7 +113,6 @@ class ControllerConfig:
     brake_onset_decel_mps2: float = 0.5
 
     def validate(self, prefix: str = "controller") -> None:
-        from lbdrake.scenario import ScenarioError
         for f in dc.fields(self):
             v = getattr(self, f.name)
             if f.name in ("stop_at_path_end",):
@@ -117,10 +144,7 @@ class EgoGeometry:
 
 class CollisionAwareController(LeafSystem):
     """Inputs: ``ego_state`` [x, y, yaw, vx, vy, yaw_rate] (estimate), ``obstacles`` (ObstacleList).
-    Outputs: ``command`` [accel, steer]; ``status`` [mode, threat_id (-1 none), free_distance_m,
-    min_predicted_gap_m, threat_at_rest (0/1: treated as at rest, also when only within its
-    velocity uncertainty), threat_x, threat_y, threat_stays (0/1: known to stand still, what the
-    rover may wait for for good)]."""
+    Outputs: ``command`` [accel, steer]; ``status`` (``ControllerStatus``)."""
 
     def __init__(self, config: ControllerConfig, path: Path, cruise_speed_mps: float,
                  ego: EgoGeometry, max_decel_mps2: float, max_accel_mps2: float,
@@ -148,11 +172,13 @@ class CollisionAwareController(LeafSystem):
         self._obstacles = self.DeclareAbstractInputPort("obstacles", AbstractValue.Make(ObstacleList()))
         # Optional: visible length of each hidden approach, and the V2I link's stats.
         self._visible = self.DeclareVectorInputPort("visible_length", max(1, len(conflict_points)))
-        self._v2i = self.DeclareVectorInputPort("v2i_stats", 5)
-        # Discrete state: [accel, steer, mode, threat_id, free_distance, min_gap, time the mode was
-        # last demanded, threat_at_rest, threat_x, threat_y, threat_stays].
-        self._xd = self.DeclareDiscreteState(np.array([0.0, 0.0, CRUISE, -1.0, np.inf, np.inf, -np.inf, 0.0,
-                                                       np.nan, np.nan, 0.0]))
+        self._v2i = self.DeclareVectorInputPort("v2i_stats", len(V2iStats.get_fields()))
+        x0 = ControllerState(np.zeros(len(ControllerState.get_fields())))
+        x0.mode, x0.threat_id = Mode.CRUISE, ThreatMarker.NONE
+        x0.free_distance_m = x0.min_gap_m = np.inf
+        x0.last_demanded_s = -np.inf
+        x0.threat_x = x0.threat_y = np.nan
+        self._xd = self.DeclareDiscreteState(x0[:])
         # Obstacles remembered from earlier inputs, by (source, id).
         self._memory = self.DeclareAbstractState(AbstractValue.Make(ObstacleList()))
         self.DeclarePeriodicDiscreteUpdateEvent(1.0 / config.rate_hz, 0.0, self._update)
@@ -162,7 +188,7 @@ class CollisionAwareController(LeafSystem):
         self.DeclareForcedUnrestrictedUpdateEvent(self._remember)
         self.DeclareVectorOutputPort("command", 2, self._calc_command,
                                      prerequisites_of_calc={self.xd_ticket()})
-        self.DeclareVectorOutputPort("status", 8, self._calc_status,
+        self.DeclareVectorOutputPort("status", len(ControllerStatus.get_fields()), self._calc_status,
                                      prerequisites_of_calc={self.xd_ticket()})
 
     # -- risk ------------------------------------------------------------------------------------
@@ -235,7 +261,7 @@ class CollisionAwareController(LeafSystem):
             return math.inf
         v2i_age = math.inf
         if self._caution == "when_v2i_stale" and self._v2i.HasValue(context):
-            v2i_age = float(self._v2i.Eval(context)[4])
+            v2i_age = float(V2iStats(self._v2i.Eval(context)).data_age_s)
             if v2i_age <= cfg.v2i_fresh_s:
                 return math.inf
         visible = self._visible.Eval(context) if self._visible.HasValue(context) else np.zeros(len(self._conflict_s))
@@ -326,8 +352,8 @@ class CollisionAwareController(LeafSystem):
 
     def _update(self, context, discrete_state):
         cfg = self._config
-        x = context.get_discrete_state(self._xd).get_value().copy()
-        mode_prev, last_high = int(x[2]), x[6]
+        x = ControllerState(context.get_discrete_state(self._xd).get_value().copy())
+        mode_prev, last_high = int(x.mode), x.last_demanded_s
         px, py, yaw, vx, vy, _ = self._ego_state.Eval(context)
         obstacles = self._merged_obstacles(context)
         t = context.get_time()
@@ -338,36 +364,36 @@ class CollisionAwareController(LeafSystem):
         if cfg.stop_at_path_end:
             to_goal = self._path.length - (s_body + self._ego.half_length_m) + cfg.stop_margin_m
             if to_goal < free:
-                free, static_id = to_goal, GOAL
+                free, static_id = to_goal, ThreatMarker.GOAL
         t_conflict, moving_id, min_gap = self.moving_risk(t, s_body, max(speed, 0.0), obstacles)
 
         v = max(speed, 0.0)
         need = self._stopping_distance(v) + v / cfg.rate_hz + cfg.stop_margin_m
-        mode, threat = CRUISE, -1
+        mode, threat = Mode.CRUISE, ThreatMarker.NONE
         if free <= need:
-            mode, threat = STOP, static_id
+            mode, threat = Mode.STOP, static_id
         if math.isfinite(t_conflict):
             t_stop = self._stopping_distance(v) / max(v, 0.1)
-            risk_mode = SLOW if t_conflict > t_stop + cfg.slow_margin_s else STOP
+            risk_mode = Mode.SLOW if t_conflict > t_stop + cfg.slow_margin_s else Mode.STOP
             if risk_mode > mode:
                 mode, threat = risk_mode, moving_id
         # Hysteresis: relax to a lower mode only after resume_clear_s without the higher one.
         if mode >= mode_prev:
             last_high = t
         elif t - last_high < cfg.resume_clear_s:
-            mode, threat = mode_prev, int(x[3])
+            mode, threat = mode_prev, int(x.threat_id)
         else:
             last_high = t
 
         v_caution = self.caution_speed(context, s_body, max(speed, 0.0))
-        if mode == STOP:
+        if mode == Mode.STOP:
             accel = -self._max_decel
         else:
-            target = self._cruise * (cfg.slow_speed_fraction if mode == SLOW else 1.0)
+            target = self._cruise * (cfg.slow_speed_fraction if mode == Mode.SLOW else 1.0)
             if v_caution < target:
                 target = v_caution
-                mode = max(mode, SLOW)
-                threat = threat if threat >= 0 else CAUTION
+                mode = max(mode, Mode.SLOW)
+                threat = threat if threat >= 0 else ThreatMarker.CAUTION
             accel = cfg.speed_gain_per_s * (target - speed)
             accel = min(max(accel, -cfg.comfort_accel_mps2), min(cfg.comfort_accel_mps2, self._max_accel))
             if speed > v_caution + 0.02:
@@ -376,25 +402,28 @@ class CollisionAwareController(LeafSystem):
                 accel = -self._max_decel
         steer = pure_pursuit_steer(px, py, yaw, self._path, cfg.lookahead_m, self._ego.wheelbase_m)
         ob = next((o for o in obstacles if o.id == threat), None)
-        at_rest = threat == GOAL or (ob is not None and self._at_rest(ob))
+        at_rest = threat == ThreatMarker.GOAL or (ob is not None and self._at_rest(ob))
         # Will it stay (a lasting stop for it may end a run), not merely a track at rest within
         # its uncertainty (a car that will move on)?
-        stays = threat == GOAL or (ob is not None and self._known_at_rest(ob))
-        where = ob.predicted_center(t) if ob is not None else (x[8], x[9])
-        discrete_state.get_mutable_vector(self._xd).SetFromVector(
-            [accel, steer, mode, threat, free, min_gap, last_high, float(at_rest), where[0], where[1], float(stays)])
+        stays = threat == ThreatMarker.GOAL or (ob is not None and self._known_at_rest(ob))
+        where = ob.predicted_center(t) if ob is not None else (x.threat_x, x.threat_y)
+        x.accel, x.steer, x.mode, x.threat_id = accel, steer, int(mode), int(threat)
+        x.free_distance_m, x.min_gap_m, x.last_demanded_s = free, min_gap, last_high
+        x.threat_at_rest, x.threat_x, x.threat_y, x.threat_stays = float(at_rest), where[0], where[1], float(stays)
+        discrete_state.get_mutable_vector(self._xd).SetFromVector(x[:])
 
     def _calc_command(self, context, output):
-        output.SetFromVector(context.get_discrete_state(self._xd).get_value()[:2])
+        x = ControllerState(context.get_discrete_state(self._xd).get_value())
+        output.SetFromVector([x.accel, x.steer])
 
     def _calc_status(self, context, output):
-        x = context.get_discrete_state(self._xd).get_value()
-        output.SetFromVector([x[2], x[3], min(x[4], 1e3), min(x[5], 1e3), x[7], x[8], x[9], x[10]])
-
-    def set_initial_command(self, context, accel: float = 0.0) -> None:
-        x = context.get_discrete_state(self._xd).get_value().copy()
-        x[0] = accel
-        context.get_mutable_discrete_state(self._xd).SetFromVector(x)
+        x = ControllerState(context.get_discrete_state(self._xd).get_value())
+        status = ControllerStatus(np.zeros(len(ControllerStatus.get_fields())))
+        status.mode, status.threat_id = x.mode, x.threat_id
+        status.free_distance_m, status.min_predicted_gap_m = min(x.free_distance_m, 1e3), min(x.min_gap_m, 1e3)
+        status.threat_at_rest, status.threat_x, status.threat_y = x.threat_at_rest, x.threat_x, x.threat_y
+        status.threat_stays = x.threat_stays
+        output.SetFromVector(status[:])
 
 
 def _rectangles_overlap(centres, headings, half, c_b, yaw_b, half_b) -> np.ndarray:

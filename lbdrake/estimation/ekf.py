@@ -16,10 +16,12 @@ import dataclasses as dc
 import math
 
 import numpy as np
+from pydrake.common.containers import namedview
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 from pydrake.systems.framework import LeafSystem
 
 from lbdrake.sensors.imu import G, IMU_GRADES
+from lbdrake.errors import ScenarioError
 
 # chi-square quantiles (dof 1..6): 0.999 for gating; 0.025 / 0.975 for consistency checks.
 CHI2_999 = (10.828, 13.816, 16.266, 18.467, 20.515, 22.458)
@@ -52,7 +54,6 @@ class EkfConfig:
     min_imu_rate_hz: float = 100.0
 
     def validate(self, prefix: str, imu_rate_hz: float) -> None:
-        from lbdrake.scenario import ScenarioError
         if self.scan_update not in ("pose", "position_heading"):
             raise ScenarioError(f"field '{prefix}.scan_update': 'pose' or 'position_heading'")
         if imu_rate_hz < self.min_imu_rate_hz:
@@ -103,14 +104,19 @@ class _Layout:
 
 L = _Layout
 
+# The ``innovation`` output: the last normalised innovation squared of each update (scan, with its
+# degrees of freedom; GNSS; non-holonomic constraint) and the running counts of accepted and
+# Mahalanobis-gated scan and GNSS updates.
+EkfInnovation = namedview("EkfInnovation", [
+    "scan_nis", "scan_dof", "gnss_nis", "nhc_nis", "scan_accepted", "scan_gated", "gnss_accepted", "gnss_gated"])
+
 
 class Ekf(LeafSystem):
     """Inputs ``imu`` [f (3), w (3), stamp], ``scan_pose`` [stamp, accepted, x, y, z, r, p, y],
     ``scan_covariance`` (36), ``gnss`` [x, y, z, valid, sigma_h, sigma_v, stamp].
     Outputs ``ego_state`` [x, y, yaw, vx, vy, yaw_rate] (what the controller and deskew read),
     ``pose`` [x, y, z, roll, pitch, yaw], ``state`` (16 nominal), ``covariance`` (225),
-    ``innovation`` [scan NIS, scan dof, gnss NIS, nhc NIS, scan accepted, scan gated, gnss
-    accepted, gnss gated]."""
+    ``innovation`` (``EkfInnovation``)."""
 
     def __init__(self, config: EkfConfig, imu_grade: str, imu_rate_hz: float, X_WB0: RigidTransform,
                  v_W0, imu_noise_scale: float = 1.0, nonholonomic_point_B=(0.0, 0.0, 0.0), name: str = "ekf"):
@@ -158,7 +164,7 @@ class Ekf(LeafSystem):
                                      prerequisites_of_calc=deps)
         self.DeclareVectorOutputPort("covariance", 225, lambda ctx, o: o.SetFromVector(ctx.get_discrete_state(self._xd).value()[L.P]),
                                      prerequisites_of_calc=deps)
-        self.DeclareVectorOutputPort("innovation", 8, self._calc_innovation, prerequisites_of_calc=deps)
+        self.DeclareVectorOutputPort("innovation", len(EkfInnovation.get_fields()), self._calc_innovation, prerequisites_of_calc=deps)
 
     # -- helpers -----------------------------------------------------------------------------------
 

@@ -16,6 +16,7 @@ import time
 
 import numpy as np
 import open3d as o3d
+from pydrake.common.containers import namedview
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.systems.framework import LeafSystem
@@ -23,6 +24,7 @@ from pydrake.systems.framework import LeafSystem
 from lbdrake.geometry.open3d_threads import one_thread
 from lbdrake.mapping.prior_map import PriorMap
 from lbdrake.sensors.lidar import LidarScan
+from lbdrake.errors import ScenarioError
 
 reg = o3d.pipelines.registration
 # ndt_icp: NDT from the guess, then point-to-plane ICP from NDT's result (coarse to fine).
@@ -56,7 +58,6 @@ class ScanMatcherConfig:
     min_sigma_rad: float = 0.001
 
     def validate(self, prefix: str) -> None:
-        from lbdrake.scenario import ScenarioError
         if self.method not in MATCHERS:
             raise ScenarioError(f"field '{prefix}.method': unknown matcher '{self.method}' "
                                 f"(one of {', '.join(MATCHERS)})")
@@ -221,11 +222,17 @@ def _covariance(src, tgt, T, rmse, config, corr=None) -> np.ndarray:
     return 0.5 * (P + P.T)
 
 
+# The ``diagnostics`` output: the last registration's fitness, inlier RMSE (m, -1 when none),
+# compute time (ms), whether it converged (0/1), and the running counts of accepted and rejected scans.
+MatcherDiagnostics = namedview("MatcherDiagnostics", [
+    "fitness", "rmse_m", "compute_ms", "converged", "accepted_count", "rejected_count"])
+
+
 class ScanMatcher(LeafSystem):
     """Inputs ``scan`` (deskewed LidarScan), ``guess`` [x, y, z, roll, pitch, yaw] (the EKF's
     predicted body pose). Outputs ``measurement`` [stamp, accepted, x, y, z, roll, pitch, yaw]
     (body pose at the scan end; stamp -1 before the first), ``covariance`` (36, row major) and
-    ``diagnostics`` [fitness, rmse, compute_ms, converged, accepted_count, rejected_count]."""
+    ``diagnostics`` (``MatcherDiagnostics``)."""
 
     def __init__(self, config: ScanMatcherConfig, prior: PriorMap, X_BS: RigidTransform,
                  period_s: float, offset_s: float, name: str = "scan_matcher"):
@@ -244,7 +251,7 @@ class ScanMatcher(LeafSystem):
         get = lambda lo, hi: (lambda c, o: o.SetFromVector(c.get_discrete_state(self._xd).value()[lo:hi]))
         self.DeclareVectorOutputPort("measurement", 8, get(0, 8), prerequisites_of_calc={self.xd_ticket()})
         self.DeclareVectorOutputPort("covariance", 36, get(8, 44), prerequisites_of_calc={self.xd_ticket()})
-        self.DeclareVectorOutputPort("diagnostics", 6, get(44, 50), prerequisites_of_calc={self.xd_ticket()})
+        self.DeclareVectorOutputPort("diagnostics", len(MatcherDiagnostics.get_fields()), get(44, 50), prerequisites_of_calc={self.xd_ticket()})
 
     @property
     def map_index(self) -> MapIndex:
@@ -260,7 +267,8 @@ class ScanMatcher(LeafSystem):
         points_B = scan.xyz.astype(float) @ self._X_BS.rotation().matrix().T + self._X_BS.translation()
         r = register(points_B, self._map, X_guess, self._config)
         rpy = RollPitchYaw(r.X_WB.rotation()).vector()
-        accepted_count, rejected_count = x[48] + (not r.rejected), x[49] + r.rejected
+        diag = MatcherDiagnostics(x[44:50])
+        accepted_count, rejected_count = diag.accepted_count + (not r.rejected), diag.rejected_count + r.rejected
         x[:8] = [scan.stamp + scan.period_s, 0.0 if r.rejected else 1.0, *r.X_WB.translation(), *rpy]
         x[8:44] = r.covariance.ravel()
         x[44:50] = [r.fitness, r.rmse if math.isfinite(r.rmse) else -1, r.compute_ms, float(r.converged),

@@ -13,6 +13,8 @@ from pathlib import Path
 
 import numpy as np
 from pydrake.math import RollPitchYaw
+from lbdrake.estimation.ekf import EkfInnovation
+from lbdrake.estimation.scan_matcher import MatcherDiagnostics
 
 AXES = ("east", "north", "up")
 
@@ -159,11 +161,13 @@ def evaluate(file, scenario_name: str, matchers: list[str], overrides, out: Path
         mask = outage_mask(truth, zones) if zones else None
         if mask is not None and mask.any():
             run.append(stats(f"{label} GNSS outage", e, mask))
-        ti, inn = result.series["ekf_innovation"]
-        diag_t, diag = result.series["scan_match_diagnostics"]
-        extra_info = {"scan_accepted": float(inn[4, -1]), "scan_gated_by_ekf": float(inn[5, -1]),
-                      "matcher_rejected": float(diag[5, -1]), "matcher_median_ms": float(np.median(diag[2][diag[2] > 0])) if np.any(diag[2] > 0) else None,
-                      "gnss_accepted": float(inn[6, -1]), "gnss_gated": float(inn[7, -1]),
+        inn = EkfInnovation(result.series["ekf_innovation"][1])
+        diag = MatcherDiagnostics(result.series["scan_match_diagnostics"][1])
+        ms = diag.compute_ms
+        extra_info = {"scan_accepted": float(inn.scan_accepted[-1]), "scan_gated_by_ekf": float(inn.scan_gated[-1]),
+                      "matcher_rejected": float(diag.rejected_count[-1]),
+                      "matcher_median_ms": float(np.median(ms[ms > 0])) if np.any(ms > 0) else None,
+                      "gnss_accepted": float(inn.gnss_accepted[-1]), "gnss_gated": float(inn.gnss_gated[-1]),
                       "collision": result.outcome.collision, "sim_time_s": result.outcome.sim_time_s}
         (d / "stats.json").write_text(json.dumps({"runs": [r.to_json() for r in run], **extra_info}, indent=2) + "\n")
         rows.extend(run)

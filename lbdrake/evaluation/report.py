@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from lbdrake.evaluation.sweep import RESULTS, SETTINGS, TIMING, read_rows
+from lbdrake.errors import ScenarioError
 
 
 def _num(v):
@@ -78,7 +79,6 @@ MAP_METRICS = {
 
 def parse_map(text: str) -> tuple[str, str, str]:
     """'KEY_X,KEY_Y[,METRIC]' -> (KEY_X, KEY_Y, METRIC); keys as given to --vary."""
-    from lbdrake.scenario import ScenarioError
     parts = [p.strip() for p in text.split(",")]
     if len(parts) not in (2, 3) or not all(parts):
         raise ScenarioError(f"--map '{text}': expected 'KEY_X,KEY_Y[,{'|'.join(MAP_METRICS)}]'")
@@ -90,7 +90,6 @@ def parse_map(text: str) -> tuple[str, str, str]:
 
 def check_map_keys(maps, keys: list[str], what: str = "a --vary key of this sweep") -> None:
     """Every key of the (key_x, key_y, metric) maps is one of ``keys``; else a ScenarioError."""
-    from lbdrake.scenario import ScenarioError
     for kx, ky, _ in maps:
         for key in (kx, ky):
             if key not in keys:
@@ -145,7 +144,6 @@ def write_report(folder: Path, maps=()) -> list[Path]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from lbdrake.scenario import ScenarioError
 
     folder = Path(folder)
     results = folder / RESULTS

@@ -34,7 +34,8 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from lbdrake.scenario import ScenarioError, apply_override, load_scenario, validate_scenario
+from lbdrake.errors import ScenarioError
+from lbdrake.scenario import apply_override, load_scenario, validate_scenario
 
 RESULTS = "results.csv"
 TIMING = "timing.csv"

@@ -18,6 +18,7 @@ import open3d as o3d
 from pydrake.geometry import GeometrySet, HalfSpace, Role
 
 from lbdrake.geometry.scene_raycaster import shape_to_open3d
+from lbdrake.errors import ScenarioError
 
 _VERSION = 3    # bump when the sampling changes: it is part of the cache key
 
@@ -34,7 +35,6 @@ class PriorMapConfig:
     use_cache: bool = True
 
     def validate(self, prefix: str) -> None:
-        from lbdrake.scenario import ScenarioError
         for name in ("resolution_m", "ground_resolution_m", "ground_min_area_m2"):
             if not getattr(self, name) > 0:
                 raise ScenarioError(f"field '{prefix}.{name}': must be > 0")

@@ -25,6 +25,7 @@ from lbdrake.geometry.open3d_threads import one_thread
 from lbdrake.perception import tracking
 from lbdrake.perception.obstacles import Obstacle, ObstacleList
 from lbdrake.sensors.lidar import LidarScan
+from lbdrake.errors import ScenarioError
 
 _STRUCTURE_ID_BASE = 1_000_000
 _TRACK_ID_BASE = 100_000
@@ -56,7 +57,6 @@ class ObstacleDetectorConfig:
         default_factory=lambda: tracking.TrackerConfig(measurement_sigma_m=0.15))
 
     def validate(self, prefix: str) -> None:
-        from lbdrake.scenario import ScenarioError
         if self.ground_removal not in ("height", "ransac"):
             raise ScenarioError(f"field '{prefix}.ground_removal': 'height' or 'ransac', "
                                 f"got '{self.ground_removal}'")

@@ -26,6 +26,7 @@ from pydrake.multibody.math import SpatialVelocity
 from pydrake.systems.framework import LeafSystem
 
 from lbdrake.perception.obstacles import Obstacle, ObstacleList
+from lbdrake.errors import ScenarioError
 
 
 @dc.dataclass
@@ -47,7 +48,6 @@ class OracleConfig:
     sample_spacing_m: float = 0.25
 
     def validate(self, prefix: str = "oracle") -> None:
-        from lbdrake.scenario import ScenarioError
         if self.lidar_min_rings < 1:
             raise ScenarioError(f"field '{prefix}.lidar_min_rings': must be >= 1")
         for name in ("onboard_rate_hz", "sample_spacing_m"):

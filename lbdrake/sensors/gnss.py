@@ -12,6 +12,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import LeafSystem
+from lbdrake.errors import ScenarioError
 
 
 @dc.dataclass
@@ -37,7 +38,6 @@ class GnssConfig:
     zones: list[GnssZone] = dc.field(default_factory=list)
 
     def validate(self, prefix: str) -> None:
-        from lbdrake.scenario import ScenarioError
         if not 1.0 <= self.rate_hz <= 10.0:
             raise ScenarioError(f"field '{prefix}.rate_hz': GNSS fixes come at 1-10 Hz, got {self.rate_hz}")
         if self.sigma_horizontal_m <= 0 or self.sigma_vertical_m <= 0:

@@ -19,6 +19,7 @@ from pydrake.multibody.math import SpatialAcceleration, SpatialVelocity
 from pydrake.systems.framework import LeafSystem
 
 from lbdrake.sensors.lidar import MountConfig
+from lbdrake.errors import ScenarioError
 
 G = 9.80665
 _DEG_H = math.pi / 180.0 / 3600.0           # deg/h -> rad/s
@@ -71,7 +72,6 @@ class ImuConfig:
     accel_range_g: float = 8.0
 
     def validate(self, prefix: str) -> None:
-        from lbdrake.scenario import ScenarioError
         if self.grade not in IMU_GRADES:
             raise ScenarioError(f"field '{prefix}.grade': unknown IMU grade '{self.grade}' "
                                 f"(one of {', '.join(IMU_GRADES)})")

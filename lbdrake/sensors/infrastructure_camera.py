@@ -20,6 +20,7 @@ from lbdrake.perception.camera_detector import (CameraCalibration, ReadNoise, ap
                                                 expose, grid_homography, project, to_ground)
 from lbdrake.perception.oracle import camera_rotation
 from lbdrake.sensors.stereo_camera import RENDERER
+from lbdrake.errors import ScenarioError
 
 # Seed 003 §2.5: a 3 x 3 m grid of 7 x 7 points on the floor of the junction.
 GRID_ORIGIN = (0.25, -1.5)
@@ -53,7 +54,6 @@ def add_infrastructure_camera(builder, scene_graph, cfg, name: str = "pole_camer
 
 def check_sees_junction(cfg) -> None:
     """The calibration grid must be in front of the camera and inside its image."""
-    from lbdrake.scenario import ScenarioError
     X_WC = camera_pose(cfg)
     xs = GRID_ORIGIN[0] + np.linspace(0, GRID_SIZE_M, GRID_POINTS)
     ys = GRID_ORIGIN[1] + np.linspace(0, GRID_SIZE_M, GRID_POINTS)
@@ -109,7 +109,6 @@ def calibrate(diagram, sensor: RgbdSensor, plant, cfg, detector_cfg, movers, sam
         c, s_ = math.cos(yaw), math.sin(yaw)
         truth.append((x + c * centre_B[0] - s_ * centre_B[1], y + s_ * centre_B[0] + c * centre_B[1]))
     if len(raw) < 6:
-        from lbdrake.scenario import ScenarioError
         raise ScenarioError(
             f"field 'infrastructure_camera': calibration found the RC car in only {len(raw)} of "
             f"{len(samples_xy_yaw)} sample placements (is the junction in view and lit? brightness "

@@ -32,6 +32,7 @@ from pydrake.perception import BaseField, Fields, PointCloud
 from pydrake.systems.framework import LeafSystem
 
 from lbdrake.sensors.lidar_presets import PRESETS, LidarPreset
+from lbdrake.errors import ScenarioError
 
 
 @dc.dataclass
@@ -71,7 +72,6 @@ class LidarConfig:
     colour_by: str = "intensity"
 
     def validate(self, prefix: str) -> None:
-        from lbdrake.scenario import ScenarioError
         if self.preset != "custom" and self.preset not in PRESETS:
             raise ScenarioError(f"field '{prefix}.preset': unknown lidar preset '{self.preset}' "
                                 f"(one of {', '.join(PRESETS)}, or custom)")

@@ -28,6 +28,7 @@ from pydrake.systems.framework import LeafSystem
 from pydrake.systems.sensors import CameraInfo, ImageDepth32F, ImageRgba8U, RgbdSensor
 
 from lbdrake.sensors.lidar import LidarScan, MountConfig
+from lbdrake.errors import ScenarioError
 
 RENDERER = "lbdrake_vtk"
 
@@ -72,7 +73,6 @@ class StereoCameraConfig:
     point_stride: int = 4
 
     def validate(self, prefix: str) -> None:
-        from lbdrake.scenario import ScenarioError
         if self.preset != "D455":
             raise ScenarioError(f"field '{prefix}.preset': unknown stereo preset '{self.preset}' (D455)")
         if not self.baseline_m > 0:

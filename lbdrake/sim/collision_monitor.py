@@ -3,17 +3,22 @@
 from __future__ import annotations
 
 import numpy as np
+from pydrake.common.containers import namedview
 from pydrake.common.value import AbstractValue
 from pydrake.geometry import QueryObject
 from pydrake.multibody.math import SpatialVelocity
 from pydrake.systems.framework import LeafSystem
 
 
+# The ``contact`` output: in contact (0/1), which other (index into ``others``, -1 for none), and
+# the relative horizontal speed at contact (m/s).
+Contact = namedview("Contact", ["in_contact", "other", "relative_speed_mps"])
+
+
 class CollisionMonitor(LeafSystem):
     """Inputs: ``query``, ``body_spatial_velocities``.
 
-    Outputs: ``contact`` [in_contact (0/1), other (index into ``others``, -1), relative speed (m/s)]
-    and ``gaps``: the signed distance (m) from the rover to each of ``others``.
+    Outputs: ``contact`` (``Contact``) and ``gaps``: the signed distance (m) from the rover to each of ``others``.
 
     ``ego_geometries`` are the rover's collision geometries; ``others`` is a list of
     (name, geometry ids, body index or None for static, is_agent)."""
@@ -32,7 +37,7 @@ class CollisionMonitor(LeafSystem):
         self._query = self.DeclareAbstractInputPort("query", AbstractValue.Make(QueryObject()))
         self._velocities = self.DeclareAbstractInputPort(
             "body_spatial_velocities", AbstractValue.Make([SpatialVelocity()]))
-        self.DeclareVectorOutputPort("contact", 3, self._calc_contact)
+        self.DeclareVectorOutputPort("contact", len(Contact.get_fields()), self._calc_contact)
         self.DeclareVectorOutputPort("gaps", len(others), self._calc_gaps)
 
     @property
@@ -55,9 +60,9 @@ class CollisionMonitor(LeafSystem):
             v_ego = velocities[self._ego_body].translational()
             body = self._others[k][2]
             v_other = velocities[body].translational() if body is not None else np.zeros(3)
-            output.SetFromVector([1.0, k, float(np.linalg.norm(v_ego[:2] - v_other[:2]))])
+            output.SetFromVector(Contact(np.array([1.0, k, float(np.linalg.norm(v_ego[:2] - v_other[:2]))]))[:])
             return
-        output.SetFromVector([0.0, -1.0, 0.0])
+        output.SetFromVector(Contact(np.array([0.0, -1.0, 0.0]))[:])
 
     def _calc_gaps(self, context, output):
         query = self._query.Eval(context)

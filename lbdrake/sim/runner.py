@@ -13,7 +13,8 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import EventStatus
 
 from lbdrake.builder import BuiltScenario, build
-from lbdrake.control.collision_aware_controller import CAUTION, MODE_NAMES, STOP, SLOW
+from lbdrake.control.collision_aware_controller import ControllerStatus, Mode, ThreatMarker
+from lbdrake.sim.collision_monitor import Contact
 from lbdrake.scenario import Scenario
 from lbdrake.vehicle.vehicle_forces import stopping_distance
 
@@ -124,9 +125,9 @@ def simulate(scenario: Scenario, name: str = "scenario", meshcat=None, record: b
         if step == checked_step:
             return EventStatus.Succeeded()
         checked_step = step
-        c = contact_port.Eval(monitor_context)
-        if c[0] > 0.5:
-            end.update(reason="collision", contact=(t, int(c[1]), float(c[2])))
+        c = Contact(contact_port.Eval(monitor_context))
+        if c.in_contact > 0.5:
+            end.update(reason="collision", contact=(t, int(c.other), float(c.relative_speed_mps)))
             return EventStatus.ReachedTermination(built.diagram, "collision")
         if t < next_rules:
             return EventStatus.Succeeded()
@@ -136,14 +137,14 @@ def simulate(scenario: Scenario, name: str = "scenario", meshcat=None, record: b
         if s_junction is not None and built.ego.path.project(x[:2])[0] - built.ego.rear_length >= s_junction + 0.05:
             end["reason"] = "junction cleared"
             return EventStatus.ReachedTermination(built.diagram, "junction cleared")
-        status = status_port.Eval(status_context)
+        status = ControllerStatus(status_port.Eval(status_context))
         still = speed < STANDSTILL_SPEED
         # A stop that has lasted, for an obstacle that does not move (the far wall, a parked
         # car), ends the run; a stop for a moving agent waits for it to pass. So does a rover
         # held by caution alone (nothing can vouch for the hidden lane: it would wait for ever).
         for reason, holds, duration in (
-                ("stopped", still and status[0] >= STOP and status[7] > 0.5, standstill_s),
-                ("held by caution", caution_standstill_s > 0 and still and int(status[1]) == CAUTION,
+                ("stopped", still and status.mode >= Mode.STOP and status.threat_stays > 0.5, standstill_s),
+                ("held by caution", caution_standstill_s > 0 and still and int(status.threat_id) == ThreatMarker.CAUTION,
                  caution_standstill_s)):
             if not holds:
                 since.pop(reason, None)

@@ -9,6 +9,7 @@ from pydrake.perception import BaseField, Fields, PointCloud
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import LeafSystem
 
+from lbdrake.control.collision_aware_controller import ControllerStatus, Mode
 from lbdrake.perception.obstacles import ObstacleList
 from lbdrake.sensors.lidar import LidarScan, colour_points
 
@@ -157,7 +158,7 @@ class ControllerVisualizer(LeafSystem):
         self._prefix = prefix
         self._horizon = horizon_s
         self._approaches = list(approaches)
-        self._status = self.DeclareVectorInputPort("status", 8)
+        self._status = self.DeclareVectorInputPort("status", len(ControllerStatus.get_fields()))
         self._ego = self.DeclareVectorInputPort("ego_state", 6)
         self._obstacles = self.DeclareAbstractInputPort("obstacles", AbstractValue.Make(ObstacleList()))
         self._visible = self.DeclareVectorInputPort("visible_length", max(1, len(self._approaches)))
@@ -173,9 +174,9 @@ class ControllerVisualizer(LeafSystem):
     def _publish(self, context):
         t = context.get_time()
         m = self._meshcat
-        status = self._status.Eval(context)
+        status = ControllerStatus(self._status.Eval(context))
         x = self._ego.Eval(context)
-        mode = int(np.clip(status[0], 0, 2))
+        mode = Mode(int(status.mode))
         m.SetTransform(f"{self._prefix}/mode", RigidTransform([x[0], x[1], 0.9]), time_in_recording=t)
         m.SetProperty(f"{self._prefix}/mode", "color", list(_MODE_COLOURS[mode].rgba), time_in_recording=t)
         moving = [o for o in self._obstacles.Eval(context)
