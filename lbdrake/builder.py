@@ -29,9 +29,10 @@ from lbdrake.comms.v2i_link import V2iLink
 from lbdrake.perception.camera_detector import CameraDetector
 from lbdrake.perception.occlusion_monitor import (CameraCoverage, LidarCoverage, OcclusionMonitor,
                                                   fixed_sensor_visible_lengths)
-from lbdrake.perception.oracle import OraclePerception, OracleTarget, shape_samples
-from lbdrake.sensors.infrastructure_camera import (add_infrastructure_camera, calibrate,
-                                                   calibration_placements, camera_pose, check_sees_junction)
+from lbdrake.geometry.shapes import shape_samples
+from lbdrake.perception.camera_calibration import calibrate, calibration_placements
+from lbdrake.perception.oracle import OraclePerception, OracleTarget
+from lbdrake.sensors.infrastructure_camera import add_infrastructure_camera, camera_pose, check_sees_junction
 from lbdrake.sensors.lidar import Lidar
 from lbdrake.sensors.stereo_camera import add_stereo_camera
 from lbdrake.estimation.body_pose import BodyPose

@@ -14,7 +14,7 @@ from lbdrake.builder import build
 from lbdrake.comms.v2i_link import V2iConfig, V2iLink
 from lbdrake.perception import tracking
 from lbdrake.perception.camera_detector import apply_mlr, fit_mlr, grid_homography, project, to_ground
-from lbdrake.perception.obstacles import Obstacle, ObstacleList
+from lbdrake.messages import Obstacle, ObstacleList
 from lbdrake.scenario import InfrastructureCameraConfig, ScenarioError, load_scenario
 from lbdrake.sensors.infrastructure_camera import (GRID_ORIGIN, GRID_POINTS, GRID_SIZE_M, camera_pose,
                                                    check_sees_junction, intrinsics)

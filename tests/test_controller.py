@@ -11,7 +11,7 @@ CRUISE, SLOW, STOP = Mode.CRUISE, Mode.SLOW, Mode.STOP  # temporary: the test he
 from lbdrake.control.collision_aware_controller import (CollisionAwareController,
                                                         ControllerConfig, EgoGeometry)
 from lbdrake.control.path import Path
-from lbdrake.perception.obstacles import Obstacle, ObstacleList
+from lbdrake.messages import Obstacle, ObstacleList
 from lbdrake.vehicle.vehicle_forces import VehicleDynamicsConfig, stopping_distance
 
 DYN = VehicleDynamicsConfig()

@@ -158,7 +158,7 @@ def test_motion_distortion_is_v_over_f_and_deskew_removes_it():
 
 def test_deskew_system_through_its_ports_with_rotation():
     # Yawing in place: a point fired a quarter period before the end moves by -yaw_rate * T/4.
-    from lbdrake.sensors.lidar import LidarScan
+    from lbdrake.messages import LidarScan
     T, wz = 0.1, 2.0
     scan = LidarScan(sensor="s", stamp=0.0, xyz=np.array([[5.0, 0.0, 0.0]], np.float32),
                      intensity=np.ones(1, np.float32), ring=np.zeros(1, np.uint16),

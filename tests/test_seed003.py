@@ -12,7 +12,7 @@ from conftest import DIAGRAMS
 from lbdrake.builder import build
 from lbdrake.evaluation import seed003
 from lbdrake.perception.camera_detector import ReadNoise, expose
-from lbdrake.perception.obstacles import Obstacle, ObstacleList
+from lbdrake.messages import Obstacle, ObstacleList
 from lbdrake.scenario import load_scenario
 from lbdrake.sim.detection_recorder import DetectionRecorder
 

@@ -16,7 +16,8 @@ from lbdrake.builder import build
 from lbdrake.perception.lidar_stereo_fusion import FusionConfig, fuse
 from lbdrake.perception.obstacle_detector import ObstacleDetectorConfig, segment
 from lbdrake.scenario import ScenarioError, load_scenario
-from lbdrake.sensors.lidar import LidarScan, MountConfig
+from lbdrake.messages import LidarScan
+from lbdrake.sensors.lidar import MountConfig
 from lbdrake.sensors.stereo_camera import StereoCameraConfig, depth_from_disparity, disparity_full, sgbm
 
 RIG = StereoCameraConfig(mount=MountConfig(xyz=[0.0, 0.0475, 0.0], rpy_deg=[0, 0, 0]), max_depth_m=12.0)

@@ -15,7 +15,7 @@ from pydrake.common.containers import namedview
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
-from lbdrake.perception.obstacles import ObstacleList
+from lbdrake.messages import ObstacleList
 from lbdrake.errors import ScenarioError
 
 

@@ -28,7 +28,7 @@ from pydrake.systems.framework import LeafSystem
 
 from lbdrake.comms.v2i_link import V2iStats
 from lbdrake.control.path import Path, pure_pursuit_steer
-from lbdrake.perception.obstacles import ObstacleList
+from lbdrake.messages import ObstacleList
 from lbdrake.errors import ScenarioError
 
 

@@ -23,7 +23,7 @@ from pydrake.systems.framework import LeafSystem
 
 from lbdrake.geometry.open3d_threads import one_thread
 from lbdrake.mapping.prior_map import PriorMap
-from lbdrake.sensors.lidar import LidarScan
+from lbdrake.messages import LidarScan
 from lbdrake.errors import ScenarioError
 
 reg = o3d.pipelines.registration

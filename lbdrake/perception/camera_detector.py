@@ -21,7 +21,8 @@ from pydrake.systems.framework import LeafSystem
 from pydrake.systems.sensors import ImageRgba8U
 
 from lbdrake.perception import tracking
-from lbdrake.perception.obstacles import Obstacle, ObstacleList
+from lbdrake.geometry.camera import project
+from lbdrake.messages import Obstacle, ObstacleList
 
 _CAMERA_TRACK_ID_BASE = 500_000
 
@@ -51,11 +52,6 @@ class CameraCalibration:
     @property
     def error_reduction(self) -> float:
         return 1.0 - self.corrected_error_m / max(self.raw_error_m, 1e-12)
-
-
-def project(points_W: np.ndarray, X_WC: RigidTransform, fx, fy, cx, cy) -> np.ndarray:
-    p = (points_W - X_WC.translation()) @ X_WC.rotation().matrix()
-    return np.stack([fx * p[:, 0] / p[:, 2] + cx, fy * p[:, 1] / p[:, 2] + cy], axis=1)
 
 
 def grid_homography(X_WC, fx, fy, cx, cy, origin=(0.0, -1.5), size=3.0, n=7, pixel_noise_px=0.0, seed=0):

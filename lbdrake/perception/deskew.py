@@ -16,7 +16,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import LeafSystem
 
-from lbdrake.sensors.lidar import LidarScan
+from lbdrake.messages import LidarScan
 
 
 def _skew(w):

@@ -14,10 +14,9 @@ from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import LeafSystem
 
-from lbdrake.sensors.lidar import LidarScan
+from lbdrake.messages import STEREO_RING_OFFSET, LidarScan
 from lbdrake.sensors.stereo_camera import StereoCameraConfig
 
-STEREO_RING_OFFSET = 1000
 
 
 @dc.dataclass

@@ -23,8 +23,7 @@ from pydrake.systems.framework import LeafSystem
 
 from lbdrake.geometry.open3d_threads import one_thread
 from lbdrake.perception import tracking
-from lbdrake.perception.obstacles import Obstacle, ObstacleList
-from lbdrake.sensors.lidar import LidarScan
+from lbdrake.messages import STEREO_RING_OFFSET, LidarScan, Obstacle, ObstacleList
 from lbdrake.errors import ScenarioError
 
 _STRUCTURE_ID_BASE = 1_000_000
@@ -42,7 +41,7 @@ class ObstacleDetectorConfig:
     cluster_eps_m: float = 0.3
     min_points: int = 5
     min_rings: int = 3
-    # Stereo points (ring >= 1000, see lidar_stereo_fusion) have no rings: a cluster with this
+    # Stereo points (ring >= STEREO_RING_OFFSET, see messages.py) have no rings: a cluster with this
     # many of them counts as detected too.
     min_stereo_points: int = 15
     max_cluster_extent_m: float = 2.0
@@ -122,8 +121,8 @@ def segment(points_B: np.ndarray, rings: np.ndarray, X_WB: RigidTransform,
         m = full_label == lab
         n = int(m.sum())
         r = rings[m]
-        lidar_rings = len(np.unique(r[r < 1000]))
-        stereo_points = int(np.count_nonzero(r >= 1000))
+        lidar_rings = len(np.unique(r[r < STEREO_RING_OFFSET]))
+        stereo_points = int(np.count_nonzero(r >= STEREO_RING_OFFSET))
         if n < config.min_points or (lidar_rings < config.min_rings and stereo_points < config.min_stereo_points):
             continue
         rings_seen = lidar_rings

@@ -3,7 +3,7 @@
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
-from lbdrake.perception.obstacles import ObstacleList
+from lbdrake.messages import ObstacleList
 
 
 class ObstacleMerger(LeafSystem):

@@ -20,12 +20,13 @@ import math
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.geometry import Box, Cylinder, QueryObject, Sphere
-from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.geometry import QueryObject
+from pydrake.math import RigidTransform
 from pydrake.multibody.math import SpatialVelocity
 from pydrake.systems.framework import LeafSystem
 
-from lbdrake.perception.obstacles import Obstacle, ObstacleList
+from lbdrake.geometry.camera import camera_rotation
+from lbdrake.messages import Obstacle, ObstacleList
 from lbdrake.errors import ScenarioError
 
 
@@ -82,49 +83,6 @@ class OracleTarget:
             keys = np.round(self.samples_B[:, :2] / 0.005).astype(np.int64)
             _, self.columns = np.unique(keys, axis=0, return_inverse=True)
             self.columns = self.columns.ravel()
-
-
-def shape_samples(shape, X_BG: RigidTransform, spacing: float) -> np.ndarray:
-    """Points on the surface of a collision shape, in the body frame: corners, edges and a grid
-    over the faces no coarser than ``spacing``."""
-    if isinstance(shape, Box):
-        half = 0.5 * np.array([shape.width(), shape.depth(), shape.height()])
-        axes = [np.linspace(-h, h, max(2, int(math.ceil(2 * h / spacing)) + 1)) for h in half]
-        pts = []
-        for k in range(3):
-            i, j = [a for a in range(3) if a != k]
-            ui, uj = np.meshgrid(axes[i], axes[j], indexing="ij")
-            for sgn in (-1.0, 1.0):
-                p = np.zeros((ui.size, 3))
-                p[:, i], p[:, j], p[:, k] = ui.ravel(), uj.ravel(), sgn * half[k]
-                pts.append(p)
-        p_G = np.unique(np.concatenate(pts), axis=0) * 0.999   # a hair inside the surface
-    elif isinstance(shape, Cylinder):
-        r, h = shape.radius(), shape.length()
-        n = max(8, int(math.ceil(2 * math.pi * r / spacing)))
-        zs = np.linspace(-h / 2, h / 2, max(2, int(math.ceil(h / spacing)) + 1))
-        th = np.linspace(0, 2 * math.pi, n, endpoint=False)
-        T, Z = np.meshgrid(th, zs, indexing="ij")
-        p_G = 0.999 * np.stack([r * np.cos(T.ravel()), r * np.sin(T.ravel()), Z.ravel()], axis=1)
-    elif isinstance(shape, Sphere):
-        r = shape.radius()
-        d = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], float)
-        p_G = 0.999 * r * d
-    else:
-        raise ValueError(f"oracle visibility has no sampling for {type(shape).__name__}")
-    return (X_BG.rotation().matrix() @ p_G.T).T + X_BG.translation()
-
-
-def camera_rotation(position, look_at) -> RotationMatrix:
-    """R_WC of a camera at ``position`` looking at ``look_at`` (C: x right, y down, z forward)."""
-    f = np.asarray(look_at, float) - np.asarray(position, float)
-    f /= np.linalg.norm(f)
-    right = np.cross(f, [0.0, 0.0, 1.0])
-    if np.linalg.norm(right) < 1e-9:         # looking straight down or up
-        right = np.array([0.0, -1.0, 0.0])
-    right /= np.linalg.norm(right)
-    down = np.cross(f, right)
-    return RotationMatrix(np.column_stack([right, down, f]))
 
 
 class OraclePerception(LeafSystem):

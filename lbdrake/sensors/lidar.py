@@ -31,6 +31,7 @@ from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.perception import BaseField, Fields, PointCloud
 from pydrake.systems.framework import LeafSystem
 
+from lbdrake.messages import LidarScan
 from lbdrake.sensors.lidar_presets import PRESETS, LidarPreset
 from lbdrake.errors import ScenarioError
 
@@ -174,83 +175,6 @@ def beam_pattern(spec: LidarPreset, config: LidarConfig) -> BeamPattern:
     edges[-1] = len(t)
     return BeamPattern(directions_S=d, time=t.astype(np.float32), ring=rings.astype(np.uint16), slice_start=edges,
                        period_s=period, slices=slices)
-
-
-@dc.dataclass(frozen=True)
-class LidarScan:
-    """One revolution (frame) of points in XYZIRT layout plus range, in the sensor frame."""
-
-    sensor: str
-    stamp: float                     # scan start time (simulation clock, s)
-    xyz: np.ndarray                  # (N, 3) float32, sensor frame at each point's firing time
-    intensity: np.ndarray            # (N,) float32, rho cos(theta) / R^2
-    ring: np.ndarray                 # (N,) uint16
-    time: np.ndarray                 # (N,) float32, s since stamp
-    range: np.ndarray                # (N,) float32, measured range (m)
-    slice_times: np.ndarray = dc.field(default_factory=lambda: np.zeros(0))   # (S,) absolute
-    slice_poses: tuple = ()          # (S,) true X_WS at the slice times (RigidTransform)
-    period_s: float = 0.1
-    truth_range: np.ndarray = dc.field(default_factory=lambda: np.zeros(0, np.float32))  # noiseless
-
-    def __len__(self) -> int:
-        return len(self.xyz)
-
-    def __deepcopy__(self, memo):
-        return self                  # never mutated: Drake's value copies may share it
-
-    @property
-    def X_WS_start(self) -> RigidTransform:
-        return self.slice_poses[0] if self.slice_poses else RigidTransform()
-
-    @property
-    def X_WS_end(self) -> RigidTransform:
-        return self.slice_poses[-1] if self.slice_poses else RigidTransform()
-
-    def points_world(self) -> np.ndarray:
-        """Each point placed with the true pose of its slice (what a perfect deskew gives)."""
-        if not self.slice_poses:
-            return self.xyz.astype(float)
-        out = np.empty((len(self), 3))
-        n = len(self.slice_poses)
-        k = np.clip((self.time / (self.period_s / n)).astype(int), 0, n - 1)
-        for i, X in enumerate(self.slice_poses):
-            m = k == i
-            if np.any(m):
-                out[m] = self.xyz[m] @ X.rotation().matrix().T + X.translation()
-        return out
-
-    def to_point_cloud(self, colour_by: str = "intensity") -> PointCloud:
-        cloud = PointCloud(len(self), Fields(BaseField.kXYZs | BaseField.kRGBs))
-        if len(self):
-            cloud.mutable_xyzs()[:] = self.xyz.T
-            cloud.mutable_rgbs()[:] = colour_points(self, colour_by).T
-        return cloud
-
-    @staticmethod
-    def from_parts(sensor, stamp, part, slice_times, slice_poses, period) -> "LidarScan":
-        xyz, intensity, ring, time, rng, truth = part
-        return LidarScan(sensor=sensor, stamp=stamp, xyz=xyz, intensity=intensity, ring=ring, time=time,
-                         range=rng, slice_times=slice_times, slice_poses=tuple(slice_poses),
-                         period_s=period, truth_range=truth)
-
-    @staticmethod
-    def empty(sensor: str = "") -> "LidarScan":
-        z = np.zeros(0, np.float32)
-        return LidarScan(sensor=sensor, stamp=0.0, xyz=np.zeros((0, 3), np.float32), intensity=z,
-                         ring=np.zeros(0, np.uint16), time=z, range=z)
-
-
-def colour_points(scan: LidarScan, colour_by: str) -> np.ndarray:
-    """(N, 3) uint8 colours: a blue-to-yellow ramp over log intensity, or over the ring."""
-    if colour_by == "ring":
-        v = scan.ring / max(1.0, float(scan.ring.max(initial=1)))
-    else:
-        li = np.log10(np.maximum(scan.intensity, 1e-6))
-        v = np.clip((li + 4.0) / 4.0, 0.0, 1.0)      # 1e-4 .. 1
-    r = np.clip(255 * (1.5 * v - 0.25), 0, 255)
-    g = np.clip(255 * (1.2 * v), 0, 255)
-    b = np.clip(255 * (1.0 - v), 0, 255)
-    return np.stack([r, g, b], axis=1).astype(np.uint8)
 
 
 def reflectivity_table(geometries, patterns: dict, default: float) -> np.ndarray:

@@ -27,7 +27,8 @@ from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import LeafSystem
 from pydrake.systems.sensors import CameraInfo, ImageDepth32F, ImageRgba8U, RgbdSensor
 
-from lbdrake.sensors.lidar import LidarScan, MountConfig
+from lbdrake.messages import LidarScan
+from lbdrake.sensors.lidar import MountConfig
 from lbdrake.errors import ScenarioError
 
 RENDERER = "lbdrake_vtk"

@@ -13,7 +13,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import LeafSystem
 
-from lbdrake.perception.obstacles import ObstacleList
+from lbdrake.messages import ObstacleList
 
 
 class DetectionRecorder(LeafSystem):

@@ -14,6 +14,9 @@ from pydrake.systems.framework import EventStatus
 
 from lbdrake.builder import BuiltScenario, build
 from lbdrake.control.collision_aware_controller import ControllerStatus, Mode, ThreatMarker
+from lbdrake.comms.v2i_link import V2iStats
+from lbdrake.estimation.ekf import EkfInnovation
+from lbdrake.estimation.scan_matcher import MatcherDiagnostics
 from lbdrake.sim.collision_monitor import Contact
 from lbdrake.scenario import Scenario
 from lbdrake.vehicle.vehicle_forces import stopping_distance
@@ -179,7 +182,8 @@ def compute_outcome(built: BuiltScenario, series: dict, end: dict, t_end: float,
     s = built.scenario
     t, x = series["ego_state"]
     speed = np.hypot(x[3], x[4])
-    ts, status = series["controller_status"]
+    ts, status_rows = series["controller_status"]
+    status = ControllerStatus(status_rows)
     tc, cmd = series["controller_command"]
     tg, gaps = series["gaps"]
     names = built.perception.target_names
@@ -204,9 +208,9 @@ def compute_outcome(built: BuiltScenario, series: dict, end: dict, t_end: float,
 
     # Brake onset: the first control period that commanded a stop (slowing down is reported
     # separately as slow onset).
-    slowing = np.flatnonzero(status[0] == SLOW)
+    slowing = np.flatnonzero(status.mode == Mode.SLOW)
     slow_onset = float(ts[slowing[0]]) if len(slowing) else None
-    braking = np.flatnonzero((status[0] >= STOP) & (cmd[0] <= -s.controller.brake_onset_decel_mps2))
+    braking = np.flatnonzero((status.mode >= Mode.STOP) & (cmd[0] <= -s.controller.brake_onset_decel_mps2))
     brake_onset = brake_cause = None
     braking_distance = v_brake = None
     stopped = False
@@ -230,7 +234,7 @@ def compute_outcome(built: BuiltScenario, series: dict, end: dict, t_end: float,
     # reaction to it (slowing down or braking).
     t_react = None
     if threat is not None:
-        reacting = np.flatnonzero(status[0] >= SLOW)
+        reacting = np.flatnonzero(status.mode >= Mode.SLOW)
         for i in reacting:
             if _name_threat(built, series, status, i) == threat:
                 t_react = float(ts[i])
@@ -269,7 +273,7 @@ def compute_outcome(built: BuiltScenario, series: dict, end: dict, t_end: float,
     if brake_onset is not None and brake_cause in others:
         g = gaps[others.index(brake_cause)]
         gap_at_brake = float(g[min(int(np.searchsorted(tg, brake_onset)), len(g) - 1)])
-        if brake_cause == threat and status[4, braking[0]] > 0.5:
+        if brake_cause == threat and status.threat_at_rest[braking[0]] > 0.5:
             mu, dyn, cfg = s.friction_mu, s.ego.dynamics, s.controller
             v_g = np.interp(tg, t, speed)
             need = stopping_distance(v_g, dyn, mu) + v_g / cfg.rate_hz + cfg.stop_margin_m
@@ -285,12 +289,12 @@ def compute_outcome(built: BuiltScenario, series: dict, end: dict, t_end: float,
     if "ekf_pose" in series:
         from lbdrake.evaluation.localization import errors
         _, _, _, e = errors(series)
-        inn = series["ekf_innovation"][1][:, -1]
-        diag = series["scan_match_diagnostics"][1][:, -1]
+        inn = EkfInnovation(series["ekf_innovation"][1][:, -1])
+        diag = MatcherDiagnostics(series["scan_match_diagnostics"][1][:, -1])
         loc = dict(localization_rmse_m=float(np.sqrt(np.mean(e[:, 0] ** 2 + e[:, 1] ** 2))),
                    heading_rmse_deg=float(np.sqrt(np.mean(e[:, 3] ** 2))),
-                   scan_matches_accepted=int(inn[4]), scan_matches_rejected=int(diag[5]),
-                   scan_matches_gated=int(inn[5]))
+                   scan_matches_accepted=int(inn.scan_accepted), scan_matches_rejected=int(diag.rejected_count),
+                   scan_matches_gated=int(inn.scan_gated))
     extra = {}
     if s.occlusion_approaches and not collision:
         s_c, _ = built.ego.path.project(s.occlusion_approaches[0].lane[0])
@@ -299,9 +303,9 @@ def compute_outcome(built: BuiltScenario, series: dict, end: dict, t_end: float,
         if len(past):
             extra["junction_clear_s"] = float(t[past[0]])
     if "v2i_stats" in series:
-        last = series["v2i_stats"][1][:, -1]
-        extra.update(v2i_sent=int(last[0]), v2i_delivered=int(last[1]), v2i_lost=int(last[2]),
-                     v2i_stale=int(last[3]))
+        last = V2iStats(series["v2i_stats"][1][:, -1])
+        extra.update(v2i_sent=int(last.sent), v2i_delivered=int(last.delivered), v2i_lost=int(last.lost),
+                     v2i_stale=int(last.stale_arrivals))
     return Outcome(
         scenario=name, policy=s.policy, perception_source=s.perception_source, seed=s.seed,
         collision=collision, collision_with=collision_with, collision_speed_mps=collision_speed,
@@ -334,11 +338,11 @@ def _name_threat(built: BuiltScenario, series: dict, status: np.ndarray, i: int)
     """What the controller's threat at status sample i was: the oracle's name for it, or, for a
     sensor-based obstacle, the ground-truth body nearest its position (within 1 m)."""
     names = built.perception.target_names
-    tid = int(status[1, i])
+    tid = int(status.threat_id[i])
     if 0 <= tid < len(names):
         return names[tid]
-    p = status[5:7, i]
-    if tid == -2:
+    p = np.array([status.threat_x[i], status.threat_y[i]])
+    if tid == ThreatMarker.GOAL:
         return "goal"
     if tid < 0 or not np.all(np.isfinite(p)):
         return None

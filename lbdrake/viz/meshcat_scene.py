@@ -10,8 +10,8 @@ from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import LeafSystem
 
 from lbdrake.control.collision_aware_controller import ControllerStatus, Mode
-from lbdrake.perception.obstacles import ObstacleList
-from lbdrake.sensors.lidar import LidarScan, colour_points
+from lbdrake.messages import ObstacleList
+from lbdrake.messages import LidarScan, colour_points
 
 _SOURCE_COLOURS = {"lidar": Rgba(1.0, 0.1, 0.1, 0.45), "camera": Rgba(0.1, 0.8, 1.0, 0.45)}
 _SLOTS = 8
