@@ -8,7 +8,7 @@ from pydrake.math import RigidTransform
 from pydrake.systems.framework import DiagramBuilder
 
 from lbdrake.paths import MODELS_DIR
-from lbdrake.sensors.stereo_camera import add_stereo_camera
+from lbdrake.sensors.stereo_camera import add_stereo_rig
 
 
 def stereo_rig(config, shapes, seed=0):
@@ -33,7 +33,7 @@ def stereo_rig(config, shapes, seed=0):
     poses.set_value(body, RigidTransform())
     src_sys = builder.AddSystem(ConstantValueSource(AbstractValue.Make(poses)))
     builder.Connect(src_sys.get_output_port(), sg.get_source_pose_port(src))
-    left, right, stereo = add_stereo_camera(builder, sg, config, body, seed)
+    left, right, stereo = add_stereo_rig(builder, sg, config, body, seed)
     diagram = builder.Build()
     ctx = diagram.CreateDefaultContext()
     return diagram, ctx, stereo

@@ -193,6 +193,14 @@ class CollisionAwareController(LeafSystem):
 
     # -- risk ------------------------------------------------------------------------------------
 
+    def stopping_need(self, v):
+        """Free distance the rover needs ahead at speed ``v`` (scalar or array) to stop short of an
+        obstacle with ``stop_margin_m`` to spare: the stopping distance from a brake command, plus
+        the travel of one control period before the command is issued, plus the margin. What the
+        controller brakes on, and what the metrics call "braking became necessary"."""
+        cfg = self._config
+        return self._stopping_distance(v) + v / cfg.rate_hz + cfg.stop_margin_m
+
     def _at_rest(self, ob) -> bool:
         # A track whose speed is within its own uncertainty is not known to move: a cluster
         # centroid that wanders over a parked object must not look like a crossing agent.
@@ -368,7 +376,7 @@ class CollisionAwareController(LeafSystem):
         t_conflict, moving_id, min_gap = self.moving_risk(t, s_body, max(speed, 0.0), obstacles)
 
         v = max(speed, 0.0)
-        need = self._stopping_distance(v) + v / cfg.rate_hz + cfg.stop_margin_m
+        need = self.stopping_need(v)
         mode, threat = Mode.CRUISE, ThreatMarker.NONE
         if free <= need:
             mode, threat = Mode.STOP, static_id

@@ -14,6 +14,8 @@ land above the 0.1 m ground cut, so the lidar can never vouch for a lane free of
 the forward stereo camera can, and only inside its 87 degree field of view."""
 
 import dataclasses as dc
+import math
+
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.geometry import QueryObject
@@ -156,3 +158,14 @@ class OcclusionMonitor(LeafSystem):
 
     def _update(self, context, discrete_state):
         discrete_state.get_mutable_vector(self._xd).SetFromVector(self.visible_lengths(self._query.Eval(context)))
+
+
+def pole_camera_lane_coverage(camera, approaches, raycaster) -> list[float]:
+    """How far along each hidden approach the pole camera sees (its frustum, depth range and the
+    walls): what its V2I data vouches for. ``camera`` is the InfrastructureCameraConfig;
+    ``raycaster`` mirrors the static scene."""
+    from lbdrake.sensors.infrastructure_camera import camera_pose
+
+    tan_h = math.tan(math.radians(camera.hfov_deg) / 2)
+    coverage = CameraCoverage(camera_pose(camera), tan_h, tan_h * camera.height / camera.width, camera.max_range_m)
+    return list(fixed_sensor_visible_lengths(approaches, raycaster, [coverage]))

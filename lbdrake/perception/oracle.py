@@ -145,6 +145,10 @@ class OraclePerception(LeafSystem):
                                      prerequisites_of_calc={self.xa_ticket()})
 
     @property
+    def targets(self) -> list[OracleTarget]:
+        return list(self._targets)
+
+    @property
     def dynamic_target_names(self) -> list[str]:
         return [t.name for t in self._dynamic_targets]
 
@@ -152,9 +156,6 @@ class OraclePerception(LeafSystem):
     def target_names(self) -> list[str]:
         """Names of all targets, indexed by obstacle id."""
         return [t.name for t in self._targets]
-
-    def target_is_static(self, target_id: int) -> bool:
-        return 0 <= target_id < len(self._targets) and self._targets[target_id].static
 
     # -- visibility ------------------------------------------------------------------------------
 

@@ -152,3 +152,13 @@ class Imu(LeafSystem):
         meas = np.clip(meas, -self._limit, self._limit)
         discrete_state.get_mutable_vector(self._xd).SetFromVector(
             np.concatenate([meas, [context.get_time()], bias, true, [n + 1]]))
+
+
+def add_imu(builder, plant, config: ImuConfig, body, seed: int = 0, index: int = 0) -> Imu:
+    """Adds an ``Imu`` on ``body`` (at ``config.mount``) to any diagram with a MultibodyPlant:
+    connects the plant's body poses, velocities and accelerations; output ``measurement``."""
+    imu = builder.AddSystem(Imu(config, int(body.index()), seed=seed, index=index,
+                                name="imu" if index == 0 else f"imu_{index}"))
+    for port in ("body_poses", "body_spatial_velocities", "body_spatial_accelerations"):
+        builder.Connect(plant.GetOutputPort(port), imu.GetInputPort(port))
+    return imu

@@ -260,8 +260,21 @@ class _Frame:
         return self
 
 
-def add_stereo_camera(builder, scene_graph, config: StereoCameraConfig, body_frame_id, seed: int,
-                      pose_port=None):
+def add_stereo_camera(builder, plant, scene_graph, config: StereoCameraConfig, body, seed: int = 0):
+    """Adds the stereo camera on ``body`` of a MultibodyPlant to a diagram of one's own: the two
+    RgbdSensors, the StereoDepth block and the body's pose for it. Returns the StereoDepth block
+    (outputs ``points`` (LidarScan layout, body frame), ``depth``, ``disparity``)."""
+    from lbdrake.vehicle.body_pose import BodyPose7
+
+    pose7 = builder.AddSystem(BodyPose7(int(body.index()), name=f"{config.name}_body_pose"))
+    builder.Connect(plant.get_body_poses_output_port(), pose7.get_input_port())
+    _, _, stereo = add_stereo_rig(builder, scene_graph, config, plant.GetBodyFrameIdOrThrow(body.index()), seed,
+                                  pose_port=pose7.get_output_port())
+    return stereo
+
+
+def add_stereo_rig(builder, scene_graph, config: StereoCameraConfig, body_frame_id, seed: int,
+                   pose_port=None):
     """Adds the left and right RgbdSensors (on the body frame) and the StereoDepth system;
     returns (left, right, stereo). Registers lbdrake's VTK renderer on first use."""
     from pydrake.geometry import MakeRenderEngineVtk, RenderEngineVtkParams

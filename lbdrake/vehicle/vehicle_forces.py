@@ -43,9 +43,14 @@ class VehicleDynamicsConfig:
     actuator_period_s: float = 0.0
 
 
+def braking_decel(config: VehicleDynamicsConfig, mu: float) -> float:
+    """The deceleration full braking reaches: the brakes' limit or the tyres' (mu g), the lower."""
+    return min(mu * GRAVITY, config.max_decel_mps2)
+
+
 def stopping_distance(v: float, config: VehicleDynamicsConfig, mu: float) -> float:
     """Travel from a full-brake command at speed v to standstill (see module docstring)."""
-    a = min(mu * GRAVITY, config.max_decel_mps2)
+    a = braking_decel(config, mu)
     tau = config.lag_time_constant_s
     return v * config.dead_time_s + v * tau - 0.5 * a * tau ** 2 + v ** 2 / (2 * a)
 

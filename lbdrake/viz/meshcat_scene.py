@@ -17,9 +17,9 @@ _SOURCE_COLOURS = {"lidar": Rgba(1.0, 0.1, 0.1, 0.45), "camera": Rgba(0.1, 0.8, 
 _SLOTS = 8
 
 
-def draw_static_scene(meshcat: Meshcat, scenario, vehicles) -> None:
+def draw_static_scene(meshcat: Meshcat, vehicles, show_paths: bool, camera_position) -> None:
     """Paths, the pole camera and a viewpoint over the junction."""
-    if scenario.visualization.show_paths:
+    if show_paths:
         # Ego path yellow, agents red (the rover itself is orange).
         colours = [Rgba(1.0, 0.9, 0.1, 1.0)] + [Rgba(0.85, 0.05, 0.05, 1.0)] * (len(vehicles) - 1)
         for v, colour in zip(vehicles, colours):
@@ -27,9 +27,8 @@ def draw_static_scene(meshcat: Meshcat, scenario, vehicles) -> None:
             pts = np.array([v.path.point_at(x) for x in s])
             xyz = np.vstack([pts.T, np.full(len(pts), 0.01)])
             meshcat.SetLine(f"/paths/{v.name}", xyz, 3.0, colour)
-    cam = scenario.infrastructure_camera
     meshcat.SetObject("/infrastructure/camera", Box(0.12, 0.08, 0.08), Rgba(0.1, 0.1, 0.1, 1.0))
-    meshcat.SetTransform("/infrastructure/camera", RigidTransform(np.asarray(cam.position, float)))
+    meshcat.SetTransform("/infrastructure/camera", RigidTransform(np.asarray(camera_position, float)))
     meshcat.SetCameraPose(camera_in_world=[-5.0, -7.0, 7.0], target_in_world=[1.5, 0.0, 0.0])
 
 
@@ -116,17 +115,17 @@ class LidarCloudRecorder(LeafSystem):
 _MODE_COLOURS = [Rgba(0.1, 0.8, 0.2, 0.9), Rgba(1.0, 0.8, 0.0, 0.9), Rgba(0.9, 0.1, 0.1, 0.9)]
 
 
-def draw_junction(meshcat: Meshcat, scenario) -> None:
-    """The conflict zone of each hidden approach (where its lane crosses the rover's path) and
-    the pole camera's view frustum on the ground."""
+def draw_junction(meshcat: Meshcat, approaches, camera=None) -> None:
+    """The conflict zone of each hidden approach (where its lane crosses the rover's path) and,
+    given the pole camera's config (connected policies), its view frustum on the ground."""
     from lbdrake.sensors.infrastructure_camera import camera_pose, intrinsics
 
-    for a in scenario.occlusion_approaches:
+    for a in approaches:
         p0 = np.asarray(a.lane[0], float)
         meshcat.SetObject(f"/junction/conflict_zone/{a.name}", Box(0.6, 0.9, 0.01), Rgba(1.0, 0.85, 0.0, 0.35))
         meshcat.SetTransform(f"/junction/conflict_zone/{a.name}", RigidTransform([p0[0], p0[1], 0.012]))
-    if scenario.policy.startswith("connected"):
-        cam = scenario.infrastructure_camera
+    if camera is not None:
+        cam = camera
         X_WC = camera_pose(cam)
         fx, fy, cx, cy = intrinsics(cam)
         p_W = X_WC.translation()

@@ -1,0 +1,58 @@
+"""Build stage: the infrastructure side of the connected policies. The pole camera's images go to
+its own detector (OpenCV detection, homography, MLR, tracking) and its tracks over the V2I link
+to the rover; on the oracle reference, the oracle's camera channel travels over the same link."""
+
+from __future__ import annotations
+
+import dataclasses as dc
+
+from lbdrake.comms.v2i_link import V2iConfig, V2iLink
+from lbdrake.perception.camera_calibration import calibrate, calibration_placements
+from lbdrake.perception.camera_detector import CameraDetector
+from lbdrake.geometry.bodies import body_samples, footprint
+from lbdrake.sensors.infrastructure_camera import add_infrastructure_camera, check_sees_junction
+from lbdrake.vehicle.stages import World
+
+
+@dc.dataclass
+class Infrastructure:
+    received: object               # the rover's side of the link: ObstacleList port
+    v2i: V2iLink
+    camera_detector: CameraDetector | None = None      # None on the oracle reference
+    pole_camera: object | None = None
+
+
+def add_infrastructure(builder, world: World, camera_cfg, v2i_cfg: V2iConfig, seed: int,
+                       oracle_camera_obstacles=None) -> Infrastructure:
+    """The rendered pole camera and its detector, or (``oracle_camera_obstacles`` given) the
+    oracle's camera channel, sent over the V2I link (latency, loss, staleness)."""
+    if oracle_camera_obstacles is not None:
+        v2i = builder.AddSystem(V2iLink(v2i_cfg, seed))
+        builder.Connect(oracle_camera_obstacles, v2i.GetInputPort("tracks"))
+        return Infrastructure(v2i.GetOutputPort("received"), v2i)
+    check_sees_junction(camera_cfg)
+    pole_camera = add_infrastructure_camera(builder, world.scene_graph, camera_cfg)
+    detector = builder.AddSystem(CameraDetector(camera_cfg.detector, camera_cfg.rate_hz, camera_cfg.brightness,
+                                                camera_cfg.noise_sigma, seed))
+    builder.Connect(pole_camera.color_image_output_port(), detector.GetInputPort("image"))
+    v2i = builder.AddSystem(V2iLink(v2i_cfg, seed))
+    builder.Connect(detector.GetOutputPort("tracks"), v2i.GetInputPort("tracks"))
+    return Infrastructure(v2i.GetOutputPort("received"), v2i, detector, pole_camera)
+
+
+def calibrate_pole_camera(diagram, world: World, infrastructure: Infrastructure, camera_cfg,
+                          first_agent_start_s_m: float | None, seed: int) -> None:
+    """Seed 003's set-up before the trials, once the diagram is built: background, grid
+    homography, and the MLR fitted on the first agent placed along its own path where the
+    camera sees it."""
+    if infrastructure.camera_detector is None:
+        return
+    placements, sample = [], None
+    if world.agents:
+        car = world.agents[0]
+        centre_B, _ = footprint(body_samples(world.plant, world.scene_graph, car.body, 0.05))
+        placements = calibration_placements(car.path, camera_cfg, s_from=min(0.0, first_agent_start_s_m - 1.0))
+        sample = (car.joint, (float(centre_B[0]), float(centre_B[1])))
+    infrastructure.camera_detector.set_calibration(calibrate(
+        diagram, infrastructure.pole_camera, world.plant, camera_cfg, camera_cfg.detector,
+        [v.joint for v in world.vehicles], placements, sample, seed))

@@ -1,0 +1,139 @@
+"""Build stages of perception: the oracle reference (always there: it tells the metrics what the
+sensors could have seen), the rover's own perception (deskew, lidar + stereo fusion, obstacle
+detector), merging of the obstacle channels, and the occlusion monitor for caution."""
+
+from __future__ import annotations
+
+import dataclasses as dc
+import math
+
+import numpy as np
+from pydrake.math import RigidTransform
+
+from lbdrake.errors import ScenarioError
+from lbdrake.geometry.bodies import body_label, body_samples, footprint, static_bodies_with_geometry
+from lbdrake.perception.deskew import Deskew
+from lbdrake.perception.lidar_stereo_fusion import FusionConfig, LidarStereoFusion
+from lbdrake.perception.obstacle_detector import ObstacleDetector, ObstacleDetectorConfig
+from lbdrake.perception.obstacle_merger import ObstacleMerger
+from lbdrake.perception.occlusion_monitor import CameraCoverage, LidarCoverage, OcclusionMonitor
+from lbdrake.perception.oracle import OracleConfig, OraclePerception, OracleTarget
+from lbdrake.sensors.lidar import LidarConfig
+from lbdrake.sensors.stereo_camera import StereoCameraConfig, add_stereo_camera
+from lbdrake.vehicle.stages import World
+
+# oracle: ground truth filtered by visibility (a labelled reference, the upper bound of
+# perception); sensors: the rover's lidar + stereo through the obstacle detector, and the pole
+# camera's own detector over V2I.
+PERCEPTION_SOURCES = ("oracle", "sensors")
+# Agents are small: sampled finely enough to resolve the lidar's rings on them.
+AGENT_SAMPLE_SPACING_M = 0.03
+
+
+def oracle_targets(world: World, spacing_m: float) -> list[OracleTarget]:
+    """Every static body with geometry, then every agent, as the oracle's targets."""
+    plant, targets = world.plant, []
+    for b in static_bodies_with_geometry(plant):
+        targets.append(_target(world, b, len(targets), static=True, spacing=spacing_m,
+                               name=body_label(plant, b, world.world_instance)))
+    for v in world.agents:
+        targets.append(_target(world, v.body, len(targets), static=False,
+                               spacing=min(spacing_m, AGENT_SAMPLE_SPACING_M), name=v.name))
+    return targets
+
+
+def _target(world: World, body, idx, static, spacing, name) -> OracleTarget:
+    plant = world.plant
+    p = body_samples(plant, world.scene_graph, body, spacing)
+    centre, half = footprint(p)
+    bodies = [body] if static else [b for b in plant.GetBodiesWeldedTo(body) if b.index() != plant.world_body().index()]
+    X_WB = plant.EvalBodyPoseInWorld(plant.CreateDefaultContext(), body) if static else RigidTransform()
+    z = (X_WB @ p.T).T[:, 2] if static else p[:, 2]
+    return OracleTarget(id=idx, name=name, z_range=(float(z.min()), float(z.max())),
+                        frame_id=plant.GetBodyFrameIdOrThrow(body.index()),
+                        body_index=int(body.index()), samples_B=p,
+                        footprint_center_B=(float(centre[0]), float(centre[1])),
+                        half_extents=(float(half[0]), float(half[1])), static=static,
+                        frame_ids=frozenset(plant.GetBodyFrameIdOrThrow(b.index()) for b in bodies))
+
+
+def add_oracle(builder, world: World, config: OracleConfig, lidar: LidarConfig, camera, report_onboard: bool,
+               camera_raycaster=None) -> OraclePerception:
+    """The oracle reference. With sensor perception its channels only tell the metrics what the
+    lidar and the pole camera could have seen (first observable); they report nothing. ``camera``
+    (the pole camera's config) is None without a link."""
+    spec = lidar.resolved()
+    oracle = builder.AddSystem(OraclePerception(
+        config, world.raycaster(onboard=True), oracle_targets(world, config.sample_spacing_m), world.ego_frame,
+        lidar.mount.transform(), beam_elevations_deg=spec.elevations_deg, lidar_range_m=spec.max_range_m,
+        camera=camera, raycaster_camera=camera_raycaster,
+        # The camera channel's delay here is its processing only: the V2I link adds its own.
+        camera_latency_s=0.0, report_onboard=report_onboard))
+    builder.Connect(world.scene_graph.get_query_output_port(), oracle.GetInputPort("query"))
+    builder.Connect(world.plant.get_body_spatial_velocities_output_port(),
+                    oracle.GetInputPort("body_spatial_velocities"))
+    return oracle
+
+
+@dc.dataclass
+class OnboardPerception:
+    obstacles: object              # ObstacleList port of the rover's own sensors
+    detector: ObstacleDetector
+    stereo: object | None          # the StereoDepth block, when the rover has a stereo camera
+    stereo_points: object | None
+
+
+def add_onboard_perception(builder, world: World, detector_cfg: ObstacleDetectorConfig,
+                           stereo_cfg: StereoCameraConfig, lidar, deskew: Deskew | None, ego_state,
+                           seed: int) -> OnboardPerception:
+    """Deskew (unless localization already deskews) -> [lidar + stereo fusion] -> detector."""
+    if deskew is None:
+        deskew = builder.AddSystem(Deskew(lidar.X_BS, name=f"{lidar.get_name()}_deskew"))
+        builder.Connect(lidar.GetOutputPort("scan"), deskew.GetInputPort("scan"))
+        builder.Connect(ego_state, deskew.GetInputPort("ego_state"))
+    detector = builder.AddSystem(ObstacleDetector(detector_cfg, lidar.X_BS, rate_hz=lidar.spec.rotation_rate_hz))
+    detector_input = deskew.GetOutputPort("scan")
+    stereo = stereo_points = None
+    if stereo_cfg.enabled:
+        # Seed 000: lidar + binocular camera; stereo sees what falls under the lidar's beams.
+        stereo = add_stereo_camera(builder, world.plant, world.scene_graph, stereo_cfg, world.ego.body, seed)
+        fusion = builder.AddSystem(LidarStereoFusion(FusionConfig(), stereo_cfg, lidar.X_BS.inverse() @ stereo.X_BC))
+        builder.Connect(deskew.GetOutputPort("scan"), fusion.GetInputPort("lidar_scan"))
+        builder.Connect(stereo.GetOutputPort("points"), fusion.GetInputPort("stereo_points"))
+        detector_input = fusion.GetOutputPort("points")
+        stereo_points = stereo.GetOutputPort("points")
+    builder.Connect(detector_input, detector.GetInputPort("scan"))
+    builder.Connect(ego_state, detector.GetInputPort("ego_state"))
+    return OnboardPerception(detector.GetOutputPort("obstacles"), detector, stereo, stereo_points)
+
+
+def merge_obstacle_channels(builder, channels: dict):
+    """One ObstacleList for the controller from every channel (``{name: port}``); a single
+    channel passes through."""
+    if len(channels) == 1:
+        return next(iter(channels.values()))
+    merger = builder.AddSystem(ObstacleMerger(list(channels)))
+    for channel, port in channels.items():
+        builder.Connect(port, merger.GetInputPort(f"obstacles_{channel}"))
+    return merger.GetOutputPort("obstacles")
+
+
+def add_occlusion_monitor(builder, world: World, approaches, lidar: LidarConfig,
+                          detector_cfg: ObstacleDetectorConfig, stereo, stereo_cfg: StereoCameraConfig,
+                          rate_hz: float, policy_name: str) -> OcclusionMonitor:
+    """How much of each hidden approach the rover's sensors can vouch for: the lidar where enough
+    rings cross a phantom, the stereo camera inside its frustum."""
+    if not approaches:
+        raise ScenarioError(f"field 'occlusion_approaches': policy '{policy_name}' needs the hidden "
+                            f"approaches of the map (none given)")
+    spec = lidar.resolved()
+    coverages = [LidarCoverage(lidar.mount.transform(), np.radians(np.asarray(spec.elevations_deg, float)),
+                               detector_cfg.ground_clearance_m, detector_cfg.min_rings,
+                               min(spec.max_range_m, detector_cfg.max_range_m))]
+    if stereo is not None:
+        coverages.append(CameraCoverage(stereo.X_BC, math.tan(math.radians(stereo_cfg.hfov_deg) / 2),
+                                        math.tan(math.radians(stereo_cfg.vfov_deg) / 2), stereo_cfg.max_depth_m))
+    occlusion = builder.AddSystem(OcclusionMonitor(approaches, world.raycaster(onboard=True), world.ego_frame,
+                                                   coverages, rate_hz=rate_hz))
+    builder.Connect(world.scene_graph.get_query_output_port(), occlusion.GetInputPort("query"))
+    return occlusion

@@ -1,0 +1,325 @@
+"""The outcome of a run, computed from its logged series: one small function per group of
+fields (collision, threat, braking, response, seed 003's detection events, localization,
+junction, V2I). Definitions follow the design brief: response time = reaction - first moment the
+threat was known; braking distance = travel from brake onset to standstill; stop gap = distance to
+the brake cause at standstill; collision = any contact of the rover's body (SceneGraph)."""
+
+from __future__ import annotations
+
+import dataclasses as dc
+import math
+
+import numpy as np
+
+from lbdrake.comms.v2i_link import V2iStats
+from lbdrake.control.collision_aware_controller import ControllerStatus, Mode, ThreatMarker
+from lbdrake.estimation.accuracy import errors
+from lbdrake.estimation.ekf import EkfInnovation
+from lbdrake.estimation.scan_matcher import MatcherDiagnostics
+
+STANDSTILL_SPEED = 0.02
+# The junction is cleared when the rover's rear is this far past the hidden lane's conflict point.
+JUNCTION_CLEAR_M = 0.5
+# A sensor-based obstacle is named after the ground-truth body within this distance of it.
+NAMING_RADIUS_M = 1.0
+
+
+@dc.dataclass
+class Outcome:
+    scenario: str
+    policy: str
+    perception_source: str
+    seed: int
+    collision: bool
+    collision_with: str | None
+    collision_speed_mps: float | None
+    stopped: bool
+    min_gap_m: float | None
+    stop_gap_m: float | None
+    threat: str | None
+    threat_first_observable_s: float | None
+    slow_onset_s: float | None
+    brake_onset_s: float | None
+    brake_cause: str | None
+    response_time_s: float | None
+    braking_distance_m: float | None
+    ego_speed_at_brake_mps: float | None
+    sim_time_s: float
+    wall_time_s: float
+    real_time_factor: float
+    end_reason: str
+    localization: str = "ground_truth"
+    localization_rmse_m: float | None = None       # horizontal, EKF vs truth
+    heading_rmse_deg: float | None = None
+    scan_matches_accepted: int | None = None
+    scan_matches_rejected: int | None = None       # by the matcher's own gates
+    scan_matches_gated: int | None = None          # by the EKF's Mahalanobis gate
+    # When the rover's rear had passed the first hidden approach's lane (0.5 m beyond its
+    # conflict point): the time to clear the junction.
+    junction_clear_s: float | None = None
+    v2i_sent: int | None = None
+    v2i_delivered: int | None = None
+    v2i_lost: int | None = None
+    v2i_stale: int | None = None
+    # Seed 003 table 2's events for the threat: first reported by the rover's own sensors
+    # (lidar + stereo) and by the pole camera over V2I, and when it was in front of the rover
+    # (its footprint on the rover's path, ahead of the rover's front), with the rover's speed.
+    onboard_found_s: float | None = None
+    camera_found_s: float | None = None
+    pole_camera_found_s: float | None = None      # first tracked by the pole camera, before the link
+    in_front_s: float | None = None
+    ego_speed_at_found_mps: float | None = None
+    ego_speed_at_in_front_mps: float | None = None
+    ego_speed_at_reaction_mps: float | None = None
+    # "first report" (reaction - first report by any channel) or "stopping envelope" (brake
+    # command - when braking became necessary by ground truth, for an obstacle at rest).
+    response_basis: str | None = None
+    gap_at_brake_m: float | None = None            # true gap to the brake cause at brake onset
+
+    def to_json(self) -> dict:
+        def clean(v):
+            if isinstance(v, float) and not math.isfinite(v):
+                return None
+            return v
+        return {k: clean(v) for k, v in dc.asdict(self).items()}
+
+
+@dc.dataclass
+class RunLog:
+    """The logged series of a run, read once: the rover's state and speed, the controller's
+    status and command, the gaps to everything."""
+    t: np.ndarray
+    x: np.ndarray
+    speed: np.ndarray
+    ts: np.ndarray
+    status: ControllerStatus
+    cmd: np.ndarray
+    tg: np.ndarray
+    gaps: np.ndarray
+    series: dict
+
+    @staticmethod
+    def of(series: dict) -> "RunLog":
+        t, x = series["ego_state"]
+        ts, status = series["controller_status"]
+        tg, gaps = series["gaps"]
+        return RunLog(t, x, np.hypot(x[3], x[4]), ts, ControllerStatus(status), series["controller_command"][1],
+                      tg, gaps, series)
+
+    def speed_at(self, tq: float | None) -> float | None:
+        return None if tq is None else float(self.speed[min(int(np.searchsorted(self.t, tq)), len(self.speed) - 1)])
+
+    def gap_at(self, row: int, tq: float) -> float:
+        g = self.gaps[row]
+        return float(g[min(int(np.searchsorted(self.tg, tq)), len(g) - 1)])
+
+
+def compute_outcome(built, series: dict, end: dict, t_end: float, wall: float, name: str,
+                    first_observed: np.ndarray, found: dict | None = None) -> Outcome:
+    s, log = built.scenario, RunLog.of(series)
+    fields = dict(scenario=name, policy=s.policy, perception_source=s.perception_source, seed=s.seed,
+                  localization=s.localization, end_reason=end["reason"], sim_time_s=float(t_end), wall_time_s=wall,
+                  real_time_factor=float(t_end) / max(wall, 1e-9))
+    fields.update(collision_fields(built, end))
+    fields.update(threat_fields(built, first_observed))
+    t_stop_limit = end["contact"][0] if fields["collision"] else t_end
+    fields.update(braking_fields(built, log, fields["collision"], t_stop_limit))
+    t_react = reaction_time(built, log, fields["threat"])
+    events = detection_event_fields(built, log, fields["threat"], found or {})
+    events["ego_speed_at_reaction_mps"] = log.speed_at(t_react)
+    fields.update(events)
+    fields.update(response_fields(built, log, fields, t_react))
+    fields.update(min_gap_fields(built, log, fields["collision"]))
+    fields.update(localization_fields(series))
+    fields.update(junction_fields(built, log, fields["collision"]))
+    fields.update(v2i_fields(series))
+    return Outcome(**fields)
+
+
+def collision_fields(built, end: dict) -> dict:
+    if end["reason"] != "collision":
+        return dict(collision=False, collision_with=None, collision_speed_mps=None)
+    _, other, relative_speed = end["contact"]
+    return dict(collision=True, collision_with=built.monitor.other_names[other], collision_speed_mps=relative_speed)
+
+
+def threat_fields(built, first_observed: np.ndarray) -> dict:
+    """The threat: the first agent the rover could observe (else the first agent)."""
+    names = built.perception.dynamic_target_names
+    threat = first_obs = None
+    for k, n in enumerate(names):
+        if math.isfinite(first_observed[k]) and (first_obs is None or first_observed[k] < first_obs):
+            threat, first_obs = n, float(first_observed[k])
+    if threat is None and names:
+        threat = names[0]
+    return dict(threat=threat, threat_first_observable_s=first_obs)
+
+
+def braking_fields(built, log: RunLog, collision: bool, t_stop_limit: float) -> dict:
+    """Brake onset: the first control period that commanded a stop (slowing down is reported
+    separately as slow onset); the braking distance and stop gap when the rover came to rest."""
+    st = log.status
+    slowing = np.flatnonzero(st.mode == Mode.SLOW)
+    out = dict(slow_onset_s=float(log.ts[slowing[0]]) if len(slowing) else None, brake_onset_s=None,
+               brake_cause=None, braking_distance_m=None, ego_speed_at_brake_mps=None, stopped=False, stop_gap_m=None)
+    braking = np.flatnonzero((st.mode >= Mode.STOP)
+                             & (log.cmd[0] <= -built.scenario.controller.brake_onset_decel_mps2))
+    if not len(braking):
+        return out
+    i = braking[0]
+    out.update(brake_onset_s=float(log.ts[i]), brake_cause=name_threat(built, log, i))
+    k0 = int(np.searchsorted(log.t, out["brake_onset_s"]))
+    out["ego_speed_at_brake_mps"] = float(log.speed[min(k0, len(log.speed) - 1)])
+    after = np.flatnonzero((log.t >= out["brake_onset_s"]) & (log.speed < STANDSTILL_SPEED) & (log.t <= t_stop_limit))
+    if len(after) and not collision:
+        k1 = after[0]
+        out["stopped"] = True
+        out["braking_distance_m"] = float(np.sum(np.hypot(np.diff(log.x[0, k0:k1 + 1]), np.diff(log.x[1, k0:k1 + 1]))))
+        others = built.monitor.other_names
+        if out["brake_cause"] in others:
+            out["stop_gap_m"] = log.gap_at(others.index(out["brake_cause"]), log.t[k1])
+    return out
+
+
+def reaction_time(built, log: RunLog, threat: str | None) -> float | None:
+    """The first reaction (slowing down or braking) to the threat."""
+    if threat is None:
+        return None
+    for i in np.flatnonzero(log.status.mode >= Mode.SLOW):
+        if name_threat(built, log, i) == threat:
+            return float(log.ts[i])
+    return None
+
+
+def detection_event_fields(built, log: RunLog, threat: str | None, found: dict) -> dict:
+    """Seed 003 table 2's events for the threat (an agent): first report per channel, in front."""
+    agent_names = [v.name for v in built.agents]
+    if threat not in agent_names:
+        return {}
+    a = agent_names.index(threat)
+    events = {}
+    for key, channel in (("onboard_found_s", "onboard"), ("camera_found_s", "v2i"),
+                         ("pole_camera_found_s", "pole_camera")):
+        tf = found.get(channel, [math.inf] * len(agent_names))[a]
+        events[key] = tf if math.isfinite(tf) else None
+    events["in_front_s"] = in_front_time(built, log, built.agents[a])
+    events["ego_speed_at_found_mps"] = log.speed_at(events["onboard_found_s"])
+    events["ego_speed_at_in_front_mps"] = log.speed_at(events["in_front_s"])
+    return events
+
+
+def response_fields(built, log: RunLog, fields: dict, t_react: float | None) -> dict:
+    """Response time from the first moment the threat was observable (oracle), or, with sensor
+    perception, first reported by any channel (seed 003: "reaction after found"), to the first
+    reaction. An obstacle at rest that was known long before it mattered (the pole camera sees it
+    from the start) is answered when the rover's stopping envelope reaches it: the response time
+    is then from when braking became necessary by ground truth (true gap <= the controller's own
+    stopping need) to the brake command — the latency of localization, perception and control."""
+    s = built.scenario
+    t_known = fields["threat_first_observable_s"]
+    if s.perception_source == "sensors":
+        reported = [fields.get(k) for k in ("onboard_found_s", "pole_camera_found_s") if fields.get(k) is not None]
+        t_known = min(reported) if reported else None
+    response = t_react - t_known if t_react is not None and t_known is not None else None
+    out = dict(response_time_s=response, response_basis="first report" if response is not None else None,
+               gap_at_brake_m=None)
+    others, cause, onset = built.monitor.other_names, fields["brake_cause"], fields["brake_onset_s"]
+    if onset is None or cause not in others:
+        return out
+    row = others.index(cause)
+    out["gap_at_brake_m"] = log.gap_at(row, onset)
+    first_brake = int(np.flatnonzero(log.ts >= onset)[0])
+    if cause == fields["threat"] and log.status.threat_at_rest[first_brake] > 0.5:
+        need = built.controller.stopping_need(np.interp(log.tg, log.t, log.speed))
+        hit = np.flatnonzero(log.gaps[row] <= need)
+        if len(hit):
+            out.update(response_time_s=onset - float(log.tg[hit[0]]), response_basis="stopping envelope")
+    return out
+
+
+def min_gap_fields(built, log: RunLog, collision: bool) -> dict:
+    agent_gaps = log.gaps[built.monitor.agent_slots]
+    min_gap = float(np.min(agent_gaps)) if agent_gaps.size else None
+    return dict(min_gap_m=0.0 if collision else min_gap)
+
+
+def localization_fields(series: dict) -> dict:
+    if "ekf_pose" not in series:
+        return {}
+    _, _, _, e = errors(series)
+    inn = EkfInnovation(series["ekf_innovation"][1][:, -1])
+    diag = MatcherDiagnostics(series["scan_match_diagnostics"][1][:, -1])
+    return dict(localization_rmse_m=float(np.sqrt(np.mean(e[:, 0] ** 2 + e[:, 1] ** 2))),
+                heading_rmse_deg=float(np.sqrt(np.mean(e[:, 3] ** 2))),
+                scan_matches_accepted=int(inn.scan_accepted), scan_matches_rejected=int(diag.rejected_count),
+                scan_matches_gated=int(inn.scan_gated))
+
+
+def junction_fields(built, log: RunLog, collision: bool) -> dict:
+    """When the rover's rear had passed the first hidden approach's lane (JUNCTION_CLEAR_M beyond)."""
+    approaches = built.scenario.occlusion_approaches
+    if not approaches or collision:
+        return {}
+    path = built.ego.path
+    s_c, _ = path.project(approaches[0].lane[0])
+    s_body = np.array([path.project((px, py))[0] for px, py in zip(log.x[0], log.x[1])])
+    past = np.flatnonzero(s_body - built.ego.rear_length >= s_c + JUNCTION_CLEAR_M)
+    return dict(junction_clear_s=float(log.t[past[0]])) if len(past) else {}
+
+
+def v2i_fields(series: dict) -> dict:
+    if "v2i_stats" not in series:
+        return {}
+    last = V2iStats(series["v2i_stats"][1][:, -1])
+    return dict(v2i_sent=int(last.sent), v2i_delivered=int(last.delivered), v2i_lost=int(last.lost),
+                v2i_stale=int(last.stale_arrivals))
+
+
+def in_front_time(built, log: RunLog, agent) -> float | None:
+    """First time the agent's footprint was on the rover's path, ahead of the rover's front."""
+    ta, xa = log.series[f"{agent.name}_state"]
+    path = built.ego.path
+    # The agent crosses or stands in any orientation: its larger half extent, both ways.
+    half = max(agent.half_length, agent.half_width)
+    reach = built.ego.half_width + half
+    for k in range(len(ta)):
+        s_a, d_a = path.project((xa[0, k], xa[1, k]))
+        j = min(int(np.searchsorted(log.t, ta[k])), len(log.t) - 1)
+        s_front = path.project((log.x[0, j], log.x[1, j]))[0] + built.ego.half_length
+        if abs(d_a) <= reach and s_a + half >= s_front:
+            return float(ta[k])
+    return None
+
+
+def name_threat(built, log: RunLog, i: int) -> str | None:
+    """What the controller's threat at status sample i was: the oracle's name for it, or, for a
+    sensor-based obstacle, the ground-truth body nearest its position (within NAMING_RADIUS_M)."""
+    names = built.perception.target_names
+    st = log.status
+    tid = int(st.threat_id[i])
+    if 0 <= tid < len(names):
+        return names[tid]
+    if tid == ThreatMarker.GOAL:
+        return "goal"
+    p = np.array([st.threat_x[i], st.threat_y[i]])
+    if tid < 0 or not np.all(np.isfinite(p)):
+        return None
+    return _nearest_body(built, log, p, float(log.ts[i]))
+
+
+def _nearest_body(built, log: RunLog, p: np.ndarray, t: float) -> str | None:
+    best, best_d = None, NAMING_RADIUS_M
+    for name, c, yaw, half in built.static_footprints:
+        cs, sn = math.cos(yaw), math.sin(yaw)
+        dx, dy = p[0] - c[0], p[1] - c[1]
+        lx, ly = abs(cs * dx + sn * dy) - half[0], abs(-sn * dx + cs * dy) - half[1]
+        d = math.hypot(max(lx, 0.0), max(ly, 0.0))
+        if d < best_d:
+            best, best_d = name, d
+    for v in built.agents:
+        ta, xa = log.series[f"{v.name}_state"]
+        k = min(int(np.searchsorted(ta, t)), len(ta) - 1)
+        d = max(0.0, math.hypot(p[0] - xa[0, k], p[1] - xa[1, k]) - math.hypot(v.half_length, v.half_width))
+        if d < best_d:
+            best, best_d = v.name, d
+    return best
