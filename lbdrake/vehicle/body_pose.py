@@ -1,4 +1,5 @@
-"""Ground-truth pose of one body as a vector, for metrics and logs (never for control)."""
+"""Ground-truth pose of one body of the plant as a vector, for metrics, logs and display (a
+selector on the plant's body_poses port; it estimates nothing and never feeds the controller)."""
 
 import numpy as np
 from pydrake.common.value import AbstractValue
