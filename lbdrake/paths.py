@@ -29,3 +29,12 @@ def resolve_model_uri(uri: str) -> Path:
     if not path.is_file():
         raise FileNotFoundError(f"model file '{uri}' not found ({path})")
     return path
+
+
+def absolute_model_uri(uri: str) -> str:
+    """``uri`` unchanged if it is a ``package://`` URI or an absolute path; a plain relative
+    path made absolute as ``resolve_model_uri`` reads it (from the current directory), so that
+    a scenario file written elsewhere names the same model."""
+    if uri.startswith("package://") or Path(uri).is_absolute():
+        return uri
+    return str(Path.cwd() / uri)

@@ -9,9 +9,14 @@ A scenario file holds named scenarios at its root::
 ``load_scenario(file, name, overrides)`` checks every key and value against the dataclasses
 below (so that a mistake names the file, the scenario and the field), loads them with
 ``pydrake.common.yaml.yaml_load_typed`` and validates the values before anything is built.
+``dump_scenario(scenario, name)`` writes a resolved scenario back as such a file (with
+``yaml_dump_typed``), which ``load_scenario`` loads to an equal Scenario.
+
+This module is the loader: it imports every block's config; no config imports it.
 """
 
 
+import copy
 import dataclasses as dc
 import difflib
 import math
@@ -19,34 +24,33 @@ import typing
 from pathlib import Path
 
 import yaml
-from pydrake.common.yaml import yaml_load_typed
+from pydrake.common.yaml import yaml_dump_typed, yaml_load_typed
 
 from lbdrake.errors import ScenarioError  # noqa: F401  (re-exported: lbdrake.scenario.ScenarioError)
 from lbdrake.comms.v2i_link import V2iConfig
 from lbdrake.control.collision_aware_controller import ControllerConfig
-from lbdrake.perception.camera_detector import CameraDetectorConfig
+from lbdrake.control.policy import Policy
 from lbdrake.perception.occlusion_monitor import ApproachConfig
 from lbdrake.estimation.ekf import EkfConfig
 from lbdrake.estimation.scan_matcher import ScanMatcherConfig
 from lbdrake.mapping.prior_map import PriorMapConfig
+from lbdrake.paths import absolute_model_uri, resolve_model_uri
 from lbdrake.sensors.gnss import GnssConfig
 from lbdrake.sensors.imu import ImuConfig
 from lbdrake.perception.obstacle_detector import ObstacleDetectorConfig
 from lbdrake.perception.oracle import OracleConfig
-from lbdrake.sensors.lidar import LidarConfig, MountConfig
+# InfrastructureCameraConfig is re-exported (lbdrake.scenario.InfrastructureCameraConfig).
+from lbdrake.perception.camera_detector import InfrastructureCameraConfig
+from lbdrake.sensors.infrastructure_camera import check_sees_junction
+from lbdrake.sensors.lidar import LidarConfig
 from lbdrake.sensors.stereo_camera import StereoCameraConfig
 from lbdrake.vehicle.vehicle_forces import VehicleDynamicsConfig
 
-# onboard: the rover's own sensors; onboard_cautious: + occlusion-aware caution; connected:
-# + the pole camera over V2I; connected_cautious: + caution whenever the V2I data is stale.
-POLICIES = ("onboard", "onboard_cautious", "connected", "connected_cautious")
-# oracle: ground truth filtered by visibility (reference); sensors: the rover's lidar and the
-# obstacle detector (the connected camera channel stays oracle until its own block exists).
-PERCEPTION_SOURCES = ("oracle", "sensors")
-# ground_truth: the controller reads the plant's state; ekf: IMU + lidar scan matching (+ GNSS)
-# and the controller reads the estimate; ekf_passive: the EKF runs but the rover drives on
-# ground truth, so that estimator variants are compared on one and the same drive.
-LOCALIZATIONS = ("ground_truth", "ekf", "ekf_passive")
+# The policies (onboard, onboard_cautious, connected, connected_cautious) are decoded in
+# lbdrake/control/policy.py.
+# The perception sources and localizations are defined by the stages that build them.
+from lbdrake.estimation.stages import LOCALIZATIONS  # noqa: E402
+from lbdrake.perception.stages import PERCEPTION_SOURCES  # noqa: E402
 
 
 def _rover_dynamics() -> VehicleDynamicsConfig:
@@ -104,25 +108,6 @@ class StaticObjectConfig:
 
 
 @dc.dataclass
-class InfrastructureCameraConfig:
-    """The pole camera of seed 003 §2.4-2.6 / §3.2 (2.5 m high, 640 x 480, 30 fps, 90° FOV)."""
-
-    # On a 0.2 m bracket off the pole (pole axis at x 5.6, y -4.8), so rays clear the pole.
-    position: list[float] = dc.field(default_factory=lambda: [5.45, -4.65, 2.5])
-    look_at: list[float] = dc.field(default_factory=lambda: [0.8, 2.0, 0.0])
-    hfov_deg: float = 90.0
-    width: int = 640
-    height: int = 480
-    rate_hz: float = 30.0
-    max_range_m: float = 30.0
-    # Image brightness relative to normal light (seed 003 table 8 case 5: low light).
-    brightness: float = 1.0
-    # Read noise of the image (1 sigma, grey levels of 255).
-    noise_sigma: float = 2.0
-    detector: CameraDetectorConfig = dc.field(default_factory=CameraDetectorConfig)
-
-
-@dc.dataclass
 class SimulationConfig:
     duration_s: float = 10.0
     # Discrete MultibodyPlant step; vehicle actuators update at their own period.
@@ -173,7 +158,11 @@ class Scenario:
     occlusion_approaches: list[ApproachConfig] = dc.field(default_factory=list)
     oracle: OracleConfig = dc.field(default_factory=OracleConfig)
     obstacle_detector: ObstacleDetectorConfig = dc.field(default_factory=ObstacleDetectorConfig)
-    # Lidar reflectivity per geometry: glob over scoped geometry or body names -> rho in [0, 1].
+    # Lidar reflectivity per geometry: glob over scoped geometry or frame names -> rho in [0, 1];
+    # a geometry takes the first pattern that matches it, else default_reflectivity. A mapping
+    # in a scenario file or a --set updates this one, and the patterns it writes are searched
+    # first, in the order written (a later --set before an earlier one): a pattern you write
+    # wins over the defaults. A default pattern cannot be removed, only set to another value.
     surface_reflectivity: dict[str, float] = dc.field(default_factory=lambda: {
         "*rc_car*": 0.8, "*far_wall*": 0.6, "*camera_pole*": 0.3})
     default_reflectivity: float = 0.5
@@ -209,6 +198,9 @@ def _check_node(value, tp, path: str) -> None:
                 raise ScenarioError(f"unknown field '{sub_path}'{hint}")
             _check_node(sub, hints[key], sub_path)
         return
+    if origin is dict:
+        _check_mapping(value, tp, path)
+        return
     if origin is list:
         (item_tp,) = typing.get_args(tp)
         if not isinstance(value, list):
@@ -228,6 +220,30 @@ def _check_node(value, tp, path: str) -> None:
         raise TypeError(f"unsupported schema type {tp} at {path}")
     if not ok:
         raise ScenarioError(f"field '{path}': expected {_type_name(tp)}, got {value!r}")
+
+
+def _check_mapping(value, tp, path: str) -> None:
+    """A ``dict[str, T]`` field (surface_reflectivity: glob pattern -> number)."""
+    key_tp, item_tp = typing.get_args(tp)
+    if not isinstance(value, dict):
+        raise ScenarioError(f"field '{path}': expected a mapping (key: {_type_name(key_tp)}, value: "
+                            f"{_type_name(item_tp)}), got {value!r}")
+    for key, item in value.items():
+        if not isinstance(key, key_tp):
+            raise ScenarioError(f"field '{path}': key {key!r} is not {_type_name(key_tp)}")
+        _check_node(item, item_tp, f"{path}.{key}")
+
+
+def _written_patterns_first(loaded: Scenario, written: dict) -> Scenario:
+    """Drake's loader updates a mapping in place and appends new keys after the old ones; since
+    the first matching reflectivity pattern wins, the patterns just written move to the front."""
+    patterns = written.get("surface_reflectivity")
+    if not patterns:
+        return loaded
+    table = loaded.surface_reflectivity
+    ordered = {key: table[key] for key in patterns}
+    ordered.update((key, rho) for key, rho in table.items() if key not in ordered)
+    return dc.replace(loaded, surface_reflectivity=ordered)
 
 
 def _expand_dotted(data: dict, base: Scenario) -> dict:
@@ -279,130 +295,155 @@ def _deep_merge(dst: dict, src: dict) -> None:
 # Value checks after loading.
 
 
-def _validate(s: Scenario) -> None:
-    from lbdrake.paths import resolve_model_uri
+def _positive(path: str, v) -> None:
+    if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+        raise ScenarioError(f"field '{path}': must be > 0, got {v!r}")
 
-    def positive(path, v):
-        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-            raise ScenarioError(f"field '{path}': must be > 0, got {v!r}")
 
-    def non_negative(path, v):
-        if not (math.isfinite(v) and v >= 0):
-            raise ScenarioError(f"field '{path}': must be >= 0, got {v!r}")
+def _non_negative(path: str, v) -> None:
+    if not (math.isfinite(v) and v >= 0):
+        raise ScenarioError(f"field '{path}': must be >= 0, got {v!r}")
 
-    def model_exists(path, uri):
-        try:
-            resolve_model_uri(uri)
-        except FileNotFoundError as e:
-            raise ScenarioError(f"field '{path}': {e}") from None
 
-    def check_path(path, pts):
-        if len(pts) < 2 or any(len(p) != 2 for p in pts):
-            raise ScenarioError(f"field '{path}': needs at least two [x, y] points")
-        for a, b in zip(pts, pts[1:]):
-            if math.dist(a, b) < 1e-6:
-                raise ScenarioError(f"field '{path}': repeated point {a}")
+def _model_exists(path: str, uri: str) -> None:
+    try:
+        resolve_model_uri(uri)
+    except FileNotFoundError as e:
+        raise ScenarioError(f"field '{path}': {e}") from None
 
-    def check_dynamics(path, d: VehicleDynamicsConfig):
-        for f in dc.fields(d):
-            v = getattr(d, f.name)
-            if f.name in ("dead_time_s", "actuator_period_s"):
-                non_negative(f"{path}.{f.name}", v)
-            else:
-                positive(f"{path}.{f.name}", v)
-        if d.cg_to_front_axle_m >= d.wheelbase_m:
-            raise ScenarioError(f"field '{path}.cg_to_front_axle_m': must be less than the "
-                                f"wheelbase ({d.wheelbase_m} m)")
 
-    if s.policy not in POLICIES:
-        raise ScenarioError(f"field 'policy': unknown policy '{s.policy}' "
-                            f"(one of {', '.join(POLICIES)})")
+def _check_path(path: str, pts) -> None:
+    if len(pts) < 2 or any(len(p) != 2 for p in pts):
+        raise ScenarioError(f"field '{path}': needs at least two [x, y] points")
+    for a, b in zip(pts, pts[1:]):
+        if math.dist(a, b) < 1e-6:
+            raise ScenarioError(f"field '{path}': repeated point {a}")
+
+
+def _check_dynamics(path: str, d: VehicleDynamicsConfig) -> None:
+    for f in dc.fields(d):
+        v = getattr(d, f.name)
+        if f.name in ("dead_time_s", "actuator_period_s"):
+            _non_negative(f"{path}.{f.name}", v)
+        else:
+            _positive(f"{path}.{f.name}", v)
+    if d.cg_to_front_axle_m >= d.wheelbase_m:
+        raise ScenarioError(f"field '{path}.cg_to_front_axle_m': must be less than the "
+                            f"wheelbase ({d.wheelbase_m} m)")
+
+
+def _check_modes(s: Scenario) -> None:
+    Policy.of(s.policy)
     if s.perception_source not in PERCEPTION_SOURCES:
         raise ScenarioError(f"field 'perception_source': unknown source '{s.perception_source}' "
                             f"(one of {', '.join(PERCEPTION_SOURCES)})")
     if s.localization not in LOCALIZATIONS:
         raise ScenarioError(f"field 'localization': unknown localization '{s.localization}' "
                             f"(one of {', '.join(LOCALIZATIONS)})")
-    s.ego.imu.validate("ego.imu")
-    s.ego.stereo.validate("ego.stereo")
-    s.gnss.validate("gnss")
-    s.prior_map.validate("prior_map")
-    s.scan_matcher.validate("scan_matcher")
-    s.ekf.validate("ekf", s.ego.imu.rate_hz)
-    positive("friction_mu", s.friction_mu)
+
+
+def _check_world(s: Scenario) -> None:
+    _positive("friction_mu", s.friction_mu)
     if s.friction_mu > 2.0:
         raise ScenarioError(f"field 'friction_mu': {s.friction_mu} is not a tyre-road friction "
                             "coefficient (expected 0 < mu <= 2)")
     if s.seed < 0:
         raise ScenarioError(f"field 'seed': must be >= 0, got {s.seed}")
-    model_exists("world", s.world)
-    positive("simulation.duration_s", s.simulation.duration_s)
-    positive("simulation.plant_time_step_s", s.simulation.plant_time_step_s)
-    positive("simulation.end_after_standstill_s", s.simulation.end_after_standstill_s)
-    positive("simulation.log_rate_hz", s.simulation.log_rate_hz)
-    positive("visualization.publish_rate_hz", s.visualization.publish_rate_hz)
+    _model_exists("world", s.world)
 
-    model_exists("ego.model", s.ego.model)
-    check_path("ego.path", s.ego.path)
-    non_negative("ego.cruise_speed_mps", s.ego.cruise_speed_mps)
+
+def _check_simulation(s: Scenario) -> None:
+    _positive("simulation.duration_s", s.simulation.duration_s)
+    _positive("simulation.plant_time_step_s", s.simulation.plant_time_step_s)
+    _positive("simulation.end_after_standstill_s", s.simulation.end_after_standstill_s)
+    _positive("simulation.log_rate_hz", s.simulation.log_rate_hz)
+    _positive("visualization.publish_rate_hz", s.visualization.publish_rate_hz)
+
+
+def _check_localization(s: Scenario) -> None:
+    s.ego.imu.validate("ego.imu")
+    s.gnss.validate("gnss")
+    s.prior_map.validate("prior_map")
+    s.scan_matcher.validate("scan_matcher")
+    s.ekf.validate("ekf", s.ego.imu.rate_hz)
+
+
+def _check_ego(s: Scenario) -> None:
+    _model_exists("ego.model", s.ego.model)
+    _check_path("ego.path", s.ego.path)
+    _non_negative("ego.cruise_speed_mps", s.ego.cruise_speed_mps)
+    _check_dynamics("ego.dynamics", s.ego.dynamics)
+    s.ego.stereo.validate("ego.stereo")
+
+
+def _check_lidars(s: Scenario) -> None:
     if not s.ego.lidars:
         raise ScenarioError("field 'ego.lidars': the rover needs at least one lidar")
-    lidar_names = set()
+    names = set()
     for i, lidar in enumerate(s.ego.lidars):
         lidar.validate(prefix=f"ego.lidars[{i}]")
-        if lidar.name in lidar_names:
+        if lidar.name in names:
             raise ScenarioError(f"field 'ego.lidars[{i}].name': duplicate name '{lidar.name}'")
-        lidar_names.add(lidar.name)
+        names.add(lidar.name)
     for pat, rho in s.surface_reflectivity.items():
         if not 0.0 <= rho <= 1.0:
             raise ScenarioError(f"field 'surface_reflectivity.{pat}': reflectivity must be in [0, 1]")
     if not 0.0 <= s.default_reflectivity <= 1.0:
         raise ScenarioError("field 'default_reflectivity': must be in [0, 1]")
-    s.obstacle_detector.validate(prefix="obstacle_detector")
-    check_dynamics("ego.dynamics", s.ego.dynamics)
+
+
+def _check_agents_and_objects(s: Scenario) -> None:
+    """Agents and static objects; every model instance needs its own name."""
     names = {s.ego.name}
+
+    def unique(path: str, name: str) -> None:
+        if name in names:
+            raise ScenarioError(f"field '{path}.name': duplicate name '{name}'")
+        names.add(name)
+
     for i, a in enumerate(s.agents):
         p = f"agents[{i}]"
-        if a.name in names:
-            raise ScenarioError(f"field '{p}.name': duplicate name '{a.name}'")
-        names.add(a.name)
-        model_exists(f"{p}.model", a.model)
-        check_path(f"{p}.path", a.path)
-        non_negative(f"{p}.speed_mps", a.speed_mps)
-        check_dynamics(f"{p}.dynamics", a.dynamics)
+        unique(p, a.name)
+        _model_exists(f"{p}.model", a.model)
+        _check_path(f"{p}.path", a.path)
+        _non_negative(f"{p}.speed_mps", a.speed_mps)
+        _check_dynamics(f"{p}.dynamics", a.dynamics)
     for i, o in enumerate(s.static_objects):
         p = f"static_objects[{i}]"
-        if o.name in names:
-            raise ScenarioError(f"field '{p}.name': duplicate name '{o.name}'")
-        names.add(o.name)
-        model_exists(f"{p}.model", o.model)
+        unique(p, o.name)
+        _model_exists(f"{p}.model", o.model)
         if len(o.pose) != 3:
             raise ScenarioError(f"field '{p}.pose': expected [x, y, yaw_deg]")
 
-    cam = s.infrastructure_camera
-    if len(cam.position) != 3 or len(cam.look_at) != 3:
-        raise ScenarioError("field 'infrastructure_camera': position and look_at need [x, y, z]")
-    if not 0 < cam.hfov_deg < 180:
-        raise ScenarioError(f"field 'infrastructure_camera.hfov_deg': must be in (0, 180), "
-                            f"got {cam.hfov_deg}")
-    positive("infrastructure_camera.width", cam.width)
-    positive("infrastructure_camera.height", cam.height)
-    positive("infrastructure_camera.rate_hz", cam.rate_hz)
-    positive("infrastructure_camera.max_range_m", cam.max_range_m)
-    if math.dist(cam.position, cam.look_at) < 1e-6:
-        raise ScenarioError("field 'infrastructure_camera.look_at': equals the camera position")
+
+def _check_infrastructure(s: Scenario) -> None:
+    s.infrastructure_camera.validate("infrastructure_camera")
     s.v2i.validate("v2i")
-    if not 0 < cam.brightness <= 2:
-        raise ScenarioError(f"field 'infrastructure_camera.brightness': in (0, 2], got {cam.brightness}")
+    if Policy.of(s.policy).connected:
+        check_sees_junction(s.infrastructure_camera)
+
+
+def _check_approaches(s: Scenario) -> None:
     for i, a in enumerate(s.occlusion_approaches):
         if len(a.lane) < 2 or any(len(p) != 2 for p in a.lane):
             raise ScenarioError(f"field 'occlusion_approaches[{i}].lane': needs two or more [x, y] points")
-    non_negative("infrastructure_camera.noise_sigma", cam.noise_sigma)
-    if s.policy.startswith("connected"):
-        from lbdrake.sensors.infrastructure_camera import check_sees_junction
-        check_sees_junction(cam)
+
+
+def _check_perception_and_control(s: Scenario) -> None:
+    s.obstacle_detector.validate(prefix="obstacle_detector")
     s.oracle.validate(prefix="oracle")
     s.controller.validate(prefix="controller")
+
+
+# In this order: the first failing check names its field.
+_CHECKS = (_check_modes, _check_localization, _check_world, _check_simulation, _check_ego,
+           _check_lidars, _check_agents_and_objects, _check_infrastructure, _check_approaches,
+           _check_perception_and_control)
+
+
+def _validate(s: Scenario) -> None:
+    for check in _CHECKS:
+        check(s)
 
 
 # --------------------------------------------------------------------------------------------
@@ -442,6 +483,7 @@ def load_scenario(filename: str | Path, name: str, overrides: typing.Sequence[st
         _check_node(raw, Scenario, "")
         scenario = yaml_load_typed(schema=Scenario, filename=str(path), child_name=name,
                                    defaults=Scenario())
+        scenario = _written_patterns_first(scenario, raw)
     except ScenarioError as e:
         raise ScenarioError(f"{where}: {e}") from None
     for text in overrides:
@@ -466,7 +508,8 @@ def apply_override(scenario: Scenario, text: str, where: str = "override") -> Sc
         _check_node(data, Scenario, "")
     except ScenarioError as e:
         raise ScenarioError(f"{where}: {e}") from None
-    return yaml_load_typed(schema=Scenario, data=yaml.safe_dump(data), defaults=scenario)
+    loaded = yaml_load_typed(schema=Scenario, data=yaml.safe_dump(data), defaults=scenario)
+    return _written_patterns_first(loaded, data)
 
 
 def validate_scenario(scenario: Scenario, where: str = "scenario") -> None:
@@ -474,3 +517,37 @@ def validate_scenario(scenario: Scenario, where: str = "scenario") -> None:
         _validate(scenario)
     except ScenarioError as e:
         raise ScenarioError(f"{where}: {e}") from None
+
+
+def dump_scenario(scenario: Scenario, name: str) -> str:
+    """The text of a scenario file holding ``scenario`` as scenario ``name``, every field
+    written out, which ``load_scenario(file, name)`` loads back to an equal Scenario.
+
+    Written with ``yaml_dump_typed``, then with two changes so that the file reproduces the run
+    wherever it is read: plain relative model paths become absolute (resolved as the loader
+    resolves them now, from the current directory), and ``surface_reflectivity`` keeps its
+    order (``yaml_dump_typed`` sorts a mapping's keys, but the first matching pattern wins).
+    Raises ValueError for a scenario built without one of the default reflectivity patterns:
+    the loader would merge it back in, so no file can hold that scenario."""
+    missing = [p for p in Scenario().surface_reflectivity if p not in scenario.surface_reflectivity]
+    if missing:
+        raise ValueError(f"scenario '{name}' cannot be written: surface_reflectivity lacks the default "
+                         f"pattern(s) {', '.join(missing)} (set them to a value instead)")
+    resolved = copy.deepcopy(scenario)
+    resolved.world = absolute_model_uri(resolved.world)
+    for model in (resolved.ego, *resolved.agents, *resolved.static_objects):
+        model.model = absolute_model_uri(model.model)
+    document = yaml.safe_load(yaml_dump_typed(resolved, schema=Scenario, child_name=name))
+    document[name]["surface_reflectivity"] = dict(resolved.surface_reflectivity)
+    header = f"# Resolved scenario '{name}' as run (lbdrake.scenario.dump_scenario).\n"
+    return header + yaml.dump(document, Dumper=_DrakeLayoutDumper, sort_keys=False,
+                              default_flow_style=None)
+
+
+class _DrakeLayoutDumper(yaml.SafeDumper):
+    """yaml_dump_typed's layout: a list of scalars on one line, a mapping over several lines."""
+
+    def serialize_node(self, node, parent, index):
+        if isinstance(node, yaml.MappingNode):
+            node.flow_style = not node.value
+        return super().serialize_node(node, parent, index)

@@ -22,6 +22,7 @@ from pydrake.systems.sensors import ImageRgba8U
 
 from lbdrake.perception import tracking
 from lbdrake.geometry.camera import project
+from lbdrake.sensors.infrastructure_camera import PoleCameraConfig
 from lbdrake.messages import Obstacle, ObstacleList
 
 _CAMERA_TRACK_ID_BASE = 500_000
@@ -37,6 +38,13 @@ class CameraDetectorConfig:
     position_sigma_m: float = 0.05
     tracker: tracking.TrackerConfig = dc.field(default_factory=lambda: tracking.TrackerConfig(
         measurement_sigma_m=0.05, gate_m=1.5, max_coast_s=1.0))
+
+
+@dc.dataclass
+class InfrastructureCameraConfig(PoleCameraConfig):
+    """The infrastructure side of seed 003: the pole camera and its detector."""
+
+    detector: CameraDetectorConfig = dc.field(default_factory=CameraDetectorConfig)
 
 
 @dc.dataclass

@@ -23,8 +23,9 @@ from lbdrake.sensors.stereo_camera import StereoCameraConfig, add_stereo_camera
 from lbdrake.vehicle.stages import World
 
 # oracle: ground truth filtered by visibility (a labelled reference, the upper bound of
-# perception); sensors: the rover's lidar + stereo through the obstacle detector, and the pole
-# camera's own detector over V2I.
+# perception), its camera channel sent over the V2I link; sensors: every obstacle from a
+# simulated sensor: the rover's lidar (+ stereo) through the obstacle detector, and the pole
+# camera's images through its own detector (perception/camera_detector.py) over the V2I link.
 PERCEPTION_SOURCES = ("oracle", "sensors")
 # Agents are small: sampled finely enough to resolve the lidar's rings on them.
 AGENT_SAMPLE_SPACING_M = 0.03

@@ -3,8 +3,7 @@
 ``CameraDetector`` (perception) and from there over the V2I link to the rover. Its calibration
 (background, grid homography, MLR) is perception's: ``perception/camera_calibration.py``."""
 
-from __future__ import annotations
-
+import dataclasses as dc
 import math
 
 import numpy as np
@@ -13,14 +12,52 @@ from pydrake.geometry import (ClippingRange, ColorRenderCamera, DepthRange, Dept
 from pydrake.math import RigidTransform
 from pydrake.systems.sensors import CameraInfo, RgbdSensor
 
+from lbdrake.errors import ScenarioError
 from lbdrake.geometry.camera import camera_rotation, project
 from lbdrake.sensors.stereo_camera import RENDERER
-from lbdrake.errors import ScenarioError
 
 # Seed 003 §2.5: a 3 x 3 m grid of 7 x 7 points on the floor of the junction.
 GRID_ORIGIN = (0.25, -1.5)
 GRID_SIZE_M = 3.0
 GRID_POINTS = 7
+
+
+# (No ``from __future__ import annotations`` in this module: Drake's YAML loader reads the field
+# types of the config below as written.)
+@dc.dataclass
+class PoleCameraConfig:
+    """The pole camera of seed 003 §2.4-2.6 / §3.2 (2.5 m high, 640 x 480, 30 fps, 90° FOV): the
+    sensor alone. With its detector it is perception's ``InfrastructureCameraConfig``."""
+
+    # On a 0.2 m bracket off the pole (pole axis at x 5.6, y -4.8), so rays clear the pole.
+    position: list[float] = dc.field(default_factory=lambda: [5.45, -4.65, 2.5])
+    look_at: list[float] = dc.field(default_factory=lambda: [0.8, 2.0, 0.0])
+    hfov_deg: float = 90.0
+    width: int = 640
+    height: int = 480
+    rate_hz: float = 30.0
+    max_range_m: float = 30.0
+    # Image brightness relative to normal light (seed 003 table 8 case 5: low light).
+    brightness: float = 1.0
+    # Read noise of the image (1 sigma, grey levels of 255).
+    noise_sigma: float = 2.0
+
+    def validate(self, prefix: str = "infrastructure_camera") -> None:
+        """Checks the camera's own values; whether it sees the junction is ``check_sees_junction``."""
+        if len(self.position) != 3 or len(self.look_at) != 3:
+            raise ScenarioError(f"field '{prefix}': position and look_at need [x, y, z]")
+        if not 0 < self.hfov_deg < 180:
+            raise ScenarioError(f"field '{prefix}.hfov_deg': must be in (0, 180), got {self.hfov_deg}")
+        for name in ("width", "height", "rate_hz", "max_range_m"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ScenarioError(f"field '{prefix}.{name}': must be > 0, got {v!r}")
+        if math.dist(self.position, self.look_at) < 1e-6:
+            raise ScenarioError(f"field '{prefix}.look_at': equals the camera position")
+        if not 0 < self.brightness <= 2:
+            raise ScenarioError(f"field '{prefix}.brightness': in (0, 2], got {self.brightness}")
+        if not (math.isfinite(self.noise_sigma) and self.noise_sigma >= 0):
+            raise ScenarioError(f"field '{prefix}.noise_sigma': must be >= 0, got {self.noise_sigma!r}")
 
 
 def intrinsics(cfg) -> tuple[float, float, float, float]:

@@ -179,7 +179,8 @@ def beam_pattern(spec: LidarPreset, config: LidarConfig) -> BeamPattern:
 
 def reflectivity_table(geometries, patterns: dict, default: float) -> np.ndarray:
     """Per raycaster geometry, the reflectivity of the first matching glob in ``patterns``
-    (matched against the scoped geometry name, then the frame name), else ``default``."""
+    (matched against the scoped geometry name, then the frame name), else ``default``. The
+    mapping's order is the precedence: the scenario loader puts the patterns a user wrote first."""
     out = np.full(len(geometries) + 1, default, dtype=float)   # last entry: misses
     for k, g in enumerate(geometries):
         for pat, rho in patterns.items():
@@ -348,3 +349,27 @@ class _Partial:
 
     def __deepcopy__(self, memo):
         return self
+
+
+def add_lidar(builder, plant, scene_graph, config: LidarConfig, body, seed: int = 0, index: int = 0,
+              reflectivity: dict | None = None, default_reflectivity: float = 0.5, raycaster=None) -> Lidar:
+    """Adds a ``Lidar`` mounted on ``body`` (at ``config.mount``) to a diagram of one's own, in the
+    spirit of Drake's ``ApplyCameraConfig``: Drake has no lidar, this is one.
+
+    ``plant`` must be finalized. The scene is mirrored into Open3D once (everything welded to
+    the world is static; other bodies are cast in their own frames at their poses from the
+    query port), leaving out the bodies welded to ``body`` so the lidar never sees its carrier.
+    Pass ``raycaster`` to share one mirror between several lidars on the same body. Connects the
+    scene graph's query port; returns the block (outputs ``scan`` (LidarScan, XYZIRT),
+    ``point_cloud`` and ``X_WS``)."""
+    from lbdrake.geometry.bodies import static_body_poses
+    from lbdrake.geometry.scene_raycaster import SceneRaycaster
+
+    if raycaster is None:
+        carrier = [plant.GetBodyFrameIdOrThrow(b.index()) for b in plant.GetBodiesWeldedTo(body)
+                   if b.index() != plant.world_body().index()]
+        raycaster = SceneRaycaster(scene_graph.model_inspector(), static_body_poses(plant), exclude_frames=carrier)
+    lidar = builder.AddSystem(Lidar(config, raycaster, plant.GetBodyFrameIdOrThrow(body.index()), seed=seed,
+                                    index=index, reflectivity=reflectivity, default_reflectivity=default_reflectivity))
+    builder.Connect(scene_graph.get_query_output_port(), lidar.GetInputPort("query"))
+    return lidar

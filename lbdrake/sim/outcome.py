@@ -22,6 +22,8 @@ STANDSTILL_SPEED = 0.02
 JUNCTION_CLEAR_M = 0.5
 # A sensor-based obstacle is named after the ground-truth body within this distance of it.
 NAMING_RADIUS_M = 1.0
+# Outcome fields measured on the wall clock (they differ from run to run of the same scenario).
+TIMING_FIELDS = ("wall_time_s", "real_time_factor")
 
 
 @dc.dataclass
