@@ -7,7 +7,6 @@ fast mode: render the left depth image, disparity noise, back-projection. Also t
 time at the camera rate (10 Hz)."""
 
 import argparse
-import dataclasses as dc
 import statistics
 import time
 

@@ -7,9 +7,12 @@ from pathlib import Path
 
 import numpy as np
 
-from lbdrake.estimation.accuracy import AXES, AxisStats, LocalizationStats, errors, stats, write_tum  # noqa: F401
+from lbdrake.estimation.accuracy import AXES, AxisStats, LocalizationStats, errors, stats, write_tum
 from lbdrake.estimation.ekf import EkfInnovation
 from lbdrake.estimation.scan_matcher import MatcherDiagnostics
+
+__all__ = ["AXES", "AxisStats", "LocalizationStats", "errors", "evaluate", "format_table", "outage_mask", "plot", "stats",
+           "write_tum"]
 
 
 def plot(out: Path, label: str, t, est, truth, e, zones=()) -> list[Path]:

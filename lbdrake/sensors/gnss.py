@@ -6,7 +6,6 @@ the noise (between buildings, seed 002 §5.4). Outside every zone a fix has the 
 """
 
 import dataclasses as dc
-import math
 
 import numpy as np
 from pydrake.common.value import AbstractValue

@@ -28,7 +28,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.geometry import QueryObject
 from pydrake.math import RigidTransform, RollPitchYaw
-from pydrake.perception import BaseField, Fields, PointCloud
+from pydrake.perception import PointCloud
 from pydrake.systems.framework import LeafSystem
 
 from lbdrake.messages import LidarScan
