@@ -134,3 +134,13 @@ def test_sensors_import_nothing_above_them():
     bad = {m: sorted(d for d in deps if d.startswith(above))
            for m, deps in import_graph().items() if m.startswith("lbdrake.sensors.")}
     assert {m: d for m, d in bad.items() if d} == {}
+
+
+def test_the_readme_layout_lists_every_module():
+    text = (REPO / "README.md").read_text()
+    layout = text[text.index("## Layout"):]
+    layout = layout[:layout.index("```", layout.index("```") + 3)]
+    missing = [str(p.relative_to(PACKAGE)) for p in sorted(PACKAGE.rglob("*.py"))
+               if p.name != "__init__.py" and str(p.relative_to(PACKAGE)) not in layout]
+    assert missing == []
+    assert "../shared" not in text            # users never see the design workspace
