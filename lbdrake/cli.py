@@ -1,4 +1,22 @@
-"""lbdrake command line: run a scenario, draw its diagram."""
+"""lbdrake command line. Scenario commands take FILE --scenario NAME [--set YAML ...] (overrides
+applied in order); a bad input is one error line and exit status 2.
+
+  run                simulate a scenario; print its outcome; write summary.json, the time series
+                     and replay.html to --out (default out/SCENARIO); --meshcat serves it live
+  diagram            write the Graphviz picture of the built diagram (.svg, .png or .dot)
+  scan               write one scan of every rover lidar (sensor frame, .npz) started at --at
+  calibrate-lidars   lidar-lidar extrinsics by NDT from two scans taken at the same time
+                     (seed 001 §4.3), from an initial --guess 'x y z roll pitch yaw'
+  eval-localization  drive once per --matchers entry; print ME, MAE, MSE, SD and RMSE per axis
+                     and heading; write TUM files, plots and the table
+  reproduce          reproduce a paper's closed-loop results: seed003 = tables 2 and 8 and the
+                     V2I latency x loss robustness matrix, one JSON record per trial (resumes)
+  sweep              Monte Carlo sweep on Dask: --vary KEY=DIST sampled per trial, results
+                     appended to --out/results.csv (--resume continues one), --report when done
+  report             outcome maps, distributions and an HTML page for a sweep folder
+
+reproduce and sweep share one trial engine (lbdrake/evaluation/trials.py).
+"""
 
 from __future__ import annotations
 
@@ -186,8 +204,24 @@ def _report(args) -> int:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="lbdrake", description=__doc__)
+    args = _parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except ScenarioError as e:
+        print(f"lbdrake: error: {e}", file=sys.stderr)
+        return 2
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="lbdrake", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
+    _add_scenario_commands(sub)
+    _add_evaluation_commands(sub)
+    return parser
+
+
+def _add_scenario_commands(sub) -> None:
     run = sub.add_parser("run", help="simulate a scenario, print the outcome, write summary, "
                                      "time series and replay.html")
     _add_scenario_args(run)
@@ -217,6 +251,9 @@ def main(argv=None) -> int:
                     help="comma-separated: ndt, icp, icp_plane, gicp, ndt_icp, or none (INS/GNSS only)")
     ev.add_argument("--out", help="output folder (default out/localization/SCENARIO)")
     ev.set_defaults(func=_eval_localization)
+
+
+def _add_evaluation_commands(sub) -> None:
     rep = sub.add_parser("reproduce", help="reproduce a paper's closed-loop results: seed003 = tables 2 and 8 "
                                            "and the V2I latency x loss robustness matrix")
     rep.add_argument("paper", help="seed003")
@@ -252,12 +289,6 @@ def main(argv=None) -> int:
     rp.add_argument("dir", help="the sweep's --out folder")
     rp.add_argument("--map", dest="maps", action="append", default=[], metavar="X,Y[,RATE]", help=map_help)
     rp.set_defaults(func=_report)
-    args = parser.parse_args(argv)
-    try:
-        return args.func(args)
-    except ScenarioError as e:
-        print(f"lbdrake: error: {e}", file=sys.stderr)
-        return 2
 
 
 if __name__ == "__main__":

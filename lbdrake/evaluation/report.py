@@ -14,8 +14,9 @@ from pathlib import Path
 
 import numpy as np
 
-from lbdrake.evaluation.sweep import RESULTS, SETTINGS, TIMING, read_rows
 from lbdrake.errors import ScenarioError
+from lbdrake.evaluation.sweep import SETTINGS
+from lbdrake.evaluation.trials import RESULTS, TIMING, read_rows
 
 
 def _num(v):
@@ -142,8 +143,6 @@ def write_report(folder: Path, maps=()) -> list[Path]:
     further ones outcome_map_2.png, ..."""
     import matplotlib
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
 
     folder = Path(folder)
     results = folder / RESULTS
@@ -154,12 +153,26 @@ def write_report(folder: Path, maps=()) -> list[Path]:
     _, timing = read_rows(folder / TIMING)
     ok = [r for r in rows if r["status"] == "ok"]
     policies = sorted({_policy(r) for r in ok}) or ["-"]
-    written = []
+    written = _write_maps(folder, ok, policies, maps)
+    written.append(_write_distributions(folder, ok, policies))
+    written += _write_localization(folder, ok)
+    summary = summarize(rows)
+    (folder / "summary.json").write_text(json.dumps(dict(summary=summary, settings=settings), indent=1) + "\n")
+    written.append(folder / "summary.json")
+    p = folder / "report.html"
+    p.write_text(_page(rows, summary, settings, timing, [q for q in written if q.suffix == ".png"]))
+    written.append(p)
+    return written
 
-    # Outcome maps, one panel per policy.
+
+def _write_maps(folder: Path, ok: list[dict], policies: list[str], maps) -> list[Path]:
+    """The outcome maps, one panel per policy."""
+    import matplotlib.pyplot as plt
+
     numeric = [k[5:] for k in _numeric_vary_keys(ok)] if ok else []
     check_map_keys(maps, numeric, "a numeric --vary key of this sweep")
     maps = list(maps) or [(*(numeric + [None, None])[:2], "collision")]
+    written = []
     for m, (kx, ky, metric) in enumerate(maps):
         fig, axes = plt.subplots(1, len(policies), figsize=(4.8 * len(policies), 4.0), squeeze=False)
         for ax, policy in zip(axes[0], policies):
@@ -171,8 +184,12 @@ def write_report(folder: Path, maps=()) -> list[Path]:
         fig.savefig(p, dpi=110)
         plt.close(fig)
         written.append(p)
+    return written
 
-    # Distributions.
+
+def _write_distributions(folder: Path, ok: list[dict], policies: list[str]) -> Path:
+    import matplotlib.pyplot as plt
+
     metrics = [("min_gap_m", "minimum gap to an agent (m)"), ("response_time_s", "response time (s)"),
                ("braking_distance_m", "braking distance (m)")]
     fig, axes = plt.subplots(1, 3, figsize=(14, 3.8))
@@ -191,53 +208,54 @@ def write_report(folder: Path, maps=()) -> list[Path]:
     p = folder / "distributions.png"
     fig.savefig(p, dpi=110)
     plt.close(fig)
-    written.append(p)
+    return p
+
+
+def _write_localization(folder: Path, ok: list[dict]) -> list[Path]:
+    """The EKF's errors, when the trials localized with it ([] otherwise)."""
+    import matplotlib.pyplot as plt
 
     loc = [(_num(r.get("localization_rmse_m")), _num(r.get("heading_rmse_deg"))) for r in ok]
     loc = [(a, b) for a, b in loc if a is not None and b is not None]
-    if loc:
-        fig, axes = plt.subplots(1, 2, figsize=(9, 3.6))
-        axes[0].hist([a * 100 for a, _ in loc], bins=30)
-        axes[0].set_xlabel("EKF horizontal RMSE (cm)")
-        axes[1].hist([b for _, b in loc], bins=30)
-        axes[1].set_xlabel("EKF heading RMSE (deg)")
-        for ax in axes:
-            ax.set_ylabel("trials")
-        fig.tight_layout()
-        p = folder / "localization.png"
-        fig.savefig(p, dpi=110)
-        plt.close(fig)
-        written.append(p)
+    if not loc:
+        return []
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.6))
+    axes[0].hist([a * 100 for a, _ in loc], bins=30)
+    axes[0].set_xlabel("EKF horizontal RMSE (cm)")
+    axes[1].hist([b for _, b in loc], bins=30)
+    axes[1].set_xlabel("EKF heading RMSE (deg)")
+    for ax in axes:
+        ax.set_ylabel("trials")
+    fig.tight_layout()
+    p = folder / "localization.png"
+    fig.savefig(p, dpi=110)
+    plt.close(fig)
+    return [p]
 
-    summary = summarize(rows)
-    (folder / "summary.json").write_text(json.dumps(dict(summary=summary, settings=settings), indent=1) + "\n")
-    written.append(folder / "summary.json")
 
-    def fmt(v, f="{:.2f}"):
-        return "-" if v is None else f.format(v)
+def _fmt(v, f="{:.2f}"):
+    return "-" if v is None else f.format(v)
 
+
+def _page(rows: list[dict], summary: list[dict], settings: dict, timing: list[dict], images: list[Path]) -> str:
     walls = [x for x in (_num(t.get("trial_wall_s")) for t in timing) if x is not None]
     rows_html = "".join(
         f"<tr><td>{html.escape(s['policy'])}</td><td>{s['trials']}</td><td>{s['errors']}</td><td>{s['collisions']}</td>"
         f"<td>{s['collision_rate']:.3f} [{s['ci_lo']:.3f}, {s['ci_hi']:.3f}]</td><td>{s['stopped']}</td>"
-        f"<td>{fmt(s['min_gap_median_m'])}</td><td>{fmt(s['response_median_s'])}</td>"
-        f"<td>{fmt(s['junction_clear_median_s'])} ({s['junction_cleared']})</td></tr>" for s in summary)
+        f"<td>{_fmt(s['min_gap_median_m'])}</td><td>{_fmt(s['response_median_s'])}</td>"
+        f"<td>{_fmt(s['junction_clear_median_s'])} ({s['junction_cleared']})</td></tr>" for s in summary)
     errors = [r for r in rows if r["status"] != "ok"]
     err_html = "".join(f"<li>trial {html.escape(r['trial'])}: {html.escape(r['error'])}</li>" for r in errors[:50])
-    images = "".join(f'<p><img src="{q.name}" style="max-width:100%"></p>' for q in written if q.suffix == ".png")
-    page = f"""<!doctype html><html><head><meta charset="utf-8"><title>lbdrake sweep report</title>
+    images_html = "".join(f'<p><img src="{q.name}" style="max-width:100%"></p>' for q in images)
+    return f"""<!doctype html><html><head><meta charset="utf-8"><title>lbdrake sweep report</title>
 <style>body{{font-family:sans-serif;max-width:1200px;margin:2em auto}}td,th{{padding:2px 8px;border-bottom:1px solid #ddd}}
 pre{{background:#f6f6f6;padding:1em;overflow:auto}}</style></head><body>
 <h1>Sweep {html.escape(str(settings.get('plan', {}).get('scenario', '')))}</h1>
-<p>{len(rows)} trials ({len(errors)} with an error); median trial wall time {fmt(float(np.median(walls)) if walls else None)} s.</p>
+<p>{len(rows)} trials ({len(errors)} with an error); median trial wall time {_fmt(float(np.median(walls)) if walls else None)} s.</p>
 <table><tr><th>policy</th><th>trials</th><th>errors</th><th>collisions</th><th>collision rate [95 % Wilson]</th>
 <th>stopped</th><th>median min gap m</th><th>median response s</th><th>median junction clear s (n)</th></tr>{rows_html}</table>
-{images}
+{images_html}
 <h2>Errors</h2><ul>{err_html or '<li>none</li>'}</ul>
 <h2>Settings and versions</h2><pre>{html.escape(json.dumps(settings, indent=1))}</pre>
 </body></html>
 """
-    p = folder / "report.html"
-    p.write_text(page)
-    written.append(p)
-    return written

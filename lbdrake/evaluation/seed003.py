@@ -1,24 +1,22 @@
 """Seed 003 reproduced in closed loop: tables 2 and 8 and the V2I robustness matrix.
 
-Every trial builds its own diagram from a scenario file plus overrides and its own seed, runs
-on the EKF and sensor perception (lidar + stereo on the rover, the pole camera over V2I), and
-writes one JSON file; ``reproduce`` skips trials whose file exists (resume), records a trial
-that raises with its error, and prints our tables in the paper's layout next to its numbers.
+This module holds the trial specs (which scenario, overrides and seed each trial of each table
+runs) and the tables in the paper's layout next to its numbers. The trials run on the trial
+engine (``lbdrake/evaluation/trials.py``): each builds its own diagram and runs on the EKF and
+sensor perception (lidar + stereo on the rover, the pole camera over V2I), and its record goes to
+``out/<part>/<key>.json``; ``reproduce`` skips trials already recorded ok (resume) and runs again
+the ones recorded with an error.
 """
 
 from __future__ import annotations
 
-import concurrent.futures as cf
 import dataclasses as dc
-import json
 import math
-import multiprocessing as mp
-import os
-import traceback
 from pathlib import Path
 
 import numpy as np
 
+from lbdrake.evaluation.trials import InProcess, JsonFolder, ProcessPool, Trial, run_pending
 from lbdrake.paths import DIAGRAMS_DIR
 
 BLIND_CORNER = DIAGRAMS_DIR / "blind_corner.yaml"
@@ -89,6 +87,14 @@ class TrialSpec:
     scenario: str
     overrides: tuple[str, ...]
     meta: dict
+
+    def trial(self) -> Trial:
+        """The trial as the engine runs it: stored as ``<part>/<key>.json``, its record led by
+        the spec's own fields; the matrix's trials also record whether stopping was feasible."""
+        header = dict(key=self.key, part=self.part, file=Path(self.file).name, scenario=self.scenario,
+                      overrides=list(self.overrides), **self.meta)
+        return Trial(f"{self.part}/{self.key}", self.file, self.scenario, self.overrides, header,
+                     stopping_feasible if self.part == "matrix" else None)
 
 
 def rc_speeds(n: int, seed: int) -> list[float]:
@@ -172,7 +178,7 @@ def all_specs(parts, table_trials: int, matrix_trials: int, rc_speed_models=("no
 
 
 # ---------------------------------------------------------------------------------------------
-# One trial
+# The matrix's extra measure
 
 
 def stopping_feasible(result) -> dict:
@@ -198,81 +204,31 @@ def stopping_feasible(result) -> dict:
                 stopping_need_m=float(need), observation_available_s=float(t_avail))
 
 
-def run_trial(spec: TrialSpec) -> dict:
-    """Runs one trial in this process; returns its record (outcome fields + meta), or the error."""
-    from lbdrake.scenario import load_scenario
-    from lbdrake.sim.runner import simulate
-
-    record = dict(key=spec.key, part=spec.part, file=Path(spec.file).name, scenario=spec.scenario,
-                  overrides=list(spec.overrides), **spec.meta)
-    try:
-        scenario = load_scenario(spec.file, spec.scenario, spec.overrides)
-        result = simulate(scenario, name=spec.scenario)
-        record.update(status="ok", **result.outcome.to_json())
-        if spec.part == "matrix":
-            record.update(stopping_feasible(result))
-    except Exception as e:     # recorded with the trial; the run goes on
-        record.update(status="error", error=f"{type(e).__name__}: {e}",
-                      traceback=traceback.format_exc(limit=4))
-    return record
-
-
-def _trial_in_worker(spec: TrialSpec) -> dict:
-    # Each worker runs one trial at a time: keep Open3D's ray casting off the other worker's core.
-    return run_trial(spec)
-
-
-def _write(path: Path, record: dict) -> None:
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(record, indent=1) + "\n")
-    os.replace(tmp, path)           # atomic: a killed run never leaves half a file
-
-
-def run_specs(specs: list[TrialSpec], out: Path, jobs: int = 1, progress=print) -> list[dict]:
+def run_specs(specs: list[TrialSpec], out: Path, jobs: int = 1, progress=print, executor=None) -> list[dict]:
     """Runs the trials not yet on disk (``out/<part>/<key>.json``) and returns every record.
-    A trial recorded with an error is run again; finished ones are never repeated."""
-    records: dict[str, dict] = {}
-    todo = []
-    for spec in specs:
-        path = out / spec.part / f"{spec.key}.json"
-        if path.exists():
-            try:
-                rec = json.loads(path.read_text())
-                if rec.get("status") == "ok":
-                    records[spec.key] = rec
-                    continue
-            except json.JSONDecodeError:
-                rec = None          # a torn file (a killed run): the trial runs again
-        todo.append(spec)
-    for part in {s.part for s in specs}:
-        (out / part).mkdir(parents=True, exist_ok=True)
+    A trial recorded with an error is run again; finished ones are never repeated. ``executor``:
+    a trials executor (default: here for one job, else a local process pool of ``jobs``)."""
+    trials = [s.trial() for s in specs]
+    store = JsonFolder(out)
+    records = store.recorded(trials)
+    todo = [t for t in trials if t.key not in records]
+    executor = executor or (InProcess() if jobs <= 1 else ProcessPool(jobs))
+    n = executor.workers
     progress(f"{len(specs)} trials: {len(specs) - len(todo)} already on disk, {len(todo)} to run "
-             f"on {jobs} worker{'s' if jobs > 1 else ''}")
-    done = 0
+             f"on {n} worker{'s' if n > 1 else ''}")
+    count = 0
 
-    def finish(spec, rec):
-        nonlocal done
-        done += 1
-        _write(out / spec.part / f"{spec.key}.json", rec)
-        records[spec.key] = rec
-        tag = rec.get("error") or _short(rec)
-        progress(f"  [{done}/{len(todo)}] {spec.key}: {tag}")
+    def finished(done):
+        nonlocal count
+        count += 1
+        rec = done.record
+        records[done.trial.key] = rec
+        progress(f"  [{count}/{len(todo)}] {done.trial.header['key']}: {rec.get('error') or _short(rec)}")
 
-    if jobs <= 1:
-        for spec in todo:
-            finish(spec, run_trial(spec))
-    else:
-        ctx = mp.get_context("spawn")
-        with cf.ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
-            futures = {pool.submit(_trial_in_worker, spec): spec for spec in todo}
-            for fut in cf.as_completed(futures):
-                spec = futures[fut]
-                try:
-                    rec = fut.result()
-                except Exception as e:     # the worker itself died
-                    rec = dict(key=spec.key, part=spec.part, status="error", error=f"worker: {e!r}", **spec.meta)
-                finish(spec, rec)
-    return [records[s.key] for s in specs if s.key in records]
+    if todo:
+        with executor:
+            run_pending(todo, store, executor, finished)
+    return [records[t.key] for t in trials if t.key in records]
 
 
 def _short(rec: dict) -> str:
@@ -380,7 +336,6 @@ def format_table8(records: list[dict]) -> str:
         rows = by.get(case, [])
         if not rows:
             continue
-        ok = [r for r in rows if r.get("status") == "ok"]
         kinds = [table8_status(r) for r in rows]
         stopped = [r for r, k in zip(rows, kinds) if k == "S"]
         reacted = [r for r, k in zip(rows, kinds) if k in "SY"]
@@ -460,9 +415,12 @@ def _cell(rs: list[dict]) -> str:
 
 
 def reproduce(out: Path, parts=PARTS, table_trials: int = 10, matrix_trials: int = 3, jobs: int = 1,
-              progress=print, rc_speed_models=RC_SPEED_MODELS) -> str:
+              progress=print, rc_speed_models=RC_SPEED_MODELS, executor=None) -> str:
+    """Runs (or resumes) the parts' trials into ``out`` and returns the report, also written to
+    ``out/report.txt``."""
     specs = all_specs(parts, table_trials, matrix_trials, rc_speed_models)
-    records = run_specs(specs, out, jobs=jobs, progress=progress)
+    records = run_specs(specs, out, jobs=jobs, progress=progress, executor=executor)
+    out.mkdir(parents=True, exist_ok=True)
     text = []
     if "table2" in parts:
         text += [format_table2(records, m) for m in rc_speed_models]

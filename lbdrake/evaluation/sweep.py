@@ -1,51 +1,50 @@
-"""Monte Carlo sweeps on Dask distributed: sampled overrides per trial, resumable CSV results.
+"""Monte Carlo sweeps: sampled overrides per trial, run on Dask distributed, resumable CSV results.
 
     lbdrake sweep diagrams/blind_corner.yaml --scenario condition_3 \\
         --vary 'agents[0].speed_mps=normal(2.975, 0.681, 1.5, 4.5)' --vary 'policy=choice(onboard, connected)' \\
         --trials 1000 --workers 2 --out out/sweep
 
-Each trial builds its own diagram, in a Dask worker process, from the scenario file plus the
-fixed ``--set`` overrides, its sampled ``--vary`` values and its own seed (Drake systems are never
-shipped between processes: only the trial's plan is). Trial ``i`` draws its values from
-``numpy.random.default_rng([sweep seed, i])`` and runs with scenario seed ``sweep seed + i``, so
-its row does not depend on which worker ran it or in which order.
+This module holds the plan (the ``--vary`` distributions and the overrides of each trial); the
+trials run on the trial engine (``lbdrake/evaluation/trials.py``). Each trial builds its own
+diagram, in a Dask worker process, from the scenario file plus the fixed ``--set`` overrides, its
+sampled ``--vary`` values and its own seed (Drake systems are never shipped between processes:
+only the trial's plan is). Trial ``i`` draws its values from
+``numpy.random.default_rng([sweep seed, i])`` and runs with scenario seed ``sweep seed + i`` (or
+its sampled one under ``--vary 'seed=...'``), so its row does not depend on which worker ran it or
+in which order.
 
 Results are never lost: each finished trial is appended to ``results.csv`` (flushed and synced)
 as it completes, a trial that raises is recorded with its error, ``--resume`` skips every
-recorded trial, and when all trials are in, the file is rewritten in trial order (atomically),
+recorded trial (a row torn by a killed sweep runs again), and when all trials are in, the file is rewritten in trial order (atomically),
 so a killed-and-resumed sweep ends with the same file as an uninterrupted one. Wall-clock
 timings, which differ from run to run, go to ``timing.csv``.
 """
 
 from __future__ import annotations
 
-import csv
+import contextlib
 import dataclasses as dc
-import io
 import json
-import math
-import os
-import platform
 import re
 import time
-import traceback
 from pathlib import Path
 
 import numpy as np
 import yaml
 
 from lbdrake.errors import ScenarioError
+# RESULTS, TIMING and read_rows are re-exported: the sweep folder's files and their reader.
+from lbdrake.evaluation.trials import RESULTS, TIMING, CsvFile, DaskCluster, Trial, read_rows, run_pending  # noqa: F401
 from lbdrake.scenario import apply_override, load_scenario, validate_scenario
+from lbdrake.versions import versions
 
-RESULTS = "results.csv"
-TIMING = "timing.csv"
 SETTINGS = "sweep.json"
 # Outcome fields in every row (the Outcome dataclass minus wall-clock timing).
 TIMING_FIELDS = ("wall_time_s", "real_time_factor")
 
 
 def outcome_fields() -> list[str]:
-    from lbdrake.sim.runner import Outcome
+    from lbdrake.sim.outcome import Outcome
     # "seed" is the row's own column (the trial's scenario seed).
     return [f.name for f in dc.fields(Outcome) if f.name not in TIMING_FIELDS + ("seed",)]
 
@@ -147,8 +146,18 @@ class SweepPlan:
     def trial_overrides(self, i: int) -> tuple[tuple[str, ...], dict]:
         rng = np.random.default_rng([self.seed, i])
         values = {k: d.sample(rng) for k, d in self.vary.items()}
-        overrides = self.sets + tuple(_override(k, v) for k, v in values.items()) + (f"seed: {self.seed + i}",)
-        return overrides, values
+        overrides = self.sets + tuple(_override(k, v) for k, v in values.items())
+        return overrides + (f"seed: {self.trial_seed(i, values)}",), values
+
+    def trial_seed(self, i: int, values: dict) -> int:
+        """Trial ``i``'s scenario seed: sweep seed + i, unless the sweep varies the seed itself."""
+        return values["seed"] if "seed" in values else self.seed + i
+
+    def trial(self, i: int) -> Trial:
+        """Trial ``i`` for the trial engine: stored as row ``i``, led by its seed and sampled values."""
+        overrides, values = self.trial_overrides(i)
+        header = dict(trial=i, seed=self.trial_seed(i, values), **{f"vary:{k}": v for k, v in values.items()})
+        return Trial(str(i), self.file, self.scenario, overrides, header)
 
     def settings(self) -> dict:
         return dict(file=self.file, scenario=self.scenario, sets=list(self.sets),
@@ -176,224 +185,68 @@ def check_plan(plan: SweepPlan) -> None:
 
 
 # ---------------------------------------------------------------------------------------------
-# One trial (runs in a worker)
-
-
-def run_sweep_trial(payload: dict) -> dict:
-    """payload: file, scenario, overrides, trial, values. Returns the row and the timing."""
-    from lbdrake.sim.runner import simulate
-
-    row = dict(trial=payload["trial"], status="ok", error="", seed=payload["seed"])
-    row.update({f"vary:{k}": v for k, v in payload["values"].items()})
-    timing = dict(trial=payload["trial"], wall_time_s=None, real_time_factor=None, worker=_worker_name())
-    t0 = time.perf_counter()
-    try:
-        scenario = load_scenario(payload["file"], payload["scenario"], payload["overrides"])
-        outcome = simulate(scenario, name=payload["scenario"]).outcome.to_json()
-        row.update({k: outcome.get(k) for k in payload["fields"]})
-        timing.update(wall_time_s=outcome["wall_time_s"], real_time_factor=outcome["real_time_factor"])
-    except Exception as e:         # recorded in the row; the sweep goes on
-        row.update(status="error", error=f"{type(e).__name__}: {e}".replace("\n", " ")[:500])
-        timing["traceback"] = traceback.format_exc(limit=3)
-    timing["trial_wall_s"] = time.perf_counter() - t0
-    return dict(row=row, timing=timing)
-
-
-def _worker_name() -> str:
-    try:
-        from distributed import get_worker
-        return get_worker().name
-    except Exception:
-        return f"pid{os.getpid()}"
-
-
-# ---------------------------------------------------------------------------------------------
-# Results file
-
-
-def _cell(v) -> str:
-    if v is None:
-        return ""
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, float):
-        return "" if not math.isfinite(v) else repr(v)
-    return str(v)
-
-
-def _line(columns, row) -> str:
-    buf = io.StringIO()
-    csv.writer(buf, lineterminator="\n").writerow([_cell(row.get(c)) for c in columns])
-    return buf.getvalue()
-
-
-def read_rows(path: Path) -> tuple[list[str], list[dict]]:
-    """Columns and complete rows of a results file; a torn last line (a killed sweep) is dropped."""
-    if not path.exists():
-        return [], []
-    text = path.read_text()
-    if text and not text.endswith("\n"):
-        text = text[: text.rfind("\n") + 1]
-        path.write_text(text)                # cut the torn line so appends start clean
-    rows = list(csv.DictReader(io.StringIO(text)))
-    columns = next(csv.reader(io.StringIO(text)), [])
-    return columns, rows
-
-
-class ResultsFile:
-    """Append-only CSV with a fixed header; every append is flushed and synced to disk."""
-
-    def __init__(self, path: Path, columns: list[str]):
-        self.path = path
-        self.columns = columns
-        new = not path.exists() or path.stat().st_size == 0
-        self._f = open(path, "a", newline="")
-        if new:
-            self._f.write(_line(columns, {c: c for c in columns}))
-            self._sync()
-
-    def append(self, row: dict) -> None:
-        self._f.write(_line(self.columns, row))
-        self._sync()
-
-    def _sync(self):
-        self._f.flush()
-        os.fsync(self._f.fileno())
-
-    def close(self):
-        self._f.close()
-
-
-def _rewrite_sorted(path: Path) -> None:
-    columns, rows = read_rows(path)
-    rows.sort(key=lambda r: int(r["trial"]))
-    tmp = path.with_suffix(".csv.tmp")
-    with open(tmp, "w", newline="") as f:
-        w = csv.writer(f, lineterminator="\n")
-        w.writerow(columns)
-        for r in rows:
-            w.writerow([r.get(c, "") for c in columns])
-    os.replace(tmp, path)
-
-
-def versions() -> dict:
-    import importlib.metadata as md
-    out = {"python": platform.python_version(), "platform": platform.platform()}
-    for pkg in ("lbdrake", "drake", "open3d-cpu", "opencv-python-headless", "numpy", "dask", "distributed"):
-        try:
-            out[pkg] = md.version(pkg)
-        except md.PackageNotFoundError:
-            out[pkg] = None
-    return out
-
-
-# ---------------------------------------------------------------------------------------------
 # The sweep
 
 
-def connect(scheduler: str | None, workers: int):
-    """A Dask client: to the scheduler at ``scheduler``, else on a local cluster of ``workers``
-    single-threaded processes. Raises ScenarioError when the scheduler cannot be reached."""
-    from distributed import Client, LocalCluster
+def _check_resume(plan: SweepPlan, out: Path, columns: list[str], resume: bool) -> list[dict]:
+    """The records of the earlier runs of this sweep in ``out`` ([] for a new folder); a
+    ScenarioError when ``out`` holds a sweep this one cannot continue."""
+    results, settings_path = out / RESULTS, out / SETTINGS
+    if not (results.exists() and results.stat().st_size > 0):
+        return []
+    if not resume:
+        raise ScenarioError(f"--out: {out} already holds a sweep ({RESULTS}); pass --resume to continue it "
+                            f"or choose another folder")
+    old = json.loads(settings_path.read_text()) if settings_path.exists() else {}
+    if old.get("plan") != plan.settings():
+        raise ScenarioError(f"--resume: {out} holds a different sweep (file, scenario, --set, --vary or --seed "
+                            f"differ: {old.get('plan')})")
+    cols, _ = read_rows(results)
+    if cols != columns:
+        raise ScenarioError(f"--resume: {results} has other columns than this sweep writes")
+    return old.get("runs", [])
 
-    if scheduler:
-        try:
-            return Client(scheduler, timeout="5s"), None
-        except (OSError, TimeoutError, ValueError) as e:
-            raise ScenarioError(f"--scheduler: cannot reach the Dask scheduler at '{scheduler}' ({e})") from None
-    if workers <= 0:
-        raise ScenarioError(f"--workers: must be > 0, got {workers}")
-    # One core per worker: Open3D's ray casting would otherwise start a thread per core in
-    # every worker and the workers would fight over the cores.
-    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                           dashboard_address=None, silence_logs=40,
-                           env={"LBDRAKE_RAYCAST_THREADS": os.environ.get("LBDRAKE_RAYCAST_THREADS", "1"),
-                                "OMP_NUM_THREADS": "1"})
-    return Client(cluster), cluster
+
+def _now() -> str:
+    return time.strftime("%Y-%m-%dT%H:%M:%S%z")
 
 
 def sweep(plan: SweepPlan, out: Path, workers: int = 2, scheduler: str | None = None, resume: bool = False,
-          progress: bool = True, log=print) -> Path:
-    """Runs the sweep; returns the results file. Bad input raises ScenarioError before any trial."""
-    vary_cols = [f"vary:{k}" for k in plan.vary]
-    columns = ["trial", "status", "error", "seed", *vary_cols, *outcome_fields()]
+          progress: bool = True, log=print, executor=None) -> Path:
+    """Runs the sweep; returns the results file. Bad input raises ScenarioError before any trial.
+    ``executor``: a trials executor (default: Dask, on ``scheduler`` or ``workers`` local processes)."""
     out = Path(out)
-    results = out / RESULTS
-    settings_path = out / SETTINGS
+    columns = ["trial", "status", "error", "seed", *[f"vary:{k}" for k in plan.vary], *outcome_fields()]
+    store = CsvFile(out, columns)
     check_plan(plan)
-    done: set[int] = set()
-    earlier_runs = []
-    if results.exists() and results.stat().st_size > 0:
-        if not resume:
-            raise ScenarioError(f"--out: {out} already holds a sweep ({RESULTS}); pass --resume to continue it "
-                                f"or choose another folder")
-        old = json.loads(settings_path.read_text()) if settings_path.exists() else {}
-        if old.get("plan") != plan.settings():
-            raise ScenarioError(f"--resume: {out} holds a different sweep (file, scenario, --set, --vary or --seed "
-                                f"differ: {old.get('plan')})")
-        cols, rows = read_rows(results)
-        if cols != columns:
-            raise ScenarioError(f"--resume: {results} has other columns than this sweep writes")
-        done = {int(r["trial"]) for r in rows}
-        earlier_runs = old.get("runs", [])
-    todo = [i for i in range(plan.trials) if i not in done]
+    earlier_runs = _check_resume(plan, out, columns, resume)
+    trials = [plan.trial(i) for i in range(plan.trials)]
+    on_disk = store.recorded(trials)
+    todo = [t for t in trials if t.key not in on_disk]
+    executor = executor or DaskCluster(scheduler, workers)
     # Connect before touching the folder: an unreachable scheduler leaves nothing behind.
-    client = cluster = None
-    if todo:
-        client, cluster = connect(scheduler, workers)
-    out.mkdir(parents=True, exist_ok=True)
-    # One record per invocation: a resumed sweep keeps the record of the runs before it.
-    this_run = dict(workers=workers, scheduler=scheduler, versions=versions(),
-                    started=time.strftime("%Y-%m-%dT%H:%M:%S%z"), trials_on_disk=len(done))
-    settings = dict(plan=plan.settings(), trials=plan.trials, runs=earlier_runs + [this_run])
-    settings_path.write_text(json.dumps(settings, indent=1) + "\n")
-    log(f"sweep {plan.file} / {plan.scenario}: {plan.trials} trials, {len(done)} on disk, {len(todo)} to run")
-    fields = outcome_fields()
-    writer = ResultsFile(results, columns)
-    timing = ResultsFile(out / TIMING, ["trial", "wall_time_s", "real_time_factor", "trial_wall_s", "worker"])
-    t0 = time.perf_counter()
-    try:
+    with executor if todo else contextlib.nullcontext():
+        # One record per invocation: a resumed sweep keeps the record of the runs before it.
+        this_run = dict(workers=workers, scheduler=scheduler, versions=versions(), started=_now(),
+                        trials_on_disk=len(on_disk))
+        settings = dict(plan=plan.settings(), trials=plan.trials, runs=earlier_runs + [this_run])
+        out.mkdir(parents=True, exist_ok=True)
+        (out / SETTINGS).write_text(json.dumps(settings, indent=1) + "\n")
+        log(f"sweep {plan.file} / {plan.scenario}: {plan.trials} trials, {len(on_disk)} on disk, "
+            f"{len(todo)} to run")
+        t0 = time.perf_counter()
         if todo:
-            from distributed import as_completed
-            try:
-                futures = []
-                for i in todo:
-                    overrides, values = plan.trial_overrides(i)
-                    payload = dict(file=plan.file, scenario=plan.scenario, overrides=list(overrides), trial=i,
-                                   seed=plan.seed + i, values=values, fields=fields)
-                    futures.append(client.submit(run_sweep_trial, payload, key=f"lbdrake-trial-{i}-{time.time_ns()}",
-                                                 pure=False))
-                trial_of = {f.key: int(f.key.split("-")[2]) for f in futures}
-                bar = _progress_bar(len(futures), progress)
-                for fut in as_completed(futures):
-                    try:
-                        rec = fut.result()
-                    except Exception as e:       # the worker died running it (retried by Dask first)
-                        i = trial_of[fut.key]
-                        rec = dict(row=dict(trial=i, status="error", error=f"worker: {type(e).__name__}: {e}",
-                                            seed=plan.seed + i), timing=dict(trial=i))
-                    writer.append(rec["row"])
-                    timing.append(rec["timing"])
-                    bar.update(1)
-                    fut.release()
-                bar.close()
-            finally:
-                client.close()
-                if cluster is not None:
-                    cluster.close()
-    finally:
-        writer.close()
-        timing.close()
-    _, rows = read_rows(results)
-    if len({int(r["trial"]) for r in rows}) >= plan.trials:
-        _rewrite_sorted(results)
+            bar = _progress_bar(len(todo), progress)
+            run_pending(todo, store, executor, lambda done: bar.update(1))
+            bar.close()
+    rows = store.finish(plan.trials)
     wall = time.perf_counter() - t0
-    this_run.update(finished=time.strftime("%Y-%m-%dT%H:%M:%S%z"), wall_time_s=wall, trials_run=len(todo))
-    settings_path.write_text(json.dumps(settings, indent=1) + "\n")
+    this_run.update(finished=_now(), wall_time_s=wall, trials_run=len(todo))
+    (out / SETTINGS).write_text(json.dumps(settings, indent=1) + "\n")
     errors = sum(r["status"] != "ok" for r in rows)
     log(f"{len(todo)} trials in {wall:.1f} s ({len(todo) / max(wall, 1e-9):.2f} trials/s); {errors} recorded with "
-        f"an error; results in {results}")
-    return results
+        f"an error; results in {store.results}")
+    return store.results
 
 
 def _progress_bar(total: int, enabled: bool):

@@ -130,7 +130,8 @@ def build_prior_map(inspector, static_poses: dict, config: PriorMapConfig) -> Pr
     points, normals = np.asarray(result.points), np.asarray(result.normals)
     if config.use_cache:
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(".tmp.npz")
+        # A name of this process's own: two workers building the same map must not share it.
+        tmp = path.with_suffix(f".{os.getpid()}.tmp.npz")
         np.savez_compressed(tmp, points=points, normals=normals)
         os.replace(tmp, path)
     return PriorMap(points, normals, key)

@@ -10,11 +10,11 @@ import time
 import numpy as np
 import pytest
 
-from conftest import DIAGRAMS, REPO
-from lbdrake.evaluation.sweep import SweepPlan, parse_vary, read_rows, sweep
-from lbdrake.scenario import ScenarioError
+from conftest import REPO, SCENARIOS
+from lbdrake.evaluation.sweep import SweepPlan, outcome_fields, parse_vary, read_rows, sweep
+from lbdrake.scenario import ScenarioError, load_scenario
 
-FILE = str(DIAGRAMS / "blind_corner.yaml")
+FILE = str(SCENARIOS / "blind_corner.yaml")
 # Cheap trials: the oracle reference and ground-truth localization, 2 s of condition 3.
 CHEAP = ("perception_source: oracle", "localization: ground_truth", "simulation.duration_s: 2.0")
 VARY = ["agents[0].speed_mps=normal(2.975, 0.681, 1.5, 4.5)", "policy=choice(onboard, connected)"]
@@ -70,24 +70,50 @@ def test_a_failing_trial_is_recorded_and_the_sweep_goes_on(tmp_path):
     # A camera detector that can never fire fails calibration when its trial builds (sensor perception); oracle
     # trials of the same sweep run. Pick a sweep seed whose first three trials mix both.
     vary = ["perception_source=choice(oracle, sensors)"]
+    duration_s = 1.0
     sets = ("policy: connected", "localization: ground_truth", "infrastructure_camera.detector.diff_threshold: 255",
-            "simulation.duration_s: 1.0", "ego.stereo.mode: fast")
+            f"simulation.duration_s: {duration_s}", "ego.stereo.mode: fast")
     seed = next(s for s in range(50) if len({_plan(3, s, sets, vary).trial_overrides(i)[1]["perception_source"]
                                              for i in range(3)}) == 2)
-    sweep(_plan(3, seed, sets, vary), tmp_path, workers=2, progress=False, log=lambda m: None)
+    plan = _plan(3, seed, sets, vary)
+    sweep(plan, tmp_path, workers=2, progress=False, log=lambda m: None)
     _, rows = read_rows(tmp_path / "results.csv")
-    assert len(rows) == 3
-    for r in rows:
+    assert [int(r["trial"]) for r in rows] == [0, 1, 2]
+    for i, r in enumerate(rows):
+        # Each row is the plan's trial i: its sampled value and its seed.
+        assert r["vary:perception_source"] == plan.trial_overrides(i)[1]["perception_source"]
+        assert int(r["seed"]) == seed + i
         if r["vary:perception_source"] == "sensors":
             assert r["status"] == "error" and "calibration found the RC car" in r["error"]
+            assert "\n" not in r["error"] and all(r[f] == "" for f in outcome_fields())
         else:
-            assert r["status"] == "ok" and r["collision"] in ("true", "false")
+            # The oracle trial ran its whole duration on its own settings.
+            assert r["status"] == "ok" and r["error"] == "" and r["collision"] in ("true", "false")
+            assert (r["end_reason"], r["policy"], r["perception_source"]) == ("duration", "connected", "oracle")
+            assert float(r["sim_time_s"]) == pytest.approx(duration_s)
+    errors = [r["trial"] for r in rows if r["status"] == "error"]
 
     from lbdrake.evaluation.report import write_report
     paths = write_report(tmp_path)
     assert (tmp_path / "report.html").exists() and (tmp_path / "outcome_map.png").stat().st_size > 1000
-    assert "calibration found the RC car" in (tmp_path / "report.html").read_text()
+    page = (tmp_path / "report.html").read_text()
+    assert "calibration found the RC car" in page
+    assert all(f"<li>trial {i}: " in page for i in errors) and page.count("<li>trial ") == len(errors)
+    summary = json.loads((tmp_path / "summary.json").read_text())["summary"]
+    assert sum(s["trials"] for s in summary) == 3 and sum(s["errors"] for s in summary) == len(errors)
+    assert {s["policy"]: s["trials"] for s in summary if s["errors"] == 0} == {"connected": 3 - len(errors)}
     assert any(p.name == "distributions.png" for p in paths)
+
+
+def test_a_varied_seed_is_the_trials_seed():
+    # --vary seed=... sets the trial's scenario seed (and the row's seed column); else seed + i.
+    plan = _plan(3, seed=40, vary=["seed=randint(7, 7)"])
+    fixed = _plan(3, seed=40)
+    for i in range(3):
+        t = plan.trial(i)
+        assert t.header["seed"] == 7 and load_scenario(t.file, t.scenario, t.overrides).seed == 7
+        t = fixed.trial(i)
+        assert t.header["seed"] == 40 + i and load_scenario(t.file, t.scenario, t.overrides).seed == 40 + i
 
 
 @pytest.mark.parametrize("vary, trials, message", [
