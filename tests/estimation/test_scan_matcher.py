@@ -1,0 +1,99 @@
+"""Scan-to-map registration (lbdrake/estimation/scan_matcher.py): ``register`` on a real scan of
+the car park, and the ``ScanMatcher`` block through its ports."""
+
+import math
+
+import numpy as np
+import pytest
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform, RollPitchYaw
+from pydrake.systems.analysis import Simulator
+
+from conftest import SCENARIOS
+from lbdrake.builder import build
+from lbdrake.errors import ScenarioError
+from lbdrake.estimation.scan_matcher import MatcherDiagnostics, ScanMatcher, ScanMatcherConfig, register
+from lbdrake.scenario import load_scenario
+
+GARAGE = SCENARIOS / "parking_garage.yaml"
+# The known offset the matcher must undo: 0.3 m diagonally and 3 deg of yaw.
+OFFSET = RigidTransform(RollPitchYaw(0, 0, math.radians(3.0)), [0.3 / math.sqrt(2), 0.3 / math.sqrt(2), 0])
+
+
+@pytest.fixture(scope="module")
+def garage_scan():
+    """The rover at rest in the car park, its first full lidar scan, its true pose."""
+    s = load_scenario(GARAGE, "garage_drive", ["ego.cruise_speed_mps: 0.0", "localization: ekf_passive",
+                                               "ego.path: [[12.0, -2.0], [36.0, -2.0]]", "ego.start_s_m: 0.3"])
+    built = build(s)
+    sim = Simulator(built.diagram)
+    ctx = sim.get_mutable_context()
+    built.set_initial_conditions(ctx)
+    sim.AdvanceTo(0.11)
+    lidar = built.lidars[0]
+    scan = lidar.GetOutputPort("scan").Eval(lidar.GetMyContextFromRoot(ctx))
+    X_WB = built.plant.EvalBodyPoseInWorld(built.plant.GetMyContextFromRoot(ctx), built.ego.body)
+    return s, built, lidar, scan, X_WB
+
+
+@pytest.mark.parametrize("method", ["ndt_icp", "icp_plane", "gicp"])
+def test_matcher_recovers_a_known_offset(garage_scan, method):
+    s, built, lidar, scan, X_WB = garage_scan
+    pts = scan.xyz.astype(float) @ lidar.X_BS.rotation().matrix().T + lidar.X_BS.translation()
+    r = register(pts, built.localization.matcher.map_index, X_WB @ OFFSET, s.scan_matcher, method)
+    err = X_WB.inverse() @ r.X_WB
+    assert not r.rejected
+    assert np.linalg.norm(err.translation()) < 0.01
+    assert math.degrees(err.rotation().ToAngleAxis().angle()) < 0.1
+
+
+def _matcher_context(matcher, scan, X_guess):
+    ctx = matcher.CreateDefaultContext()
+    matcher.GetInputPort("scan").FixValue(ctx, AbstractValue.Make(scan))
+    matcher.GetInputPort("guess").FixValue(ctx, [*X_guess.translation(), *RollPitchYaw(X_guess.rotation()).vector()])
+    return ctx
+
+
+def test_scan_matcher_block_outputs_the_match_its_covariance_and_counts(garage_scan):
+    s, built, lidar, scan, X_WB = garage_scan
+    matcher = built.localization.matcher
+    ctx = _matcher_context(matcher, scan, X_WB @ OFFSET)
+    assert matcher.GetOutputPort("measurement").Eval(ctx)[0] == -1.0     # nothing matched yet
+    matcher.ExecuteForcedEvents(ctx)
+    m = matcher.GetOutputPort("measurement").Eval(ctx)
+    diag = MatcherDiagnostics(matcher.GetOutputPort("diagnostics").Eval(ctx))
+    assert m[0] == pytest.approx(scan.stamp + scan.period_s)            # the pose at the scan's end
+    assert m[1] == 1.0
+    X_match = RigidTransform(RollPitchYaw(m[5:8]), m[2:5])
+    assert np.linalg.norm((X_WB.inverse() @ X_match).translation()) < 0.01
+    assert (diag.accepted_count, diag.rejected_count, diag.converged) == (1, 0, 1)
+    assert s.scan_matcher.min_fitness <= diag.fitness <= 1.0 and diag.rmse_m >= 0 and diag.compute_ms > 0
+    cov = matcher.GetOutputPort("covariance").Eval(ctx).reshape(6, 6)
+    cfg = s.scan_matcher
+    np.testing.assert_allclose(cov, cov.T)
+    assert np.all(np.linalg.eigvalsh(cov) > 0)
+    assert np.all(np.diag(cov) >= np.array([cfg.min_sigma_m] * 3 + [cfg.min_sigma_rad] * 3) ** 2 * (1 - 1e-12))
+    # The same scan again is not matched twice.
+    matcher.ExecuteForcedEvents(ctx)
+    again = MatcherDiagnostics(matcher.GetOutputPort("diagnostics").Eval(ctx))
+    assert (again.accepted_count, again.rejected_count) == (1, 0)
+
+
+def test_a_match_that_jumps_beyond_the_gate_is_rejected_and_counted(garage_scan):
+    """With a 0.1 m jump gate, the correct match 0.3 m away from the guess is a jump: rejected."""
+    s, built, lidar, scan, X_WB = garage_scan
+    cfg = ScanMatcherConfig(max_translation_jump_m=0.1)
+    matcher = ScanMatcher(cfg, built.localization.prior_map, lidar.X_BS, period_s=0.1, offset_s=0.0)
+    ctx = _matcher_context(matcher, scan, X_WB @ OFFSET)
+    matcher.ExecuteForcedEvents(ctx)
+    assert matcher.GetOutputPort("measurement").Eval(ctx)[1] == 0.0
+    diag = MatcherDiagnostics(matcher.GetOutputPort("diagnostics").Eval(ctx))
+    assert (diag.accepted_count, diag.rejected_count) == (0, 1)
+    direct = register(scan.xyz.astype(float) @ lidar.X_BS.rotation().matrix().T + lidar.X_BS.translation(),
+                      matcher.map_index, X_WB @ OFFSET, cfg)
+    assert direct.rejected and direct.reason.startswith("jump")
+
+
+def test_bad_matcher_method_names_the_field():
+    with pytest.raises(ScenarioError, match=r"scan_matcher\.method"):
+        load_scenario(GARAGE, "garage_drive", ["scan_matcher.method: bogus"])
