@@ -3,8 +3,8 @@ function of time, so that a Lidar can be run through its ports in a real diagram
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.geometry import (Box, Cylinder, FramePoseVector, GeometryFrame, GeometryInstance, HalfSpace,
-                              PerceptionProperties, SceneGraph, Sphere)
+from pydrake.geometry import (Box, FramePoseVector, GeometryFrame, GeometryInstance, HalfSpace, PerceptionProperties,
+                              SceneGraph)
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
@@ -33,10 +33,29 @@ class MovingFrame(LeafSystem):
 
 def lidar_rig(config: LidarConfig, shapes, p0=(0.0, 0.0, 0.0), v=(0.0, 0.0, 0.0), seed=0, ground=False):
     """shapes: list of (name, Shape, X_WG). Returns (simulator, lidar, mover)."""
+    builder, lidar, mover = _lidar_diagram(config, shapes, p0, v, seed, ground)
+    return Simulator(builder.Build()), lidar, mover
+
+
+def lidar_detector_rig(config: LidarConfig, shapes, detector_config, seed=0, ground=True):
+    """A resting lidar at the world origin whose scans feed an ObstacleDetector at the lidar's
+    rate (as the builder wires it), the vehicle pose fixed at the origin. Returns (simulator,
+    lidar, detector)."""
+    from pydrake.systems.primitives import ConstantVectorSource
+    from lbdrake.perception.obstacle_detector import ObstacleDetector
+
+    builder, lidar, _ = _lidar_diagram(config, shapes, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), seed, ground)
+    detector = builder.AddSystem(ObstacleDetector(detector_config, lidar.X_BS, rate_hz=lidar.spec.rotation_rate_hz))
+    builder.Connect(lidar.GetOutputPort("scan"), detector.GetInputPort("scan"))
+    ego = builder.AddSystem(ConstantVectorSource(np.zeros(6)))
+    builder.Connect(ego.get_output_port(), detector.GetInputPort("ego_state"))
+    return Simulator(builder.Build()), lidar, detector
+
+
+def _lidar_diagram(config, shapes, p0, v, seed, ground):
     builder = DiagramBuilder()
     sg = builder.AddSystem(SceneGraph())
     src = sg.RegisterSource("rig")
-    world = sg.world_frame_id()
     for name, shape, X in shapes:
         gid = sg.RegisterAnchoredGeometry(src, GeometryInstance(X, shape, name))
         sg.AssignRole(src, gid, PerceptionProperties())
@@ -49,8 +68,7 @@ def lidar_rig(config: LidarConfig, shapes, p0=(0.0, 0.0, 0.0), v=(0.0, 0.0, 0.0)
     raycaster = SceneRaycaster(sg.model_inspector(), static_poses={}, exclude_frames=[body])
     lidar = builder.AddSystem(Lidar(config, raycaster, body, seed=seed))
     builder.Connect(sg.get_query_output_port(), lidar.GetInputPort("query"))
-    diagram = builder.Build()
-    return Simulator(diagram), lidar, mover
+    return builder, lidar, mover
 
 
 def first_scan(sim, lidar):

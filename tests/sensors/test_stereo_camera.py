@@ -1,5 +1,5 @@
-"""The stereo camera block: depth error against a plane, disparity units, fusion, seed 003's
-low RC car, bad configurations."""
+"""The stereo camera block: depth error against a plane, disparity units and OpenCV's fixed
+point, the D455 preset, bad configurations."""
 
 import dataclasses as dc
 import math
@@ -8,15 +8,11 @@ import numpy as np
 import pytest
 from pydrake.geometry import Box
 from pydrake.math import RigidTransform
-from pydrake.systems.analysis import Simulator
 
-from conftest import DIAGRAMS
+from conftest import SCENARIOS
 from stereo_scenes import depth_errors, stereo_rig
-from lbdrake.builder import build
-from lbdrake.perception.lidar_stereo_fusion import FusionConfig, fuse
-from lbdrake.perception.obstacle_detector import ObstacleDetectorConfig, segment
-from lbdrake.scenario import ScenarioError, load_scenario
-from lbdrake.messages import LidarScan
+from lbdrake.errors import ScenarioError
+from lbdrake.scenario import load_scenario
 from lbdrake.sensors.lidar import MountConfig
 from lbdrake.sensors.stereo_camera import StereoCameraConfig, depth_from_disparity, disparity_full, sgbm
 
@@ -78,57 +74,6 @@ def test_opencv_fixed_point_is_undone():
     assert np.median(d[20:100, 60:180]) == pytest.approx(shift, abs=0.1)
 
 
-def test_fusion_rejects_injected_outliers_and_keeps_inliers():
-    cam = RIG
-    # Stereo: a plane 4 m ahead on a pixel grid; 50 points pushed 1 m off.
-    u, v = np.meshgrid(np.arange(100, 540, 4), np.arange(100, 380, 4))
-    u, v = u.ravel(), v.ravel()
-    z = np.full(u.size, 4.0)
-    rng = np.random.default_rng(1)
-    bad = rng.choice(u.size, 50, replace=False)
-    z_meas = z + rng.normal(0, 0.01, u.size)
-    z_meas[bad] += 1.0
-    xyz = np.stack([(u - cam.cx) / cam.fx * z_meas, (v - cam.cy) / cam.fy * z_meas, z_meas], axis=1)
-    stereo = LidarScan(sensor="stereo", stamp=0.0, xyz=xyz.astype(np.float32), intensity=np.zeros(u.size, np.float32),
-                       ring=(v // 16).astype(np.uint16), time=np.zeros(u.size, np.float32), range=z_meas.astype(np.float32))
-    # Lidar: the same plane, sparse (every 3rd stereo pixel), in a lidar frame S = camera frame.
-    sel = np.arange(0, u.size, 3)
-    lz = z[sel]
-    lxyz = np.stack([(u[sel] - cam.cx) / cam.fx * lz, (v[sel] - cam.cy) / cam.fy * lz, lz], axis=1)
-    lidar = LidarScan(sensor="lidar", stamp=0.0, xyz=lxyz.astype(np.float32), intensity=np.zeros(sel.size, np.float32),
-                      ring=np.zeros(sel.size, np.uint16), time=np.zeros(sel.size, np.float32), range=lz.astype(np.float32))
-    fused, keep = fuse(lidar, stereo, RigidTransform(), cam, FusionConfig())
-    assert not keep[bad].any()                                  # every outlier rejected
-    good = np.setdiff1d(np.arange(u.size), bad)
-    assert keep[good].mean() > 0.99                             # inliers kept
-    assert len(fused) == len(lidar) + keep.sum()
-
-
-@pytest.mark.parametrize("foam", [False])
-def test_low_rc_car_one_metre_ahead_is_missed_by_the_lidar_and_found_by_stereo(foam):
-    s = load_scenario(DIAGRAMS / "blind_corner.yaml", "condition_1", [
-        "ego.cruise_speed_mps: 0.0", "agents[0].speed_mps: 0.0", "perception_source: sensors",
-        "localization: ground_truth"])
-    built = build(s)
-    sim = Simulator(built.diagram)
-    ctx = sim.get_mutable_context()
-    built.set_initial_conditions(ctx)
-    pc = built.plant.GetMyMutableContextFromRoot(ctx)
-    built.ego.joint.set_pose(pc, [-3.0, 0.0], 0.0)
-    built.agents[0].joint.set_pose(pc, [-3.0 + 0.3 + 1.0 + 0.1, 0.0], -math.pi / 2)    # 1 m ahead of the bumper
-    sim.AdvanceTo(0.21)
-    cfg = s.obstacle_detector
-    lidar = built.lidars[0]
-    scan = lidar.GetOutputPort("scan").Eval(lidar.GetMyContextFromRoot(ctx))
-    X_WB = built.plant.EvalBodyPoseInWorld(pc, built.ego.body)
-    pts_B = scan.xyz.astype(float) @ lidar.X_BS.rotation().matrix().T + lidar.X_BS.translation()
-    near = lambda clusters: [c for c in clusters if math.dist(c.p_W, (-1.6, 0.0)) < 0.4]
-    assert not near(segment(pts_B, scan.ring, X_WB, cfg))                       # lidar alone: nothing
-    obstacles = built.detector.GetOutputPort("obstacles").Eval(built.detector.GetMyContextFromRoot(ctx))
-    found = [o for o in obstacles if math.dist(o.p_W, (-1.6, 0.0)) < 0.4]
-    assert found, "lidar + stereo should find the RC car"
-
-
 @pytest.mark.parametrize("override,field", [
     ("ego.stereo.baseline_m: 0", "ego.stereo.baseline_m"),
     ("ego.stereo.width: 8", "ego.stereo.width"),
@@ -138,4 +83,4 @@ def test_low_rc_car_one_metre_ahead_is_missed_by_the_lidar_and_found_by_stereo(f
 ])
 def test_bad_stereo_config_names_the_field(override, field):
     with pytest.raises(ScenarioError, match=field.replace(".", r"\.")):
-        load_scenario(DIAGRAMS / "blind_corner.yaml", "condition_1", [override])
+        load_scenario(SCENARIOS / "blind_corner.yaml", "condition_1", [override])

@@ -3,7 +3,6 @@ pole camera sees the hidden arm."""
 
 import math
 
-import numpy as np
 import pytest
 
 from lbdrake.builder import build

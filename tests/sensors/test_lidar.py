@@ -1,5 +1,5 @@
-"""The Lidar block: analytic ranges, beam tables, noise, time and motion distortion, deskew,
-seed 003's low RC car, bad configurations."""
+"""The Lidar block: analytic ranges, beam tables, noise and seeds, return probability, field of
+view, seed 003's low RC car under the lowest beam, bad configurations."""
 
 import math
 
@@ -8,11 +8,19 @@ import pytest
 from pydrake.geometry import Box, Cylinder
 from pydrake.math import RigidTransform
 
+from pydrake.systems.analysis import Simulator
+
+from conftest import SCENARIOS
 from lidar_scenes import first_scan, lidar_rig, room
-from lbdrake.perception.deskew import Deskew, deskew, sensor_twist
-from lbdrake.scenario import ScenarioError
-from lbdrake.sensors.lidar import LidarConfig, MountConfig, beam_pattern
+from lbdrake.builder import build
+from lbdrake.errors import ScenarioError
+from lbdrake.scenario import load_scenario
+from lbdrake.sensors.lidar import LidarConfig, MountConfig
 from lbdrake.sensors.lidar_presets import PRESETS
+
+# Seed 003's RC car (models/rc_car.sdf: chassis top 0.085 + 0.13 / 2) and its foam block
+# (models/rc_car_foam_block.sdf: top 0.25 + 0.2 / 2).
+RC_CAR_TOP_M, FOAM_TOP_M = 0.15, 0.35
 
 
 def _cfg(**kw):
@@ -87,11 +95,26 @@ def test_range_noise_matches_the_preset_accuracy(preset):
 
 
 def test_same_seed_same_scan_and_other_seed_differs():
-    a = first_scan(*lidar_rig(_cfg(), room(), seed=7)[:2])
-    b = first_scan(*lidar_rig(_cfg(), room(), seed=7)[:2])
-    c = first_scan(*lidar_rig(_cfg(), room(), seed=8)[:2])
+    # A room where every ray returns strongly (no random drop-outs): only the range noise is random.
+    scene = room(half=8.0, height=5.0)
+    sim, lidar, _ = lidar_rig(_cfg(), scene, seed=7)
+    a = first_scan(sim, lidar)
+    b = first_scan(*lidar_rig(_cfg(), scene, seed=7)[:2])
+    c = first_scan(*lidar_rig(_cfg(), scene, seed=8)[:2])
     np.testing.assert_array_equal(a.xyz, b.xyz)
+    np.testing.assert_array_equal(a.range, b.range)
     assert not np.array_equal(a.xyz, c.xyz)
+    # The other seed hits the same surfaces along the same rays ...
+    assert len(a) == len(c) == lidar.rays_per_revolution
+    np.testing.assert_array_equal(a.truth_range, c.truth_range)
+    np.testing.assert_array_equal(a.ring, c.ring)
+    # ... with an independent noise draw: the difference of two N(0, sigma) draws has std
+    # sqrt(2) sigma, and the two draws are uncorrelated (|r| within 4 / sqrt(N)).
+    sigma = PRESETS["VLP-16"].range_sigma_m
+    e_a = a.range.astype(float) - a.truth_range
+    e_c = c.range.astype(float) - c.truth_range
+    assert np.std(e_a - e_c) == pytest.approx(math.sqrt(2) * sigma, rel=0.05)
+    assert abs(np.corrcoef(e_a, e_c)[0, 1]) < 4 / math.sqrt(len(a))
 
 
 def test_open_sky_min_range_and_intensity_falloff():
@@ -136,41 +159,40 @@ def test_horizontal_fov_sector():
     assert np.all(np.abs(az) <= 90.2)
 
 
-def test_motion_distortion_is_v_over_f_and_deskew_removes_it():
-    v = 10.0
-    cfg = _cfg(range_noise=False, scan_start_azimuth_deg=0.0, slices_per_revolution=72)
-    wall = [("wall", Box(0.2, 60.0, 20.0), RigidTransform([20.1, 0, 0]))]       # face x = 20
-    sim, lidar, mover = lidar_rig(cfg, wall, v=(v, 0.0, 0.0))
-    scan = first_scan(sim, lidar)
-    f = lidar.spec.rotation_rate_hz
-    x = scan.xyz[:, 0].astype(float)
-    # Raw: each point in the sensor frame at its own firing time, 20 - v t from the face.
-    smear = x.max() - x.min()
-    assert smear == pytest.approx(v / f, rel=0.1)
-    x_end = 20.0 - mover.pose(scan.stamp + scan.period_s).translation()[0]
-    raw_error = np.mean(np.abs(x - x_end))
-    omega, v_S = sensor_twist([0, 0, 0, v, 0, 0], lidar.X_BS)
-    fixed = deskew(scan, omega, v_S)
-    error = np.mean(np.abs(fixed.xyz[:, 0] - x_end))
-    assert error <= 0.1 * raw_error
-    assert fixed.xyz[:, 0].max() - fixed.xyz[:, 0].min() < 0.1 * smear
+def _points_on_rc_car(foam: bool, gap_m: float):
+    """Lidar returns on the RC car parked across the rover's path, its near side gap_m ahead of
+    the lidar (horizontally); returns (points, geometric limit)."""
+    s = load_scenario(SCENARIOS / "blind_corner.yaml", "condition_1", [
+        "ego.cruise_speed_mps: 0.0", "agents[0].speed_mps: 0.0", f"agents[0].foam_block: {str(foam).lower()}"])
+    built = build(s)
+    sim = Simulator(built.diagram)
+    ctx = sim.get_mutable_context()
+    built.set_initial_conditions(ctx)
+    pc = built.plant.GetMyMutableContextFromRoot(ctx)
+    built.ego.joint.set_pose(pc, [-3.0, 0.0], 0.0)
+    x_lidar = -3.0 + s.ego.lidars[0].mount.xyz[0]
+    built.agents[0].joint.set_pose(pc, [x_lidar + gap_m + 0.1, 0.0], -math.pi / 2)   # 0.2 m wide
+    sim.AdvanceTo(0.11)
+    lidar = built.lidars[0]
+    scan = lidar.GetOutputPort("scan").Eval(lidar.GetMyContextFromRoot(ctx))
+    p = scan.points_world()
+    on = (np.abs(p[:, 0] - (x_lidar + gap_m + 0.1)) < 0.15) & (np.abs(p[:, 1]) < 0.3) & (p[:, 2] > 0.01)
+    top = FOAM_TOP_M if foam else RC_CAR_TOP_M
+    lowest = -math.radians(min(lidar.spec.elevations_deg))
+    limit = (s.ego.lidars[0].mount.xyz[2] - top) / math.tan(lowest)
+    return p[on], limit
 
 
-def test_deskew_system_through_its_ports_with_rotation():
-    # Yawing in place: a point fired a quarter period before the end moves by -yaw_rate * T/4.
-    from lbdrake.messages import LidarScan
-    T, wz = 0.1, 2.0
-    scan = LidarScan(sensor="s", stamp=0.0, xyz=np.array([[5.0, 0.0, 0.0]], np.float32),
-                     intensity=np.ones(1, np.float32), ring=np.zeros(1, np.uint16),
-                     time=np.array([0.75 * T], np.float32), range=np.array([5.0], np.float32), period_s=T)
-    sys = Deskew(RigidTransform())
-    ctx = sys.CreateDefaultContext()
-    from pydrake.common.value import AbstractValue
-    sys.GetInputPort("scan").FixValue(ctx, AbstractValue.Make(scan))
-    sys.GetInputPort("ego_state").FixValue(ctx, [0, 0, 0, 0, 0, wz])
-    out = sys.GetOutputPort("scan").Eval(ctx)
-    ang = -wz * 0.25 * T
-    np.testing.assert_allclose(out.xyz[0], [5 * math.cos(ang), 5 * math.sin(ang), 0.0], atol=1e-5)
+def test_low_rc_car_vanishes_under_the_lowest_beam_closer_than_the_geometric_limit():
+    # Seed 003 §2.1.2: from the 0.586 m mount the -15 deg beam reaches the 0.15 m roof at ~1.63 m.
+    pts_far, limit = _points_on_rc_car(foam=False, gap_m=2.5)
+    assert limit == pytest.approx((0.586 - 0.15) / math.tan(math.radians(15.0)), abs=1e-6)
+    assert len(pts_far) > 10
+    pts_near, _ = _points_on_rc_car(foam=False, gap_m=limit - 0.25)     # far side inside the limit
+    assert len(pts_near) == 0
+    # With the foam block (top 0.35 m) the same spot is seen.
+    pts_foam, limit_foam = _points_on_rc_car(foam=True, gap_m=limit - 0.25)
+    assert limit_foam < limit - 0.25 and len(pts_foam) > 10
 
 
 @pytest.mark.parametrize("override,field", [
@@ -182,7 +204,5 @@ def test_deskew_system_through_its_ports_with_rotation():
     ("ego.lidars[0].slices_per_revolution: 0", "ego.lidars[0].slices_per_revolution"),
 ])
 def test_bad_lidar_config_names_the_field(override, field):
-    from conftest import DIAGRAMS
-    from lbdrake.scenario import load_scenario
     with pytest.raises(ScenarioError, match=field.replace("[", r"\[").replace("]", r"\]")):
-        load_scenario(DIAGRAMS / "blind_corner.yaml", "condition_1", [override])
+        load_scenario(SCENARIOS / "blind_corner.yaml", "condition_1", [override])

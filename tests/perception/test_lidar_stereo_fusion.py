@@ -1,0 +1,106 @@
+"""Lidar-stereo fusion: injected stereo outliers rejected against the lidar, inliers kept; seed
+003's low RC car one metre ahead, under the lidar's lowest beam, found through the stereo points
+(and by the lidar alone once its foam block reaches the beams)."""
+
+import math
+
+import numpy as np
+import pytest
+from pydrake.math import RigidTransform
+from pydrake.systems.analysis import Simulator
+
+from conftest import SCENARIOS
+from lbdrake.builder import build
+from lbdrake.messages import LidarScan
+from lbdrake.perception.lidar_stereo_fusion import FusionConfig, fuse
+from lbdrake.perception.obstacle_detector import segment
+from lbdrake.scenario import load_scenario
+from lbdrake.sensors.lidar import MountConfig
+from lbdrake.sensors.stereo_camera import StereoCameraConfig
+
+RIG = StereoCameraConfig(mount=MountConfig(xyz=[0.0, 0.0475, 0.0], rpy_deg=[0, 0, 0]), max_depth_m=12.0)
+# models/rc_car_foam_block.sdf: a 0.3 x 0.18 x 0.2 m block centred 0.25 m above the car's
+# footprint centre, its 0.18 m side along the car's width; models/rc_car.sdf: chassis top 0.15 m.
+FOAM_HALF_WIDTH_M, FOAM_BOTTOM_M, FOAM_TOP_M = 0.09, 0.15, 0.35
+RC_CAR_HALF_WIDTH_M = 0.1
+
+
+def test_fusion_rejects_injected_outliers_and_keeps_inliers():
+    cam = RIG
+    # Stereo: a plane 4 m ahead on a pixel grid; 50 points pushed 1 m off.
+    u, v = np.meshgrid(np.arange(100, 540, 4), np.arange(100, 380, 4))
+    u, v = u.ravel(), v.ravel()
+    z = np.full(u.size, 4.0)
+    rng = np.random.default_rng(1)
+    bad = rng.choice(u.size, 50, replace=False)
+    z_meas = z + rng.normal(0, 0.01, u.size)
+    z_meas[bad] += 1.0
+    xyz = np.stack([(u - cam.cx) / cam.fx * z_meas, (v - cam.cy) / cam.fy * z_meas, z_meas], axis=1)
+    stereo = LidarScan(sensor="stereo", stamp=0.0, xyz=xyz.astype(np.float32), intensity=np.zeros(u.size, np.float32),
+                       ring=(v // 16).astype(np.uint16), time=np.zeros(u.size, np.float32), range=z_meas.astype(np.float32))
+    # Lidar: the same plane, sparse (every 3rd stereo pixel), in a lidar frame S = camera frame.
+    sel = np.arange(0, u.size, 3)
+    lz = z[sel]
+    lxyz = np.stack([(u[sel] - cam.cx) / cam.fx * lz, (v[sel] - cam.cy) / cam.fy * lz, lz], axis=1)
+    lidar = LidarScan(sensor="lidar", stamp=0.0, xyz=lxyz.astype(np.float32), intensity=np.zeros(sel.size, np.float32),
+                      ring=np.zeros(sel.size, np.uint16), time=np.zeros(sel.size, np.float32), range=lz.astype(np.float32))
+    fused, keep = fuse(lidar, stereo, RigidTransform(), cam, FusionConfig())
+    assert not keep[bad].any()                                  # every outlier rejected
+    good = np.setdiff1d(np.arange(u.size), bad)
+    assert keep[good].mean() > 0.99                             # inliers kept
+    assert len(fused) == len(lidar) + keep.sum()
+
+
+def _rings_on_block(z_sensor, d_near, d_far, elevations_deg, bottom, top, margin):
+    """By hand: the falling beams that meet a block spanning horizontal distances [d_near, d_far]
+    and heights [bottom, top] from a level lidar at z_sensor — a beam at height z + d tan(e) meets
+    it when it is below the top by d_far and still above the bottom at d_near. With margin > 0
+    only the beams that do so by at least margin (sure hits); margin < 0: every possible one."""
+    out = []
+    for e in elevations_deg:
+        t = math.tan(math.radians(e))
+        if t < 0 and z_sensor + d_far * t <= top - margin and z_sensor + d_near * t >= bottom + margin:
+            out.append(e)
+    return out
+
+
+@pytest.mark.parametrize("foam", [False, True])
+def test_low_rc_car_one_metre_ahead_is_missed_by_the_lidar_and_found_by_stereo(foam):
+    # The car crosses the rover's path 1 m ahead of its bumper. Bare (top 0.15 m) it lies inside
+    # the lowest beam's 1.63 m blind distance: the lidar alone finds nothing, the fused lidar +
+    # stereo points do. With its foam block (seed 003 §2.1.2) the lowest beams land on the block:
+    # the lidar alone finds it, with the rings counted here by hand.
+    s = load_scenario(SCENARIOS / "blind_corner.yaml", "condition_1", [
+        "ego.cruise_speed_mps: 0.0", "agents[0].speed_mps: 0.0", "perception_source: sensors",
+        "localization: ground_truth", f"agents[0].foam_block: {str(foam).lower()}"])
+    built = build(s)
+    sim = Simulator(built.diagram)
+    ctx = sim.get_mutable_context()
+    built.set_initial_conditions(ctx)
+    pc = built.plant.GetMyMutableContextFromRoot(ctx)
+    x_car = -3.0 + built.ego.half_length + 1.0 + RC_CAR_HALF_WIDTH_M
+    built.ego.joint.set_pose(pc, [-3.0, 0.0], 0.0)
+    built.agents[0].joint.set_pose(pc, [x_car, 0.0], -math.pi / 2)    # 1 m ahead of the bumper
+    sim.AdvanceTo(0.21)
+    cfg = s.obstacle_detector
+    lidar = built.lidars[0]
+    scan = lidar.GetOutputPort("scan").Eval(lidar.GetMyContextFromRoot(ctx))
+    X_WB = built.plant.EvalBodyPoseInWorld(pc, built.ego.body)
+    pts_B = scan.xyz.astype(float) @ lidar.X_BS.rotation().matrix().T + lidar.X_BS.translation()
+    near = lambda clusters: [c for c in clusters if math.dist(c.p_W, (x_car, 0.0)) < 0.4]
+    lidar_alone = near(segment(pts_B, scan.ring, X_WB, cfg))
+    if not foam:
+        assert not lidar_alone                                                  # lidar alone: nothing
+    else:
+        x_lidar = -3.0 + lidar.X_BS.translation()[0]
+        d_near, d_far = x_car - FOAM_HALF_WIDTH_M - x_lidar, x_car + FOAM_HALF_WIDTH_M - x_lidar
+        z = lidar.X_BS.translation()[2]
+        bottom = max(FOAM_BOTTOM_M, cfg.ground_clearance_m)
+        sure = _rings_on_block(z, d_near, d_far, lidar.spec.elevations_deg, bottom, FOAM_TOP_M, 0.01)
+        possible = _rings_on_block(z, d_near, d_far, lidar.spec.elevations_deg, bottom, FOAM_TOP_M, -0.01)
+        assert len(sure) >= cfg.min_rings                                       # the geometry says: found
+        (cluster,) = lidar_alone
+        assert len(sure) <= cluster.rings <= len(possible), (sure, possible, cluster.rings)
+    obstacles = built.detector.GetOutputPort("obstacles").Eval(built.detector.GetMyContextFromRoot(ctx))
+    found = [o for o in obstacles if math.dist(o.p_W, (x_car, 0.0)) < 0.4]
+    assert found, "lidar + stereo should find the RC car"
