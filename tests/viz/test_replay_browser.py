@@ -4,10 +4,9 @@ import subprocess
 
 import cv2
 import numpy as np
-import pytest
 from pydrake.geometry import Meshcat
 
-from conftest import DIAGRAMS, chromium_path
+from conftest import SCENARIOS, chromium_path
 from lbdrake.scenario import load_scenario
 from lbdrake.sim.runner import simulate, write_outputs
 
@@ -17,8 +16,8 @@ ROVER_BGR = np.array([0, 115, 255])    # rover.sdf diffuse 1.0 0.45 0.0
 def test_replay_renders_in_headless_chromium(tmp_path):
     chromium = chromium_path()
     assert chromium, "Debian chromium is needed (README set-up installs it)"
-    scenario = load_scenario(DIAGRAMS / "blind_corner.yaml", "condition_1", ["simulation.duration_s: 1.0",
-                                                                             "perception_source: sensors"])
+    scenario = load_scenario(SCENARIOS / "blind_corner.yaml", "condition_1",
+                             ["simulation.duration_s: 1.0", "perception_source: sensors"])
     meshcat = Meshcat()
     result = simulate(scenario, name="condition_1", meshcat=meshcat, record=True)
     # The lidar's scans and the stereo clouds are in the scene (and its recording).

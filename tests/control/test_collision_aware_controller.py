@@ -1,0 +1,385 @@
+"""CollisionAwareController through its ports (FixValue, forced updates)."""
+
+import math
+
+import numpy as np
+import pytest
+from pydrake.common.value import AbstractValue
+
+from lbdrake.comms.v2i_link import V2iStats
+from lbdrake.control.collision_aware_controller import (CollisionAwareController, ControllerConfig,
+                                                        ControllerStatus, EgoGeometry, Mode, ThreatMarker)
+from lbdrake.control.path import Path
+from lbdrake.messages import Obstacle, ObstacleList
+from lbdrake.vehicle.vehicle_forces import VehicleDynamicsConfig, stopping_distance
+
+DYN = VehicleDynamicsConfig()
+MU = 0.85
+EGO = EgoGeometry(0.3, 0.225, DYN.wheelbase_m)          # the rover: 0.6 x 0.45 m, 0.65 m tall
+PATH = Path([[-10, 0], [10, 0]])                         # 20 m; x = 0 is arc length 10
+
+
+def _controller(camera_position=None, **cfg):
+    c = CollisionAwareController(ControllerConfig(**cfg), PATH, 1.2, EGO, max_decel_mps2=2.5,
+                                 max_accel_mps2=1.5, stopping_distance=lambda v: stopping_distance(v, DYN, MU),
+                                 camera_position=camera_position)
+    return c, c.CreateDefaultContext()
+
+
+def _step(c, ctx, ego, obstacles=(), t=0.0):
+    ctx.SetTime(t)
+    c.GetInputPort("ego_state").FixValue(ctx, ego)
+    c.GetInputPort("obstacles").FixValue(ctx, AbstractValue.Make(ObstacleList(tuple(obstacles))))
+    c.ExecuteForcedEvents(ctx)
+    return c.GetOutputPort("command").Eval(ctx), ControllerStatus(c.GetOutputPort("status").Eval(ctx))
+
+
+def _wall(x, id=7, z_range=(0.0, math.inf)):
+    return Obstacle(id=id, name="wall", source="lidar", stamp=0.0, p_W=(x, 0.0), yaw=0.0,
+                    half_extents=(0.15, 3.0), static=True, z_range=z_range)
+
+
+def _need(v=1.2, cfg=ControllerConfig()):
+    """The controller's stopping need at v: stopping distance, one control period, the margin."""
+    return stopping_distance(v, DYN, MU) + v / cfg.rate_hz + cfg.stop_margin_m
+
+
+def test_clear_path_cruises_and_tracks_speed():
+    c, ctx = _controller()
+    cmd, status = _step(c, ctx, [0, 0, 0, 0.5, 0, 0])
+    accel, _ = cmd
+    assert status.mode == Mode.CRUISE and accel > 0               # below cruise speed: accelerate
+    cmd, status = _step(c, ctx, [0, 0, 0, 1.2, 0, 0])
+    accel, steer = cmd
+    assert accel == pytest.approx(0.0, abs=1e-9) and steer == pytest.approx(0.0, abs=1e-9)
+
+
+def test_steers_back_to_the_path():
+    c, ctx = _controller()
+    (_, steer), _ = _step(c, ctx, [0, 0.3, 0, 1.2, 0, 0])
+    assert steer < 0
+
+
+def test_wall_beyond_stopping_distance_is_ignored_and_within_it_stops():
+    c, ctx = _controller()
+    need = stopping_distance(1.2, DYN, MU) + ControllerConfig().stop_margin_m
+    # Rover front at x = 0.3; wall face at x - 0.15.
+    far = 0.3 + need + 0.5 + 0.15
+    _, status = _step(c, ctx, [0, 0, 0, 1.2, 0, 0], [_wall(far)])
+    assert status.mode == Mode.CRUISE and status.free_distance_m == pytest.approx(need + 0.5, abs=0.06)
+    c, ctx = _controller()
+    near = 0.3 + need - 0.1 + 0.15
+    cmd, status = _step(c, ctx, [0, 0, 0, 1.2, 0, 0], [_wall(near)])
+    assert status.mode == Mode.STOP and status.threat_id == 7 and cmd[0] == -2.5
+
+
+def test_obstacle_above_the_rover_plus_clearance_is_passed_under():
+    # A wall within the stopping need, but hanging: its bottom just above the rover's height plus
+    # overhead_clearance_m (0.65 + 0.2 m) is ignored, just below it is in the way.
+    cfg = ControllerConfig()
+    clear = EGO.height_m + cfg.overhead_clearance_m
+    near = 0.3 + _need() - 0.1 + 0.15
+    c, ctx = _controller()
+    _, status = _step(c, ctx, [0, 0, 0, 1.2, 0, 0], [_wall(near, z_range=(clear + 0.01, 3.0))])
+    assert status.mode == Mode.CRUISE and status.threat_id == ThreatMarker.NONE
+    c, ctx = _controller()
+    cmd, status = _step(c, ctx, [0, 0, 0, 1.2, 0, 0], [_wall(near, z_range=(clear - 0.01, 3.0))])
+    assert status.mode == Mode.STOP and status.threat_id == 7 and cmd[0] == -2.5
+
+
+def test_the_path_end_is_a_goal_to_stop_at():
+    cfg = ControllerConfig()
+    # Free distance to the goal: path length - arc length of the front + stop margin (the stop
+    # need includes the margin, so the front halts at the path's end).
+    c, ctx = _controller()
+    _, status = _step(c, ctx, [0, 0, 0, 1.2, 0, 0])
+    assert status.free_distance_m == pytest.approx(PATH.length - (10.0 + EGO.half_length_m) + cfg.stop_margin_m)
+    assert status.mode == Mode.CRUISE and status.threat_id == ThreatMarker.NONE
+    # The stop begins where that distance falls to the stopping need at cruise speed.
+    s_brake = PATH.length - EGO.half_length_m + cfg.stop_margin_m - _need()
+    c, ctx = _controller()
+    _, status = _step(c, ctx, [s_brake - 10.0 - 0.05, 0, 0, 1.2, 0, 0])
+    assert status.mode == Mode.CRUISE
+    c, ctx = _controller()
+    cmd, status = _step(c, ctx, [s_brake - 10.0 + 0.05, 0, 0, 1.2, 0, 0])
+    assert status.mode == Mode.STOP and status.threat_id == ThreatMarker.GOAL and cmd[0] == -2.5
+    assert status.threat_at_rest == 1.0 and status.threat_stays == 1.0      # a goal stays: the run may end
+    # Without stop_at_path_end the rover drives on past it (no obstacle: free distance capped at 1 km).
+    c, ctx = _controller(stop_at_path_end=False)
+    _, status = _step(c, ctx, [s_brake - 10.0 + 0.05, 0, 0, 1.2, 0, 0])
+    assert status.mode == Mode.CRUISE and status.free_distance_m == 1e3
+
+
+def test_crossing_target_stops_and_distant_conflict_slows():
+    c, ctx = _controller()
+    # An RC car 1.2 m to the left of the path at x = 0.8, coming at 3 m/s: conflict in ~0.3 s.
+    rc = Obstacle(id=3, name="rc", source="camera", stamp=0.0, p_W=(0.8, 1.2), yaw=-math.pi / 2,
+                  half_extents=(0.225, 0.1), v_W=(0.0, -3.0))
+    cmd, status = _step(c, ctx, [0, 0, 0, 1.2, 0, 0], [rc])
+    assert status.mode == Mode.STOP and status.threat_id == 3 and cmd[0] == -2.5
+    # The same car 7 m away at 3 m/s: conflict in about 2 s, more than the stop needs.
+    c, ctx = _controller()
+    far = Obstacle(id=3, name="rc", source="camera", stamp=0.0, p_W=(2.5, 7.0), yaw=-math.pi / 2,
+                   half_extents=(0.225, 0.1), v_W=(0.0, -3.0))
+    cmd, status = _step(c, ctx, [0, 0, 0, 1.2, 0, 0], [far])
+    assert status.mode == Mode.SLOW and cmd[0] < 0
+
+
+def test_target_that_passes_behind_is_no_risk():
+    c, ctx = _controller()
+    gone = Obstacle(id=3, name="rc", source="lidar", stamp=0.0, p_W=(1.5, -2.0), yaw=-math.pi / 2,
+                    half_extents=(0.225, 0.1), v_W=(0.0, -3.0))
+    _, status = _step(c, ctx, [0, 0, 0, 1.2, 0, 0], [gone])
+    assert status.mode == Mode.CRUISE
+
+
+def _alongside(age, lateral, t_now=2.0):
+    """A track driving beside the rover at its speed (1.2 m/s, +x), `lateral` m to its left,
+    last measured `age` s ago: its constant-velocity prediction is level with the rover."""
+    return Obstacle(id=4, name="", source="lidar", stamp=t_now - age, p_W=(-1.2 * age, lateral), yaw=0.0,
+                    half_extents=(0.25, 0.12), v_W=(1.2, 0.0))
+
+
+def test_older_information_predicts_a_smaller_gap():
+    # Beside the rover at its speed the predicted distance stays `lateral`; the gap loses
+    # prediction_sigmas x sigma_rate x (age + prediction time), least at the horizon. Lateral
+    # offset chosen so that the gap reaches safety_distance_m at the horizon for a 1 s old track.
+    cfg = ControllerConfig()
+    r_track = math.hypot(0.25, 0.12)
+    k_rate = cfg.prediction_sigmas * cfg.prediction_sigma_rate_mps
+    boundary_age = 1.0
+    lateral = cfg.safety_distance_m + EGO.radius + r_track + k_rate * (cfg.horizon_s + boundary_age)
+
+    def gap(age):
+        return lateral - EGO.radius - r_track - k_rate * (cfg.horizon_s + age)
+
+    for age, mode in ((0.0, Mode.CRUISE), (boundary_age - 0.1, Mode.CRUISE), (boundary_age + 0.1, Mode.SLOW)):
+        c, ctx = _controller()
+        _, status = _step(c, ctx, [0, 0, 0, 1.2, 0, 0], [_alongside(age, lateral)], t=2.0)
+        assert status.min_predicted_gap_m == pytest.approx(gap(age), abs=1e-6)
+        # Past the boundary the conflict is near the horizon (~2.9 s): far enough to slow, not stop.
+        assert status.mode == mode
+        if mode == Mode.SLOW:
+            assert status.threat_id == 4
+
+
+def test_hysteresis_holds_stop_until_clear_long_enough():
+    c, ctx = _controller(resume_clear_s=1.0, obstacle_memory_s=0.0)
+    rc = Obstacle(id=3, name="rc", source="lidar", stamp=0.0, p_W=(0.8, 1.2), yaw=-math.pi / 2,
+                  half_extents=(0.225, 0.1), v_W=(0.0, -3.0))
+    _, status = _step(c, ctx, [0, 0, 0, 1.2, 0, 0], [rc], t=0.0)
+    assert status.mode == Mode.STOP
+    _, status = _step(c, ctx, [0, 0, 0, 0.0, 0, 0], [], t=0.5)
+    assert status.mode == Mode.STOP
+    _, status = _step(c, ctx, [0, 0, 0, 0.0, 0, 0], [], t=1.1)
+    assert status.mode == Mode.CRUISE
+
+
+def test_obstacle_at_rest_is_remembered_when_it_drops_out_of_view():
+    c, ctx = _controller()
+    parked = Obstacle(id=5, name="rc", source="lidar", stamp=0.0, p_W=(1.2, 0.0), yaw=-math.pi / 2,
+                      half_extents=(0.225, 0.1))
+    _, status = _step(c, ctx, [0, 0, 0, 1.2, 0, 0], [parked], t=0.0)
+    assert status.mode == Mode.STOP and status.threat_at_rest == 1.0
+    _, status = _step(c, ctx, [0.4, 0, 0, 0.0, 0, 0], [], t=5.0)     # out of view, long after
+    assert status.mode == Mode.STOP and status.threat_id == 5
+
+
+def test_a_track_at_rest_only_within_its_uncertainty_is_treated_as_static_but_forgotten():
+    # 0.3 m/s with 0.5 m/s sigma: not known to move (no crossing predicted from noise), so the
+    # rover stops short of it; but not known to stand still either: once it has been out of the
+    # input for longer than the memory, it no longer holds the rover.
+    c, ctx = _controller(resume_clear_s=0.0)
+    ghost = Obstacle(id=7, name="", source="camera", stamp=0.0, p_W=(1.2, 0.0), yaw=0.0,
+                     half_extents=(0.25, 0.12), v_W=(0.0, -0.3), velocity_sigma=0.5)
+    _, status = _step(c, ctx, [0, 0, 0, 1.2, 0, 0], [ghost], t=0.0)
+    # Treated as at rest, but not reported as staying (a lasting stop for it must not end a run).
+    assert (status.mode == Mode.STOP and status.threat_id == 7 and status.threat_at_rest == 1.0
+            and status.threat_stays == 0.0)
+    c2, ctx2 = _controller()
+    _, status = _step(c2, ctx2, [0, 0, 0, 1.2, 0, 0], [_wall(1.2)], t=0.0)
+    assert status.mode == Mode.STOP and status.threat_at_rest == 1.0 and status.threat_stays == 1.0  # a wall stays
+    _, status = _step(c, ctx, [0.4, 0, 0, 0.0, 0, 0], [], t=1.0)     # within the 2 s memory
+    assert status.mode == Mode.STOP
+    _, status = _step(c, ctx, [0.4, 0, 0, 0.0, 0, 0], [], t=5.0)
+    assert status.mode == Mode.CRUISE
+
+
+# -- occlusion-aware caution (Autoware occlusion_spot style) ------------------------------------
+
+def _cautious(caution, v2i_coverage_m=(), **cfg):
+    # A hidden lane crosses the path at x = 2.0.
+    c = CollisionAwareController(ControllerConfig(**cfg), PATH, 1.2, EGO, max_decel_mps2=2.5,
+                                 max_accel_mps2=1.5, stopping_distance=lambda v: stopping_distance(v, DYN, MU),
+                                 caution=caution, conflict_points=[[2.0, 0.0]], response_time_s=0.15,
+                                 v2i_coverage_m=v2i_coverage_m)
+    return c, c.CreateDefaultContext()
+
+
+def _v2i_stats(data_age_s):
+    stats = V2iStats(np.zeros(len(V2iStats.get_fields())))
+    stats.sent = stats.delivered = 10
+    stats.data_age_s = data_age_s
+    return stats[:]
+
+
+def _cautious_step(c, ctx, x, visible, v2i_age=None, speed=1.2):
+    c.GetInputPort("visible_length").FixValue(ctx, [visible])
+    if v2i_age is not None:
+        c.GetInputPort("v2i_stats").FixValue(ctx, _v2i_stats(v2i_age))
+    return _step(c, ctx, [x, 0, 0, speed, 0, 0])
+
+
+def test_caution_limit_lets_the_rover_stop_before_the_hidden_lane():
+    cfg = ControllerConfig()
+    c, ctx = _cautious("always")
+    # Body at x = 1.0 (arc length 11), front at 1.3, lane edge at 2.0 - 0.15: room = 0.55 - margin.
+    v = c.caution_speed(_fix(c, ctx, 0.5), 11.0, 1.2)
+    room = 2.0 - 1.3 - cfg.phantom_half_width_m - cfg.caution_margin_m
+    # v t_r + v^2 / (2 a) = room exactly.
+    assert v * 0.15 + v * v / (2 * 2.5) == pytest.approx(room, rel=1e-9)
+
+
+def _fix(c, ctx, visible):
+    c.GetInputPort("visible_length").FixValue(ctx, [visible])
+    return ctx
+
+
+def test_caution_slows_when_the_hidden_lane_is_not_seen_far_enough():
+    c, ctx = _cautious("always")
+    cmd, status = _cautious_step(c, ctx, 1.0, visible=0.5)      # phantom 0.5 m away: no time
+    assert status.mode == Mode.SLOW and status.threat_id == ThreatMarker.CAUTION  # the phantom is the threat
+    assert cmd[0] == pytest.approx(-2.5)                          # above the limit: full braking
+    # Seeing far down the lane, the rover clears the junction before a phantom could arrive.
+    c, ctx = _cautious("always")
+    cmd, status = _cautious_step(c, ctx, 1.0, visible=12.0)
+    assert status.mode == Mode.CRUISE
+
+
+def test_stale_v2i_turns_caution_on_and_fresh_v2i_off():
+    c, ctx = _cautious("when_v2i_stale")
+    _, status = _cautious_step(c, ctx, 1.0, visible=0.5, v2i_age=0.1)
+    assert status.mode == Mode.CRUISE                             # fresh V2I covers the lane
+    c, ctx = _cautious("when_v2i_stale")
+    _, status = _cautious_step(c, ctx, 1.0, visible=0.5, v2i_age=2.0)
+    assert status.mode == Mode.SLOW and status.threat_id == ThreatMarker.CAUTION  # stale: caution as fallback
+    c, ctx = _cautious("when_v2i_stale")
+    _, status = _cautious_step(c, ctx, 1.0, visible=0.5, v2i_age=math.inf)
+    assert status.mode == Mode.SLOW                               # nothing ever received
+
+
+def test_stale_v2i_still_vouches_for_the_cameras_stretch_less_what_a_phantom_covered_since():
+    # The pole camera sees 12 m of the lane. 0.8 s old: a phantom at 3 m/s could be 2.4 m closer,
+    # 9.6 m is still vouched for: the rover goes on. 4 s old: nothing is left, caution holds.
+    c, ctx = _cautious("when_v2i_stale", v2i_coverage_m=[12.0])
+    _, status = _cautious_step(c, ctx, 1.0, visible=0.5, v2i_age=0.8)
+    assert status.mode == Mode.CRUISE
+    c, ctx = _cautious("when_v2i_stale", v2i_coverage_m=[12.0])
+    _, status = _cautious_step(c, ctx, 1.0, visible=0.5, v2i_age=4.0)
+    assert status.mode == Mode.SLOW and status.threat_id == ThreatMarker.CAUTION
+
+
+def test_time_to_drive_is_response_then_comfort_acceleration_to_cruise():
+    c, _ = _cautious("always")                     # response 0.15 s, comfort 1.0 m/s^2, cruise 1.2 m/s
+    assert c._time_to_drive(0.5, 0.0) == pytest.approx(0.15 + math.sqrt(2 * 0.5 / 1.0))
+    assert c._time_to_drive(2.0, 0.0) == pytest.approx(0.15 + 1.2 + (2.0 - 0.72) / 1.2)
+    assert c._time_to_drive(2.4, 1.2) == pytest.approx(2.0)          # at cruise: d / v
+
+
+def test_from_standstill_the_rover_goes_only_when_it_gets_through_before_a_phantom():
+    cfg = ControllerConfig()
+    x_stop = 2.0 - cfg.phantom_half_width_m - cfg.caution_margin_m - 0.3     # front at the stop point
+    c, ctx = _cautious("always")
+    cmd, status = _cautious_step(c, ctx, x_stop, visible=0.5, speed=0.0)
+    assert status.mode == Mode.SLOW and status.threat_id == ThreatMarker.CAUTION and cmd[0] <= 0.0   # held
+    c, ctx = _cautious("always")
+    cmd, status = _cautious_step(c, ctx, x_stop, visible=12.0, speed=0.0)
+    assert status.mode == Mode.CRUISE and cmd[0] > 0.0                       # 4 s of phantom: goes
+
+
+def test_past_its_stop_point_a_moving_rover_is_committed():
+    cfg = ControllerConfig()
+    x_past = 2.0 - cfg.phantom_half_width_m - 0.1 - 0.3    # front 0.1 m from the lane, inside the margin
+    c, ctx = _cautious("always")
+    _, status = _cautious_step(c, ctx, x_past, visible=0.0, speed=1.0)
+    assert status.mode == Mode.CRUISE                     # braking now would stop it in the lane
+
+
+def test_caution_is_off_for_plain_policies_and_past_the_lane():
+    c, ctx = _cautious("off")
+    _, status = _cautious_step(c, ctx, 1.0, visible=0.0)
+    assert status.mode == Mode.CRUISE
+    c, ctx = _cautious("always")
+    _, status = _cautious_step(c, ctx, 3.0, visible=0.0)           # rear beyond the lane
+    assert status.mode == Mode.CRUISE
+
+
+# -- the pole camera sees the rover too (self-detection) ------------------------------------------
+
+def test_camera_track_on_the_rover_is_not_an_obstacle():
+    c, ctx = _controller()
+    me = Obstacle(id=500000, name="", source="camera", stamp=0.0, p_W=(-0.4, 0.5), yaw=0.0,
+                  half_extents=(0.25, 0.12), v_W=(1.2, 0.0))
+    _, status = _step(c, ctx, [0, 0, 0, 1.2, 0, 0], [me])
+    assert status.mode == Mode.CRUISE
+    other = Obstacle(id=500001, name="", source="camera", stamp=0.0, p_W=(1.2, 0.0), yaw=0.0,
+                     half_extents=(0.25, 0.12), v_W=(0.0, 0.0))
+    _, status = _step(c, ctx, [0, 0, 0, 1.2, 0, 0], [other])
+    assert status.mode == Mode.STOP
+
+
+# A pole camera 8 m behind the rover on its path, 2.5 m high. Its ray through the rover's
+# mid-height (0.325 m) reaches the ground 8 x 2.5 / (2.5 - 0.325) m from the pole (similar
+# triangles): the rover's image box centre maps up to there, ahead of the rover.
+CAMERA = (-8.0, 0.0, 2.5)
+PARALLAX_END_X = CAMERA[0] + 8.0 * CAMERA[2] / (CAMERA[2] - EGO.height_m / 2)
+
+
+def _camera_track(x, v_x=0.0, id=500002):
+    return Obstacle(id=id, name="", source="camera", stamp=0.0, p_W=(x, 0.0), yaw=0.0,
+                    half_extents=(0.25, 0.12), v_W=(v_x, 0.0))
+
+
+def _corridor_free_distance(x_track):
+    """Free distance to a track at rest on the path: its back face less the rover's front."""
+    return x_track - 0.25 - EGO.half_length_m
+
+
+def test_camera_tracks_along_the_rovers_parallax_segment_are_the_rover():
+    cfg = ControllerConfig()
+    goal = PATH.length - (10.0 + EGO.half_length_m) + cfg.stop_margin_m
+    for x in (0.5 * PARALLAX_END_X, PARALLAX_END_X):
+        c, ctx = _controller(camera_position=CAMERA)
+        _, status = _step(c, ctx, [0, 0, 0, 1.2, 0, 0], [_camera_track(x)])
+        assert status.mode == Mode.CRUISE and status.free_distance_m == pytest.approx(goal)
+    # Without the camera's position only the rover's own radius (+ margins) counts: the track at
+    # the parallax end, standing while the rover drives, is an obstacle 0.65 m ahead: stop.
+    assert EGO.radius + cfg.self_detection_margin_m < PARALLAX_END_X < EGO.radius + 2 * cfg.self_detection_margin_m
+    c, ctx = _controller()
+    _, status = _step(c, ctx, [0, 0, 0, 1.2, 0, 0], [_camera_track(PARALLAX_END_X)])
+    assert status.mode == Mode.STOP
+    assert status.free_distance_m == pytest.approx(_corridor_free_distance(PARALLAX_END_X), abs=0.021)
+
+
+def test_camera_tracks_beyond_the_self_detection_margins_are_obstacles():
+    cfg = ControllerConfig()
+    r, m = EGO.radius, cfg.self_detection_margin_m
+    # Between one and two margins beyond the segment: the rover only if it moves with it.
+    x = PARALLAX_END_X + r + 1.5 * m
+    c, ctx = _controller(camera_position=CAMERA)
+    _, status = _step(c, ctx, [0, 0, 0, 1.2, 0, 0], [_camera_track(x)])             # standing
+    assert status.free_distance_m == pytest.approx(_corridor_free_distance(x), abs=0.021)
+    c, ctx = _controller(camera_position=CAMERA)
+    _, status = _step(c, ctx, [0, 0, 0, 1.2, 0, 0], [_camera_track(x, v_x=1.2)])    # moving with it
+    assert status.min_predicted_gap_m == 1e3                                         # no moving obstacle
+    # Just inside two margins, moving with the rover: still the rover; just beyond: an obstacle,
+    # predicted alongside at constant distance (gap less the sigma grown over the horizon).
+    c, ctx = _controller(camera_position=CAMERA)
+    _, status = _step(c, ctx, [0, 0, 0, 1.2, 0, 0], [_camera_track(PARALLAX_END_X + r + 2 * m - 0.05, v_x=1.2)])
+    assert status.min_predicted_gap_m == 1e3
+    x = PARALLAX_END_X + r + 2 * m + 0.05
+    c, ctx = _controller(camera_position=CAMERA)
+    _, status = _step(c, ctx, [0, 0, 0, 1.2, 0, 0], [_camera_track(x, v_x=1.2)])
+    expected = (x - r - math.hypot(0.25, 0.12)
+                - cfg.prediction_sigmas * cfg.prediction_sigma_rate_mps * cfg.horizon_s)
+    assert status.min_predicted_gap_m == pytest.approx(expected, abs=1e-6)
