@@ -106,7 +106,7 @@ def build(scenario: Scenario, meshcat: Meshcat | None = None) -> BuiltScenario:
     diagram.set_name("lbdrake_" + s.policy)
     if w.infrastructure is not None:
         calibrate_pole_camera(diagram, world, w.infrastructure, s.infrastructure_camera,
-                              s.agents[0].start_s_m if s.agents else None, s.seed)
+                              [a.start_s_m for a in s.agents], s.seed)
     return BuiltScenario(s, diagram, world.plant, world.scene_graph, world.ego, world.agents, controller, oracle,
                          monitor, loggers, visualizer, meshcat, w.lidars, w.onboard.detector if w.onboard else None,
                          _static_footprints(world, oracle), w.localization.localization,
@@ -119,7 +119,7 @@ def build(scenario: Scenario, meshcat: Meshcat | None = None) -> BuiltScenario:
 
 def _add_world(builder, s: Scenario) -> World:
     ego = VehicleSpec(s.ego.name, s.ego.model, s.ego.path, s.ego.start_s_m, s.ego.cruise_speed_mps, s.ego.dynamics)
-    agents = [VehicleSpec(a.name, a.model, a.path, a.start_s_m, a.speed_mps, a.dynamics, a.foam_block)
+    agents = [VehicleSpec(a.name, a.model, a.path, a.start_s_m, a.speed_mps, a.dynamics, a.foam_block, a.profile)
               for a in s.agents]
     return add_world_and_vehicles(builder, s.world, ego, agents, s.static_objects, s.friction_mu,
                                   s.simulation.plant_time_step_s)

@@ -31,10 +31,10 @@ def resolve_model_uri(uri: str) -> Path:
     return path
 
 
-def absolute_model_uri(uri: str) -> str:
+def absolute_model_uri(uri: str, base: Path | None = None) -> str:
     """``uri`` unchanged if it is a ``package://`` URI or an absolute path; a plain relative
-    path made absolute as ``resolve_model_uri`` reads it (from the current directory), so that
-    a scenario file written elsewhere names the same model."""
+    path made absolute from ``base`` (a scenario file's folder) or else the current directory,
+    so that a scenario file written elsewhere names the same model."""
     if uri.startswith("package://") or Path(uri).is_absolute():
         return uri
-    return str(Path.cwd() / uri)
+    return str((base or Path.cwd()) / uri)

@@ -19,6 +19,7 @@ This module is the loader: it imports every block's config; no config imports it
 import copy
 import dataclasses as dc
 import difflib
+import functools
 import math
 import typing
 from pathlib import Path
@@ -44,6 +45,7 @@ from lbdrake.perception.camera_detector import InfrastructureCameraConfig
 from lbdrake.sensors.infrastructure_camera import check_sees_junction
 from lbdrake.sensors.lidar import LidarConfig
 from lbdrake.sensors.stereo_camera import StereoCameraConfig
+from lbdrake.vehicle.path_driver import SpeedProfile
 from lbdrake.vehicle.vehicle_forces import VehicleDynamicsConfig
 
 # The policies (onboard, onboard_cautious, connected, connected_cautious) are decoded in
@@ -94,6 +96,8 @@ class AgentConfig:
     start_s_m: float = -4.5
     # Seed 003 table 1: global baseline 2.975 ± 0.681 m/s.
     speed_mps: float = 2.975
+    # How it drives its path: constant (at speed from the start), from_rest, or stop_and_go.
+    profile: SpeedProfile = dc.field(default_factory=SpeedProfile)
     foam_block: bool = False
     dynamics: VehicleDynamicsConfig = dc.field(default_factory=_rc_car_dynamics)
 
@@ -305,11 +309,37 @@ def _non_negative(path: str, v) -> None:
         raise ScenarioError(f"field '{path}': must be >= 0, got {v!r}")
 
 
-def _model_exists(path: str, uri: str) -> None:
+def _model_exists(path: str, uri: str, body_link: bool = False) -> None:
+    """The file exists and parses as a model (and, for a vehicle or object, has its "body" link)."""
     try:
-        resolve_model_uri(uri)
+        file = resolve_model_uri(uri)
     except FileNotFoundError as e:
         raise ScenarioError(f"field '{path}': {e}") from None
+    problem = _model_problem(str(file), file.stat().st_mtime_ns, body_link)
+    if problem:
+        raise ScenarioError(f"field '{path}': {uri}: {problem}")
+
+
+@functools.lru_cache(maxsize=64)
+def _model_problem(file: str, mtime_ns: int, body_link: bool) -> str | None:
+    """Why Drake cannot load the model file (its first line), or None. Cached per file version."""
+    from pydrake.multibody.parsing import Parser
+    from pydrake.multibody.plant import MultibodyPlant
+
+    from lbdrake.paths import add_lbdrake_package
+
+    plant = MultibodyPlant(0.0)
+    parser = Parser(plant)
+    add_lbdrake_package(parser.package_map())
+    try:
+        instances = parser.AddModels(file)
+    except Exception as e:                      # Drake raises RuntimeError with a long message
+        return "not a loadable SDFormat/URDF model (" + (str(e).strip().splitlines() or ["?"])[0][:200] + ")"
+    if len(instances) != 1:
+        return f"holds {len(instances)} models, expected one"
+    if body_link and not plant.HasBodyNamed("body", instances[0]):
+        return 'has no link named "body" (is it a world, not a vehicle or object model?)'
+    return None
 
 
 def _check_path(path: str, pts) -> None:
@@ -369,7 +399,7 @@ def _check_localization(s: Scenario) -> None:
 
 
 def _check_ego(s: Scenario) -> None:
-    _model_exists("ego.model", s.ego.model)
+    _model_exists("ego.model", s.ego.model, body_link=True)
     _check_path("ego.path", s.ego.path)
     _non_negative("ego.cruise_speed_mps", s.ego.cruise_speed_mps)
     _check_dynamics("ego.dynamics", s.ego.dynamics)
@@ -392,26 +422,35 @@ def _check_lidars(s: Scenario) -> None:
         raise ScenarioError("field 'default_reflectivity': must be in [0, 1]")
 
 
+# Model instance names the builder itself gives (the world; an agent's foam block).
+RESERVED_NAMES = ("world_scene", "WorldModelInstance", "DefaultModelInstance")
+
+
 def _check_agents_and_objects(s: Scenario) -> None:
-    """Agents and static objects; every model instance needs its own name."""
-    names = {s.ego.name}
+    """Agents and static objects; every model instance needs its own name (a model file may be
+    used by several: each is renamed on load)."""
+    names = {s.ego.name, *RESERVED_NAMES}
+    names.update(f"{a.name}_foam_block" for a in s.agents if a.foam_block)
 
     def unique(path: str, name: str) -> None:
         if name in names:
-            raise ScenarioError(f"field '{path}.name': duplicate name '{name}'")
+            raise ScenarioError(f"field '{path}.name': duplicate or reserved name '{name}'")
         names.add(name)
 
+    if s.ego.name in RESERVED_NAMES:
+        raise ScenarioError(f"field 'ego.name': reserved name '{s.ego.name}'")
     for i, a in enumerate(s.agents):
         p = f"agents[{i}]"
         unique(p, a.name)
-        _model_exists(f"{p}.model", a.model)
+        _model_exists(f"{p}.model", a.model, body_link=True)
         _check_path(f"{p}.path", a.path)
         _non_negative(f"{p}.speed_mps", a.speed_mps)
         _check_dynamics(f"{p}.dynamics", a.dynamics)
+        a.profile.validate(f"{p}.profile")
     for i, o in enumerate(s.static_objects):
         p = f"static_objects[{i}]"
         unique(p, o.name)
-        _model_exists(f"{p}.model", o.model)
+        _model_exists(f"{p}.model", o.model, body_link=True)
         if len(o.pose) != 3:
             raise ScenarioError(f"field '{p}.pose': expected [x, y, yaw_deg]")
 
@@ -486,6 +525,9 @@ def load_scenario(filename: str | Path, name: str, overrides: typing.Sequence[st
         scenario = _written_patterns_first(scenario, raw)
     except ScenarioError as e:
         raise ScenarioError(f"{where}: {e}") from None
+    # Plain model paths written in a file are relative to that file (like an SDF's includes);
+    # those given with --set are relative to the current directory, like any command-line path.
+    scenario = _models_relative_to(scenario, path.resolve().parent)
     for text in overrides:
         scenario = apply_override(scenario, text, where=f"{where}: --set '{text}'")
     try:
@@ -493,6 +535,15 @@ def load_scenario(filename: str | Path, name: str, overrides: typing.Sequence[st
     except ScenarioError as e:
         raise ScenarioError(f"{where}: {e}") from None
     return scenario
+
+
+def _models_relative_to(scenario: Scenario, base: Path) -> Scenario:
+    s = dc.replace(scenario, world=absolute_model_uri(scenario.world, base),
+                   ego=dc.replace(scenario.ego, model=absolute_model_uri(scenario.ego.model, base)),
+                   agents=[dc.replace(a, model=absolute_model_uri(a.model, base)) for a in scenario.agents],
+                   static_objects=[dc.replace(o, model=absolute_model_uri(o.model, base))
+                                   for o in scenario.static_objects])
+    return s
 
 
 def apply_override(scenario: Scenario, text: str, where: str = "override") -> Scenario:

@@ -41,18 +41,17 @@ def add_infrastructure(builder, world: World, camera_cfg, v2i_cfg: V2iConfig, se
 
 
 def calibrate_pole_camera(diagram, world: World, infrastructure: Infrastructure, camera_cfg,
-                          first_agent_start_s_m: float | None, seed: int) -> None:
+                          agent_start_s_m: list[float], seed: int) -> None:
     """Seed 003's set-up before the trials, once the diagram is built: background, grid
-    homography, and the MLR fitted on the first agent placed along its own path where the
-    camera sees it."""
+    homography, and the MLR fitted on every agent placed along its own path (from before its
+    start, ``agent_start_s_m``) where the camera sees it."""
     if infrastructure.camera_detector is None:
         return
-    placements, sample = [], None
-    if world.agents:
-        car = world.agents[0]
-        centre_B, _ = footprint(body_samples(world.plant, world.scene_graph, car.body, 0.05))
-        placements = calibration_placements(car.path, camera_cfg, s_from=min(0.0, first_agent_start_s_m - 1.0))
-        sample = (car.joint, (float(centre_B[0]), float(centre_B[1])))
+    samples = []
+    for agent, start_s in zip(world.agents, agent_start_s_m):
+        centre_B, _ = footprint(body_samples(world.plant, world.scene_graph, agent.body, 0.05))
+        placements = calibration_placements(agent.path, camera_cfg, s_from=min(0.0, start_s - 1.0))
+        samples.append((agent.joint, (float(centre_B[0]), float(centre_B[1])), placements))
     infrastructure.camera_detector.set_calibration(calibrate(
         diagram, infrastructure.pole_camera, world.plant, camera_cfg, camera_cfg.detector,
-        [v.joint for v in world.vehicles], placements, sample, seed))
+        [v.joint for v in world.vehicles], samples, seed))

@@ -71,6 +71,27 @@ class Path:
                 best = (d2, s0 + t, ux * ry - uy * rx)
         return best[1], best[2]
 
+    def crossing(self, other: "Path", extend_other: bool = True) -> tuple[float, float] | None:
+        """Where ``other`` first crosses this path: (s on this path, s on other), or None. This
+        path is taken as drawn; ``other`` also along the extensions of its end segments (an agent
+        may start before its first point, a lane may end short of the road)."""
+        best = None
+        for i, (a, d, la, sa) in enumerate(zip(self.points[:-1], self._dir, self._seg_len, self.s_points[:-1])):
+            for j, (b, e, lb, sb) in enumerate(zip(other.points[:-1], other._dir, other._seg_len, other.s_points[:-1])):
+                den = d[0] * e[1] - d[1] * e[0]
+                if abs(den) < 1e-12:
+                    continue                                  # parallel segments never cross
+                r = b - a
+                t = (r[0] * e[1] - r[1] * e[0]) / den          # along this segment
+                u = (r[0] * d[1] - r[1] * d[0]) / den          # along the other's
+                lo = -math.inf if (extend_other and j == 0) else 0.0
+                hi = math.inf if (extend_other and j == len(other._seg) - 1) else lb
+                if -1e-9 <= t <= la + 1e-9 and lo - 1e-9 <= u <= hi + 1e-9:
+                    hit = (float(sa + t), float(sb + u))
+                    if best is None or hit[0] < best[0]:
+                        best = hit
+        return best
+
 
 def pure_pursuit_steer(x: float, y: float, yaw: float, path: Path, lookahead_m: float,
                        wheelbase_m: float) -> float:

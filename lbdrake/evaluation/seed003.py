@@ -195,8 +195,10 @@ def stopping_feasible(result) -> dict:
     k = min(int(np.searchsorted(t, t_avail)), len(t) - 1)
     v = float(math.hypot(x[3, k], x[4, k]))
     agent = built.agents[0]
-    lane_x = s.agents[0].path[0][0]
-    s_conflict, _ = built.ego.path.project((lane_x, 0.0))
+    crossing = built.ego.path.crossing(agent.path)
+    if crossing is None:
+        return dict(feasible=False, feasible_reason="the RC car's path never crosses the rover's")
+    s_conflict = crossing[0]
     s_front = built.ego.path.project((x[0, k], x[1, k]))[0] + built.ego.half_length
     room = s_conflict - max(agent.half_length, agent.half_width) - s_front
     need = stopping_distance(v, s.ego.dynamics, s.friction_mu)

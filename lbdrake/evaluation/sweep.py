@@ -46,7 +46,8 @@ TIMING_FIELDS = ("wall_time_s", "real_time_factor")
 def outcome_fields() -> list[str]:
     from lbdrake.sim.outcome import Outcome
     # "seed" is the row's own column (the trial's scenario seed).
-    return [f.name for f in dc.fields(Outcome) if f.name not in TIMING_FIELDS + ("seed",)]
+    from lbdrake.sim.outcome import RECORD_FIELDS
+    return [f.name for f in dc.fields(Outcome) if f.name not in TIMING_FIELDS + RECORD_FIELDS + ("seed",)]
 
 
 # ---------------------------------------------------------------------------------------------

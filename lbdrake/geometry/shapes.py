@@ -36,5 +36,29 @@ def shape_samples(shape, X_BG: RigidTransform, spacing: float) -> np.ndarray:
         d = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], float)
         p_G = 0.999 * r * d
     else:
-        raise ValueError(f"oracle visibility has no sampling for {type(shape).__name__}")
+        # Capsules, ellipsoids, meshes, convex hulls: sampled on the triangle mesh the ray
+        # caster uses (lbdrake/geometry/scene_raycaster.py), so both see the same surface.
+        p_G = _mesh_samples(shape, spacing)
     return (X_BG.rotation().matrix() @ p_G.T).T + X_BG.translation()
+
+
+def _mesh_samples(shape, spacing: float) -> np.ndarray:
+    """Points on a shape's triangle mesh no farther apart than ``spacing`` (deterministic: the
+    vertices and a barycentric grid over every triangle), a hair inside the surface."""
+    from lbdrake.geometry.scene_raycaster import shape_to_open3d
+
+    mesh = shape_to_open3d(shape)
+    v = np.asarray(mesh.vertices, float)
+    pts = [v]
+    for tri in np.asarray(mesh.triangles):
+        a, b, c = v[tri]
+        n = int(math.ceil(max(np.linalg.norm(b - a), np.linalg.norm(c - b), np.linalg.norm(a - c)) / spacing))
+        if n <= 1:
+            continue
+        i, j = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")
+        keep = (i + j) <= n
+        u, w = i[keep] / n, j[keep] / n
+        pts.append(a + np.outer(u, b - a) + np.outer(w, c - a))
+    p = np.unique(np.round(np.concatenate(pts), 9), axis=0)
+    centre = v.mean(axis=0)
+    return centre + 0.999 * (p - centre)

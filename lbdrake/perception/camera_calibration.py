@@ -5,6 +5,7 @@ placements of an agent."""
 from __future__ import annotations
 
 import math
+import zlib
 
 import numpy as np
 from pydrake.systems.sensors import RgbdSensor
@@ -13,14 +14,15 @@ from lbdrake.errors import ScenarioError
 from lbdrake.geometry.camera import project
 from lbdrake.perception.camera_detector import (CameraCalibration, ReadNoise, apply_mlr, detect_blobs, expose,
                                                 fit_mlr, grid_homography, to_ground)
-from lbdrake.sensors.infrastructure_camera import GRID_ORIGIN, GRID_POINTS, GRID_SIZE_M, camera_pose, intrinsics
+from lbdrake.sensors.infrastructure_camera import camera_pose, intrinsics
 
 
-def calibrate(diagram, sensor: RgbdSensor, plant, cfg, detector_cfg, movers, samples_xy_yaw,
-              sample_body, seed: int) -> CameraCalibration:
+def calibrate(diagram, sensor: RgbdSensor, plant, cfg, detector_cfg, movers, samples, seed: int) -> CameraCalibration:
     """Background of the empty scene (every body in ``movers`` parked far away), the grid
-    homography, and the MLR fit on the RC car (``sample_body``) placed at ``samples_xy_yaw``.
-    Sample truth: the footprint centre of the body's planar joint position."""
+    homography (``cfg``'s grid), and the MLR fit on sample placements: ``samples`` is a list of
+    (planar joint, footprint centre in the body frame, [(x, y, yaw), ...]) — every agent placed
+    along its own path. The fit pools them all, so it does not depend on the agents' order.
+    Sample truth: the footprint centre at the joint's pose."""
     context = diagram.CreateDefaultContext()
     plant_context = plant.GetMyMutableContextFromRoot(context)
     sensor_context = sensor.GetMyContextFromRoot(context)
@@ -28,40 +30,45 @@ def calibrate(diagram, sensor: RgbdSensor, plant, cfg, detector_cfg, movers, sam
         joint.set_pose(plant_context, [200.0 + 10 * k, 200.0], 0.0)
 
     noise = ReadNoise(cfg.noise_sigma, (cfg.height, cfg.width, 3), seed + 1)
-    frames = iter(range(10 ** 6))
 
-    def image(with_noise=True):
-        # As the camera delivers it (a copy: the port's image buffer is reused).
+    def image(frame: int | None):
+        # As the camera delivers it (a copy: the port's image buffer is reused); ``frame`` picks
+        # the read noise (None: noise-free).
         return expose(sensor.color_image_output_port().Eval(sensor_context).data, cfg.brightness,
-                      noise.frame(next(frames)) if with_noise else None)
+                      noise.frame(frame) if frame is not None else None)
 
     # The background model of the empty junction (noise-free: the mean of many frames).
-    background = image(with_noise=False)
+    background = image(None)
     X_WC = camera_pose(cfg)
     fx, fy, cx, cy = intrinsics(cfg)
-    H, residual = grid_homography(X_WC, fx, fy, cx, cy, GRID_ORIGIN, GRID_SIZE_M, GRID_POINTS,
+    H, residual = grid_homography(X_WC, fx, fy, cx, cy, tuple(cfg.grid_origin), cfg.grid_size_m, cfg.grid_points,
                                   pixel_noise_px=0.1, seed=seed)
-    if sample_body is None:
+    if not samples:
         # Nothing to place: no correction beyond the homography.
         return CameraCalibration(H=H, mlr=np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]), grid_residual_m=residual,
                                  raw_error_m=np.nan, corrected_error_m=np.nan, background=background)
-    joint, centre_B = sample_body
-    raw, truth = [], []
-    for x, y, yaw in samples_xy_yaw:
-        joint.set_pose(plant_context, [x, y], yaw)
-        boxes = detect_blobs(image(), background, detector_cfg)
-        if len(boxes) != 1:
-            continue
-        bx, by, bw, bh = boxes[0]
-        raw.append(to_ground(H, np.array([[bx + bw / 2.0, by + bh / 2.0]]))[0])
-        c, s_ = math.cos(yaw), math.sin(yaw)
-        truth.append((x + c * centre_B[0] - s_ * centre_B[1], y + s_ * centre_B[0] + c * centre_B[1]))
-    if len(raw) < 6:
+    pairs = []
+    for joint, centre_B, placements in samples:
+        for x, y, yaw in placements:
+            joint.set_pose(plant_context, [x, y], yaw)
+            # The noise frame follows from the placement, not from the order of the placements.
+            frame = zlib.crc32(f"{x:.6f} {y:.6f} {yaw:.6f}".encode())
+            boxes = detect_blobs(image(frame), background, detector_cfg)
+            joint.set_pose(plant_context, [200.0, 250.0], 0.0)      # out of view again
+            if len(boxes) != 1:
+                continue
+            bx, by, bw, bh = boxes[0]
+            c, s_ = math.cos(yaw), math.sin(yaw)
+            pairs.append((tuple(to_ground(H, np.array([[bx + bw / 2.0, by + bh / 2.0]]))[0]),
+                          (x + c * centre_B[0] - s_ * centre_B[1], y + s_ * centre_B[0] + c * centre_B[1])))
+    tried = sum(len(p) for _, _, p in samples)
+    if len(pairs) < 6:
         raise ScenarioError(
-            f"field 'infrastructure_camera': calibration found the RC car in only {len(raw)} of "
-            f"{len(samples_xy_yaw)} sample placements (is the junction in view and lit? brightness "
+            f"field 'infrastructure_camera': calibration found the agents in only {len(pairs)} of "
+            f"{tried} sample placements (is the junction in view and lit? brightness "
             f"{cfg.brightness}, detector.diff_threshold {detector_cfg.diff_threshold})")
-    raw, truth = np.asarray(raw), np.asarray(truth)
+    pairs.sort(key=lambda pr: pr[1])            # the same fit whatever the agents' order
+    raw, truth = np.array([p[0] for p in pairs]), np.array([p[1] for p in pairs])
     # Fit on every other placement, measure on the ones left out.
     fit, held = np.arange(len(raw)) % 2 == 0, np.arange(len(raw)) % 2 == 1
     A = fit_mlr(raw[fit], truth[fit])

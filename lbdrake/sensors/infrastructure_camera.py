@@ -16,8 +16,9 @@ from lbdrake.errors import ScenarioError
 from lbdrake.geometry.camera import camera_rotation, project
 from lbdrake.sensors.stereo_camera import RENDERER
 
-# Seed 003 §2.5: a 3 x 3 m grid of 7 x 7 points on the floor of the junction.
-GRID_ORIGIN = (0.25, -1.5)
+# Seed 003 §2.5: a 3 x 3 m grid of 7 x 7 points on the floor of the junction, as
+# models/blind_corner.sdf draws it (x 0..3, y -1.5..1.5): the defaults of PoleCameraConfig's grid.
+GRID_ORIGIN = (0.0, -1.5)
 GRID_SIZE_M = 3.0
 GRID_POINTS = 7
 
@@ -41,6 +42,12 @@ class PoleCameraConfig:
     brightness: float = 1.0
     # Read noise of the image (1 sigma, grey levels of 255).
     noise_sigma: float = 2.0
+    # The ground grid the camera is calibrated on (seed 003 §2.5): its corner with the smallest
+    # x and y, its side and its points per side. It must match the grid the world draws (a
+    # generated junction sets it); the defaults are models/blind_corner.sdf's.
+    grid_origin: list[float] = dc.field(default_factory=lambda: list(GRID_ORIGIN))
+    grid_size_m: float = GRID_SIZE_M
+    grid_points: int = GRID_POINTS
 
     def validate(self, prefix: str = "infrastructure_camera") -> None:
         """Checks the camera's own values; whether it sees the junction is ``check_sees_junction``."""
@@ -58,6 +65,18 @@ class PoleCameraConfig:
             raise ScenarioError(f"field '{prefix}.brightness': in (0, 2], got {self.brightness}")
         if not (math.isfinite(self.noise_sigma) and self.noise_sigma >= 0):
             raise ScenarioError(f"field '{prefix}.noise_sigma': must be >= 0, got {self.noise_sigma!r}")
+        if len(self.grid_origin) != 2 or not all(map(math.isfinite, self.grid_origin)):
+            raise ScenarioError(f"field '{prefix}.grid_origin': expected [x, y]")
+        if not (math.isfinite(self.grid_size_m) and self.grid_size_m > 0):
+            raise ScenarioError(f"field '{prefix}.grid_size_m': must be > 0, got {self.grid_size_m!r}")
+        if self.grid_points < 3:
+            raise ScenarioError(f"field '{prefix}.grid_points': at least 3 per side for a homography, "
+                                f"got {self.grid_points}")
+
+    def grid_xy(self) -> tuple[np.ndarray, np.ndarray]:
+        """The grid's x and y lines."""
+        steps = np.linspace(0.0, self.grid_size_m, self.grid_points)
+        return self.grid_origin[0] + steps, self.grid_origin[1] + steps
 
 
 def intrinsics(cfg) -> tuple[float, float, float, float]:
@@ -87,8 +106,7 @@ def add_infrastructure_camera(builder, scene_graph, cfg, name: str = "pole_camer
 def check_sees_junction(cfg) -> None:
     """The calibration grid must be in front of the camera and inside its image."""
     X_WC = camera_pose(cfg)
-    xs = GRID_ORIGIN[0] + np.linspace(0, GRID_SIZE_M, GRID_POINTS)
-    ys = GRID_ORIGIN[1] + np.linspace(0, GRID_SIZE_M, GRID_POINTS)
+    xs, ys = cfg.grid_xy()
     g = np.array([(x, y, 0.0) for x in xs for y in ys])
     depth = (g - X_WC.translation()) @ X_WC.rotation().matrix()[:, 2]
     uv = project(g, X_WC, *intrinsics(cfg))

@@ -24,6 +24,8 @@ JUNCTION_CLEAR_M = 0.5
 NAMING_RADIUS_M = 1.0
 # Outcome fields measured on the wall clock (they differ from run to run of the same scenario).
 TIMING_FIELDS = ("wall_time_s", "real_time_factor")
+# Outcome fields that are lists of records (summary.json has them; a results table has not).
+RECORD_FIELDS = ("agents", "approaches")
 
 
 @dc.dataclass
@@ -77,6 +79,11 @@ class Outcome:
     # command - when braking became necessary by ground truth, for an obstacle at rest).
     response_basis: str | None = None
     gap_at_brake_m: float | None = None            # true gap to the brake cause at brake onset
+    # Per agent (every agent, not only the threat): name, first observable (oracle), first found
+    # per channel, minimum gap, in front of the rover, whether the rover braked for it, collision.
+    agents: list | None = None
+    # Per hidden approach: name and when the rover's rear was JUNCTION_CLEAR_M past its conflict point.
+    approaches: list | None = None
 
     def to_json(self) -> dict:
         def clean(v):
@@ -135,6 +142,7 @@ def compute_outcome(built, series: dict, end: dict, t_end: float, wall: float, n
     fields.update(localization_fields(series))
     fields.update(junction_fields(built, log, fields["collision"]))
     fields.update(v2i_fields(series))
+    fields["agents"] = per_agent_records(built, log, first_observed, found or {}, fields)
     return Outcome(**fields)
 
 
@@ -258,15 +266,45 @@ def localization_fields(series: dict) -> dict:
 
 
 def junction_fields(built, log: RunLog, collision: bool) -> dict:
-    """When the rover's rear had passed the first hidden approach's lane (JUNCTION_CLEAR_M beyond)."""
+    """When the rover's rear had passed each hidden approach's conflict point by JUNCTION_CLEAR_M;
+    the junction is cleared once every approach is (the last of them)."""
     approaches = built.scenario.occlusion_approaches
-    if not approaches or collision:
+    if not approaches:
         return {}
     path = built.ego.path
-    s_c, _ = path.project(approaches[0].lane[0])
-    s_body = np.array([path.project((px, py))[0] for px, py in zip(log.x[0], log.x[1])])
-    past = np.flatnonzero(s_body - built.ego.rear_length >= s_c + JUNCTION_CLEAR_M)
-    return dict(junction_clear_s=float(log.t[past[0]])) if len(past) else {}
+    s_rear = np.array([path.project((px, py))[0] for px, py in zip(log.x[0], log.x[1])]) - built.ego.rear_length
+    records = []
+    for a in approaches:
+        past = np.flatnonzero(s_rear >= path.project(a.lane[0])[0] + JUNCTION_CLEAR_M)
+        records.append(dict(name=a.name, clear_s=float(log.t[past[0]]) if len(past) and not collision else None))
+    times = [r["clear_s"] for r in records]
+    out = dict(approaches=records)
+    if all(t is not None for t in times):
+        out["junction_clear_s"] = max(times)
+    return out
+
+
+def per_agent_records(built, log: RunLog, first_observed: np.ndarray, found: dict, fields: dict) -> list:
+    names = list(built.perception.dynamic_target_names)
+    slots = dict(zip(built.monitor.other_names, range(len(built.monitor.other_names))))
+    records = []
+    for a, agent in enumerate(built.agents):
+        k = names.index(agent.name) if agent.name in names else None
+        channel = {c: found.get(c, [math.inf] * len(built.agents))[a] for c in ("onboard", "v2i", "pole_camera")}
+        gap = log.gaps[slots[agent.name]] if agent.name in slots else np.zeros(0)
+        records.append(dict(
+            name=agent.name,
+            first_observable_s=float(first_observed[k]) if k is not None and math.isfinite(first_observed[k]) else None,
+            onboard_found_s=_finite(channel["onboard"]), camera_found_s=_finite(channel["v2i"]),
+            pole_camera_found_s=_finite(channel["pole_camera"]),
+            min_gap_m=0.0 if fields["collision_with"] == agent.name else (float(gap.min()) if gap.size else None),
+            in_front_s=in_front_time(built, log, agent) if f"{agent.name}_state" in log.series else None,
+            braked_for=fields["brake_cause"] == agent.name, collision=fields["collision_with"] == agent.name))
+    return records
+
+
+def _finite(v: float) -> float | None:
+    return float(v) if math.isfinite(v) else None
 
 
 def v2i_fields(series: dict) -> dict:

@@ -50,7 +50,8 @@ class EndRules:
                        ("held by caution", s.simulation.end_after_caution_standstill_s))
         self._s_junction = None
         if s.simulation.end_when_junction_cleared and s.occlusion_approaches:
-            self._s_junction = built.ego.path.project(s.occlusion_approaches[0].lane[0])[0] + JUNCTION_CLEAR_M
+            # Cleared once the rover's rear is past every approach's conflict point.
+            self._s_junction = max(built.ego.path.project(a.lane[0])[0] for a in s.occlusion_approaches) + JUNCTION_CLEAR_M
         self._plant_dt, self._rules_dt = s.simulation.plant_time_step_s, 1.0 / s.controller.rate_hz
         self._checked_step, self._next_rules = -1, 0.0
 

@@ -18,7 +18,7 @@ from lbdrake.control.path import Path
 from lbdrake.geometry.bodies import body_samples, footprint, is_world, static_body_poses
 from lbdrake.geometry.scene_raycaster import SceneRaycaster
 from lbdrake.paths import add_lbdrake_package, resolve_model_uri
-from lbdrake.vehicle.path_driver import PathDriver, PathDriverConfig
+from lbdrake.vehicle.path_driver import PathDriver, PathDriverConfig, SpeedProfile
 from lbdrake.vehicle.vehicle_forces import VehicleForces
 
 FOAM_BLOCK_MODEL = "package://lbdrake/rc_car_foam_block.sdf"
@@ -93,6 +93,7 @@ class VehicleSpec:
     speed_mps: float
     dynamics: object               # VehicleDynamicsConfig
     foam_block: bool = False
+    profile: SpeedProfile = dc.field(default_factory=SpeedProfile)   # agents only
 
 
 def add_world_and_vehicles(builder, world_uri: str, ego: VehicleSpec, agents: list[VehicleSpec], static_objects,
@@ -101,6 +102,8 @@ def add_world_and_vehicles(builder, world_uri: str, ego: VehicleSpec, agents: li
     plant.set_name("plant")
     scene_graph.set_name("scene_graph")
     parser = Parser(plant)
+    # One model file may serve several agents or objects: each is renamed to its scenario name.
+    parser.SetAutoRenaming(True)
     add_lbdrake_package(parser.package_map())
 
     def load(uri: str, name: str):
@@ -149,7 +152,8 @@ def _add_dynamics(builder, plant, scene_graph, spec: VehicleSpec, parts, frictio
     s_body = spec.start_s_m - half_length
     p = path.point_at(s_body)
     start = (float(p[0]), float(p[1]), path.heading_at(s_body))
-    return Vehicle(spec.name, instance, body, joint, path, forces, start, spec.speed_mps, half_length,
+    start_speed = 0.0 if spec.profile.starts_at_rest else spec.speed_mps
+    return Vehicle(spec.name, instance, body, joint, path, forces, start, start_speed, half_length,
                    float(half[1]), float(samples[:, 2].max()), float(half[0] - centre[0]))
 
 
@@ -170,7 +174,7 @@ def _connect_forces(builder, plant, vehicles: list[Vehicle]) -> None:
 
 def _add_driver(builder, plant, spec: VehicleSpec, v: Vehicle) -> None:
     """Agents drive their own paths, unaware of the rover."""
-    driver = builder.AddSystem(PathDriver(v.path, PathDriverConfig(speed_mps=spec.speed_mps),
+    driver = builder.AddSystem(PathDriver(v.path, PathDriverConfig(speed_mps=spec.speed_mps, profile=spec.profile),
                                           spec.dynamics.wheelbase_m, spec.dynamics.max_accel_mps2, name=v.name))
     builder.Connect(plant.get_state_output_port(v.instance), driver.get_input_port())
     builder.Connect(driver.get_output_port(), v.forces.GetInputPort("command"))

@@ -50,3 +50,15 @@ def test_bad_paths_are_rejected():
         Path([[0, 0]])
     with pytest.raises(ValueError):
         Path([[0, 0], [0, 0], [1, 1]])
+
+
+def test_crossing_of_two_paths_is_where_they_meet():
+    from lbdrake.control.path import Path
+    rover = Path([[0.0, 0.0], [2.0, 0.0], [2.0, 3.0]])
+    lane = Path([[-1.0, 2.0], [5.0, 2.0]])
+    assert rover.crossing(lane) == pytest.approx((2.0 + 2.0, 3.0))    # 2 m along, then 2 m up
+    # The other path's end segments extend (an agent starts before its first point) ...
+    assert Path([[0.0, 0.0], [10.0, 0.0]]).crossing(Path([[4.0, 5.0], [4.0, 3.0]])) == pytest.approx((4.0, 5.0))
+    # ... but parallel paths and a crossing beyond this path's end do not meet.
+    assert Path([[0.0, 0.0], [10.0, 0.0]]).crossing(Path([[0.0, 1.0], [10.0, 1.0]])) is None
+    assert Path([[0.0, 0.0], [1.0, 0.0]]).crossing(Path([[4.0, 5.0], [4.0, 3.0]])) is None

@@ -84,7 +84,7 @@ def test_a_failing_trial_is_recorded_and_the_sweep_goes_on(tmp_path):
         assert r["vary:perception_source"] == plan.trial_overrides(i)[1]["perception_source"]
         assert int(r["seed"]) == seed + i
         if r["vary:perception_source"] == "sensors":
-            assert r["status"] == "error" and "calibration found the RC car" in r["error"]
+            assert r["status"] == "error" and "calibration found the agents" in r["error"]
             assert "\n" not in r["error"] and all(r[f] == "" for f in outcome_fields())
         else:
             # The oracle trial ran its whole duration on its own settings.
@@ -97,7 +97,7 @@ def test_a_failing_trial_is_recorded_and_the_sweep_goes_on(tmp_path):
     paths = write_report(tmp_path)
     assert (tmp_path / "report.html").exists() and (tmp_path / "outcome_map.png").stat().st_size > 1000
     page = (tmp_path / "report.html").read_text()
-    assert "calibration found the RC car" in page
+    assert "calibration found the agents" in page
     assert all(f"<li>trial {i}: " in page for i in errors) and page.count("<li>trial ") == len(errors)
     summary = json.loads((tmp_path / "summary.json").read_text())["summary"]
     assert sum(s["trials"] for s in summary) == 3 and sum(s["errors"] for s in summary) == len(errors)

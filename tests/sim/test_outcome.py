@@ -133,3 +133,14 @@ def test_slow_onset_is_reported_apart_from_brake_onset():
     o = _outcome(_built(), series, {"reason": "duration", "contact": None})
     assert o.slow_onset_s == pytest.approx(50 * DT) and o.brake_onset_s is None and o.stop_gap_m is None
     assert math.isclose(o.real_time_factor, 4.0)
+
+
+def test_the_junction_is_cleared_when_the_rear_is_past_every_approach():
+    near, far = 2.0, 4.5
+    built = _built(approaches=[ApproachConfig(name="far", lane=[[far, 0.5], [far, 12.0]]),
+                               ApproachConfig(name="near", lane=[[near, 0.5], [near, -12.0]])])
+    o = _outcome(built, _series(brake=False), {"reason": "duration", "contact": None})
+    t_of = {a["name"]: a["clear_s"] for a in o.approaches}
+    assert t_of["near"] == pytest.approx((near + JUNCTION_CLEAR_M + 0.3) / V0, abs=DT)
+    assert t_of["far"] == pytest.approx((far + JUNCTION_CLEAR_M + 0.3) / V0, abs=DT)
+    assert o.junction_clear_s == t_of["far"]          # the last approach decides, whatever the order
