@@ -122,7 +122,7 @@ def _add_world(builder, s: Scenario) -> World:
     agents = [VehicleSpec(a.name, a.model, a.path, a.start_s_m, a.speed_mps, a.dynamics, a.foam_block, a.profile)
               for a in s.agents]
     return add_world_and_vehicles(builder, s.world, ego, agents, s.static_objects, s.friction_mu,
-                                  s.simulation.plant_time_step_s)
+                                  s.simulation.plant_time_step_s, junction=s.junction)
 
 
 def _lidar_needed(s: Scenario, meshcat) -> bool:

@@ -46,10 +46,14 @@ from lbdrake.sensors.infrastructure_camera import check_sees_junction
 from lbdrake.sensors.lidar import LidarConfig
 from lbdrake.sensors.stereo_camera import StereoCameraConfig
 from lbdrake.vehicle.path_driver import SpeedProfile
+from lbdrake.worlds.junction import JunctionConfig, generate
 from lbdrake.vehicle.vehicle_forces import VehicleDynamicsConfig
 
 # The policies (onboard, onboard_cautious, connected, connected_cautious) are decoded in
 # lbdrake/control/policy.py.
+# The world name that means "generate it from the junction config".
+GENERATED_WORLD = "junction"
+
 # The perception sources and localizations are defined by the stages that build them.
 from lbdrake.estimation.stages import LOCALIZATIONS  # noqa: E402
 from lbdrake.perception.stages import PERCEPTION_SOURCES  # noqa: E402
@@ -96,6 +100,9 @@ class AgentConfig:
     start_s_m: float = -4.5
     # Seed 003 table 1: global baseline 2.975 ± 0.681 m/s.
     speed_mps: float = 2.975
+    # On a generated junction: the cross arm it comes down ("hidden" or "opposite"), which sets
+    # its path; empty: ``path`` as given.
+    arm: str = ""
     # How it drives its path: constant (at speed from the start), from_rest, or stop_and_go.
     profile: SpeedProfile = dc.field(default_factory=SpeedProfile)
     foam_block: bool = False
@@ -144,7 +151,12 @@ class VisualizationConfig:
 
 @dc.dataclass
 class Scenario:
+    # An SDFormat world (package://lbdrake/..., or a path relative to the scenario file), or
+    # "junction": the world generated from ``junction`` (lbdrake/worlds/junction.py). With a
+    # generated world the rover's path, the hidden approaches, the pole camera's pose and grid
+    # follow the junction unless the scenario sets them, and an agent may name its ``arm``.
     world: str = "package://lbdrake/blind_corner.sdf"
+    junction: JunctionConfig = dc.field(default_factory=JunctionConfig)
     # Tyre-road friction coefficient: dry 0.85, wet 0.5.
     friction_mu: float = 0.85
     seed: int = 0
@@ -379,7 +391,13 @@ def _check_world(s: Scenario) -> None:
                             "coefficient (expected 0 < mu <= 2)")
     if s.seed < 0:
         raise ScenarioError(f"field 'seed': must be >= 0, got {s.seed}")
-    _model_exists("world", s.world)
+    if s.world == GENERATED_WORLD:
+        s.junction.validate("junction")
+    else:
+        _model_exists("world", s.world)
+        for i, a in enumerate(s.agents):
+            if a.arm:
+                raise ScenarioError(f"field 'agents[{i}].arm': only for a generated world (world: junction)")
 
 
 def _check_simulation(s: Scenario) -> None:
@@ -531,14 +549,46 @@ def load_scenario(filename: str | Path, name: str, overrides: typing.Sequence[st
     for text in overrides:
         scenario = apply_override(scenario, text, where=f"{where}: --set '{text}'")
     try:
+        scenario = follow_junction(scenario)
         _validate(scenario)
     except ScenarioError as e:
         raise ScenarioError(f"{where}: {e}") from None
     return scenario
 
 
+def follow_junction(s: Scenario) -> Scenario:
+    """With ``world: junction``: the rover's path, agents' arm paths, the approaches and the pole
+    camera's pose and grid from the generated junction, wherever the scenario left them at their
+    defaults (so what a file sets explicitly wins)."""
+    if s.world != GENERATED_WORLD:
+        return s
+    try:
+        g = generate(s.junction)
+    except ScenarioError as e:
+        raise ScenarioError(str(e)) from None
+    ego, defaults = s.ego, Scenario()
+    if ego.path == defaults.ego.path:
+        ego = dc.replace(ego, path=g.rover_path)
+    agents = []
+    for i, a in enumerate(s.agents):
+        if a.arm:
+            if a.arm not in g.agent_paths:
+                raise ScenarioError(f"field 'agents[{i}].arm': '{a.arm}' is not an arm of this "
+                                    f"{s.junction.kind} junction (one of {', '.join(g.agent_paths)})")
+            a = dc.replace(a, path=g.agent_paths[a.arm])
+        agents.append(a)
+    approaches = s.occlusion_approaches or [ApproachConfig(name=a.name, lane=[list(p) for p in a.lane],
+                                                           height_m=a.height_m) for a in g.approaches]
+    cam = s.infrastructure_camera
+    default_cam = defaults.infrastructure_camera
+    if all(getattr(cam, k) == getattr(default_cam, k) for k in g.pole_camera_fields()):
+        cam = dc.replace(cam, **g.pole_camera_fields())
+    return dc.replace(s, ego=ego, agents=agents, occlusion_approaches=approaches, infrastructure_camera=cam)
+
+
 def _models_relative_to(scenario: Scenario, base: Path) -> Scenario:
-    s = dc.replace(scenario, world=absolute_model_uri(scenario.world, base),
+    s = dc.replace(scenario, world=absolute_model_uri(scenario.world, base) if scenario.world != GENERATED_WORLD
+                   else scenario.world,
                    ego=dc.replace(scenario.ego, model=absolute_model_uri(scenario.ego.model, base)),
                    agents=[dc.replace(a, model=absolute_model_uri(a.model, base)) for a in scenario.agents],
                    static_objects=[dc.replace(o, model=absolute_model_uri(o.model, base))
@@ -585,7 +635,8 @@ def dump_scenario(scenario: Scenario, name: str) -> str:
         raise ValueError(f"scenario '{name}' cannot be written: surface_reflectivity lacks the default "
                          f"pattern(s) {', '.join(missing)} (set them to a value instead)")
     resolved = copy.deepcopy(scenario)
-    resolved.world = absolute_model_uri(resolved.world)
+    if resolved.world != GENERATED_WORLD:
+        resolved.world = absolute_model_uri(resolved.world)
     for model in (resolved.ego, *resolved.agents, *resolved.static_objects):
         model.model = absolute_model_uri(model.model)
     document = yaml.safe_load(yaml_dump_typed(resolved, schema=Scenario, child_name=name))

@@ -20,6 +20,7 @@ from lbdrake.geometry.scene_raycaster import SceneRaycaster
 from lbdrake.paths import add_lbdrake_package, resolve_model_uri
 from lbdrake.vehicle.path_driver import PathDriver, PathDriverConfig, SpeedProfile
 from lbdrake.vehicle.vehicle_forces import VehicleForces
+from lbdrake.worlds.junction import world_file
 
 FOAM_BLOCK_MODEL = "package://lbdrake/rc_car_foam_block.sdf"
 
@@ -97,7 +98,8 @@ class VehicleSpec:
 
 
 def add_world_and_vehicles(builder, world_uri: str, ego: VehicleSpec, agents: list[VehicleSpec], static_objects,
-                           friction_mu: float, plant_time_step_s: float) -> World:
+                           friction_mu: float, plant_time_step_s: float, junction=None) -> World:
+    """``world_uri`` "junction": the world generated from ``junction`` (a JunctionConfig)."""
     plant, scene_graph = AddMultibodyPlantSceneGraph(builder, time_step=plant_time_step_s)
     plant.set_name("plant")
     scene_graph.set_name("scene_graph")
@@ -111,7 +113,7 @@ def add_world_and_vehicles(builder, world_uri: str, ego: VehicleSpec, agents: li
         plant.RenameModelInstance(instance, name)
         return instance
 
-    world_instance = load(world_uri, "world_scene")
+    world_instance = load(world_uri if world_uri != "junction" else str(world_file(junction)), "world_scene")
     loaded = [_load_vehicle(plant, load, spec) for spec in [ego] + list(agents)]
     for spec, (_, body, _) in zip(agents, loaded[1:]):
         if spec.foam_block:
