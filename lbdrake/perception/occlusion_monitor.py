@@ -4,14 +4,16 @@ An approach is a lane that crosses the rover's path at a conflict point (from th
 cross road's near lane at the blind corner). Every update, sample points along it from the
 conflict point outwards are tested: a point counts as observed when it is in line of sight of a
 rover sensor through the static scene (Autoware's occlusion_spot idea) *and* that sensor could
-detect a phantom agent of the approach's height there: for a lidar, at least ``min_rings`` of
-its beams cross the phantom above the ground cut; for a camera, the point is inside its frustum
-and depth range. The visible length is the distance along the lane to the first point not
-observed; a phantom agent is assumed just beyond it.
+detect a phantom agent of the approach's height there: for a lidar, the phantom lies inside its
+horizontal field of view and at least ``min_rings`` of its beams cross it above the ground cut
+within the lidar's range; for a camera, the point is inside its frustum and depth range. The
+visible length is the distance along the lane to the first point not observed; a phantom agent
+is assumed just beyond it.
 
 That second test matters at the blind corner: on the 0.15 m RC car at most two VLP-16 rings
 land above the 0.1 m ground cut, so the lidar can never vouch for a lane free of RC cars, only
-the forward stereo camera can, and only inside its 87 degree field of view."""
+the forward stereo camera can, and only inside its 87 degree field of view. A forward-looking
+solid-state lidar (the Livox HAP's 120 degrees) vouches for nothing beside or behind it."""
 
 import dataclasses as dc
 import math
@@ -21,6 +23,9 @@ from pydrake.common.value import AbstractValue
 from pydrake.geometry import QueryObject
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import LeafSystem
+
+# Where moving bodies are put for a cast against the static scene alone.
+_OUT_OF_THE_WAY = RigidTransform([0.0, 0.0, -1e4])
 
 
 @dc.dataclass
@@ -32,21 +37,55 @@ class ApproachConfig:
     height_m: float = 0.15
 
 
+def in_horizontal_sector(d_S: np.ndarray, fov_center_rad: float, horizontal_fov_rad: float) -> np.ndarray:
+    """Per direction (N, 3) in a lidar's sensor frame S: is its azimuth inside the horizontal
+    field of view, the sector of ``horizontal_fov_rad`` centred on ``fov_center_rad`` from S's x
+    axis, counter-clockwise (edges included)? A 360 degree lidar sees every azimuth."""
+    if horizontal_fov_rad >= 2 * math.pi - 1e-9:
+        return np.ones(len(d_S), bool)
+    azimuth = np.arctan2(d_S[:, 1], d_S[:, 0])
+    off_centre = (azimuth - fov_center_rad + math.pi) % (2 * math.pi) - math.pi
+    return np.abs(off_centre) <= horizontal_fov_rad / 2 + 1e-9
+
+
+def _in_sensor_frame(X_WS: RigidTransform, xy: np.ndarray, z: float) -> np.ndarray:
+    """Ground points (N, 2) lifted to height z, in the sensor frame."""
+    p_W = np.column_stack([xy, np.full(len(xy), z)])
+    return (p_W - X_WS.translation()) @ X_WS.rotation().matrix()
+
+
+def _elevation(p_S: np.ndarray) -> np.ndarray:
+    return np.arctan2(p_S[:, 2], np.hypot(p_S[:, 0], p_S[:, 1]))
+
+
 @dc.dataclass(frozen=True)
 class LidarCoverage:
     X_BS: RigidTransform
-    elevations_rad: np.ndarray
+    elevations_rad: np.ndarray     # the beam table (its span is the vertical field of view)
     ground_cut_m: float
     min_rings: int
     max_range_m: float
+    horizontal_fov_rad: float      # 2 pi for a spinning lidar
+    fov_center_rad: float          # centre of the horizontal field of view in S
+    min_range_m: float = 0.0
 
-    def detects(self, foot_S: np.ndarray, centre_S: np.ndarray, height_m: float, sensor_height_m: float) -> np.ndarray:
-        """Per phantom (its foot and centre in the sensor frame; a level lidar): enough beams
-        cross it between the ground cut and its top."""
-        d = np.hypot(foot_S[:, 0], foot_S[:, 1])
-        z = sensor_height_m + d[:, None] * np.tan(self.elevations_rad)[None, :]   # beam heights above ground
-        rings = np.sum((z >= self.ground_cut_m) & (z <= height_m), axis=1)
-        return (rings >= self.min_rings) & (d <= self.max_range_m)
+    def detects(self, X_WS: RigidTransform, xy: np.ndarray, height_m: float) -> np.ndarray:
+        """Per phantom standing on ground point xy (N, 2): it is inside the horizontal field of
+        view, and at least ``min_rings`` beams cross it between the ground cut and its top
+        within the lidar's range. A beam of elevation e crosses the phantom's vertical axis
+        where e lies between the elevations (in S) of its ground-cut point and its top."""
+        if height_m <= self.ground_cut_m:
+            return np.zeros(len(xy), bool)
+        cut_S = _in_sensor_frame(X_WS, xy, self.ground_cut_m)
+        top_S = _in_sensor_frame(X_WS, xy, height_m)
+        centre_S = _in_sensor_frame(X_WS, xy, 0.5 * height_m)
+        lo = np.minimum(_elevation(cut_S), _elevation(top_S))[:, None]
+        hi = np.maximum(_elevation(cut_S), _elevation(top_S))[:, None]
+        e = np.asarray(self.elevations_rad, float)[None, :]
+        slant = np.hypot(centre_S[:, 0], centre_S[:, 1])[:, None] / np.cos(e)     # range along each beam
+        crosses = (e >= lo - 1e-12) & (e <= hi + 1e-12) & (slant >= self.min_range_m) & (slant <= self.max_range_m)
+        in_fov = in_horizontal_sector(centre_S, self.fov_center_rad, self.horizontal_fov_rad)
+        return in_fov & (np.sum(crosses, axis=1) >= self.min_rings)
 
 
 @dc.dataclass(frozen=True)
@@ -56,8 +95,9 @@ class CameraCoverage:
     tan_half_v: float
     max_range_m: float
 
-    def detects(self, foot_S: np.ndarray, centre_S: np.ndarray, height_m: float, sensor_height_m: float) -> np.ndarray:
-        """Per phantom: its centre inside the frustum and the depth range."""
+    def detects(self, X_WS: RigidTransform, xy: np.ndarray, height_m: float) -> np.ndarray:
+        """Per phantom standing on xy (N, 2): its centre inside the frustum and the depth range."""
+        centre_S = _in_sensor_frame(X_WS, xy, 0.5 * height_m)
         z = centre_S[:, 2]
         with np.errstate(divide="ignore", invalid="ignore"):
             return ((z > 0.1) & (np.abs(centre_S[:, 0] / z) <= self.tan_half_h)
@@ -76,33 +116,30 @@ def _lane_samples(approach: ApproachConfig, spacing_m: float):
     return s, xy, float(approach.height_m)
 
 
-def _static_geometry(raycaster) -> np.ndarray:
-    """Per raycaster geometry index, and for a miss (-1, the last entry): part of the static scene?"""
-    moving = set(raycaster.dynamic_frames)
-    return np.array([g.frame_id not in moving for g in raycaster.geometries] + [False])
+def static_scene_poses(raycaster) -> dict:
+    """Poses for ``raycaster.cast`` that put every moving body out of the way: a cast against
+    the static scene alone."""
+    return {f: _OUT_OF_THE_WAY for f in raycaster.dynamic_frames}
 
 
-def observed_points(raycaster, is_static: np.ndarray, X_WB: RigidTransform, coverages, poses: dict,
-                    xy: np.ndarray, height_m: float) -> np.ndarray:
+def observed_points(raycaster, X_WB: RigidTransform, coverages, xy: np.ndarray, height_m: float) -> np.ndarray:
     """Which ground points (N, 2) some sensor (coverages, mounted at X_BS on a body at X_WB) sees
-    and could detect a phantom at. Only the static scene hides a lane: a moving body would be
-    seen itself. ``poses``: every moving frame's pose, for the ray cast."""
+    and could detect a phantom at. Only the static scene hides a lane (a moving body would be
+    seen itself), so the sight line is cast against the static scene alone: a wall behind a
+    moving body still hides what is behind the wall."""
     target = np.column_stack([xy, np.full(len(xy), 0.5 * height_m)])
-    foot = np.column_stack([xy, np.zeros(len(xy))])
+    static_only = static_scene_poses(raycaster)
     out = np.zeros(len(xy), bool)
     for cov in coverages:
         X_WS = X_WB @ cov.X_BS
         o = X_WS.translation()
-        R = X_WS.rotation().matrix()
-        ok = cov.detects((foot - o) @ R, (target - o) @ R, height_m, float(o[2]))
-        idx = np.flatnonzero(ok & ~out)
+        idx = np.flatnonzero(cov.detects(X_WS, xy, height_m) & ~out)
         if len(idx) == 0:
             continue
         d = target[idx] - o
         dist = np.linalg.norm(d, axis=1)
-        hits = raycaster.cast(o[None, :], d / dist[:, None], poses)
-        blocked = is_static[hits.geometry] & (hits.t_hit < dist - 0.05)
-        out[idx[~blocked]] = True
+        hits = raycaster.cast(o[None, :], d / dist[:, None], static_only)
+        out[idx[hits.t_hit >= dist - 0.05]] = True
     return out
 
 
@@ -116,14 +153,10 @@ def fixed_sensor_visible_lengths(approaches, raycaster, coverages, spacing_m: fl
     """Visible length of each approach from world-fixed sensors (the pole camera; each coverage's
     X_BS is its pose in the world): along the lane from the conflict point to the first point
     outside their frustum or depth range, or hidden from them by the static scene."""
-    far = RigidTransform([0.0, 0.0, -1e4])          # moving bodies out of the way: walls only
-    poses = {f: far for f in raycaster.dynamic_frames}
-    is_static = _static_geometry(raycaster)
     out = []
     for a in approaches:
         s, xy, h = _lane_samples(a, spacing_m)
-        out.append(_visible_length(s, observed_points(raycaster, is_static, RigidTransform(), coverages,
-                                                      poses, xy, h)))
+        out.append(_visible_length(s, observed_points(raycaster, RigidTransform(), coverages, xy, h)))
     return np.asarray(out)
 
 
@@ -138,7 +171,6 @@ class OcclusionMonitor(LeafSystem):
         self._ego = ego_frame_id
         self._coverages = list(coverages)
         self._samples = [_lane_samples(a, spacing_m) for a in approaches]
-        self._is_static = _static_geometry(raycaster)
         self._query = self.DeclareAbstractInputPort("query", AbstractValue.Make(QueryObject()))
         n = max(1, len(approaches))
         self._xd = self.DeclareDiscreteState(np.zeros(n))
@@ -148,9 +180,7 @@ class OcclusionMonitor(LeafSystem):
 
     def observed(self, query, xy: np.ndarray, height_m: float) -> np.ndarray:
         """Which ground points (N, 2) some rover sensor sees and could detect a phantom at."""
-        poses = {f: query.GetPoseInWorld(f) for f in self._rc.dynamic_frames}
-        return observed_points(self._rc, self._is_static, query.GetPoseInWorld(self._ego), self._coverages,
-                               poses, xy, height_m)
+        return observed_points(self._rc, query.GetPoseInWorld(self._ego), self._coverages, xy, height_m)
 
     def visible_lengths(self, query) -> np.ndarray:
         out = [_visible_length(s, self.observed(query, xy, h)) for s, xy, h in self._samples]

@@ -4,7 +4,9 @@ This is a labelled *reference*, not the realistic stack. Each capture tests, by 
 against the scene (so walls really occlude), which bodies a sensor has a line of sight to:
 
 * ``onboard`` (every policy): the rover's lidar — sample points on each body's collision shapes
-  within range and inside the lidar's vertical field of view, with the first hit on that body;
+  within its range, inside its horizontal field of view (the sector around ``fov_center_deg``
+  in the sensor frame: 120 degrees ahead for a Livox HAP) and its vertical one (the beam
+  table's span), with the first hit on that body;
 * ``camera`` (policy ``connected``): the pole camera — moving bodies inside its view frustum,
   within range, in line of sight; delivered after the V2I latency.
 
@@ -28,6 +30,7 @@ from pydrake.systems.framework import LeafSystem
 from lbdrake.geometry.camera import camera_rotation
 from lbdrake.messages import Obstacle, ObstacleList
 from lbdrake.errors import ScenarioError
+from lbdrake.perception.occlusion_monitor import in_horizontal_sector
 
 
 @dc.dataclass
@@ -91,6 +94,7 @@ class OraclePerception(LeafSystem):
 
     def __init__(self, config: OracleConfig, raycaster_onboard, targets: list[OracleTarget],
                  ego_frame_id, X_BS: RigidTransform, beam_elevations_deg, lidar_range_m: float,
+                 lidar_min_range_m: float, horizontal_fov_deg: float, fov_center_deg: float,
                  camera=None, raycaster_camera=None, camera_latency_s: float = 0.0,
                  report_onboard: bool = True, name: str = "oracle_perception"):
         super().__init__()
@@ -107,6 +111,9 @@ class OraclePerception(LeafSystem):
                          "camera": camera_latency_s + config.camera_processing_s}
         self._beams = np.sort(np.radians(beam_elevations_deg))
         self._lidar_range = lidar_range_m
+        self._lidar_min_range = lidar_min_range_m
+        self._lidar_hfov = math.radians(horizontal_fov_deg)
+        self._lidar_fov_center = math.radians(fov_center_deg)
         # With sensor perception the onboard channel only feeds the metrics (what the lidar
         # could have seen), not the obstacles output.
         self._report_onboard = report_onboard
@@ -222,9 +229,12 @@ class OraclePerception(LeafSystem):
         return int(np.count_nonzero(inside.any(axis=0)))
 
     def _lidar_fov(self, d_S, dist):
+        """Inside the lidar's range, its beam table's elevation span and its horizontal sector."""
         horiz = np.hypot(d_S[:, 0], d_S[:, 1])
         tan_el = d_S[:, 2] / np.maximum(horiz, 1e-9)
-        return (dist <= self._lidar_range) & (tan_el >= self._tan_min) & (tan_el <= self._tan_max)
+        return ((dist >= self._lidar_min_range) & (dist <= self._lidar_range)
+                & (tan_el >= self._tan_min) & (tan_el <= self._tan_max)
+                & in_horizontal_sector(d_S, self._lidar_fov_center, self._lidar_hfov))
 
     def _camera_fov(self, d_C, dist):
         z = d_C[:, 2]

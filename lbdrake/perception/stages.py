@@ -67,6 +67,8 @@ def add_oracle(builder, world: World, config: OracleConfig, lidar: LidarConfig, 
     oracle = builder.AddSystem(OraclePerception(
         config, world.raycaster(onboard=True), oracle_targets(world, config.sample_spacing_m), world.ego_frame,
         lidar.mount.transform(), beam_elevations_deg=spec.elevations_deg, lidar_range_m=spec.max_range_m,
+        lidar_min_range_m=spec.min_range_m, horizontal_fov_deg=spec.horizontal_fov_deg,
+        fov_center_deg=lidar.fov_center_deg,
         camera=camera, raycaster_camera=camera_raycaster,
         # The camera channel's delay here is its processing only: the V2I link adds its own.
         camera_latency_s=0.0, report_onboard=report_onboard))
@@ -130,7 +132,9 @@ def add_occlusion_monitor(builder, world: World, approaches, lidar: LidarConfig,
     spec = lidar.resolved()
     coverages = [LidarCoverage(lidar.mount.transform(), np.radians(np.asarray(spec.elevations_deg, float)),
                                detector_cfg.ground_clearance_m, detector_cfg.min_rings,
-                               min(spec.max_range_m, detector_cfg.max_range_m))]
+                               min(spec.max_range_m, detector_cfg.max_range_m),
+                               horizontal_fov_rad=math.radians(spec.horizontal_fov_deg),
+                               fov_center_rad=math.radians(lidar.fov_center_deg), min_range_m=spec.min_range_m)]
     if stereo is not None:
         coverages.append(CameraCoverage(stereo.X_BC, math.tan(math.radians(stereo_cfg.hfov_deg) / 2),
                                         math.tan(math.radians(stereo_cfg.vfov_deg) / 2), stereo_cfg.max_depth_m))

@@ -1,5 +1,6 @@
-"""The occlusion monitor through its ports: the lidar's ring-count rule, static-only blocking, the
-visible length past a wall corner and the camera frustum, each against a hand computation."""
+"""The occlusion monitor through its ports: the lidar's ring-count rule and horizontal field of
+view, static-only blocking (also behind a moving body), the visible length past a wall corner and
+the camera frustum, each against a hand computation."""
 
 import math
 
@@ -7,7 +8,7 @@ import numpy as np
 import pytest
 from pydrake.common.value import AbstractValue
 from pydrake.geometry import Box, FramePoseVector, GeometryFrame, GeometryInstance, PerceptionProperties, SceneGraph
-from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantValueSource
 
@@ -55,8 +56,13 @@ def _monitor(coverages, approaches, static_shapes=(), moving_shapes=()):
     return np.asarray(monitor.GetOutputPort("visible_length").Eval(mctx))
 
 
-def _lidar(elevations_deg, min_rings, z=MOUNT_Z, max_range=100.0):
-    return LidarCoverage(RigidTransform([0.0, 0.0, z]), np.radians(elevations_deg), GROUND_CUT, min_rings, max_range)
+def _lidar(elevations_deg, min_rings, z=MOUNT_Z, max_range=100.0, hfov_deg=360.0, fov_center_deg=0.0, mount_yaw_deg=0.0,
+           mount_pitch_deg=0.0, min_range=0.0):
+    R_BS = RotationMatrix(RollPitchYaw(0.0, math.radians(mount_pitch_deg), math.radians(mount_yaw_deg)))
+    X_BS = RigidTransform(R_BS, [0.0, 0.0, z])
+    return LidarCoverage(X_BS, np.radians(elevations_deg), GROUND_CUT, min_rings, max_range,
+                         horizontal_fov_rad=math.radians(hfov_deg), fov_center_rad=math.radians(fov_center_deg),
+                         min_range_m=min_range)
 
 
 def _radial(x0, x1=20.0, height=0.15):
@@ -115,6 +121,23 @@ def test_the_lidar_vouches_only_within_its_range():
     visible = _monitor([_lidar([0.0], 1, z=0.5, max_range=7.0)], [_radial(1.0, height=1.0)])
     # Samples from x = 1 m: the first one beyond 7 m (the 6 m one may round either way).
     assert 7.0 - 1.0 - 1e-9 <= visible[0] <= 7.0 - 1.0 + SPACING + 1e-9
+    # Nor inside its minimum range: with 2 m of it, the lane from 1 m out is not vouched for at
+    # all, the lane from 2.5 m out to the end of the range.
+    near = _monitor([_lidar([0.0], 1, z=0.5, max_range=7.0, min_range=2.0)], [_radial(1.0, height=1.0),
+                                                                              _radial(2.5, height=1.0)])
+    assert near[0] == 0.0
+    assert 7.0 - 2.5 - 1e-9 <= near[1] <= 7.0 - 2.5 + SPACING + 1e-9
+
+
+def test_a_pitched_lidar_counts_its_beams_in_its_own_frame():
+    # A single level beam on a mount pitched 5 deg nose down points 5 deg below the horizon: it
+    # crosses a 1 m phantom above the ground cut out to (z - cut) / tan(5 deg) = 4.57 m only.
+    z, pitch = 0.5, 5.0
+    d_cut = (z - GROUND_CUT) / math.tan(math.radians(pitch))
+    visible = _monitor([_lidar([0.0], 1, z=z, mount_pitch_deg=pitch)], [_radial(1.0, height=1.0)])
+    assert d_cut - 1.0 < visible[0] <= d_cut - 1.0 + SPACING
+    # Level, the same beam crosses it all along the lane.
+    assert _monitor([_lidar([0.0], 1, z=z)], [_radial(1.0, height=1.0)])[0] == pytest.approx(19.0)
 
 
 # A crossing lane 3 m ahead, going left from the rover's path, and the corner of a wall between:
@@ -146,6 +169,58 @@ def test_a_moving_body_does_not_hide_the_lane_a_static_wall_does():
     parked = ("parked", Box(0.4, 0.4, 2.0), RigidTransform([1.5, 0.5, 1.0]))
     visible = _monitor(SEES_EVERYWHERE, [CROSSING], static_shapes=[WALL], moving_shapes=[parked])
     assert LANE_X * CORNER[1] / CORNER[0] < visible[0] <= LANE_X * CORNER[1] / CORNER[0] + SPACING
+
+
+def test_a_moving_body_in_front_of_the_wall_does_not_open_the_lane_behind_it():
+    # A moving box just in front of the wall's near face (x in [0.3, 1.9], y in [0.8, 1.1]): the
+    # sight lines to every lane point beyond the corner's sight line first hit the box, then the
+    # wall. The wall still hides them: the visible length is the wall-alone one, 1.68 m.
+    y_star = LANE_X * CORNER[1] / CORNER[0]
+    box = ("cart", Box(1.6, 0.3, 2.0), RigidTransform([1.1, 0.95, 1.0]))
+    # By hand: the ray from the origin to (LANE_X, y) crosses the box's near face y = 0.8 at
+    # x = 0.8 LANE_X / y, inside [0.3, 1.9] for every y from y_star to the lane's end (8 m).
+    assert 0.3 <= 0.8 * LANE_X / 8.0 and 0.8 * LANE_X / y_star <= 1.9
+    visible = _monitor(SEES_EVERYWHERE, [CROSSING], static_shapes=[WALL], moving_shapes=[box])
+    assert y_star < visible[0] <= y_star + SPACING
+
+
+def test_the_lidar_vouches_only_inside_its_horizontal_field_of_view():
+    # A Livox-HAP-like 120 degree lidar, mounted yawed 15 deg left, its sector centred on the
+    # sensor's x axis: in the rover frame it covers azimuths -45 .. 75 deg.
+    mount_yaw, half = 15.0, 60.0
+    left, right = math.radians(mount_yaw + half), math.radians(mount_yaw - half)
+    cov = _lidar([0.0], 1, z=0.5, hfov_deg=2 * half, mount_yaw_deg=mount_yaw)
+    # A lane 3 m to the left going from ahead (x = 3) to behind (x = -3): it leaves the sector
+    # where y / x = tan(75 deg), at x = 3 / tan(75 deg) = 0.80 m, 2.20 m along it.
+    across = ApproachConfig(name="across", lane=[[3.0, 3.0], [-3.0, 3.0]], height_m=1.0)
+    # A lane 3 m ahead going right: it leaves the sector at y = -3 tan(45 deg) = -3 m, 4 m along it.
+    ahead = ApproachConfig(name="ahead", lane=[[3.0, 1.0], [3.0, -8.0]], height_m=1.0)
+    visible = _monitor([cov], [across, ahead])
+    s_left = 3.0 - 3.0 / math.tan(left)
+    s_right = 1.0 - 3.0 * math.tan(right)
+    assert s_left < visible[0] <= s_left + SPACING
+    assert s_right < visible[1] <= s_right + SPACING + 1e-9      # the 4 m sample lies on the edge
+    # Just inside / just outside the left edge, 1 degree either side: a short radial lane from
+    # 3 to 3.5 m out along that azimuth is seen whole, or not at all.
+    for angle, seen in ((left - math.radians(1.0), 0.5), (left + math.radians(1.0), 0.0)):
+        u = np.array([math.cos(angle), math.sin(angle)])
+        radial = ApproachConfig(name="radial", lane=[list(3.0 * u), list(3.5 * u)], height_m=1.0)
+        assert _monitor([cov], [radial])[0] == pytest.approx(seen)
+    # The same lidar as a 360 degree unit vouches for both lanes to their ends.
+    full = _monitor([_lidar([0.0], 1, z=0.5, mount_yaw_deg=mount_yaw)], [across, ahead])
+    assert full == pytest.approx([6.0, 9.0])
+
+
+def test_a_rear_facing_sector_wraps_around_180_degrees():
+    # A 90 degree sector centred behind the sensor (fov_center 180 deg): it covers |azimuth| >= 135.
+    cov = _lidar([0.0], 1, z=0.5, hfov_deg=90.0, fov_center_deg=180.0)
+    behind = ApproachConfig(name="behind", lane=[[-3.0, 0.0], [-3.0, 8.0]], height_m=1.0)
+    ahead = ApproachConfig(name="ahead", lane=[[3.0, 0.0], [3.0, 8.0]], height_m=1.0)
+    visible = _monitor([cov], [behind, ahead])
+    # Behind: it leaves the sector at y = 3 tan(45 deg) = 3 m. Ahead: never inside.
+    # (The sample at 3 m lies on the edge, which counts as inside.)
+    assert 3.0 < visible[0] <= 3.0 + SPACING + 1e-9
+    assert visible[1] == 0.0
 
 
 # A forward camera at 0.5 m looking along the rover's x axis (camera frame: x right, y down, z forward).

@@ -1,5 +1,5 @@
-"""Oracle perception through its ports: walls occlude, range and the lidar's beams apply, the
-pole camera sees the hidden arm."""
+"""Oracle perception through its ports: walls occlude, range, the lidar's beams and its horizontal
+field of view apply, the pole camera sees the hidden arm."""
 
 import math
 
@@ -7,15 +7,20 @@ import pytest
 
 from lbdrake.builder import build
 from lbdrake.scenario import Scenario
+from lbdrake.sensors.lidar import LidarConfig, MountConfig
+from lbdrake.sensors.lidar_presets import PRESETS
 
 
-def _perceive(policy="onboard", ego_xy=(-3.0, 0.0), rc_xy=(1.75, 4.0), rc_yaw=-math.pi / 2, foam=True):
+def _perceive(policy="onboard", ego_xy=(-3.0, 0.0), rc_xy=(1.75, 4.0), rc_yaw=-math.pi / 2, foam=True,
+              ego_yaw=0.0, lidar=None):
     s = Scenario(policy=policy)
     s.agents[0].foam_block = foam
+    if lidar is not None:
+        s.ego.lidars[0] = lidar
     built = build(s)
     ctx = built.diagram.CreateDefaultContext()
     pc = built.plant.GetMyMutableContextFromRoot(ctx)
-    built.ego.joint.set_pose(pc, list(ego_xy), 0.0)
+    built.ego.joint.set_pose(pc, list(ego_xy), ego_yaw)
     built.agents[0].joint.set_pose(pc, list(rc_xy), rc_yaw)
     oracle = built.perception
     octx = oracle.GetMyMutableContextFromRoot(ctx)
@@ -60,6 +65,44 @@ def test_low_rc_car_without_foam_is_below_the_lidar_rings():
     # The same car with the foam block is detected.
     seen, _ = _perceive(rc_xy=(-1.0, 0.0), rc_yaw=-math.pi / 2, foam=True)
     assert ("rc_car", "lidar") in seen
+
+
+# A Livox HAP (120 deg) on a mount yawed 20 deg left, its sector centred 10 deg further left, on a
+# rover heading 30 deg: in the world the sector spans 30 + 20 + 10 -+ 60 = 0 .. 120 deg.
+HAP_MOUNT_YAW_DEG, HAP_CENTER_DEG, EGO_YAW_DEG = 20.0, 10.0, 30.0
+HAP_HALF_DEG = PRESETS["Livox-HAP"].horizontal_fov_deg / 2
+HAP_EDGES_DEG = {"left": EGO_YAW_DEG + HAP_MOUNT_YAW_DEG + HAP_CENTER_DEG + HAP_HALF_DEG,
+                 "right": EGO_YAW_DEG + HAP_MOUNT_YAW_DEG + HAP_CENTER_DEG - HAP_HALF_DEG}
+EGO_XY, MOUNT_Z = (2.0, -3.0), 0.586     # the open junction; the lidar sits above the rover's origin
+RC_HALF_LENGTH, RC_HALF_WIDTH = 0.225, 0.1    # models/rc_car.sdf chassis (the foam block is narrower)
+
+
+@pytest.mark.parametrize("edge", ["left", "right"])
+@pytest.mark.parametrize("inside", [True, False])
+def test_lidar_sees_only_inside_its_horizontal_field_of_view(edge, inside):
+    # The RC car (with its foam block, so that rings are no limit) 2.5 m from the lidar, its
+    # length along the line of sight: its corners are atan(w / (r - l)) either side of its
+    # centre's azimuth. Centred that much plus 1 deg inside the edge it is wholly inside, that
+    # much plus 1 deg outside wholly outside.
+    r, margin = 2.5, math.radians(1.0)
+    spread = math.atan(RC_HALF_WIDTH / (r - RC_HALF_LENGTH))
+    toward_inside = -1.0 if edge == "left" else 1.0
+    alpha = math.radians(HAP_EDGES_DEG[edge]) + toward_inside * (spread + margin) * (1.0 if inside else -1.0)
+    rc_xy = (EGO_XY[0] + r * math.cos(alpha), EGO_XY[1] + r * math.sin(alpha))
+    lidar = LidarConfig(preset="Livox-HAP", fov_center_deg=HAP_CENTER_DEG,
+                        mount=MountConfig(xyz=[0.0, 0.0, MOUNT_Z], rpy_deg=[0.0, 0.0, HAP_MOUNT_YAW_DEG]))
+    seen, observable = _perceive(ego_xy=EGO_XY, ego_yaw=math.radians(EGO_YAW_DEG), rc_xy=rc_xy, rc_yaw=alpha,
+                                 lidar=lidar)
+    assert (("rc_car", "lidar") in seen) == inside
+    assert observable[0] == (1.0 if inside else 0.0)
+
+
+def test_a_spinning_lidar_sees_all_around():
+    # The VLP-16 (360 deg) sees the same car where the HAP could not, behind its sector's left edge.
+    alpha = math.radians(HAP_EDGES_DEG["left"] + 10.0)
+    rc_xy = (EGO_XY[0] + 2.5 * math.cos(alpha), EGO_XY[1] + 2.5 * math.sin(alpha))
+    seen, observable = _perceive(ego_xy=EGO_XY, ego_yaw=math.radians(EGO_YAW_DEG), rc_xy=rc_xy, rc_yaw=alpha)
+    assert ("rc_car", "lidar") in seen and observable[0] == 1.0
 
 
 def test_pole_camera_sees_the_hidden_arm_when_connected():
