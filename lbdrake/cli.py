@@ -9,8 +9,9 @@ applied in order); a bad input is one error line and exit status 2.
                      (seed 001 §4.3), from an initial --guess 'x y z roll pitch yaw'
   eval-localization  drive once per --matchers entry; print ME, MAE, MSE, SD and RMSE per axis
                      and heading; write TUM files, plots and the table
-  reproduce          reproduce a paper's closed-loop results: seed003 = tables 2 and 8 and the
-                     V2I latency x loss robustness matrix, one JSON record per trial (resumes)
+  reproduce          closed-loop studies, one JSON record per trial (resumes): seed003 = its
+                     tables 2 and 8 and the V2I latency x loss robustness matrix; family = the
+                     scenario family (diagrams/scenario_family.yaml) checked against physics
   sweep              Monte Carlo sweep on Dask: --vary KEY=DIST sampled per trial, results
                      appended to --out/results.csv (--resume continues one), --report when done
   report             outcome maps, distributions and an HTML page for a sweep folder
@@ -149,11 +150,36 @@ def _eval_localization(args) -> int:
     return 0
 
 
+def _reproduce_family(args) -> int:
+    from lbdrake.evaluation import family
+
+    names = [c.name for c in family.CASES]
+    only = None if args.only is None else [n.strip() for n in args.only.split(",") if n.strip()]
+    for n in only or ():
+        if n not in names:
+            raise ScenarioError(f"--only: unknown family case '{n}' (see diagrams/{family.FAMILY_FILE})")
+    if args.jobs <= 0:
+        raise ScenarioError(f"--jobs: must be > 0, got {args.jobs}")
+    cases = [c for c in family.CASES if only is None or c.name in only]
+    out = Path(args.out or "out/family")
+    records = family.run_family(out, cases, jobs=args.jobs, progress=lambda m: print(m, flush=True))
+    table, totals = family.format_family(records, family.expectations(cases))
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "report.txt").write_text(table + "\n")
+    print()
+    print(table)
+    print(f"\nEvery trial's record is in {out}/<stack>/<case>.json; the table in {out}/report.txt.")
+    return 0
+
+
 def _reproduce(args) -> int:
     from lbdrake.evaluation import seed003
 
+    if args.paper == "family":
+        return _reproduce_family(args)
     if args.paper != "seed003":
-        raise ScenarioError(f"reproduce: unknown paper '{args.paper}' (available: seed003)")
+        raise ScenarioError(f"reproduce: unknown study '{args.paper}' (available: seed003, family)")
+    args.out = args.out or "out/seed003"
     parts = seed003.PARTS if args.only is None else tuple(p.strip() for p in args.only.split(","))
     for p in parts:
         if p not in seed003.PARTS:
@@ -254,10 +280,12 @@ def _add_scenario_commands(sub) -> None:
 
 
 def _add_evaluation_commands(sub) -> None:
-    rep = sub.add_parser("reproduce", help="reproduce a paper's closed-loop results: seed003 = tables 2 and 8 "
-                                           "and the V2I latency x loss robustness matrix")
-    rep.add_argument("paper", help="seed003")
-    rep.add_argument("--only", help="comma-separated parts: table2, table8, matrix (default all)")
+    rep = sub.add_parser("reproduce", help="reproduce a study in closed loop: seed003 = tables 2 and 8 "
+                                           "and the V2I latency x loss robustness matrix; family = the "
+                                           "scenario family checked against physics")
+    rep.add_argument("paper", help="seed003 or family")
+    rep.add_argument("--only", help="seed003: comma-separated parts: table2, table8, matrix (default all); "
+                                    "family: comma-separated case names (default all)")
     rep.add_argument("--trials", type=int, default=10, help="trials per condition / case (paper: 10)")
     rep.add_argument("--rc-speeds", default="normal,table1",
                      help="table 2's RC car speeds: normal = drawn from N(2.975, 0.681) m/s, table1 = "
@@ -265,7 +293,7 @@ def _add_evaluation_commands(sub) -> None:
     rep.add_argument("--matrix-trials", type=int, default=3, help="trials per matrix cell")
     rep.add_argument("--jobs", type=int, default=max(1, min(2, os.cpu_count() or 1)),
                      help="trials run in parallel, one process each (default: up to 2)")
-    rep.add_argument("--out", default="out/seed003", help="results folder (resumes from what is there)")
+    rep.add_argument("--out", default=None, help="results folder (resumes from what is there; default out/PAPER)")
     rep.set_defaults(func=_reproduce)
     sw = sub.add_parser("sweep", help="Monte Carlo sweep on Dask: sampled overrides per trial, one "
                                       "diagram per trial, results appended to DIR/results.csv")

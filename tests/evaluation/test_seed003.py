@@ -141,7 +141,7 @@ def test_detection_recorder_credits_the_first_report_near_the_agent_only():
     poses = [RigidTransform([0.0, 0.0, 0.0]), RigidTransform([1.75, 2.0, 0.0])]
     rec.GetInputPort("body_poses").FixValue(ctx, poses)
     # A detection of the rover itself, and nothing on the link.
-    rec.GetInputPort("obstacles_lidar").FixValue(ctx, ObstacleList((_obstacle((0.1, 0.0)),)))
+    rec.GetInputPort("obstacles_lidar").FixValue(ctx, ObstacleList((_obstacle((0.1, 0.0), stamp=0.5),)))
     rec.GetInputPort("obstacles_v2i").FixValue(ctx, ObstacleList())
     ctx.SetTime(0.5)
     rec.CalcForcedDiscreteVariableUpdate(ctx, ctx.get_mutable_discrete_state())
