@@ -176,9 +176,10 @@ def _add_perception_channels(builder, world: World, s: Scenario, policy: Policy,
 def _make_controller(s: Scenario, policy: Policy, world: World, camera_raycaster) -> CollisionAwareController:
     coverage = (pole_camera_lane_coverage(s.infrastructure_camera, s.occlusion_approaches, camera_raycaster)
                 if policy.caution is Caution.WHEN_V2I_STALE else ())
+    # Remembered obstacles the lidar sees through are forgotten (free-space evidence).
     return make_controller(s.controller, world.ego, s.ego.cruise_speed_mps, s.ego.dynamics, s.friction_mu, policy,
                            approaches=s.occlusion_approaches, camera_position=s.infrastructure_camera.position,
-                           v2i_coverage_m=coverage)
+                           v2i_coverage_m=coverage, sensor_positions_B={"lidar": list(s.ego.lidars[0].mount.xyz)})
 
 
 def _logged_ports(world: World, w: _Wiring, controller, oracle, monitor) -> dict:

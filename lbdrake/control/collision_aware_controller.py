@@ -7,9 +7,29 @@
 * Moving obstacles: the rover (along its path at its current speed) and each obstacle
   (constant velocity from its capture time) are predicted over ``horizon_s``; a risk exists when
   the predicted centres come closer than both footprint radii plus ``safety_distance_m`` (seed 003
-  eq. 2, Euclidean distance of predicted positions). A risk whose conflict is further away than
-  the time needed to stop plus ``slow_margin_s`` slows the rover; a nearer one stops it.
-* Hysteresis: the mode only relaxes after ``resume_clear_s`` without the risk that set it.
+  eq. 2, Euclidean distance of predicted positions).
+* Stop or go (``Decision``): for a risk whose predicted path crosses the rover's (``crossing``),
+  the controller compares (a) stopping short of the conflict zone — the stretch of its path where
+  its footprint comes within ``safety_distance_m`` of the agent's swept lane — with
+  ``stopping_need`` (stop margin included), and (b) clearing it — its rear past the lane's far
+  edge — at least ``go_margin_s`` before the agent's earliest arrival (within ``safety_distance_m``
+  of the rover's corridor, prediction sigma included), at its speed or accelerating up to cruise.
+  (a) feasible: it stops short (slows while the conflict is further away than the time needed to
+  stop plus ``slow_margin_s`` and stopping short stays feasible for another control period, else
+  stops); stopping short holds whatever the agent does next, so it is preferred when both are
+  feasible. Only (b): it drives on without braking (braking would leave it standing in the
+  agent's lane). Neither: full braking (the lowest impact speed), reported. A risk that does not
+  cross (an agent alongside, ahead or oncoming) slows or stops by time to conflict as above.
+* Hysteresis: the mode only relaxes after ``resume_clear_s`` without the risk that set it (not
+  when going through: holding a stop there would stop the rover in the agent's lane).
+* Memory: obstacles that leave the input are kept for ``obstacle_memory_s`` (moving ones predicted
+  at constant velocity); one is kept for good only when it has been seen at the same place in
+  ``static_min_observations`` inputs spanning ``static_min_span_s`` and is known to be at rest.
+  A remembered obstacle at rest is forgotten at once when its sensor sees through it: a later
+  input of the same source reports something farther along a sight line that passes through the
+  remembered footprint within its height span (free-space evidence, like a costmap's ray-trace
+  clearing). A low object below the lowest beam close in is not seen through — the beams pass over
+  it — and stays remembered.
 
 Modes (``Mode``): cruise, slow, stop. The threat is an obstacle id, or one of ``ThreatMarker``
 (none, the end of the path, a phantom behind an occlusion). ``ControllerStatus`` names the
@@ -28,7 +48,7 @@ from pydrake.systems.framework import LeafSystem
 
 from lbdrake.comms.v2i_link import V2iStats
 from lbdrake.control.path import Path, pure_pursuit_steer
-from lbdrake.messages import ObstacleList
+from lbdrake.messages import Obstacle, ObstacleList
 from lbdrake.errors import ScenarioError
 
 
@@ -47,16 +67,36 @@ class ThreatMarker(enum.IntEnum):
     CAUTION = -3        # a phantom agent behind an occlusion
 
 
+class Decision(enum.IntEnum):
+    """Stop or go for a moving threat whose path crosses the rover's (``ControllerStatus.decision``)."""
+    NONE = 0            # no crossing threat: no decision (time to conflict rules, if a risk exists)
+    STOP_SHORT = 1      # it can stop short of the conflict zone with margin: it does
+    GO_THROUGH = 2      # it cannot, but clears the zone ahead of the agent with margin: no braking
+    NEITHER = 3         # neither is feasible: full braking (the lowest impact speed)
+
+
 # The ``status`` output: mode, threat id, free distance along the path (m), minimum predicted gap
 # (m), threat treated as at rest (0/1: also when only within its velocity uncertainty), where the
-# threat is (x, y), threat known to stand still (0/1: what the rover may wait for for good).
+# threat is (x, y), threat known to stand still (0/1: what the rover may wait for for good), and
+# the stop-or-go decision for the threat (``Decision``; 0 when no crossing threat was assessed).
 ControllerStatus = namedview("ControllerStatus", [
     "mode", "threat_id", "free_distance_m", "min_predicted_gap_m", "threat_at_rest", "threat_x", "threat_y",
-    "threat_stays"])
+    "threat_stays", "decision"])
 # The discrete state: the command, the status fields and when the current mode was last demanded.
 ControllerState = namedview("ControllerState", [
     "accel", "steer", "mode", "threat_id", "free_distance_m", "min_gap_m", "last_demanded_s", "threat_at_rest",
-    "threat_x", "threat_y", "threat_stays"])
+    "threat_x", "threat_y", "threat_stays", "decision"])
+
+# Below this crossing angle (sin 0.25: about 15 deg) an agent moves along the rover's path
+# (alongside, ahead, oncoming), not across it: there is no lane to stop short of or to clear.
+_MIN_CROSSING_SIN = 0.25
+# Arc-length step of the conflict-zone search (edges are interpolated between samples).
+_ZONE_STEP_M = 0.02
+# Below this speed the rover stands: outside the conflict zone, it has stopped short.
+_STANDSTILL_MPS = 0.05
+# A sight line counts as passing through a remembered footprint when it runs at least this far
+# inside it (not a graze of a corner).
+_MIN_SEE_THROUGH_M = 0.05
 
 
 @dc.dataclass
@@ -77,10 +117,26 @@ class ControllerConfig:
     slow_margin_s: float = 1.0
     slow_speed_fraction: float = 0.5
     resume_clear_s: float = 1.0
+    # Stop or go at a crossing: going through counts as feasible when the rover's rear clears the
+    # agent's lane at least this long before the agent's earliest arrival. It covers the error of
+    # the clearing-time model: the speed controller approaches cruise more slowly than the
+    # constant comfort acceleration assumed, and the command takes effect a control period late.
+    go_margin_s: float = 0.1
     # Moving obstacles that are no longer observed are kept (predicted at constant velocity)
-    # this long; obstacles known to be at rest are kept until observed again. A low object that
+    # this long; so is an obstacle at rest that has not (yet) proven static. A low object that
     # drops out of view close in (seed 003 §2.1.2) must not make the rover drive into it.
     obstacle_memory_s: float = 2.0
+    # An obstacle known to be at rest is remembered for good (until seen through) only once it
+    # has been seen at the same place (within static_place_tolerance_m of where it was first seen
+    # there) in static_min_observations inputs spanning static_min_span_s: a cart passing close in
+    # front, misreported as static for a scan or two, is not a wall. 3 inputs give two intervals
+    # of standing still; over 0.5 s anything faster than 0.1 / 0.5 = 0.2 m/s leaves the tolerance
+    # (a walker moves 0.6 m), while a low object ahead is in view for seconds before it drops out
+    # close in (the VLP-16 on the top mount, 0.586 m, lowest beam -15 deg, loses a 0.3 m object
+    # within (0.586 - 0.3) / tan 15 deg = 1.07 m of the sensor).
+    static_min_observations: int = 3
+    static_min_span_s: float = 0.5
+    static_place_tolerance_m: float = 0.1
     # Below this speed an obstacle counts as at rest.
     at_rest_speed_mps: float = 0.1
     # ... or below this many sigmas of its own velocity uncertainty.
@@ -120,10 +176,12 @@ class ControllerConfig:
             if f.name in ("stop_margin_m", "corridor_margin_m", "safety_distance_m", "slow_margin_s",
                           "resume_clear_s", "obstacle_memory_s", "at_rest_speed_mps", "overhead_clearance_m",
                           "caution_margin_m", "prediction_sigma_rate_mps", "prediction_sigmas", "phantom_half_width_m",
-                          "self_detection_margin_m"):
+                          "self_detection_margin_m", "go_margin_s", "static_min_span_s"):
                 ok = v >= 0
             elif f.name == "slow_speed_fraction":
                 ok = 0 < v <= 1
+            elif f.name == "static_min_observations":
+                ok = isinstance(v, int) and not isinstance(v, bool) and v >= 1
             else:
                 ok = v > 0
             if not ok:
@@ -142,14 +200,46 @@ class EgoGeometry:
         return math.hypot(self.half_length_m, self.half_width_m)
 
 
+@dc.dataclass(frozen=True)
+class Crossing:
+    """Where a moving obstacle's predicted path crosses the rover's, and what the rover can do
+    about it. Distances are the travel of the rover's body along its path from now."""
+    stop_room_m: float     # until its footprint comes within safety_distance_m of the agent's lane (<= 0: inside)
+    clear_m: float         # until its rear is past the lane's far edge (<= 0: through; inf: beyond reach)
+    arrival_s: float       # the agent's earliest arrival within safety_distance_m of the rover's corridor
+    clear_s: float         # the rover's time to clear: its response at its speed, then comfort acceleration
+    decision: Decision
+
+
+@dc.dataclass(frozen=True)
+class _Sighting:
+    """A remembered obstacle: its latest report, and how long it has been seen at one place."""
+    obstacle: Obstacle
+    anchor: tuple[float, float]      # where it was first seen at its current place
+    since_s: float                   # the capture time of that first sighting
+    count: int                       # inputs (distinct capture times) that saw it there
+
+
+@dc.dataclass(frozen=True)
+class _Memory:
+    sightings: tuple[_Sighting, ...] = ()
+
+    def __deepcopy__(self, memo):
+        return self                  # immutable
+
+
 class CollisionAwareController(LeafSystem):
     """Inputs: ``ego_state`` [x, y, yaw, vx, vy, yaw_rate] (estimate), ``obstacles`` (ObstacleList).
-    Outputs: ``command`` [accel, steer]; ``status`` (``ControllerStatus``)."""
+    Outputs: ``command`` [accel, steer]; ``status`` (``ControllerStatus``).
+
+    ``sensor_positions_B``: per obstacle source ("lidar", ...), where its sensor sits on the rover
+    (x, y, z in the body frame, z above the ground); the pole camera's is ``camera_position``
+    (world). Sources with a known position clear remembered obstacles they see through."""
 
     def __init__(self, config: ControllerConfig, path: Path, cruise_speed_mps: float,
                  ego: EgoGeometry, max_decel_mps2: float, max_accel_mps2: float,
                  stopping_distance, caution: str = "off", conflict_points=(), response_time_s: float = 0.15,
-                 camera_position=None, v2i_coverage_m=(), name: str = "controller"):
+                 camera_position=None, v2i_coverage_m=(), sensor_positions_B=None, name: str = "controller"):
         super().__init__()
         self.set_name(name)
         self._config = config
@@ -168,6 +258,7 @@ class CollisionAwareController(LeafSystem):
         self._v2i_coverage = [float(c) for c in v2i_coverage_m]
         # Where the infrastructure camera is (x, y, z), for telling its tracks of the rover itself.
         self._camera = None if camera_position is None else np.asarray(camera_position, float)
+        self._sensors_B = {k: np.asarray(p, float) for k, p in (sensor_positions_B or {}).items()}
         self._ego_state = self.DeclareVectorInputPort("ego_state", 6)
         self._obstacles = self.DeclareAbstractInputPort("obstacles", AbstractValue.Make(ObstacleList()))
         # Optional: visible length of each hidden approach, and the V2I link's stats.
@@ -178,9 +269,10 @@ class CollisionAwareController(LeafSystem):
         x0.free_distance_m = x0.min_gap_m = np.inf
         x0.last_demanded_s = -np.inf
         x0.threat_x = x0.threat_y = np.nan
+        x0.decision = Decision.NONE
         self._xd = self.DeclareDiscreteState(x0[:])
-        # Obstacles remembered from earlier inputs, by (source, id).
-        self._memory = self.DeclareAbstractState(AbstractValue.Make(ObstacleList()))
+        # Obstacles remembered from earlier inputs, by (source, id), with their sighting record.
+        self._memory = self.DeclareAbstractState(AbstractValue.Make(_Memory()))
         self.DeclarePeriodicDiscreteUpdateEvent(1.0 / config.rate_hz, 0.0, self._update)
         self.DeclarePeriodicUnrestrictedUpdateEvent(1.0 / config.rate_hz, 0.0, self._remember)
         # Forced versions, for unit tests and stepping by hand.
@@ -240,11 +332,12 @@ class CollisionAwareController(LeafSystem):
         return float(ds[first[j]]), still[idx[j]].id
 
     def moving_risk(self, t_now: float, s_body: float, speed: float, obstacles):
-        """Earliest predicted conflict with a moving obstacle: (time from now or inf, id, min gap)."""
+        """Predicted conflicts with moving obstacles, earliest first: ([(time from now, obstacle)],
+        min gap over all of them)."""
         cfg = self._config
         ts = np.arange(0.0, cfg.horizon_s + 1e-9, cfg.prediction_step_s)
         ego = self._path.points_at(s_body + speed * ts)
-        first, first_id, min_gap = math.inf, -1, math.inf
+        conflicts, min_gap = [], math.inf
         for ob in obstacles:
             if self._at_rest(ob):
                 continue
@@ -257,10 +350,8 @@ class CollisionAwareController(LeafSystem):
             min_gap = min(min_gap, float(gap.min()))
             hit = gap < cfg.safety_distance_m
             if np.any(hit):
-                t_c = float(ts[np.argmax(hit)])
-                if t_c < first:
-                    first, first_id = t_c, ob.id
-        return first, first_id, min_gap
+                conflicts.append((float(ts[np.argmax(hit)]), ob))
+        return sorted(conflicts, key=lambda c: c[0]), min_gap
 
     def caution_speed(self, context, s_body: float, speed: float) -> float:
         """Speed limit from the hidden approaches (inf when none applies)."""
@@ -309,26 +400,164 @@ class CollisionAwareController(LeafSystem):
             return self._response + (math.sqrt(v0 * v0 + 2 * a * rest) - v0) / a
         return self._response + (v_top - v0) / a + (rest - d_acc) / v_top
 
-    # -- update ----------------------------------------------------------------------------------
+    # -- stop or go ------------------------------------------------------------------------------
 
-    def _merged_obstacles(self, context) -> list:
-        """The current input plus remembered obstacles it no longer contains; obstacles whose
-        bottom is above the rover (a ceiling, a lintel, a sign) are not in its way."""
+    def crossing(self, t_now: float, s_body: float, speed: float, ob) -> Crossing | None:
+        """Stop or go for a moving obstacle whose predicted path (a lane as wide as its footprint
+        across its motion) crosses the rover's path ahead of it; None if it does not cross."""
+        cfg = self._config
+        v_a = np.asarray(ob.v_W, float)
+        if not np.any(v_a):
+            return None
+        u = v_a / np.linalg.norm(v_a)
+        n = np.array([-u[1], u[0]])
+        c0 = ob.predicted_center(t_now)
+        l_a, w_a = _extents_along(ob, u), _extents_along(ob, n)     # half length / half width of its lane
+        back = (self._ego.radius + ob.radius + cfg.safety_distance_m) / _MIN_CROSSING_SIN + _ZONE_STEP_M
+        reach = max(speed, self._cruise) * cfg.horizon_s + back
+        ds = np.arange(-back, reach, _ZONE_STEP_M)
+        p = self._path.points_at(s_body + ds)
+        h = self._path.headings_at(s_body + ds)
+        lateral, along = (p - c0) @ n, (p - c0) @ u
+        sin_cross = np.abs(np.cos(h) * n[0] + np.sin(h) * n[1])      # |heading . n|
+        # The rover's half extent across the agent's lane.
+        r_n = self._ego.half_length_m * sin_cross + self._ego.half_width_m * np.sqrt(np.maximum(1.0 - sin_cross ** 2, 0.0))
+        k = np.flatnonzero((lateral[:-1] * lateral[1:] <= 0.0) & (sin_cross[:-1] >= _MIN_CROSSING_SIN)
+                           & (along[:-1] >= -l_a))
+        if len(k) == 0:
+            return None
+        k0 = int(k[0])
+        gap = np.abs(lateral) - r_n - w_a               # rover footprint to the lane, across it
+        stop_room = _zone_edge(ds, gap - cfg.safety_distance_m, k0, -1)
+        clear = _zone_edge(ds, gap, k0, +1)
+        heading = float(h[k0])
+        arrival = self._arrival_time(t_now, ob, c0, p[k0], heading)
+        clear_s = self._time_to_drive(clear, speed) if clear > 0.0 else 0.0
+        return Crossing(stop_room, clear, arrival, clear_s, self._decide(speed, stop_room, clear, clear_s, arrival))
+
+    def _arrival_time(self, t_now: float, ob, c0, p_cross, heading: float) -> float:
+        """When the obstacle's footprint can first come within safety_distance_m of the rover's
+        corridor at the crossing: its predicted distance less prediction_sigmas times its
+        position sigma (growing with the age of the information, as in ``moving_risk``)."""
+        cfg = self._config
+        m = np.array([-math.sin(heading), math.cos(heading)])          # across the rover's path
+        offset, closing = float((c0 - p_cross) @ m), float(np.asarray(ob.v_W) @ m)
+        if offset * closing > 0.0:
+            closing = 0.0                                                 # moving away from the path
+        k = cfg.prediction_sigmas
+        sigma0 = ob.position_sigma + cfg.prediction_sigma_rate_mps * max(t_now - ob.stamp, 0.0)
+        room = (abs(offset) - self._ego.half_width_m - cfg.safety_distance_m - _extents_along(ob, m) - k * sigma0)
+        return float(max(room, 0.0) / max(abs(closing) + k * cfg.prediction_sigma_rate_mps, 1e-9))
+
+    def _decide(self, speed: float, stop_room: float, clear: float, clear_s: float, arrival: float) -> Decision:
+        """Stop short if it can (with stopping_need's margin), else go through if it clears
+        go_margin_s ahead of the agent's arrival, else neither."""
+        if clear <= 0.0:
+            return Decision.GO_THROUGH       # its rear is past the lane: braking cannot help
+        standing_outside = speed < _STANDSTILL_MPS and stop_room >= 0.0
+        if self.stopping_need(speed) <= stop_room or standing_outside:
+            return Decision.STOP_SHORT       # holds whatever the agent does next: preferred
+        if clear_s + self._config.go_margin_s <= arrival:
+            return Decision.GO_THROUGH
+        return Decision.NEITHER
+
+    def _goes_through(self, t: float, s_body: float, v: float, obstacles, threat: int) -> bool:
+        """Is ``threat`` a moving obstacle whose lane the rover can no longer stop short of but
+        clears ahead of it? (Then a stop held for it must be let go.)"""
+        ob = next((o for o in obstacles if o.id == threat and not self._at_rest(o)), None)
+        c = self.crossing(t, s_body, v, ob) if ob is not None else None
+        return c is not None and c.decision == Decision.GO_THROUGH
+
+    def _risk_mode(self, t: float, s_body: float, v: float, conflicts) -> tuple[Mode, int, Decision]:
+        """The mode the moving risks ask for, the threat that sets it and its stop-or-go decision."""
+        cfg = self._config
+        t_stop = self._stopping_distance(v) / max(v, 0.1)
+        mode, threat, decision, going = Mode.CRUISE, ThreatMarker.NONE, Decision.NONE, None
+        for t_c, ob in conflicts:
+            c = self.crossing(t, s_body, v, ob)
+            d = Decision.NONE if c is None else c.decision
+            if d == Decision.GO_THROUGH:
+                going = going if going is not None else ob.id
+                continue
+            near = t_c <= t_stop + cfg.slow_margin_s
+            if d == Decision.STOP_SHORT:
+                # Stop while stopping short is still feasible one control period from now.
+                near = near or c.stop_room_m - v / cfg.rate_hz < self.stopping_need(v)
+            m = Mode.STOP if near or d == Decision.NEITHER else Mode.SLOW
+            if m > mode or (m == mode and d > decision):
+                mode, threat, decision = m, ob.id, d
+        if going is not None:
+            if mode == Mode.STOP:
+                return Mode.STOP, threat, Decision.NEITHER     # a stop here stands in the lane it could clear
+            return Mode.CRUISE, going, Decision.GO_THROUGH     # slowing would eat the clearing margin
+        return mode, threat, decision
+
+    # -- memory ----------------------------------------------------------------------------------
+
+    def _current_obstacles(self, context) -> list:
+        """The input less what is not in the rover's way: obstacles whose bottom is above the
+        rover (a ceiling, a lintel, a sign) and the pole camera's tracks of the rover itself."""
         clear = self._ego.height_m + self._config.overhead_clearance_m
         t = context.get_time()
-        cfg = self._config
         px, py, _, vx, vy, _ = self._ego_state.Eval(context)
-        current = [o for o in self._obstacles.Eval(context)
-                   if o.z_range[0] <= clear and not self._is_self(o, px, py, vx, vy, t)]
+        return [o for o in self._obstacles.Eval(context)
+                if o.z_range[0] <= clear and not self._is_self(o, px, py, vx, vy, t)]
+
+    def _recall(self, context) -> tuple[list, _Memory]:
+        """The current input plus the remembered obstacles it no longer contains and that are
+        not forgotten; and the memory to keep."""
+        current = self._current_obstacles(context)
+        memory: _Memory = context.get_abstract_state(self._memory).get_value()
+        old = {(s.obstacle.source, s.obstacle.id): s for s in memory.sightings}
+        sightings = [self._sighted(old.get((o.source, o.id)), o) for o in current]
         keys = {(o.source, o.id) for o in current}
-        for o in context.get_abstract_state(self._memory).get_value():
-            if (o.source, o.id) in keys:
+        by_source = {}
+        for o in current:
+            by_source.setdefault(o.source, []).append(o)
+        obstacles = list(current)
+        for s in memory.sightings:
+            o = s.obstacle
+            if (o.source, o.id) in keys or self._forgotten(context, s, by_source.get(o.source, ())):
                 continue
-            # Kept for good only when known to stand still: a track whose speed is merely within
-            # its uncertainty (a short-lived ghost of a passing car) is forgotten like a moving one.
-            if self._known_at_rest(o) or t - o.stamp <= cfg.obstacle_memory_s:
-                current.append(o)
-        return current
+            obstacles.append(o)
+            sightings.append(s)
+        return obstacles, _Memory(tuple(sightings))
+
+    def _sighted(self, before: _Sighting | None, o) -> _Sighting:
+        if before is not None and o.stamp == before.obstacle.stamp:
+            return dc.replace(before, obstacle=o)                   # the same input again
+        if before is not None and math.dist(o.p_W, before.anchor) <= self._config.static_place_tolerance_m:
+            return _Sighting(o, before.anchor, before.since_s, before.count + 1)
+        return _Sighting(o, (float(o.p_W[0]), float(o.p_W[1])), o.stamp, 1)
+
+    def _proven_static(self, s: _Sighting) -> bool:
+        """Known to be at rest and seen at one place often and long enough to be remembered for good."""
+        cfg = self._config
+        return (self._known_at_rest(s.obstacle) and s.count >= cfg.static_min_observations
+                and s.obstacle.stamp - s.since_s >= cfg.static_min_span_s - 1e-9)
+
+    def _forgotten(self, context, s: _Sighting, returns) -> bool:
+        o = s.obstacle
+        if self._at_rest(o):
+            fresh = [q for q in returns if q.stamp > o.stamp]
+            origin = self._sensor_origin(context, o.source, fresh)
+            if origin is not None and any(_sight_line_through(origin, q, o) for q in fresh):
+                return True                                          # the sensor sees through it
+        return not self._proven_static(s) and context.get_time() - o.stamp > self._config.obstacle_memory_s
+
+    def _sensor_origin(self, context, source: str, fresh) -> np.ndarray | None:
+        """Where the sensor of ``source`` was (x, y, z) when it captured ``fresh``: the pole
+        camera's position, or the mount on the rover, placed by the estimate run back at its
+        velocity to the capture time."""
+        if source == "camera" and self._camera is not None:
+            return self._camera
+        p_B = self._sensors_B.get(source)
+        if p_B is None or not fresh:
+            return None
+        x, y, yaw, vx, vy, _ = self._ego_state.Eval(context)
+        dt = context.get_time() - max(q.stamp for q in fresh)
+        c, s = math.cos(yaw), math.sin(yaw)
+        return np.array([x - vx * dt + c * p_B[0] - s * p_B[1], y - vy * dt + s * p_B[0] + c * p_B[1], p_B[2]])
 
     def _is_self(self, ob, px: float, py: float, vx: float, vy: float, t: float) -> bool:
         """The pole camera sees the rover too: a camera track where the rover is is the rover
@@ -354,16 +583,16 @@ class CollisionAwareController(LeafSystem):
             return True
         return d < self._ego.radius + 2 * margin and math.hypot(ob.v_W[0] - vx, ob.v_W[1] - vy) < 0.6
 
+
     def _remember(self, context, state):
-        state.get_mutable_abstract_state(self._memory).set_value(
-            ObstacleList(tuple(self._merged_obstacles(context))))
+        state.get_mutable_abstract_state(self._memory).set_value(self._recall(context)[1])
 
     def _update(self, context, discrete_state):
         cfg = self._config
         x = ControllerState(context.get_discrete_state(self._xd).get_value().copy())
         mode_prev, last_high = int(x.mode), x.last_demanded_s
         px, py, yaw, vx, vy, _ = self._ego_state.Eval(context)
-        obstacles = self._merged_obstacles(context)
+        obstacles = self._recall(context)[0]
         t = context.get_time()
         speed = math.cos(yaw) * vx + math.sin(yaw) * vy
         s_body, _ = self._path.project((px, py))
@@ -373,41 +602,29 @@ class CollisionAwareController(LeafSystem):
             to_goal = self._path.length - (s_body + self._ego.half_length_m) + cfg.stop_margin_m
             if to_goal < free:
                 free, static_id = to_goal, ThreatMarker.GOAL
-        t_conflict, moving_id, min_gap = self.moving_risk(t, s_body, max(speed, 0.0), obstacles)
-
         v = max(speed, 0.0)
-        need = self.stopping_need(v)
+        conflicts, min_gap = self.moving_risk(t, s_body, v, obstacles)
+
         mode, threat = Mode.CRUISE, ThreatMarker.NONE
-        if free <= need:
+        if free <= self.stopping_need(v):
             mode, threat = Mode.STOP, static_id
-        if math.isfinite(t_conflict):
-            t_stop = self._stopping_distance(v) / max(v, 0.1)
-            risk_mode = Mode.SLOW if t_conflict > t_stop + cfg.slow_margin_s else Mode.STOP
-            if risk_mode > mode:
-                mode, threat = risk_mode, moving_id
-        # Hysteresis: relax to a lower mode only after resume_clear_s without the higher one.
-        if mode >= mode_prev:
+        risk_mode, risk_threat, decision = self._risk_mode(t, s_body, v, conflicts)
+        if risk_mode > mode or (decision == Decision.GO_THROUGH and mode == Mode.CRUISE):
+            mode, threat = risk_mode, risk_threat
+        if mode < mode_prev and decision != Decision.GO_THROUGH and self._goes_through(t, s_body, v, obstacles,
+                                                                                        int(x.threat_id)):
+            decision, threat = Decision.GO_THROUGH, int(x.threat_id)
+        going = decision == Decision.GO_THROUGH and mode < Mode.STOP
+        # Hysteresis: relax to a lower mode only after resume_clear_s without the higher one;
+        # not when going through (a held stop would stand in the agent's lane).
+        if mode >= mode_prev or going:
             last_high = t
         elif t - last_high < cfg.resume_clear_s:
             mode, threat = mode_prev, int(x.threat_id)
         else:
             last_high = t
 
-        v_caution = self.caution_speed(context, s_body, max(speed, 0.0))
-        if mode == Mode.STOP:
-            accel = -self._max_decel
-        else:
-            target = self._cruise * (cfg.slow_speed_fraction if mode == Mode.SLOW else 1.0)
-            if v_caution < target:
-                target = v_caution
-                mode = max(mode, Mode.SLOW)
-                threat = threat if threat >= 0 else ThreatMarker.CAUTION
-            accel = cfg.speed_gain_per_s * (target - speed)
-            accel = min(max(accel, -cfg.comfort_accel_mps2), min(cfg.comfort_accel_mps2, self._max_accel))
-            if speed > v_caution + 0.02:
-                # The caution limit is the fastest speed from which the rover can still stop
-                # short of the hidden lane: above it, only full braking keeps that true.
-                accel = -self._max_decel
+        accel, mode, threat = self._command(context, s_body, speed, mode, threat, going)
         steer = pure_pursuit_steer(px, py, yaw, self._path, cfg.lookahead_m, self._ego.wheelbase_m)
         ob = next((o for o in obstacles if o.id == threat), None)
         at_rest = threat == ThreatMarker.GOAL or (ob is not None and self._at_rest(ob))
@@ -418,7 +635,31 @@ class CollisionAwareController(LeafSystem):
         x.accel, x.steer, x.mode, x.threat_id = accel, steer, int(mode), int(threat)
         x.free_distance_m, x.min_gap_m, x.last_demanded_s = free, min_gap, last_high
         x.threat_at_rest, x.threat_x, x.threat_y, x.threat_stays = float(at_rest), where[0], where[1], float(stays)
+        x.decision = int(decision)
         discrete_state.get_mutable_vector(self._xd).SetFromVector(x[:])
+
+    def _command(self, context, s_body: float, speed: float, mode: Mode, threat: int,
+                 going: bool) -> tuple[float, Mode, int]:
+        """The acceleration for the mode (full braking to stop, the comfort acceleration towards
+        the mode's speed, and the caution limit), and the mode and threat caution may raise."""
+        cfg = self._config
+        v_caution = self.caution_speed(context, s_body, max(speed, 0.0))
+        if mode == Mode.STOP:
+            return -self._max_decel, mode, threat
+        target = self._cruise * (cfg.slow_speed_fraction if mode == Mode.SLOW else 1.0)
+        if v_caution < target:
+            target = v_caution
+            mode = max(mode, Mode.SLOW)
+            threat = threat if threat >= 0 and not going else ThreatMarker.CAUTION
+        accel = cfg.speed_gain_per_s * (target - speed)
+        accel = min(max(accel, -cfg.comfort_accel_mps2), min(cfg.comfort_accel_mps2, self._max_accel))
+        if speed > v_caution + 0.02:
+            # The caution limit is the fastest speed from which the rover can still stop
+            # short of the hidden lane: above it, only full braking keeps that true.
+            return -self._max_decel, mode, threat
+        if going:
+            accel = max(accel, 0.0)     # through the lane at its speed or faster: no braking
+        return accel, mode, threat
 
     def _calc_command(self, context, output):
         x = ControllerState(context.get_discrete_state(self._xd).get_value())
@@ -430,8 +671,86 @@ class CollisionAwareController(LeafSystem):
         status.mode, status.threat_id = x.mode, x.threat_id
         status.free_distance_m, status.min_predicted_gap_m = min(x.free_distance_m, 1e3), min(x.min_gap_m, 1e3)
         status.threat_at_rest, status.threat_x, status.threat_y = x.threat_at_rest, x.threat_x, x.threat_y
-        status.threat_stays = x.threat_stays
+        status.threat_stays, status.decision = x.threat_stays, x.decision
         output.SetFromVector(status[:])
+
+
+def _extents_along(ob, axis) -> float:
+    """Half extent of an obstacle's footprint rectangle along a unit axis (x, y)."""
+    c, s = math.cos(ob.yaw), math.sin(ob.yaw)
+    hx, hy = ob.half_extents
+    return hx * abs(c * axis[0] + s * axis[1]) + hy * abs(-s * axis[0] + c * axis[1])
+
+
+def _zone_edge(ds: np.ndarray, g: np.ndarray, k0: int, step: int) -> float:
+    """Where ``g`` (negative inside a zone that contains samples k0 and k0 + 1) first turns
+    non-negative going from the zone in direction ``step`` (-1: back, +1: ahead), linearly
+    interpolated between samples; the first (-1) or infinity (+1) when it stays inside."""
+    inside = g < 0.0
+    if step < 0:
+        out = np.flatnonzero(~inside[:k0 + 1])
+        if len(out) == 0:
+            return float(ds[0])
+        j = int(out[-1])                       # outside at j, inside at j + 1
+        a, b = j, j + 1
+    else:
+        out = np.flatnonzero(~inside[k0 + 1:])
+        if len(out) == 0:
+            return math.inf
+        b = k0 + 1 + int(out[0])               # inside at b - 1, outside at b
+        a = b - 1
+    if g[a] == g[b]:
+        return float(ds[b])
+    return float(ds[a] + (ds[b] - ds[a]) * (0.0 - g[a]) / (g[b] - g[a]))
+
+
+def _sight_line_through(origin, q, r) -> bool:
+    """Does a measured sight line from the sensor at ``origin`` (x, y, z) to the return ``q``
+    pass through obstacle ``r``'s footprint, within its height span, before reaching ``q``?
+    The rays to ``q`` end at its centre and at heights over its z range; returns or obstacles of
+    unknown height (an infinite top) prove nothing."""
+    if not (math.isfinite(q.z_range[1]) and math.isfinite(r.z_range[1])):
+        return False
+    o = np.asarray(origin[:2], float)
+    d = np.asarray(q.p_W, float) - o
+    length = float(np.linalg.norm(d))
+    if length <= q.radius + 1e-9:
+        return False
+    # The segment o + lam d in r's frame, clipped to its rectangle (slabs).
+    c, s = math.cos(r.yaw), math.sin(r.yaw)
+    rot = np.array([[c, s], [-s, c]])
+    a0, a1 = rot @ (o - np.asarray(r.p_W, float)), rot @ d
+    lo, hi = 0.0, 1.0 - q.radius / length                     # up to q's near side
+    for k in range(2):
+        h = r.half_extents[k]
+        if abs(a1[k]) < 1e-12:
+            if abs(a0[k]) > h:
+                return False
+            continue
+        t0, t1 = sorted(((-h - a0[k]) / a1[k], (h - a0[k]) / a1[k]))
+        lo, hi = max(lo, t0), min(hi, t1)
+    if (hi - lo) * length < _MIN_SEE_THROUGH_M:
+        return False
+    # Ray heights at lam: z0 + (zq - z0) lam for zq over q's z range; r spans [bottom, top].
+    z0 = float(origin[2])
+    return _heights_meet(z0, q.z_range, r.z_range, lo, hi)
+
+
+def _heights_meet(z0: float, zq, zr, lo: float, hi: float) -> bool:
+    """Is there a lam in [lo, hi] and a ray height between z0 + (zq[0] - z0) lam and
+    z0 + (zq[1] - z0) lam that lies within [zr[0], zr[1]]? (Both bounds are linear in lam, so
+    checking the interval's ends and the lams where a bound meets zr's ends suffices.)"""
+    cands = [lo, hi]
+    for zb in zq:
+        slope = zb - z0
+        if abs(slope) > 1e-12:
+            cands += [(zr_k - z0) / slope for zr_k in zr]
+    for lam in cands:
+        if lo - 1e-12 <= lam <= hi + 1e-12:
+            a, b = sorted((z0 + (zq[0] - z0) * lam, z0 + (zq[1] - z0) * lam))
+            if a <= zr[1] + 1e-9 and b >= zr[0] - 1e-9:
+                return True
+    return False
 
 
 def _rectangles_overlap(centres, headings, half, c_b, yaw_b, half_b) -> np.ndarray:

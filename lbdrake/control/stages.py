@@ -28,8 +28,11 @@ def response_time_s(dynamics: VehicleDynamicsConfig, config: ControllerConfig) -
 
 def make_controller(config: ControllerConfig, ego: Vehicle, cruise_speed_mps: float, dynamics: VehicleDynamicsConfig,
                     friction_mu: float, policy: Policy, approaches=(), camera_position=None,
-                    v2i_coverage_m=()) -> CollisionAwareController:
-    """The controller block for the rover (no wiring): usable on its own in unit tests."""
+                    v2i_coverage_m=(), sensor_positions_B=None) -> CollisionAwareController:
+    """The controller block for the rover (no wiring): usable on its own in unit tests.
+    ``sensor_positions_B``: per obstacle source, its sensor's position on the rover (body frame,
+    e.g. ``{"lidar": lidar.mount.xyz}``): remembered obstacles that sensor sees through are
+    forgotten (none given: only the memory's time and static-evidence rules apply)."""
     return CollisionAwareController(
         config, ego.path, cruise_speed_mps,
         EgoGeometry(ego.half_length, ego.half_width, dynamics.wheelbase_m, ego.height),
@@ -41,7 +44,8 @@ def make_controller(config: ControllerConfig, ego: Vehicle, cruise_speed_mps: fl
         conflict_points=[a.lane[0] for a in approaches] if policy.caution is not Caution.OFF else (),
         response_time_s=response_time_s(dynamics, config),
         camera_position=camera_position if policy.connected else None,
-        v2i_coverage_m=v2i_coverage_m if policy.caution is Caution.WHEN_V2I_STALE else ())
+        v2i_coverage_m=v2i_coverage_m if policy.caution is Caution.WHEN_V2I_STALE else (),
+        sensor_positions_B=sensor_positions_B)
 
 
 def add_controller(builder, controller: CollisionAwareController, inputs: ControllerInputs,

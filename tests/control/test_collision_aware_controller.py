@@ -1,5 +1,6 @@
 """CollisionAwareController through its ports (FixValue, forced updates)."""
 
+import dataclasses as dc
 import math
 
 import numpy as np
@@ -8,9 +9,10 @@ from pydrake.common.value import AbstractValue
 
 from lbdrake.comms.v2i_link import V2iStats
 from lbdrake.control.collision_aware_controller import (CollisionAwareController, ControllerConfig,
-                                                        ControllerStatus, EgoGeometry, Mode, ThreatMarker)
+                                                        ControllerStatus, Decision, EgoGeometry, Mode, ThreatMarker)
 from lbdrake.control.path import Path
 from lbdrake.messages import Obstacle, ObstacleList
+from lbdrake.sensors.lidar import MountConfig
 from lbdrake.vehicle.vehicle_forces import VehicleDynamicsConfig, stopping_distance
 
 DYN = VehicleDynamicsConfig()
@@ -175,11 +177,26 @@ def test_hysteresis_holds_stop_until_clear_long_enough():
     assert status.mode == Mode.CRUISE
 
 
+def _seen(c, ctx, ob, times, ego=(0, 0, 0, 1.2, 0, 0)):
+    """Steps the controller with ``ob`` captured at each of ``times`` (one input each)."""
+    status = None
+    for t in times:
+        _, status = _step(c, ctx, list(ego), [dc.replace(ob, stamp=t)], t=t)
+    return status
+
+
+def _observation_times(n, span):
+    """n inputs evenly over span seconds, from t = 0."""
+    return [span * k / max(n - 1, 1) for k in range(n)]
+
+
 def test_obstacle_at_rest_is_remembered_when_it_drops_out_of_view():
+    # Seen at one place in static_min_observations inputs over static_min_span_s: proven static.
+    cfg = ControllerConfig()
     c, ctx = _controller()
     parked = Obstacle(id=5, name="rc", source="lidar", stamp=0.0, p_W=(1.2, 0.0), yaw=-math.pi / 2,
                       half_extents=(0.225, 0.1))
-    _, status = _step(c, ctx, [0, 0, 0, 1.2, 0, 0], [parked], t=0.0)
+    status = _seen(c, ctx, parked, _observation_times(cfg.static_min_observations, cfg.static_min_span_s))
     assert status.mode == Mode.STOP and status.threat_at_rest == 1.0
     _, status = _step(c, ctx, [0.4, 0, 0, 0.0, 0, 0], [], t=5.0)     # out of view, long after
     assert status.mode == Mode.STOP and status.threat_id == 5
@@ -383,3 +400,210 @@ def test_camera_tracks_beyond_the_self_detection_margins_are_obstacles():
     expected = (x - r - math.hypot(0.25, 0.12)
                 - cfg.prediction_sigmas * cfg.prediction_sigma_rate_mps * cfg.horizon_s)
     assert status.min_predicted_gap_m == pytest.approx(expected, abs=1e-6)
+
+
+# -- stop or go at a crossing ----------------------------------------------------------------------
+# A car (0.45 x 0.2 m) crosses the rover's path (the x axis) heading -y at 3 m/s along x = x_lane;
+# the rover's body is at x = 0 at cruise (1.2 m/s). Its lane is 2 x 0.1 m wide across its motion.
+CAR_HALF_LENGTH, CAR_HALF_WIDTH, CAR_SPEED = 0.225, 0.1, 3.0
+V_EGO = 1.2
+
+
+def _crossing_car(x_lane, y0, v=CAR_SPEED, t=0.0):
+    return Obstacle(id=9, name="car", source="camera", stamp=t, p_W=(x_lane, y0), yaw=-math.pi / 2,
+                    half_extents=(CAR_HALF_LENGTH, CAR_HALF_WIDTH), v_W=(0.0, -v))
+
+
+def _stop_room(x_lane, cfg=ControllerConfig()):
+    """Body travel until the rover's front comes within safety_distance_m of the car's lane."""
+    return x_lane - CAR_HALF_WIDTH - cfg.safety_distance_m - EGO.half_length_m
+
+
+def _clearing_time(x_lane):
+    """Until the rover's rear is past the lane's far edge, at cruise (no acceleration needed)."""
+    return (x_lane + CAR_HALF_WIDTH + EGO.half_length_m) / V_EGO
+
+
+def _y_arriving_after(t_arrival, cfg=ControllerConfig()):
+    """Where the car's centre starts so that its front comes within safety_distance_m of the
+    rover's side at t_arrival, closing at its speed plus the growth of its prediction sigma."""
+    closing = CAR_SPEED + cfg.prediction_sigmas * cfg.prediction_sigma_rate_mps
+    return EGO.half_width_m + cfg.safety_distance_m + CAR_HALF_LENGTH + closing * t_arrival
+
+
+def _stop_or_go(x_lane, t_arrival):
+    c, ctx = _controller()
+    cmd, status = _step(c, ctx, [0, 0, 0, V_EGO, 0, 0], [_crossing_car(x_lane, _y_arriving_after(t_arrival))])
+    # A conflict is predicted at constant speed: the old time-to-conflict rule would brake.
+    assert status.min_predicted_gap_m < ControllerConfig().safety_distance_m
+    return cmd, status
+
+
+def test_stops_short_when_it_can_by_5_cm():
+    cfg = ControllerConfig()
+    x_lane = _need(V_EGO) + CAR_HALF_WIDTH + cfg.safety_distance_m + EGO.half_length_m + 0.05
+    assert _stop_room(x_lane) - _need(V_EGO) == pytest.approx(0.05)
+    # Clearing would also be feasible: stopping short is preferred (it holds whatever the car does).
+    cmd, status = _stop_or_go(x_lane, _clearing_time(x_lane) + cfg.go_margin_s + 0.2)
+    assert status.mode >= Mode.SLOW and cmd[0] < 0.0
+    assert status.decision == Decision.STOP_SHORT and status.threat_id == 9
+
+
+def test_goes_through_when_stopping_short_fails_by_5_cm_and_it_clears_ahead_of_the_car():
+    cfg = ControllerConfig()
+    x_lane = _need(V_EGO) + CAR_HALF_WIDTH + cfg.safety_distance_m + EGO.half_length_m - 0.05
+    assert _stop_room(x_lane) - _need(V_EGO) == pytest.approx(-0.05)
+    cmd, status = _stop_or_go(x_lane, _clearing_time(x_lane) + cfg.go_margin_s + 0.05)
+    assert status.mode == Mode.CRUISE and cmd[0] >= 0.0                      # no braking
+    assert status.decision == Decision.GO_THROUGH and status.threat_id == 9
+
+
+def test_brakes_when_it_can_neither_stop_short_nor_clear_ahead_of_the_car():
+    cfg = ControllerConfig()
+    x_lane = _need(V_EGO) + CAR_HALF_WIDTH + cfg.safety_distance_m + EGO.half_length_m - 0.05
+    cmd, status = _stop_or_go(x_lane, _clearing_time(x_lane) + cfg.go_margin_s - 0.05)
+    assert status.mode == Mode.STOP and cmd[0] == -2.5                        # the lowest impact speed
+    assert status.decision == Decision.NEITHER and status.threat_id == 9
+
+
+def test_a_stop_held_for_a_car_it_can_now_clear_ahead_of_is_let_go():
+    # First estimate: the car is fast (arrives before the rover clears): neither, full braking.
+    # The next estimate is slower: the rover clears ahead of it. The hysteresis must not hold the
+    # stop (resume_clear_s = 1 s): that would stand the rover in the car's lane.
+    cfg = ControllerConfig()
+    x_lane = _need(V_EGO) + CAR_HALF_WIDTH + cfg.safety_distance_m + EGO.half_length_m - 0.05
+    y0 = _y_arriving_after(_clearing_time(x_lane) + cfg.go_margin_s + 0.05)
+    c, ctx = _controller()
+    _, first = _step(c, ctx, [0, 0, 0, V_EGO, 0, 0], [_crossing_car(x_lane, y0, v=2 * CAR_SPEED)])
+    assert first.mode == Mode.STOP
+    cmd, status = _step(c, ctx, [0, 0, 0, V_EGO, 0, 0], [_crossing_car(x_lane, y0, t=0.02)], t=0.02)
+    assert status.mode == Mode.CRUISE and cmd[0] >= 0.0
+    assert first.decision == Decision.NEITHER and status.decision == Decision.GO_THROUGH
+
+
+def test_a_track_moving_along_the_path_gets_no_stop_or_go_decision():
+    # Alongside (parallel): there is no lane to stop short of or to clear; time to conflict rules.
+    cfg = ControllerConfig()
+    # As in test_older_information_predicts_a_smaller_gap: a conflict at the horizon for a track
+    # more than 1 s old.
+    k_rate = cfg.prediction_sigmas * cfg.prediction_sigma_rate_mps
+    lateral = cfg.safety_distance_m + EGO.radius + math.hypot(0.25, 0.12) + k_rate * (cfg.horizon_s + 1.0)
+    c, ctx = _controller()
+    _, status = _step(c, ctx, [0, 0, 0, 1.2, 0, 0], [_alongside(1.1, lateral)], t=2.0)
+    assert status.mode == Mode.SLOW and status.decision == Decision.NONE
+
+
+# -- memory: static on evidence, forgotten when seen through ---------------------------------------
+LIDAR_B = tuple(MountConfig().xyz)                 # the VLP-16 on the rover's top mount
+
+
+def _memory_controller(**cfg):
+    c = CollisionAwareController(ControllerConfig(**cfg), PATH, 1.2, EGO, max_decel_mps2=2.5,
+                                 max_accel_mps2=1.5, stopping_distance=lambda v: stopping_distance(v, DYN, MU),
+                                 sensor_positions_B={"lidar": LIDAR_B})
+    return c, c.CreateDefaultContext()
+
+
+def _cell(x, z_top, id=11, half=(0.1, 0.3)):
+    """A static lidar obstacle on the path at x (body at 0: within the stopping need)."""
+    return Obstacle(id=id, name="", source="lidar", stamp=0.0, p_W=(x, 0.0), yaw=0.0, half_extents=half,
+                    static=True, z_range=(0.0, z_top))
+
+
+def _far_wall(t, z_bottom, x=4.0, y=0.0):
+    """A piece of the far wall (straight ahead by default), seen by the lidar down to z_bottom."""
+    return Obstacle(id=12, name="", source="lidar", stamp=t, p_W=(x, y), yaw=0.0, half_extents=(0.15, 0.5),
+                    static=True, z_range=(z_bottom, 2.0))
+
+
+STANDING = [0, 0, 0, 0, 0, 0]
+X_OBJECT = 0.3 + 0.1 + 0.4                          # its near face 0.4 m in front of the rover
+
+
+def test_a_static_obstacle_seen_once_is_forgotten_after_the_memory_time():
+    cfg = ControllerConfig()
+    c, ctx = _memory_controller(resume_clear_s=0.0)
+    status = _seen(c, ctx, _cell(X_OBJECT, 1.7), [0.0], ego=STANDING)
+    assert status.mode == Mode.STOP and status.threat_id == 11
+    _, status = _step(c, ctx, STANDING, [], t=cfg.obstacle_memory_s - 0.1)
+    assert status.mode == Mode.STOP and status.threat_id == 11
+    _, status = _step(c, ctx, STANDING, [], t=cfg.obstacle_memory_s + 0.1)
+    assert status.mode == Mode.CRUISE
+
+
+@pytest.mark.parametrize("observations, span_s, kept", [
+    (ControllerConfig().static_min_observations, ControllerConfig().static_min_span_s, True),
+    (ControllerConfig().static_min_observations - 1, ControllerConfig().static_min_span_s, False),
+    (ControllerConfig().static_min_observations, ControllerConfig().static_min_span_s - 0.05, False)])
+def test_only_an_obstacle_seen_often_and_long_enough_at_one_place_is_kept_for_good(observations, span_s, kept):
+    c, ctx = _memory_controller(resume_clear_s=0.0)
+    _seen(c, ctx, _cell(X_OBJECT, 1.7), _observation_times(observations, span_s), ego=STANDING)
+    _, status = _step(c, ctx, STANDING, [], t=10.0)
+    assert (status.mode == Mode.STOP) == kept
+
+
+def test_one_that_moves_between_observations_is_not_kept_for_good():
+    cfg = ControllerConfig()
+    c, ctx = _memory_controller(resume_clear_s=0.0)
+    times = _observation_times(cfg.static_min_observations, cfg.static_min_span_s)
+    for k, t in enumerate(times):        # each input a little more than the tolerance further across
+        step = (cfg.static_place_tolerance_m + 0.01) * k
+        _, status = _step(c, ctx, STANDING, [dc.replace(_cell(X_OBJECT, 1.7), stamp=t, p_W=(X_OBJECT, step))], t=t)
+        assert status.mode == Mode.STOP and status.threat_id == 11      # still across the rover's corridor
+    _, status = _step(c, ctx, STANDING, [], t=10.0)
+    assert status.mode == Mode.CRUISE
+
+
+def test_a_low_object_below_the_beams_close_in_stays_remembered():
+    # Seed 003 §2.1.2: a 0.3 m object drops out of view close in; the far wall behind it is still
+    # seen, but every ray to it passes over the object: its lowest ray at the object's far face is
+    # above the object's top.
+    cfg = ControllerConfig()
+    z_top, half_x, wall_bottom, x_wall = 0.3, 0.1, 0.0, 4.0
+    lam = (X_OBJECT + half_x) / x_wall
+    assert LIDAR_B[2] + (wall_bottom - LIDAR_B[2]) * lam > z_top
+    c, ctx = _memory_controller(resume_clear_s=0.0)
+    times = _observation_times(cfg.static_min_observations, cfg.static_min_span_s)
+    _seen(c, ctx, _cell(X_OBJECT, z_top, half=(half_x, 0.3)), times, ego=STANDING)
+    for t in np.arange(times[-1] + 0.1, 10.0, 0.5):
+        _, status = _step(c, ctx, STANDING, [_far_wall(t, wall_bottom, x_wall)], t=t)
+        assert status.mode == Mode.STOP and status.threat_id == 11
+
+
+def test_a_remembered_obstacle_the_lidar_sees_through_is_forgotten():
+    # A 1.7 m cart that stood long enough to be proven static, then left: the next scan sees the
+    # far wall behind it with rays through the cart's height span (the ray to the wall's bottom is
+    # below 1.7 m where it crosses the cart's footprint).
+    cfg = ControllerConfig()
+    z_top, wall_bottom, x_wall = 1.7, 0.1, 4.0
+    assert LIDAR_B[2] + (wall_bottom - LIDAR_B[2]) * (X_OBJECT - 0.1) / x_wall < z_top
+    c, ctx = _memory_controller(resume_clear_s=0.0)
+    times = _observation_times(cfg.static_min_observations, cfg.static_min_span_s)
+    status = _seen(c, ctx, _cell(X_OBJECT, z_top), times, ego=STANDING)
+    assert status.mode == Mode.STOP
+    t = times[-1] + 0.1
+    _, status = _step(c, ctx, STANDING, [_far_wall(t, wall_bottom, x_wall)], t=t)
+    assert status.mode == Mode.CRUISE
+    # A wall off to the side (its sight line passes beside the cart) proves nothing: kept.
+    y_wall = 3.0
+    assert y_wall * (X_OBJECT - 0.1) / x_wall > 0.3                 # beside the cart's 0.3 m half width
+    c, ctx = _memory_controller(resume_clear_s=0.0)
+    _seen(c, ctx, _cell(X_OBJECT, z_top), times, ego=STANDING)
+    _, status = _step(c, ctx, STANDING, [_far_wall(t, wall_bottom, x_wall, y_wall)], t=t)
+    assert status.mode == Mode.STOP and status.threat_id == 11
+
+
+def test_a_passing_cart_reported_static_for_two_scans_does_not_hold_the_rover():
+    # Issue 13 defect 2: a tall cart passing close in front, split into static cells for two
+    # scans (0.1 s apart), then gone. The next scan sees the wall behind: released at once.
+    # Without any return behind it: released once the memory time has passed since its last scan.
+    cfg = ControllerConfig()
+    assert 2 < cfg.static_min_observations
+    for behind in (True, False):
+        c, ctx = _memory_controller(resume_clear_s=0.0)
+        status = _seen(c, ctx, _cell(X_OBJECT, 1.7), [0.0, 0.1], ego=STANDING)
+        assert status.mode == Mode.STOP
+        t_free = 0.2 if behind else 0.1 + cfg.obstacle_memory_s + 0.02
+        for t in np.arange(0.2, t_free + 1e-9, 0.02):
+            _, status = _step(c, ctx, STANDING, [_far_wall(round(t, 1), 0.1)] if behind else [], t=t)
+        assert status.mode == Mode.CRUISE
