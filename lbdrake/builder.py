@@ -21,6 +21,7 @@ from lbdrake.control.collision_aware_controller import CollisionAwareController
 from lbdrake.control.policy import Caution, Policy
 from lbdrake.control.stages import ControllerInputs, add_controller, make_controller
 from lbdrake.estimation.stages import Localization, LocalizationConfigs, LocalizationWiring, add_localization
+from lbdrake.mapping.prior_map import build_prior_map
 from lbdrake.perception.occlusion_monitor import pole_camera_lane_coverage
 from lbdrake.perception.oracle import OraclePerception
 from lbdrake.perception.stages import (OnboardPerception, add_occlusion_monitor, add_onboard_perception, add_oracle,
@@ -149,7 +150,8 @@ def _add_perception_channels(builder, world: World, s: Scenario, policy: Policy,
     """Onboard perception and the link: the obstacle channels the controller reads, merged."""
     if s.perception_source == "sensors":
         w.onboard = add_onboard_perception(builder, world, s.obstacle_detector, s.ego.stereo, w.lidars[0],
-                                           w.localization.deskew, w.localization.ego_state, s.seed)
+                                           w.localization.deskew, w.localization.ego_state, s.seed,
+                                           prior_map=_prior_map(world, s, w))
         w.channels["onboard"] = w.onboard.obstacles
         if policy.connected:
             w.infrastructure = add_infrastructure(builder, world, s.infrastructure_camera, s.v2i, s.seed)
@@ -171,6 +173,13 @@ def _add_perception_channels(builder, world: World, s: Scenario, policy: Policy,
         if w.infrastructure is not None and w.infrastructure.camera_detector is not None:
             recorded["pole_camera"] = w.infrastructure.camera_detector.GetOutputPort("tracks")
         w.detections = add_detection_recorder(builder, world, recorded, s.controller.rate_hz)
+
+
+def _prior_map(world: World, s: Scenario, w: _Wiring):
+    """The rover's map of the static world: localization's, or built (and cached) for perception."""
+    if w.localization.localization is not None:
+        return w.localization.localization.prior_map
+    return build_prior_map(world.inspector, world.static_poses, s.prior_map)
 
 
 def _make_controller(s: Scenario, policy: Policy, world: World, camera_raycaster) -> CollisionAwareController:

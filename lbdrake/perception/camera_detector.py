@@ -19,7 +19,9 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 from pydrake.systems.sensors import ImageRgba8U
 
+from lbdrake.errors import ScenarioError
 from lbdrake.perception import tracking
+from lbdrake.perception.latency_queue import LatencyQueue, QueueStats
 from lbdrake.geometry.camera import project
 from lbdrake.sensors.infrastructure_camera import PoleCameraConfig
 from lbdrake.messages import Obstacle, ObstacleList
@@ -35,6 +37,11 @@ class CameraDetectorConfig:
     # Footprint reported for a detection (the camera does not measure it): the RC car's.
     half_extents: list[float] = dc.field(default_factory=lambda: [0.25, 0.12])
     position_sigma_m: float = 0.05
+    # Detection + tracking time after the image is captured: each frame's tracks are released
+    # at its capture time + this (latency_queue.py), in order; at most max_queue_length frames
+    # in processing (0: no limit), the ones that find it full dropped and counted.
+    processing_latency_s: float = 0.0
+    max_queue_length: int = 0
     tracker: tracking.TrackerConfig = dc.field(default_factory=lambda: tracking.TrackerConfig(
         measurement_sigma_m=0.05, gate_m=1.5, max_coast_s=1.0))
 
@@ -44,6 +51,13 @@ class InfrastructureCameraConfig(PoleCameraConfig):
     """The infrastructure side of seed 003: the pole camera and its detector."""
 
     detector: CameraDetectorConfig = dc.field(default_factory=CameraDetectorConfig)
+
+    def validate(self, prefix: str = "infrastructure_camera") -> None:
+        super().validate(prefix)
+        d = self.detector
+        if not (math.isfinite(d.processing_latency_s) and d.processing_latency_s >= 0) or d.max_queue_length < 0:
+            raise ScenarioError(f"field '{prefix}.detector': processing_latency_s and max_queue_length "
+                                f"must be >= 0, got {d.processing_latency_s!r} and {d.max_queue_length!r}")
 
 
 @dc.dataclass
@@ -145,8 +159,9 @@ def expose(image_rgba: np.ndarray, brightness: float = 1.0, noise=None) -> np.nd
 
 
 class CameraDetector(LeafSystem):
-    """Input ``image`` (the pole camera, RGBA). Output ``tracks`` (ObstacleList, source
-    "camera", stamps = capture times) and ``detections`` (count in the newest frame)."""
+    """Input ``image`` (the pole camera, RGBA). Outputs ``tracks`` (ObstacleList, source
+    "camera", stamps = capture times; each frame's released ``processing_latency_s`` after its
+    capture) and ``queue_stats`` (QueueStats: frames waiting, released, dropped)."""
 
     def __init__(self, config: CameraDetectorConfig, rate_hz: float, brightness: float = 1.0,
                  noise_sigma: float = 0.0, seed: int = 0, calibration: CameraCalibration | None = None,
@@ -161,12 +176,20 @@ class CameraDetector(LeafSystem):
         self._seed = int(seed)
         self._rate = rate_hz
         self._image = self.DeclareAbstractInputPort("image", AbstractValue.Make(ImageRgba8U(1, 1)))
-        self._state = self.DeclareAbstractState(AbstractValue.Make(_DetState()))
+        queue = LatencyQueue(config.processing_latency_s, config.max_queue_length)
+        self._state = self.DeclareAbstractState(AbstractValue.Make(_DetState(queue=queue)))
         self.DeclarePeriodicUnrestrictedUpdateEvent(1.0 / rate_hz, 0.0, self._update)
         self.DeclareForcedUnrestrictedUpdateEvent(self._update)
+        ticket = {self.xa_ticket(), self.time_ticket()}
         self.DeclareAbstractOutputPort("tracks", lambda: AbstractValue.Make(ObstacleList()),
-                                       lambda c, o: o.set_value(c.get_abstract_state(self._state).get_value().tracks),
-                                       prerequisites_of_calc={self.xa_ticket()})
+                                       lambda c, o: o.set_value(self._queue(c).output(c.get_time(), ObstacleList())),
+                                       prerequisites_of_calc=ticket)
+        self.DeclareVectorOutputPort("queue_stats", len(QueueStats.get_fields()),
+                                     lambda c, o: o.SetFromVector(self._queue(c).stats(c.get_time())[:]),
+                                     prerequisites_of_calc=ticket)
+
+    def _queue(self, context) -> LatencyQueue:
+        return context.get_abstract_state(self._state).get_value().queue
 
     @property
     def calibration(self) -> CameraCalibration | None:
@@ -208,7 +231,8 @@ class CameraDetector(LeafSystem):
             out.append(Obstacle(id=_CAMERA_TRACK_ID_BASE + tr.id, name="", source="camera", stamp=tr.stamp,
                                 p_W=(float(tr.x[0]), float(tr.x[1])), yaw=yaw, half_extents=tuple(cfg.half_extents),
                                 v_W=v, position_sigma=tr.position_sigma, velocity_sigma=tr.velocity_sigma))
-        slot.set_value(_DetState(tracker, ObstacleList(tuple(out)), len(dets)))
+        queue = s.queue.advance(t).push(ObstacleList(tuple(out)), capture_s=t, produced_s=t)
+        slot.set_value(_DetState(tracker, queue, len(dets)))
 
 
 @dc.dataclass(frozen=True)
@@ -221,7 +245,7 @@ class _Det:
 @dc.dataclass(frozen=True)
 class _DetState:
     tracker: tracking.TrackerState = tracking.TrackerState()
-    tracks: ObstacleList = ObstacleList()
+    queue: LatencyQueue = LatencyQueue()     # of the frames' track lists
     detections: int = 0
 
     def __deepcopy__(self, memo):

@@ -3,28 +3,43 @@
 Pipeline per scan: points to the vehicle body frame (mount X_BS) -> drop the rover's own
 footprint, points beyond ``max_range_m`` and the ground (a height cut, or a RANSAC plane with
 Open3D ``segment_plane``) -> voxel downsampling -> Euclidean clustering with Open3D DBSCAN ->
-per cluster: point count, rings, centroid and oriented footprint (L-shape fit; OpenCV
-``minAreaRect`` for the extent) in the world frame from the vehicle pose input. Clusters with fewer than ``min_points`` points or
-``min_rings`` rings are dropped (a few points on one ring look like curbs and clutter; seed 003
-§2.1.2). Clusters larger than ``max_cluster_extent_m`` are structure (walls): they are split
-into grid cells and reported as static obstacles with ids fixed to their cell. The rest are
-tracked (constant-velocity Kalman filters) so that obstacles keep ids and get velocities.
+per cluster: point count, rings, centroid and oriented footprint (L-shape fit) in the world
+frame, placed with the vehicle pose at the scan's capture time (its end, where a deskewed scan's
+sensor frame is): the ``ego_state`` estimate at the processing tick, taken back along its own
+twist. Clusters with fewer than ``min_points``
+points or ``min_rings`` rings are dropped (a few points on one ring look like curbs and clutter;
+seed 003 §2.1.2).
+
+Structure (walls) is decided on lidar evidence only: a cluster whose lidar points span more than
+``max_cluster_extent_m`` (between the ``extent_percentile`` percentiles along its principal axes,
+so that a few outliers do not stretch an object into a wall) is split into grid cells and
+reported as static obstacles with ids fixed to their cell; stereo points alone never make
+structure (a cell of stereo points only is an object). The rest are tracked (constant-velocity
+Kalman filters) so that obstacles keep ids and get velocities; a cluster that lies on a static
+surface (along the line of a wall cell of the same scan, or on the prior structure) is a part of
+that surface whose visible extent slides with the viewpoint, and its tracker update says so
+(tracking.py: it never becomes a moving track along the surface). The prior structure is the
+prior map's points, given to the detector (``prior_structure``) when there is one.
+
+Each scan's result is released at its capture time + ``processing_latency_s`` through a
+latency queue (latency_queue.py): a lidar faster than the processing latency gets every scan
+through, in order; the ``obstacles`` output is the newest released result.
 """
 
 import dataclasses as dc
 import math
 
-import cv2
 import numpy as np
 import open3d as o3d
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import LeafSystem
 
-from lbdrake.geometry.open3d_threads import one_thread
-from lbdrake.perception import tracking
-from lbdrake.messages import STEREO_RING_OFFSET, LidarScan, Obstacle, ObstacleList
 from lbdrake.errors import ScenarioError
+from lbdrake.geometry.open3d_threads import one_thread
+from lbdrake.messages import STEREO_RING_OFFSET, LidarScan, Obstacle, ObstacleList
+from lbdrake.perception import tracking
+from lbdrake.perception.latency_queue import LatencyQueue, QueueStats
 
 _STRUCTURE_ID_BASE = 1_000_000
 _TRACK_ID_BASE = 100_000
@@ -45,29 +60,44 @@ class ObstacleDetectorConfig:
     # many of them counts as detected too.
     min_stereo_points: int = 15
     max_cluster_extent_m: float = 2.0
+    # The extent of a cluster's lidar points is measured between this percentile and 100 minus it.
+    extent_percentile: float = 2.0
     structure_cell_m: float = 1.0
+    # A cluster lies on a static surface when this fraction of its points is within
+    # surface_tolerance_m of it: of the line of a straight wall cell of the same scan whose
+    # centre is within surface_reach_m, or of the prior structure's points.
+    surface_tolerance_m: float = 0.15
+    surface_reach_m: float = 3.0
+    surface_fraction: float = 0.8
     # Half extents of the box around the body origin whose points are the rover itself.
     self_box_half_m: list[float] = dc.field(default_factory=lambda: [0.35, 0.28])
     # Detection + tracking time after the scan ends.
     processing_latency_s: float = 0.1
+    # Scans in processing at most (0: no limit); a scan that finds the queue full is dropped and
+    # counted (``queue_stats`` output).
+    max_queue_length: int = 0
     # Cluster centroids of partly seen objects wander by ~0.1-0.3 m from scan to scan (the lidar
-    # and stereo see different faces): a looser measurement model keeps their velocities calm.
+    # and stereo see different faces): a looser measurement model keeps their velocities calm. A
+    # velocity is trusted once it has predicted one more detection than the two that gave it.
     tracker: tracking.TrackerConfig = dc.field(
-        default_factory=lambda: tracking.TrackerConfig(measurement_sigma_m=0.15))
+        default_factory=lambda: tracking.TrackerConfig(measurement_sigma_m=0.15, velocity_checks=1))
 
     def validate(self, prefix: str) -> None:
         if self.ground_removal not in ("height", "ransac"):
             raise ScenarioError(f"field '{prefix}.ground_removal': 'height' or 'ransac', "
                                 f"got '{self.ground_removal}'")
         for name in ("max_range_m", "voxel_size_m", "cluster_eps_m", "max_cluster_extent_m",
-                     "structure_cell_m", "ransac_distance_m"):
+                     "structure_cell_m", "ransac_distance_m", "surface_tolerance_m"):
             if not getattr(self, name) > 0:
                 raise ScenarioError(f"field '{prefix}.{name}': must be > 0")
         for name in ("min_points", "min_rings"):
             if getattr(self, name) < 1:
                 raise ScenarioError(f"field '{prefix}.{name}': must be >= 1")
-        if self.processing_latency_s < 0 or self.ground_clearance_m < 0:
-            raise ScenarioError(f"field '{prefix}': latencies and clearances must be >= 0")
+        if not 0 <= self.extent_percentile < 50 or not 0 < self.surface_fraction <= 1:
+            raise ScenarioError(f"field '{prefix}': extent_percentile in [0, 50), surface_fraction in (0, 1]")
+        if (self.processing_latency_s < 0 or self.ground_clearance_m < 0 or self.max_queue_length < 0
+                or self.surface_reach_m < 0):
+            raise ScenarioError(f"field '{prefix}': latencies, clearances, reaches and queue lengths must be >= 0")
 
 
 @dc.dataclass(frozen=True)
@@ -81,33 +111,73 @@ class Cluster:
     height_m: float
     structure: bool = False      # a cell of a cluster too large to be an object (a wall)
     z_min: float = 0.0
+    # A structure cell's points on the ground: their principal direction and the RMS distance
+    # from the line through their centroid along it (a straight wall: ~the range noise).
+    line_dir: tuple | None = None
+    line_rms_m: float = math.inf
+    # An object lying on a static surface: that surface's direction on the ground.
+    surface_dir: tuple | None = None
 
 
-def segment(points_B: np.ndarray, rings: np.ndarray, X_WB: RigidTransform,
-            config: ObstacleDetectorConfig) -> list[Cluster]:
-    """Clusters of one scan's points (body frame) in the world frame."""
-    if len(points_B) == 0:
-        return []
-    p = points_B
+class PriorStructure:
+    """Static surfaces known before the run (the prior map's points above the ground cut), for
+    asking whether a cluster lies on one and along which direction."""
+
+    def __init__(self, points_W: np.ndarray, ground_clearance_m: float):
+        p = np.asarray(points_W, float).reshape(-1, 3)
+        self.xy = p[p[:, 2] >= ground_clearance_m, :2]
+
+    def direction_on(self, xy: np.ndarray, tolerance_m: float, fraction: float) -> tuple | None:
+        """The principal direction of the prior surface under the points ``xy`` if at least
+        ``fraction`` of them lie within ``tolerance_m`` of it, else None."""
+        lo, hi = xy.min(axis=0) - tolerance_m, xy.max(axis=0) + tolerance_m
+        near = self.xy[np.all((self.xy >= lo) & (self.xy <= hi), axis=1)]
+        if len(near) < 2:
+            return None
+        if len(xy) > 200:        # the fraction needs a sample, not every point
+            xy = xy[np.linspace(0, len(xy) - 1, 200).astype(int)]
+        d = np.linalg.norm(xy[:, None, :] - near[None, :, :], axis=2).min(axis=1)
+        if np.mean(d <= tolerance_m) < fraction:
+            return None
+        return _principal_axis(near)[0]
+
+
+def _principal_axis(xy: np.ndarray) -> tuple[tuple, float]:
+    """(unit direction of largest spread, RMS distance across it) of 2-D points."""
+    q = xy - xy.mean(axis=0)
+    w, V = np.linalg.eigh(q.T @ q / max(len(q), 1))
+    u = V[:, 1]
+    return (float(u[0]), float(u[1])), float(math.sqrt(max(w[0], 0.0)))
+
+
+def _remove_ground_and_self(p: np.ndarray, rings: np.ndarray, config: ObstacleDetectorConfig):
     r_xy = np.hypot(p[:, 0], p[:, 1])
     sx, sy = config.self_box_half_m
     keep = (r_xy <= config.max_range_m) & ~((np.abs(p[:, 0]) <= sx) & (np.abs(p[:, 1]) <= sy))
     if config.ground_removal == "height":
         keep &= p[:, 2] >= config.ground_clearance_m
-        p, rings = p[keep], rings[keep]
-    else:
-        p, rings = p[keep], rings[keep]
-        if len(p) > 3:
-            cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p))
-            plane, inliers = cloud.segment_plane(config.ransac_distance_m, 3, 100,
-                                                 probability=0.99999999)
-            if abs(plane[2]) > 0.9:   # a horizontal plane: the ground
-                mask = np.ones(len(p), bool)
-                mask[inliers] = False
-                n = np.asarray(plane[:3]) / np.linalg.norm(plane[:3]) * np.sign(plane[2])
-                height = (p @ n + plane[3] * np.sign(plane[2]) / np.linalg.norm(plane[:3]))
-                mask &= height >= config.ground_clearance_m
-                p, rings = p[mask], rings[mask]
+        return p[keep], rings[keep]
+    p, rings = p[keep], rings[keep]
+    if len(p) > 3:
+        cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p))
+        plane, inliers = cloud.segment_plane(config.ransac_distance_m, 3, 100, probability=0.99999999)
+        if abs(plane[2]) > 0.9:   # a horizontal plane: the ground
+            mask = np.ones(len(p), bool)
+            mask[inliers] = False
+            n = np.asarray(plane[:3]) / np.linalg.norm(plane[:3]) * np.sign(plane[2])
+            height = (p @ n + plane[3] * np.sign(plane[2]) / np.linalg.norm(plane[:3]))
+            mask &= height >= config.ground_clearance_m
+            p, rings = p[mask], rings[mask]
+    return p, rings
+
+
+def segment(points_B: np.ndarray, rings: np.ndarray, X_WB: RigidTransform,
+            config: ObstacleDetectorConfig, prior: PriorStructure | None = None) -> list[Cluster]:
+    """Clusters of one scan's points (body frame) in the world frame; objects that lie on a
+    static surface (a wall cell of this scan, or ``prior``) carry its direction."""
+    if len(points_B) == 0:
+        return []
+    p, rings = _remove_ground_and_self(points_B, rings, config)
     if len(p) < config.min_points:
         return []
     # DBSCAN on one point per voxel; every point then takes its voxel's label.
@@ -116,19 +186,37 @@ def segment(points_B: np.ndarray, rings: np.ndarray, X_WB: RigidTransform,
     labels = np.asarray(cloud.cluster_dbscan(config.cluster_eps_m, 2, print_progress=False))
     full_label = labels[inv.ravel()]
     R = X_WB.rotation().matrix()
-    out = []
+    found = []
     for lab in range(labels.max() + 1 if len(labels) else 0):
         m = full_label == lab
-        n = int(m.sum())
         r = rings[m]
         lidar_rings = len(np.unique(r[r < STEREO_RING_OFFSET]))
         stereo_points = int(np.count_nonzero(r >= STEREO_RING_OFFSET))
-        if n < config.min_points or (lidar_rings < config.min_rings and stereo_points < config.min_stereo_points):
+        if int(m.sum()) < config.min_points or (lidar_rings < config.min_rings
+                                                and stereo_points < config.min_stereo_points):
             continue
-        rings_seen = lidar_rings
-        pw = p[m] @ R.T + X_WB.translation()
-        out.extend(_footprints(pw, n, rings_seen, config))
-    return out
+        found.extend(_footprints(p[m] @ R.T + X_WB.translation(), r, lidar_rings, config))
+    cells = [c for c, _ in found if c.structure]
+    return [c if c.structure else dc.replace(c, surface_dir=_surface_dir(xy, cells, prior, config))
+            for c, xy in found]
+
+
+def _surface_dir(xy: np.ndarray, cells: list[Cluster], prior: PriorStructure | None,
+                 config: ObstacleDetectorConfig) -> tuple | None:
+    """The direction of the static surface the object's points ``xy`` lie on, or None: the line
+    of a straight wall cell of the same scan within reach, else the prior structure."""
+    tol, centre = config.surface_tolerance_m, xy.mean(axis=0)
+    for c in cells:
+        if (c.line_dir is None or c.line_rms_m > tol / 2
+                or math.dist(c.centroid_W[:2], centre) > config.surface_reach_m):
+            continue
+        normal = np.array([-c.line_dir[1], c.line_dir[0]])
+        across = np.abs((xy - np.asarray(c.centroid_W[:2])) @ normal)
+        if np.mean(across <= tol) >= config.surface_fraction:
+            return c.line_dir
+    if prior is not None:
+        return prior.direction_on(xy, tol, config.surface_fraction)
+    return None
 
 
 def l_shape_footprint(xy: np.ndarray, step_deg: float = 0.5, trim: float = 1.0) -> tuple:
@@ -176,29 +264,65 @@ def l_shape_footprint(xy: np.ndarray, step_deg: float = 0.5, trim: float = 1.0) 
     return (float(centre[0]), float(centre[1])), yaw, half
 
 
-def _footprints(pw: np.ndarray, n: int, rings: int, config) -> list[Cluster]:
-    (_, _), (w, h), _ = cv2.minAreaRect(pw[:, :2].astype(np.float32))
-    if max(w, h) <= config.max_cluster_extent_m:
-        xy = pw[:, :2]
-        if len(xy) > 400:     # the fit needs the shape, not every point
-            xy = xy[np.linspace(0, len(xy) - 1, 400).astype(int)]
-        centre, yaw, half = l_shape_footprint(xy)
-        return [Cluster(centre, yaw, half, tuple(pw.mean(axis=0)), n, rings, float(pw[:, 2].max()),
-                        z_min=float(pw[:, 2].min()))]
-    # Structure: one static footprint per occupied grid cell.
+def robust_box(xy: np.ndarray, percentile: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(principal axes as rows, low and high edges along them) of 2-D points, the edges at
+    ``percentile`` and 100 - ``percentile``: the span of the bulk of the points."""
+    u, _ = _principal_axis(xy)
+    axes = np.array([u, (-u[1], u[0])])
+    c = xy @ axes.T
+    lo, hi = np.percentile(c, [percentile, 100 - percentile], axis=0)
+    return axes, lo, hi
+
+
+def is_structure(lidar_xy: np.ndarray, config: ObstacleDetectorConfig) -> bool:
+    """A wall rather than an object: enough lidar points, whose robust span exceeds the largest
+    object (stereo points, and a few outliers of any sensor, do not count)."""
+    if len(lidar_xy) < config.min_points:
+        return False
+    _, lo, hi = robust_box(lidar_xy, config.extent_percentile)
+    return float(np.max(hi - lo)) > config.max_cluster_extent_m
+
+
+def _footprints(pw: np.ndarray, rings: np.ndarray, lidar_rings: int, config) -> list[tuple[Cluster, np.ndarray]]:
+    """One object, or the structure cells of a wall, of a cluster's world points ``pw``; each
+    with the ground points it was made of."""
+    lidar = rings < STEREO_RING_OFFSET
+    if not is_structure(pw[lidar, :2], config):
+        return [_object(pw, lidar_rings, config)]
+    # Structure: one static footprint per occupied grid cell with lidar returns in it.
     keys = _cell_keys(pw[:, :2], config.structure_cell_m)
     order = np.argsort(keys, kind="stable")
     bounds = np.flatnonzero(np.diff(keys[order])) + 1
     out = []
     for group in np.split(order, bounds):
         q = pw[group]
+        if not np.any(lidar[group]):
+            out.append(_object(q, lidar_rings, config))       # stereo alone makes no wall
+            continue
         lo, hi = q[:, :2].min(axis=0), q[:, :2].max(axis=0)
         c = 0.5 * (lo + hi)
         half = np.maximum(0.5 * (hi - lo), 0.05)
-        out.append(Cluster((float(c[0]), float(c[1])), 0.0, (float(half[0]), float(half[1])),
-                           tuple(q.mean(axis=0)), len(group), rings, float(q[:, 2].max()),
-                           structure=True, z_min=float(q[:, 2].min())))
+        u, rms = _principal_axis(q[:, :2])
+        out.append((Cluster((float(c[0]), float(c[1])), 0.0, (float(half[0]), float(half[1])),
+                            tuple(q.mean(axis=0)), len(group), lidar_rings, float(q[:, 2].max()),
+                            structure=True, z_min=float(q[:, 2].min()),
+                            line_dir=u if len(group) >= config.min_points else None, line_rms_m=rms), q[:, :2]))
     return out
+
+
+def _object(pw: np.ndarray, rings: int, config) -> tuple[Cluster, np.ndarray]:
+    """The footprint of the bulk of an object's points: those beyond its robust box (by more
+    than a voxel) are outliers (stereo mismatches), left out of the footprint and centroid."""
+    axes, lo, hi = robust_box(pw[:, :2], config.extent_percentile)
+    c = pw[:, :2] @ axes.T
+    inliers = np.all((c >= lo - config.voxel_size_m) & (c <= hi + config.voxel_size_m), axis=1)
+    q = pw[inliers] if np.count_nonzero(inliers) >= 3 else pw
+    xy = q[:, :2]
+    if len(xy) > 400:     # the fit needs the shape, not every point
+        xy = xy[np.linspace(0, len(xy) - 1, 400).astype(int)]
+    centre, yaw, half = l_shape_footprint(xy)
+    return (Cluster(centre, yaw, half, tuple(q.mean(axis=0)), len(pw), rings, float(q[:, 2].max()),
+                    z_min=float(q[:, 2].min())), q[:, :2])
 
 
 def _cell_keys(p: np.ndarray, cell: float) -> np.ndarray:
@@ -215,84 +339,115 @@ def structure_id(p_W, cell: float) -> int:
     return _STRUCTURE_ID_BASE + ((ix + 5000) * 10000 + (iy + 5000))
 
 
+def body_pose_at(ego_state, dt: float) -> RigidTransform:
+    """X_WB of a planar vehicle ``dt`` seconds after (dt < 0: before) its state [x, y, yaw,
+    vx_W, vy_W, yaw_rate], moving on with its twist (body-frame velocity and yaw rate) held
+    constant: along a circular arc, or a line when it does not turn."""
+    x, y, yaw, vx, vy, wz = (float(v) for v in ego_state)
+    c, s = math.cos(yaw), math.sin(yaw)
+    v_B = np.array([c * vx + s * vy, -s * vx + c * vy])
+    turn = wz * dt
+    if abs(turn) < 1e-9:
+        d_B = v_B * dt
+    else:
+        # The integral of R(w tau) v_B over tau in [0, dt].
+        sn, cs = math.sin(turn), math.cos(turn)
+        d_B = np.array([sn * v_B[0] - (1 - cs) * v_B[1], (1 - cs) * v_B[0] + sn * v_B[1]]) / wz
+    d_W = np.array([c * d_B[0] - s * d_B[1], s * d_B[0] + c * d_B[1]])
+    return RigidTransform(RotationMatrix.MakeZRotation(yaw + turn), [x + d_W[0], y + d_W[1], 0.0])
+
+
 class ObstacleDetector(LeafSystem):
     """Inputs: ``scan`` (LidarScan; raw or deskewed), ``ego_state`` [x, y, yaw, vx, vy,
-    yaw_rate] (estimate). Output: ``obstacles`` (ObstacleList, world frame, source "lidar")."""
+    yaw_rate] (estimate). Outputs: ``obstacles`` (ObstacleList, world frame, source "lidar"),
+    ``queue_stats`` (QueueStats: scans waiting, released, dropped).
+
+    ``prior_structure`` (N, 3 world points of the static surfaces, the prior map) lets a cluster
+    on a mapped surface be known as such; without it only the same scan's walls say so."""
 
     def __init__(self, config: ObstacleDetectorConfig, X_BS: RigidTransform, rate_hz: float,
-                 name: str = "obstacle_detector"):
+                 name: str = "obstacle_detector", prior_structure: np.ndarray | None = None):
         super().__init__()
         self.set_name(name)
         self._config = config
         self._X_BS = X_BS
+        self._prior = None
+        if prior_structure is not None:
+            self.set_prior_structure(prior_structure)
         self._scan = self.DeclareAbstractInputPort("scan", AbstractValue.Make(LidarScan.empty()))
         self._ego = self.DeclareVectorInputPort("ego_state", 6)
-        # State: (last processed scan stamp, tracker, pending result, its delivery time, delivered).
-        self._state = self.DeclareAbstractState(AbstractValue.Make(_DetectorState()))
+        # State: (last processed scan stamp, tracker, the latency queue of results).
+        queue = LatencyQueue(config.processing_latency_s, config.max_queue_length)
+        self._state = self.DeclareAbstractState(AbstractValue.Make(_DetectorState(queue=queue)))
         self.DeclarePeriodicUnrestrictedUpdateEvent(1.0 / rate_hz, 0.0, self._update)
         self.DeclareForcedUnrestrictedUpdateEvent(self._update)
+        ticket = {self.xa_ticket(), self.time_ticket()}
         self.DeclareAbstractOutputPort("obstacles", lambda: AbstractValue.Make(ObstacleList()),
-                                       self._calc, prerequisites_of_calc={self.xa_ticket(), self.time_ticket()})
+                                       self._calc, prerequisites_of_calc=ticket)
+        self.DeclareVectorOutputPort("queue_stats", len(QueueStats.get_fields()), self._calc_stats,
+                                     prerequisites_of_calc=ticket)
+
+    def set_prior_structure(self, points_W: np.ndarray) -> None:
+        """The static surfaces known beforehand (configuration: set before simulating)."""
+        self._prior = PriorStructure(points_W, self._config.ground_clearance_m)
 
     def detect(self, scan: LidarScan, X_WB: RigidTransform) -> list[Cluster]:
         points_B = scan.xyz.astype(float) @ self._X_BS.rotation().matrix().T + self._X_BS.translation()
         with one_thread():
-            return segment(points_B, scan.ring, X_WB, self._config)
+            return segment(points_B, scan.ring, X_WB, self._config, self._prior)
 
     def _update(self, context, state):
         slot = state.get_mutable_abstract_state(self._state)
         old: _DetectorState = slot.get_value()
         t = context.get_time()
-        delivered = old.delivered
-        if old.pending is not None and t + 1e-9 >= old.pending_time:
-            delivered = old.pending
+        queue = old.queue.advance(t)
         scan = self._scan.Eval(context)
         if len(scan) == 0 or scan.stamp == old.last_stamp:
-            slot.set_value(dc.replace(old, delivered=delivered,
-                                      pending=None if delivered is old.pending else old.pending))
+            slot.set_value(dc.replace(old, queue=queue))
             return
-        x, y, yaw = self._ego.Eval(context)[:3]
-        X_WB = RigidTransform(RotationMatrix.MakeZRotation(yaw), [x, y, 0.0])
-        clusters = self.detect(scan, X_WB)
+        # The deskewed points are in the sensor frame at the scan's end: place them with the
+        # vehicle pose then, not at this (later) tick.
         t_scan = scan.stamp + scan.period_s
+        clusters = self.detect(scan, body_pose_at(self._ego.Eval(context), t_scan - t))
+        tracker, result = self._obstacles(old.tracker, clusters, t_scan)
+        slot.set_value(_DetectorState(last_stamp=scan.stamp, tracker=tracker,
+                                      queue=queue.push(result, capture_s=t_scan, produced_s=t)))
+
+    def _obstacles(self, tracker_state, clusters: list[Cluster], t_scan: float):
+        """(tracker state, ObstacleList) of one scan's clusters: walls as static cells, the
+        rest through the tracker."""
         cfg = self._config
-        small = [c for c in clusters if not c.structure]
-        big = [c for c in clusters if c.structure]
-        tracker = tracking.step(old.tracker, small, t_scan, cfg.tracker)
-        obstacles = []
-        for c in big:
-            obstacles.append(Obstacle(id=structure_id(c.p_W, cfg.structure_cell_m), name="", source="lidar",
-                                      stamp=t_scan, p_W=c.p_W, yaw=c.yaw, half_extents=c.half_extents,
-                                      static=True, z_range=(c.z_min, c.height_m)))
+        tracker = tracking.step(tracker_state, [c for c in clusters if not c.structure], t_scan, cfg.tracker)
+        obstacles = [Obstacle(id=structure_id(c.p_W, cfg.structure_cell_m), name="", source="lidar",
+                              stamp=t_scan, p_W=c.p_W, yaw=c.yaw, half_extents=c.half_extents,
+                              static=True, z_range=(c.z_min, c.height_m))
+                     for c in clusters if c.structure]
         for tr in tracker.tracks:
             if tr.last_update != t_scan:
                 continue      # coasting tracks are the controller's memory to keep
-            known = tr.hits >= cfg.tracker.confirm_hits
+            known = tracking.velocity_trusted(tr, cfg.tracker)
             obstacles.append(Obstacle(id=_TRACK_ID_BASE + tr.id, name="", source="lidar", stamp=t_scan,
                                       p_W=(float(tr.x[0]), float(tr.x[1])), yaw=tr.yaw,
                                       half_extents=tr.half_extents,
                                       v_W=(float(tr.x[2]), float(tr.x[3])) if known else (0.0, 0.0),
                                       velocity_known=known,
                                       position_sigma=tr.position_sigma, velocity_sigma=tr.velocity_sigma))
-        result = ObstacleList(tuple(obstacles))
-        slot.set_value(_DetectorState(last_stamp=scan.stamp, tracker=tracker, pending=result,
-                                      pending_time=t + cfg.processing_latency_s, delivered=delivered))
+        return tracker, ObstacleList(tuple(obstacles))
 
     def _calc(self, context, output):
         s: _DetectorState = context.get_abstract_state(self._state).get_value()
-        if s.pending is not None and context.get_time() + 1e-9 >= s.pending_time:
-            output.set_value(s.pending)
-        else:
-            output.set_value(s.delivered)
+        output.set_value(s.queue.output(context.get_time(), ObstacleList()))
+
+    def _calc_stats(self, context, output):
+        s: _DetectorState = context.get_abstract_state(self._state).get_value()
+        output.SetFromVector(s.queue.stats(context.get_time())[:])
 
 
 @dc.dataclass(frozen=True)
 class _DetectorState:
     last_stamp: float = -1.0
     tracker: tracking.TrackerState = tracking.TrackerState()
-    pending: ObstacleList | None = None
-    pending_time: float = 0.0
-    delivered: ObstacleList = ObstacleList()
+    queue: LatencyQueue = LatencyQueue()
 
     def __deepcopy__(self, memo):
         return self

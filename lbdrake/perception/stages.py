@@ -88,13 +88,17 @@ class OnboardPerception:
 
 def add_onboard_perception(builder, world: World, detector_cfg: ObstacleDetectorConfig,
                            stereo_cfg: StereoCameraConfig, lidar, deskew: Deskew | None, ego_state,
-                           seed: int) -> OnboardPerception:
-    """Deskew (unless localization already deskews) -> [lidar + stereo fusion] -> detector."""
+                           seed: int, prior_map=None) -> OnboardPerception:
+    """Deskew (unless localization already deskews) -> [lidar + stereo fusion] -> detector. The
+    prior map's surfaces (``prior_map``) tell the detector which clusters are a wall seen at a
+    grazing angle, not a moving object."""
     if deskew is None:
         deskew = builder.AddSystem(Deskew(lidar.X_BS, name=f"{lidar.get_name()}_deskew"))
         builder.Connect(lidar.GetOutputPort("scan"), deskew.GetInputPort("scan"))
         builder.Connect(ego_state, deskew.GetInputPort("ego_state"))
-    detector = builder.AddSystem(ObstacleDetector(detector_cfg, lidar.X_BS, rate_hz=lidar.spec.rotation_rate_hz))
+    detector = builder.AddSystem(ObstacleDetector(
+        detector_cfg, lidar.X_BS, rate_hz=lidar.spec.rotation_rate_hz,
+        prior_structure=prior_map.points if prior_map is not None else None))
     detector_input = deskew.GetOutputPort("scan")
     stereo = stereo_points = None
     if stereo_cfg.enabled:

@@ -5,11 +5,16 @@ import math
 
 import numpy as np
 import pytest
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.sensors import ImageRgba8U
 
 from conftest import SCENARIOS
 from lbdrake.builder import build
+from lbdrake.errors import ScenarioError
 from lbdrake.geometry.camera import project
-from lbdrake.perception.camera_detector import apply_mlr, fit_mlr, grid_homography, to_ground
+from lbdrake.perception.camera_detector import (CameraCalibration, CameraDetector, CameraDetectorConfig, apply_mlr,
+                                               fit_mlr, grid_homography, to_ground)
+from lbdrake.perception.latency_queue import QueueStats
 from lbdrake.scenario import InfrastructureCameraConfig, load_scenario
 from lbdrake.sensors.infrastructure_camera import GRID_ORIGIN, GRID_POINTS, GRID_SIZE_M, camera_pose, intrinsics
 
@@ -61,3 +66,64 @@ def test_camera_detector_locates_the_rc_car_on_its_lane(connected_build):
             found += 1
             assert np.min(np.linalg.norm(xy - [1.75, y], axis=1)) < 0.15
     assert found >= 3
+
+
+def _synthetic_camera(latency_s, rate_hz):
+    """A camera detector on 64 x 64 images of grey ground, calibrated so that pixel (u, v) is the
+    ground point 0.05 (u, v) (homography diag(0.05, 0.05, 1), identity MLR)."""
+    background = np.full((64, 64, 3), 90, np.uint8)
+    cal = CameraCalibration(H=np.diag([0.05, 0.05, 1.0]), mlr=np.array([[0.0, 1, 0], [0, 0, 1]]),
+                            grid_residual_m=0.0, raw_error_m=0.0, corrected_error_m=0.0, background=background)
+    config = CameraDetectorConfig(processing_latency_s=latency_s)
+    return CameraDetector(config, rate_hz, calibration=cal), config
+
+
+def _frame(k):
+    """Frame k: a red 6 x 6 px car at u = 10 + 3 k (0.15 m per frame), v = 30."""
+    rgba = np.full((64, 64, 4), 255, np.uint8)
+    rgba[..., :3] = 90
+    rgba[30:36, 10 + 3 * k:16 + 3 * k, :3] = (220, 20, 20)
+    image = ImageRgba8U(64, 64)
+    image.mutable_data[:] = rgba
+    return image
+
+
+@pytest.mark.parametrize("latency_periods", [0.0, 0.5, 2.5])
+def test_camera_tracks_of_each_frame_are_released_at_its_capture_time_plus_the_latency(latency_periods):
+    # 10 Hz frames, frame k captured at tick k. A track is reported from its second frame
+    # (confirm_hits) on; frame k's tracks must be on the output from t_k + latency, the frame
+    # before's until just then. Latency 0 (the default) is the detector as it was: a frame's
+    # tracks on the output as soon as its tick has run.
+    rate_hz, n = 10.0, 6
+    period = 1.0 / rate_hz
+    latency = latency_periods * period
+    det, config = _synthetic_camera(latency, rate_hz)
+    sim = Simulator(det)
+    ctx = sim.get_mutable_context()
+    det.GetInputPort("image").FixValue(ctx, _frame(0))
+    sim.Initialize()
+    eps = 1e-6                   # an update at t takes effect as the simulator steps past t
+    release = [k * period + latency + eps for k in range(n)]
+    events = sorted([((k - 1) * period + 2 * eps, 0, k) for k in range(1, n)]       # frame k on the input
+                    + [(t, 1, k) for k, t in enumerate(release)]                   # at its release
+                    + [(t - 2 * eps, 2, k) for k, t in enumerate(release) if k])  # just before it
+    for t, kind, k in events:
+        sim.AdvanceTo(max(t, 0.0))
+        if kind == 0:
+            det.GetInputPort("image").FixValue(ctx, _frame(k))
+            continue
+        tracks = list(det.GetOutputPort("tracks").Eval(ctx))
+        frame = k if kind == 1 else k - 1          # at its release, or just before it
+        if frame < config.tracker.confirm_hits - 1:
+            assert tracks == [], f"frame {frame} reported at {t:.3f} s"
+            continue
+        (tr,) = tracks
+        assert tr.stamp == pytest.approx(frame * period), f"at {t:.3f} s"
+        assert tr.p_W[0] == pytest.approx(0.05 * (10 + 3 * frame + 3), abs=0.05)
+    stats = QueueStats(det.GetOutputPort("queue_stats").Eval(ctx))
+    assert stats.dropped == 0 and stats.released == n
+
+
+def test_a_negative_camera_processing_latency_is_refused_naming_its_field():
+    with pytest.raises(ScenarioError, match=r"infrastructure_camera.detector"):
+        load_scenario(FILE, "condition_3", ["policy: connected", "infrastructure_camera.detector.processing_latency_s: -0.1"])

@@ -1,6 +1,9 @@
 """The lidar obstacle detector through its ports: clustering and centroids, RANSAC ground removal,
-delivery after the processing latency, walls split into static cells, track confirmation and the
-L-shape yaw of a rotated box."""
+every scan released at its capture time + the processing latency (5, 10, 20 Hz, latency below and
+above the period; a bounded queue drops and counts), scans placed with the pose at their capture
+time, walls split into static cells, track confirmation, the L-shape yaw of a rotated box; walls
+seen at a grazing angle make no moving tracks while a crossing box does; stereo outliers do not
+make a passing object a wall, and stereo alone makes no structure."""
 
 import dataclasses as dc
 import math
@@ -8,12 +11,17 @@ import math
 import numpy as np
 import pytest
 from pydrake.common.value import AbstractValue
-from pydrake.geometry import Box
+from pydrake.geometry import Box, SceneGraph
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.analysis import Simulator
 
 from lidar_scenes import first_scan, lidar_detector_rig, lidar_rig
-from lbdrake.perception.obstacle_detector import ObstacleDetector, ObstacleDetectorConfig, structure_id
+from lbdrake.control.collision_aware_controller import ControllerConfig
+from lbdrake.mapping.prior_map import PriorMapConfig, build_prior_map
+from lbdrake.messages import STEREO_RING_OFFSET, LidarScan
+from lbdrake.perception.deskew import deskew, sensor_twist
+from lbdrake.perception.latency_queue import QueueStats
+from lbdrake.perception.obstacle_detector import ObstacleDetector, ObstacleDetectorConfig, body_pose_at, structure_id
 from lbdrake.perception.tracking import TrackerConfig
 from lbdrake.sensors.lidar import LidarConfig, MountConfig
 
@@ -26,14 +34,16 @@ def _scan_of(shapes, **lidar):
     return first_scan(sim, lidar_sys), lidar_sys.X_BS
 
 
-def _detect(config, scan, X_BS, t=0.0, detector=None, ctx=None):
-    """One forced update of a detector (a new one unless given) at time t on ``scan``."""
+def _detect(config, scan, X_BS, t=None, detector=None, ctx=None, state=(0, 0, 0, 0, 0, 0)):
+    """One forced update of a detector (a new one unless given) at time t (default: the scan's
+    end, its capture time) on ``scan``, the vehicle's estimated state ``state``."""
+    t = scan.stamp + scan.period_s if t is None else t
     if detector is None:
         detector = ObstacleDetector(config, X_BS, rate_hz=10.0)
         ctx = detector.CreateDefaultContext()
     ctx.SetTime(t)
     detector.GetInputPort("scan").FixValue(ctx, AbstractValue.Make(scan))
-    detector.GetInputPort("ego_state").FixValue(ctx, [0, 0, 0, 0, 0, 0])
+    detector.GetInputPort("ego_state").FixValue(ctx, np.asarray(state, float))
     detector.ExecuteForcedEvents(ctx)
     return list(detector.GetOutputPort("obstacles").Eval(ctx)), detector, ctx
 
@@ -87,22 +97,25 @@ def test_a_scan_is_delivered_once_its_capture_time_plus_the_latency_has_passed()
     assert [o.id for o in out()] == [ob.id]
 
 
-def test_in_a_diagram_a_scan_waits_for_the_next_detector_tick_then_the_latency():
+@pytest.mark.parametrize("latency", [0.05, 0.15])
+def test_in_a_diagram_a_scan_is_released_at_capture_plus_latency_or_at_the_tick_that_took_it(latency):
     # The lidar publishes its first revolution (stamp 0, captured by 1/f) at the first slice of the
     # next one, half a slice period later; the detector, ticking at the lidar's rate from t = 0,
-    # takes it up at its next tick and delivers it processing_latency_s after that tick.
-    latency = 0.05
+    # takes it up at its next tick. Its result is released processing_latency_s after the capture,
+    # or at that tick if the scan waited longer for it: 0.05 s (the tick), 0.15 s (the latency).
     sim, lidar, detector = lidar_detector_rig(LidarConfig(mount=MOUNT), BOX,
                                               ObstacleDetectorConfig(processing_latency_s=latency))
     period = 1.0 / lidar.spec.rotation_rate_hz
     published = period + 0.5 * period / lidar.pattern.slices
     tick = math.ceil(published / period - 1e-9) * period
+    release = max(period + latency, tick)
     ctx = sim.get_mutable_context()
     out = lambda: list(detector.GetOutputPort("obstacles").Eval(detector.GetMyContextFromRoot(ctx)))
-    for t in (period + latency, tick, tick + latency - 1e-3):
+    for t in (period, published, release - 1e-3):
         sim.AdvanceTo(t)
         assert out() == [], f"delivered at {t:.3f} s"
-    sim.AdvanceTo(tick + latency)
+    # (A periodic update at t takes effect as the simulator steps past t.)
+    sim.AdvanceTo(release + 1e-6)
     (ob,) = out()
     assert ob.stamp == pytest.approx(period)                   # the capture time: the scan's end
     assert math.dist(ob.p_W, (4.0, 1.0)) < 0.05
@@ -191,3 +204,290 @@ def test_l_shape_yaw_of_a_rotated_box_is_its_rotation(yaw_deg):
     assert abs(math.degrees(err)) < 1.0         # the fit searches yaw on a 0.5 deg grid
     assert ob.half_extents == pytest.approx((0.6, 0.3), abs=0.05)
     assert math.dist(ob.p_W, centre) < 0.05
+
+
+# --- The latency pipeline: every scan through, at its capture time + the latency -------------
+
+
+def _tick_run(config, rate_hz, n_scans, checks):
+    """A detector ticking at rate_hz (a Simulator) whose input holds, from just after tick k - 1
+    through tick k, the box scan re-stamped to end (be captured) at tick k. Returns the outputs
+    at the times ``checks`` and the final queue stats."""
+    period = 1.0 / rate_hz
+    scan0, X_BS = _scan_of(BOX)
+    detector = ObstacleDetector(config, X_BS, rate_hz=rate_hz)
+    sim = Simulator(detector)
+    ctx = sim.get_mutable_context()
+    detector.GetInputPort("ego_state").FixValue(ctx, np.zeros(6))
+    fix_scan = lambda k: detector.GetInputPort("scan").FixValue(
+        ctx, AbstractValue.Make(dc.replace(scan0, stamp=k * period - scan0.period_s)))
+    fix_scan(0)
+    sim.Initialize()
+    events = sorted([((k - 1) * period + 1e-7, 0, k) for k in range(1, n_scans)] + [(t, 1, t) for t in checks])
+    out = {}
+    for t, is_check, value in events:
+        sim.AdvanceTo(t)
+        if is_check:
+            out[value] = list(detector.GetOutputPort("obstacles").Eval(ctx))
+        else:
+            fix_scan(value)
+    stats = QueueStats(detector.GetOutputPort("queue_stats").Eval(ctx))
+    return out, stats
+
+
+@pytest.mark.parametrize("rate_hz", [5.0, 10.0, 20.0])
+@pytest.mark.parametrize("latency_periods", [0.5, 2.5])        # latency below and above the period
+def test_every_scan_is_released_at_its_capture_time_plus_the_latency(rate_hz, latency_periods):
+    # Scan k is captured (ends) at tick k and taken up at that tick; its obstacles must be on the
+    # output from capture + latency on, and the scan before's until a moment earlier. At 20 Hz a
+    # 0.125 s latency is longer than the period: one pending slot would never deliver anything.
+    period, n = 1.0 / rate_hz, 8
+    latency = latency_periods * period
+    config = ObstacleDetectorConfig(processing_latency_s=latency)
+    release = [k * period + latency for k in range(n)]
+    checks = [t - 1e-6 for t in release] + release
+    out, stats = _tick_run(config, rate_hz, n, checks)
+    for k, t in enumerate(release):
+        assert len(out[t]) == 1, f"scan {k}: {len(out[t])} obstacles on the output at its release {t:.3f} s"
+        (ob,) = out[t]
+        assert ob.stamp == pytest.approx(k * period), f"scan {k} at its release {t:.3f} s"
+        assert math.dist(ob.p_W, (4.0, 1.0)) < 0.05
+        before = [o.stamp for o in out[t - 1e-6]]
+        assert before == ([] if k == 0 else [pytest.approx((k - 1) * period)]), f"scan {k} early"
+    # In order, none dropped; all released by the last check.
+    assert (stats.dropped, stats.released, stats.pending) == (0, n, 0)
+
+
+def test_a_detector_queue_of_one_drops_the_scans_that_find_it_busy_and_counts_them():
+    # 20 Hz, latency two periods, at most one scan in processing: a scan is taken only once the
+    # one before is released, every ceil(latency / period) = 2nd; the others are dropped.
+    rate_hz, n = 20.0, 8
+    period = 1.0 / rate_hz
+    latency = 2 * period
+    config = ObstacleDetectorConfig(processing_latency_s=latency, max_queue_length=1)
+    taken = list(range(0, n, math.ceil(latency / period - 1e-9)))
+    checks = [k * period + latency for k in range(n)]
+    out, stats = _tick_run(config, rate_hz, n, checks)
+    delivered = []
+    for t in checks:
+        assert len(out[t]) == 1, f"{len(out[t])} obstacles on the output at {t:.3f} s"
+        (ob,) = out[t]
+        if not delivered or delivered[-1] != ob.stamp:
+            delivered.append(ob.stamp)
+    assert delivered == pytest.approx([k * period for k in taken])
+    assert stats.dropped == n - len(taken) and stats.released == len(taken)
+
+
+# --- Placing a scan with the vehicle pose at its capture time --------------------------------
+
+
+def test_a_wall_is_placed_where_it_is_while_the_rover_drives_at_speed():
+    # The lidar drives at v towards a wall whose face is at x = 3.5, range noise off. Its first
+    # scan is deskewed to its end (the capture time) with the true twist and taken up a period
+    # later, at the detector's next tick (as in a diagram), with the vehicle's state then. Placed
+    # with the pose of that tick, the face would come out v / f further away (0.25 m); placed with
+    # the pose at the scan's end it is where it is, to the detector's own resolution, half a voxel.
+    v, face = 2.5, 3.5
+    config = ObstacleDetectorConfig(processing_latency_s=0.0)
+    wall = [("wall", Box(0.2, 6.0, 1.5), RigidTransform([face + 0.1, 0.0, 0.75]))]
+    sim, lidar, _ = lidar_rig(LidarConfig(mount=MOUNT, range_noise=False), wall, v=(v, 0, 0), ground=True)
+    period = 1.0 / lidar.spec.rotation_rate_hz
+    scan = first_scan(sim, lidar)
+    t_tick = scan.stamp + scan.period_s + period
+    state = np.array([v * t_tick, 0.0, 0.0, v, 0.0, 0.0])
+    scan = deskew(scan, *sensor_twist(state, lidar.X_BS))
+    assert v * period > 2 * config.voxel_size_m            # the error the test must see
+    obstacles, _, _ = _detect(config, scan, lidar.X_BS, t=t_tick, state=state)
+    cells = [o for o in obstacles if o.static]
+    assert len(cells) >= 5
+    for o in cells:
+        assert abs(o.p_W[0] - face) <= config.voxel_size_m / 2, o
+
+
+def test_body_pose_at_follows_a_circular_arc_back_in_time():
+    # A vehicle on a circle of radius rho at speed v (yaw rate v / rho): its state at t, taken
+    # back by dt with its twist, is its analytic pose at t - dt.
+    rho, v, t, dt = 4.0, 2.0, 1.3, 0.15
+    w = v / rho
+
+    def on_circle(s):
+        yaw = w * s
+        return [rho * math.sin(yaw), rho * (1 - math.cos(yaw)), yaw, v * math.cos(yaw), v * math.sin(yaw), w]
+
+    X = body_pose_at(on_circle(t), -dt)
+    x, y, yaw = on_circle(t - dt)[:3]
+    assert X.translation() == pytest.approx([x, y, 0.0], abs=1e-9)
+    assert math.atan2(X.rotation().matrix()[1, 0], X.rotation().matrix()[0, 0]) == pytest.approx(yaw, abs=1e-9)
+
+
+# --- Static vs moving: walls seen at a grazing angle, a crossing box -------------------------
+
+DRIVE_MOUNT = MountConfig(xyz=[0.0, 0.0, 0.586], rpy_deg=[0, 0, 0])     # the rover's lidar mount
+AT_REST = ControllerConfig().at_rest_speed_mps
+
+
+def _prior_points(sim) -> np.ndarray:
+    """The prior map of a rig's static scene, as lbdrake samples it for localization."""
+    sg = next(s for s in sim.get_system().GetSystems() if isinstance(s, SceneGraph))
+    return build_prior_map(sg.model_inspector(), {}, PriorMapConfig(use_cache=False)).points
+
+
+def _drive_past(shapes, v, seconds, config, with_prior):
+    """A VLP-16 on the rover's mount driving at v along +x from the origin past static
+    ``shapes``; every scan deskewed to its end with the true twist and handed to a detector at its
+    capture time with the true state. Returns [(t, obstacles)] per scan."""
+    sim, lidar, _ = lidar_rig(LidarConfig(mount=DRIVE_MOUNT), shapes, v=(v, 0, 0), ground=True)
+    rate = lidar.spec.rotation_rate_hz
+    detector = ObstacleDetector(config, lidar.X_BS, rate_hz=rate,
+                                prior_structure=_prior_points(sim) if with_prior else None)
+    ctx = detector.CreateDefaultContext()
+    lctx = lidar.GetMyContextFromRoot(sim.get_context())
+    out = []
+    for k in range(1, int(seconds * rate) + 1):
+        sim.AdvanceTo((k + 0.75 / lidar.pattern.slices) / rate)
+        scan = lidar.GetOutputPort("scan").Eval(lctx)
+        t = scan.stamp + scan.period_s
+        state = np.array([v * t, 0.0, 0.0, v, 0.0, 0.0])
+        obstacles, _, _ = _detect(config, deskew(scan, *sensor_twist(state, lidar.X_BS)), lidar.X_BS,
+                                  t=t, detector=detector, ctx=ctx, state=state)
+        out.append((t, obstacles))
+    return out
+
+
+def _moving(obstacles):
+    return [o for o in obstacles if o.velocity_known and math.hypot(*o.v_W) > AT_REST]
+
+
+def _describe(obstacles) -> str:
+    return ", ".join(f"track at ({o.p_W[0]:.2f}, {o.p_W[1]:.2f}) moving at {math.hypot(*o.v_W):.2f} m/s"
+                     for o in obstacles)
+
+
+# The rover 0.36 m beside a wall face (where it stopped at the parked-car corner), at 1.2 m/s.
+# VLP-16 columns (0.2 deg apart) hit the wall r^2 dphi / d apart along it: beyond
+# r = sqrt(eps d / dphi) = 5.6 m that exceeds the clustering eps (0.3 m), while a column's rings
+# (2 deg apart) stay within eps of each other up to eps / 2 deg = 8.6 m: there the wall is a row of
+# small separate clusters at fixed azimuths, which slide along it with the rover.
+GRAZING_D, GRAZING_V = 0.36, 1.2
+
+
+def test_a_wall_seen_at_a_grazing_angle_beside_its_near_cells_makes_no_moving_track():
+    # The wall runs alongside from behind the rover: its near part is structure (cells) in every
+    # scan, and the far columns lie on those cells' line.
+    config = ObstacleDetectorConfig(processing_latency_s=0.0)
+    wall = [("wall", Box(20.0, 0.3, 2.0), RigidTransform([9.0, GRAZING_D + 0.15, 1.0]))]
+    runs = _drive_past(wall, GRAZING_V, 3.0, config, with_prior=False)
+    fragments = [o for _, obs in runs for o in obs if not o.static and abs(o.p_W[1] - GRAZING_D) < 0.1]
+    assert len(fragments) >= 10                     # the sliding columns are there, as objects
+    assert any(o.static for _, obs in runs for o in obs)
+    for t, obs in runs:
+        assert _moving(obs) == [], f"t = {t:.2f} s: {_describe(_moving(obs))}"
+
+
+def test_a_wall_seen_only_at_a_grazing_angle_is_no_moving_track_with_the_prior_map():
+    # The wall starts 6 m ahead: at first only its sliding columns and its end are seen, no cell
+    # of it in the same scan; the prior map (sampled from the same scene) says it is structure.
+    # Without the map the same scans do give moving tracks (what the map is for).
+    config = ObstacleDetectorConfig(processing_latency_s=0.0)
+    wall = [("wall", Box(20.0, 0.3, 2.0), RigidTransform([16.0, GRAZING_D + 0.15, 1.0]))]
+    without = _drive_past(wall, GRAZING_V, 1.5, config, with_prior=False)
+    assert not any(o.static for o in without[0][1])
+    assert any(_moving(obs) for _, obs in without)
+    for t, obs in _drive_past(wall, GRAZING_V, 1.5, config, with_prior=True):
+        assert _moving(obs) == [], f"t = {t:.2f} s: {_describe(_moving(obs))}"
+
+
+def test_a_box_crossing_in_front_of_a_wall_is_a_moving_track_with_its_speed_within_its_sigma():
+    # A 0.5 m box crosses 4 m ahead at 1.5 m/s, parallel to a mapped wall 3 m behind it (scanned
+    # afresh at each of its positions by a resting lidar): it is on no static surface, so it
+    # becomes a moving track whose speed is within its own sigma of the truth.
+    speed, period, y0 = 1.5, 0.1, 2.0
+    config = ObstacleDetectorConfig(processing_latency_s=0.0)
+    wall = ("wall", Box(0.3, 12.0, 2.0), RigidTransform([7.15, 0.0, 1.0]))
+    prior = _prior_points(lidar_rig(LidarConfig(mount=DRIVE_MOUNT), [wall], ground=True)[0])
+    detector = ctx = None
+    for k in range(20):
+        y = y0 - speed * k * period
+        box = ("box", Box(0.5, 0.5, 1.0), RigidTransform([4.0, y, 0.5]))
+        sim, lidar, _ = lidar_rig(LidarConfig(mount=DRIVE_MOUNT), [wall, box], ground=True)
+        if detector is None:
+            detector = ObstacleDetector(config, lidar.X_BS, rate_hz=1 / period, prior_structure=prior)
+            ctx = detector.CreateDefaultContext()
+        scan = dc.replace(first_scan(sim, lidar), stamp=k * period - period)
+        obstacles, _, _ = _detect(config, scan, lidar.X_BS, t=k * period, detector=detector, ctx=ctx)
+        (ob,) = [o for o in obstacles if not o.static]
+        # Between its seen face (x = 3.75, less the face's range noise) and its far side.
+        assert 3.75 - 0.1 <= ob.p_W[0] <= 4.25 and abs(ob.p_W[1] - y) < 0.3
+    assert ob.velocity_known
+    assert abs(math.hypot(*ob.v_W) - speed) <= ob.velocity_sigma
+    assert ob.v_W[1] < 0 and abs(ob.v_W[0]) <= ob.velocity_sigma
+
+
+# --- Structure on lidar evidence: stereo outliers do not make a passing object a wall --------
+
+
+def _stereo_points(p_S: np.ndarray) -> LidarScan:
+    """Stereo points in the lidar frame as LidarStereoFusion hands them on (ring >= offset)."""
+    n = len(p_S)
+    f32 = lambda a: np.asarray(a, np.float32)
+    return LidarScan(sensor="stereo", stamp=0.0, xyz=f32(p_S), intensity=f32(np.ones(n)),
+                     ring=(STEREO_RING_OFFSET + np.arange(n) % 8).astype(np.uint16),
+                     time=f32(np.full(n, 0.1)), range=f32(np.linalg.norm(p_S, axis=1)))
+
+
+def _fused(lidar: LidarScan, stereo: LidarScan) -> LidarScan:
+    cat = lambda a, b: np.concatenate([a, b])
+    return dc.replace(lidar, xyz=cat(lidar.xyz, stereo.xyz), intensity=cat(lidar.intensity, stereo.intensity),
+                      ring=cat(lidar.ring.astype(np.uint16), stereo.ring), time=cat(lidar.time, stereo.time),
+                      range=cat(lidar.range, stereo.range))
+
+
+def _front_face_and_streak(x_face, half_width, height, mount_z, streak_m):
+    """Stereo points every 5 cm on a face at x = x_face (sensor frame: z from the mount), plus an
+    outlier streak: matches along the ray through the face's edge, every 0.2 m (closer than the
+    clustering eps, so they chain to the object) out to ``streak_m`` behind it."""
+    ys, zs = np.meshgrid(np.arange(-half_width, half_width + 1e-9, 0.05), np.arange(0.2, height - 0.05, 0.05))
+    face = np.column_stack([np.full(ys.size, x_face), ys.ravel(), zs.ravel() - mount_z])
+    edge = np.array([x_face, half_width, 1.0 - mount_z])
+    ranges = np.linalg.norm(edge) + np.arange(0.2, streak_m + 1e-9, 0.2)
+    streak = edge / np.linalg.norm(edge) * ranges[:, None]
+    return np.vstack([face, streak]), len(streak)
+
+
+def test_a_tall_object_with_stereo_outliers_stays_one_object_and_a_wall_still_makes_cells():
+    # A 0.5 x 0.3 x 1.7 m cart 1 m ahead, its stereo points chained by a 2.6 m outlier streak to
+    # beyond the largest object: the lidar's points span 0.3 m, so it is one object, not walls, and
+    # its footprint is the cart's (the streak is outside the bulk of its points).
+    config = ObstacleDetectorConfig(processing_latency_s=0.0)
+    cart = [("cart", Box(0.5, 0.3, 1.7), RigidTransform([1.25, 0.0, 0.85]))]
+    lidar_scan, X_BS = _scan_of(cart)
+    stereo, streak = _front_face_and_streak(1.0, 0.15, 1.7, MOUNT.xyz[2], 2.6)
+    assert streak <= 0.05 * (len(lidar_scan) + len(stereo))          # "a few" outliers
+    assert math.dist(stereo[-1][:2], (1.25, 0.0)) > config.max_cluster_extent_m
+    obstacles, _, _ = _detect(config, _fused(lidar_scan, _stereo_points(stereo)), X_BS)
+    assert len(obstacles) == 1, f"{len(obstacles)} obstacles, {sum(o.static for o in obstacles)} of them static"
+    (ob,) = obstacles
+    assert not ob.static
+    u = np.array([math.cos(ob.yaw), math.sin(ob.yaw)])
+    w = np.array([-u[1], u[0]])
+    for a in (-1, 1):
+        for b in (-1, 1):          # every corner inside the cart's footprint, give or take a voxel
+            x, y = np.asarray(ob.p_W) + a * ob.half_extents[0] * u + b * ob.half_extents[1] * w
+            assert 1.0 - config.voxel_size_m <= x <= 1.5 + config.voxel_size_m
+            assert abs(y) <= 0.15 + config.voxel_size_m
+    # A 6 m wall, lidar and the same stereo points on its face, still becomes static cells.
+    wall = [("wall", Box(0.2, 6.0, 1.5), RigidTransform([3.6, 0.0, 0.75]))]
+    lidar_scan, _ = _scan_of(wall)
+    stereo, _ = _front_face_and_streak(3.5, 3.0, 1.5, MOUNT.xyz[2], 0.0)
+    obstacles, _, _ = _detect(config, _fused(lidar_scan, _stereo_points(stereo)), X_BS)
+    assert obstacles and all(o.static for o in obstacles)
+    assert math.floor(3.0 / config.structure_cell_m) * 2 <= len(obstacles)
+
+
+def test_stereo_points_alone_never_make_structure():
+    # The same 6 m face seen by the stereo camera only: an obstacle, but no static wall cells.
+    config = ObstacleDetectorConfig(processing_latency_s=0.0)
+    stereo, _ = _front_face_and_streak(3.5, 3.0, 1.5, MOUNT.xyz[2], 0.0)
+    empty, X_BS = _scan_of([])
+    obstacles, _, _ = _detect(config, _fused(empty, _stereo_points(stereo)), X_BS)
+    assert obstacles and not any(o.static for o in obstacles)

@@ -1,5 +1,7 @@
 """The camera tracker: constant-velocity Kalman tracks with gated association."""
 
+import math
+
 import numpy as np
 import pytest
 
@@ -25,3 +27,80 @@ def test_tracker_keeps_one_identity_through_a_half_second_gap():
     assert ids == {0}
     (tr,) = state.tracks
     assert tr.x[3] == pytest.approx(-3.0, abs=0.2)
+
+
+class _OnSurface(_Det):
+    def __init__(self, p, surface_dir):
+        super().__init__(p)
+        self.surface_dir = surface_dir
+
+
+def _track(detections, config, dt=0.1):
+    """Steps a tracker through one detection per period; returns the single track after each."""
+    state, tracks = tracking.TrackerState(), []
+    for k, d in enumerate(detections):
+        state = tracking.step(state, [d], k * dt, config)
+        (tr,) = state.tracks
+        tracks.append(tr)
+    return tracks
+
+
+@pytest.mark.parametrize("checks", [0, 1, 3])
+def test_a_velocity_is_trusted_once_it_has_predicted_velocity_checks_detections(checks):
+    # A steady 1 m/s mover: the first two detections give its velocity, each later one that falls
+    # where it predicted counts, so it is trusted from detection max(confirm_hits, 2 + checks) on.
+    cfg = tracking.TrackerConfig(confirm_hits=2, velocity_checks=checks)
+    tracks = _track([_Det((0.1 * k, 0.0)) for k in range(8)], cfg)
+    first = max(cfg.confirm_hits, 2 + checks)
+    assert [tracking.velocity_trusted(tr, cfg) for tr in tracks] == [k + 1 >= first for k in range(8)]
+    assert tracks[-1].x[2] == pytest.approx(1.0, abs=0.05)
+
+
+def test_a_detection_off_the_predicted_path_withdraws_the_trust_in_the_velocity():
+    # A steady 1 m/s mover along x, then one detection off its path across it, inside the
+    # association gate (so it is associated) but beyond the consistency gate: the velocity that
+    # failed to predict it is no longer trusted; with no checks required it would stay trusted.
+    # Its normalised innovation is set between the two gates from the constant-velocity model:
+    # S = (F P F^T + q^2 G G^T)_yy + sigma^2.
+    dt = 0.1
+    for checks, trusted_after in ((1, False), (0, True)):
+        cfg = tracking.TrackerConfig(measurement_sigma_m=0.05, velocity_checks=checks)
+        tracks = _track([_Det((0.1 * k, 0.0)) for k in range(10)], cfg, dt)
+        tr = tracks[-1]
+        assert tracking.velocity_trusted(tr, cfg)
+        F = np.eye(4)
+        F[0, 2] = F[1, 3] = dt
+        G = np.array([[dt * dt / 2, 0], [0, dt * dt / 2], [dt, 0], [0, dt]])
+        S_yy = (F @ tr.P @ F.T + cfg.accel_noise ** 2 * G @ G.T)[1, 1] + cfg.measurement_sigma_m ** 2
+        nis = 0.5 * (cfg.consistency_chi2 + cfg.gate_chi2)
+        offset = math.sqrt(nis * S_yy)
+        assert offset <= cfg.gate_m
+        state = tracking.TrackerState(tuple(tracks[-1:]), 1)
+        (after,) = tracking.step(state, [_Det((1.0, offset))], 10 * dt, cfg).tracks
+        assert after.hits == tr.hits + 1                     # associated
+        assert tracking.velocity_trusted(after, cfg) is trusted_after
+
+
+def test_a_detection_sliding_along_its_static_surface_gives_no_velocity_along_it():
+    # The visible part of a wall along x slides at 1.2 m/s (the viewpoint moves): on its surface,
+    # the position along it is not measured and the velocity along it forgotten, so the track
+    # stays where it began along the wall (while the part is within its gate), with no speed and
+    # no trusted velocity.
+    cfg = tracking.TrackerConfig(measurement_sigma_m=0.15, velocity_checks=1)
+    step = 0.12
+    n = math.ceil(cfg.gate_m / step)
+    tracks = _track([_OnSurface((step * k, 0.75), (1.0, 0.0)) for k in range(n)], cfg)
+    for tr in tracks:
+        assert tr.x[0] == pytest.approx(0.0) and tr.x[2] == pytest.approx(0.0)
+        assert not tracking.velocity_trusted(tr, cfg)
+    assert tracks[-1].x[1] == pytest.approx(0.75)
+
+
+def test_an_object_crossing_a_wall_line_keeps_its_velocity_across_it():
+    # An RC car driving at 3 m/s across the line of a wall (along -y, the wall along x), each
+    # detection flagged as on that line: the velocity across the surface is kept and trusted.
+    cfg = tracking.TrackerConfig(measurement_sigma_m=0.15, velocity_checks=1)
+    tracks = _track([_Det((1.75, 3.0 - 0.3 * k)) for k in range(6)]
+                    + [_OnSurface((1.75, 3.0 - 0.3 * k), (1.0, 0.0)) for k in range(6, 9)], cfg)
+    assert all(tracking.velocity_trusted(tr, cfg) for tr in tracks[6:])
+    assert tracks[-1].x[3] == pytest.approx(-3.0, abs=0.3)
