@@ -709,6 +709,7 @@ parked_car_onboard_cautious:
     setback_m: 0.75
     parked_cars:
     - [0.95, 3.3, 90.0]
+    lane_offset_m: 2.4
   policy: onboard_cautious
   perception_source: sensors
   localization: ekf
@@ -725,7 +726,7 @@ parked_car_onboard_cautious:
     speed_mps: 2.975
     dynamics: {wheelbase_m: 0.3, cg_to_front_axle_m: 0.15, max_accel_mps2: 4.0, max_decel_mps2: 4.0, dead_time_s: 0.02,
       lag_time_constant_s: 0.05}
-    start_s_m: -4.454
+    start_s_m: -6.066
   simulation: {duration_s: 10.0, end_when_junction_cleared: true}
 parked_car_connected:
   world: junction
@@ -735,6 +736,7 @@ parked_car_connected:
     setback_m: 0.75
     parked_cars:
     - [0.95, 3.3, 90.0]
+    lane_offset_m: 2.4
   policy: connected
   perception_source: sensors
   localization: ekf
@@ -751,5 +753,5 @@ parked_car_connected:
     speed_mps: 2.975
     dynamics: {wheelbase_m: 0.3, cg_to_front_axle_m: 0.15, max_accel_mps2: 4.0, max_decel_mps2: 4.0, dead_time_s: 0.02,
       lag_time_constant_s: 0.05}
-    start_s_m: -4.454
+    start_s_m: -6.066
   simulation: {duration_s: 10.0, end_when_junction_cleared: true}

@@ -46,7 +46,7 @@ from lbdrake.sensors.infrastructure_camera import check_sees_junction
 from lbdrake.sensors.lidar import LidarConfig
 from lbdrake.sensors.stereo_camera import StereoCameraConfig
 from lbdrake.vehicle.path_driver import SpeedProfile
-from lbdrake.worlds.junction import JunctionConfig, generate
+from lbdrake.worlds.junction import JunctionConfig, generate, world_file
 from lbdrake.vehicle.vehicle_forces import VehicleDynamicsConfig
 
 # The policies (onboard, onboard_cautious, connected, connected_cautious) are decoded in
@@ -493,9 +493,31 @@ def _check_perception_and_control(s: Scenario) -> None:
 
 
 # In this order: the first failing check names its field.
+def _check_placements(s: Scenario) -> None:
+    """No vehicle starts inside a wall, an object or another vehicle; no path leaves the world."""
+    world = str(world_file(s.junction)) if s.world == GENERATED_WORLD else s.world
+
+    def frozen(path):
+        return tuple(tuple(p) for p in path)
+
+    vehicles = [("ego", s.ego.name, s.ego.model, frozen(s.ego.path), s.ego.start_s_m)]
+    vehicles += [(f"agents[{i}]", a.name, a.model, frozen(a.path), a.start_s_m) for i, a in enumerate(s.agents)]
+    objects = [(f"static_objects[{i}]", o.name, o.model, tuple(o.pose)) for i, o in enumerate(s.static_objects)]
+    files = tuple((f, resolve_model_uri(f).stat().st_mtime_ns) for f in {world, *(v[2] for v in vehicles), *(o[2] for o in objects)})
+    _placements_checked(world, tuple(vehicles), tuple(objects), files)
+
+
+@functools.lru_cache(maxsize=256)
+def _placements_checked(world: str, vehicles: tuple, objects: tuple, files: tuple) -> None:
+    """check_placements, once per set of inputs (``files``: the model files and their versions)."""
+    from lbdrake.vehicle.placement import check_placements
+
+    check_placements(world, vehicles, objects)
+
+
 _CHECKS = (_check_modes, _check_localization, _check_world, _check_simulation, _check_ego,
            _check_lidars, _check_agents_and_objects, _check_infrastructure, _check_approaches,
-           _check_perception_and_control)
+           _check_perception_and_control, _check_placements)
 
 
 def _validate(s: Scenario) -> None:

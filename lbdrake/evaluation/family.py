@@ -74,9 +74,12 @@ class FamilyCase:
         elif self.kind == "T" and len(self.agents) > 1:
             j.update(approach_arms=["hidden", "opposite"])
         if self.parked_car:
-            # Along the inside corner in the hidden arm, as seed 003 figure 3 places one.
+            # Along the inside corner in the hidden arm, as seed 003 figure 3 places one (x 0.05..1.85,
+            # models/parked_car.sdf is 1.8 m wide), the agents' lane beside it at x 2.4 (as
+            # diagrams/blind_corner.yaml's parked_car_occluder).
             y = self.setback_m + 2.55
             j["parked_cars"] = [[0.95, y if self.side == "left" else -y, 90.0]]
+            j["lane_offset_m"] = 2.4
         return j
 
 

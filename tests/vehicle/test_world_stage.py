@@ -90,3 +90,24 @@ def test_plain_model_paths_resolve_relative_to_the_scenario_file(tmp_path, monke
     monkeypatch.chdir(SCENARIOS)                    # anywhere but the scenario's folder
     s = load_scenario(p, "s")
     assert s.static_objects[0].model == str(tmp_path / "models" / "my_car.sdf")
+
+
+@pytest.mark.parametrize("overrides, field, inside", [
+    # The RC car's front 1.2 m past the corner on a path 0.5 m from it: its body covers the
+    # rover's front (the rover's front is 0.5 m before the corner line, x -0.5).
+    (["agents[0].path: [[-0.6, 0.75], [-0.6, -12.0]]", "agents[0].start_s_m: 1.0"], "agents[0].start_s_m", "'rover'"),
+    # The rover's front 6.3 m along its path: through the far wall (its face at x 6).
+    (["ego.start_s_m: 6.3"], "ego.start_s_m", "far_wall"),
+    # A parked car placed on the rover.
+    (["static_objects: [{name: parked, pose: [-0.8, 0.0, 0.0]}]"], "ego.start_s_m", "static object 'parked'"),
+])
+def test_a_start_inside_something_is_rejected_naming_the_field(overrides, field, inside):
+    with pytest.raises(ScenarioError) as e:
+        load_scenario(SCENARIOS / "blind_corner.yaml", "condition_3", ORACLE + overrides)
+    text = str(e.value)
+    assert f"field '{field}'" in text and "starts inside" in text and inside in text and "\n" not in text
+
+
+def test_a_path_that_leaves_the_world_is_rejected():
+    with pytest.raises(ScenarioError, match=r"field 'agents\[0\].path': point \[1.75, -80\] of rc_car's path leaves the world"):
+        load_scenario(SCENARIOS / "blind_corner.yaml", "condition_3", ORACLE + ["agents[0].path: [[1.75, 0.75], [1.75, -80.0]]"])

@@ -1,0 +1,122 @@
+"""Checks of where the vehicles start, before anything is simulated: no vehicle starts inside a
+wall, a static object or another vehicle, and no path leaves the world. Used by the scenario's
+validation (a mistake here would otherwise be reported as a collision at t = 0.001 s)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from pydrake.geometry import SceneGraph
+from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.multibody.parsing import Parser
+from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
+from pydrake.multibody.tree import PlanarJoint
+from pydrake.systems.framework import DiagramBuilder
+
+from lbdrake.control.path import Path
+from lbdrake.errors import ScenarioError
+from lbdrake.geometry.bodies import body_samples, footprint
+from lbdrake.paths import add_lbdrake_package, resolve_model_uri
+
+# How far a path may run beyond the world's geometry (m): the approach of a road past its walls.
+PATH_MARGIN_M = 2.0
+# Penetrations shallower than this are contact (a vehicle on a collision ground), not overlap.
+TOUCH_M = 0.01
+
+
+def check_placements(world_file: str, vehicles, static_objects) -> None:
+    """``vehicles``: (field prefix, name, model, path, start_s_m) for the rover and each agent;
+    ``static_objects``: (field prefix, name, model, pose [x, y, yaw_deg]). Raises ScenarioError
+    naming the field of the first vehicle or object that overlaps something at its start, or of
+    a path that leaves the world."""
+    builder = DiagramBuilder()
+    plant, scene_graph = AddMultibodyPlantSceneGraph(builder, time_step=0.0)
+    parser = Parser(plant)
+    parser.SetAutoRenaming(True)
+    add_lbdrake_package(parser.package_map())
+    (world,) = parser.AddModels(str(resolve_model_uri(world_file)))
+    loaded = []
+    for prefix, name, model, path, start_s in vehicles:
+        (instance,) = parser.AddModels(str(resolve_model_uri(model)))
+        body = plant.GetBodyByName("body", instance)
+        joint = plant.AddJoint(PlanarJoint(f"{name}_planar", plant.world_frame(), body.body_frame()))
+        loaded.append((prefix, name, body, joint, Path(path), start_s))
+    owners = {}
+    for prefix, name, model, pose in static_objects:
+        (instance,) = parser.AddModels(str(resolve_model_uri(model)))
+        body = plant.GetBodyByName("body", instance)
+        plant.WeldFrames(plant.world_frame(), body.body_frame(),
+                         RigidTransform(RotationMatrix.MakeZRotation(math.radians(pose[2])), [pose[0], pose[1], 0.0]))
+        owners[instance] = (f"{prefix}.pose", f"static object '{name}'")
+    plant.Finalize()
+    _check_paths_in_world(plant, scene_graph, world, loaded)
+    diagram = builder.Build()
+    context = diagram.CreateDefaultContext()
+    plant_context = plant.GetMyMutableContextFromRoot(context)
+    for prefix, name, body, joint, path, start_s in loaded:
+        centre, half = footprint(body_samples(plant, scene_graph, body, 0.05))
+        s_body = start_s - float(centre[0] + half[0])      # start_s is the front's arc length
+        p = path.point_at(s_body)
+        joint.set_pose(plant_context, [float(p[0]), float(p[1])], path.heading_at(s_body))
+        owners[body.model_instance()] = (f"{prefix}.start_s_m", f"'{name}'")
+    _report_overlaps(plant, scene_graph, context, owners, world)
+
+
+def _check_paths_in_world(plant, scene_graph: SceneGraph, world, loaded) -> None:
+    lo, hi = _world_extent(plant, scene_graph, world)
+    for prefix, name, _, _, path, _ in loaded:
+        for p in path.points:
+            if np.any(p < lo[:2] - PATH_MARGIN_M) or np.any(p > hi[:2] + PATH_MARGIN_M):
+                raise ScenarioError(f"field '{prefix}.path': point [{p[0]:g}, {p[1]:g}] of {name}'s path leaves the world "
+                                    f"(its geometry spans x {lo[0]:.1f}..{hi[0]:.1f}, y {lo[1]:.1f}..{hi[1]:.1f} m)")
+
+
+def _world_extent(plant, scene_graph, world) -> tuple[np.ndarray, np.ndarray]:
+    """Bounding box of the world model's geometry (collision and visual, e.g. its ground tiles)."""
+    inspector = scene_graph.model_inspector()
+    ctx = plant.CreateDefaultContext()
+    pts = []
+    for index in plant.GetBodyIndices(world):
+        body = plant.get_body(index)
+        X_WB = plant.EvalBodyPoseInWorld(ctx, body)
+        fid = plant.GetBodyFrameIdIfExists(index)
+        if fid is None:
+            continue
+        for gid in inspector.GetGeometries(fid):
+            from lbdrake.geometry.scene_raycaster import shape_to_open3d
+            try:
+                v = np.asarray(shape_to_open3d(inspector.GetShape(gid)).vertices)
+            except ValueError:
+                continue
+            X = X_WB @ inspector.GetPoseInFrame(gid)
+            pts.append(v @ X.rotation().matrix().T + X.translation())
+    if not pts:
+        return np.full(3, -np.inf), np.full(3, np.inf)
+    allp = np.concatenate(pts)
+    return allp.min(axis=0), allp.max(axis=0)
+
+
+def _report_overlaps(plant, scene_graph, context, owners: dict, world) -> None:
+    query = scene_graph.get_query_output_port().Eval(scene_graph.GetMyContextFromRoot(context))
+    inspector = query.inspector()
+
+    def owner(gid):
+        body = plant.GetBodyFromFrameId(inspector.GetFrameId(gid))
+        return body.model_instance() if body is not None else None
+
+    for pair in query.ComputePointPairPenetration():
+        if pair.depth < TOUCH_M:
+            continue                        # resting on or touching: not inside
+        a, b = owner(pair.id_A), owner(pair.id_B)
+        movers = [m for m in (a, b) if m in owners and owners[m][0].endswith("start_s_m")]
+        if not movers or a == b:
+            continue
+        # Two vehicles: name the agent's start (the rover is what the scenario is about).
+        movers.sort(key=lambda m: owners[m][0].startswith("ego."))
+        field, what = owners[movers[0]]
+        other = b if movers[0] == a else a
+        other_name = ("the world's " + inspector.GetName(inspector.GetFrameId(pair.id_B if other == b else pair.id_A))
+                      if other == world else owners.get(other, ("", plant.GetModelInstanceName(other)))[1])
+        raise ScenarioError(f"field '{field}': {what} starts inside {other_name} "
+                            f"({pair.depth * 100:.0f} cm deep); move its start")
