@@ -543,10 +543,12 @@ two_agents_connected:
     start_s_m: -4.454
   - name: pedestrian_2
     model: package://lbdrake/pedestrian.sdf
-    arm: opposite
     speed_mps: 1.4
     dynamics: {wheelbase_m: 0.3, cg_to_front_axle_m: 0.15, max_accel_mps2: 1.5, max_decel_mps2: 2.0}
-    start_s_m: 0.745
+    path:
+    - [4.25, -5.25]
+    - [4.25, 12.0]
+    start_s_m: -2.172
   simulation: {duration_s: 10.0, end_when_junction_cleared: true}
 two_agents_connected_cautious:
   world: junction
@@ -574,10 +576,12 @@ two_agents_connected_cautious:
     start_s_m: -4.454
   - name: pedestrian_2
     model: package://lbdrake/pedestrian.sdf
-    arm: opposite
     speed_mps: 1.4
     dynamics: {wheelbase_m: 0.3, cg_to_front_axle_m: 0.15, max_accel_mps2: 1.5, max_decel_mps2: 2.0}
-    start_s_m: 0.745
+    path:
+    - [4.25, -5.25]
+    - [4.25, 12.0]
+    start_s_m: -2.172
   simulation: {duration_s: 10.0, end_when_junction_cleared: true}
 three_agents_connected:
   world: junction
@@ -605,10 +609,12 @@ three_agents_connected:
     start_s_m: -4.454
   - name: pedestrian_2
     model: package://lbdrake/pedestrian.sdf
-    arm: opposite
     speed_mps: 1.4
     dynamics: {wheelbase_m: 0.3, cg_to_front_axle_m: 0.15, max_accel_mps2: 1.5, max_decel_mps2: 2.0}
-    start_s_m: 0.745
+    path:
+    - [4.25, -5.25]
+    - [4.25, 12.0]
+    start_s_m: -2.172
   - name: rc_car_3
     model: package://lbdrake/rc_car.sdf
     arm: hidden

@@ -126,6 +126,11 @@ class ControllerConfig:
     # this long; so is an obstacle at rest that has not (yet) proven static. A low object that
     # drops out of view close in (seed 003 §2.1.2) must not make the rover drive into it.
     obstacle_memory_s: float = 2.0
+    # A track whose velocity was never estimated (seen for a scan or two: an agent crossing the
+    # view, a fragment) is kept only this long once it leaves the input: it could be anywhere by
+    # now, and remembering it where it was would hold the rover for a ghost. A low object at
+    # rest is in view long enough to get a velocity (and to prove static) before it drops out.
+    unconfirmed_memory_s: float = 0.5
     # An obstacle known to be at rest is remembered for good (until seen through) only once it
     # has been seen at the same place (within static_place_tolerance_m of where it was first seen
     # there) in static_min_observations inputs spanning static_min_span_s: a cart passing close in
@@ -176,7 +181,7 @@ class ControllerConfig:
             if f.name in ("stop_margin_m", "corridor_margin_m", "safety_distance_m", "slow_margin_s",
                           "resume_clear_s", "obstacle_memory_s", "at_rest_speed_mps", "overhead_clearance_m",
                           "caution_margin_m", "prediction_sigma_rate_mps", "prediction_sigmas", "phantom_half_width_m",
-                          "self_detection_margin_m", "go_margin_s", "static_min_span_s"):
+                          "self_detection_margin_m", "go_margin_s", "static_min_span_s", "unconfirmed_memory_s"):
                 ok = v >= 0
             elif f.name == "slow_speed_fraction":
                 ok = 0 < v <= 1
@@ -543,7 +548,9 @@ class CollisionAwareController(LeafSystem):
             origin = self._sensor_origin(context, o.source, fresh)
             if origin is not None and any(_sight_line_through(origin, q, o) for q in fresh):
                 return True                                          # the sensor sees through it
-        return not self._proven_static(s) and context.get_time() - o.stamp > self._config.obstacle_memory_s
+        cfg = self._config
+        memory = cfg.obstacle_memory_s if (o.static or o.velocity_known) else cfg.unconfirmed_memory_s
+        return not self._proven_static(s) and context.get_time() - o.stamp > memory
 
     def _sensor_origin(self, context, source: str, fresh) -> np.ndarray | None:
         """Where the sensor of ``source`` was (x, y, z) when it captured ``fresh``: the pole

@@ -139,8 +139,15 @@ def case_scenario(case: FamilyCase) -> dict:
         kind = AGENT_KINDS[kind_name]
         path = g.agent_paths[arm]
         agent = dict(name=f"{kind_name}_{k + 1}" if len(case.agents) > 1 else kind_name, model=kind["model"],
-                     arm=arm, speed_mps=kind["speed_mps"], dynamics=dict(kind["dynamics"]),
-                     start_s_m=_agent_start(case, k, kind, path, rover_start, path[0][0]))
+                     arm=arm, speed_mps=kind["speed_mps"], dynamics=dict(kind["dynamics"]))
+        if arm == "opposite":
+            # Traffic from the opposite arm keeps to its own lane (the one as far from the far
+            # side as the hidden arm's is from the near side), not head-on into the first agent.
+            far_x = g.config.cross_road_width_m - path[0][0]
+            path = [[far_x, p[1]] for p in path]
+            del agent["arm"]
+            agent["path"] = path
+        agent["start_s_m"] = _agent_start(case, k, kind, path, rover_start, path[0][0])
         if kind.get("foam_block"):
             agent["foam_block"] = True
         agents.append(agent)
@@ -220,7 +227,7 @@ def check_case(case: FamilyCase, rec: dict, expectation: dict | None) -> list[st
     problems = []
     if rec.get("status") != "ok":
         return [f"error: {rec.get('error')}"]
-    avoidable = expectation is None or expectation.get("avoidable", True)
+    avoidable = _avoidable(expectation)
     if rec["collision"] and avoidable:
         problems.append(f"avoidable collision with {rec['collision_with']}")
     if rec["collision"] and case.policy == "connected_cautious":
@@ -262,6 +269,14 @@ def run_family(out, cases=None, jobs: int = 2, progress=print) -> list[dict]:
     return [records[t.key] for t in trials if t.key in records]
 
 
+def _summary(exp) -> str:
+    return (getattr(exp, "summary", None) or "-") if exp is not None else "-"
+
+
+def _avoidable(exp) -> bool:
+    return True if exp is None else bool(getattr(exp, "avoidable", True))
+
+
 def format_family(records: list[dict], expectations: dict) -> tuple[str, dict]:
     """The family table and its totals. ``expectations``: case name -> physics expectation."""
     by = {(r["stack"], r["case"]): r for r in records}
@@ -281,14 +296,14 @@ def format_family(records: list[dict], expectations: dict) -> tuple[str, dict]:
         totals["avoidable_collisions"] += any(p.startswith("avoidable collision") for p in problems)
         totals["permanent_stops"] += any(p.startswith("did not clear") for p in problems)
         totals["ghost_reactions"] += int(rec.get("ghost_reactions") or 0)
-        totals["impossible"] += bool(exp is not None and not exp.get("avoidable", True))
+        totals["impossible"] += not _avoidable(exp)
         if ref is not None:
             totals["compared"] += 1
             totals["agree"] += outcome_class(ref) == outcome_class(rec)
         gap = rec.get("min_gap_m")
         clear = rec.get("junction_clear_s")
-        lines.append(f"{case.name:<28} {case.policy:<18} {(exp or {}).get('summary', '-'):<30.30} | "
-                     f"{outcome_class(rec):<10} {gap if gap is None else f'{gap:.2f}':>7} "
+        lines.append(f"{case.name:<28} {case.policy:<18} {_summary(exp):<30.30} | "
+                     f"{outcome_class(rec):<10} {'-' if gap is None else f'{gap:.2f}':>7} "
                      f"{'-' if clear is None else f'{clear:.2f}':>7} | "
                      f"{outcome_class(ref) if ref else '-':<10} | {'ok' if not problems else '; '.join(problems)}")
     lines.append("")

@@ -55,9 +55,14 @@ def calibrate(diagram, sensor: RgbdSensor, plant, cfg, detector_cfg, movers, sam
             frame = zlib.crc32(f"{x:.6f} {y:.6f} {yaw:.6f}".encode())
             boxes = detect_blobs(image(frame), background, detector_cfg)
             joint.set_pose(plant_context, [200.0, 250.0], 0.0)      # out of view again
-            if len(boxes) != 1:
+            if not boxes:
                 continue
-            bx, by, bw, bh = boxes[0]
+            # Only this agent is in the scene: all foreground is it (a car's body and cabin, or a
+            # walker's legs and torso, may come out as separate blobs).
+            x0, y0 = min(b[0] for b in boxes), min(b[1] for b in boxes)
+            bx, by = x0, y0
+            bw = max(b[0] + b[2] for b in boxes) - x0
+            bh = max(b[1] + b[3] for b in boxes) - y0
             c, s_ = math.cos(yaw), math.sin(yaw)
             pairs.append((tuple(to_ground(H, np.array([[bx + bw / 2.0, by + bh / 2.0]]))[0]),
                           (x + c * centre_B[0] - s_ * centre_B[1], y + s_ * centre_B[0] + c * centre_B[1])))

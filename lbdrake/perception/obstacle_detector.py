@@ -430,7 +430,7 @@ class ObstacleDetector(LeafSystem):
                                       p_W=(float(tr.x[0]), float(tr.x[1])), yaw=tr.yaw,
                                       half_extents=tr.half_extents,
                                       v_W=(float(tr.x[2]), float(tr.x[3])) if known else (0.0, 0.0),
-                                      velocity_known=known,
+                                      velocity_known=known, z_range=tr.z_range,
                                       position_sigma=tr.position_sigma, velocity_sigma=tr.velocity_sigma))
         return tracker, ObstacleList(tuple(obstacles))
 

@@ -52,6 +52,9 @@ class Track:
     yaw: float
     consistent: int = 0          # consecutive detections that agreed with the predicted velocity
     surface_dir: tuple | None = None   # the static surface the newest detection lay on
+    # Bottom and top of the newest detection (world z; unknown: 0, inf), so that a sensor seeing
+    # past where the track was can tell it has gone.
+    z_range: tuple = (0.0, math.inf)
 
     @property
     def position_sigma(self) -> float:
@@ -130,7 +133,14 @@ def _update(tr: Track, x, P, d, t: float, config: TrackerConfig) -> Track:
     # The velocity is tested from the third detection on (two gave it): did it predict this one?
     consistent = (tr.consistent + 1 if nis <= config.consistency_chi2 else 0) if tr.hits >= 2 else 0
     return Track(tr.id, t, x, P, tr.hits + 1, t, tuple(d.half_extents), d.yaw, consistent,
-                 tuple(d.surface_dir) if on_surface else None)
+                 tuple(d.surface_dir) if on_surface else None, _z_range(d))
+
+
+def _z_range(d) -> tuple:
+    """A detection's (bottom, top) when it has them (lidar clusters: z_min, height_m)."""
+    if hasattr(d, "z_min") and hasattr(d, "height_m"):
+        return (float(d.z_min), float(d.height_m))
+    return (0.0, math.inf)
 
 
 def step(state: TrackerState, detections, t: float, config: TrackerConfig) -> TrackerState:
@@ -172,6 +182,6 @@ def step(state: TrackerState, detections, t: float, config: TrackerConfig) -> Tr
         P0 = np.diag([config.measurement_sigma_m ** 2] * 2 + [_UNKNOWN_VELOCITY_VAR] * 2)
         surface = getattr(d, "surface_dir", None)
         out.append(Track(next_id, t, np.array([*d.p_W, 0.0, 0.0]), P0, 1, t, tuple(d.half_extents), d.yaw,
-                         surface_dir=tuple(surface) if surface is not None else None))
+                         surface_dir=tuple(surface) if surface is not None else None, z_range=_z_range(d)))
         next_id += 1
     return TrackerState(tuple(sorted(out, key=lambda tr: tr.id)), next_id)
