@@ -199,7 +199,7 @@ def test_dumped_scenario_with_overrides_keeps_values_and_pattern_order(tmp_path)
     overrides = ["policy: connected_cautious", "friction_mu: 0.30000000000000004", "ego.start_s_m: -0.7",
                  "simulation.plant_time_step_s: 1.0e-7", "agents[0].speed_mps: 2.9749999999999996",
                  'surface_reflectivity: {"rc_car*": 0.2, "*": 0.45}', "v2i.loss: 0.1",
-                 "static_objects: [{name: parked, pose: [-3.0, -1.5, 12.5]}]"]
+                 "static_objects: [{name: parked, pose: [-8.0, -3.5, 12.5]}]"]
     original = load_scenario(FILE, "condition_2", overrides)
     loaded, _ = _round_trip(tmp_path, original, "condition_2_resolved")
     assert loaded == original

@@ -112,4 +112,5 @@ def test_covers_is_the_bounding_box_with_a_margin():
 
 def test_map_that_does_not_cover_the_path_is_rejected_before_the_run():
     with pytest.raises(ScenarioError, match="prior_map.*does not cover"):
-        build(load_scenario(GARAGE, "garage_drive", ["ego.path: [[-22.0, -2.0], [90.0, -2.0]]"]))
+        # Inside the world (its ground reaches y -36) but beyond the map (structures + ground margin).
+        build(load_scenario(GARAGE, "garage_drive", ["ego.path: [[-22.0, -2.0], [40.0, -33.0]]"]))
