@@ -1,7 +1,7 @@
 """Turns a Scenario into a Drake Diagram by applying named stages in a fixed order (Drake's
-hardware_sim / the manipulation course's station.py): world and vehicles -> lidars ->
-localization -> onboard perception -> infrastructure camera and link -> occlusion monitor ->
-controller -> monitors and loggers -> Meshcat. Each stage lives in the package of its role
+hardware_sim / the manipulation course's station.py): world and vehicles -> the oracle
+reference -> lidars -> localization -> onboard perception, infrastructure camera and link, their
+channels merged -> occlusion monitor -> controller -> monitors and loggers -> Meshcat. Each stage lives in the package of its role
 (``<role>/stages.py``), takes only its own configs and the ports earlier stages made, and names
 every system it adds. A new sensor is its config, one stage function and one line in ``build``."""
 

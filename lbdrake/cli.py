@@ -1,8 +1,9 @@
 """lbdrake command line. Scenario commands take FILE --scenario NAME [--set YAML ...] (overrides
 applied in order); a bad input is one error line and exit status 2.
 
-  run                simulate a scenario; print its outcome; write summary.json, the time series
-                     and replay.html to --out (default out/SCENARIO); --meshcat serves it live
+  run                simulate a scenario; print its outcome; write summary.json, timing.json, the
+                     time series, the resolved scenario.yaml, versions.json and replay.html to --out
+                     (default out/SCENARIO); --meshcat serves it live
   diagram            write the Graphviz picture of the built diagram (.svg, .png or .dot)
   scan               write one scan of every rover lidar (sensor frame, .npz) started at --at
   calibrate-lidars   lidar-lidar extrinsics by NDT from two scans taken at the same time

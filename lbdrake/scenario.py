@@ -125,7 +125,7 @@ class SimulationConfig:
     plant_time_step_s: float = 0.001
     # End the run early once the rover has stood still this long (and nothing moves near it).
     end_after_standstill_s: float = 1.0
-    # End the run once the rover's rear is through the first hidden approach's lane (sweeps).
+    # End the run once the rover's rear is through every hidden approach's lane (sweeps).
     end_when_junction_cleared: bool = False
     # End it when the rover has stood this long held by caution alone (nothing can vouch for
     # the hidden lane, so it would wait for ever); <= 0: never.
@@ -601,10 +601,9 @@ def follow_junction(s: Scenario) -> Scenario:
         agents.append(a)
     approaches = s.occlusion_approaches or [ApproachConfig(name=a.name, lane=[list(p) for p in a.lane],
                                                            height_m=a.height_m) for a in g.approaches]
-    cam = s.infrastructure_camera
-    default_cam = defaults.infrastructure_camera
-    if all(getattr(cam, k) == getattr(default_cam, k) for k in g.pole_camera_fields()):
-        cam = dc.replace(cam, **g.pole_camera_fields())
+    cam, default_cam = s.infrastructure_camera, defaults.infrastructure_camera
+    cam = dc.replace(cam, **{k: v for k, v in g.pole_camera_fields().items()
+                             if getattr(cam, k) == getattr(default_cam, k)})
     return dc.replace(s, ego=ego, agents=agents, occlusion_approaches=approaches, infrastructure_camera=cam)
 
 

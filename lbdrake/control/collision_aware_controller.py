@@ -167,7 +167,7 @@ class ControllerConfig:
     prediction_sigma_rate_mps: float = 0.2
     prediction_sigmas: float = 1.0
     # Camera tracks within the rover's radius plus this of its estimated position are the rover
-    # (its box centre maps beyond it on the ground: the rover is taller than the RC car the MLR
+    # (its box centre maps beyond it on the ground: the rover is taller than the agents the MLR
     # was fitted on).
     self_detection_margin_m: float = 0.6
     # Above this commanded deceleration the command counts as brake onset in the metrics.

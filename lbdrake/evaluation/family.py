@@ -18,6 +18,7 @@ import math
 
 import yaml
 
+from lbdrake.control.collision_aware_controller import ControllerConfig
 from lbdrake.worlds.junction import JunctionConfig, generate
 
 FAMILY_FILE = "scenario_family.yaml"
@@ -77,8 +78,8 @@ class FamilyCase:
             # Along the inside corner in the hidden arm, as seed 003 figure 3 places one (x 0.05..1.85,
             # models/parked_car.sdf is 1.8 m wide), the agents' lane beside it at x 2.4 (as
             # diagrams/blind_corner.yaml's parked_car_occluder).
-            y = self.setback_m + 2.55
-            j["parked_cars"] = [[0.95, y if self.side == "left" else -y, 90.0]]
+            # Given for the left side: the generator mirrors it with the rest of a right-hand junction.
+            j["parked_cars"] = [[0.95, self.setback_m + 2.55, 90.0]]
             j["lane_offset_m"] = 2.4
         return j
 
@@ -176,6 +177,8 @@ def family_yaml() -> str:
 # The rover must clear the junction within this long of the last agent leaving the conflict zone
 # (unless caution must hold it: nothing can vouch for the hidden lane).
 CLEAR_AFTER_S = 3.0
+# The controller's safety distance (the family keeps the controller's defaults).
+SAFETY_DISTANCE_M = ControllerConfig().safety_distance_m
 
 
 def family_measure(result) -> dict:
@@ -239,6 +242,10 @@ def check_case(case: FamilyCase, rec: dict, expectation: dict | None) -> list[st
         problems.append(f"cleared {rec['junction_clear_s'] - rec['last_agent_exit_s']:.1f} s after the last agent left")
     if rec.get("ghost_reactions"):
         problems.append(f"{rec['ghost_reactions']} control periods reacted to ghosts")
+    stop_feasible = expectation is not None and any(e.stop_feasible for e in expectation.agents)
+    gap = rec.get("min_gap_m")
+    if stop_feasible and not rec["collision"] and gap is not None and gap < SAFETY_DISTANCE_M:
+        problems.append(f"min gap {gap:.2f} m < the controller's safety distance where stopping short was feasible")
     return problems
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from pydrake.geometry import Box, Cylinder, Sphere
+from pydrake.geometry import Box, Cylinder
 from pydrake.math import RigidTransform
 
 
@@ -31,12 +31,8 @@ def shape_samples(shape, X_BG: RigidTransform, spacing: float) -> np.ndarray:
         th = np.linspace(0, 2 * math.pi, n, endpoint=False)
         T, Z = np.meshgrid(th, zs, indexing="ij")
         p_G = 0.999 * np.stack([r * np.cos(T.ravel()), r * np.sin(T.ravel()), Z.ravel()], axis=1)
-    elif isinstance(shape, Sphere):
-        r = shape.radius()
-        d = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], float)
-        p_G = 0.999 * r * d
     else:
-        # Capsules, ellipsoids, meshes, convex hulls: sampled on the triangle mesh the ray
+        # Spheres, capsules, ellipsoids, meshes, convex hulls: sampled on the triangle mesh the ray
         # caster uses (lbdrake/geometry/scene_raycaster.py), so both see the same surface.
         p_G = _mesh_samples(shape, spacing)
     return (X_BG.rotation().matrix() @ p_G.T).T + X_BG.translation()

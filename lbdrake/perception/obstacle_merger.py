@@ -7,7 +7,7 @@ from lbdrake.messages import ObstacleList
 
 
 class ObstacleMerger(LeafSystem):
-    """Inputs ``obstacles_0`` ... ``obstacles_{n-1}`` (ObstacleList); output ``obstacles``."""
+    """Inputs ``obstacles_<channel>`` (ObstacleList) per channel name; output ``obstacles``."""
 
     def __init__(self, sources: list[str], name: str = "obstacle_merger"):
         super().__init__()

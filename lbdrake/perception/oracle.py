@@ -8,7 +8,8 @@ against the scene (so walls really occlude), which bodies a sensor has a line of
   in the sensor frame: 120 degrees ahead for a Livox HAP) and its vertical one (the beam
   table's span), with the first hit on that body;
 * ``camera`` (policy ``connected``): the pole camera — moving bodies inside its view frustum,
-  within range, in line of sight; delivered after the V2I latency.
+  within range, in line of sight; delivered after the camera's processing time (the V2I link,
+  a block of its own, adds its latency).
 
 A capture taken at t is delivered at t + latency. The ``obstacles`` output holds, per channel,
 the newest delivered capture; ``observable`` flags, per agent, whether the newest capture of any

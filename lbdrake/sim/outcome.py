@@ -1,7 +1,7 @@
 """The outcome of a run, computed from its logged series: one small function per group of
 fields (collision, threat, braking, response, seed 003's detection events, localization,
-junction, V2I). Definitions follow the design brief: response time = reaction - first moment the
-threat was known; braking distance = travel from brake onset to standstill; stop gap = distance to
+junction, V2I, per agent). Definitions (README, "Using it"): response time = reaction - first
+moment the threat was known; braking distance = travel from brake onset to standstill; stop gap = distance to
 the brake cause at standstill; collision = any contact of the rover's body (SceneGraph)."""
 
 from __future__ import annotations
@@ -58,8 +58,8 @@ class Outcome:
     scan_matches_accepted: int | None = None
     scan_matches_rejected: int | None = None       # by the matcher's own gates
     scan_matches_gated: int | None = None          # by the EKF's Mahalanobis gate
-    # When the rover's rear had passed the first hidden approach's lane (0.5 m beyond its
-    # conflict point): the time to clear the junction.
+    # When the rover's rear had passed every hidden approach's lane (0.5 m beyond its conflict
+    # point; the last of them): the time to clear the junction.
     junction_clear_s: float | None = None
     v2i_sent: int | None = None
     v2i_delivered: int | None = None
