@@ -200,7 +200,7 @@ def _logged_ports(world: World, w: _Wiring, controller, oracle, monitor) -> dict
                      ekf_covariance=loc.ekf.GetOutputPort("covariance"), ekf_state=loc.ekf.GetOutputPort("state"),
                      scan_match=loc.matcher.GetOutputPort("measurement"),
                      scan_match_diagnostics=loc.matcher.GetOutputPort("diagnostics"),
-                     truth_pose=loc.truth_pose.get_output_port())
+                     truth_pose=loc.truth_pose.GetOutputPort("pose"))
         if loc.gnss is not None:
             ports["gnss"] = loc.gnss.GetOutputPort("fix")
     ports.update(ego_actuator=world.ego.forces.GetOutputPort("actuator"),

@@ -107,7 +107,7 @@ def _add_ekf_stack(builder, world: World, cfg: LocalizationConfigs, lidar, seed:
     builder.Connect(matcher.GetOutputPort("measurement"), ekf.GetInputPort("scan_pose"))
     builder.Connect(matcher.GetOutputPort("covariance"), ekf.GetInputPort("scan_covariance"))
     truth = builder.AddSystem(BodyPose(body_index))
-    builder.Connect(plant.get_body_poses_output_port(), truth.get_input_port())
+    builder.Connect(plant.get_body_poses_output_port(), truth.GetInputPort("body_poses"))
     return Localization(imu, gnss, deskew, matcher, ekf, prior, truth)
 
 

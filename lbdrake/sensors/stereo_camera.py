@@ -267,9 +267,9 @@ def add_stereo_camera(builder, plant, scene_graph, config: StereoCameraConfig, b
     from lbdrake.vehicle.body_pose import BodyPose7
 
     pose7 = builder.AddSystem(BodyPose7(int(body.index()), name=f"{config.name}_body_pose"))
-    builder.Connect(plant.get_body_poses_output_port(), pose7.get_input_port())
+    builder.Connect(plant.get_body_poses_output_port(), pose7.GetInputPort("body_poses"))
     _, _, stereo = add_stereo_rig(builder, scene_graph, config, plant.GetBodyFrameIdOrThrow(body.index()), seed,
-                                  pose_port=pose7.get_output_port())
+                                  pose_port=pose7.GetOutputPort("pose"))
     return stereo
 
 

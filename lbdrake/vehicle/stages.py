@@ -178,5 +178,5 @@ def _add_driver(builder, plant, spec: VehicleSpec, v: Vehicle) -> None:
     """Agents drive their own paths, unaware of the rover."""
     driver = builder.AddSystem(PathDriver(v.path, PathDriverConfig(speed_mps=spec.speed_mps, profile=spec.profile),
                                           spec.dynamics.wheelbase_m, spec.dynamics.max_accel_mps2, name=v.name))
-    builder.Connect(plant.get_state_output_port(v.instance), driver.get_input_port())
-    builder.Connect(driver.get_output_port(), v.forces.GetInputPort("command"))
+    builder.Connect(plant.get_state_output_port(v.instance), driver.GetInputPort("state"))
+    builder.Connect(driver.GetOutputPort("command"), v.forces.GetInputPort("command"))
