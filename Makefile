@@ -2,7 +2,7 @@
 VENV  := .venv
 STAMP := $(VENV)/.lbdrake-installed
 
-.PHONY: demo test setup reproduce sweep bench
+.PHONY: demo test setup reproduce family sweep bench
 
 $(STAMP): pyproject.toml scripts/setup.sh
 	./scripts/setup.sh
@@ -21,6 +21,10 @@ test: $(STAMP)
 # Seed 003 tables 2 and 8 and the V2I robustness matrix (resumes from out/seed003).
 reproduce: $(STAMP)
 	$(VENV)/bin/lbdrake reproduce seed003 --jobs 2 --out out/seed003
+
+# The scenario family checked against physics (33 cases on the sensor stack and the oracle; resumes).
+family: $(STAMP)
+	$(VENV)/bin/lbdrake reproduce family --jobs 2 --out out/family
 
 # The 1,000-trial blind-corner sweep on the oracle reference with fast dynamics (4 ms plant and
 # actuator step; outcomes agree with 1 ms, README), with its report (resumes).
