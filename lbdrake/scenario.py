@@ -46,13 +46,11 @@ from lbdrake.sensors.infrastructure_camera import check_sees_junction
 from lbdrake.sensors.lidar import LidarConfig
 from lbdrake.sensors.stereo_camera import StereoCameraConfig
 from lbdrake.vehicle.path_driver import SpeedProfile
-from lbdrake.worlds.junction import JunctionConfig, generate, world_file
+from lbdrake.worlds.junction import GENERATED_WORLD, JunctionConfig, generate, world_file
 from lbdrake.vehicle.vehicle_forces import VehicleDynamicsConfig
 
 # The policies (onboard, onboard_cautious, connected, connected_cautious) are decoded in
 # lbdrake/control/policy.py.
-# The world name that means "generate it from the junction config".
-GENERATED_WORLD = "junction"
 
 # The perception sources and localizations are defined by the stages that build them.
 from lbdrake.estimation.stages import LOCALIZATIONS  # noqa: E402

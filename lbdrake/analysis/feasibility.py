@@ -52,10 +52,8 @@ from lbdrake.geometry.camera import camera_rotation
 from lbdrake.paths import resolve_model_uri
 from lbdrake.vehicle.stages import FOAM_BLOCK_MODEL
 from lbdrake.vehicle.vehicle_forces import VehicleDynamicsConfig, stopping_distance
-from lbdrake.worlds.junction import generate
+from lbdrake.worlds.junction import GENERATED_WORLD, generate
 
-# lbdrake.scenario's GENERATED_WORLD (this package must not import the scenario loader).
-GENERATED_WORLD = "junction"
 # Time step of the search for a first observation (refined by bisection to _REFINE_S).
 SEARCH_STEP_S = 0.005
 _REFINE_S = 1e-6

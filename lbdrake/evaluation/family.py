@@ -253,27 +253,11 @@ def run_family(out, cases=None, jobs: int = 2, progress=print) -> list[dict]:
     """Runs (or resumes) the family's trials into ``out`` (one JSON file per trial)."""
     from pathlib import Path
 
-    from lbdrake.evaluation.trials import InProcess, JsonFolder, ProcessPool, run_pending
+    from lbdrake.evaluation.trials import InProcess, ProcessPool, run_into_folder
 
-    trials = family_trials(cases)
-    store = JsonFolder(Path(out))
-    records = store.recorded(trials)
-    todo = [t for t in trials if t.key not in records]
-    progress(f"{len(trials)} trials: {len(trials) - len(todo)} on disk, {len(todo)} to run on {jobs} worker(s)")
-    count = 0
-
-    def finished(done):
-        nonlocal count
-        count += 1
-        records[done.trial.key] = done.record
-        rec = done.record
-        progress(f"  [{count}/{len(todo)}] {done.trial.key}: {rec.get('error') or outcome_class(rec)}")
-
-    if todo:
-        executor = InProcess() if jobs <= 1 else ProcessPool(jobs)
-        with executor:
-            run_pending(todo, store, executor, finished)
-    return [records[t.key] for t in trials if t.key in records]
+    executor = InProcess() if jobs <= 1 else ProcessPool(jobs)
+    return run_into_folder(family_trials(cases), Path(out), executor, progress,
+                           lambda done: f"{done.trial.key}: {done.record.get('error') or outcome_class(done.record)}")
 
 
 def _summary(exp) -> str:

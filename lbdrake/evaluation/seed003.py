@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lbdrake.evaluation.trials import InProcess, JsonFolder, ProcessPool, Trial, run_pending
+from lbdrake.evaluation.trials import InProcess, ProcessPool, Trial, run_into_folder
 from lbdrake.paths import DIAGRAMS_DIR
 
 BLIND_CORNER = DIAGRAMS_DIR / "blind_corner.yaml"
@@ -210,27 +210,9 @@ def run_specs(specs: list[TrialSpec], out: Path, jobs: int = 1, progress=print, 
     """Runs the trials not yet on disk (``out/<part>/<key>.json``) and returns every record.
     A trial recorded with an error is run again; finished ones are never repeated. ``executor``:
     a trials executor (default: here for one job, else a local process pool of ``jobs``)."""
-    trials = [s.trial() for s in specs]
-    store = JsonFolder(out)
-    records = store.recorded(trials)
-    todo = [t for t in trials if t.key not in records]
     executor = executor or (InProcess() if jobs <= 1 else ProcessPool(jobs))
-    n = executor.workers
-    progress(f"{len(specs)} trials: {len(specs) - len(todo)} already on disk, {len(todo)} to run "
-             f"on {n} worker{'s' if n > 1 else ''}")
-    count = 0
-
-    def finished(done):
-        nonlocal count
-        count += 1
-        rec = done.record
-        records[done.trial.key] = rec
-        progress(f"  [{count}/{len(todo)}] {done.trial.header['key']}: {rec.get('error') or _short(rec)}")
-
-    if todo:
-        with executor:
-            run_pending(todo, store, executor, finished)
-    return [records[t.key] for t in trials if t.key in records]
+    return run_into_folder([s.trial() for s in specs], out, executor, progress,
+                           lambda done: f"{done.trial.header['key']}: {done.record.get('error') or _short(done.record)}")
 
 
 def _short(rec: dict) -> str:

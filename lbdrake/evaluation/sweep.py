@@ -35,18 +35,16 @@ import yaml
 from lbdrake.errors import ScenarioError
 # RESULTS, TIMING and read_rows are re-exported: the sweep folder's files and their reader.
 from lbdrake.evaluation.trials import RESULTS, TIMING, CsvFile, DaskCluster, Trial, read_rows, run_pending  # noqa: F401
+from lbdrake.sim.outcome import RECORD_FIELDS, TIMING_FIELDS, Outcome
 from lbdrake.scenario import apply_override, load_scenario, validate_scenario
 from lbdrake.versions import versions
 
 SETTINGS = "sweep.json"
-# Outcome fields in every row (the Outcome dataclass minus wall-clock timing).
-TIMING_FIELDS = ("wall_time_s", "real_time_factor")
 
 
 def outcome_fields() -> list[str]:
-    from lbdrake.sim.outcome import Outcome
-    # "seed" is the row's own column (the trial's scenario seed).
-    from lbdrake.sim.outcome import RECORD_FIELDS
+    """Outcome fields in every row: the Outcome dataclass minus wall-clock timing and the record
+    lists; "seed" is the row's own column (the trial's scenario seed)."""
     return [f.name for f in dc.fields(Outcome) if f.name not in TIMING_FIELDS + RECORD_FIELDS + ("seed",)]
 
 

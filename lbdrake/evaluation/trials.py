@@ -265,6 +265,30 @@ def run_pending(todo: list[Trial], store, executor, on_done: Callable[[Done], No
         store.close()
 
 
+def run_into_folder(trials: list[Trial], out: Path, executor, progress: Callable[[str], None],
+                    describe: Callable[[Done], str]) -> list[dict]:
+    """Runs the trials not yet recorded in the JSON folder ``out`` on ``executor`` (resume) and
+    returns every record, in the trials' order; ``describe`` gives each finished trial's line."""
+    store = JsonFolder(out)
+    records = store.recorded(trials)
+    todo = [t for t in trials if t.key not in records]
+    n = executor.workers
+    progress(f"{len(trials)} trials: {len(trials) - len(todo)} already on disk, {len(todo)} to run "
+             f"on {n} worker{'s' if n > 1 else ''}")
+    count = 0
+
+    def finished(done):
+        nonlocal count
+        count += 1
+        records[done.trial.key] = done.record
+        progress(f"  [{count}/{len(todo)}] {describe(done)}")
+
+    if todo:
+        with executor:
+            run_pending(todo, store, executor, finished)
+    return [records[t.key] for t in trials if t.key in records]
+
+
 # ---------------------------------------------------------------------------------------------
 # Result stores: recorded(trials) -> the records that need not run again, by trial key;
 # open(); put(done); close().

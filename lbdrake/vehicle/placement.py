@@ -18,6 +18,7 @@ from lbdrake.control.path import Path
 from lbdrake.errors import ScenarioError
 from lbdrake.geometry.bodies import body_samples, footprint
 from lbdrake.paths import add_lbdrake_package, resolve_model_uri
+from lbdrake.vehicle.stages import start_pose
 
 # How far a path may run beyond the world's geometry (m): the approach of a road past its walls.
 PATH_MARGIN_M = 2.0
@@ -56,9 +57,8 @@ def check_placements(world_file: str, vehicles, static_objects) -> None:
     plant_context = plant.GetMyMutableContextFromRoot(context)
     for prefix, name, body, joint, path, start_s in loaded:
         centre, half = footprint(body_samples(plant, scene_graph, body, 0.05))
-        s_body = start_s - float(centre[0] + half[0])      # start_s is the front's arc length
-        p = path.point_at(s_body)
-        joint.set_pose(plant_context, [float(p[0]), float(p[1])], path.heading_at(s_body))
+        x, y, yaw = start_pose(path, start_s, float(centre[0] + half[0]))
+        joint.set_pose(plant_context, [x, y], yaw)
         owners[body.model_instance()] = (f"{prefix}.start_s_m", f"'{name}'")
     _report_overlaps(plant, scene_graph, context, owners, world)
 

@@ -20,7 +20,7 @@ from lbdrake.geometry.scene_raycaster import SceneRaycaster
 from lbdrake.paths import add_lbdrake_package, resolve_model_uri
 from lbdrake.vehicle.path_driver import PathDriver, PathDriverConfig, SpeedProfile
 from lbdrake.vehicle.vehicle_forces import VehicleForces
-from lbdrake.worlds.junction import world_file
+from lbdrake.worlds.junction import GENERATED_WORLD, world_file
 
 FOAM_BLOCK_MODEL = "package://lbdrake/rc_car_foam_block.sdf"
 
@@ -113,7 +113,7 @@ def add_world_and_vehicles(builder, world_uri: str, ego: VehicleSpec, agents: li
         plant.RenameModelInstance(instance, name)
         return instance
 
-    world_instance = load(world_uri if world_uri != "junction" else str(world_file(junction)), "world_scene")
+    world_instance = load(world_uri if world_uri != GENERATED_WORLD else str(world_file(junction)), "world_scene")
     loaded = [_load_vehicle(plant, load, spec) for spec in [ego] + list(agents)]
     for spec, (_, body, _) in zip(agents, loaded[1:]):
         if spec.foam_block:
@@ -151,12 +151,18 @@ def _add_dynamics(builder, plant, scene_graph, spec: VehicleSpec, parts, frictio
     centre, half = footprint(samples)
     half_length = float(half[0] + centre[0])   # body origin to front
     path = Path(spec.path)
-    s_body = spec.start_s_m - half_length
-    p = path.point_at(s_body)
-    start = (float(p[0]), float(p[1]), path.heading_at(s_body))
+    start = start_pose(path, spec.start_s_m, half_length)
     start_speed = 0.0 if spec.profile.starts_at_rest else spec.speed_mps
     return Vehicle(spec.name, instance, body, joint, path, forces, start, start_speed, half_length,
                    float(half[1]), float(samples[:, 2].max()), float(half[0] - centre[0]))
+
+
+def start_pose(path: Path, start_s_front_m: float, front_m: float) -> tuple[float, float, float]:
+    """(x, y, yaw) of a body whose front is at arc length ``start_s_front_m`` along ``path``,
+    ``front_m`` ahead of its origin."""
+    s_body = start_s_front_m - front_m
+    p = path.point_at(s_body)
+    return float(p[0]), float(p[1]), path.heading_at(s_body)
 
 
 def _connect_forces(builder, plant, vehicles: list[Vehicle]) -> None:

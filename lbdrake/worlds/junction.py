@@ -50,6 +50,8 @@ from lbdrake.worlds.sdf_links import (CAR_COLOUR, POLE_COLOUR, Geometry, Link, b
 
 # Part of the cache key: bump it whenever the generated text changes for the same config.
 GENERATOR_VERSION = "junction-1"
+# A scenario's ``world:`` that means "generate it from the scenario's ``junction`` config".
+GENERATED_WORLD = "junction"
 KINDS = ("L", "T", "X")
 SIDES = ("left", "right")
 CORNERS = {"L": ("inside", "outside"), "T": ("inside", "outside"),
