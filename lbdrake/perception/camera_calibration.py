@@ -13,7 +13,8 @@ from pydrake.systems.sensors import RgbdSensor
 from lbdrake.errors import ScenarioError
 from lbdrake.geometry.camera import project
 from lbdrake.perception.camera_detector import (CameraCalibration, ReadNoise, apply_mlr, detect_blobs, expose,
-                                                fit_mlr, grid_homography, to_ground)
+                                                fit_mlr, grid_homography, grounded, image_points, to_ground,
+                                                union_box)
 from lbdrake.sensors.infrastructure_camera import camera_pose, intrinsics
 
 
@@ -59,12 +60,11 @@ def calibrate(diagram, sensor: RgbdSensor, plant, cfg, detector_cfg, movers, sam
                 continue
             # Only this agent is in the scene: all foreground is it (a car's body and cabin, or a
             # walker's legs and torso, may come out as separate blobs).
-            x0, y0 = min(b[0] for b in boxes), min(b[1] for b in boxes)
-            bx, by = x0, y0
-            bw = max(b[0] + b[2] for b in boxes) - x0
-            bh = max(b[1] + b[3] for b in boxes) - y0
+            box = union_box(boxes)
+            if not grounded([box], cfg.height):
+                continue
             c, s_ = math.cos(yaw), math.sin(yaw)
-            pairs.append((tuple(to_ground(H, np.array([[bx + bw / 2.0, by + bh / 2.0]]))[0]),
+            pairs.append((tuple(to_ground(H, image_points([box], detector_cfg.image_point))[0]),
                           (x + c * centre_B[0] - s_ * centre_B[1], y + s_ * centre_B[0] + c * centre_B[1])))
     tried = sum(len(p) for _, _, p in samples)
     if len(pairs) < 6:

@@ -2,10 +2,16 @@
 
 1. moving objects: difference against a background image of the empty junction (taken at
    calibration), threshold, morphological clean-up, contours -> bounding boxes;
-2. bounding-box centre -> ground plane by a homography from ``cv2.findHomography`` over the 7 x 7
-   point calibration grid (3 x 3 m, seed 003 §2.5);
-3. multiple-linear-regression correction of the systematic error (the box centre of a 3-D object
-   is not on the ground), fitted on calibration samples (seed 003 §3.4.1);
+   Blobs near each other are one object (a walker's dark legs on dark asphalt leave the feet,
+   torso and head as separate blobs);
+2. one image point per object -> ground plane by a homography from ``cv2.findHomography`` over
+   the calibration grid (7 x 7 points over 3 x 3 m in seed 003, §2.5). The point is the box's
+   bottom centre by default: the object's ground contact nearest the camera, so the ground
+   position does not depend on how tall the object is. Seed 003 used the box centre (§2.8,
+   ``image_point: box_centre``), which maps a tall object far beyond its feet: a 1.7 m walker seen
+   from a 2.5 m pole lands metres away, and no single correction fits both a walker and a car;
+3. multiple-linear-regression correction of the systematic error (the image point of a 3-D
+   object is not its footprint's centre), fitted on calibration samples (seed 003 §3.4.1);
 4. tracking with identities: constant-velocity Kalman filters with gated association.
 The output is a track list with capture times and position sigmas, ready for the V2I link.
 """
@@ -34,6 +40,12 @@ class CameraDetectorConfig:
     # Largest colour-channel difference to the background that counts as foreground (0-255).
     diff_threshold: int = 25
     min_area_px: int = 12
+    # Blobs in the same columns less than this fraction of the taller one's height apart
+    # (vertically) are one object.
+    merge_gap_frac: float = 0.5
+    # The image point mapped to the ground: "bottom_centre" (the ground contact, height-free)
+    # or "box_centre" (seed 003 §2.8).
+    image_point: str = "bottom_centre"
     # Footprint reported for a detection (the camera does not measure it): the RC car's.
     half_extents: list[float] = dc.field(default_factory=lambda: [0.25, 0.12])
     position_sigma_m: float = 0.05
@@ -58,6 +70,12 @@ class InfrastructureCameraConfig(PoleCameraConfig):
         if not (math.isfinite(d.processing_latency_s) and d.processing_latency_s >= 0) or d.max_queue_length < 0:
             raise ScenarioError(f"field '{prefix}.detector': processing_latency_s and max_queue_length "
                                 f"must be >= 0, got {d.processing_latency_s!r} and {d.max_queue_length!r}")
+        if d.image_point not in IMAGE_POINTS:
+            raise ScenarioError(f"field '{prefix}.detector.image_point': expected one of {sorted(IMAGE_POINTS)}, "
+                                f"got {d.image_point!r}")
+        if not (math.isfinite(d.merge_gap_frac) and d.merge_gap_frac >= 0):
+            raise ScenarioError(f"field '{prefix}.detector.merge_gap_frac': must be a number >= 0, "
+                                f"got {d.merge_gap_frac!r}")
 
 
 @dc.dataclass
@@ -103,6 +121,55 @@ def fit_mlr(raw_xy: np.ndarray, true_xy: np.ndarray) -> np.ndarray:
 
 def apply_mlr(A: np.ndarray, xy: np.ndarray) -> np.ndarray:
     return np.column_stack([np.ones(len(xy)), xy]) @ A.T
+
+
+def group_boxes(boxes, gap_frac: float, slack_px: int = 6) -> list[tuple]:
+    """Boxes (x, y, w, h) merged where they overlap in columns (to within ``slack_px``: noise
+    splits a blob by a few pixels) and their vertical gap is at most ``gap_frac`` of the taller
+    one's height (plus the slack), repeated on the merged boxes until none merge: the
+    stacked parts of one object (feet, torso and head of a walker in dark trousers; a car's body
+    and cabin; fragments inside a near object's box). Objects side by side in the image stay
+    apart, however tall."""
+    groups = [tuple(int(v) for v in b) for b in boxes]
+    merged = True
+    while merged:
+        merged = False
+        for i in range(len(groups)):
+            for j in range(i + 1, len(groups)):
+                if _stacked(groups[i], groups[j], gap_frac, slack_px):
+                    groups[i] = union_box([groups[i], groups.pop(j)])
+                    merged = True
+                    break
+            if merged:
+                break
+    return sorted(groups)
+
+
+def _stacked(a, b, gap_frac: float, slack_px: int) -> bool:
+    (xa, ya, wa, ha), (xb, yb, wb, hb) = a, b
+    columns = xa <= xb + wb + slack_px and xb <= xa + wa + slack_px
+    return columns and max(yb - (ya + ha), ya - (yb + hb)) <= gap_frac * max(ha, hb) + slack_px
+
+
+def union_box(boxes) -> tuple:
+    x0, y0 = min(b[0] for b in boxes), min(b[1] for b in boxes)
+    return (x0, y0, max(b[0] + b[2] for b in boxes) - x0, max(b[1] + b[3] for b in boxes) - y0)
+
+
+IMAGE_POINTS = {"bottom_centre": (0.5, 1.0), "box_centre": (0.5, 0.5)}
+
+
+def grounded(boxes, image_height: int) -> list[tuple]:
+    """The boxes whose bottom edge is inside the image: a box cut off by the image's lower border
+    does not show where the object meets the ground (its feet are out of view), and mapping its
+    cut edge to the ground would misplace it by up to its height."""
+    return [b for b in boxes if b[1] + b[3] < image_height - 1]
+
+
+def image_points(boxes, image_point: str) -> np.ndarray:
+    """The pixel (u, v) of each box (x, y, w, h) that is mapped to the ground."""
+    fu, fv = IMAGE_POINTS[image_point]
+    return np.array([(x + fu * w, y + fv * h) for x, y, w, h in boxes], dtype=np.float64).reshape(-1, 2)
 
 
 def detect_blobs(image_rgb: np.ndarray, background_rgb: np.ndarray, config: CameraDetectorConfig):
@@ -207,11 +274,11 @@ class CameraDetector(LeafSystem):
         if self._noise is None or self._noise.shape != image_rgba.shape[:2] + (3,):
             self._noise = ReadNoise(self._noise_sigma, image_rgba.shape[:2] + (3,), self._seed)
         rgb = expose(image_rgba, self._brightness, self._noise.frame(frame))
-        boxes = detect_blobs(rgb, self._cal.background, self._config)
+        boxes = grounded(group_boxes(detect_blobs(rgb, self._cal.background, self._config),
+                                     self._config.merge_gap_frac), rgb.shape[0])
         if not boxes:
             return np.zeros((0, 2))
-        centres = np.array([(x + w / 2.0, y + h / 2.0) for x, y, w, h in boxes])
-        return apply_mlr(self._cal.mlr, to_ground(self._cal.H, centres))
+        return apply_mlr(self._cal.mlr, to_ground(self._cal.H, image_points(boxes, self._config.image_point)))
 
     def _update(self, context, state):
         slot = state.get_mutable_abstract_state(self._state)

@@ -23,3 +23,32 @@ def test_rendered_calibration_reduces_the_rc_car_position_error(connected_build)
     # Seed 003 §3.4.1 reports about 76 %; held-out placements, measured on our renders.
     assert cal.error_reduction > 0.6
     assert cal.corrected_error_m < 0.06
+
+
+def test_one_calibration_locates_a_walker_and_an_rc_car_alike():
+    # A generated T junction with a 1.7 m pedestrian and the 0.15 m RC car, the pole camera
+    # 2.5 m up close to the walker's lane: the pooled correction must fit both.
+    from lbdrake.paths import DIAGRAMS_DIR
+    import math
+    import numpy as np
+
+    b = build(load_scenario(DIAGRAMS_DIR / "scenario_family.yaml", "two_agents_connected", FAST))
+    det, cam = b.diagram.GetSubsystemByName("camera_detector"), b.diagram.GetSubsystemByName("pole_camera")
+    assert det.calibration.corrected_error_m < 0.1
+    ctx = b.diagram.CreateDefaultContext()
+    pc = b.plant.GetMyMutableContextFromRoot(ctx)
+    for k, v in enumerate(b.world.vehicles):
+        v.joint.set_pose(pc, [200.0 + 10 * k, 200.0], 0.0)
+    for agent in b.agents:
+        found = 0
+        for k, s in enumerate(np.arange(0.0, agent.path.length, 1.5)):
+            p = agent.path.point_at(s)
+            agent.joint.set_pose(pc, list(p), agent.path.heading_at(s))
+            xy = det.locate(cam.color_image_output_port().Eval(cam.GetMyContextFromRoot(ctx)).data, frame=k)
+            agent.joint.set_pose(pc, [250.0, 250.0], 0.0)
+            if len(xy):
+                found += 1
+                assert len(xy) == 1, (agent.name, p, xy)             # one object, not its parts
+                assert np.linalg.norm(xy[0] - p) < 0.3, (agent.name, p, xy)
+        assert found >= 3, agent.name
+        assert math.isfinite(found)

@@ -13,7 +13,8 @@ from lbdrake.builder import build
 from lbdrake.errors import ScenarioError
 from lbdrake.geometry.camera import project
 from lbdrake.perception.camera_detector import (CameraCalibration, CameraDetector, CameraDetectorConfig, apply_mlr,
-                                               fit_mlr, grid_homography, to_ground)
+                                               fit_mlr, grid_homography, grounded, group_boxes, image_points,
+                                               to_ground)
 from lbdrake.perception.latency_queue import QueueStats
 from lbdrake.scenario import InfrastructureCameraConfig, load_scenario
 from lbdrake.sensors.infrastructure_camera import GRID_ORIGIN, GRID_POINTS, GRID_SIZE_M, camera_pose, intrinsics
@@ -32,6 +33,49 @@ def test_homography_maps_the_7x7_calibration_grid_back_within_1_cm():
     # And off the grid, on the approach lane 6 m out, the plane mapping still holds.
     p = np.array([[1.75, 6.0, 0.0]])
     assert np.linalg.norm(to_ground(H, project(p, X_WC, *intrinsics(cam)))[0] - p[0, :2]) < 0.05
+
+
+def _box_of(X_WC, cam, footprint_xy, half, height):
+    """The image bounding box (x, y, w, h) of an upright box standing on the ground."""
+    cx, cy = footprint_xy
+    corners = np.array([(cx + sx * half, cy + sy * half, z) for sx in (-1, 1) for sy in (-1, 1) for z in (0.0, height)])
+    uv = project(corners, X_WC, *intrinsics(cam))
+    (u0, v0), (u1, v1) = uv.min(axis=0), uv.max(axis=0)
+    return (u0, v0, u1 - u0, v1 - v0)
+
+
+def test_the_bottom_centre_maps_an_object_to_the_ground_whatever_its_height():
+    # The box centre of a 1.7 m walker is 0.85 m up: the homography maps it along the camera's
+    # ray to the ground far beyond the walker; the bottom centre is its nearest ground contact.
+    cam = InfrastructureCameraConfig()
+    X_WC = camera_pose(cam)
+    H, _ = grid_homography(X_WC, *intrinsics(cam), GRID_ORIGIN, GRID_SIZE_M, GRID_POINTS)
+    for foot in [(1.75, 4.0), (1.0, 1.0), (2.5, -1.0)]:
+        boxes = [_box_of(X_WC, cam, foot, 0.15, h) for h in (0.15, 1.7)]
+        low, tall = to_ground(H, image_points(boxes, "bottom_centre"))
+        # The same ground point to within the footprint's half width (a taller box is wider in
+        # the image, which moves its centre column sideways).
+        assert np.linalg.norm(low - tall) < 0.15
+        assert np.linalg.norm(low - foot) < 0.15 * math.sqrt(2) + 0.01     # within the footprint
+        low_c, tall_c = to_ground(H, image_points(boxes, "box_centre"))
+        # The camera is 2.5 m up: the tall one's centre lands at least a metre off.
+        assert np.linalg.norm(tall_c - foot) > 1.0 > np.linalg.norm(low_c - foot)
+
+
+def test_blobs_of_one_object_are_grouped_and_separate_objects_are_not():
+    torso, feet = (100, 100, 40, 60), (110, 180, 20, 8)      # 20 px below: within 0.5 x 60 px
+    far_car = (300, 120, 30, 15)
+    assert group_boxes([torso, feet, far_car], 0.5) == [(100, 100, 40, 88), far_car]
+    assert group_boxes([torso, feet, far_car], 0.0) == sorted([torso, feet, far_car])
+    # Transitive: a chain of stacked parts is one object.
+    assert group_boxes([(0, 0, 10, 10), (0, 12, 10, 10), (3, 24, 10, 10)], 0.25) == [(0, 0, 13, 34)]
+    # A tall walker beside a low rover in the image: two objects, however close.
+    assert group_boxes([(316, 246, 65, 187), (256, 236, 36, 33)], 0.5) == [(256, 236, 36, 33), (316, 246, 65, 187)]
+
+
+def test_a_box_cut_off_by_the_lower_image_border_is_not_placed_on_the_ground():
+    # 480 rows: a walker whose feet are below the image ends at row 479 (the border).
+    assert grounded([(10, 300, 40, 179), (100, 300, 40, 170)], 480) == [(100, 300, 40, 170)]
 
 
 def test_mlr_removes_a_synthetic_systematic_error():
