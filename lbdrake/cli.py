@@ -39,14 +39,24 @@ def _add_scenario_args(p: argparse.ArgumentParser) -> None:
                         "repeatable, applied in order")
 
 
-def _run(args) -> int:
-    from pydrake.geometry import Meshcat
+def private_meshcat(host: str = "localhost"):
+    """Drake's Meshcat, which records the replay and always runs a web server: bound to the
+    loopback interface unless the user names another (``--meshcat-host``, warned about: Meshcat
+    has no authentication, anyone who reaches the port sees and drives the scene)."""
+    from pydrake.geometry import Meshcat, MeshcatParams
 
+    if host not in ("localhost", "127.0.0.1", "::1"):
+        print(f"warning: Meshcat on '{host}' is reachable from other machines without authentication",
+              file=sys.stderr, flush=True)
+    return Meshcat(MeshcatParams(host=host))
+
+
+def _run(args) -> int:
     from lbdrake.sim.runner import format_outcome, simulate, write_outputs
 
     scenario = load_scenario(args.file, args.scenario, args.overrides)
     out = Path(args.out or Path("out") / args.scenario)
-    meshcat = Meshcat()
+    meshcat = private_meshcat(args.meshcat_host if args.meshcat else "localhost")
     if args.meshcat:
         print(f"Meshcat live at {meshcat.web_url()} (simulating in real time)", flush=True)
     result = simulate(scenario, name=args.scenario, meshcat=meshcat, record=True,
@@ -254,6 +264,9 @@ def _add_scenario_commands(sub) -> None:
     _add_scenario_args(run)
     run.add_argument("--out", help="output folder (default out/SCENARIO)")
     run.add_argument("--meshcat", action="store_true", help="serve Meshcat live and print its URL")
+    run.add_argument("--meshcat-host", default="localhost",
+                     help="interface Meshcat listens on with --meshcat (default localhost; another one "
+                          "exposes it, unauthenticated, to the network)")
     run.set_defaults(func=_run)
     dia = sub.add_parser("diagram", help="write the Graphviz picture of the built diagram")
     _add_scenario_args(dia)
