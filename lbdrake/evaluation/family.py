@@ -16,6 +16,7 @@ from __future__ import annotations
 import dataclasses as dc
 import math
 
+import numpy as np
 import yaml
 
 from lbdrake.control.collision_aware_controller import ControllerConfig
@@ -196,8 +197,34 @@ def family_measure(result) -> dict:
         reach = built.ego.half_width + math.hypot(agent.half_length, agent.half_width)
         inside = [k for k in range(len(ta)) if abs(built.ego.path.project((xa[0, k], xa[1, k]))[1]) <= reach]
         exits.append(float(ta[inside[-1]]) if inside else 0.0)
-    return dict(ghost_reactions=ghosts, reacting_samples=len(reacting),
-                last_agent_exit_s=max(exits) if exits else 0.0)
+    last_exit = max(exits) if exits else 0.0
+    return dict(ghost_reactions=ghosts, reacting_samples=len(reacting), last_agent_exit_s=last_exit,
+                drive_to_clear_s=_drive_to_clear_s(result, last_exit))
+
+
+def _drive_to_clear_s(result, t: float) -> float | None:
+    """The least time the rover needs from its state at ``t`` to clear the junction (its rear past
+    every approach's conflict point by JUNCTION_CLEAR_M), speeding up at the controller's comfort
+    acceleration (within the vehicle's limit) to its cruise speed: what no controller can beat."""
+    from lbdrake.sim.outcome import JUNCTION_CLEAR_M
+
+    built = result.built
+    approaches = built.scenario.occlusion_approaches
+    if not approaches:
+        return None
+    te, xe = result.series["ego_state"]
+    k = min(int(np.searchsorted(te, t)), len(te) - 1)
+    path = built.ego.path
+    s_rear = path.project((xe[0, k], xe[1, k]))[0] - built.ego.rear_length
+    need = max(path.project(a.lane[0])[0] + JUNCTION_CLEAR_M for a in approaches) - s_rear
+    if need <= 0:
+        return 0.0
+    a = min(built.scenario.controller.comfort_accel_mps2, built.scenario.ego.dynamics.max_accel_mps2)
+    v0, v_max = max(float(math.hypot(xe[3, k], xe[4, k])), 0.0), built.scenario.ego.cruise_speed_mps
+    ramp = max(v_max ** 2 - v0 ** 2, 0.0) / (2 * a)        # distance to reach cruise speed
+    if need <= ramp:
+        return (math.sqrt(v0 ** 2 + 2 * a * need) - v0) / a
+    return (v_max - v0) / a + (need - ramp) / v_max
 
 
 def family_trials(cases=None, file: str | None = None) -> list:
@@ -225,6 +252,18 @@ def outcome_class(rec: dict) -> str:
     return "held"
 
 
+def clear_allowed_s(rec: dict) -> float:
+    """How soon after the last agent left the rover must have cleared the junction: CLEAR_AFTER_S,
+    or, where merely driving through from where it waited takes longer than that allows (it
+    stopped short, at rest), that drive plus the controller's resume hysteresis (resume_clear_s:
+    the risk must stay away that long before it speeds up) -- 3 s is then physically impossible.
+    (The family keeps the controller's defaults.)"""
+    drive = rec.get("drive_to_clear_s")
+    if drive is None:
+        return CLEAR_AFTER_S
+    return max(CLEAR_AFTER_S, drive + ControllerConfig().resume_clear_s)
+
+
 def check_case(case: FamilyCase, rec: dict, expectation: dict | None) -> list[str]:
     """The family's checks for one sensor-stack run; an empty list means it passed."""
     problems = []
@@ -238,8 +277,9 @@ def check_case(case: FamilyCase, rec: dict, expectation: dict | None) -> list[st
     if not rec["collision"] and rec.get("junction_clear_s") is None:
         if rec["end_reason"] != "held by caution":
             problems.append(f"did not clear the junction (ended by {rec['end_reason']})")
-    elif rec.get("junction_clear_s") is not None and rec["junction_clear_s"] > rec["last_agent_exit_s"] + CLEAR_AFTER_S:
-        problems.append(f"cleared {rec['junction_clear_s'] - rec['last_agent_exit_s']:.1f} s after the last agent left")
+    elif rec.get("junction_clear_s") is not None and rec["junction_clear_s"] > rec["last_agent_exit_s"] + clear_allowed_s(rec):
+        problems.append(f"cleared {rec['junction_clear_s'] - rec['last_agent_exit_s']:.1f} s after the last agent left "
+                        f"(allowed {clear_allowed_s(rec):.1f} s)")
     if rec.get("ghost_reactions"):
         problems.append(f"{rec['ghost_reactions']} control periods reacted to ghosts")
     stop_feasible = expectation is not None and any(e.stop_feasible for e in expectation.agents)
@@ -298,11 +338,30 @@ def format_family(records: list[dict], expectations: dict) -> tuple[str, dict]:
                      f"{'-' if clear is None else f'{clear:.2f}':>7} | "
                      f"{outcome_class(ref) if ref else '-':<10} | {'ok' if not problems else '; '.join(problems)}")
     lines.append("")
+    disagreements = [disagreement(case, by[("sensors", case.name)], by[("oracle", case.name)], expectations.get(case.name))
+                     for case in CASES if ("sensors", case.name) in by and ("oracle", case.name) in by
+                     and outcome_class(by[("sensors", case.name)]) != outcome_class(by[("oracle", case.name)])]
+    if disagreements:
+        lines += ["Oracle/sensor disagreements:"] + [f"  {d}" for d in disagreements] + [""]
     lines.append(f"{totals['passed']}/{totals['cases']} cases pass every check; avoidable collisions "
                  f"{totals['avoidable_collisions']}; permanent stops {totals['permanent_stops']}; control periods "
                  f"reacting to ghosts {totals['ghost_reactions']}; physically unavoidable cases {totals['impossible']}; "
                  f"oracle/sensor outcome agreement {totals['agree']}/{totals['compared']}.")
     return "\n".join(lines), totals
+
+
+def disagreement(case: FamilyCase, rec: dict, ref: dict, exp) -> str:
+    """One line: how the sensor stack and the oracle reference came apart in a case, and why --
+    when each first had the agent, and when each braked."""
+    def at(v):
+        return "never" if v is None else f"{v:.2f} s"
+
+    first = lambda r: min([v for v in (r.get("onboard_found_s"), r.get("pole_camera_found_s"),
+                                        r.get("threat_first_observable_s")) if v is not None], default=None)
+    why = ("physically unavoidable: the outcome turns on the timing, " if not _avoidable(exp) else "")
+    return (f"{case.name}: sensors {outcome_class(rec)}, oracle {outcome_class(ref)} -- {why}first had the agent: "
+            f"sensors {at(first(rec))}, oracle {at(first(ref))}; braked: sensors {at(rec.get('brake_onset_s'))} "
+            f"({rec.get('brake_cause') or '-'}), oracle {at(ref.get('brake_onset_s'))} ({ref.get('brake_cause') or '-'})")
 
 
 def expectations(cases=None) -> dict:

@@ -59,7 +59,13 @@ class ObstacleDetectorConfig:
     # Stereo points (ring >= STEREO_RING_OFFSET, see messages.py) have no rings: a cluster with this
     # many of them counts as detected too.
     min_stereo_points: int = 15
+    # Without a prior map, a cluster whose robust span exceeds this is structure (wall cells),
+    # below it an object that is tracked: a wall seen at a grazing angle must not slide along as a
+    # moving track, at the price that a car longer than this is wall cells too.
     max_cluster_extent_m: float = 2.0
+    # With a prior map, structure is what lies on the map's surfaces (or spans more than this,
+    # the largest vehicle): a crossing car up to 5 m long is an object that is predicted to move.
+    max_object_extent_m: float = 5.0
     # The extent of a cluster's lidar points is measured between this percentile and 100 minus it.
     extent_percentile: float = 2.0
     structure_cell_m: float = 1.0
@@ -86,7 +92,7 @@ class ObstacleDetectorConfig:
         if self.ground_removal not in ("height", "ransac"):
             raise ScenarioError(f"field '{prefix}.ground_removal': 'height' or 'ransac', "
                                 f"got '{self.ground_removal}'")
-        for name in ("max_range_m", "voxel_size_m", "cluster_eps_m", "max_cluster_extent_m",
+        for name in ("max_range_m", "voxel_size_m", "cluster_eps_m", "max_cluster_extent_m", "max_object_extent_m",
                      "structure_cell_m", "ransac_distance_m", "surface_tolerance_m"):
             if not getattr(self, name) > 0:
                 raise ScenarioError(f"field '{prefix}.{name}': must be > 0")
@@ -195,7 +201,7 @@ def segment(points_B: np.ndarray, rings: np.ndarray, X_WB: RigidTransform,
         if int(m.sum()) < config.min_points or (lidar_rings < config.min_rings
                                                 and stereo_points < config.min_stereo_points):
             continue
-        found.extend(_footprints(p[m] @ R.T + X_WB.translation(), r, lidar_rings, config))
+        found.extend(_footprints(p[m] @ R.T + X_WB.translation(), r, lidar_rings, config, prior))
     cells = [c for c, _ in found if c.structure]
     return [c if c.structure else dc.replace(c, surface_dir=_surface_dir(xy, cells, prior, config))
             for c, xy in found]
@@ -248,11 +254,16 @@ def l_shape_footprint(xy: np.ndarray, step_deg: float = 0.5, trim: float = 1.0) 
     k = int(np.argmin(cost))
     u, v = e1[k], e2[k]
     edges = [[lo1[k], hi1[k]], [lo2[k], hi2[k]]]
-    # A seen face is a noisy line: put its edge at the median of the points on it.
+    # A seen face is a noisy line: put its edge at the median of the points on it. Only a face:
+    # when one straight side is all that is seen, the points "on" the other axis's edges are
+    # that side's two ends, spread along it, and their median would cut the side in half.
     for axis, (c, on) in enumerate(((c1[:, k], on1[:, k]), (c2[:, k], ~on1[:, k]))):
+        lo, hi = edges[axis]
         if on.sum() >= 3:
             face = c[on]
-            lo, hi = edges[axis]
+            q25, q75 = np.percentile(face, [25, 75])
+            if q75 - q25 > 0.25 * (hi - lo):
+                continue
             side = 0 if abs(np.median(face) - lo) < abs(np.median(face) - hi) else 1
             edges[axis][side] = float(np.median(face))
     (lo_1, hi_1), (lo_2, hi_2) = edges
@@ -274,20 +285,29 @@ def robust_box(xy: np.ndarray, percentile: float) -> tuple[np.ndarray, np.ndarra
     return axes, lo, hi
 
 
-def is_structure(lidar_xy: np.ndarray, config: ObstacleDetectorConfig) -> bool:
-    """A wall rather than an object: enough lidar points, whose robust span exceeds the largest
-    object (stereo points, and a few outliers of any sensor, do not count)."""
+def is_structure(lidar_xy: np.ndarray, config: ObstacleDetectorConfig, prior: PriorStructure | None = None) -> bool:
+    """A wall rather than an object: enough lidar points (stereo points, and a few outliers of
+    any sensor, do not count) whose robust span exceeds the largest object -- without a prior
+    map ``max_cluster_extent_m``; with one, ``max_object_extent_m`` unless they lie on the map's
+    surfaces."""
     if len(lidar_xy) < config.min_points:
         return False
     _, lo, hi = robust_box(lidar_xy, config.extent_percentile)
-    return float(np.max(hi - lo)) > config.max_cluster_extent_m
+    span = float(np.max(hi - lo))
+    if prior is None:
+        return span > config.max_cluster_extent_m
+    if span > config.max_object_extent_m:
+        return True
+    return (span > config.max_cluster_extent_m
+            and prior.direction_on(lidar_xy, config.surface_tolerance_m, config.surface_fraction) is not None)
 
 
-def _footprints(pw: np.ndarray, rings: np.ndarray, lidar_rings: int, config) -> list[tuple[Cluster, np.ndarray]]:
+def _footprints(pw: np.ndarray, rings: np.ndarray, lidar_rings: int, config,
+                prior: PriorStructure | None = None) -> list[tuple[Cluster, np.ndarray]]:
     """One object, or the structure cells of a wall, of a cluster's world points ``pw``; each
     with the ground points it was made of."""
     lidar = rings < STEREO_RING_OFFSET
-    if not is_structure(pw[lidar, :2], config):
+    if not is_structure(pw[lidar, :2], config, prior):
         return [_object(pw, lidar_rings, config)]
     # Structure: one static footprint per occupied grid cell with lidar returns in it.
     keys = _cell_keys(pw[:, :2], config.structure_cell_m)

@@ -122,11 +122,13 @@ def test_in_a_diagram_a_scan_is_released_at_capture_plus_latency_or_at_the_tick_
 
 
 def test_a_wall_is_split_into_static_cells_no_longer_than_the_cell_size():
-    # A 5.9 m wall face at x = 3.5: far longer than max_cluster_extent_m, so structure, one static
-    # obstacle per occupied 1 m grid cell: y cells -3 .. 2, all in the x cell 3.
+    # A 7.9 m wall face at x = 3.5: longer than max_cluster_extent_m (the largest object without
+    # a map), so structure, one static obstacle per occupied 1 m grid cell: y cells -4 .. 3, all
+    # in the x cell 3.
     config = ObstacleDetectorConfig(processing_latency_s=0.0)
     cell = config.structure_cell_m
-    half_y = 2.95
+    half_y = 3.95
+    assert 2 * half_y > config.max_cluster_extent_m
     wall = [("wall", Box(0.2, 2 * half_y, 1.5), RigidTransform([3.6, 0.0, 0.75]))]
     scan, X_BS = _scan_of(wall, range_noise=False)
     obstacles, _, _ = _detect(config, scan, X_BS)
@@ -454,6 +456,28 @@ def _front_face_and_streak(x_face, half_width, height, mount_z, streak_m):
     return np.vstack([face, streak]), len(streak)
 
 
+def test_with_a_prior_map_a_car_is_one_tracked_object_and_a_mapped_wall_is_cells():
+    # A 3.5 x 1.6 x 1.35 m car broadside 4 m ahead, a mapped 12 m wall 2 m behind it: with the map
+    # the car (on no mapped surface, shorter than the largest vehicle) is one tracked object that
+    # can be predicted to move, its full side seen; the wall is structure. Without a map the
+    # 2 m rule makes the car wall cells (the price of no grazing-angle ghosts without a map).
+    config = ObstacleDetectorConfig(processing_latency_s=0.0)
+    car = ("car", Box(1.6, 3.5, 1.35), RigidTransform([4.8, 0.0, 0.675]))
+    wall = ("wall", Box(0.2, 12.0, 2.0), RigidTransform([6.1, 0.0, 1.0]))
+    scan, X_BS = _scan_of([car, wall], range_noise=False)
+    ys = np.linspace(-6.0, 6.0, 241)
+    mapped = np.column_stack([np.full_like(ys, 6.0), ys, np.full_like(ys, 1.0)])
+    detector = ObstacleDetector(config, X_BS, rate_hz=10.0, prior_structure=mapped)
+    obstacles, _, _ = _detect(config, scan, X_BS, detector=detector, ctx=detector.CreateDefaultContext())
+    cars = [o for o in obstacles if abs(o.p_W[0] - 4.0) < 0.5]
+    assert len(cars) == 1 and not cars[0].static
+    assert 2 * max(cars[0].half_extents) == pytest.approx(3.5, abs=0.3)
+    assert all(o.static for o in obstacles if o.p_W[0] > 5.5)
+    assert any(o.p_W[0] > 5.5 for o in obstacles)
+    no_map, _, _ = _detect(config, scan, X_BS)
+    assert all(o.static for o in no_map if abs(o.p_W[0] - 4.0) < 0.5)
+
+
 def test_a_tall_object_with_stereo_outliers_stays_one_object_and_a_wall_still_makes_cells():
     # A 0.5 x 0.3 x 1.7 m cart 1 m ahead, its stereo points chained by a 2.6 m outlier streak to
     # beyond the largest object: the lidar's points span 0.3 m, so it is one object, not walls, and
@@ -461,7 +485,7 @@ def test_a_tall_object_with_stereo_outliers_stays_one_object_and_a_wall_still_ma
     config = ObstacleDetectorConfig(processing_latency_s=0.0)
     cart = [("cart", Box(0.5, 0.3, 1.7), RigidTransform([1.25, 0.0, 0.85]))]
     lidar_scan, X_BS = _scan_of(cart)
-    stereo, streak = _front_face_and_streak(1.0, 0.15, 1.7, MOUNT.xyz[2], 2.6)
+    stereo, streak = _front_face_and_streak(1.0, 0.15, 1.7, MOUNT.xyz[2], config.max_cluster_extent_m + 0.6)
     assert streak <= 0.05 * (len(lidar_scan) + len(stereo))          # "a few" outliers
     assert math.dist(stereo[-1][:2], (1.25, 0.0)) > config.max_cluster_extent_m
     obstacles, _, _ = _detect(config, _fused(lidar_scan, _stereo_points(stereo)), X_BS)
