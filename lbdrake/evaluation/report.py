@@ -3,19 +3,25 @@
 Outcome maps (collision, junction-cleared or stopped rate over two varied keys, one panel per
 policy; by default the collision rate over the first two numeric ones),
 distributions of minimum gap, response time and braking distance, localization errors, a
-summary table per policy, the errors, and the sweep's settings and versions."""
+summary table per policy, the errors, and the sweep's settings and versions.
+
+The report counts only the rows of results.csv that hold a trial of the sweep's plan (checked
+as on ``--resume``: ``sweep.checked_results``); the others are listed with their line numbers,
+one line each on stderr too. It reads results.csv and never writes it: what it derives goes to
+files of its own in the folder."""
 
 from __future__ import annotations
 
 import html
 import json
 import math
+import sys
 from pathlib import Path
 
 import numpy as np
 
 from lbdrake.errors import ScenarioError
-from lbdrake.evaluation.sweep import SETTINGS
+from lbdrake.evaluation.sweep import checked_results
 from lbdrake.evaluation.trials import RESULTS, TIMING, read_rows
 
 
@@ -137,10 +143,14 @@ def _draw_map(fig, ax, rs: list[dict], kx: str | None, ky: str | None, metric: s
         ax.bar([metric, "not"], [hit.sum(), len(hit) - hit.sum()])
 
 
-def write_report(folder: Path, maps=()) -> list[Path]:
+def _warn(message: str) -> None:
+    print(f"warning: {message}", file=sys.stderr, flush=True)
+
+
+def write_report(folder: Path, maps=(), log=_warn) -> list[Path]:
     """Writes the report into ``folder``. ``maps``: (key_x, key_y, metric) outcome maps; by default
     the collision rate over the first two numeric varied keys. The first map is outcome_map.png,
-    further ones outcome_map_2.png, ..."""
+    further ones outcome_map_2.png, ... ``log``: one line per row of results.csv not counted."""
     import matplotlib
     matplotlib.use("Agg")
 
@@ -148,8 +158,9 @@ def write_report(folder: Path, maps=()) -> list[Path]:
     results = folder / RESULTS
     if not results.exists():
         raise ScenarioError(f"report: {folder} holds no sweep ({RESULTS} is missing)")
-    _, rows = read_rows(results)
-    settings = json.loads((folder / SETTINGS).read_text()) if (folder / SETTINGS).exists() else {}
+    rows, bad, settings = checked_results(folder)
+    for b in bad:
+        log(f"{b}: not counted")
     _, timing = read_rows(folder / TIMING)
     ok = [r for r in rows if r["status"] == "ok"]
     policies = sorted({_policy(r) for r in ok}) or ["-"]
@@ -157,10 +168,12 @@ def write_report(folder: Path, maps=()) -> list[Path]:
     written.append(_write_distributions(folder, ok, policies))
     written += _write_localization(folder, ok)
     summary = summarize(rows)
-    (folder / "summary.json").write_text(json.dumps(dict(summary=summary, settings=settings), indent=1) + "\n")
+    not_counted = [str(b) for b in bad]
+    (folder / "summary.json").write_text(json.dumps(dict(summary=summary, settings=settings, not_counted=not_counted),
+                                                    indent=1) + "\n")
     written.append(folder / "summary.json")
     p = folder / "report.html"
-    p.write_text(_page(rows, summary, settings, timing, [q for q in written if q.suffix == ".png"]))
+    p.write_text(_page(rows, summary, settings, timing, [q for q in written if q.suffix == ".png"], not_counted))
     written.append(p)
     return written
 
@@ -237,7 +250,8 @@ def _fmt(v, f="{:.2f}"):
     return "-" if v is None else f.format(v)
 
 
-def _page(rows: list[dict], summary: list[dict], settings: dict, timing: list[dict], images: list[Path]) -> str:
+def _page(rows: list[dict], summary: list[dict], settings: dict, timing: list[dict], images: list[Path],
+          not_counted: list[str]) -> str:
     walls = [x for x in (_num(t.get("trial_wall_s")) for t in timing) if x is not None]
     rows_html = "".join(
         f"<tr><td>{html.escape(s['policy'])}</td><td>{s['trials']}</td><td>{s['errors']}</td><td>{s['collisions']}</td>"
@@ -247,6 +261,7 @@ def _page(rows: list[dict], summary: list[dict], settings: dict, timing: list[di
     errors = [r for r in rows if r["status"] != "ok"]
     err_html = "".join(f"<li>trial {html.escape(r['trial'])}: {html.escape(r['error'])}</li>" for r in errors[:50])
     images_html = "".join(f'<p><img src="{q.name}" style="max-width:100%"></p>' for q in images)
+    bad_html = "".join(f"<li>{html.escape(b)}</li>" for b in not_counted[:50])
     return f"""<!doctype html><html><head><meta charset="utf-8"><title>lbdrake sweep report</title>
 <style>body{{font-family:sans-serif;max-width:1200px;margin:2em auto}}td,th{{padding:2px 8px;border-bottom:1px solid #ddd}}
 pre{{background:#f6f6f6;padding:1em;overflow:auto}}</style></head><body>
@@ -256,6 +271,8 @@ pre{{background:#f6f6f6;padding:1em;overflow:auto}}</style></head><body>
 <th>stopped</th><th>median min gap m</th><th>median response s</th><th>median junction clear s (n)</th></tr>{rows_html}</table>
 {images_html}
 <h2>Errors</h2><ul>{err_html or '<li>none</li>'}</ul>
+<h2>Rows not counted</h2><p>{len(not_counted)} lines of results.csv are torn, garbled or not a trial of this sweep's plan.</p>
+<ul>{bad_html or '<li>none</li>'}</ul>
 <h2>Settings and versions</h2><pre>{html.escape(json.dumps(settings, indent=1))}</pre>
 </body></html>
 """

@@ -15,9 +15,13 @@ in which order.
 
 Results are never lost: each finished trial is appended to ``results.csv`` (flushed and synced)
 as it completes, a trial that raises is recorded with its error, ``--resume`` skips every
-recorded trial (a row torn by a killed sweep runs again), and when all trials are in, the file is rewritten in trial order (atomically),
-so a killed-and-resumed sweep ends with the same file as an uninterrupted one. Wall-clock
-timings, which differ from run to run, go to ``timing.csv``.
+recorded trial, and when all trials are in, the file is rewritten in trial order (atomically),
+so a killed-and-resumed sweep ends with the same file as an uninterrupted one. Results cannot
+lie either: a row read back counts only when its cells parse as their types and its trial's
+seed and sampled values are the plan's for that trial (the plan is rebuilt from ``sweep.json``);
+any other row (torn by a killed sweep, garbled) is reported with its line number, runs again on
+``--resume``, is left out of the rewritten file and is never counted by ``lbdrake report``.
+Wall-clock timings, which differ from run to run, go to ``timing.csv``.
 """
 
 from __future__ import annotations
@@ -34,7 +38,8 @@ import yaml
 
 from lbdrake.errors import ScenarioError
 # RESULTS, TIMING and read_rows are re-exported: the sweep folder's files and their reader.
-from lbdrake.evaluation.trials import RESULTS, TIMING, CsvFile, DaskCluster, Trial, read_rows, run_pending  # noqa: F401
+from lbdrake.evaluation.trials import (RESULTS, TIMING, BadRecord, CsvFile, DaskCluster, Trial,  # noqa: F401
+                                      check_rows, read_rows, record_types, run_pending)
 from lbdrake.sim.outcome import RECORD_FIELDS, TIMING_FIELDS, Outcome
 from lbdrake.scenario import apply_override, load_scenario, validate_scenario
 from lbdrake.versions import versions
@@ -46,6 +51,13 @@ def outcome_fields() -> list[str]:
     """Outcome fields in every row: the Outcome dataclass minus wall-clock timing and the record
     lists; "seed" is the row's own column (the trial's scenario seed)."""
     return [f.name for f in dc.fields(Outcome) if f.name not in TIMING_FIELDS + RECORD_FIELDS + ("seed",)]
+
+
+def row_types() -> dict:
+    """Each typed column of results.csv: its type and whether it may be empty (the varied values
+    are checked against the plan instead)."""
+    types = record_types()
+    return {"trial": (int, False), "seed": (int, False), **{f: types[f] for f in outcome_fields()}}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -158,9 +170,26 @@ class SweepPlan:
         header = dict(trial=i, seed=self.trial_seed(i, values), **{f"vary:{k}": v for k, v in values.items()})
         return Trial(str(i), self.file, self.scenario, overrides, header)
 
+    def header(self, key: str) -> dict | None:
+        """The header trial ``key``'s row must carry (for any index, also beyond ``trials``: a
+        resumed sweep may have fewer); None when ``key`` is not a trial index."""
+        return self.trial(int(key)).header if re.fullmatch(r"0|[1-9][0-9]*", key) else None
+
     def settings(self) -> dict:
         return dict(file=self.file, scenario=self.scenario, sets=list(self.sets),
                     vary={k: d.text for k, d in self.vary.items()}, seed=self.seed)
+
+    @staticmethod
+    def of_settings(settings: dict, where: str) -> "SweepPlan":
+        """The plan a sweep.json records (its ``plan`` and ``trials``); a ScenarioError naming
+        ``where`` when it holds none."""
+        try:
+            p = settings["plan"]
+            vary = parse_vary([f"{k}={text}" for k, text in p["vary"].items()])
+            return SweepPlan(str(p["file"]), str(p["scenario"]), tuple(p["sets"]), vary, int(settings["trials"]),
+                             int(p["seed"]))
+        except (KeyError, TypeError, ValueError, AttributeError, ScenarioError) as e:
+            raise ScenarioError(f"{where}: does not hold a sweep plan ({type(e).__name__}: {e})") from None
 
 
 def _override(key: str, value) -> str:
@@ -190,13 +219,13 @@ def check_plan(plan: SweepPlan) -> None:
 def _check_resume(plan: SweepPlan, out: Path, columns: list[str], resume: bool) -> list[dict]:
     """The records of the earlier runs of this sweep in ``out`` ([] for a new folder); a
     ScenarioError when ``out`` holds a sweep this one cannot continue."""
-    results, settings_path = out / RESULTS, out / SETTINGS
+    results = out / RESULTS
     if not (results.exists() and results.stat().st_size > 0):
         return []
     if not resume:
         raise ScenarioError(f"--out: {out} already holds a sweep ({RESULTS}); pass --resume to continue it "
                             f"or choose another folder")
-    old = json.loads(settings_path.read_text()) if settings_path.exists() else {}
+    old = read_settings(out)
     if old.get("plan") != plan.settings():
         raise ScenarioError(f"--resume: {out} holds a different sweep (file, scenario, --set, --vary or --seed "
                             f"differ: {old.get('plan')})")
@@ -204,6 +233,31 @@ def _check_resume(plan: SweepPlan, out: Path, columns: list[str], resume: bool) 
     if cols != columns:
         raise ScenarioError(f"--resume: {results} has other columns than this sweep writes")
     return old.get("runs", [])
+
+
+def read_settings(folder: Path) -> dict:
+    """The sweep.json of ``folder`` ({} when there is none); a ScenarioError when it is not JSON."""
+    path = Path(folder) / SETTINGS
+    if not path.exists():
+        return {}
+    try:
+        settings = json.loads(path.read_bytes())
+    except ValueError as e:
+        raise ScenarioError(f"{path}: not valid JSON ({e})") from None
+    if not isinstance(settings, dict):
+        raise ScenarioError(f"{path}: not a sweep's settings (a JSON {type(settings).__name__})")
+    return settings
+
+
+def checked_results(folder: Path) -> tuple[list[dict], list[BadRecord], dict]:
+    """results.csv's rows that count, in trial order, the lines that do not, and the sweep's
+    settings: rows are checked against the plan of sweep.json (without one, for their types
+    only). Reads only."""
+    folder = Path(folder)
+    settings = read_settings(folder)
+    plan = SweepPlan.of_settings(settings, str(folder / SETTINGS)) if settings else None
+    good, bad = check_rows(folder / RESULTS, plan.header if plan else None, row_types())
+    return sorted(good.values(), key=lambda r: int(r["trial"])), bad, settings
 
 
 def _now() -> str:
@@ -216,12 +270,15 @@ def sweep(plan: SweepPlan, out: Path, workers: int = 2, scheduler: str | None = 
     ``executor``: a trials executor (default: Dask, on ``scheduler`` or ``workers`` local processes)."""
     out = Path(out)
     columns = ["trial", "status", "error", "seed", *[f"vary:{k}" for k in plan.vary], *outcome_fields()]
-    store = CsvFile(out, columns)
+    store = CsvFile(out, columns, row_types(), plan.header)
     check_plan(plan)
     earlier_runs = _check_resume(plan, out, columns, resume)
     trials = [plan.trial(i) for i in range(plan.trials)]
-    on_disk = store.recorded(trials)
+    on_disk, bad = store.check(trials)
     todo = [t for t in trials if t.key not in on_disk]
+    rerun = {t.key for t in todo}
+    for b in bad:
+        log(f"{b}: not counted" + (f"; trial {b.trial} runs again" if b.trial in rerun else ""))
     executor = executor or DaskCluster(scheduler, workers)
     # Connect before touching the folder: an unreachable scheduler leaves nothing behind.
     with executor if todo else contextlib.nullcontext():
@@ -238,7 +295,7 @@ def sweep(plan: SweepPlan, out: Path, workers: int = 2, scheduler: str | None = 
             bar = _progress_bar(len(todo), progress)
             run_pending(todo, store, executor, lambda done: bar.update(1))
             bar.close()
-    rows = store.finish(plan.trials)
+    rows = store.finish(trials)
     wall = time.perf_counter() - t0
     this_run.update(finished=_now(), wall_time_s=wall, trials_run=len(todo))
     (out / SETTINGS).write_text(json.dumps(settings, indent=1) + "\n")

@@ -9,16 +9,22 @@ the trial: the run goes on). Drake systems never leave the process that built th
 and records travel.
 
 Records go to a result store, both resumable (a killed run, started again, runs only what is
-missing):
+missing) and both checked when read back (``check``: the records that count, and those that do
+not, each with where it is and why, for the caller to report):
 
 - ``JsonFolder``: one file per trial, ``<root>/<trial key>.json``, written atomically. Only a
-  file that parses and says ``status: ok`` counts: a trial recorded with an error, or a torn or
-  garbled file, runs again.
+  file that parses, says ``status: ok``, carries its trial's header and whose outcome fields have
+  their types counts: a trial recorded with an error runs again, and so does one whose file is
+  torn or garbled (reported).
 - ``CsvFile``: ``results.csv`` with fixed columns, one row appended (flushed and synced) per
-  finished trial, and ``timing.csv`` for the wall-clock times that differ from run to run. Every
-  complete row counts, a trial recorded with an error too; a torn or garbled row runs again.
-  ``finish`` rewrites the file in trial order (atomically) once every trial is in, so a
-  killed-and-resumed run ends with the same file as an uninterrupted one.
+  finished trial, and ``timing.csv`` for the wall-clock times that differ from run to run. A row
+  counts, a trial recorded with an error too, when it has one cell per column, its cells parse
+  as their columns' types, its status and error agree, its trial is one of the plan's and its
+  seed and sampled values are that trial's; any other row (torn, garbled, of another trial) is
+  reported with its line number and its trial runs again. ``finish`` rewrites the file in trial
+  order with only the rows that count (atomically) once every trial is in, so a
+  killed-and-resumed run ends with the same file as an uninterrupted one. Readers never write
+  (``read_rows``, ``check_rows``); only a run about to append cuts a torn last line.
 
 Trials run on an executor, each yielding the trials as they complete: ``InProcess`` (one after
 the other, here), ``ProcessPool`` (local worker processes) or ``DaskCluster`` (a local Dask
@@ -41,8 +47,10 @@ import json
 import math
 import multiprocessing as mp
 import os
+import re
 import time
 import traceback
+import typing
 from pathlib import Path
 from typing import Callable, Iterable, Iterator
 
@@ -268,9 +276,12 @@ def run_pending(todo: list[Trial], store, executor, on_done: Callable[[Done], No
 def run_into_folder(trials: list[Trial], out: Path, executor, progress: Callable[[str], None],
                     describe: Callable[[Done], str]) -> list[dict]:
     """Runs the trials not yet recorded in the JSON folder ``out`` on ``executor`` (resume) and
-    returns every record, in the trials' order; ``describe`` gives each finished trial's line."""
+    returns every record, in the trials' order; ``describe`` gives each finished trial's line. A
+    trial file that holds no record of its trial is reported (one line) and runs again."""
     store = JsonFolder(out)
-    records = store.recorded(trials)
+    records, bad = store.check(trials)
+    for b in bad:
+        progress(f"{b}: runs again")
     todo = [t for t in trials if t.key not in records]
     n = executor.workers
     progress(f"{len(trials)} trials: {len(trials) - len(todo)} already on disk, {len(todo)} to run "
@@ -294,25 +305,90 @@ def run_into_folder(trials: list[Trial], out: Path, executor, progress: Callable
 # open(); put(done); close().
 
 
-class JsonFolder:
-    """One JSON file per trial, ``root/<trial key>.json``."""
+@dc.dataclass(frozen=True)
+class BadRecord:
+    """A stored record that does not count: where it is (a file, and a CSV row's line), why, and
+    its trial's key when that could be read."""
+    where: str
+    reason: str
+    trial: str | None = None
 
-    def __init__(self, root: Path):
+    def __str__(self) -> str:
+        return f"{self.where}: {self.reason}"
+
+
+def record_types() -> dict[str, tuple[type, bool]]:
+    """Each outcome field's type and whether it may be missing (None), from ``Outcome``."""
+    from lbdrake.sim.outcome import Outcome
+
+    out = {}
+    for name, hint in typing.get_type_hints(Outcome).items():
+        args = typing.get_args(hint)
+        base = next(a for a in args if a is not type(None)) if args else hint
+        out[name] = (typing.get_origin(base) or base, type(None) in args)
+    return out
+
+
+def _value_ok(v, kind: type, optional: bool) -> bool:
+    """A JSON value of a record field of this type (floats may be None: non-finite ones are)."""
+    if v is None:
+        return optional or kind is float
+    if kind is float:
+        return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+    if kind is int:
+        return isinstance(v, int) and not isinstance(v, bool)
+    return isinstance(v, kind) if kind in (bool, str, list, dict) else True
+
+
+def _json_problem(rec, header: dict, types: dict) -> str | None:
+    """Why a parsed JSON trial file does not hold its trial's record (None: it does)."""
+    if not isinstance(rec, dict):
+        return f"a JSON {type(rec).__name__}, not a record"
+    if rec.get("status") not in ("ok", "error"):
+        return f"status {rec.get('status')!r} is neither 'ok' nor 'error'"
+    for c, v in header.items():
+        if json.dumps(rec.get(c), sort_keys=True) != json.dumps(v, sort_keys=True):
+            return f"field '{c}' is {rec.get(c)!r}, the trial's is {v!r}"
+    for c, (kind, optional) in types.items():
+        if c in rec and not _value_ok(rec[c], kind, optional):
+            return f"field '{c}': {rec[c]!r} is not a {kind.__name__}"
+    return None
+
+
+class JsonFolder:
+    """One JSON file per trial, ``root/<trial key>.json``; ``types``: a record field's type and
+    whether it may be None (default: the outcome's fields)."""
+
+    def __init__(self, root: Path, types: dict | None = None):
         self.root = Path(root)
+        self.types = record_types() if types is None else types
 
     def path(self, trial: Trial) -> Path:
         return self.root / f"{trial.key}.json"
 
-    def recorded(self, trials: Iterable[Trial]) -> dict[str, dict]:
-        out = {}
+    def check(self, trials: Iterable[Trial]) -> tuple[dict[str, dict], list[BadRecord]]:
+        """The records that need not run again, by trial key, and the files that hold no record
+        of their trial (torn, garbled, another trial's). A missing file or a trial recorded with
+        an error is neither: it runs again."""
+        out, bad = {}, []
         for trial in trials:
+            path = self.path(trial)
             try:
-                rec = json.loads(self.path(trial).read_text())
-            except (OSError, ValueError):     # missing, or torn by a killed run: runs again
+                rec = json.loads(path.read_bytes())
+            except FileNotFoundError:
                 continue
-            if isinstance(rec, dict) and rec.get("status") == "ok":
+            except (OSError, ValueError) as e:     # torn by a killed run, garbled, not UTF-8
+                bad.append(BadRecord(str(path), f"not a JSON record ({type(e).__name__}: {e})", trial.key))
+                continue
+            why = _json_problem(rec, json.loads(json.dumps(trial.header)), self.types)
+            if why is not None:
+                bad.append(BadRecord(str(path), why, trial.key))
+            elif rec["status"] == "ok":
                 out[trial.key] = rec
-        return out
+        return out, bad
+
+    def recorded(self, trials: Iterable[Trial]) -> dict[str, dict]:
+        return self.check(trials)[0]
 
     def open(self) -> None:
         pass
@@ -335,7 +411,8 @@ def _cell(v) -> str:
         return "true" if v else "false"
     if isinstance(v, float):
         return "" if not math.isfinite(v) else repr(v)
-    return str(v)
+    # One row per line: readers split the file at its line ends.
+    return str(v).replace("\r", " ").replace("\n", " ")
 
 
 def _line(columns, row) -> str:
@@ -344,21 +421,122 @@ def _line(columns, row) -> str:
     return buf.getvalue()
 
 
+def _split_lines(path: Path) -> tuple[list[tuple[int, list[str] | str]], int | None]:
+    """A CSV file's complete lines, numbered from 1, each with its cells or why it has none (not
+    UTF-8, not CSV); and the number of a torn last line (no end of line), if there is one. One
+    row per line (no cell holds a line end), so one garbled line cannot swallow the next."""
+    lines = Path(path).read_bytes().split(b"\n")
+    tail = lines.pop()
+    out = []
+    for n, raw in enumerate(lines, 1):
+        try:
+            out.append((n, next(csv.reader([raw.decode()]), [])))
+        except UnicodeDecodeError:
+            out.append((n, "not UTF-8 text"))
+        except csv.Error as e:
+            out.append((n, f"not a CSV row ({e})"))
+    return out, (len(lines) + 1 if tail else None)
+
+
 def read_rows(path: Path) -> tuple[list[str], list[dict]]:
-    """Columns and complete rows of a CSV results file. A torn last line (a killed run) is cut
-    from the file, so that appends start clean; a row without one cell per column is left out."""
+    """Columns and complete rows (one cell per column) of a CSV file; a torn last line (a killed
+    run) is left out. Reads only: the file is never changed."""
     path = Path(path)
     if not path.exists():
         return [], []
-    text = path.read_text()
-    if text and not text.endswith("\n"):
-        text = text[: text.rfind("\n") + 1]
-        path.write_text(text)
-    lines = list(csv.reader(io.StringIO(text)))
-    if not lines:
+    lines, _ = _split_lines(path)
+    if not lines or isinstance(lines[0][1], str):
         return [], []
-    columns = lines[0]
-    return columns, [dict(zip(columns, cells)) for cells in lines[1:] if len(cells) == len(columns)]
+    columns = lines[0][1]
+    return columns, [dict(zip(columns, cells)) for _, cells in lines[1:]
+                     if isinstance(cells, list) and len(cells) == len(columns)]
+
+
+_INT = re.compile(r"-?[0-9]+")
+_TRIAL = re.compile(r"0|[1-9][0-9]*")
+
+
+def _cell_ok(value: str, kind: type) -> bool:
+    """A CSV cell of a column of this type (empty: no value)."""
+    if value == "" or kind not in (bool, int, float):
+        return True
+    if kind is bool:
+        return value in ("true", "false")
+    if kind is int:
+        return bool(_INT.fullmatch(value))
+    try:
+        return math.isfinite(float(value))
+    except ValueError:
+        return False
+
+
+def _row_problem(row: dict, types: dict, header: dict | None) -> str | None:
+    """Why a row with one cell per column does not count (None: it does). ``header``: the cells
+    its trial must carry (None: not checked)."""
+    status, error = row.get("status"), row.get("error", "")
+    if status not in ("ok", "error"):
+        return f"status {status!r} is neither 'ok' nor 'error'"
+    if (status == "ok") == bool(error):
+        return f"status {status!r} with {'an' if error else 'no'} error"
+    for c, (kind, optional) in types.items():
+        v = row.get(c, "")
+        if not _cell_ok(v, kind):
+            return f"field '{c}': {v!r} is not a {kind.__name__}"
+        # An ok trial always has its flags: an empty one would count as false.
+        if v == "" and kind is bool and not optional and status == "ok" and c in row:
+            return f"field '{c}' is empty"
+    for c, v in (header or {}).items():
+        if c in row and row[c] != _cell(v):
+            return f"field '{c}' is {row[c]!r}, trial {row['trial']}'s is {_cell(v)!r}"
+    return None
+
+
+def check_rows(path: Path, header_of: Callable[[str], dict | None] | None = None,
+               types: dict | None = None) -> tuple[dict[str, dict], list[BadRecord]]:
+    """The rows of a CSV results file that count, by trial key, and the lines that do not. A row
+    counts when it has one cell per column, its cells parse as ``types`` (column -> (type, may
+    be empty)), its status and error agree, its trial is an index that ``header_of`` knows (None:
+    any index), its cells of that trial's header are the header's (its seed, its sampled values),
+    and no earlier row counted for that trial. Reads only."""
+    path = Path(path)
+    if not path.exists():
+        return {}, []
+    lines, torn = _split_lines(path)
+    good, bad, first = {}, [], {}
+    if lines and isinstance(lines[0][1], str):
+        return {}, [BadRecord(f"{path} line 1", f"the header is {lines[0][1]}")]
+    columns = lines[0][1] if lines else []
+    for n, cells in lines[1:]:
+        key, why = None, cells if isinstance(cells, str) else None
+        if why is None and len(cells) != len(columns):
+            why = f"{len(cells)} cells, {len(columns)} columns"
+        elif why is None:
+            row = dict(zip(columns, cells))
+            key = row.get("trial", "")
+            header = header_of(key) if header_of is not None and _TRIAL.fullmatch(key) else None
+            if not _TRIAL.fullmatch(key) or (header_of is not None and header is None):
+                key, why = None, f"trial {row.get('trial')!r} is not a trial of this plan"
+            elif key in first:
+                why = f"trial {key} again (it counts on line {first[key]})"
+            else:
+                why = _row_problem(row, types or {}, header)
+        if why is None:
+            first[key], good[key] = n, row
+        else:
+            bad.append(BadRecord(f"{path} line {n}", why, key))
+    if torn:
+        bad.append(BadRecord(f"{path} line {torn}", "torn (no line end: the run was stopped writing it)"))
+    return good, bad
+
+
+def _cut_torn_tail(path: Path) -> None:
+    """Cuts a torn last line (a killed run) from the file, so that appends start on a line."""
+    if not path.exists():
+        return
+    data = path.read_bytes()
+    if data and not data.endswith(b"\n"):
+        with open(path, "r+b") as f:
+            f.truncate(data.rfind(b"\n") + 1)
 
 
 class _AppendOnly:
@@ -366,6 +544,7 @@ class _AppendOnly:
 
     def __init__(self, path: Path, columns):
         self.columns = list(columns)
+        _cut_torn_tail(path)
         new = not path.exists() or path.stat().st_size == 0
         self._f = open(path, "a", newline="")
         if new:
@@ -382,18 +561,34 @@ class _AppendOnly:
 
 class CsvFile:
     """``folder/results.csv`` in ``columns`` (a record's fields by name), keyed by the
-    ``trial`` column (an integer), with ``folder/timing.csv`` alongside."""
+    ``trial`` column (an integer), with ``folder/timing.csv`` alongside. ``types``: a column's
+    type and whether it may be empty, checked on every row read back; ``header_of``: by trial key,
+    the header its row must carry, for any key of the plan (default: the trials being checked)."""
 
-    def __init__(self, folder: Path, columns: list[str]):
+    def __init__(self, folder: Path, columns: list[str], types: dict | None = None,
+                 header_of: Callable[[str], dict | None] | None = None):
         self.folder = Path(folder)
         self.results = self.folder / RESULTS
         self.columns = list(columns)
+        self.types = types or {}
+        self.header_of = header_of
         self._files = ()
 
-    def recorded(self, trials: Iterable[Trial]) -> dict[str, dict]:
+    def _check(self, trials: list[Trial]) -> tuple[dict[str, dict], list[BadRecord]]:
+        header_of = self.header_of or {t.key: t.header for t in trials}.get
+        return check_rows(self.results, header_of, self.types)
+
+    def check(self, trials: Iterable[Trial]) -> tuple[dict[str, dict], list[BadRecord]]:
+        """The rows of ``trials`` that need not run again, by trial key, and the lines that do
+        not count (reported by the caller; their trials run again). Cuts a torn last line."""
+        trials = list(trials)
+        _cut_torn_tail(self.results)
+        good, bad = self._check(trials)
         keys = {t.key for t in trials}
-        _, rows = read_rows(self.results)
-        return {r["trial"]: r for r in rows if r["trial"] in keys}
+        return {k: r for k, r in good.items() if k in keys}, bad
+
+    def recorded(self, trials: Iterable[Trial]) -> dict[str, dict]:
+        return self.check(trials)[0]
 
     def open(self) -> None:
         self._files = (_AppendOnly(self.results, self.columns), _AppendOnly(self.folder / TIMING, TIMING_COLUMNS))
@@ -412,17 +607,19 @@ class CsvFile:
             f.close()
         self._files = ()
 
-    def finish(self, trials: int) -> list[dict]:
-        """Rewrites results.csv in trial order once it holds all ``trials``; returns its rows."""
-        columns, rows = read_rows(self.results)
-        if len({r["trial"] for r in rows}) < trials:
+    def finish(self, trials: Iterable[Trial]) -> list[dict]:
+        """Rewrites results.csv in trial order, with only the rows that count, once every one of
+        ``trials`` has one; returns those rows."""
+        trials = list(trials)
+        good, _ = self._check(trials)
+        rows = sorted(good.values(), key=lambda r: int(r["trial"]))
+        if not all(t.key in good for t in trials):
             return rows
-        rows.sort(key=lambda r: int(r["trial"]))
         tmp = self.results.with_suffix(".csv.tmp")
         with open(tmp, "w", newline="") as f:
+            f.write(_line(self.columns, {c: c for c in self.columns}))
             w = csv.writer(f, lineterminator="\n")
-            w.writerow(columns)
             for r in rows:
-                w.writerow([r.get(c, "") for c in columns])
+                w.writerow([r.get(c, "") for c in self.columns])
         os.replace(tmp, self.results)
         return rows

@@ -42,6 +42,16 @@ class RayHits:
     normal_W: np.ndarray       # (N, 3) float32 unit surface normal, world frame (0 where no hit)
 
 
+def mesh_path(shape) -> str:
+    """The file of a Mesh or Convex (Drake >= 1.26 keeps it in a MeshSource; older, filename())."""
+    if hasattr(shape, "source"):
+        source = shape.source()
+        if source.is_path():
+            return str(source.path())
+        raise ValueError(f"{type(shape).__name__} from in-memory data: no file for Open3D to read")
+    return shape.filename()
+
+
 def shape_to_open3d(shape) -> o3d.geometry.TriangleMesh:
     """A triangle mesh of a Drake shape in the shape's own frame."""
     if isinstance(shape, Box):
@@ -73,9 +83,10 @@ def shape_to_open3d(shape) -> o3d.geometry.TriangleMesh:
         m.triangles = o3d.utility.Vector3iVector([[0, 1, 2], [0, 2, 3]])
         return m
     if isinstance(shape, (Mesh, Convex)):
-        m = o3d.io.read_triangle_mesh(shape.filename())
+        path = mesh_path(shape)
+        m = o3d.io.read_triangle_mesh(path)
         if len(m.triangles) == 0:
-            raise ValueError(f"cannot read a triangle mesh from '{shape.filename()}'")
+            raise ValueError(f"cannot read a triangle mesh from '{path}'")
         scale = np.asarray(shape.scale3()) if hasattr(shape, "scale3") else shape.scale()
         m.vertices = o3d.utility.Vector3dVector(np.asarray(m.vertices) * scale)
         if isinstance(shape, Convex):

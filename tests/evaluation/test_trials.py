@@ -120,7 +120,7 @@ def test_csv_store_reruns_torn_and_garbled_rows_and_keeps_recorded_ones(tmp_path
     with InProcess() as ex:
         run_pending([t for t in ts if t.key not in recorded], store, ex)
     assert calls == ["3", "4", "5"]
-    rows = store.finish(len(ts))
+    rows = store.finish(ts)
     assert [r["trial"] for r in rows] == ["0", "1", "2", "3", "4", "5"]
     assert results.read_text() == good + "".join(f"{i},ok,,{10 + i},false\n" for i in (3, 4, 5))
     _, timing = read_rows(tmp_path / "timing.csv")

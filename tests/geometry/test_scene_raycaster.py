@@ -65,3 +65,16 @@ def test_missing_pose_for_a_moving_frame_is_an_error():
     rc = SceneRaycaster(sg.model_inspector(), static_poses={})
     with pytest.raises(KeyError):
         rc.cast(np.zeros((1, 3)), np.array([[1.0, 0, 0]]), {})
+
+
+def test_a_mesh_file_is_read_for_ray_casting_at_its_scale(tmp_path):
+    # A unit right tetrahedron written as OBJ, scaled by 2: 4 faces, vertices at 0 and 2 m.
+    from pydrake.geometry import Mesh
+
+    from lbdrake.geometry.scene_raycaster import shape_to_open3d
+
+    obj = tmp_path / "tet.obj"
+    obj.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nf 1 3 2\nf 1 2 4\nf 1 4 3\nf 2 3 4\n")
+    m = shape_to_open3d(Mesh(str(obj), 2.0))
+    assert len(m.triangles) == 4
+    assert np.allclose(np.asarray(m.vertices).max(axis=0), [2.0, 2.0, 2.0])
