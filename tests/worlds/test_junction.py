@@ -299,14 +299,29 @@ def test_world_file_is_cached_by_content(tmp_path, monkeypatch):
     for other in same:
         assert world_file(other) == path
     assert path.stat().st_mtime_ns == 1_600_000_000_000_000_000
-    # A changed field, or another generator version: another file.
+    # A changed world, or another generator version: another file (named by the text's hash).
     moved = world_file(dc.replace(cfg, setback_m=1.0))
     assert moved != path and moved.read_text() == generate(dc.replace(cfg, setback_m=1.0)).sdf
-    assert world_file(dc.replace(cfg, approach_arms=["hidden", "opposite"])) not in (path, moved)
+    # Which arms have agents changes the scenario's paths, not the world: the same file.
+    assert world_file(dc.replace(cfg, approach_arms=["hidden", "opposite"])) == path
     monkeypatch.setattr(junction, "GENERATOR_VERSION", "junction-test")
     assert world_file(cfg) not in (path, moved)
     # Written atomically: nothing but finished .sdf files is left behind.
     assert all(p.suffix == ".sdf" for p in (tmp_path / "worlds").iterdir())
+
+
+def test_a_tampered_cached_world_is_rewritten_and_said(tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv("LBDRAKE_CACHE", str(tmp_path))
+    cfg = JunctionConfig()
+    path = world_file(cfg)
+    text = path.read_text()
+    path.write_text(text.replace("<size>", "<size>1", 1))          # an edited wall size
+    assert world_file(cfg) == path and path.read_text() == text
+    assert "rewriting it" in capsys.readouterr().err
+    path.write_text(text[: len(text) // 2])                          # truncated
+    assert world_file(cfg) == path and path.read_text() == text
+    world_file(cfg)
+    assert capsys.readouterr().err.count("rewriting") == 1            # once per damage, then silent
 
 
 def test_cached_world_parses_from_its_path(tmp_path, monkeypatch):
