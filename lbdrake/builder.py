@@ -154,14 +154,16 @@ def _add_perception_channels(builder, world: World, s: Scenario, policy: Policy,
                                            prior_map=_prior_map(world, s, w))
         w.channels["onboard"] = w.onboard.obstacles
         if policy.connected:
-            w.infrastructure = add_infrastructure(builder, world, s.infrastructure_camera, s.v2i, s.seed)
+            w.infrastructure = add_infrastructure(builder, world, s.infrastructure_camera, s.v2i, s.seed,
+                                                  faults=s.faults)
             w.channels["v2i"] = w.infrastructure.received
         w.obstacles = merge_obstacle_channels(builder, w.channels)
     elif policy.connected:
         # The oracle reference: its camera channel travels over the same V2I link (latency,
         # loss, staleness for connected_cautious) as the pole camera's tracks do.
         w.infrastructure = add_infrastructure(builder, world, s.infrastructure_camera, s.v2i, s.seed,
-                                              oracle_camera_obstacles=oracle.GetOutputPort("camera_obstacles"))
+                                              oracle_camera_obstacles=oracle.GetOutputPort("camera_obstacles"),
+                                              faults=s.faults)
         w.channels = {"onboard": oracle.GetOutputPort("obstacles"), "v2i": w.infrastructure.received}
         w.obstacles = merge_obstacle_channels(builder, w.channels)
     else:
@@ -184,7 +186,7 @@ def _prior_map(world: World, s: Scenario, w: _Wiring):
 
 def _make_controller(s: Scenario, policy: Policy, world: World, camera_raycaster) -> CollisionAwareController:
     coverage = (pole_camera_lane_coverage(s.infrastructure_camera, s.occlusion_approaches, camera_raycaster)
-                if policy.caution is Caution.WHEN_V2I_STALE else ())
+                if policy.caution.uses_v2i else ())
     # Remembered obstacles the lidar sees through are forgotten (free-space evidence).
     return make_controller(s.controller, world.ego, s.ego.cruise_speed_mps, s.ego.dynamics, s.friction_mu, policy,
                            approaches=s.occlusion_approaches, camera_position=s.infrastructure_camera.position,

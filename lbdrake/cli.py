@@ -23,6 +23,7 @@ reproduce and sweep share one trial engine (lbdrake/evaluation/trials.py).
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 from pathlib import Path
@@ -37,6 +38,54 @@ def _add_scenario_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="YAML",
                    help="override as YAML, e.g. 'policy: connected' or 'ego.cruise_speed_mps: 2'; "
                         "repeatable, applied in order")
+
+
+# --------------------------------------------------------------------------------------------
+# Argument checks: each names its argument, before anything is built, simulated or written.
+
+# Parallel trials are processes with a diagram each; more than this per CPU only thrashes.
+JOBS_PER_CPU = 4
+# Point-cloud files calibrate-lidars reads (lbdrake scan's .npz, numpy's .npy, Open3D's formats).
+POINT_FILES = (".npz", ".npy", ".pcd", ".ply", ".xyz", ".xyzn", ".xyzrgb", ".pts")
+MAX_NDT_VOXEL_M = 10.0
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with the one-line error of every other bad input (argparse prints its usage
+    first): a ScenarioError that main() prints."""
+
+    def error(self, message):
+        command = self.prog.split(" ", 1)[1] if " " in self.prog else ""
+        where = f"{command}: " if command else ""
+        raise ScenarioError(f"{where}{message} (see {self.prog} --help)")
+
+
+def _writable_folder(flag: str, folder: Path) -> None:
+    """``folder`` is a folder, or can be made one, that this process may write to. Nothing is
+    created here: a bad --out leaves no trace, and a long run does not fail only when it writes."""
+    folder = Path(folder).absolute()
+    if folder.exists() and not folder.is_dir():
+        raise ScenarioError(f"{flag}: '{folder}' exists and is not a folder")
+    existing = next(p for p in (folder, *folder.parents) if p.exists())
+    if not existing.is_dir():
+        raise ScenarioError(f"{flag}: '{folder}' cannot be created: '{existing}' is a file, not a folder")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise ScenarioError(f"{flag}: '{folder}' is not writable (no write permission in '{existing}')")
+
+
+def _finite(flag: str, v: float, lo: float, hi: float, what: str = "") -> None:
+    if not (math.isfinite(v) and lo <= v <= hi):
+        raise ScenarioError(f"{flag}: must be in [{lo:g}, {hi:g}]{what}, got {v}")
+
+
+def _count(flag: str, v: int, hi: int | None = None, why: str = "") -> None:
+    if v <= 0 or (hi is not None and v > hi):
+        bound = f"in [1, {hi}]{why}" if hi is not None else "> 0"
+        raise ScenarioError(f"{flag}: must be {bound}, got {v}")
+
+
+def _max_jobs() -> int:
+    return JOBS_PER_CPU * (os.cpu_count() or 1)
 
 
 def private_meshcat(host: str = "localhost"):
@@ -56,6 +105,7 @@ def _run(args) -> int:
 
     scenario = load_scenario(args.file, args.scenario, args.overrides)
     out = Path(args.out or Path("out") / args.scenario)
+    _writable_folder("--out", out)
     meshcat = private_meshcat(args.meshcat_host if args.meshcat else "localhost")
     if args.meshcat:
         print(f"Meshcat live at {meshcat.web_url()} (simulating in real time)", flush=True)
@@ -79,15 +129,21 @@ def _diagram(args) -> int:
     from lbdrake.builder import build
 
     scenario = load_scenario(args.file, args.scenario, args.overrides)
+    out = Path(args.out)
+    fmt = out.suffix.lstrip(".") or "svg"
+    if fmt not in pydot.Dot().formats:
+        raise ScenarioError(f"--out: unknown picture format '{out.suffix}' (.svg, .png, .dot, .pdf, ...)")
+    if out.is_dir():
+        raise ScenarioError(f"--out: '{out}' is a folder; name the picture file, e.g. diagram.svg")
+    _writable_folder("--out", out.parent)
     built = build(scenario)
     dot = built.diagram.GetGraphvizString(max_depth=1)
-    out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     (graph,) = pydot.graph_from_dot_data(dot)
     if out.suffix == ".dot":
         out.write_text(dot)
     else:
-        graph.write(str(out), format=out.suffix.lstrip(".") or "svg")
+        graph.write(str(out), format=fmt)
     print(f"wrote {out}")
     return 0
 
@@ -101,6 +157,9 @@ def _scan(args) -> int:
     # The scan is the point here, whatever reads it in the scenario's own loop.
     scenario = load_scenario(args.file, args.scenario,
                              list(args.overrides) + ["simulation.always_simulate_lidar: true"])
+    _finite("--at", args.at, 0.0, scenario.simulation.duration_s,
+            " s (from the start to the scenario's simulation.duration_s)")
+    _writable_folder("--out", Path(args.out))
     built = build(scenario)
     sim = Simulator(built.diagram)
     ctx = sim.get_mutable_context()
@@ -131,16 +190,35 @@ def _calibrate(args) -> int:
         guess = [float(v) for v in args.guess.split()]
     except ValueError:
         guess = []
-    if len(guess) != 6:
-        raise ScenarioError(f"--guess: expected 'x y z roll pitch yaw' (m, deg), got '{args.guess}'")
+    if len(guess) != 6 or not all(map(math.isfinite, guess)):
+        raise ScenarioError(f"--guess: expected 'x y z roll pitch yaw' (m, deg), six finite numbers, "
+                            f"got '{args.guess}'")
+    _finite("--voxel", args.voxel, 1e-3, MAX_NDT_VOXEL_M, " m (NDT voxel size; seed 001: 0.5)")
     X_guess = RigidTransform(RollPitchYaw(np.radians(guess[3:])), guess[:3])
-    try:
-        source, target = load_points(args.source), load_points(args.target)
-    except (OSError, ValueError, KeyError) as e:
-        raise ScenarioError(f"cannot read the scans: {e}") from None
+    source, target = _read_scan("source", args.source, load_points), _read_scan("target", args.target, load_points)
     result = calibrate_lidar_pair(source, target, X_guess, ndt_voxel_m=args.voxel)
     print(result.describe())
     return 0
+
+
+def _read_scan(what: str, path: str, load_points):
+    """The (N, 3) finite points of a scan file, or a ScenarioError naming the argument."""
+    import numpy as np
+
+    p = Path(path)
+    if not p.is_file():
+        raise ScenarioError(f"{what}: no such scan file '{path}'")
+    if p.suffix.lower() not in POINT_FILES:
+        raise ScenarioError(f"{what}: '{path}' is not a scan file ({', '.join(POINT_FILES)})")
+    try:
+        points = load_points(p)
+    except (OSError, ValueError, KeyError, EOFError) as e:
+        reason = (str(e).strip().splitlines() or [type(e).__name__])[0]
+        raise ScenarioError(f"{what}: cannot read the scan '{path}': {reason}") from None
+    if points.ndim != 2 or points.shape[1] != 3 or len(points) < 10 or not np.isfinite(points).all():
+        raise ScenarioError(f"{what}: '{path}' holds {points.shape} values, expected at least 10 finite "
+                            f"[x, y, z] points")
+    return points
 
 
 def _eval_localization(args) -> int:
@@ -153,6 +231,7 @@ def _eval_localization(args) -> int:
             raise ScenarioError(f"--matchers: unknown matcher '{m}' (one of {', '.join(MATCHERS)}, or none)")
     load_scenario(args.file, args.scenario, args.overrides)          # bad input fails here, first
     out = Path(args.out or Path("out") / "localization" / args.scenario)
+    _writable_folder("--out", out)
     rows = evaluate(args.file, args.scenario, matchers, args.overrides, out)
     table = format_table(rows)
     print(table)
@@ -169,10 +248,10 @@ def _reproduce_family(args) -> int:
     for n in only or ():
         if n not in names:
             raise ScenarioError(f"--only: unknown family case '{n}' (see diagrams/{family.FAMILY_FILE})")
-    if args.jobs <= 0:
-        raise ScenarioError(f"--jobs: must be > 0, got {args.jobs}")
+    _count("--jobs", args.jobs, _max_jobs(), f" ({JOBS_PER_CPU} per CPU)")
     cases = [c for c in family.CASES if only is None or c.name in only]
     out = Path(args.out or "out/family")
+    _writable_folder("--out", out)
     records = family.run_family(out, cases, jobs=args.jobs, progress=lambda m: print(m, flush=True))
     table, totals = family.format_family(records, family.expectations(cases))
     out.mkdir(parents=True, exist_ok=True)
@@ -195,14 +274,15 @@ def _reproduce(args) -> int:
     for p in parts:
         if p not in seed003.PARTS:
             raise ScenarioError(f"--only: unknown part '{p}' (one of {', '.join(seed003.PARTS)})")
-    for name, v in (("--trials", args.trials), ("--matrix-trials", args.matrix_trials), ("--jobs", args.jobs)):
-        if v <= 0:
-            raise ScenarioError(f"{name}: must be > 0, got {v}")
+    _count("--trials", args.trials)
+    _count("--matrix-trials", args.matrix_trials)
+    _count("--jobs", args.jobs, _max_jobs(), f" ({JOBS_PER_CPU} per CPU)")
     models = tuple(m.strip() for m in args.rc_speeds.split(",") if m.strip())
     for m in models:
         if m not in seed003.RC_SPEED_MODELS:
             raise ScenarioError(f"--rc-speeds: unknown model '{m}' (one of {', '.join(seed003.RC_SPEED_MODELS)})")
     out = Path(args.out)
+    _writable_folder("--out", out)
     report = seed003.reproduce(out, parts, args.trials, args.matrix_trials, args.jobs,
                                progress=lambda m: print(m, flush=True), rc_speed_models=models)
     print()
@@ -217,10 +297,13 @@ def _sweep(args) -> int:
 
     from lbdrake.evaluation.report import check_map_keys, parse_map, write_report
 
+    _count("--trials", args.trials)
+    _count("--workers", args.workers, _max_jobs(), f" ({JOBS_PER_CPU} per CPU)")
+    if args.seed < 0:
+        raise ScenarioError(f"--seed: must be >= 0 (a seed of numpy's generators), got {args.seed}")
+    _writable_folder("--out", Path(args.out))
     plan = SweepPlan(file=args.file, scenario=args.scenario, sets=tuple(args.overrides),
                      vary=parse_vary(args.vary), trials=args.trials, seed=args.seed)
-    if args.workers <= 0:
-        raise ScenarioError(f"--workers: must be > 0, got {args.workers}")
     maps = [parse_map(m) for m in args.maps]
     check_map_keys(maps, [k for k in plan.vary if k != "policy"])     # fails now, not after the sweep
     sweep(plan, Path(args.out), workers=args.workers, scheduler=args.scheduler, resume=args.resume,
@@ -234,15 +317,19 @@ def _sweep(args) -> int:
 def _report(args) -> int:
     from lbdrake.evaluation.report import parse_map, write_report
 
-    paths = write_report(Path(args.dir), [parse_map(m) for m in args.maps])
+    folder = Path(args.dir)
+    if not folder.is_dir():
+        raise ScenarioError(f"report: '{folder}' is not a folder (the sweep's --out)")
+    _writable_folder("report", folder)
+    paths = write_report(folder, [parse_map(m) for m in args.maps])
     for p in paths:
         print(f"  wrote {p}")
     return 0
 
 
 def main(argv=None) -> int:
-    args = _parser().parse_args(argv)
     try:
+        args = _parser().parse_args(argv)
         return args.func(args)
     except ScenarioError as e:
         print(f"lbdrake: error: {e}", file=sys.stderr)
@@ -250,8 +337,7 @@ def main(argv=None) -> int:
 
 
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="lbdrake", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = _Parser(prog="lbdrake", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
     _add_scenario_commands(sub)
     _add_evaluation_commands(sub)

@@ -8,7 +8,10 @@ A scenario file holds named scenarios at its root::
 
 ``load_scenario(file, name, overrides)`` checks every key and value against the dataclasses
 below (so that a mistake names the file, the scenario and the field), loads them with
-``pydrake.common.yaml.yaml_load_typed`` and validates the values before anything is built.
+``pydrake.common.yaml.yaml_load_typed`` and validates the values before anything is built: every
+number finite; speeds, vehicle dynamics, time steps, rates, lidar ray counts and image sizes within
+a physical range or what can be simulated (the message gives the range or the estimate); model
+files parsed; start poses clear.
 ``dump_scenario(scenario, name)`` writes a resolved scenario back as such a file (with
 ``yaml_dump_typed``), which ``load_scenario`` loads to an equal Scenario.
 
@@ -20,7 +23,9 @@ import copy
 import dataclasses as dc
 import difflib
 import functools
+import logging
 import math
+import re
 import typing
 from pathlib import Path
 
@@ -28,6 +33,7 @@ import yaml
 from pydrake.common.yaml import yaml_dump_typed, yaml_load_typed
 
 from lbdrake.errors import ScenarioError  # noqa: F401  (re-exported: lbdrake.scenario.ScenarioError)
+from lbdrake.faults.timeline import FaultConfig
 from lbdrake.comms.v2i_link import V2iConfig
 from lbdrake.control.collision_aware_controller import ControllerConfig
 from lbdrake.control.policy import Policy
@@ -47,7 +53,7 @@ from lbdrake.sensors.lidar import LidarConfig
 from lbdrake.sensors.stereo_camera import StereoCameraConfig
 from lbdrake.vehicle.path_driver import SpeedProfile
 from lbdrake.worlds.junction import GENERATED_WORLD, JunctionConfig, generate, world_file
-from lbdrake.vehicle.vehicle_forces import VehicleDynamicsConfig
+from lbdrake.vehicle.vehicle_forces import GRAVITY, VehicleDynamicsConfig, braking_decel, stopping_distance
 
 # The policies (onboard, onboard_cautious, connected, connected_cautious) are decoded in
 # lbdrake/control/policy.py.
@@ -186,6 +192,31 @@ class Scenario:
     scan_matcher: ScanMatcherConfig = dc.field(default_factory=ScanMatcherConfig)
     ekf: EkfConfig = dc.field(default_factory=EkfConfig)
     visualization: VisualizationConfig = dc.field(default_factory=VisualizationConfig)
+    # Faults in time windows (lbdrake/faults/timeline.py): [{target, kind, start_s, end_s}].
+    faults: list[FaultConfig] = dc.field(default_factory=list)
+
+
+# --------------------------------------------------------------------------------------------
+# Numbers as users write them. PyYAML follows YAML 1.1, where an exponent needs a dot and a sign
+# (``1.0e+9``) and ``1e-3``, ``1.0e9`` or ``0.85e0`` are strings; YAML 1.2 and Drake's loader read
+# them as numbers, so the raw-YAML check below must too.
+
+
+class _Yaml12Loader(yaml.SafeLoader):
+    """PyYAML's safe loader that also reads YAML 1.2's floats."""
+
+
+# Appended after YAML 1.1's own resolvers: an integer still reads as an int (it has neither a
+# dot nor an exponent), everything YAML 1.1 already reads is unchanged.
+_Yaml12Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:(?:[0-9]+\.[0-9]*|\.[0-9]+)(?:[eE][-+]?[0-9]+)?|[0-9]+[eE][-+]?[0-9]+)$"),
+    list("-+0123456789."))
+
+
+def load_yaml(text: str):
+    """YAML text as the scenario loader reads it (YAML 1.2 numbers); raises yaml.YAMLError."""
+    return yaml.load(text, Loader=_Yaml12Loader)
 
 
 # --------------------------------------------------------------------------------------------
@@ -319,20 +350,63 @@ def _non_negative(path: str, v) -> None:
         raise ScenarioError(f"field '{path}': must be >= 0, got {v!r}")
 
 
-def _model_exists(path: str, uri: str, body_link: bool = False) -> None:
-    """The file exists and parses as a model (and, for a vehicle or object, has its "body" link)."""
+# Physical ranges. The rovers, RC cars and small cars of these scenarios drive at a few m/s; 30
+# m/s (108 km/h) is beyond every one of them (and the controller's look-ahead grows with it).
+MAX_SPEED_MPS = 30.0
+# Nothing simulated here runs faster (the IMU: 1 kHz at most); every rate is a periodic event.
+MAX_RATE_HZ = 1000.0
+MAX_DURATION_S = 3600.0
+# At every control step the controller samples its path every 2 cm over the stopping distance
+# from cruise and over cruise speed x horizon, and predicts every prediction_step_s over the
+# horizon; beyond these a step would take seconds (or the memory of the machine).
+MAX_LOOKAHEAD_M = 1000.0
+MAX_PREDICTION_STEPS = 1000
+
+
+def _numbers(node, path: str):
+    """(dotted field path, value) of every float in a config tree, e.g.
+    ('ego.lidars[0].rotation_rate_hz', 10.0)."""
+    if dc.is_dataclass(node):
+        for f in dc.fields(node):
+            yield from _numbers(getattr(node, f.name), f"{path}.{f.name}" if path else f.name)
+    elif isinstance(node, list):
+        for i, item in enumerate(node):
+            yield from _numbers(item, f"{path}[{i}]")
+    elif isinstance(node, dict):
+        for key, item in node.items():
+            yield from _numbers(item, f"{path}.{key}")
+    elif isinstance(node, float):
+        yield path, node
+
+
+def _check_numbers(s: Scenario) -> None:
+    """Every number is finite (no scenario field documents NaN or an infinity as a value, and a
+    check like ``v < 0`` lets NaN through), and every rate at most MAX_RATE_HZ. A lidar's
+    rotation rate is bounded by its ray budget instead (``LidarConfig.validate``)."""
+    for path, v in _numbers(s, ""):
+        if not math.isfinite(v):
+            raise ScenarioError(f"field '{path}': must be a finite number, got {v!r}")
+        if path.endswith("rate_hz") and not path.endswith("rotation_rate_hz") and v > MAX_RATE_HZ:
+            raise ScenarioError(f"field '{path}': {v:g} Hz is beyond {MAX_RATE_HZ:g} Hz (nothing simulated here runs "
+                                f"faster; every rate is a periodic event of the simulation)")
+
+
+def _model_exists(path: str, uri: str, kind: str = "vehicle") -> None:
+    """The file exists and parses as one model: a vehicle or object (``kind`` "vehicle") has its
+    "body" link, a world (``kind`` "world") has none (that is a vehicle's, not a world's)."""
     try:
         file = resolve_model_uri(uri)
     except FileNotFoundError as e:
         raise ScenarioError(f"field '{path}': {e}") from None
-    problem = _model_problem(str(file), file.stat().st_mtime_ns, body_link)
+    problem = _model_problem(str(file), file.stat().st_mtime_ns, kind)
     if problem:
         raise ScenarioError(f"field '{path}': {uri}: {problem}")
 
 
 @functools.lru_cache(maxsize=64)
-def _model_problem(file: str, mtime_ns: int, body_link: bool) -> str | None:
-    """Why Drake cannot load the model file (its first line), or None. Cached per file version."""
+def _model_problem(file: str, mtime_ns: int, kind: str) -> str | None:
+    """Why Drake cannot load the model file as a ``kind`` (its first line), or None. Cached per
+    file version."""
     from pydrake.multibody.parsing import Parser
     from pydrake.multibody.plant import MultibodyPlant
 
@@ -347,8 +421,11 @@ def _model_problem(file: str, mtime_ns: int, body_link: bool) -> str | None:
         return "not a loadable SDFormat/URDF model (" + (str(e).strip().splitlines() or ["?"])[0][:200] + ")"
     if len(instances) != 1:
         return f"holds {len(instances)} models, expected one"
-    if body_link and not plant.HasBodyNamed("body", instances[0]):
+    has_body = plant.HasBodyNamed("body", instances[0])
+    if kind == "vehicle" and not has_body:
         return 'has no link named "body" (is it a world, not a vehicle or object model?)'
+    if kind == "world" and has_body:
+        return 'has a link named "body": a vehicle or object model, not a world'
     return None
 
 
@@ -360,6 +437,30 @@ def _check_path(path: str, pts) -> None:
             raise ScenarioError(f"field '{path}': repeated point {a}")
 
 
+# Upper ends of a vehicle's dynamics: (limit, unit and why).
+_DYNAMICS_LIMITS = {
+    "wheelbase_m": (20.0, "m (longer than an articulated bus)"),
+    "cg_to_front_axle_m": (20.0, "m (longer than an articulated bus)"),
+    "max_accel_mps2": (2 * GRAVITY, "m/s^2 (tyres give at most mu g, and mu <= 2)"),
+    "max_decel_mps2": (2 * GRAVITY, "m/s^2 (tyres give at most mu g, and mu <= 2)"),
+    "max_steer_deg": (80.0, "deg (beyond any steering lock)"),
+    "dead_time_s": (5.0, "s"),
+    "lag_time_constant_s": (5.0, "s"),
+    "steer_time_constant_s": (5.0, "s"),
+    "lateral_slip_time_constant_s": (5.0, "s"),
+}
+
+
+def _actuator_periods(path: str, d: VehicleDynamicsConfig) -> list[tuple[float, str]]:
+    """What a vehicle's actuator update must resolve: its lags and its dead time (a whole number
+    of updates), as (seconds, field)."""
+    periods = [(d.lag_time_constant_s, f"{path}.lag_time_constant_s"),
+               (d.steer_time_constant_s, f"{path}.steer_time_constant_s")]
+    if d.dead_time_s > 0:
+        periods.append((d.dead_time_s, f"{path}.dead_time_s"))
+    return periods
+
+
 def _check_dynamics(path: str, d: VehicleDynamicsConfig) -> None:
     for f in dc.fields(d):
         v = getattr(d, f.name)
@@ -367,9 +468,22 @@ def _check_dynamics(path: str, d: VehicleDynamicsConfig) -> None:
             _non_negative(f"{path}.{f.name}", v)
         else:
             _positive(f"{path}.{f.name}", v)
+        limit = _DYNAMICS_LIMITS.get(f.name)
+        if limit and v > limit[0]:
+            raise ScenarioError(f"field '{path}.{f.name}': must be at most {limit[0]:g} {limit[1]}, got {v!r}")
     if d.cg_to_front_axle_m >= d.wheelbase_m:
         raise ScenarioError(f"field '{path}.cg_to_front_axle_m': must be less than the "
                             f"wheelbase ({d.wheelbase_m} m)")
+    shortest, what = min(_actuator_periods(path, d))
+    if d.actuator_period_s > shortest:
+        raise ScenarioError(f"field '{path}.actuator_period_s': {d.actuator_period_s:g} s is longer than "
+                            f"{what} ({shortest:g} s), which the actuator must resolve: at most {shortest:g} s")
+
+
+def _check_speed(path: str, v: float) -> None:
+    if not 0 <= v <= MAX_SPEED_MPS:
+        raise ScenarioError(f"field '{path}': must be in [0, {MAX_SPEED_MPS:g}] m/s ({MAX_SPEED_MPS * 3.6:g} km/h, "
+                            f"faster than any vehicle these scenarios model), got {v!r}")
 
 
 def _check_modes(s: Scenario) -> None:
@@ -392,7 +506,7 @@ def _check_world(s: Scenario) -> None:
     if s.world == GENERATED_WORLD:
         s.junction.validate("junction")
     else:
-        _model_exists("world", s.world)
+        _model_exists("world", s.world, kind="world")
         for i, a in enumerate(s.agents):
             if a.arm:
                 raise ScenarioError(f"field 'agents[{i}].arm': only for a generated world (world: junction)")
@@ -400,10 +514,52 @@ def _check_world(s: Scenario) -> None:
 
 def _check_simulation(s: Scenario) -> None:
     _positive("simulation.duration_s", s.simulation.duration_s)
+    if s.simulation.duration_s > MAX_DURATION_S:
+        raise ScenarioError(f"field 'simulation.duration_s': must be at most {MAX_DURATION_S:g} s (an hour; these "
+                            f"scenarios last seconds), got {s.simulation.duration_s!r}")
     _positive("simulation.plant_time_step_s", s.simulation.plant_time_step_s)
     _positive("simulation.end_after_standstill_s", s.simulation.end_after_standstill_s)
     _positive("simulation.log_rate_hz", s.simulation.log_rate_hz)
     _positive("visualization.publish_rate_hz", s.visualization.publish_rate_hz)
+
+
+def _check_time_step(s: Scenario) -> None:
+    """The plant steps at least as often as the fastest thing it must resolve: each vehicle's
+    tyre slip (stepped explicitly), its actuator lags and dead time (when the actuator updates
+    at the plant step), the controller's commands and the IMU's samples (when an IMU is used)."""
+    periods = [(1.0 / s.controller.rate_hz, "the controller's period (1 / controller.rate_hz)")]
+    if s.localization != "ground_truth":
+        periods.append((1.0 / s.ego.imu.rate_hz, "the IMU's sample period (1 / ego.imu.rate_hz)"))
+    for path, d in [("ego.dynamics", s.ego.dynamics), *((f"agents[{i}].dynamics", a.dynamics)
+                                                          for i, a in enumerate(s.agents))]:
+        periods.append((d.lateral_slip_time_constant_s, f"{path}.lateral_slip_time_constant_s"))
+        if d.actuator_period_s == 0:
+            periods += _actuator_periods(path, d)
+    shortest, what = min(periods)
+    dt = s.simulation.plant_time_step_s
+    if dt > shortest * (1 + 1e-9):
+        raise ScenarioError(f"field 'simulation.plant_time_step_s': {dt:g} s is longer than {what}, {shortest:g} s, "
+                            f"which the plant must resolve: at most {shortest:g} s")
+
+
+def _check_lookahead(s: Scenario) -> None:
+    """What the controller computes at every step stays affordable (MAX_LOOKAHEAD_M,
+    MAX_PREDICTION_STEPS): an estimate of its cost, before anything is built."""
+    c, d, v = s.controller, s.ego.dynamics, s.ego.cruise_speed_mps
+    stop = stopping_distance(v, d, s.friction_mu)
+    if stop > MAX_LOOKAHEAD_M:
+        field = "ego.dynamics.max_decel_mps2" if d.max_decel_mps2 == braking_decel(d, s.friction_mu) else "friction_mu"
+        raise ScenarioError(f"field '{field}': the stopping distance from the cruise speed ({v:g} m/s) would be "
+                            f"{stop:.0f} m, beyond the controller's {MAX_LOOKAHEAD_M:g} m look-ahead (it samples its "
+                            f"path over that distance at every step)")
+    if v * c.horizon_s > MAX_LOOKAHEAD_M:
+        raise ScenarioError(f"field 'controller.horizon_s': cruise speed x horizon = {v * c.horizon_s:.0f} m, beyond "
+                            f"the controller's {MAX_LOOKAHEAD_M:g} m look-ahead (it samples its path over it at "
+                            f"every step)")
+    steps = c.horizon_s / c.prediction_step_s
+    if steps > MAX_PREDICTION_STEPS:
+        raise ScenarioError(f"field 'controller.prediction_step_s': horizon_s / prediction_step_s = {steps:.0f} "
+                            f"prediction steps at every control step, at most {MAX_PREDICTION_STEPS}")
 
 
 def _check_localization(s: Scenario) -> None:
@@ -415,9 +571,9 @@ def _check_localization(s: Scenario) -> None:
 
 
 def _check_ego(s: Scenario) -> None:
-    _model_exists("ego.model", s.ego.model, body_link=True)
+    _model_exists("ego.model", s.ego.model)
     _check_path("ego.path", s.ego.path)
-    _non_negative("ego.cruise_speed_mps", s.ego.cruise_speed_mps)
+    _check_speed("ego.cruise_speed_mps", s.ego.cruise_speed_mps)
     _check_dynamics("ego.dynamics", s.ego.dynamics)
     s.ego.stereo.validate("ego.stereo")
 
@@ -458,15 +614,15 @@ def _check_agents_and_objects(s: Scenario) -> None:
     for i, a in enumerate(s.agents):
         p = f"agents[{i}]"
         unique(p, a.name)
-        _model_exists(f"{p}.model", a.model, body_link=True)
+        _model_exists(f"{p}.model", a.model)
         _check_path(f"{p}.path", a.path)
-        _non_negative(f"{p}.speed_mps", a.speed_mps)
+        _check_speed(f"{p}.speed_mps", a.speed_mps)
         _check_dynamics(f"{p}.dynamics", a.dynamics)
         a.profile.validate(f"{p}.profile")
     for i, o in enumerate(s.static_objects):
         p = f"static_objects[{i}]"
         unique(p, o.name)
-        _model_exists(f"{p}.model", o.model, body_link=True)
+        _model_exists(f"{p}.model", o.model)
         if len(o.pose) != 3:
             raise ScenarioError(f"field '{p}.pose': expected [x, y, yaw_deg]")
 
@@ -488,6 +644,7 @@ def _check_perception_and_control(s: Scenario) -> None:
     s.obstacle_detector.validate(prefix="obstacle_detector")
     s.oracle.validate(prefix="oracle")
     s.controller.validate(prefix="controller")
+    _check_lookahead(s)
 
 
 # In this order: the first failing check names its field.
@@ -510,12 +667,26 @@ def _placements_checked(world: str, vehicles: tuple, objects: tuple, files: tupl
     """check_placements, once per set of inputs (``files``: the model files and their versions)."""
     from lbdrake.vehicle.placement import check_placements
 
-    check_placements(world, vehicles, objects)
+    # Validation is silent: Drake's warnings on the world's geometry (e.g. a texture it ignores
+    # for illustration) would be a second line before a one-line error. Drake warns once per
+    # process, so the build does not repeat them.
+    drake_log = logging.getLogger("drake")
+    level = drake_log.level
+    drake_log.setLevel(logging.ERROR)
+    try:
+        check_placements(world, vehicles, objects)
+    finally:
+        drake_log.setLevel(level)
 
 
-_CHECKS = (_check_modes, _check_localization, _check_world, _check_simulation, _check_ego,
+def _check_faults(s: Scenario) -> None:
+    for i, f in enumerate(s.faults):
+        f.validate(f"faults[{i}]")
+
+
+_CHECKS = (_check_numbers, _check_modes, _check_localization, _check_world, _check_simulation, _check_ego,
            _check_lidars, _check_agents_and_objects, _check_infrastructure, _check_approaches,
-           _check_perception_and_control, _check_placements)
+           _check_perception_and_control, _check_time_step, _check_faults, _check_placements)
 
 
 def _validate(s: Scenario) -> None:
@@ -535,7 +706,7 @@ def _read_file(path: Path) -> dict:
     if not path.is_file():
         raise ScenarioError(f"{path}: no such scenario file")
     try:
-        data = yaml.safe_load(path.read_text())
+        data = load_yaml(path.read_text())
     except yaml.YAMLError as e:
         raise ScenarioError(f"{path}: not valid YAML ({str(e).splitlines()[0]})") from None
     if not isinstance(data, dict) or not data:
@@ -618,7 +789,7 @@ def _models_relative_to(scenario: Scenario, base: Path) -> Scenario:
 def apply_override(scenario: Scenario, text: str, where: str = "override") -> Scenario:
     """Applies one YAML mapping (``'policy: connected'``, ``'ego.cruise_speed_mps: 2.0'``)."""
     try:
-        data = yaml.safe_load(text)
+        data = load_yaml(text)
     except yaml.YAMLError as e:
         raise ScenarioError(f"{where}: not valid YAML ({str(e).splitlines()[0]})") from None
     if not isinstance(data, dict):
@@ -658,7 +829,7 @@ def dump_scenario(scenario: Scenario, name: str) -> str:
         resolved.world = absolute_model_uri(resolved.world)
     for model in (resolved.ego, *resolved.agents, *resolved.static_objects):
         model.model = absolute_model_uri(model.model)
-    document = yaml.safe_load(yaml_dump_typed(resolved, schema=Scenario, child_name=name))
+    document = load_yaml(yaml_dump_typed(resolved, schema=Scenario, child_name=name))
     document[name]["surface_reflectivity"] = dict(resolved.surface_reflectivity)
     header = f"# Resolved scenario '{name}' as run (lbdrake.scenario.dump_scenario).\n"
     return header + yaml.dump(document, Dumper=_DrakeLayoutDumper, sort_keys=False,

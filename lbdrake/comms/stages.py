@@ -7,6 +7,7 @@ from __future__ import annotations
 import dataclasses as dc
 
 from lbdrake.comms.v2i_link import V2iConfig, V2iLink
+from lbdrake.faults.timeline import windows
 from lbdrake.perception.camera_calibration import calibrate, calibration_placements
 from lbdrake.perception.camera_detector import CameraDetector
 from lbdrake.geometry.bodies import body_samples, footprint
@@ -22,12 +23,18 @@ class Infrastructure:
     pole_camera: object | None = None
 
 
+def _link(builder, v2i_cfg: V2iConfig, seed: int, faults) -> V2iLink:
+    return builder.AddSystem(V2iLink(v2i_cfg, seed, outages=windows(faults, "v2i", "outage"),
+                                     freezes=windows(faults, "v2i", "freeze")))
+
+
 def add_infrastructure(builder, world: World, camera_cfg, v2i_cfg: V2iConfig, seed: int,
-                       oracle_camera_obstacles=None) -> Infrastructure:
+                       oracle_camera_obstacles=None, faults=()) -> Infrastructure:
     """The rendered pole camera and its detector, or (``oracle_camera_obstacles`` given) the
-    oracle's camera channel, sent over the V2I link (latency, loss, staleness)."""
+    oracle's camera channel, sent over the V2I link (latency, loss, staleness, the scenario's
+    link faults)."""
     if oracle_camera_obstacles is not None:
-        v2i = builder.AddSystem(V2iLink(v2i_cfg, seed))
+        v2i = _link(builder, v2i_cfg, seed, faults)
         builder.Connect(oracle_camera_obstacles, v2i.GetInputPort("tracks"))
         return Infrastructure(v2i.GetOutputPort("received"), v2i)
     check_sees_junction(camera_cfg)
@@ -35,7 +42,7 @@ def add_infrastructure(builder, world: World, camera_cfg, v2i_cfg: V2iConfig, se
     detector = builder.AddSystem(CameraDetector(camera_cfg.detector, camera_cfg.rate_hz, camera_cfg.brightness,
                                                 camera_cfg.noise_sigma, seed))
     builder.Connect(pole_camera.color_image_output_port(), detector.GetInputPort("image"))
-    v2i = builder.AddSystem(V2iLink(v2i_cfg, seed))
+    v2i = _link(builder, v2i_cfg, seed, faults)
     builder.Connect(detector.GetOutputPort("tracks"), v2i.GetInputPort("tracks"))
     return Infrastructure(v2i.GetOutputPort("received"), v2i, detector, pole_camera)
 

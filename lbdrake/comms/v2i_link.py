@@ -6,6 +6,10 @@ capture time. A message is lost with the channel's current loss probability; oth
 after ``latency_s`` plus a uniform jitter in [0, ``jitter_s``], so with jitter longer than the send
 interval messages overtake each other. The receiver keeps the newest message by capture time and
 ignores older ones that arrive late (counted). All randomness from the scenario seed.
+
+Faults (lbdrake/faults/timeline.py): during an ``outage`` window every message sent is lost
+(counted as lost); during a ``freeze`` window the receiver keeps the message it had, whatever
+arrives (the data's age grows: stale data).
 """
 
 import dataclasses as dc
@@ -15,8 +19,13 @@ from pydrake.common.containers import namedview
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
-from lbdrake.messages import ObstacleList
 from lbdrake.errors import ScenarioError
+from lbdrake.faults.timeline import active
+from lbdrake.messages import ObstacleList
+
+
+MAX_RATE_HZ = 100.0
+MAX_DELAY_S = 10.0
 
 
 @dc.dataclass
@@ -32,11 +41,15 @@ class V2iConfig:
     burst_loss: float = 1.0
 
     def validate(self, prefix: str) -> None:
-        if not self.rate_hz > 0:
-            raise ScenarioError(f"field '{prefix}.rate_hz': must be > 0, got {self.rate_hz}")
-        if self.latency_s < 0 or self.jitter_s < 0:
-            raise ScenarioError(f"field '{prefix}.latency_s': latency and jitter must be >= 0, "
-                                f"got {self.latency_s}, {self.jitter_s}")
+        if not 0 < self.rate_hz <= MAX_RATE_HZ:
+            raise ScenarioError(f"field '{prefix}.rate_hz': must be in (0, {MAX_RATE_HZ:g}] Hz (V2X messages "
+                                f"come at 1-100 Hz; SAE J2735 basic safety messages at 10 Hz), got {self.rate_hz}")
+        # Written as `not (0 <= v <= max)`: NaN and infinity fail too.
+        for name in ("latency_s", "jitter_s"):
+            v = getattr(self, name)
+            if not 0 <= v <= MAX_DELAY_S:
+                raise ScenarioError(f"field '{prefix}.{name}': must be in [0, {MAX_DELAY_S:g}] s (older data is "
+                                    f"of no use to a controller with a few seconds' horizon), got {v}")
         for name in ("loss", "burst_enter", "burst_leave", "burst_loss"):
             v = getattr(self, name)
             if not 0.0 <= v <= 1.0:
@@ -67,10 +80,11 @@ class V2iLink(LeafSystem):
     """Input ``tracks`` (ObstacleList, sender side). Outputs ``received`` (the newest delivered
     message's ObstacleList) and ``stats`` (``V2iStats``)."""
 
-    def __init__(self, config: V2iConfig, seed: int, name: str = "v2i_link"):
+    def __init__(self, config: V2iConfig, seed: int, name: str = "v2i_link", outages=(), freezes=()):
         super().__init__()
         self.set_name(name)
         self._config = config
+        self._outages, self._freezes = tuple(outages), tuple(freezes)
         self._seed = int(seed)
         self._tracks = self.DeclareAbstractInputPort("tracks", AbstractValue.Make(ObstacleList()))
         self._state = self.DeclareAbstractState(AbstractValue.Make(_LinkState()))
@@ -97,7 +111,7 @@ class V2iLink(LeafSystem):
         p_loss = cfg.burst_loss if bad else cfg.loss
         t = context.get_time()
         capture = max((o.stamp for o in tracks), default=t)
-        if u_loss < p_loss:
+        if u_loss < p_loss or active(self._outages, t):
             slot.set_value(dc.replace(s, bad=bad, sent=n + 1, lost=s.lost + 1))
             return
         arrival = t + cfg.latency_s + cfg.jitter_s * u_jit
@@ -112,7 +126,10 @@ class V2iLink(LeafSystem):
             return
         rest = tuple(m for m in s.in_flight if m[0] > t + 1e-9)
         received, capture, stale = s.received, s.received_capture, s.stale_arrivals
+        frozen = active(self._freezes, t)
         for _, cap, tracks in sorted(due, key=lambda m: m[0]):
+            if frozen:
+                continue              # the receiver hands on what it had
             if cap > capture:
                 received, capture = tracks, cap
             else:

@@ -162,6 +162,10 @@ class ControllerConfig:
     phantom_half_width_m: float = 0.15
     caution_margin_m: float = 0.3
     v2i_fresh_s: float = 0.5
+    # ``connected``: the link counts as lost once the newest V2I data is older than this (a few
+    # message periods and their latency), or nothing has come for this long since the start;
+    # from then on the same caution as connected_cautious, until fresh data arrives again.
+    v2i_lost_s: float = 1.0
     # Growth of a predicted obstacle's position sigma (m per s of prediction), and how many
     # sigmas are added to the safety distance.
     prediction_sigma_rate_mps: float = 0.2
@@ -254,7 +258,8 @@ class CollisionAwareController(LeafSystem):
         self._max_decel = max_decel_mps2
         self._max_accel = max_accel_mps2
         self._stopping_distance = stopping_distance   # v -> distance from brake command to rest
-        # caution: "off", "always" (onboard_cautious) or "when_v2i_stale" (connected_cautious).
+        # caution: "off", "always" (onboard_cautious), "when_v2i_stale" (connected_cautious) or
+        # "when_v2i_lost" (connected).
         self._caution = caution
         self._conflict_s = [path.project(p)[0] for p in conflict_points]
         self._response = response_time_s              # dead time + lag + a control period
@@ -364,9 +369,12 @@ class CollisionAwareController(LeafSystem):
         if self._caution == "off" or not self._conflict_s:
             return math.inf
         v2i_age = math.inf
-        if self._caution == "when_v2i_stale" and self._v2i.HasValue(context):
+        if self._caution in ("when_v2i_stale", "when_v2i_lost") and self._v2i.HasValue(context):
             v2i_age = float(V2iStats(self._v2i.Eval(context)).data_age_s)
-            if v2i_age <= cfg.v2i_fresh_s:
+            if self._caution == "when_v2i_stale" and v2i_age <= cfg.v2i_fresh_s:
+                return math.inf
+            # Lost: silent for v2i_lost_s since its newest data, or since the start of the run.
+            if self._caution == "when_v2i_lost" and min(v2i_age, context.get_time()) <= cfg.v2i_lost_s:
                 return math.inf
         visible = self._visible.Eval(context) if self._visible.HasValue(context) else np.zeros(len(self._conflict_s))
         a = self._max_decel

@@ -44,7 +44,7 @@ def make_controller(config: ControllerConfig, ego: Vehicle, cruise_speed_mps: fl
         conflict_points=[a.lane[0] for a in approaches] if policy.caution is not Caution.OFF else (),
         response_time_s=response_time_s(dynamics, config),
         camera_position=camera_position if policy.connected else None,
-        v2i_coverage_m=v2i_coverage_m if policy.caution is Caution.WHEN_V2I_STALE else (),
+        v2i_coverage_m=v2i_coverage_m if policy.caution.uses_v2i else (),
         sensor_positions_B=sensor_positions_B)
 
 

@@ -56,7 +56,7 @@ class EkfConfig:
     def validate(self, prefix: str, imu_rate_hz: float) -> None:
         if self.scan_update not in ("pose", "position_heading"):
             raise ScenarioError(f"field '{prefix}.scan_update': 'pose' or 'position_heading'")
-        if imu_rate_hz < self.min_imu_rate_hz:
+        if not imu_rate_hz >= self.min_imu_rate_hz:
             raise ScenarioError(f"field 'ego.imu.rate_hz': {imu_rate_hz} Hz is below the EKF's "
                                 f"{self.min_imu_rate_hz} Hz")
         if self.gate_probability != 0.999:
@@ -64,8 +64,8 @@ class EkfConfig:
         for name in ("nonholonomic_sigma_mps", "nonholonomic_rate_hz", "process_noise_scale",
                      "initial_position_sigma_m", "initial_yaw_sigma_deg", "initial_tilt_sigma_deg",
                      "initial_velocity_sigma_mps"):
-            if not getattr(self, name) > 0:
-                raise ScenarioError(f"field '{prefix}.{name}': must be > 0")
+            if not (math.isfinite(getattr(self, name)) and getattr(self, name) > 0):
+                raise ScenarioError(f"field '{prefix}.{name}': must be > 0, got {getattr(self, name)!r}")
 
 
 def skew(w):

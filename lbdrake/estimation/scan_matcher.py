@@ -61,11 +61,11 @@ class ScanMatcherConfig:
         if self.method not in MATCHERS:
             raise ScenarioError(f"field '{prefix}.method': unknown matcher '{self.method}' "
                                 f"(one of {', '.join(MATCHERS)})")
-        if not self.ndt_resolutions_m or any(r <= 0 for r in self.ndt_resolutions_m):
+        if not self.ndt_resolutions_m or any(not (math.isfinite(r) and r > 0) for r in self.ndt_resolutions_m):
             raise ScenarioError(f"field '{prefix}.ndt_resolutions_m': needs cell sizes > 0")
         for f in dc.fields(self):
             v = getattr(self, f.name)
-            if f.name not in ("method", "ndt_resolutions_m") and not v > 0:
+            if f.name not in ("method", "ndt_resolutions_m") and not (math.isfinite(v) and v > 0):
                 raise ScenarioError(f"field '{prefix}.{f.name}': must be > 0, got {v}")
         if self.min_fitness > 1:
             raise ScenarioError(f"field '{prefix}.min_fitness': a fraction in (0, 1]")

@@ -6,6 +6,7 @@ the noise (between buildings, seed 002 §5.4). Outside every zone a fix has the 
 """
 
 import dataclasses as dc
+import math
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -39,18 +40,23 @@ class GnssConfig:
     def validate(self, prefix: str) -> None:
         if not 1.0 <= self.rate_hz <= 10.0:
             raise ScenarioError(f"field '{prefix}.rate_hz': GNSS fixes come at 1-10 Hz, got {self.rate_hz}")
-        if self.sigma_horizontal_m <= 0 or self.sigma_vertical_m <= 0:
-            raise ScenarioError(f"field '{prefix}': noise sigmas must be > 0")
+        # Written as `not (v > 0)`: NaN fails too.
+        for name in ("sigma_horizontal_m", "sigma_vertical_m"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ScenarioError(f"field '{prefix}.{name}': noise sigmas must be > 0, got {v!r}")
         for i, z in enumerate(self.zones):
             p = f"{prefix}.zones[{i}]"
-            if len(z.box) != 4:
+            if len(z.box) != 4 or not all(map(math.isfinite, z.box)):
                 raise ScenarioError(f"field '{p}.box': expected [x_min, y_min, x_max, y_max]")
             if not (z.box[2] > z.box[0] and z.box[3] > z.box[1]):
                 raise ScenarioError(f"field '{p}.box': zone '{z.name}' has no area ({z.box})")
             if z.mode not in ("outage", "multipath"):
                 raise ScenarioError(f"field '{p}.mode': 'outage' or 'multipath', got '{z.mode}'")
-            if len(z.bias_m) != 3 or z.sigma_scale <= 0:
-                raise ScenarioError(f"field '{p}': bias_m needs [x, y, z] and sigma_scale > 0")
+            if len(z.bias_m) != 3 or not all(map(math.isfinite, z.bias_m)):
+                raise ScenarioError(f"field '{p}.bias_m': needs [x, y, z] (finite), got {z.bias_m}")
+            if not (math.isfinite(z.sigma_scale) and z.sigma_scale > 0):
+                raise ScenarioError(f"field '{p}.sigma_scale': must be > 0, got {z.sigma_scale!r}")
 
 
 class Gnss(LeafSystem):

@@ -77,11 +77,18 @@ class ImuConfig:
                                 f"(one of {', '.join(IMU_GRADES)})")
         if not 100.0 <= self.rate_hz <= 1000.0:
             raise ScenarioError(f"field '{prefix}.rate_hz': {self.rate_hz} Hz is outside 100-1000 Hz")
-        if self.noise_scale < 0 or self.gyro_range_dps <= 0 or self.accel_range_g <= 0:
-            raise ScenarioError(f"field '{prefix}': noise_scale >= 0 and ranges > 0 required")
+        # Written as `not (v >= 0)`: NaN fails too.
+        if not (math.isfinite(self.noise_scale) and self.noise_scale >= 0):
+            raise ScenarioError(f"field '{prefix}.noise_scale': must be >= 0, got {self.noise_scale!r}")
+        for name in ("gyro_range_dps", "accel_range_g"):
+            if not (math.isfinite(getattr(self, name)) and getattr(self, name) > 0):
+                raise ScenarioError(f"field '{prefix}.{name}': must be > 0, got {getattr(self, name)!r}")
+        if not math.isfinite(self.scale_factor_ppm):
+            raise ScenarioError(f"field '{prefix}.scale_factor_ppm': must be a finite number, "
+                                f"got {self.scale_factor_ppm!r}")
         m = self.mount
-        if len(m.xyz) != 3 or len(m.rpy_deg) != 3:
-            raise ScenarioError(f"field '{prefix}.mount': xyz and rpy_deg need three numbers each")
+        if len(m.xyz) != 3 or len(m.rpy_deg) != 3 or not all(map(math.isfinite, [*m.xyz, *m.rpy_deg])):
+            raise ScenarioError(f"field '{prefix}.mount': xyz and rpy_deg need three finite numbers each")
 
     @property
     def spec(self) -> ImuGrade:

@@ -23,6 +23,13 @@ GRID_SIZE_M = 3.0
 GRID_POINTS = 7
 
 
+# Memory per pixel of one pole-camera frame: the rendered RGBA and depth images (8 bytes), the
+# detector's bank of 8 int16 RGB noise frames (48) and its colour images and masks (~8).
+BYTES_PER_PIXEL = 64
+MAX_FRAME_MIB = 512
+MAX_RATE_HZ = 120.0
+
+
 # (No ``from __future__ import annotations`` in this module: Drake's YAML loader reads the field
 # types of the config below as written.)
 @dc.dataclass
@@ -59,6 +66,12 @@ class PoleCameraConfig:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ScenarioError(f"field '{prefix}.{name}': must be > 0, got {v!r}")
+        mib = self.width * self.height * BYTES_PER_PIXEL / 2 ** 20
+        if mib > MAX_FRAME_MIB:
+            raise ScenarioError(f"field '{prefix}.width': {self.width} x {self.height} px would take ~{mib:.0f} MiB per "
+                                f"frame ({BYTES_PER_PIXEL} bytes per pixel), beyond {MAX_FRAME_MIB} MiB")
+        if self.rate_hz > MAX_RATE_HZ:
+            raise ScenarioError(f"field '{prefix}.rate_hz': must be in (0, {MAX_RATE_HZ:g}] fps, got {self.rate_hz}")
         if math.dist(self.position, self.look_at) < 1e-6:
             raise ScenarioError(f"field '{prefix}.look_at': equals the camera position")
         if not 0 < self.brightness <= 2:

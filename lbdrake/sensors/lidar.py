@@ -36,6 +36,15 @@ from lbdrake.sensors.lidar_presets import PRESETS, LidarPreset
 from lbdrake.errors import ScenarioError
 
 
+# What one lidar may cost to simulate (``LidarConfig._check_cost``): the rays of its beam pattern
+# (~30 bytes each), the rays cast per second (VLP-16: 288 000; the densest real units ~3.5
+# million) and the slice events per second (default 360).
+MAX_RAYS_PER_REVOLUTION = 2_000_000
+MAX_RAYS_PER_S = 5e6
+MAX_ROTATION_RATE_HZ = 100.0
+MAX_SLICES_PER_S = 10_000.0
+
+
 @dc.dataclass
 class MountConfig:
     """Pose of a sensor frame S on a vehicle body B (X_BS): translation in m, roll-pitch-yaw in deg."""
@@ -86,25 +95,59 @@ class LidarConfig:
         if len(m.xyz) != 3 or len(m.rpy_deg) != 3 or not all(map(math.isfinite, [*m.xyz, *m.rpy_deg])):
             raise ScenarioError(f"field '{prefix}.mount': not a valid transform (xyz and rpy_deg "
                                 "need three finite numbers each)")
+        # 0 means "the preset's value"; written as `not v >= 0` so that NaN fails too.
         for name in ("azimuth_step_deg", "rotation_rate_hz", "min_range_m", "max_range_m"):
-            if getattr(self, name) < 0:
+            if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
                 raise ScenarioError(f"field '{prefix}.{name}': must be > 0, got {getattr(self, name)}")
-        if self.horizontal_fov_deg < 0 or self.horizontal_fov_deg > 360:
+        if not 0 <= self.horizontal_fov_deg <= 360:
             raise ScenarioError(f"field '{prefix}.horizontal_fov_deg': must be in (0, 360], "
                                 f"got {self.horizontal_fov_deg}")
-        if self.preset == "custom" and (self.azimuth_step_deg <= 0 or self.rotation_rate_hz <= 0
-                                         or self.horizontal_fov_deg <= 0 or self.max_range_m <= 0):
+        if self.preset == "custom" and not (self.azimuth_step_deg > 0 and self.rotation_rate_hz > 0
+                                             and self.horizontal_fov_deg > 0 and self.max_range_m > 0):
             raise ScenarioError(f"field '{prefix}': a custom lidar needs azimuth_step_deg, "
                                 "rotation_rate_hz, horizontal_fov_deg and max_range_m > 0")
+        for name in ("range_sigma_m", "fov_center_deg", "scan_start_azimuth_deg"):
+            if not math.isfinite(getattr(self, name)):
+                raise ScenarioError(f"field '{prefix}.{name}': must be a finite number, got {getattr(self, name)}")
         if self.slices_per_revolution < 1:
             raise ScenarioError(f"field '{prefix}.slices_per_revolution': must be >= 1")
-        if self.detection_softness <= 0:
+        if not self.detection_softness > 0:
             raise ScenarioError(f"field '{prefix}.detection_softness': must be > 0")
         if self.colour_by not in ("intensity", "ring"):
             raise ScenarioError(f"field '{prefix}.colour_by': 'intensity' or 'ring'")
         spec = self.resolved()
         if spec.min_range_m >= spec.max_range_m:
             raise ScenarioError(f"field '{prefix}.min_range_m': must be below max_range_m")
+        self._check_cost(prefix, spec)
+
+    def _check_cost(self, prefix: str, spec: LidarPreset) -> None:
+        """What the lidar costs to simulate, estimated before anything is built: its beam pattern
+        (memory), the rays cast per second and the slice events per second (time)."""
+        if spec.azimuth_step_deg > spec.horizontal_fov_deg:
+            raise ScenarioError(f"field '{prefix}.azimuth_step_deg': {spec.azimuth_step_deg:g} deg is wider "
+                                f"than the field of view ({spec.horizontal_fov_deg:g} deg)")
+        # A spinning lidar's pattern holds a whole revolution (the columns outside its field of
+        # view are masked), a solid-state one its field of view (beam_pattern).
+        span = 360.0 if spec.spinning else spec.horizontal_fov_deg
+        per_rev = spec.channels * (round(span / spec.azimuth_step_deg) + (0 if spec.spinning else 1))
+        if per_rev > MAX_RAYS_PER_REVOLUTION:
+            field = "azimuth_step_deg" if self.azimuth_step_deg > 0 else "beam_elevations_deg"
+            raise ScenarioError(f"field '{prefix}.{field}': the beam pattern would hold {per_rev:.3g} rays per "
+                                f"revolution ({spec.channels} beams x {span:g} / {spec.azimuth_step_deg:g} deg "
+                                f"columns), beyond {MAX_RAYS_PER_REVOLUTION:.0e} (memory)")
+        per_s = spec.channels * spec.columns * spec.rotation_rate_hz
+        if per_s > MAX_RAYS_PER_S:
+            raise ScenarioError(f"field '{prefix}.rotation_rate_hz': the lidar would cast {per_s:.3g} rays per second "
+                                f"({spec.channels} beams x {spec.columns} columns x {spec.rotation_rate_hz:g} Hz), "
+                                f"beyond {MAX_RAYS_PER_S:.0e} (real lidars give up to ~3.5e6 points/s)")
+        if not spec.rotation_rate_hz <= MAX_ROTATION_RATE_HZ:
+            raise ScenarioError(f"field '{prefix}.rotation_rate_hz': must be in (0, {MAX_ROTATION_RATE_HZ:g}] Hz "
+                                f"(spinning lidars turn at 5-20 Hz), got {spec.rotation_rate_hz:g}")
+        events = self.slices_per_revolution * spec.rotation_rate_hz
+        if events > MAX_SLICES_PER_S:
+            raise ScenarioError(f"field '{prefix}.slices_per_revolution': {self.slices_per_revolution} slices x "
+                                f"{spec.rotation_rate_hz:g} Hz = {events:.3g} slice events per second, beyond "
+                                f"{MAX_SLICES_PER_S:g}")
 
     def resolved(self) -> LidarPreset:
         """The preset with this config's overrides applied."""

@@ -37,6 +37,13 @@ RENDERER = "lbdrake_vtk"
 R_BC = RotationMatrix(np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]]))
 
 
+# Memory per pixel of one stereo frame: two rendered RGBA images and depth images (16 bytes),
+# the grey images and their noise (10), the disparity (4) and the point rays (~2).
+BYTES_PER_PIXEL = 32
+MAX_FRAME_MIB = 512
+MAX_RATE_HZ = 120.0
+
+
 @dc.dataclass
 class StereoCameraConfig:
     enabled: bool = True
@@ -80,6 +87,10 @@ class StereoCameraConfig:
             raise ScenarioError(f"field '{prefix}.baseline_m': must be > 0, got {self.baseline_m}")
         if self.width < 16 or self.height < 16:
             raise ScenarioError(f"field '{prefix}.width': resolution {self.width} x {self.height} is too small")
+        mib = self.width * self.height * BYTES_PER_PIXEL / 2 ** 20
+        if mib > MAX_FRAME_MIB:
+            raise ScenarioError(f"field '{prefix}.width': {self.width} x {self.height} px would take ~{mib:.0f} MiB per "
+                                f"frame ({BYTES_PER_PIXEL} bytes per pixel), beyond {MAX_FRAME_MIB} MiB")
         for name in ("hfov_deg", "vfov_deg"):
             if not 0 < getattr(self, name) < 170:
                 raise ScenarioError(f"field '{prefix}.{name}': must be in (0, 170) deg")
@@ -92,8 +103,14 @@ class StereoCameraConfig:
             raise ScenarioError(f"field '{prefix}.mode': 'full' or 'fast', got '{self.mode}'")
         if not 0 < self.min_depth_m < self.max_depth_m:
             raise ScenarioError(f"field '{prefix}.min_depth_m': needs 0 < min_depth_m < max_depth_m")
-        if not self.rate_hz > 0 or self.point_stride < 1 or not 0 <= self.fast_dropout < 1:
-            raise ScenarioError(f"field '{prefix}': rate_hz > 0, point_stride >= 1, fast_dropout in [0, 1)")
+        if not 0 < self.rate_hz <= MAX_RATE_HZ:
+            raise ScenarioError(f"field '{prefix}.rate_hz': must be in (0, {MAX_RATE_HZ:g}] fps, got {self.rate_hz}")
+        if self.point_stride < 1 or not 0 <= self.fast_dropout < 1:
+            raise ScenarioError(f"field '{prefix}': point_stride >= 1, fast_dropout in [0, 1)")
+        # Written as `not (v >= 0)`: NaN fails too.
+        for name in ("image_noise_std", "disparity_sigma_px", "min_texture"):
+            if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
+                raise ScenarioError(f"field '{prefix}.{name}': must be >= 0, got {getattr(self, name)!r}")
 
     @property
     def fx(self) -> float:

@@ -84,6 +84,11 @@ class Outcome:
     agents: list | None = None
     # Per hidden approach: name and when the rover's rear was JUNCTION_CLEAR_M past its conflict point.
     approaches: list | None = None
+    # Per configured fault (lbdrake/faults/timeline.py): target, kind, window, when the stack
+    # detected it (for the link: its data older than the controller's v2i_lost_s, resp.
+    # v2i_fresh_s for connected_cautious) and when the controller reacted (its first caution
+    # limit or higher mode from then on), or None.
+    faults: list | None = None
 
     def to_json(self) -> dict:
         def clean(v):
@@ -142,6 +147,7 @@ def compute_outcome(built, series: dict, end: dict, t_end: float, wall: float, n
     fields.update(localization_fields(series))
     fields.update(junction_fields(built, log, fields["collision"]))
     fields.update(v2i_fields(series))
+    fields["faults"] = fault_records(built, log)
     fields["agents"] = per_agent_records(built, log, first_observed, found or {}, fields)
     return Outcome(**fields)
 
@@ -313,6 +319,36 @@ def v2i_fields(series: dict) -> dict:
     last = V2iStats(series["v2i_stats"][1][:, -1])
     return dict(v2i_sent=int(last.sent), v2i_delivered=int(last.delivered), v2i_lost=int(last.lost),
                 v2i_stale=int(last.stale_arrivals))
+
+
+def fault_records(built, log: RunLog) -> list:
+    """What each configured fault did: when the stack noticed it and when the controller reacted."""
+    out = []
+    for f in built.scenario.faults:
+        detected = link_silent_since(built, log, f.start_s) if f.target == "v2i" else None
+        reacted = None
+        if detected is not None:
+            after = np.flatnonzero((log.ts >= detected) & ((log.status.mode >= Mode.SLOW)
+                                                          | (log.status.threat_id == ThreatMarker.CAUTION)))
+            reacted = float(log.ts[after[0]]) if len(after) else None
+        out.append(dict(target=f.target, kind=f.kind, start_s=f.start_s, end_s=_finite(min(f.end_s, log.t[-1])),
+                        detected_s=detected, reacted_s=reacted))
+    return out
+
+
+def link_silent_since(built, log: RunLog, t0: float) -> float | None:
+    """First time from t0 the controller counts the V2I data as lost (connected: older than
+    v2i_lost_s, and the run older than that) or stale (connected_cautious: older than v2i_fresh_s)."""
+    if "v2i_stats" not in log.series:
+        return None
+    tv, stats = log.series["v2i_stats"]
+    age = V2iStats(stats).data_age_s
+    cfg = built.scenario.controller
+    if built.scenario.policy == "connected_cautious":
+        hit = np.flatnonzero((tv >= t0) & (age > cfg.v2i_fresh_s))
+    else:
+        hit = np.flatnonzero((tv >= t0) & (np.minimum(age, tv) > cfg.v2i_lost_s))
+    return float(tv[hit[0]]) if len(hit) else None
 
 
 def in_front_time(built, log: RunLog, agent) -> float | None:

@@ -32,10 +32,10 @@ class _Tracks(LeafSystem):
             for k, age in enumerate(self._ages))))
 
 
-def _link(config, t_end, seed=0, ages=(0.0,)):
+def _link(config, t_end, seed=0, ages=(0.0,), **faults):
     """(times, V2iStats of fields x samples) after every simulator step."""
     builder = DiagramBuilder()
-    link = builder.AddSystem(V2iLink(config, seed))
+    link = builder.AddSystem(V2iLink(config, seed, **faults))
     src = builder.AddSystem(_Tracks(ages))
     builder.Connect(src.get_output_port(), link.GetInputPort("tracks"))
     diagram = builder.Build()
@@ -139,3 +139,22 @@ def test_jitter_reorders_messages_and_old_ones_are_ignored():
 def test_bad_link_values_name_the_field(override, field):
     with pytest.raises(ScenarioError, match=f"blind_corner.yaml: scenario 'condition_3'.*{field}"):
         load_scenario(FILE, "condition_3", [override])
+
+
+@pytest.mark.parametrize("kind", ["outages", "freezes"])
+def test_an_outage_or_a_freeze_lets_the_data_age_grow_for_its_window(kind):
+    # 10 Hz, 0.1 s latency: the data is 0.1-0.2 s old, except in the window [1, 2) s, during
+    # which nothing new is handed on: its age grows by 1 s per s, then recovers after the first
+    # message sent (outage) or arriving (freeze) after the window.
+    cfg = V2iConfig(rate_hz=10, latency_s=0.1)
+    t, stats = _link(cfg, 3.0, **{kind: ((1.0, 2.0),)})
+    age = stats.data_age_s
+    normal = (t > 0.3) & (t < 1.0) | (t > 2.3)
+    assert age[normal].max() <= 0.2 + 0.006
+    at = lambda s: age[np.searchsorted(t, s)]
+    # The newest capture handed on: an outage still delivers the message sent at 0.9 s (it
+    # arrives at 1.0 s); a freeze from 1.0 s holds the one that arrived at 0.9 s (sent at 0.8 s).
+    last_before = 0.9 if kind == "outages" else 0.8
+    assert at(1.95) == pytest.approx(1.95 - last_before, abs=0.01)
+    lost = stats.lost[-1]
+    assert lost == (10 if kind == "outages" else 0)                    # the messages sent at 1.0 .. 1.9 s

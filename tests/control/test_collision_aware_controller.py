@@ -240,11 +240,11 @@ def _v2i_stats(data_age_s):
     return stats[:]
 
 
-def _cautious_step(c, ctx, x, visible, v2i_age=None, speed=1.2):
+def _cautious_step(c, ctx, x, visible, v2i_age=None, speed=1.2, t=0.0):
     c.GetInputPort("visible_length").FixValue(ctx, [visible])
     if v2i_age is not None:
         c.GetInputPort("v2i_stats").FixValue(ctx, _v2i_stats(v2i_age))
-    return _step(c, ctx, [x, 0, 0, speed, 0, 0])
+    return _step(c, ctx, [x, 0, 0, speed, 0, 0], t=t)
 
 
 def test_caution_limit_lets_the_rover_stop_before_the_hidden_lane():
@@ -283,6 +283,28 @@ def test_stale_v2i_turns_caution_on_and_fresh_v2i_off():
     c, ctx = _cautious("when_v2i_stale")
     _, status = _cautious_step(c, ctx, 1.0, visible=0.5, v2i_age=math.inf)
     assert status.mode == Mode.SLOW                               # nothing ever received
+
+
+def test_connected_falls_back_to_caution_only_once_the_link_is_lost():
+    # ``connected``: stale-but-recent data (between v2i_fresh_s and v2i_lost_s) is still trusted,
+    # a link silent for longer than v2i_lost_s is lost: the same caution as connected_cautious.
+    cfg = ControllerConfig()
+    assert cfg.v2i_fresh_s < cfg.v2i_lost_s
+    between = 0.5 * (cfg.v2i_fresh_s + cfg.v2i_lost_s)
+    c, ctx = _cautious("when_v2i_lost")
+    _, status = _cautious_step(c, ctx, 1.0, visible=0.5, v2i_age=between, t=5.0)
+    assert status.mode == Mode.CRUISE
+    c, ctx = _cautious("when_v2i_stale")
+    _, status = _cautious_step(c, ctx, 1.0, visible=0.5, v2i_age=between)
+    assert status.mode == Mode.SLOW                               # connected_cautious is stricter
+    for age in (cfg.v2i_lost_s + 0.1, math.inf):
+        c, ctx = _cautious("when_v2i_lost")
+        _, status = _cautious_step(c, ctx, 1.0, visible=0.5, v2i_age=age, t=5.0)
+        assert status.mode == Mode.SLOW and status.threat_id == ThreatMarker.CAUTION, age
+    # Nothing received yet, but the run is younger than v2i_lost_s: the link is coming up.
+    c, ctx = _cautious("when_v2i_lost")
+    _, status = _cautious_step(c, ctx, 1.0, visible=0.5, v2i_age=math.inf, t=0.5 * cfg.v2i_lost_s)
+    assert status.mode == Mode.CRUISE
 
 
 def test_stale_v2i_still_vouches_for_the_cameras_stretch_less_what_a_phantom_covered_since():

@@ -47,7 +47,7 @@ def _series(n=200, brake=True, threat_id=0, at_rest=1.0, with_agent=False):
 
 def _built(policy="onboard", source="oracle", approaches=(), agents=()):
     cfg = ControllerConfig()
-    scenario = SimpleNamespace(policy=policy, perception_source=source, seed=7, localization="ground_truth",
+    scenario = SimpleNamespace(policy=policy, perception_source=source, seed=7, localization="ground_truth", faults=[],
                                controller=cfg, occlusion_approaches=list(approaches))
     ego = SimpleNamespace(path=Path([[0.0, 0.0], [20.0, 0.0]]), rear_length=0.3, half_length=0.3, half_width=0.25)
     controller = SimpleNamespace(stopping_need=lambda v: v ** 2 / (2 * A) + cfg.stop_margin_m)

@@ -1,0 +1,1 @@
+"""Fault injection: a scenario's timeline of sensor and link faults (faults.py)."""
