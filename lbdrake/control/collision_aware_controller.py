@@ -81,11 +81,11 @@ class Decision(enum.IntEnum):
 # the stop-or-go decision for the threat (``Decision``; 0 when no crossing threat was assessed).
 ControllerStatus = namedview("ControllerStatus", [
     "mode", "threat_id", "free_distance_m", "min_predicted_gap_m", "threat_at_rest", "threat_x", "threat_y",
-    "threat_stays", "decision"])
+    "threat_stays", "decision", "threat_stamp_s"])
 # The discrete state: the command, the status fields and when the current mode was last demanded.
 ControllerState = namedview("ControllerState", [
     "accel", "steer", "mode", "threat_id", "free_distance_m", "min_gap_m", "last_demanded_s", "threat_at_rest",
-    "threat_x", "threat_y", "threat_stays", "decision"])
+    "threat_x", "threat_y", "threat_stays", "decision", "threat_stamp_s"])
 
 # Below this crossing angle (sin 0.25: about 15 deg) an agent moves along the rover's path
 # (alongside, ahead, oncoming), not across it: there is no lane to stop short of or to clear.
@@ -278,7 +278,7 @@ class CollisionAwareController(LeafSystem):
         x0.mode, x0.threat_id = Mode.CRUISE, ThreatMarker.NONE
         x0.free_distance_m = x0.min_gap_m = np.inf
         x0.last_demanded_s = -np.inf
-        x0.threat_x = x0.threat_y = np.nan
+        x0.threat_x = x0.threat_y = x0.threat_stamp_s = np.nan
         x0.decision = Decision.NONE
         self._xd = self.DeclareDiscreteState(x0[:])
         # Obstacles remembered from earlier inputs, by (source, id), with their sighting record.
@@ -647,10 +647,13 @@ class CollisionAwareController(LeafSystem):
         # its uncertainty (a car that will move on)?
         stays = threat == ThreatMarker.GOAL or (ob is not None and self._known_at_rest(ob))
         where = ob.predicted_center(t) if ob is not None else (x.threat_x, x.threat_y)
+        # When the threat obstacle was captured (kept while the mode holds for it): where it was
+        # seen then, for telling a stale observation of a real body from a ghost.
+        stamp = ob.stamp if ob is not None else (x.threat_stamp_s if int(threat) == int(x.threat_id) else np.nan)
         x.accel, x.steer, x.mode, x.threat_id = accel, steer, int(mode), int(threat)
         x.free_distance_m, x.min_gap_m, x.last_demanded_s = free, min_gap, last_high
         x.threat_at_rest, x.threat_x, x.threat_y, x.threat_stays = float(at_rest), where[0], where[1], float(stays)
-        x.decision = int(decision)
+        x.decision, x.threat_stamp_s = int(decision), stamp
         discrete_state.get_mutable_vector(self._xd).SetFromVector(x[:])
 
     def _command(self, context, s_body: float, speed: float, mode: Mode, threat: int,
@@ -686,7 +689,7 @@ class CollisionAwareController(LeafSystem):
         status.mode, status.threat_id = x.mode, x.threat_id
         status.free_distance_m, status.min_predicted_gap_m = min(x.free_distance_m, 1e3), min(x.min_gap_m, 1e3)
         status.threat_at_rest, status.threat_x, status.threat_y = x.threat_at_rest, x.threat_x, x.threat_y
-        status.threat_stays, status.decision = x.threat_stays, x.decision
+        status.threat_stays, status.decision, status.threat_stamp_s = x.threat_stays, x.decision, x.threat_stamp_s
         output.SetFromVector(status[:])
 
 

@@ -204,27 +204,32 @@ def family_measure(result) -> dict:
 
 def _drive_to_clear_s(result, t: float) -> float | None:
     """The least time the rover needs from its state at ``t`` to clear the junction (its rear past
-    every approach's conflict point by JUNCTION_CLEAR_M), speeding up at the controller's comfort
-    acceleration (within the vehicle's limit) to its cruise speed: what no controller can beat."""
+    every approach's conflict point by JUNCTION_CLEAR_M) under its own speed law: the response
+    time (dead time, lag, a control period), then the controller's speed loop, accel =
+    min(comfort, speed_gain x (cruise - v)) within the vehicle's limit -- what no controller
+    with these comfort settings can beat."""
+    from lbdrake.control.stages import response_time_s
     from lbdrake.sim.outcome import JUNCTION_CLEAR_M
 
     built = result.built
-    approaches = built.scenario.occlusion_approaches
-    if not approaches:
+    s, approaches = built.scenario, built.scenario.occlusion_approaches
+    if not approaches or s.ego.cruise_speed_mps <= 0:
         return None
     te, xe = result.series["ego_state"]
     k = min(int(np.searchsorted(te, t)), len(te) - 1)
     path = built.ego.path
-    s_rear = path.project((xe[0, k], xe[1, k]))[0] - built.ego.rear_length
-    need = max(path.project(a.lane[0])[0] + JUNCTION_CLEAR_M for a in approaches) - s_rear
-    if need <= 0:
-        return 0.0
-    a = min(built.scenario.controller.comfort_accel_mps2, built.scenario.ego.dynamics.max_accel_mps2)
-    v0, v_max = max(float(math.hypot(xe[3, k], xe[4, k])), 0.0), built.scenario.ego.cruise_speed_mps
-    ramp = max(v_max ** 2 - v0 ** 2, 0.0) / (2 * a)        # distance to reach cruise speed
-    if need <= ramp:
-        return (math.sqrt(v0 ** 2 + 2 * a * need) - v0) / a
-    return (v_max - v0) / a + (need - ramp) / v_max
+    need = (max(path.project(a.lane[0])[0] + JUNCTION_CLEAR_M for a in approaches)
+            - (path.project((xe[0, k], xe[1, k]))[0] - built.ego.rear_length))
+    cfg, v = s.controller, float(math.hypot(xe[3, k], xe[4, k]))
+    a_max = min(cfg.comfort_accel_mps2, s.ego.dynamics.max_accel_mps2)
+    elapsed = response_time_s(s.ego.dynamics, cfg)
+    need -= v * elapsed
+    dt = 1e-3
+    while need > 0:
+        v += dt * min(a_max, cfg.speed_gain_per_s * (s.ego.cruise_speed_mps - v))
+        need -= v * dt
+        elapsed += dt
+    return elapsed
 
 
 def family_trials(cases=None, file: str | None = None) -> list:

@@ -369,7 +369,8 @@ def in_front_time(built, log: RunLog, agent) -> float | None:
 
 def name_threat(built, log: RunLog, i: int) -> str | None:
     """What the controller's threat at status sample i was: the oracle's name for it, or, for a
-    sensor-based obstacle, the ground-truth body nearest its position (within NAMING_RADIUS_M)."""
+    sensor-based obstacle, the ground-truth body nearest its position (within NAMING_RADIUS_M)
+    then or at the obstacle's capture time."""
     names = built.perception.target_names
     st = log.status
     tid = int(st.threat_id[i])
@@ -380,7 +381,13 @@ def name_threat(built, log: RunLog, i: int) -> str | None:
     p = np.array([st.threat_x[i], st.threat_y[i]])
     if tid < 0 or not np.all(np.isfinite(p)):
         return None
-    return _nearest_body(built, log, p, float(log.ts[i]))
+    # A body where the threat is predicted now, or where it was when it was captured (the
+    # controller may still hold for an observation the body has since moved on from).
+    name = _nearest_body(built, log, p, float(log.ts[i]))
+    stamp = float(st.threat_stamp_s[i])
+    if name is None and math.isfinite(stamp):
+        name = _nearest_body(built, log, p, stamp)
+    return name
 
 
 def _nearest_body(built, log: RunLog, p: np.ndarray, t: float) -> str | None:

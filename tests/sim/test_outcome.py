@@ -144,3 +144,22 @@ def test_the_junction_is_cleared_when_the_rear_is_past_every_approach():
     assert t_of["near"] == pytest.approx((near + JUNCTION_CLEAR_M + 0.3) / V0, abs=DT)
     assert t_of["far"] == pytest.approx((far + JUNCTION_CLEAR_M + 0.3) / V0, abs=DT)
     assert o.junction_clear_s == t_of["far"]          # the last approach decides, whatever the order
+
+
+def test_a_threat_is_named_by_the_body_there_now_or_where_it_was_when_captured():
+    # The RC car crosses x = 3 from y = 5 at 2 m/s: at y = 0 at 2.5 s. A sensor track at (3, 0)
+    # captured at 2.5 s still held at 3.5 s (the car is 2 m on by then): the car was behind it;
+    # the same position with no capture time, or captured when the car was 4 m away, is a ghost.
+    from lbdrake.sim.outcome import RunLog, name_threat
+
+    built = _built(agents=[SimpleNamespace(name="rc_car", half_length=0.2, half_width=0.1)])
+    built.static_footprints = []               # no wall near the track
+    series = _series(with_agent=True)
+    status = ControllerStatus(series["controller_status"][1])
+    i = int(round(3.5 / DT))
+    status.threat_id[i], status.threat_x[i], status.threat_y[i] = 100_014, 3.0, 0.0
+    log = RunLog.of(series)
+    for stamp, name in ((2.5, "rc_car"), (np.nan, None), (0.5, None)):
+        status.threat_stamp_s[i] = stamp
+        assert name_threat(built, RunLog.of(series), i) == name, stamp
+    assert log.ts[i] == pytest.approx(3.5)
