@@ -41,7 +41,7 @@ from lbdrake.errors import ScenarioError
 from lbdrake.evaluation.trials import (RESULTS, TIMING, BadRecord, CsvFile, DaskCluster, Trial,  # noqa: F401
                                       check_rows, read_rows, record_types, run_pending)
 from lbdrake.sim.outcome import RECORD_FIELDS, TIMING_FIELDS, Outcome
-from lbdrake.scenario import apply_override, load_scenario, validate_scenario
+from lbdrake.scenario import apply_override, load_scenario, load_yaml, validate_scenario
 from lbdrake.versions import versions
 
 SETTINGS = "sweep.json"
@@ -106,13 +106,13 @@ def parse_distribution(text: str, where: str) -> Distribution:
             raise ScenarioError(f"{where}: unknown distribution '{text}' "
                                 f"(uniform(a, b), normal(mean, sd[, lo, hi]), randint(a, b), choice(v1, v2, ...))")
         try:
-            value = yaml.safe_load(text)
+            value = load_yaml(text)
         except yaml.YAMLError:
             raise ScenarioError(f"{where}: cannot parse '{text}' as a distribution or a YAML value") from None
         return Distribution("constant", (value,), text)
     kind, body = m.group(1), m.group(2)
     try:
-        args = tuple(yaml.safe_load(f"[{body}]"))
+        args = tuple(load_yaml(f"[{body}]"))
     except yaml.YAMLError:
         raise ScenarioError(f"{where}: cannot parse the arguments of '{text}'") from None
     numeric = all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in args)

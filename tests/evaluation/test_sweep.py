@@ -177,3 +177,12 @@ def test_sweep_with_a_bad_map_fails_before_any_trial(tmp_path):
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and "--map: 'friction_mu' is not a --vary key of this sweep" in r.stderr
     assert not (tmp_path / "s" / "results.csv").exists()
+
+
+def test_distributions_read_numbers_as_users_write_them():
+    # YAML 1.2 numbers, as in scenario files: an exponent needs neither a dot nor a sign.
+    from lbdrake.evaluation.sweep import parse_distribution
+
+    assert parse_distribution("uniform(1, 1e3)", "--vary").args == (1, 1000.0)
+    assert parse_distribution("normal(2.975, 6.81e-1)", "--vary").args == (2.975, 0.681)
+    assert parse_distribution("1e-3", "--vary").args == (0.001,)
