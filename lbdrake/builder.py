@@ -21,7 +21,9 @@ from lbdrake.control.collision_aware_controller import CollisionAwareController
 from lbdrake.control.policy import Caution, Policy
 from lbdrake.control.stages import ControllerInputs, add_controller, make_controller
 from lbdrake.estimation.stages import Localization, LocalizationConfigs, LocalizationWiring, add_localization
+from lbdrake.faults.injection import FaultInjector
 from lbdrake.mapping.prior_map import build_prior_map
+from lbdrake.messages import LidarScan
 from lbdrake.perception.occlusion_monitor import pole_camera_lane_coverage
 from lbdrake.perception.oracle import OraclePerception
 from lbdrake.perception.stages import (OnboardPerception, add_occlusion_monitor, add_onboard_perception, add_oracle,
@@ -73,6 +75,8 @@ class BuiltScenario:
 class _Wiring:
     """The ports and blocks the stages hand on to each other, filled in stage order."""
     lidars: list = dc.field(default_factory=list)
+    scans: list = dc.field(default_factory=list)        # each lidar's scan as its readers get it (faults)
+    faults: FaultInjector = dc.field(default_factory=FaultInjector)
     localization: LocalizationWiring | None = None
     onboard: OnboardPerception | None = None
     infrastructure: Infrastructure | None = None
@@ -83,14 +87,15 @@ class _Wiring:
 
 
 def build(scenario: Scenario, meshcat: Meshcat | None = None) -> BuiltScenario:
-    s, policy, builder, w = scenario, Policy.of(scenario.policy), DiagramBuilder(), _Wiring()
+    s, policy, builder = scenario, Policy.of(scenario.policy), DiagramBuilder()
+    w = _Wiring(faults=FaultInjector(tuple(s.faults), s.seed))
     world = _add_world(builder, s)
     camera_raycaster = world.raycaster(onboard=False) if policy.connected else None
     oracle = add_oracle(builder, world, s.oracle, s.ego.lidars[0], s.infrastructure_camera if policy.connected else None,
                         report_onboard=s.perception_source == "oracle", camera_raycaster=camera_raycaster)
-    w.lidars = _add_lidars(builder, world, s, needed=_lidar_needed(s, meshcat))
+    w.lidars, w.scans = _add_lidars(builder, world, s, _lidar_needed(s, meshcat), w.faults)
     w.localization = add_localization(builder, world, _localization_configs(s), w.lidars[0] if w.lidars else None,
-                                      s.seed)
+                                      s.seed, scan=w.scans[0] if w.scans else None, faults=w.faults)
     _add_perception_channels(builder, world, s, policy, oracle, w)
     if policy.caution is not Caution.OFF:
         w.occlusion = add_occlusion_monitor(builder, world, s.occlusion_approaches, s.ego.lidars[0],
@@ -103,6 +108,7 @@ def build(scenario: Scenario, meshcat: Meshcat | None = None) -> BuiltScenario:
     loggers = add_loggers(builder, _logged_ports(world, w, controller, oracle, monitor), s.simulation.log_rate_hz)
     _export_ports(builder, world, w, controller, monitor)
     visualizer = _add_meshcat(builder, world, s, policy, meshcat, w, controller) if meshcat is not None else None
+    w.faults.check_all_placed()
     diagram = builder.Build()
     diagram.set_name("lbdrake_" + s.policy)
     if w.infrastructure is not None:
@@ -133,11 +139,17 @@ def _lidar_needed(s: Scenario, meshcat) -> bool:
             or s.simulation.always_simulate_lidar or (meshcat is not None and s.visualization.show_lidar))
 
 
-def _add_lidars(builder, world: World, s: Scenario, needed: bool) -> list:
-    return [add_lidar(builder, world.plant, world.scene_graph, cfg, world.ego.body, seed=s.seed, index=i,
-                      reflectivity=s.surface_reflectivity, default_reflectivity=s.default_reflectivity,
-                      raycaster=world.raycaster(onboard=True))
-            for i, cfg in enumerate(s.ego.lidars if needed else ())]
+def _add_lidars(builder, world: World, s: Scenario, needed: bool, faults: FaultInjector) -> tuple[list, list]:
+    """The lidars and their scan ports as their readers get them: the first lidar's (the one
+    localization and perception read) through its faults."""
+    lidars = [add_lidar(builder, world.plant, world.scene_graph, cfg, world.ego.body, seed=s.seed, index=i,
+                        reflectivity=s.surface_reflectivity, default_reflectivity=s.default_reflectivity,
+                        raycaster=world.raycaster(onboard=True))
+              for i, cfg in enumerate(s.ego.lidars if needed else ())]
+    scans = [lidar.GetOutputPort("scan") for lidar in lidars]
+    if scans:
+        scans[0] = faults.lidar_scan(builder, scans[0], LidarScan.empty(lidars[0].get_name()))
+    return lidars, scans
 
 
 def _localization_configs(s: Scenario) -> LocalizationConfigs:
@@ -151,11 +163,11 @@ def _add_perception_channels(builder, world: World, s: Scenario, policy: Policy,
     if s.perception_source == "sensors":
         w.onboard = add_onboard_perception(builder, world, s.obstacle_detector, s.ego.stereo, w.lidars[0],
                                            w.localization.deskew, w.localization.ego_state, s.seed,
-                                           prior_map=_prior_map(world, s, w))
+                                           prior_map=_prior_map(world, s, w), scan=w.scans[0], faults=w.faults)
         w.channels["onboard"] = w.onboard.obstacles
         if policy.connected:
             w.infrastructure = add_infrastructure(builder, world, s.infrastructure_camera, s.v2i, s.seed,
-                                                  faults=s.faults)
+                                                  faults=w.faults)
             w.channels["v2i"] = w.infrastructure.received
         w.obstacles = merge_obstacle_channels(builder, w.channels)
     elif policy.connected:
@@ -163,7 +175,7 @@ def _add_perception_channels(builder, world: World, s: Scenario, policy: Policy,
         # loss, staleness for connected_cautious) as the pole camera's tracks do.
         w.infrastructure = add_infrastructure(builder, world, s.infrastructure_camera, s.v2i, s.seed,
                                               oracle_camera_obstacles=oracle.GetOutputPort("camera_obstacles"),
-                                              faults=s.faults)
+                                              faults=w.faults)
         w.channels = {"onboard": oracle.GetOutputPort("obstacles"), "v2i": w.infrastructure.received}
         w.obstacles = merge_obstacle_channels(builder, w.channels)
     else:
@@ -173,7 +185,7 @@ def _add_perception_channels(builder, world: World, s: Scenario, policy: Policy,
         # (before the link) give the time of first observation at the infrastructure.
         recorded = dict(w.channels)
         if w.infrastructure is not None and w.infrastructure.camera_detector is not None:
-            recorded["pole_camera"] = w.infrastructure.camera_detector.GetOutputPort("tracks")
+            recorded["pole_camera"] = w.infrastructure.tracks     # as the camera side sends them (faults)
         w.detections = add_detection_recorder(builder, world, recorded, s.controller.rate_hz)
 
 
@@ -215,6 +227,7 @@ def _logged_ports(world: World, w: _Wiring, controller, oracle, monitor) -> dict
         ports["visible_length"] = w.occlusion.GetOutputPort("visible_length")
     for v in world.agents:
         ports[f"{v.name}_state"] = world.plant.get_state_output_port(v.instance)
+    ports.update(w.faults.logged)
     return ports
 
 
@@ -223,8 +236,8 @@ def _export_ports(builder, world: World, w: _Wiring, controller, monitor) -> Non
     builder.ExportOutput(w.localization.truth_state, "ego_state_truth")
     builder.ExportOutput(w.localization.ego_state, "ego_state")
     builder.ExportOutput(w.obstacles, "obstacles")
-    for lidar in w.lidars:
-        builder.ExportOutput(lidar.GetOutputPort("scan"), f"{lidar.get_name()}_scan")
+    for lidar, scan in zip(w.lidars, w.scans):
+        builder.ExportOutput(scan, f"{lidar.get_name()}_scan")
     builder.ExportOutput(controller.GetOutputPort("command"), "ego_command")
     builder.ExportOutput(controller.GetOutputPort("status"), "controller_status")
     builder.ExportOutput(monitor.GetOutputPort("contact"), "contact")
@@ -235,7 +248,7 @@ def _add_meshcat(builder, world: World, s: Scenario, policy: Policy, meshcat, w:
     ports = VisualizedPorts(
         controller.GetOutputPort("status"), w.localization.ego_state, w.obstacles,
         w.occlusion.GetOutputPort("visible_length") if w.occlusion is not None else None,
-        tuple((cfg, lidar.GetOutputPort("scan"), lidar.spec.rotation_rate_hz) for cfg, lidar in zip(s.ego.lidars, w.lidars)),
+        tuple((cfg, scan, lidar.spec.rotation_rate_hz) for cfg, lidar, scan in zip(s.ego.lidars, w.lidars, w.scans)),
         w.onboard.stereo_points if w.onboard is not None else None)
     return add_meshcat(builder, world, meshcat, s.visualization, ports, s.controller.horizon_s, s.occlusion_approaches,
                        s.infrastructure_camera, show_camera_frustum=policy.connected, stereo=s.ego.stereo)

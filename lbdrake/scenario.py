@@ -33,6 +33,7 @@ import yaml
 from pydrake.common.yaml import yaml_dump_typed, yaml_load_typed
 
 from lbdrake.errors import ScenarioError  # noqa: F401  (re-exported: lbdrake.scenario.ScenarioError)
+from lbdrake.faults.injection import NEEDS
 from lbdrake.faults.timeline import FaultConfig
 from lbdrake.comms.v2i_link import V2iConfig
 from lbdrake.control.collision_aware_controller import ControllerConfig
@@ -679,9 +680,30 @@ def _placements_checked(world: str, vehicles: tuple, objects: tuple, files: tupl
         drake_log.setLevel(level)
 
 
+def _fault_targets(s: Scenario) -> set:
+    """The producers this scenario has, that a fault can act on (the build places each gate;
+    lbdrake/faults/injection.py says what each needs)."""
+    policy, ekf = Policy.of(s.policy), s.localization in ("ekf", "ekf_passive")
+    sensors = s.perception_source == "sensors"
+    out = set()
+    if policy.connected:
+        out |= {"v2i", "pole_camera"}
+    if s.ego.lidars and (sensors or ekf):
+        out.add("lidar")
+    if sensors and s.ego.stereo.enabled:
+        out.add("stereo")
+    if ekf:
+        out |= {"imu", "scan_matcher"} | ({"gnss"} if s.gnss.enabled else set())
+    return out
+
+
 def _check_faults(s: Scenario) -> None:
+    present = _fault_targets(s)
     for i, f in enumerate(s.faults):
         f.validate(f"faults[{i}]")
+        if f.target not in present:
+            raise ScenarioError(f"field 'faults[{i}].target': nothing in this scenario receives '{f.target}' "
+                                f"(it needs {NEEDS[f.target]})")
 
 
 _CHECKS = (_check_numbers, _check_modes, _check_localization, _check_world, _check_simulation, _check_ego,

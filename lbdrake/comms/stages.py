@@ -7,7 +7,9 @@ from __future__ import annotations
 import dataclasses as dc
 
 from lbdrake.comms.v2i_link import V2iConfig, V2iLink
+from lbdrake.faults.injection import FaultInjector
 from lbdrake.faults.timeline import windows
+from lbdrake.messages import ObstacleList
 from lbdrake.perception.camera_calibration import calibrate, calibration_placements
 from lbdrake.perception.camera_detector import CameraDetector
 from lbdrake.geometry.bodies import body_samples, footprint
@@ -21,30 +23,36 @@ class Infrastructure:
     v2i: V2iLink
     camera_detector: CameraDetector | None = None      # None on the oracle reference
     pole_camera: object | None = None
+    tracks: object | None = None   # the camera side's tracks as they leave for the link (after its faults)
 
 
-def _link(builder, v2i_cfg: V2iConfig, seed: int, faults) -> V2iLink:
-    return builder.AddSystem(V2iLink(v2i_cfg, seed, outages=windows(faults, "v2i", "outage"),
-                                     freezes=windows(faults, "v2i", "freeze")))
+def _link(builder, v2i_cfg: V2iConfig, seed: int, faults: FaultInjector, tracks) -> V2iLink:
+    """The link, sending the camera side's ``tracks`` through the pole camera's faults, with its own."""
+    faults.report("v2i")
+    v2i = builder.AddSystem(V2iLink(v2i_cfg, seed, outages=windows(faults.faults, "v2i", "outage"),
+                                    freezes=windows(faults.faults, "v2i", "freeze")))
+    builder.Connect(tracks, v2i.GetInputPort("tracks"))
+    return v2i
 
 
 def add_infrastructure(builder, world: World, camera_cfg, v2i_cfg: V2iConfig, seed: int,
-                       oracle_camera_obstacles=None, faults=()) -> Infrastructure:
+                       oracle_camera_obstacles=None, faults: FaultInjector | None = None) -> Infrastructure:
     """The rendered pole camera and its detector, or (``oracle_camera_obstacles`` given) the
     oracle's camera channel, sent over the V2I link (latency, loss, staleness, the scenario's
-    link faults)."""
+    pole-camera and link faults)."""
+    faults = faults or FaultInjector()
     if oracle_camera_obstacles is not None:
-        v2i = _link(builder, v2i_cfg, seed, faults)
-        builder.Connect(oracle_camera_obstacles, v2i.GetInputPort("tracks"))
-        return Infrastructure(v2i.GetOutputPort("received"), v2i)
+        tracks = faults.pole_camera_tracks(builder, oracle_camera_obstacles, ObstacleList())
+        v2i = _link(builder, v2i_cfg, seed, faults, tracks)
+        return Infrastructure(v2i.GetOutputPort("received"), v2i, tracks=tracks)
     check_sees_junction(camera_cfg)
     pole_camera = add_infrastructure_camera(builder, world.scene_graph, camera_cfg)
     detector = builder.AddSystem(CameraDetector(camera_cfg.detector, camera_cfg.rate_hz, camera_cfg.brightness,
                                                 camera_cfg.noise_sigma, seed))
     builder.Connect(pole_camera.color_image_output_port(), detector.GetInputPort("image"))
-    v2i = _link(builder, v2i_cfg, seed, faults)
-    builder.Connect(detector.GetOutputPort("tracks"), v2i.GetInputPort("tracks"))
-    return Infrastructure(v2i.GetOutputPort("received"), v2i, detector, pole_camera)
+    tracks = faults.pole_camera_tracks(builder, detector.GetOutputPort("tracks"), ObstacleList())
+    v2i = _link(builder, v2i_cfg, seed, faults, tracks)
+    return Infrastructure(v2i.GetOutputPort("received"), v2i, detector, pole_camera, tracks)
 
 
 def calibrate_pole_camera(diagram, world: World, infrastructure: Infrastructure, camera_cfg,

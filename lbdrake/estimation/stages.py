@@ -6,11 +6,13 @@ from __future__ import annotations
 import dataclasses as dc
 import math
 
+import numpy as np
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.primitives import ConstantVectorSource
 
 from lbdrake.errors import ScenarioError
 from lbdrake.estimation.ekf import Ekf, EkfConfig
+from lbdrake.faults.injection import FaultInjector
 from lbdrake.estimation.scan_matcher import ScanMatcher, ScanMatcherConfig
 from lbdrake.mapping.prior_map import PriorMap, PriorMapConfig, build_prior_map
 from lbdrake.perception.deskew import Deskew
@@ -59,11 +61,15 @@ class LocalizationWiring:
     localization: Localization | None
 
 
-def add_localization(builder, world: World, cfg: LocalizationConfigs, lidar, seed: int) -> LocalizationWiring:
+def add_localization(builder, world: World, cfg: LocalizationConfigs, lidar, seed: int, scan=None,
+                     faults: FaultInjector | None = None) -> LocalizationWiring:
+    """``scan``: the lidar's scan as it reaches its readers (default the lidar's own port);
+    ``faults``: the scenario's IMU, GNSS and scan-matcher faults, put where those enter."""
     truth_state = world.plant.get_state_output_port(world.ego.instance)
     if cfg.mode == "ground_truth":
         return LocalizationWiring(truth_state, truth_state, None, None)
-    loc = _add_ekf_stack(builder, world, cfg, lidar, seed)
+    loc = _add_ekf_stack(builder, world, cfg, lidar, seed, scan if scan is not None else lidar.GetOutputPort("scan"),
+                         faults or FaultInjector())
     ego_state = loc.ekf.GetOutputPort("ego_state") if cfg.mode == "ekf" else truth_state
     return LocalizationWiring(ego_state, truth_state, loc.deskew if cfg.mode == "ekf" else None, loc)
 
@@ -77,7 +83,8 @@ def check_map_covers_path(prior: PriorMap, path_points) -> None:
                                 f"[{p[0]:.1f}, {p[1]:.1f}]")
 
 
-def _add_ekf_stack(builder, world: World, cfg: LocalizationConfigs, lidar, seed: int) -> Localization:
+def _add_ekf_stack(builder, world: World, cfg: LocalizationConfigs, lidar, seed: int, scan,
+                   faults: FaultInjector) -> Localization:
     plant, ego = world.plant, world.ego
     body_index = int(ego.body.index())
     prior = build_prior_map(world.inspector, world.static_poses, cfg.prior_map)
@@ -88,15 +95,16 @@ def _add_ekf_stack(builder, world: World, cfg: LocalizationConfigs, lidar, seed:
         gnss = builder.AddSystem(Gnss(cfg.gnss, body_index, seed=seed))
         builder.Connect(plant.get_body_poses_output_port(), gnss.GetInputPort("body_poses"))
     ekf = builder.AddSystem(_make_ekf(world, cfg))
-    builder.Connect(imu.GetOutputPort("measurement"), ekf.GetInputPort("imu"))
+    builder.Connect(faults.imu_sample(builder, imu.GetOutputPort("measurement"), cfg.imu, imu_white_sigma(cfg.imu)),
+                    ekf.GetInputPort("imu"))
     if gnss is not None:
-        builder.Connect(gnss.GetOutputPort("fix"), ekf.GetInputPort("gnss"))
+        builder.Connect(faults.gnss_fix(builder, gnss.GetOutputPort("fix")), ekf.GetInputPort("gnss"))
     else:
         no_fix = builder.AddSystem(ConstantVectorSource(NO_FIX))
         no_fix.set_name("no_gnss")
         builder.Connect(no_fix.get_output_port(), ekf.GetInputPort("gnss"))
     deskew = builder.AddSystem(Deskew(lidar.X_BS, name=f"{lidar.get_name()}_deskew"))
-    builder.Connect(lidar.GetOutputPort("scan"), deskew.GetInputPort("scan"))
+    builder.Connect(scan, deskew.GetInputPort("scan"))
     builder.Connect(ekf.GetOutputPort("ego_state"), deskew.GetInputPort("ego_state"))
     period = 1.0 / lidar.spec.rotation_rate_hz
     # Matched just after each revolution's last slice is in.
@@ -104,11 +112,18 @@ def _add_ekf_stack(builder, world: World, cfg: LocalizationConfigs, lidar, seed:
                                             offset_s=period / lidar.pattern.slices + 1e-3))
     builder.Connect(deskew.GetOutputPort("scan"), matcher.GetInputPort("scan"))
     builder.Connect(ekf.GetOutputPort("pose"), matcher.GetInputPort("guess"))
-    builder.Connect(matcher.GetOutputPort("measurement"), ekf.GetInputPort("scan_pose"))
+    builder.Connect(faults.scan_pose(builder, matcher.GetOutputPort("measurement")), ekf.GetInputPort("scan_pose"))
     builder.Connect(matcher.GetOutputPort("covariance"), ekf.GetInputPort("scan_covariance"))
     truth = builder.AddSystem(BodyPose(body_index))
     builder.Connect(plant.get_body_poses_output_port(), truth.GetInputPort("body_poses"))
     return Localization(imu, gnss, deskew, matcher, ekf, prior, truth)
+
+
+def imu_white_sigma(imu: ImuConfig) -> np.ndarray:
+    """The IMU's white-noise sigma per sample [accel (3), gyro (3)], as ``Imu`` draws it."""
+    spec = imu.spec
+    return imu.noise_scale * np.array([spec.accel_noise_density] * 3 + [spec.gyro_noise_density] * 3) * math.sqrt(
+        imu.rate_hz)
 
 
 def _make_ekf(world: World, cfg: LocalizationConfigs) -> Ekf:

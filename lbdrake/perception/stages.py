@@ -11,7 +11,9 @@ import numpy as np
 from pydrake.math import RigidTransform
 
 from lbdrake.errors import ScenarioError
+from lbdrake.faults.injection import FaultInjector
 from lbdrake.geometry.bodies import body_label, body_samples, footprint, static_bodies_with_geometry
+from lbdrake.messages import LidarScan
 from lbdrake.perception.deskew import Deskew
 from lbdrake.perception.lidar_stereo_fusion import FusionConfig, LidarStereoFusion
 from lbdrake.perception.obstacle_detector import ObstacleDetector, ObstacleDetectorConfig
@@ -83,18 +85,20 @@ class OnboardPerception:
     obstacles: object              # ObstacleList port of the rover's own sensors
     detector: ObstacleDetector
     stereo: object | None          # the StereoDepth block, when the rover has a stereo camera
-    stereo_points: object | None
+    stereo_points: object | None   # its points as the fusion gets them (after the stereo faults)
 
 
 def add_onboard_perception(builder, world: World, detector_cfg: ObstacleDetectorConfig,
                            stereo_cfg: StereoCameraConfig, lidar, deskew: Deskew | None, ego_state,
-                           seed: int, prior_map=None) -> OnboardPerception:
+                           seed: int, prior_map=None, scan=None, faults: FaultInjector | None = None) -> OnboardPerception:
     """Deskew (unless localization already deskews) -> [lidar + stereo fusion] -> detector. The
     prior map's surfaces (``prior_map``) tell the detector which clusters are a wall seen at a
-    grazing angle, not a moving object."""
+    grazing angle, not a moving object. ``scan``: the lidar's scan as it reaches its readers
+    (default the lidar's own port); ``faults``: the stereo camera's, put where its points enter."""
+    faults = faults or FaultInjector()
     if deskew is None:
         deskew = builder.AddSystem(Deskew(lidar.X_BS, name=f"{lidar.get_name()}_deskew"))
-        builder.Connect(lidar.GetOutputPort("scan"), deskew.GetInputPort("scan"))
+        builder.Connect(scan if scan is not None else lidar.GetOutputPort("scan"), deskew.GetInputPort("scan"))
         builder.Connect(ego_state, deskew.GetInputPort("ego_state"))
     detector = builder.AddSystem(ObstacleDetector(
         detector_cfg, lidar.X_BS, rate_hz=lidar.spec.rotation_rate_hz,
@@ -105,10 +109,10 @@ def add_onboard_perception(builder, world: World, detector_cfg: ObstacleDetector
         # Seed 000: lidar + binocular camera; stereo sees what falls under the lidar's beams.
         stereo = add_stereo_camera(builder, world.plant, world.scene_graph, stereo_cfg, world.ego.body, seed)
         fusion = builder.AddSystem(LidarStereoFusion(FusionConfig(), stereo_cfg, lidar.X_BS.inverse() @ stereo.X_BC))
+        stereo_points = faults.stereo_points(builder, stereo.GetOutputPort("points"), LidarScan.empty(stereo_cfg.name))
         builder.Connect(deskew.GetOutputPort("scan"), fusion.GetInputPort("lidar_scan"))
-        builder.Connect(stereo.GetOutputPort("points"), fusion.GetInputPort("stereo_points"))
+        builder.Connect(stereo_points, fusion.GetInputPort("stereo_points"))
         detector_input = fusion.GetOutputPort("points")
-        stereo_points = stereo.GetOutputPort("points")
     builder.Connect(detector_input, detector.GetInputPort("scan"))
     builder.Connect(ego_state, detector.GetInputPort("ego_state"))
     return OnboardPerception(detector.GetOutputPort("obstacles"), detector, stereo, stereo_points)

@@ -16,6 +16,7 @@ from lbdrake.control.collision_aware_controller import ControllerStatus, Mode, T
 from lbdrake.estimation.accuracy import errors
 from lbdrake.estimation.ekf import EkfInnovation
 from lbdrake.estimation.scan_matcher import MatcherDiagnostics
+from lbdrake.faults.injection import GNSS_VALID, LOGGED_STAMP_ROW
 
 STANDSTILL_SPEED = 0.02
 # The junction is cleared when the rover's rear is this far past the hidden lane's conflict point.
@@ -84,10 +85,10 @@ class Outcome:
     agents: list | None = None
     # Per hidden approach: name and when the rover's rear was JUNCTION_CLEAR_M past its conflict point.
     approaches: list | None = None
-    # Per configured fault (lbdrake/faults/timeline.py): target, kind, window, when the stack
-    # detected it (for the link: its data older than the controller's v2i_lost_s, resp.
-    # v2i_fresh_s for connected_cautious) and when the controller reacted (its first caution
-    # limit or higher mode from then on), or None.
+    # Per configured fault (lbdrake/faults/timeline.py): target, kind, window, when the data
+    # showed it and how (``detection``; for the link and the pole camera: their data older than
+    # the controller's v2i_lost_s, resp. v2i_fresh_s for connected_cautious) and, for those two,
+    # when the controller reacted (its first caution limit or higher mode from then on), or None.
     faults: list | None = None
 
     def to_json(self) -> dict:
@@ -322,18 +323,84 @@ def v2i_fields(series: dict) -> dict:
 
 
 def fault_records(built, log: RunLog) -> list:
-    """What each configured fault did: when the stack noticed it and when the controller reacted."""
+    """What each configured fault did: when the data showed it (``detection`` says how), and, for
+    the link and the pole camera, which the controller watches, when the controller reacted."""
     out = []
     for f in built.scenario.faults:
-        detected = link_silent_since(built, log, f.start_s) if f.target == "v2i" else None
+        detected, how = fault_detection(built, log, f)
         reacted = None
-        if detected is not None:
+        if detected is not None and f.target in WATCHED_TARGETS:
             after = np.flatnonzero((log.ts >= detected) & ((log.status.mode >= Mode.SLOW)
                                                           | (log.status.threat_id == ThreatMarker.CAUTION)))
             reacted = float(log.ts[after[0]]) if len(after) else None
         out.append(dict(target=f.target, kind=f.kind, start_s=f.start_s, end_s=_finite(min(f.end_s, log.t[-1])),
-                        detected_s=detected, reacted_s=reacted))
+                        detected_s=detected, detection=how, reacted_s=reacted))
     return out
+
+
+# The targets the controller watches (the V2I data's age); the others only show in the data.
+WATCHED_TARGETS = ("v2i", "pole_camera")
+# A producer is silent once no new capture stamp has reached its readers for this many periods
+# (the logs sample at log_rate_hz, so a normal gap looks up to one log period longer).
+SILENCE_PERIODS = 1.5
+
+
+def fault_detection(built, log: RunLog, f) -> tuple[float | None, str]:
+    """(when the fault first showed, how): for the link and the pole camera the controller's link
+    watch; for a silent producer its readers' input stamp standing still; for a GNSS blackout the
+    first fix without a position; for an IMU bias or noise the EKF's scan-match gate."""
+    s = built.scenario
+    if f.target in WATCHED_TARGETS:
+        limit = "v2i_fresh_s" if s.policy == "connected_cautious" else "v2i_lost_s"
+        return (link_silent_since(built, log, f.start_s),
+                f"the controller's link watch: V2I data older than controller.{limit}")
+    series = log.series.get(f"fault_{f.target}")
+    if series is None:
+        return None, "not logged"
+    if f.target == "gnss":
+        tv, fix = series
+        stamp, valid = fix[LOGGED_STAMP_ROW["gnss"]], fix[GNSS_VALID]
+        hit = np.flatnonzero((tv >= f.start_s) & (tv < f.end_s) & (stamp >= f.start_s) & (valid < 0.5))
+        return (float(tv[hit[0]]) if len(hit) else None,
+                "the first fix without a position in the window (the EKF skips it)")
+    if f.target == "imu" and f.kind != "blackout":
+        return (ekf_gated_since(log, f.start_s, f.end_s),
+                "the EKF's scan-match gate: the first scan update rejected (NIS above its 0.999 "
+                "quantile) in the window; a bias the filter absorbs into its bias states shows nowhere")
+    period = 1.0 / _producer_rate_hz(built, f.target)
+    tv, data = series
+    gap = SILENCE_PERIODS * period
+    detected = silent_since(tv, data[LOGGED_STAMP_ROW[f.target]], f.start_s, f.end_s + gap, gap)
+    unchecked = {"stereo": "; the lidar-stereo fusion does not check their age",
+                 "imu": "; the EKF does not check it, it integrates the last sample again"}.get(f.target, "")
+    return detected, (f"the {f.target} data its readers get stopped advancing: no new capture stamp for "
+                      f"{SILENCE_PERIODS:g} periods ({gap:.3f} s; from the logs, no block flags it){unchecked}")
+
+
+def _producer_rate_hz(built, target: str) -> float:
+    s = built.scenario
+    if target in ("lidar", "scan_matcher"):
+        return built.lidars[0].spec.rotation_rate_hz
+    return s.ego.stereo.rate_hz if target == "stereo" else s.ego.imu.rate_hz
+
+
+def silent_since(tv: np.ndarray, stamps: np.ndarray, t0: float, t1: float, gap: float) -> float | None:
+    """First log time in [t0, t1] at which the stamp had not changed for longer than ``gap``."""
+    changed = np.r_[True, stamps[1:] != stamps[:-1]]
+    last_change = np.maximum.accumulate(np.where(changed, tv, -np.inf))
+    hit = np.flatnonzero((tv >= t0) & (tv <= t1) & (tv - last_change > gap))
+    return float(tv[hit[0]]) if len(hit) else None
+
+
+def ekf_gated_since(log: RunLog, t0: float, t1: float) -> float | None:
+    """First log time in [t0, t1) at which the EKF had rejected a scan update since t0."""
+    if "ekf_innovation" not in log.series:
+        return None
+    tv, inn = log.series["ekf_innovation"]
+    gated = EkfInnovation(inn).scan_gated
+    before = gated[tv < t0][-1] if np.any(tv < t0) else 0.0
+    hit = np.flatnonzero((tv >= t0) & (tv < t1) & (gated > before))
+    return float(tv[hit[0]]) if len(hit) else None
 
 
 def link_silent_since(built, log: RunLog, t0: float) -> float | None:
