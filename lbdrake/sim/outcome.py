@@ -26,7 +26,7 @@ NAMING_RADIUS_M = 1.0
 # Outcome fields measured on the wall clock (they differ from run to run of the same scenario).
 TIMING_FIELDS = ("wall_time_s", "real_time_factor")
 # Outcome fields that are lists of records (summary.json has them; a results table has not).
-RECORD_FIELDS = ("agents", "approaches")
+RECORD_FIELDS = ("agents", "approaches", "faults")
 
 
 @dc.dataclass
