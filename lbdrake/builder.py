@@ -97,7 +97,9 @@ def build(scenario: Scenario, meshcat: Meshcat | None = None) -> BuiltScenario:
     w.localization = add_localization(builder, world, _localization_configs(s), w.lidars[0] if w.lidars else None,
                                       s.seed, scan=w.scans[0] if w.scans else None, faults=w.faults)
     _add_perception_channels(builder, world, s, policy, oracle, w)
-    if policy.caution is not Caution.OFF:
+    # connected watches its link with caution as the fallback: only where the map has hidden
+    # approaches (the cautious policies require them).
+    if policy.caution is not Caution.OFF and (s.occlusion_approaches or policy.caution is not Caution.WHEN_V2I_LOST):
         w.occlusion = add_occlusion_monitor(builder, world, s.occlusion_approaches, s.ego.lidars[0],
                                             s.obstacle_detector, w.onboard.stereo if w.onboard else None,
                                             s.ego.stereo, s.controller.rate_hz, s.policy)

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from conftest import SCENARIOS
-from lbdrake.control.collision_aware_controller import ControllerStatus, Decision
+from lbdrake.control.collision_aware_controller import ControllerStatus, Decision, Mode
 from lbdrake.scenario import load_scenario
 from lbdrake.sim.outcome import STANDSTILL_SPEED
 from lbdrake.sim.runner import simulate
@@ -58,8 +58,16 @@ def test_the_rover_goes_through_ahead_of_the_rc_car(run):
     s, result = run
     o = result.outcome
     assert not o.collision and o.end_reason == "junction cleared"
-    st = ControllerStatus(result.series["controller_status"][1])
-    assert np.any(st.decision == Decision.GO_THROUGH)
+    ts, status = result.series["controller_status"]
+    st = ControllerStatus(status)
+    # Until its rear has cleared the car's lane it never stops: wherever it predicted a conflict
+    # with the car it decided to go through (with the car placed by its ground contact, the 0.54 s
+    # lead may also predict no conflict at all). (Beyond the lane the far wall ends its path.)
+    t_e, x_e = result.series["ego_state"]
+    rear = np.interp(ts, t_e, x_e[0]) - result.built.ego.rear_length
+    before = rear < _lane(result)[1]
+    assert not np.any(before & (st.mode == Mode.STOP))
+    assert np.all((st.decision == Decision.NONE) | (st.decision == Decision.GO_THROUGH))
     # Never at rest with its footprint over the car's lane.
     ego = result.built.ego
     t, x = result.series["ego_state"]
