@@ -9,7 +9,11 @@ and the Joseph-form covariance update (seed 001 table 2.1):
   covariance, applied at the scan's time through a short history of nominal poses;
 * GNSS position when a valid fix arrives;
 * non-holonomic constraint: no lateral or vertical velocity at the rear axle (a ground vehicle).
-Rejected (gated) measurements are counted and the filter coasts on the IMU.
+Rejected (gated) measurements are counted and the filter coasts on the IMU. After
+``reset_after_rejections`` scan matches in a row are rejected, the filter is what is wrong (an
+IMU fault, a drift its bias states did not follow: every later match would be rejected too and
+it would never come back): it re-initialises position and attitude from the match, with the
+match's covariance, and counts the reset (Autoware's "consecutive rejections" rule).
 """
 
 import dataclasses as dc
@@ -43,6 +47,10 @@ class EkfConfig:
     nonholonomic_sigma_mps: float = 0.1
     nonholonomic_rate_hz: float = 20.0
     gate_probability: float = 0.999
+    # Scan matches rejected in a row before the filter re-initialises its pose from the match
+    # (0: never). At the 10 Hz scan rate, 5 is half a second of a filter that disagrees with
+    # every match the matcher itself accepts.
+    reset_after_rejections: int = 5
     # Process noise relative to the IMU grade's datasheet values.
     process_noise_scale: float = 1.0
     # Initial uncertainty around the scenario's start pose.
@@ -61,6 +69,9 @@ class EkfConfig:
                                 f"{self.min_imu_rate_hz} Hz")
         if self.gate_probability != 0.999:
             raise ScenarioError(f"field '{prefix}.gate_probability': only 0.999 is tabulated")
+        if not 0 <= self.reset_after_rejections <= 1000:
+            raise ScenarioError(f"field '{prefix}.reset_after_rejections': scan matches in a row, 0 (never) .. 1000, "
+                                f"got {self.reset_after_rejections!r}")
         for name in ("nonholonomic_sigma_mps", "nonholonomic_rate_hz", "process_noise_scale",
                      "initial_position_sigma_m", "initial_yaw_sigma_deg", "initial_tilt_sigma_deg",
                      "initial_velocity_sigma_mps"):
@@ -99,7 +110,8 @@ class _Layout:
     counts = slice(hist_i + 5, hist_i + 9)     # scan accepted, scan gated, gnss accepted, gnss gated
     nis = slice(hist_i + 9, hist_i + 13)       # scan NIS, its dof, gnss NIS, nhc NIS
     time = hist_i + 13                         # the time the nominal state refers to
-    size = hist_i + 14
+    reject_run, resets = hist_i + 14, hist_i + 15   # scan matches rejected in a row; pose resets
+    size = hist_i + 16
 
 
 L = _Layout
@@ -108,7 +120,8 @@ L = _Layout
 # degrees of freedom; GNSS; non-holonomic constraint) and the running counts of accepted and
 # Mahalanobis-gated scan and GNSS updates.
 EkfInnovation = namedview("EkfInnovation", [
-    "scan_nis", "scan_dof", "gnss_nis", "nhc_nis", "scan_accepted", "scan_gated", "gnss_accepted", "gnss_gated"])
+    "scan_nis", "scan_dof", "gnss_nis", "nhc_nis", "scan_accepted", "scan_gated", "gnss_accepted", "gnss_gated",
+    "scan_resets"])
 
 
 class Ekf(LeafSystem):
@@ -304,6 +317,29 @@ class Ekf(LeafSystem):
         x[L.nis.start] = nis
         x[L.nis.start + 1] = dof
         x[L.counts.start + (0 if ok else 1)] += 1
+        x[L.reject_run] = 0 if ok else x[L.reject_run] + 1
+        n = self._config.reset_after_rejections
+        if n and x[L.reject_run] >= n:
+            x, P = self._reset_pose(x, P, p_m, R_m, cov, p_at, R_at)
+        return x, P
+
+    def _reset_pose(self, x, P, p_m, R_m, cov, p_at, R_at):
+        """Position and attitude from the scan match (moved on from its time by what the filter
+        has integrated since), their covariance the match's, cross terms dropped; velocity and
+        bias uncertainty inflated so that they are learned again."""
+        x = x.copy()
+        x[L.p] = x[L.p] + (p_m - p_at)
+        R_now = self.rotation(x) @ (R_at.T @ R_m)
+        x[L.q] = RotationMatrix(R_now).ToQuaternion().wxyz()
+        P = P.copy()
+        keep = np.diag(P).copy()
+        P[:] = 0.0
+        P[np.arange(15), np.arange(15)] = keep
+        P[0:3, 0:3] = cov[0:3, 0:3]
+        P[6:9, 6:9] = cov[3:6, 3:6]
+        P[3:6, 3:6] += np.eye(3) * self._config.initial_velocity_sigma_mps ** 2
+        x[L.reject_run] = 0
+        x[L.resets] += 1
         return x, P
 
     # -- outputs ---------------------------------------------------------------------------------------
@@ -321,4 +357,4 @@ class Ekf(LeafSystem):
 
     def _calc_innovation(self, context, output):
         x = context.get_discrete_state(self._xd).get_value()
-        output.SetFromVector(np.concatenate([x[L.nis], x[L.counts]]))
+        output.SetFromVector(np.concatenate([x[L.nis], x[L.counts], [x[L.resets]]]))

@@ -59,6 +59,7 @@ class Outcome:
     scan_matches_accepted: int | None = None
     scan_matches_rejected: int | None = None       # by the matcher's own gates
     scan_matches_gated: int | None = None          # by the EKF's Mahalanobis gate
+    ekf_pose_resets: int | None = None             # re-initialised from the match after rejections in a row
     # When the rover's rear had passed every hidden approach's lane (0.5 m beyond its conflict
     # point; the last of them): the time to clear the junction.
     junction_clear_s: float | None = None
@@ -269,7 +270,7 @@ def localization_fields(series: dict) -> dict:
     return dict(localization_rmse_m=float(np.sqrt(np.mean(e[:, 0] ** 2 + e[:, 1] ** 2))),
                 heading_rmse_deg=float(np.sqrt(np.mean(e[:, 3] ** 2))),
                 scan_matches_accepted=int(inn.scan_accepted), scan_matches_rejected=int(diag.rejected_count),
-                scan_matches_gated=int(inn.scan_gated))
+                scan_matches_gated=int(inn.scan_gated), ekf_pose_resets=int(inn.scan_resets))
 
 
 def junction_fields(built, log: RunLog, collision: bool) -> dict:

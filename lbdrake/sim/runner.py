@@ -162,7 +162,7 @@ def format_outcome(o: Outcome) -> str:
         *([f"  localization      {o.localization}: EKF vs truth {f(o.localization_rmse_m, ' m', '{:.3f}')} "
            f"horizontal RMSE, heading {f(o.heading_rmse_deg, ' deg', '{:.3f}')}; scan matches "
            f"{o.scan_matches_accepted} used, {o.scan_matches_rejected} rejected by the matcher, "
-           f"{o.scan_matches_gated} gated by the EKF"] if o.localization_rmse_m is not None else []),
+           f"{o.scan_matches_gated} gated by the EKF, {o.ekf_pose_resets} pose resets after rejections in a row"] if o.localization_rmse_m is not None else []),
         *([f"  found by sensors  onboard {f(o.onboard_found_s, ' s')} (rover at {f(o.ego_speed_at_found_mps, ' m/s')}), "
            f"pole camera {f(o.pole_camera_found_s, ' s')} (at the rover {f(o.camera_found_s, ' s')}); in front of the rover {f(o.in_front_s, ' s')}"]
           if o.perception_source == "sensors" else []),

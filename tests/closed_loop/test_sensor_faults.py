@@ -231,3 +231,18 @@ def test_a_fault_on_a_producer_the_scenario_lacks_is_refused_naming_the_field():
     assert "field 'faults[1].target'" in str(e.value) and "gnss.enabled" in str(e.value)
     assert "blind_corner.yaml: scenario 'condition_2'" in str(e.value)
     assert "\n" not in str(e.value)
+
+
+def test_after_a_gyro_bias_step_the_ekf_resets_from_the_scan_matches_and_recovers():
+    # 0.05 rad/s of gyro bias for 1 s: the heading drifts faster than the bias states follow and
+    # the gate rejects every scan match. Without the consecutive-rejection reset the filter never
+    # takes one again (still 0.8 m and ~3 deg off a second after the fault); with it, it
+    # re-initialises from the match and is back to centimetres once the fault is over.
+    fault = "{target: imu, kind: bias_step, start_s: 1.0, end_s: 2.0, bias: [0.5, 0, 0, 0, 0, 0.05]}"
+    _, r = _drive(fault, extra=("simulation.duration_s: 3.5",))
+    _, never = _drive(fault, extra=("simulation.duration_s: 3.5", "ekf.reset_after_rejections: 0"))
+    pos, yaw = _errors_in(r, 2.8, 3.5)
+    pos_never, yaw_never = _errors_in(never, 2.8, 3.5)
+    assert r.outcome.ekf_pose_resets >= 1 and never.outcome.ekf_pose_resets == 0
+    assert pos < 0.05 and yaw < 0.2                        # m, deg: the no-fault run's order
+    assert pos_never > 5 * pos and yaw_never > 5 * yaw
