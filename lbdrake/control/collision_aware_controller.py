@@ -371,10 +371,7 @@ class CollisionAwareController(LeafSystem):
         v2i_age = math.inf
         if self._caution in ("when_v2i_stale", "when_v2i_lost") and self._v2i.HasValue(context):
             v2i_age = float(V2iStats(self._v2i.Eval(context)).data_age_s)
-            if self._caution == "when_v2i_stale" and v2i_age <= cfg.v2i_fresh_s:
-                return math.inf
-            # Lost: silent for v2i_lost_s since its newest data, or since the start of the run.
-            if self._caution == "when_v2i_lost" and min(v2i_age, context.get_time()) <= cfg.v2i_lost_s:
+            if not v2i_distrusted(self._caution, v2i_age, context.get_time(), cfg):
                 return math.inf
         visible = self._visible.Eval(context) if self._visible.HasValue(context) else np.zeros(len(self._conflict_s))
         a = self._max_decel
@@ -691,6 +688,16 @@ class CollisionAwareController(LeafSystem):
         status.threat_at_rest, status.threat_x, status.threat_y = x.threat_at_rest, x.threat_x, x.threat_y
         status.threat_stays, status.decision, status.threat_stamp_s = x.threat_stays, x.decision, x.threat_stamp_s
         output.SetFromVector(status[:])
+
+
+def v2i_distrusted(caution: str, data_age_s, t, cfg: ControllerConfig):
+    """Whether caution takes over from the V2I data (scalars or arrays of samples):
+    connected_cautious ("when_v2i_stale") once the data is older than v2i_fresh_s; connected
+    ("when_v2i_lost") once the link has been silent for v2i_lost_s since its newest data, or
+    since the start of the run."""
+    if caution == "when_v2i_stale":
+        return data_age_s > cfg.v2i_fresh_s
+    return np.minimum(data_age_s, t) > cfg.v2i_lost_s
 
 
 def _extents_along(ob, axis) -> float:

@@ -12,7 +12,8 @@ import math
 import numpy as np
 
 from lbdrake.comms.v2i_link import V2iStats
-from lbdrake.control.collision_aware_controller import ControllerStatus, Mode, ThreatMarker
+from lbdrake.control.collision_aware_controller import ControllerStatus, Mode, ThreatMarker, v2i_distrusted
+from lbdrake.control.policy import Policy
 from lbdrake.estimation.accuracy import errors
 from lbdrake.estimation.ekf import EkfInnovation
 from lbdrake.estimation.scan_matcher import MatcherDiagnostics
@@ -411,11 +412,8 @@ def link_silent_since(built, log: RunLog, t0: float) -> float | None:
         return None
     tv, stats = log.series["v2i_stats"]
     age = V2iStats(stats).data_age_s
-    cfg = built.scenario.controller
-    if built.scenario.policy == "connected_cautious":
-        hit = np.flatnonzero((tv >= t0) & (age > cfg.v2i_fresh_s))
-    else:
-        hit = np.flatnonzero((tv >= t0) & (np.minimum(age, tv) > cfg.v2i_lost_s))
+    caution = Policy.of(built.scenario.policy).caution.value
+    hit = np.flatnonzero((tv >= t0) & v2i_distrusted(caution, age, tv, built.scenario.controller))
     return float(tv[hit[0]]) if len(hit) else None
 
 

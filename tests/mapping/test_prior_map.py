@@ -5,38 +5,15 @@ import math
 
 import numpy as np
 import pytest
-from pydrake.geometry import Box, SceneGraph
-from pydrake.math import RigidTransform
-from pydrake.multibody.plant import MultibodyPlant
-from pydrake.systems.framework import DiagramBuilder
 
 from conftest import SCENARIOS
+from map_scenes import WALL_CENTRE, WALL_SIZE, wall_and_tile_inspector
 from lbdrake.builder import build
 from lbdrake.errors import ScenarioError
 from lbdrake.mapping.prior_map import PriorMapConfig, build_prior_map
 from lbdrake.scenario import load_scenario
 
 GARAGE = SCENARIOS / "parking_garage.yaml"
-
-# A wall 4 m long (x), 0.2 m thick (y), 2 m high, centred at (0, 3); a 20 x 20 m ground tile
-# 0.1 m thick with its top at z = 0.
-WALL_SIZE, WALL_CENTRE = np.array([4.0, 0.2, 2.0]), np.array([0.0, 3.0, 1.0])
-TILE_SIZE = np.array([20.0, 20.0, 0.1])
-
-
-def _world_inspector(wall_centre=WALL_CENTRE):
-    builder = DiagramBuilder()
-    scene_graph = builder.AddSystem(SceneGraph())
-    plant = MultibodyPlant(0.0)
-    plant.RegisterAsSourceForSceneGraph(scene_graph)
-    world = plant.world_body()
-    # Visual geometry carries the perception role, which is what the map samples.
-    plant.RegisterVisualGeometry(world, RigidTransform(wall_centre), Box(*WALL_SIZE), "wall", [0.5, 0.5, 0.5, 1.0])
-    plant.RegisterVisualGeometry(world, RigidTransform([0.0, 0.0, -TILE_SIZE[2] / 2]), Box(*TILE_SIZE), "tile",
-                                 [0.5, 0.5, 0.5, 1.0])
-    plant.Finalize()
-    return scene_graph.model_inspector()
-
 
 def _split(prior):
     """(ground points, normals, structure points, normals): the ground faces up at z = 0 (the
@@ -47,7 +24,7 @@ def _split(prior):
 
 def test_structure_points_lie_on_its_surfaces_and_the_ground_only_around_it():
     cfg = PriorMapConfig(use_cache=False)
-    prior = build_prior_map(_world_inspector(), {}, cfg)
+    prior = build_prior_map(wall_and_tile_inspector(), {}, cfg)
     g_pts, g_nrm, w_pts, w_nrm = _split(prior)
     # Points are drawn on the surfaces and voxel-averaged in cells of 0.7 x resolution: none can
     # be further from the surface than half that cell's diagonal (at an edge, where two faces mix).
@@ -78,9 +55,9 @@ def test_ground_resolution_sets_the_ground_density():
     leaves a quarter of the ground points (the filter merges the same fraction at both)."""
     # A 6 m margin maps 16 x 12.2 m of ground: ~2200 and ~540 points, whose Poisson scatter
     # puts a relative SD of sqrt(1/2200 + 1/540) = 5 % on the ratio; 15 % is 3 of those.
-    fine = _split(build_prior_map(_world_inspector(), {}, PriorMapConfig(ground_resolution_m=0.3, ground_margin_m=6.0,
+    fine = _split(build_prior_map(wall_and_tile_inspector(), {}, PriorMapConfig(ground_resolution_m=0.3, ground_margin_m=6.0,
                                                                          use_cache=False)))
-    coarse = _split(build_prior_map(_world_inspector(), {}, PriorMapConfig(ground_resolution_m=0.6, ground_margin_m=6.0,
+    coarse = _split(build_prior_map(wall_and_tile_inspector(), {}, PriorMapConfig(ground_resolution_m=0.6, ground_margin_m=6.0,
                                                                            use_cache=False)))
     ratio = len(fine[0]) / len(coarse[0])
     assert ratio == pytest.approx(4.0, rel=0.15)
@@ -90,20 +67,20 @@ def test_ground_resolution_sets_the_ground_density():
 def test_map_is_cached_by_geometry_and_settings(tmp_path, monkeypatch):
     monkeypatch.setenv("LBDRAKE_CACHE", str(tmp_path))
     cfg = PriorMapConfig()
-    first = build_prior_map(_world_inspector(), {}, cfg)
+    first = build_prior_map(wall_and_tile_inspector(), {}, cfg)
     assert (tmp_path / "maps" / f"{first.key}.npz").is_file()
-    again = build_prior_map(_world_inspector(), {}, cfg)
+    again = build_prior_map(wall_and_tile_inspector(), {}, cfg)
     assert again.key == first.key
     np.testing.assert_array_equal(again.points, first.points)
     np.testing.assert_array_equal(again.normals, first.normals)
-    other_settings = build_prior_map(_world_inspector(), {}, PriorMapConfig(resolution_m=0.2))
-    moved_wall = build_prior_map(_world_inspector(WALL_CENTRE + [0.5, 0.0, 0.0]), {}, cfg)
+    other_settings = build_prior_map(wall_and_tile_inspector(), {}, PriorMapConfig(resolution_m=0.2))
+    moved_wall = build_prior_map(wall_and_tile_inspector(WALL_CENTRE + [0.5, 0.0, 0.0]), {}, cfg)
     assert len({first.key, other_settings.key, moved_wall.key}) == 3
     assert len(list((tmp_path / "maps").glob("*.npz"))) == 3
 
 
 def test_covers_is_the_bounding_box_with_a_margin():
-    prior = build_prior_map(_world_inspector(), {}, PriorMapConfig(use_cache=False))
+    prior = build_prior_map(wall_and_tile_inspector(), {}, PriorMapConfig(use_cache=False))
     lo, hi = prior.bounds
     assert prior.covers((lo[0], hi[1])) and prior.covers(((lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2))
     assert not prior.covers((hi[0] + 0.5, lo[1]))

@@ -6,33 +6,13 @@ import dataclasses as dc
 
 import numpy as np
 import pytest
-from pydrake.geometry import Box, Mesh, SceneGraph
-from pydrake.math import RigidTransform
-from pydrake.multibody.plant import MultibodyPlant
-from pydrake.systems.framework import DiagramBuilder
 
+from map_scenes import wall_and_tile_inspector
 from lbdrake.mapping import prior_map
 from lbdrake.mapping.prior_map import PriorMapConfig, build_prior_map, prior_map_key
 
-# The world of tests/mapping/test_prior_map.py: a 4 x 0.2 x 2 m wall on a 20 x 20 m ground tile.
-WALL_SIZE, WALL_CENTRE = np.array([4.0, 0.2, 2.0]), np.array([0.0, 3.0, 1.0])
-TILE_SIZE = np.array([20.0, 20.0, 0.1])
+# The world of tests/map_scenes.py: a 4 x 0.2 x 2 m wall on a 20 x 20 m ground tile.
 TRIANGLE = "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n"
-
-
-def _inspector(mesh_file=None):
-    builder = DiagramBuilder()
-    scene_graph = builder.AddSystem(SceneGraph())
-    plant = MultibodyPlant(0.0)
-    plant.RegisterAsSourceForSceneGraph(scene_graph)
-    world = plant.world_body()
-    grey = [0.5, 0.5, 0.5, 1.0]
-    plant.RegisterVisualGeometry(world, RigidTransform(WALL_CENTRE), Box(*WALL_SIZE), "wall", grey)
-    plant.RegisterVisualGeometry(world, RigidTransform([0.0, 0.0, -TILE_SIZE[2] / 2]), Box(*TILE_SIZE), "tile", grey)
-    if mesh_file is not None:
-        plant.RegisterVisualGeometry(world, RigidTransform([5.0, 0.0, 0.0]), Mesh(str(mesh_file), 1.0), "mesh", grey)
-    plant.Finalize()
-    return scene_graph.model_inspector()
 
 
 @pytest.fixture
@@ -49,10 +29,10 @@ def _no_sampling(monkeypatch):
 
 
 def test_an_unchanged_setup_hits_the_cache_silently(cache, monkeypatch, capsys):
-    first = build_prior_map(_inspector(), {}, PriorMapConfig())
+    first = build_prior_map(wall_and_tile_inspector(), {}, PriorMapConfig())
     assert (cache / f"{first.key}.npz").is_file()
     _no_sampling(monkeypatch)
-    again = build_prior_map(_inspector(), {}, PriorMapConfig())
+    again = build_prior_map(wall_and_tile_inspector(), {}, PriorMapConfig())
     assert again.key == first.key
     np.testing.assert_array_equal(again.points, first.points)
     np.testing.assert_array_equal(again.normals, first.normals)
@@ -81,28 +61,28 @@ def _flip_bytes(path):
     (lambda p: p.write_bytes(p.read_bytes()[:100]), "unreadable"),
 ])
 def test_a_tampered_cache_file_is_detected_and_rebuilt(cache, capsys, tamper, reason):
-    fresh = build_prior_map(_inspector(), {}, PriorMapConfig(use_cache=False))
-    first = build_prior_map(_inspector(), {}, PriorMapConfig())
+    fresh = build_prior_map(wall_and_tile_inspector(), {}, PriorMapConfig(use_cache=False))
+    first = build_prior_map(wall_and_tile_inspector(), {}, PriorMapConfig())
     path = cache / f"{first.key}.npz"
     tamper(path)
     capsys.readouterr()
-    rebuilt = build_prior_map(_inspector(), {}, PriorMapConfig())
+    rebuilt = build_prior_map(wall_and_tile_inspector(), {}, PriorMapConfig())
     err = capsys.readouterr().err.splitlines()
     assert len(err) == 1 and str(path) in err[0] and reason in err[0] and "rebuilding" in err[0]
     # The map used is the world's, not the tampered one ...
     np.testing.assert_array_equal(rebuilt.points, fresh.points)
     np.testing.assert_array_equal(rebuilt.normals, fresh.normals)
     # ... and the file is whole again: the next build reads it without a word.
-    again = build_prior_map(_inspector(), {}, PriorMapConfig())
+    again = build_prior_map(wall_and_tile_inspector(), {}, PriorMapConfig())
     np.testing.assert_array_equal(again.points, fresh.points)
     assert capsys.readouterr().err == ""
 
 
 def test_a_cache_file_under_another_key_is_not_used(cache, capsys):
-    first = build_prior_map(_inspector(), {}, PriorMapConfig())
-    other_key = prior_map_key(_inspector(), {}, PriorMapConfig(resolution_m=0.2))
+    first = build_prior_map(wall_and_tile_inspector(), {}, PriorMapConfig())
+    other_key = prior_map_key(wall_and_tile_inspector(), {}, PriorMapConfig(resolution_m=0.2))
     (cache / f"{first.key}.npz").rename(cache / f"{other_key}.npz")
-    coarse = build_prior_map(_inspector(), {}, PriorMapConfig(resolution_m=0.2))
+    coarse = build_prior_map(wall_and_tile_inspector(), {}, PriorMapConfig(resolution_m=0.2))
     err = capsys.readouterr().err
     assert f"written for key '{first.key}'" in err
     assert len(coarse.points) < len(first.points)      # sampled at its own resolution
@@ -111,16 +91,16 @@ def test_a_cache_file_under_another_key_is_not_used(cache, capsys):
 def test_the_key_follows_the_mesh_files_content_and_every_setting(tmp_path):
     mesh = tmp_path / "part.obj"
     mesh.write_text(TRIANGLE)
-    key = prior_map_key(_inspector(mesh), {}, PriorMapConfig())
-    assert prior_map_key(_inspector(mesh), {}, PriorMapConfig()) == key
+    key = prior_map_key(wall_and_tile_inspector(mesh_file=mesh), {}, PriorMapConfig())
+    assert prior_map_key(wall_and_tile_inspector(mesh_file=mesh), {}, PriorMapConfig()) == key
     # The cache switch does not change the map, so not the key either.
-    assert prior_map_key(_inspector(mesh), {}, PriorMapConfig(use_cache=False)) == key
+    assert prior_map_key(wall_and_tile_inspector(mesh_file=mesh), {}, PriorMapConfig(use_cache=False)) == key
     # Same name, same shape parameters, other vertices.
     mesh.write_text(TRIANGLE.replace("v 1 0 0", "v 1.3 0 0"))
-    edited = prior_map_key(_inspector(mesh), {}, PriorMapConfig())
+    edited = prior_map_key(wall_and_tile_inspector(mesh_file=mesh), {}, PriorMapConfig())
     assert edited != key
     # Each setting of the map (doubled, one at a time) gives a key of its own.
     names = [f.name for f in dc.fields(PriorMapConfig) if f.name != "use_cache"]
     default = PriorMapConfig()
-    keys = {prior_map_key(_inspector(mesh), {}, dc.replace(default, **{n: 2 * getattr(default, n)})) for n in names}
+    keys = {prior_map_key(wall_and_tile_inspector(mesh_file=mesh), {}, dc.replace(default, **{n: 2 * getattr(default, n)})) for n in names}
     assert len(names) == 4 and len(keys | {edited}) == len(names) + 1
