@@ -102,5 +102,6 @@ def test_the_key_follows_the_mesh_files_content_and_every_setting(tmp_path):
     # Each setting of the map (doubled, one at a time) gives a key of its own.
     names = [f.name for f in dc.fields(PriorMapConfig) if f.name != "use_cache"]
     default = PriorMapConfig()
-    keys = {prior_map_key(wall_and_tile_inspector(mesh_file=mesh), {}, dc.replace(default, **{n: 2 * getattr(default, n)})) for n in names}
+    inspector = wall_and_tile_inspector(mesh_file=mesh)
+    keys = {prior_map_key(inspector, {}, dc.replace(default, **{n: 2 * getattr(default, n)})) for n in names}
     assert len(names) == 4 and len(keys | {edited}) == len(names) + 1
