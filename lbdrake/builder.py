@@ -102,7 +102,9 @@ def build(scenario: Scenario, meshcat: Meshcat | None = None) -> BuiltScenario:
     if policy.caution is not Caution.OFF and (s.occlusion_approaches or policy.caution is not Caution.WHEN_V2I_LOST):
         w.occlusion = add_occlusion_monitor(builder, world, s.occlusion_approaches, s.ego.lidars[0],
                                             s.obstacle_detector, w.onboard.stereo if w.onboard else None,
-                                            s.ego.stereo, s.controller.rate_hz, s.policy)
+                                            s.ego.stereo, s.controller.rate_hz, s.policy,
+                                            scan=w.scans[0] if w.scans else None,
+                                            stereo_points=w.onboard.stereo_points if w.onboard else None)
     controller = add_controller(builder, _make_controller(s, policy, world, camera_raycaster), ControllerInputs(
         w.localization.ego_state, w.obstacles, w.occlusion.GetOutputPort("visible_length") if w.occlusion else None,
         w.infrastructure.v2i.GetOutputPort("stats") if w.infrastructure else None), world.ego)
@@ -227,6 +229,7 @@ def _logged_ports(world: World, w: _Wiring, controller, oracle, monitor) -> dict
         ports["v2i_stats"] = w.infrastructure.v2i.GetOutputPort("stats")
     if w.occlusion is not None:
         ports["visible_length"] = w.occlusion.GetOutputPort("visible_length")
+        ports["occlusion_silent"] = w.occlusion.GetOutputPort("silent_sensors")
     for v in world.agents:
         ports[f"{v.name}_state"] = world.plant.get_state_output_port(v.instance)
     ports.update(w.faults.logged)

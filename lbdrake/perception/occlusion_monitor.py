@@ -24,6 +24,8 @@ from pydrake.geometry import QueryObject
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import LeafSystem
 
+from lbdrake.messages import LidarScan
+
 # Where moving bodies are put for a cast against the static scene alone.
 _OUT_OF_THE_WAY = RigidTransform([0.0, 0.0, -1e4])
 
@@ -160,34 +162,77 @@ def fixed_sensor_visible_lengths(approaches, raycaster, coverages, spacing_m: fl
     return np.asarray(out)
 
 
+# A sensor whose newest data was captured longer ago than this many of its periods is silent
+# (blacked out, frozen, or its rate degraded): it vouches for nothing until it speaks again. A
+# scan is stamped at its start and handed on when complete, so a healthy one is under 2 old.
+SILENT_AFTER_PERIODS = 3.0
+
+
+@dc.dataclass(frozen=True)
+class SensorHeartbeat:
+    """Which sensor data a coverage stands on: an input ``data_<name>`` (a LidarScan-layout
+    message, whose ``stamp`` is its capture time) and the sensor's period."""
+    name: str
+    period_s: float
+
+    @property
+    def silent_after_s(self) -> float:
+        return SILENT_AFTER_PERIODS * self.period_s
+
+
 class OcclusionMonitor(LeafSystem):
-    """Input ``query``. Output ``visible_length`` (m, one per approach)."""
+    """Input ``query`` (and ``data_<name>`` per heartbeat). Outputs ``visible_length`` (m, one
+    per approach) and ``silent_sensors`` (1 per coverage whose sensor is silent, else 0).
+
+    A coverage counts only while its sensor speaks: ``heartbeats`` (aligned with ``coverages``,
+    None for a coverage taken on trust) name the data it stands on. A lidar blacked out or
+    frozen then vouches for nothing, and the cautious policies slow to what the remaining
+    sensors can vouch for."""
 
     def __init__(self, approaches, raycaster, ego_frame_id, coverages, rate_hz: float = 10.0,
-                 spacing_m: float = 0.25, name: str = "occlusion_monitor"):
+                 spacing_m: float = 0.25, heartbeats=None, name: str = "occlusion_monitor"):
         super().__init__()
         self.set_name(name)
         self._rc = raycaster
         self._ego = ego_frame_id
         self._coverages = list(coverages)
+        self._heartbeats = list(heartbeats) if heartbeats is not None else [None] * len(self._coverages)
+        if len(self._heartbeats) != len(self._coverages):
+            raise ValueError(f"{len(self._heartbeats)} heartbeats for {len(self._coverages)} coverages")
         self._samples = [_lane_samples(a, spacing_m) for a in approaches]
         self._query = self.DeclareAbstractInputPort("query", AbstractValue.Make(QueryObject()))
+        self._data = [None if hb is None else
+                      self.DeclareAbstractInputPort(f"data_{hb.name}", AbstractValue.Make(LidarScan.empty(hb.name)))
+                      for hb in self._heartbeats]
         n = max(1, len(approaches))
         self._xd = self.DeclareDiscreteState(np.zeros(n))
+        self._silent = self.DeclareDiscreteState(np.zeros(len(self._coverages)))
         self.DeclarePeriodicDiscreteUpdateEvent(1.0 / rate_hz, 0.0, self._update)
         self.DeclareForcedDiscreteUpdateEvent(self._update)
         self.DeclareStateOutputPort("visible_length", self._xd)
+        self.DeclareStateOutputPort("silent_sensors", self._silent)
 
-    def observed(self, query, xy: np.ndarray, height_m: float) -> np.ndarray:
+    def observed(self, query, xy: np.ndarray, height_m: float, coverages=None) -> np.ndarray:
         """Which ground points (N, 2) some rover sensor sees and could detect a phantom at."""
-        return observed_points(self._rc, query.GetPoseInWorld(self._ego), self._coverages, xy, height_m)
+        coverages = self._coverages if coverages is None else coverages
+        return observed_points(self._rc, query.GetPoseInWorld(self._ego), coverages, xy, height_m)
 
-    def visible_lengths(self, query) -> np.ndarray:
-        out = [_visible_length(s, self.observed(query, xy, h)) for s, xy, h in self._samples]
+    def visible_lengths(self, query, coverages=None) -> np.ndarray:
+        out = [_visible_length(s, self.observed(query, xy, h, coverages)) for s, xy, h in self._samples]
         return np.asarray(out if out else [0.0])
 
+    def silent(self, context) -> np.ndarray:
+        """Per coverage: is its sensor silent now (its newest data too old)?"""
+        t = context.get_time()
+        return np.array([port is not None and t - port.Eval(context).stamp > hb.silent_after_s
+                         for port, hb in zip(self._data, self._heartbeats)], bool)
+
     def _update(self, context, discrete_state):
-        discrete_state.get_mutable_vector(self._xd).SetFromVector(self.visible_lengths(self._query.Eval(context)))
+        silent = self.silent(context)
+        speaking = [c for c, quiet in zip(self._coverages, silent) if not quiet]
+        discrete_state.get_mutable_vector(self._xd).SetFromVector(self.visible_lengths(self._query.Eval(context),
+                                                                                       speaking))
+        discrete_state.get_mutable_vector(self._silent).SetFromVector(silent.astype(float))
 
 
 def pole_camera_lane_coverage(camera, approaches, raycaster) -> list[float]:

@@ -18,7 +18,7 @@ from lbdrake.perception.deskew import Deskew
 from lbdrake.perception.lidar_stereo_fusion import FusionConfig, LidarStereoFusion
 from lbdrake.perception.obstacle_detector import ObstacleDetector, ObstacleDetectorConfig
 from lbdrake.perception.obstacle_merger import ObstacleMerger
-from lbdrake.perception.occlusion_monitor import CameraCoverage, LidarCoverage, OcclusionMonitor
+from lbdrake.perception.occlusion_monitor import CameraCoverage, LidarCoverage, OcclusionMonitor, SensorHeartbeat
 from lbdrake.perception.oracle import OracleConfig, OraclePerception, OracleTarget
 from lbdrake.sensors.lidar import LidarConfig
 from lbdrake.sensors.stereo_camera import StereoCameraConfig, add_stereo_camera
@@ -129,15 +129,23 @@ def merge_obstacle_channels(builder, channels: dict):
     return merger.GetOutputPort("obstacles")
 
 
+# The occlusion monitor's coverages (and its ``silent_sensors`` entries), in this order; the
+# stereo camera's only where the rover has one.
+COVERAGE_SENSORS = ("lidar", "stereo")
+
+
 def add_occlusion_monitor(builder, world: World, approaches, lidar: LidarConfig,
                           detector_cfg: ObstacleDetectorConfig, stereo, stereo_cfg: StereoCameraConfig,
-                          rate_hz: float, policy_name: str) -> OcclusionMonitor:
+                          rate_hz: float, policy_name: str, scan=None, stereo_points=None) -> OcclusionMonitor:
     """How much of each hidden approach the rover's sensors can vouch for: the lidar where enough
-    rings cross a phantom, the stereo camera inside its frustum."""
+    rings cross a phantom, the stereo camera inside its frustum -- each only while its data
+    (``scan``, ``stereo_points``: as their readers get them, after any faults) keeps coming; a
+    sensor not simulated (the oracle reference) is taken on trust."""
     if not approaches:
         raise ScenarioError(f"field 'occlusion_approaches': policy '{policy_name}' needs the hidden "
                             f"approaches of the map (none given)")
     spec = lidar.resolved()
+    heartbeats = [SensorHeartbeat("lidar", 1.0 / spec.rotation_rate_hz) if scan is not None else None]
     coverages = [LidarCoverage(lidar.mount.transform(), np.radians(np.asarray(spec.elevations_deg, float)),
                                detector_cfg.ground_clearance_m, detector_cfg.min_rings,
                                min(spec.max_range_m, detector_cfg.max_range_m),
@@ -146,7 +154,11 @@ def add_occlusion_monitor(builder, world: World, approaches, lidar: LidarConfig,
     if stereo is not None:
         coverages.append(CameraCoverage(stereo.X_BC, math.tan(math.radians(stereo_cfg.hfov_deg) / 2),
                                         math.tan(math.radians(stereo_cfg.vfov_deg) / 2), stereo_cfg.max_depth_m))
+        heartbeats.append(SensorHeartbeat("stereo", 1.0 / stereo_cfg.rate_hz) if stereo_points is not None else None)
     occlusion = builder.AddSystem(OcclusionMonitor(approaches, world.raycaster(onboard=True), world.ego_frame,
-                                                   coverages, rate_hz=rate_hz))
+                                                   coverages, rate_hz=rate_hz, heartbeats=heartbeats))
     builder.Connect(world.scene_graph.get_query_output_port(), occlusion.GetInputPort("query"))
+    for hb, port in zip(heartbeats, (scan, stereo_points)):
+        if hb is not None:
+            builder.Connect(port, occlusion.GetInputPort(f"data_{hb.name}"))
     return occlusion

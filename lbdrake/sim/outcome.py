@@ -18,6 +18,8 @@ from lbdrake.estimation.accuracy import errors
 from lbdrake.estimation.ekf import EkfInnovation
 from lbdrake.estimation.scan_matcher import MatcherDiagnostics
 from lbdrake.faults.injection import GNSS_VALID, LOGGED_STAMP_ROW
+from lbdrake.perception.occlusion_monitor import SILENT_AFTER_PERIODS
+from lbdrake.perception.stages import COVERAGE_SENSORS
 
 STANDSTILL_SPEED = 0.02
 # The junction is cleared when the rover's rear is this far past the hidden lane's conflict point.
@@ -326,12 +328,14 @@ def v2i_fields(series: dict) -> dict:
 
 def fault_records(built, log: RunLog) -> list:
     """What each configured fault did: when the data showed it (``detection`` says how), and, for
-    the link and the pole camera, which the controller watches, when the controller reacted."""
+    the link and the pole camera, which the controller watches, and the sensors the cautious
+    policies' occlusion monitor watches, when the controller reacted (slowed or took caution)."""
     out = []
     for f in built.scenario.faults:
         detected, how = fault_detection(built, log, f)
         reacted = None
-        if detected is not None and f.target in WATCHED_TARGETS:
+        watched = f.target in WATCHED_TARGETS or _occlusion_silent_since(log, f) is not None
+        if detected is not None and watched:
             after = np.flatnonzero((log.ts >= detected) & ((log.status.mode >= Mode.SLOW)
                                                           | (log.status.threat_id == ThreatMarker.CAUTION)))
             reacted = float(log.ts[after[0]]) if len(after) else None
@@ -369,6 +373,10 @@ def fault_detection(built, log: RunLog, f) -> tuple[float | None, str]:
         return (ekf_gated_since(log, f.start_s, f.end_s),
                 "the EKF's scan-match gate: the first scan update rejected (NIS above its 0.999 "
                 "quantile) in the window; a bias the filter absorbs into its bias states shows nowhere")
+    silent = _occlusion_silent_since(log, f)
+    if silent is not None:
+        return silent, (f"the occlusion monitor: no new {f.target} data for {SILENT_AFTER_PERIODS:g} periods, "
+                        f"the {f.target} vouches for nothing (caution slows to what the other sensors vouch for)")
     period = 1.0 / _producer_rate_hz(built, f.target)
     tv, data = series
     gap = SILENCE_PERIODS * period
@@ -377,6 +385,20 @@ def fault_detection(built, log: RunLog, f) -> tuple[float | None, str]:
                  "imu": "; the EKF does not check it, it integrates the last sample again"}.get(f.target, "")
     return detected, (f"the {f.target} data its readers get stopped advancing: no new capture stamp for "
                       f"{SILENCE_PERIODS:g} periods ({gap:.3f} s; from the logs, no block flags it){unchecked}")
+
+
+def _occlusion_silent_since(log: RunLog, f) -> float | None:
+    """When the occlusion monitor (the cautious policies') first counted the fault's sensor
+    silent in the fault's window plus its silence limit, if it watches that sensor."""
+    series = log.series.get("occlusion_silent")
+    if series is None or f.target not in COVERAGE_SENSORS:
+        return None
+    tv, flags = series
+    row = COVERAGE_SENSORS.index(f.target)
+    if row >= flags.shape[0]:
+        return None
+    hit = np.flatnonzero((tv >= f.start_s) & (tv < f.end_s + 1.0) & (flags[row] > 0.5))
+    return float(tv[hit[0]]) if len(hit) else None
 
 
 def _producer_rate_hz(built, target: str) -> float:

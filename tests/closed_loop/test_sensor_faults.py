@@ -246,3 +246,29 @@ def test_after_a_gyro_bias_step_the_ekf_resets_from_the_scan_matches_and_recover
     assert r.outcome.ekf_pose_resets >= 1 and never.outcome.ekf_pose_resets == 0
     assert pos < 0.05 and yaw < 0.2                        # m, deg: the no-fault run's order
     assert pos_never > 5 * pos and yaw_never > 5 * yaw
+
+
+# -- a silent lidar under caution ----------------------------------------------------------------
+
+
+def test_a_lidar_blackout_takes_the_lidar_out_of_what_caution_trusts_while_it_lasts():
+    # onboard_cautious on the sensor stack (fast stereo): the occlusion monitor counts the lidar
+    # silent once its newest scan is SILENT_AFTER_PERIODS periods old, its coverage then drops out
+    # (the stereo camera's remains), and it counts again with the first scan after the window.
+    from lbdrake.perception.occlusion_monitor import SILENT_AFTER_PERIODS
+    a, b = 0.3, 0.8
+    s = _scenario("condition_3", "onboard_cautious", [f"{{target: lidar, kind: blackout, start_s: {a}, end_s: {b}}}"],
+                  "ego: {stereo: {mode: fast}}", duration=1.2, perception="sensors", localization="ground_truth")
+    r = simulate(s, name="condition_3")
+    tv, silent = r.series["occlusion_silent"]
+    period = 1.0 / r.built.lidars[0].spec.rotation_rate_hz
+    limit = SILENT_AFTER_PERIODS * period
+    # The last scan handed on completed before a (one completing at a is in the window): it
+    # started at a - 2 periods or later; the monitor looks every 0.1 s, the log every LOG_DT.
+    onset = tv[np.flatnonzero(silent[0] > 0.5)[0]]
+    assert a - 2 * period + limit - 1e-9 <= onset <= a - period + limit + 0.1 + LOG_DT + 1e-9
+    back = tv[(tv > onset) & (silent[0] < 0.5)][0]
+    assert b - 1e-9 <= back <= b + period + 0.1 + LOG_DT + 1e-9     # the first scan completing at or after b
+    assert np.all(silent[1] < 0.5)                                             # the stereo kept speaking
+    (f,) = r.outcome.faults
+    assert f["detected_s"] == pytest.approx(onset) and "occlusion monitor" in f["detection"]

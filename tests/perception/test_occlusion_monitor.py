@@ -2,6 +2,7 @@
 view, static-only blocking (also behind a moving body), the visible length past a wall corner and
 the camera frustum, each against a hand computation."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -13,7 +14,9 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantValueSource
 
 from lbdrake.geometry.scene_raycaster import SceneRaycaster
-from lbdrake.perception.occlusion_monitor import ApproachConfig, CameraCoverage, LidarCoverage, OcclusionMonitor
+from lbdrake.messages import LidarScan
+from lbdrake.perception.occlusion_monitor import (SILENT_AFTER_PERIODS, ApproachConfig, CameraCoverage, LidarCoverage,
+                                                  OcclusionMonitor, SensorHeartbeat)
 from lbdrake.sensors.lidar_presets import PRESETS
 
 SPACING = 0.05                 # lane sample spacing (m): every expectation below is good to one sample
@@ -25,10 +28,11 @@ FAR = RigidTransform([0.0, 0.0, -1e3])
 ANCHOR = ("anchor", Box(0.1, 0.1, 0.1), RigidTransform([-80.0, 0.0, 0.0]))
 
 
-def _monitor(coverages, approaches, static_shapes=(), moving_shapes=()):
+def _monitor(coverages, approaches, static_shapes=(), moving_shapes=(), heartbeats=None, data=None, t=0.0):
     """A SceneGraph with anchored ``static_shapes`` and ``moving_shapes`` (name, Shape, X_WG) each on
     a frame of its own posed at X_WG, the rover frame at the world origin, and an OcclusionMonitor
-    on it. Returns the monitor's visible lengths after one forced update."""
+    on it. Returns the monitor's visible lengths after one forced update at time ``t``, with
+    ``data`` ({name: LidarScan}) fixed on its heartbeat inputs."""
     builder = DiagramBuilder()
     sg = builder.AddSystem(SceneGraph())
     src = sg.RegisterSource("occlusion_test")
@@ -47,12 +51,17 @@ def _monitor(coverages, approaches, static_shapes=(), moving_shapes=()):
     builder.Connect(pose_source.get_output_port(), sg.get_source_pose_port(src))
     raycaster = SceneRaycaster(sg.model_inspector(), static_poses={}, exclude_frames=[ego])
     assert len(raycaster.dynamic_frames) == len(moving_shapes)
-    monitor = builder.AddSystem(OcclusionMonitor(approaches, raycaster, ego, coverages, spacing_m=SPACING))
+    monitor = builder.AddSystem(OcclusionMonitor(approaches, raycaster, ego, coverages, spacing_m=SPACING,
+                                                 heartbeats=heartbeats))
     builder.Connect(sg.get_query_output_port(), monitor.GetInputPort("query"))
     diagram = builder.Build()
     ctx = diagram.CreateDefaultContext()
+    ctx.SetTime(t)
     mctx = monitor.GetMyMutableContextFromRoot(ctx)
+    for name, scan in (data or {}).items():
+        monitor.GetInputPort(f"data_{name}").FixValue(mctx, scan)
     monitor.ExecuteForcedEvents(mctx)
+    _monitor.silent = np.asarray(monitor.GetOutputPort("silent_sensors").Eval(mctx))
     return np.asarray(monitor.GetOutputPort("visible_length").Eval(mctx))
 
 
@@ -247,3 +256,22 @@ def test_camera_and_lidar_coverages_add_up():
     # point counts when any sensor vouches for it.
     visible = _monitor([CAMERA, *SEES_EVERYWHERE], [CROSSING])
     assert visible[0] == pytest.approx(8.0)
+
+
+def test_a_silent_sensor_vouches_for_nothing_until_it_speaks_again():
+    # The 1 m phantom of the range test: 6 m of lane vouched for while the lidar's newest scan is
+    # fresh; once it is older than SILENT_AFTER_PERIODS scan periods (a blackout or a freeze keeps
+    # the old stamp) the lidar vouches for nothing, and says so.
+    period = 0.1
+    lidar, lane = _lidar([0.0], 1, z=0.5, max_range=7.0), [_radial(1.0, height=1.0)]
+    beat = [SensorHeartbeat("lidar", period)]
+    scan = dataclasses.replace(LidarScan.empty("lidar"), stamp=2.0)
+    fresh_t = 2.0 + SILENT_AFTER_PERIODS * period - 1e-3
+    fresh = _monitor([lidar], lane, heartbeats=beat, data={"lidar": scan}, t=fresh_t)
+    assert 6.0 - 1e-9 <= fresh[0] <= 6.0 + SPACING + 1e-9 and list(_monitor.silent) == [0.0]
+    silent = _monitor([lidar], lane, heartbeats=beat, data={"lidar": scan}, t=fresh_t + 2e-3)
+    assert silent[0] == 0.0 and list(_monitor.silent) == [1.0]
+    # The camera beside it still vouches for its own frustum: the remaining sensors' coverage.
+    both = _monitor([lidar, CAMERA], lane, heartbeats=[beat[0], None], data={"lidar": scan}, t=fresh_t + 2e-3)
+    assert list(_monitor.silent) == [1.0, 0.0]
+    assert both[0] == _monitor([CAMERA], lane)[0] > 0.0
