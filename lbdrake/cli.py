@@ -12,7 +12,9 @@ applied in order); a bad input is one error line and exit status 2.
                      and heading; write TUM files, plots and the table
   reproduce          closed-loop studies, one JSON record per trial (resumes): seed003 = its
                      tables 2 and 8 and the V2I latency x loss robustness matrix; family = the
-                     scenario family (diagrams/scenario_family.yaml) checked against physics
+                     scenario family (diagrams/scenario_family.yaml) checked against physics;
+                     faults = every single fault x start time x policy on condition 3 and the
+                     localization faults on a car-park drive, checked against physics
   sweep              Monte Carlo sweep on Dask: --vary KEY=DIST sampled per trial, results
                      appended to --out/results.csv (--resume continues one), --report when done
   report             outcome maps, distributions and an HTML page for a sweep folder
@@ -262,13 +264,32 @@ def _reproduce_family(args) -> int:
     return 0
 
 
+def _reproduce_faults(args) -> int:
+    from lbdrake.evaluation import fault_matrix
+
+    if args.only is not None:
+        raise ScenarioError("--only: the fault matrix runs as a whole (it resumes: finished runs are kept)")
+    _count("--jobs", args.jobs, _max_jobs(), f" ({JOBS_PER_CPU} per CPU)")
+    out = Path(args.out or "out/faults")
+    _writable_folder("--out", out)
+    trials, records = fault_matrix.run_matrix(out, jobs=args.jobs, progress=lambda m: print(m, flush=True))
+    table, _ = fault_matrix.format_matrix(trials, records)
+    (out / "report.txt").write_text(table + "\n")
+    print()
+    print(table)
+    print(f"\nEvery run's record is in {out}/<site>/...json; the tables in {out}/report.txt.")
+    return 0
+
+
 def _reproduce(args) -> int:
     from lbdrake.evaluation import seed003
 
     if args.paper == "family":
         return _reproduce_family(args)
+    if args.paper == "faults":
+        return _reproduce_faults(args)
     if args.paper != "seed003":
-        raise ScenarioError(f"reproduce: unknown study '{args.paper}' (available: seed003, family)")
+        raise ScenarioError(f"reproduce: unknown study '{args.paper}' (available: seed003, family, faults)")
     args.out = args.out or "out/seed003"
     parts = seed003.PARTS if args.only is None else tuple(p.strip() for p in args.only.split(","))
     for p in parts:
@@ -382,8 +403,9 @@ def _add_scenario_commands(sub) -> None:
 def _add_evaluation_commands(sub) -> None:
     rep = sub.add_parser("reproduce", help="reproduce a study in closed loop: seed003 = tables 2 and 8 "
                                            "and the V2I latency x loss robustness matrix; family = the "
-                                           "scenario family checked against physics")
-    rep.add_argument("paper", help="seed003 or family")
+                                           "scenario family checked against physics; faults = the fault "
+                                           "matrix")
+    rep.add_argument("paper", help="seed003, family or faults")
     rep.add_argument("--only", help="seed003: comma-separated parts: table2, table8, matrix (default all); "
                                     "family: comma-separated case names (default all)")
     rep.add_argument("--trials", type=int, default=10, help="trials per condition / case (paper: 10)")

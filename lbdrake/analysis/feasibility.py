@@ -184,19 +184,33 @@ def _limited_by(channel: SensorChannel, v: View, upto: np.ndarray) -> str:
     return "range"
 
 
+def _in_windows(t, windows) -> np.ndarray:
+    t = np.asarray(t, float)
+    out = np.zeros(t.shape, bool)
+    for a, b in windows:
+        out |= (t >= a) & (t < b)
+    return out
+
+
 def first_observation(channel: SensorChannel, rover: RoverMotion, agent: AgentMotion, occluders: Occluders,
-                      t_max: float, step_s: float = SEARCH_STEP_S) -> ChannelTiming:
+                      t_max: float, step_s: float = SEARCH_STEP_S, outages=()) -> ChannelTiming:
     """The channel's first observation of the agent within [0, t_max]: searched at ``step_s``,
-    its edge refined by bisection."""
+    its edge refined by bisection. ``outages``: [start, end) windows of capture time in which the
+    channel delivers nothing (a fault: blackout, frozen data, a link outage)."""
     t = np.linspace(0.0, max(t_max, 0.0), max(2, int(math.ceil(max(t_max, 0.0) / step_s)) + 1))
     v = _views(channel, rover, agent, occluders, t)
 
     def flag(name):
         return lambda s: bool(getattr(channel.view(rover, agent, occluders, [s]), name)[0])
 
+    def delivered(s):
+        return flag("observed")(s) and not _in_windows(s, outages)
+
     t_sight = _first(v.in_sight, t, flag("in_sight"))
-    t_obs = _first(v.observed, t, flag("observed"))
-    if t_obs == 0.0:
+    t_obs = _first(v.observed & ~_in_windows(t, outages), t, delivered)
+    if outages and t_obs > _first(v.observed, t, flag("observed")):
+        limited = "a fault (" + ", ".join(f"{a:.2f}-{b:.2f} s" for a, b in outages) + ")"
+    elif t_obs == 0.0:
         limited = "nothing (observed from the start)"
     elif math.isfinite(t_obs):
         # Just before the first observation: the condition that was still missing.
@@ -270,6 +284,8 @@ class Case:
     friction_mu: float
     stop_margin_m: float
     safety_distance_m: float
+    # Per channel name, [start, end) windows in which a fault keeps its data from the rover.
+    outages: dict = dc.field(default_factory=dict)
 
     @property
     def stopping_distance_m(self) -> float:
@@ -370,7 +386,8 @@ def expect_agent(case: Case, agent: AgentMotion) -> Expectation:
     c = conflict_of(rover, agent, case.safety_distance_m)
     # Observing later than this cannot help: the rover is in the zone, or the agent has gone.
     deadline = min(c.rover_enters_s, c.agent_leaves_s)
-    timings = tuple(first_observation(ch, rover, agent, case.occluders, deadline) for ch in case.channels)
+    timings = tuple(first_observation(ch, rover, agent, case.occluders, deadline,
+                                      outages=tuple(case.outages.get(ch.name, ()))) for ch in case.channels)
     best = min(timings, key=lambda ct: ct.known_s, default=None)
     known = best.known_s if best is not None else math.inf
     e = dict(known_s=known, known_by=best.channel if best is not None and math.isfinite(known) else "")
