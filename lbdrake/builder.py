@@ -91,8 +91,9 @@ def build(scenario: Scenario, meshcat: Meshcat | None = None) -> BuiltScenario:
     w = _Wiring(faults=FaultInjector(tuple(s.faults), s.seed))
     world = _add_world(builder, s)
     camera_raycaster = world.raycaster(onboard=False) if policy.connected else None
-    oracle = add_oracle(builder, world, s.oracle, s.ego.lidars[0], s.infrastructure_camera if policy.connected else None,
-                        report_onboard=s.perception_source == "oracle", camera_raycaster=camera_raycaster)
+    oracle = add_oracle(builder, world, oracle_config(s), s.ego.lidars[0], s.infrastructure_camera if policy.connected else None,
+                        report_onboard=s.perception_source == "oracle", camera_raycaster=camera_raycaster,
+                        stereo=s.ego.stereo)
     w.lidars, w.scans = _add_lidars(builder, world, s, _lidar_needed(s, meshcat), w.faults)
     w.localization = add_localization(builder, world, _localization_configs(s), w.lidars[0] if w.lidars else None,
                                       s.seed, scan=w.scans[0] if w.scans else None, faults=w.faults)
@@ -126,6 +127,11 @@ def build(scenario: Scenario, meshcat: Meshcat | None = None) -> BuiltScenario:
 
 # ---------------------------------------------------------------------------------------------
 # What each stage reads from the scenario
+
+
+def oracle_config(s: Scenario):
+    """The oracle reference's config, its onboard pipeline resolved against the sensor stack's."""
+    return s.oracle.resolved(s.ego.lidars[0].resolved().rotation_rate_hz, s.obstacle_detector)
 
 
 def _add_world(builder, s: Scenario) -> World:

@@ -69,7 +69,7 @@ def test_overrides_apply_in_order_and_keep_other_fields():
     ("static_objects: [{pose: [1.0, 2.0]}]", "static_objects[0].pose"),
     ("simulation.duration_s: 0", "simulation.duration_s"),
     ("visualization.publish_rate_hz: 0", "visualization.publish_rate_hz"),
-    ("oracle.onboard_rate_hz: 0", "oracle.onboard_rate_hz"),
+    ("oracle.onboard_rate_hz: -1", "oracle.onboard_rate_hz"),
     ("infrastructure_camera.rate_hz: -30", "infrastructure_camera.rate_hz"),
     ("infrastructure_camera.hfov_deg: 180", "infrastructure_camera.hfov_deg"),
     ("infrastructure_camera.width: 0", "infrastructure_camera.width"),

@@ -467,8 +467,10 @@ def channel_latencies(scenario) -> dict[str, Latency]:
     cam = s.infrastructure_camera
     v2i = [("V2I message period", 1.0 / s.v2i.rate_hz), ("V2I latency", s.v2i.latency_s + s.v2i.jitter_s)]
     if s.perception_source == "oracle":
-        return {"lidar": Latency((("capture period", 1.0 / s.oracle.onboard_rate_hz),
-                                  ("onboard latency", s.oracle.onboard_latency_s), control)),
+        oracle = s.oracle.resolved(s.ego.lidars[0].resolved().rotation_rate_hz, s.obstacle_detector)
+        onboard = Latency((("capture period", 1.0 / oracle.onboard_rate_hz),
+                           ("onboard latency", oracle.onboard_latency_s), control))
+        return {"lidar": onboard, "stereo": onboard,
                 "pole_camera": Latency((("camera frame", 1.0 / cam.rate_hz),
                                         ("camera processing", s.oracle.camera_processing_s), *v2i, control))}
     scan = 1.0 / s.ego.lidars[0].resolved().rotation_rate_hz
@@ -487,7 +489,8 @@ def channel_latencies(scenario) -> dict[str, Latency]:
 
 def policy_channels(scenario) -> tuple[SensorChannel, ...]:
     """The channels the scenario's policy and perception source give the rover: onboard, the
-    first lidar (and the stereo camera with sensor perception); connected, the pole camera too."""
+    first lidar and the stereo camera (on the oracle reference when it models it); connected,
+    the pole camera too."""
     s = scenario
     lat = channel_latencies(s)
     if s.perception_source == "oracle":
@@ -495,7 +498,7 @@ def policy_channels(scenario) -> tuple[SensorChannel, ...]:
     else:
         cut, rings = s.obstacle_detector.ground_clearance_m, s.obstacle_detector.min_rings
     out = [lidar_channel(s.ego.lidars[0], cut, rings, lat["lidar"])]
-    if s.perception_source != "oracle" and s.ego.stereo.enabled:
+    if s.ego.stereo.enabled and (s.perception_source != "oracle" or s.oracle.model_stereo):
         out.append(stereo_channel(s.ego.stereo, cut, lat["stereo"]))
     if Policy.of(s.policy).connected:
         out.append(pole_camera_channel(s.infrastructure_camera, lat["pole_camera"]))

@@ -53,6 +53,11 @@ class EkfConfig:
     reset_after_rejections: int = 5
     # Process noise relative to the IMU grade's datasheet values.
     process_noise_scale: float = 1.0
+    # Once the newest IMU sample is older than IMU_SILENT_PERIODS sample periods (a blackout or a
+    # frozen IMU: the same sample again) the filter still propagates with it -- the vehicle moves
+    # on, and the held sample is the best guess -- but with its white noise this many times
+    # larger, so that the covariance says the estimate is coasting.
+    silent_imu_noise_scale: float = 10.0
     # Initial uncertainty around the scenario's start pose.
     initial_position_sigma_m: float = 0.1
     initial_yaw_sigma_deg: float = 1.0
@@ -77,6 +82,9 @@ class EkfConfig:
                      "initial_velocity_sigma_mps"):
             if not (math.isfinite(getattr(self, name)) and getattr(self, name) > 0):
                 raise ScenarioError(f"field '{prefix}.{name}': must be > 0, got {getattr(self, name)!r}")
+        if not 1.0 <= self.silent_imu_noise_scale <= 1000.0:       # NaN fails too
+            raise ScenarioError(f"field '{prefix}.silent_imu_noise_scale': 1 (no inflation) .. 1000, "
+                                f"got {self.silent_imu_noise_scale!r}")
 
 
 def skew(w):
@@ -119,9 +127,13 @@ L = _Layout
 # The ``innovation`` output: the last normalised innovation squared of each update (scan, with its
 # degrees of freedom; GNSS; non-holonomic constraint) and the running counts of accepted and
 # Mahalanobis-gated scan and GNSS updates.
+# ``imu_age_s`` and ``scan_age_s``: how old the newest IMU sample and scan-pose measurement the
+# filter has were at its last update (a silent producer: its age grows).
 EkfInnovation = namedview("EkfInnovation", [
     "scan_nis", "scan_dof", "gnss_nis", "nhc_nis", "scan_accepted", "scan_gated", "gnss_accepted", "gnss_gated",
-    "scan_resets"])
+    "scan_resets", "imu_age_s", "scan_age_s"])
+# The IMU is silent (its sample held) once the newest sample is this many sample periods old.
+IMU_SILENT_PERIODS = 3.0
 
 
 class Ekf(LeafSystem):
@@ -245,7 +257,10 @@ class Ekf(LeafSystem):
             Phi[3:6, 9:12] = -R * dt
             Phi[6:9, 6:9] = so3_exp(-w * dt)
             Phi[6:9, 12:15] = -np.eye(3) * dt
-            P = Phi @ P @ Phi.T + self._Q * (dt / self._dt)
+            Q = self._Q * (dt / self._dt)
+            if t - imu[6] > IMU_SILENT_PERIODS * self._dt:
+                Q = Q * cfg.silent_imu_noise_scale ** 2
+            P = Phi @ P @ Phi.T + Q
             x[L.last_imu] = imu[6]
             x[L.time] = t
         # History of nominal poses for measurements that refer to the past.
@@ -357,4 +372,6 @@ class Ekf(LeafSystem):
 
     def _calc_innovation(self, context, output):
         x = context.get_discrete_state(self._xd).get_value()
-        output.SetFromVector(np.concatenate([x[L.nis], x[L.counts], [x[L.resets]]]))
+        now = x[L.time]
+        output.SetFromVector(np.concatenate([x[L.nis], x[L.counts], [x[L.resets], now - x[L.last_imu],
+                                                                   now - x[L.last_scan]]]))

@@ -36,10 +36,14 @@ from lbdrake.perception.occlusion_monitor import in_horizontal_sector
 
 @dc.dataclass
 class OracleConfig:
-    # The rover's lidar pipeline: scan rate and the latency from a scan to a confirmed obstacle
-    # (scan period + detection + track confirmation over a few scans).
-    onboard_rate_hz: float = 10.0
-    onboard_latency_s: float = 0.3
+    # The rover's lidar pipeline: capture rate and the latency from a capture to a confirmed
+    # obstacle. 0: the sensor stack's -- the first lidar's scan rate; the detector's processing
+    # plus the scans its tracker needs to confirm a track and trust its velocity
+    # ((confirm_hits - 1 + velocity_checks) scan periods): 10 Hz and 0.3 s for the VLP-16, 20 Hz
+    # and 0.2 s for the Pandar40. A modelled 10 Hz pipeline behind a 20 Hz lidar would brake a
+    # tenth of a second late.
+    onboard_rate_hz: float = 0.0
+    onboard_latency_s: float = 0.0
     # The detector removes returns below this height as ground, then needs returns from
     # lidar_min_rings beams on what is left of an object (fewer look like curbs or clutter).
     # On the 0.15 m RC car at most two VLP-16 rings survive from the rover's mount at any
@@ -49,15 +53,34 @@ class OracleConfig:
     lidar_min_rings: int = 3
     # Camera-side detection and tracking time; the V2I latency comes on top.
     camera_processing_s: float = 0.05
+    # True: the rover's stereo camera too, where it has one -- a moving body counts as seen
+    # onboard when the lidar rule holds or some visible point of it above the ground clearance
+    # lies inside the left camera's frustum and depth range (its SGBM points reach the same
+    # detector). False (default): the lidar rule alone, seed 003's reading of its onboard failure
+    # ("the lidar never saw it"), on which the reproduced tables and the README's sweeps stand;
+    # the sensor stack's stereo camera then sees more than the reference credits.
+    model_stereo: bool = False
     # Spacing of the visibility sample points on large faces.
     sample_spacing_m: float = 0.25
+
+    def resolved(self, lidar_rate_hz: float, detector) -> "OracleConfig":
+        """This config with the onboard pipeline's 0s replaced by the sensor stack's (the first
+        lidar's scan rate ``lidar_rate_hz``; the ObstacleDetectorConfig ``detector``)."""
+        rate = self.onboard_rate_hz or lidar_rate_hz
+        trk = detector.tracker
+        latency = self.onboard_latency_s or (detector.processing_latency_s
+                                             + (trk.confirm_hits - 1 + trk.velocity_checks) / lidar_rate_hz)
+        return dc.replace(self, onboard_rate_hz=rate, onboard_latency_s=latency)
 
     def validate(self, prefix: str = "oracle") -> None:
         if self.lidar_min_rings < 1:
             raise ScenarioError(f"field '{prefix}.lidar_min_rings': must be >= 1")
-        for name in ("onboard_rate_hz", "sample_spacing_m"):
+        for name in ("sample_spacing_m",):
             if not getattr(self, name) > 0:
                 raise ScenarioError(f"field '{prefix}.{name}': must be > 0, got {getattr(self, name)}")
+        if not self.onboard_rate_hz >= 0:
+            raise ScenarioError(f"field '{prefix}.onboard_rate_hz': > 0 Hz, or 0 for the lidar's scan rate, "
+                                f"got {self.onboard_rate_hz}")
         for name in ("onboard_latency_s", "camera_processing_s", "lidar_ground_clearance_m"):
             if not getattr(self, name) >= 0:
                 raise ScenarioError(f"field '{prefix}.{name}': must be >= 0, got {getattr(self, name)}")
@@ -97,7 +120,7 @@ class OraclePerception(LeafSystem):
                  ego_frame_id, X_BS: RigidTransform, beam_elevations_deg, lidar_range_m: float,
                  lidar_min_range_m: float, horizontal_fov_deg: float, fov_center_deg: float,
                  camera=None, raycaster_camera=None, camera_latency_s: float = 0.0,
-                 report_onboard: bool = True, name: str = "oracle_perception"):
+                 report_onboard: bool = True, stereo=None, name: str = "oracle_perception"):
         super().__init__()
         self.set_name(name)
         self._config = config
@@ -121,6 +144,11 @@ class OraclePerception(LeafSystem):
         self._owner_tables = {}
         self._tan_min = math.tan(self._beams[0])
         self._tan_max = math.tan(self._beams[-1])
+        # The rover's stereo camera (a StereoCameraConfig), for moving bodies; None: not modelled.
+        self._stereo = stereo
+        if stereo is not None:
+            self._X_BC_stereo = stereo.X_BC_left()
+            self._stereo_tan = (math.tan(math.radians(stereo.hfov_deg) / 2), math.tan(math.radians(stereo.vfov_deg) / 2))
         if camera is not None:
             self._X_WC = RigidTransform(camera_rotation(camera.position, camera.look_at),
                                         np.asarray(camera.position, float))
@@ -237,6 +265,24 @@ class OraclePerception(LeafSystem):
                 & (tan_el >= self._tan_min) & (tan_el <= self._tan_max)
                 & in_horizontal_sector(d_S, self._lidar_fov_center, self._lidar_hfov))
 
+    def _stereo_fov(self, d_C, dist):
+        """Inside the stereo camera's frustum and depth range (camera frame: z forward)."""
+        z = d_C[:, 2]
+        zs = np.maximum(z, 1e-9)
+        tan_h, tan_v = self._stereo_tan
+        return ((z >= self._stereo.min_depth_m) & (z <= self._stereo.max_depth_m)
+                & (np.abs(d_C[:, 0] / zs) <= tan_h) & (np.abs(d_C[:, 1] / zs) <= tan_v))
+
+    def _stereo_sees(self, X_WB: RigidTransform, poses, query) -> dict:
+        """Target id -> whether the stereo camera sees a point of that moving body above the
+        ground clearance."""
+        if self._stereo is None:
+            return {}
+        per_target = self._visible_samples(self._rc_onboard, X_WB @ self._X_BC_stereo, self._dynamic_targets, poses,
+                                           query, self._stereo_fov)
+        cut = self._config.lidar_ground_clearance_m
+        return {t.id: bool(np.any(seen & (p[:, 2] >= cut))) for t, (p, seen) in zip(self._dynamic_targets, per_target)}
+
     def _camera_fov(self, d_C, dist):
         z = d_C[:, 2]
         zs = np.maximum(z, 1e-9)
@@ -266,11 +312,14 @@ class OraclePerception(LeafSystem):
         query = self._query.Eval(context)
         velocities = self._velocities.Eval(context)
         poses = self._target_poses(query)
-        X_WS = query.GetPoseInWorld(self._ego_frame) @ self._X_BS
+        X_WB = query.GetPoseInWorld(self._ego_frame)
+        X_WS = X_WB @ self._X_BS
         per_target = self._visible_samples(self._rc_onboard, X_WS, self._targets, poses, query,
                                            self._lidar_fov)
         need = self._config.lidar_min_rings
-        flags = [self._rings_on(X_WS, t, p, seen) >= need for t, (p, seen) in zip(self._targets, per_target)]
+        stereo = self._stereo_sees(X_WB, poses, query)
+        flags = [self._rings_on(X_WS, t, p, seen) >= need or stereo.get(t.id, False)
+                 for t, (p, seen) in zip(self._targets, per_target)]
         obs = self._report(self._targets, flags, query, velocities, "lidar", context.get_time())
         seen = tuple(t.id for t, f in zip(self._targets, flags) if f and not t.static)
         self._store(context, state, "onboard", obs, seen)

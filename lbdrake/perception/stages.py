@@ -61,10 +61,11 @@ def _target(world: World, body, idx, static, spacing, name) -> OracleTarget:
 
 
 def add_oracle(builder, world: World, config: OracleConfig, lidar: LidarConfig, camera, report_onboard: bool,
-               camera_raycaster=None) -> OraclePerception:
+               camera_raycaster=None, stereo: StereoCameraConfig | None = None) -> OraclePerception:
     """The oracle reference. With sensor perception its channels only tell the metrics what the
-    lidar and the pole camera could have seen (first observable); they report nothing. ``camera``
-    (the pole camera's config) is None without a link."""
+    lidar (and the stereo camera) and the pole camera could have seen (first observable); they
+    report nothing. ``camera`` (the pole camera's config) is None without a link; ``stereo`` the
+    rover's stereo camera, modelled when it is enabled and ``config.model_stereo``."""
     spec = lidar.resolved()
     oracle = builder.AddSystem(OraclePerception(
         config, world.raycaster(onboard=True), oracle_targets(world, config.sample_spacing_m), world.ego_frame,
@@ -73,7 +74,8 @@ def add_oracle(builder, world: World, config: OracleConfig, lidar: LidarConfig, 
         fov_center_deg=lidar.fov_center_deg,
         camera=camera, raycaster_camera=camera_raycaster,
         # The camera channel's delay here is its processing only: the V2I link adds its own.
-        camera_latency_s=0.0, report_onboard=report_onboard))
+        camera_latency_s=0.0, report_onboard=report_onboard,
+        stereo=stereo if stereo is not None and stereo.enabled and config.model_stereo else None))
     builder.Connect(world.scene_graph.get_query_output_port(), oracle.GetInputPort("query"))
     builder.Connect(world.plant.get_body_spatial_velocities_output_port(),
                     oracle.GetInputPort("body_spatial_velocities"))

@@ -373,6 +373,9 @@ def fault_detection(built, log: RunLog, f) -> tuple[float | None, str]:
         return (ekf_gated_since(log, f.start_s, f.end_s),
                 "the EKF's scan-match gate: the first scan update rejected (NIS above its 0.999 "
                 "quantile) in the window; a bias the filter absorbs into its bias states shows nowhere")
+    ekf = _ekf_silent_since(built, log, f)
+    if ekf is not None:
+        return ekf
     silent = _occlusion_silent_since(log, f)
     if silent is not None:
         return silent, (f"the occlusion monitor: no new {f.target} data for {SILENT_AFTER_PERIODS:g} periods, "
@@ -381,10 +384,33 @@ def fault_detection(built, log: RunLog, f) -> tuple[float | None, str]:
     tv, data = series
     gap = SILENCE_PERIODS * period
     detected = silent_since(tv, data[LOGGED_STAMP_ROW[f.target]], f.start_s, f.end_s + gap, gap)
-    unchecked = {"stereo": "; the lidar-stereo fusion does not check their age",
-                 "imu": "; the EKF does not check it, it integrates the last sample again"}.get(f.target, "")
+    unchecked = {"stereo": "; the lidar-stereo fusion does not check their age"}.get(f.target, "")
     return detected, (f"the {f.target} data its readers get stopped advancing: no new capture stamp for "
                       f"{SILENCE_PERIODS:g} periods ({gap:.3f} s; from the logs, no block flags it){unchecked}")
+
+
+def _ekf_silent_since(built, log: RunLog, f) -> tuple[float | None, str] | None:
+    """For an IMU blackout or a scan-matcher blackout, the EKF's own flag: the newest IMU sample
+    older than IMU_SILENT_PERIODS sample periods (it then inflates its process noise), the
+    newest scan-pose measurement older than SILENCE_PERIODS scan periods (it coasts on the IMU,
+    its covariance grows). None: not an EKF-watched fault, or no EKF."""
+    from lbdrake.estimation.ekf import IMU_SILENT_PERIODS
+
+    series = log.series.get("ekf_innovation")
+    if series is None or (f.target, f.kind) not in (("imu", "blackout"), ("scan_matcher", "blackout")):
+        return None
+    tv, data = series
+    inn = EkfInnovation(data)
+    if f.target == "imu":
+        limit, age = IMU_SILENT_PERIODS / built.scenario.ego.imu.rate_hz, inn.imu_age_s
+        how = (f"the EKF: its newest IMU sample older than {IMU_SILENT_PERIODS:g} sample periods "
+               f"({limit:.3f} s); it propagates the held sample with ekf.silent_imu_noise_scale x its noise")
+    else:
+        limit, age = SILENCE_PERIODS / _producer_rate_hz(built, f.target), inn.scan_age_s
+        how = (f"the EKF: no new scan-pose measurement for {SILENCE_PERIODS:g} scan periods ({limit:.3f} s); "
+               f"it coasts on the IMU, its covariance growing")
+    hit = np.flatnonzero((tv >= f.start_s) & (tv < f.end_s + 1.0) & (np.asarray(age) > limit))
+    return (float(tv[hit[0]]) if len(hit) else None), how
 
 
 def _occlusion_silent_since(log: RunLog, f) -> float | None:

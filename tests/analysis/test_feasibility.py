@@ -136,8 +136,16 @@ def test_channel_latencies_add_up_the_configured_pipeline():
     assert lat2["lidar"].total_s == pytest.approx(lat["lidar"].total_s - 3 * (scan - 1.0 / 20.0))
     assert lat2["pole_camera"].total_s == pytest.approx(lat["pole_camera"].total_s + 0.3 - s.v2i.latency_s)
     oracle = channel_latencies(dc.replace(s, perception_source="oracle"))
-    assert oracle["lidar"].total_s == pytest.approx(1.0 / s.oracle.onboard_rate_hz + s.oracle.onboard_latency_s + control)
-    assert "stereo" not in oracle
+    # The oracle's onboard pipeline is the sensor stack's (0 = derived): capture at the scan rate,
+    # then the detector's processing and the tracker's confirmation -- the lidar channel's total.
+    assert oracle["lidar"].total_s == pytest.approx(lat["lidar"].total_s)
+    assert channel_latencies(dc.replace(faster, perception_source="oracle"))["lidar"].total_s == pytest.approx(
+        lat2["lidar"].total_s)
+    fixed = dc.replace(s, perception_source="oracle",
+                       oracle=dc.replace(s.oracle, onboard_rate_hz=5.0, onboard_latency_s=0.5))
+    assert channel_latencies(fixed)["lidar"].total_s == pytest.approx(0.2 + 0.5 + control)
+    # The oracle's stereo rule reaches the controller as its lidar rule does.
+    assert oracle["stereo"].total_s == pytest.approx(oracle["lidar"].total_s)
 
 
 def test_the_policy_and_perception_source_set_the_channels_and_their_rules():
@@ -148,13 +156,15 @@ def test_the_policy_and_perception_source_set_the_channels_and_their_rules():
 
     assert names(policy="onboard", perception_source="sensors") == ["lidar", "stereo"]
     assert names(policy="connected_cautious", perception_source="sensors") == ["lidar", "stereo", "pole_camera"]
-    assert names(policy="onboard_cautious", perception_source="oracle") == ["lidar"]      # no stereo in the oracle
+    assert names(policy="onboard_cautious", perception_source="oracle") == ["lidar"]   # the lidar rule alone
     assert names(policy="connected", perception_source="oracle") == ["lidar", "pole_camera"]
+    with_stereo = dc.replace(Scenario().oracle, model_stereo=True)
+    assert names(policy="connected", perception_source="oracle", oracle=with_stereo) == ["lidar", "stereo", "pole_camera"]
     no_stereo = dc.replace(Scenario().ego, stereo=StereoCameraConfig(enabled=False))
     assert names(policy="onboard", perception_source="sensors", ego=no_stereo) == ["lidar"]
     # The detector's ground cut and ring count, or the oracle's own.
     s = dc.replace(Scenario(), oracle=dc.replace(Scenario().oracle, lidar_min_rings=5, lidar_ground_clearance_m=0.2))
-    (oracle_lidar,) = policy_channels(dc.replace(s, perception_source="oracle"))
+    oracle_lidar = policy_channels(dc.replace(s, perception_source="oracle"))[0]
     assert (oracle_lidar.rule.min_rings, oracle_lidar.rule.ground_cut_m) == (5, 0.2)
     sensors_lidar = policy_channels(dc.replace(s, perception_source="sensors"))[0]
     det = s.obstacle_detector

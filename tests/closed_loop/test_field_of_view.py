@@ -5,10 +5,13 @@ not when the corner first uncovers it (issue 13, defect 5)."""
 
 import math
 
+from lbdrake.builder import oracle_config
+
 import numpy as np
 import pytest
 
 from conftest import SCENARIOS
+from lbdrake.builder import oracle_config
 from lbdrake.scenario import load_scenario, validate_scenario
 from lbdrake.sensors.lidar import LidarConfig
 from lbdrake.sim.runner import simulate
@@ -70,7 +73,7 @@ def test_a_forward_lidar_first_observes_the_agent_when_it_enters_the_sector(fov_
     t_in_sight, t_in_view = _first_in_view(s, result.built, fov_center_deg)
     # The corner uncovers the cart at least a capture earlier (a 360 deg lidar would see it
     # then): the field of view, not the wall, decides here.
-    period = 1.0 / s.oracle.onboard_rate_hz
+    period = 1.0 / oracle_config(s).onboard_rate_hz
     assert math.ceil(t_in_sight / period) * period < t_in_view
     first = result.outcome.threat_first_observable_s
     assert result.outcome.threat == "cart" and first is not None

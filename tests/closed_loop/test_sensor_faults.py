@@ -102,7 +102,14 @@ def test_a_scan_matcher_blackout_keeps_the_matcher_running_but_the_ekf_gets_noth
     assert matched[np.searchsorted(td, END - LOG_DT)] - matched[np.searchsorted(td, START + 0.1)] >= 8
     assert _horizontal_variance(r, END - LOG_DT) > 3 * _horizontal_variance(no_fault[1], END - LOG_DT)
     (f,) = r.outcome.faults
-    assert START <= f["detected_s"] <= START + 0.25
+    # The EKF's own flag: its newest scan-pose measurement SILENCE_PERIODS scan periods old (the
+    # last one handed on was taken up to two periods before START).
+    period = 1.0 / r.built.lidars[0].spec.rotation_rate_hz
+    assert START + (SILENCE_PERIODS - 2) * period <= f["detected_s"] <= START + SILENCE_PERIODS * period + LOG_DT
+    assert f["detection"].startswith("the EKF: no new scan-pose measurement")
+    age = EkfInnovation(inn).scan_age_s
+    assert np.all(age[(tv > START + 0.3) & (tv < END)] > SILENCE_PERIODS * period)
+    assert np.all(age[(tv > 0.5) & (tv < START)] <= 2 * period + LOG_DT)
 
 
 # -- GNSS -------------------------------------------------------------------------------------------
@@ -145,7 +152,9 @@ def test_an_imu_noise_burst_makes_the_estimate_noisier(no_fault):
     assert _errors_in(r, 0.0, START) == _errors_in(no_fault[1], 0.0, START)
 
 
-def test_an_imu_blackout_repeats_the_last_sample_which_the_ekf_cannot_tell():
+def test_an_imu_blackout_repeats_the_last_sample_which_the_ekf_flags_and_coasts_on(no_fault):
+    from lbdrake.estimation.ekf import IMU_SILENT_PERIODS
+
     s, r = _drive(f"{{target: imu, kind: blackout, start_s: {START}, end_s: {END}}}")
     tv, sample = r.series["fault_imu"]
     stamp = sample[6]
@@ -153,8 +162,12 @@ def test_an_imu_blackout_repeats_the_last_sample_which_the_ekf_cannot_tell():
     assert np.all(stamp[inside] == stamp[np.searchsorted(tv, START)]) and stamp[inside][0] < START
     assert np.all(np.diff(stamp[tv < START]) > 0)       # new samples at every log sample before
     (f,) = r.outcome.faults
-    assert START <= f["detected_s"] <= START + LOG_DT + 1e-9
-    assert "integrates the last sample again" in f["detection"]
+    # The EKF: its newest sample IMU_SILENT_PERIODS sample periods old, seen at the next log sample.
+    assert START <= f["detected_s"] <= START + IMU_SILENT_PERIODS / s.ego.imu.rate_hz + LOG_DT + 1e-9
+    assert f["detection"].startswith("the EKF: its newest IMU sample older")
+    # It coasts on the held sample with inflated noise: its covariance is larger than without the
+    # fault (the scan matches still hold it down: 1.7x measured; without the inflation it is 1x).
+    assert _horizontal_variance(r, END - LOG_DT) > 1.3 * _horizontal_variance(no_fault[1], END - LOG_DT)
 
 
 # -- stereo ------------------------------------------------------------------------------------------

@@ -12,8 +12,9 @@ from lbdrake.sensors.lidar_presets import PRESETS
 
 
 def _perceive(policy="onboard", ego_xy=(-3.0, 0.0), rc_xy=(1.75, 4.0), rc_yaw=-math.pi / 2, foam=True,
-              ego_yaw=0.0, lidar=None):
+              ego_yaw=0.0, lidar=None, stereo=False):
     s = Scenario(policy=policy)
+    s.oracle.model_stereo = stereo
     s.agents[0].foam_block = foam
     if lidar is not None:
         s.ego.lidars[0] = lidar
@@ -59,12 +60,27 @@ def test_far_wall_is_a_static_obstacle_in_view():
 
 
 def test_low_rc_car_without_foam_is_below_the_lidar_rings():
-    # Seed 003 §2.1.2: in plain view, the 0.15 m car gives the detector too few rings.
+    # Seed 003 §2.1.2: in plain view, the 0.15 m car gives the detector too few rings (the lidar
+    # rule alone).
     seen, _ = _perceive(rc_xy=(-1.0, 0.0), rc_yaw=-math.pi / 2, foam=False)
     assert ("rc_car", "lidar") not in seen
     # The same car with the foam block is detected.
     seen, _ = _perceive(rc_xy=(-1.0, 0.0), rc_yaw=-math.pi / 2, foam=True)
     assert ("rc_car", "lidar") in seen
+
+
+def test_the_stereo_camera_sees_the_low_car_inside_its_frustum_and_depth_range():
+    # The rover's stereo camera (87 x 58 deg, 0.5-8 m depth) has the bare car 2 m ahead, which
+    # the lidar alone misses; 0.3 m ahead (inside its 0.5 m minimum depth) it does not, nor
+    # beside the rover (outside the frustum: 2 m to the side at 0.5 m ahead is 76 deg off axis).
+    ahead, _ = _perceive(rc_xy=(-1.0, 0.0), rc_yaw=-math.pi / 2, foam=False, stereo=True)
+    assert ("rc_car", "lidar") in ahead
+    # The left camera sits 0.28 m ahead of the rover's centre (-3 m): the car across the path
+    # at -2.45 m spans -2.55..-2.35 m, depths 0.17-0.37 m.
+    too_near, _ = _perceive(rc_xy=(-2.45, 0.0), rc_yaw=-math.pi / 2, foam=False, stereo=True)
+    assert ("rc_car", "lidar") not in too_near
+    beside, _ = _perceive(rc_xy=(-2.5, -2.0), rc_yaw=0.0, foam=False, stereo=True)
+    assert ("rc_car", "lidar") not in beside
 
 
 # A Livox HAP (120 deg) on a mount yawed 20 deg left, its sector centred 10 deg further left, on a
