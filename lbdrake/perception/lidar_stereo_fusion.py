@@ -25,13 +25,19 @@ class FusionConfig:
     min_gate_m: float = 0.15
     # Image grid (px) on which lidar depths vet the stereo points of the 3 x 3 cells around them.
     window_px: int = 8
+    # Stereo points captured more than this many stereo frame periods away from the scan are not
+    # fused (a frozen or silent camera: old points, placed where the rover was then, would be
+    # obstacles in the wrong place); the scan then stands alone.
+    max_age_periods: float = 3.0
 
 
 def fuse(lidar: LidarScan, stereo: LidarScan, X_SC: RigidTransform, cam: StereoCameraConfig,
          config: FusionConfig) -> tuple[LidarScan, np.ndarray]:
     """Returns (fused point set in the lidar frame S, mask of the stereo points kept)."""
     keep = np.ones(len(stereo), bool)
-    if len(stereo) and len(lidar):
+    if abs(lidar.stamp - stereo.stamp) > config.max_age_periods / cam.rate_hz:
+        keep[:] = False                     # too old (or from the future of a replayed scan)
+    if keep.any() and len(lidar):
         # Lidar points in the camera frame, projected.
         X_CS = X_SC.inverse()
         pl = lidar.xyz.astype(float) @ X_CS.rotation().matrix().T + X_CS.translation()

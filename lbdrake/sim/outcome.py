@@ -384,7 +384,7 @@ def fault_detection(built, log: RunLog, f) -> tuple[float | None, str]:
     tv, data = series
     gap = SILENCE_PERIODS * period
     detected = silent_since(tv, data[LOGGED_STAMP_ROW[f.target]], f.start_s, f.end_s + gap, gap)
-    unchecked = {"stereo": "; the lidar-stereo fusion does not check their age"}.get(f.target, "")
+    unchecked = {"stereo": "; the lidar-stereo fusion fuses none older than fusion max_age_periods"}.get(f.target, "")
     return detected, (f"the {f.target} data its readers get stopped advancing: no new capture stamp for "
                       f"{SILENCE_PERIODS:g} periods ({gap:.3f} s; from the logs, no block flags it){unchecked}")
 

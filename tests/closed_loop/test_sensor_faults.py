@@ -201,15 +201,17 @@ def test_a_stereo_blackout_empties_and_a_freeze_repeats_the_points_the_fusion_ge
     if kind == "blackout":
         assert inside == [0, 0, 0]
     else:
-        # The old frame, fused into every new lidar scan (the fusion does not check its age).
-        assert min(inside) > 1000
+        # The old frame (captured at 0.4 s, the last before 0.5 s) is fused while it is within the
+        # fusion's max_age_periods (3 frames, 0.3 s) of the scan (started 0.7 s at the latest by
+        # 0.8 s), then no more (the scan of 0.95 s started 0.8 s or later): the scan stands alone.
+        assert inside[0] > 1000 and inside[2] == 0
     tv, stamp = series["fault_stereo"]
     window = (tv >= 0.5 + LOG_DT) & (tv < 1.0)
     assert len(set(stamp[0, window])) == 1 and stamp[0, window][0] < 0.5
     detected, how = fault_detection(built, RunLog.of(series), s.faults[0])
     period = 1.0 / s.ego.stereo.rate_hz
     assert 0.5 <= detected <= 0.5 + SILENCE_PERIODS * period + LOG_DT
-    assert "does not check their age" in how
+    assert "fuses none older than" in how
 
 
 # -- pole camera over the link ----------------------------------------------------------------------

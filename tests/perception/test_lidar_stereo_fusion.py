@@ -2,6 +2,7 @@
 003's low RC car one metre ahead, under the lidar's lowest beam, found through the stereo points
 (and by the lidar alone once its foam block reaches the beams)."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -49,6 +50,12 @@ def test_fusion_rejects_injected_outliers_and_keeps_inliers():
     good = np.setdiff1d(np.arange(u.size), bad)
     assert keep[good].mean() > 0.99                             # inliers kept
     assert len(fused) == len(lidar) + keep.sum()
+    # The same points captured more than max_age_periods frame periods from the scan (a frozen
+    # camera): none fused, either way in time; at the limit still all of them.
+    limit = FusionConfig().max_age_periods / cam.rate_hz
+    for age, fused_any in ((limit - 1e-6, True), (limit + 1e-6, False), (-limit - 1e-6, False)):
+        _, kept = fuse(lidar, dataclasses.replace(stereo, stamp=-age), RigidTransform(), cam, FusionConfig())
+        assert kept.any() == fused_any and (not fused_any or np.array_equal(kept, keep))
 
 
 def _rings_on_block(z_sensor, d_near, d_far, elevations_deg, bottom, top, margin):
