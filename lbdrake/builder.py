@@ -262,7 +262,8 @@ def _add_meshcat(builder, world: World, s: Scenario, policy: Policy, meshcat, w:
         tuple((cfg, scan, lidar.spec.rotation_rate_hz) for cfg, lidar, scan in zip(s.ego.lidars, w.lidars, w.scans)),
         w.onboard.stereo_points if w.onboard is not None else None)
     return add_meshcat(builder, world, meshcat, s.visualization, ports, s.controller.horizon_s, s.occlusion_approaches,
-                       s.infrastructure_camera, show_camera_frustum=policy.connected, stereo=s.ego.stereo)
+                       s.infrastructure_camera, show_camera_frustum=policy.connected, stereo=s.ego.stereo,
+                       faults=s.faults)
 
 
 def _static_footprints(world: World, oracle: OraclePerception) -> list:

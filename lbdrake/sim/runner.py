@@ -169,6 +169,12 @@ def format_outcome(o: Outcome) -> str:
         *([f"  junction cleared  {f(o.junction_clear_s, ' s')}"] if o.junction_clear_s is not None else []),
         *([f"  V2I messages      {o.v2i_sent} sent, {o.v2i_delivered} delivered, {o.v2i_lost} lost, "
            f"{o.v2i_stale} arrived out of date"] if o.v2i_sent is not None else []),
+        *[f"  fault             {x['target']} {x['kind']} {x['start_s']:.2f}-"
+          f"{'end' if x['end_s'] is None else format(x['end_s'], '.2f')} s: "
+          + ("not detected" if x["detected_s"] is None else
+             f"detected at {x['detected_s']:.2f} s by {x['detection'].split(':')[0]}")
+          + ("" if x.get("reacted_s") is None else f", reacted at {x['reacted_s']:.2f} s")
+          for x in (o.faults or [])],
         f"  simulated         {o.sim_time_s:.2f} s in {o.wall_time_s:.2f} s wall "
         f"({o.real_time_factor:.1f}x real time), ended by {o.end_reason}",
     ]

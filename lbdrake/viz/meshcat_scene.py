@@ -203,3 +203,49 @@ class ControllerVisualizer(LeafSystem):
                 m.SetTransform(path, RigidTransform(RotationMatrix.MakeZRotation(float(np.arctan2(u[1], u[0]))),
                                                     [p[0], p[1], a.height_m / 2]), time_in_recording=t)
                 m.SetProperty(path, "visible", True, time_in_recording=t)
+
+
+# One colour per fault target, for the fault markers.
+_FAULT_COLOURS = {"lidar": Rgba(1.0, 0.15, 0.15, 0.9), "stereo": Rgba(1.0, 0.55, 0.0, 0.9),
+                  "pole_camera": Rgba(0.1, 0.6, 1.0, 0.9), "v2i": Rgba(0.2, 0.3, 1.0, 0.9),
+                  "imu": Rgba(0.8, 0.2, 0.9, 0.9), "gnss": Rgba(0.3, 0.8, 0.3, 0.9),
+                  "scan_matcher": Rgba(0.9, 0.9, 0.1, 0.9)}
+# Markers of the rover's own producers stack above its mode lamp (at 0.9 m), one per fault.
+_FAULT_BASE_Z_M, _FAULT_STEP_Z_M = 1.1, 0.18
+
+
+class FaultVisualizer(LeafSystem):
+    """The scenario's fault timeline in the replay: per fault, a marker named after it
+    (``/faults/<k>_<target>_<kind>``, so Meshcat's scene tree says which) in its target's colour,
+    shown while the fault lasts -- over the rover for its own producers, on the pole for the
+    pole camera and the link (there, a line from the pole to the rover too)."""
+
+    def __init__(self, meshcat: Meshcat, period_s: float, faults, camera_position=None, prefix: str = "/faults"):
+        super().__init__()
+        self.set_name("fault_visualizer")
+        self._meshcat = meshcat
+        self._faults = list(faults)
+        self._paths = [f"{prefix}/{k}_{f.target}_{f.kind}" for k, f in enumerate(self._faults)]
+        self._pole = None if camera_position is None else np.asarray(camera_position, float)
+        self._ego = self.DeclareVectorInputPort("ego_state", 6)
+        for k, (f, path) in enumerate(zip(self._faults, self._paths)):
+            meshcat.SetObject(path, Box(0.12, 0.12, 0.12), _FAULT_COLOURS[f.target])
+            meshcat.SetProperty(path, "visible", False)
+        self.DeclarePeriodicPublishEvent(period_s, 0.0, self._publish)
+        self.DeclareForcedPublishEvent(self._publish)
+
+    def _on_pole(self, f) -> bool:
+        return f.target in ("pole_camera", "v2i") and self._pole is not None
+
+    def _publish(self, context):
+        t = context.get_time()
+        x = self._ego.Eval(context)
+        m = self._meshcat
+        for k, (f, path) in enumerate(zip(self._faults, self._paths)):
+            on = f.start_s <= t < f.end_s
+            if self._on_pole(f):
+                p = self._pole + [0.0, 0.0, 0.25 + _FAULT_STEP_Z_M * k]
+            else:
+                p = np.array([x[0], x[1], _FAULT_BASE_Z_M + _FAULT_STEP_Z_M * k])
+            m.SetTransform(path, RigidTransform(p), time_in_recording=t)
+            m.SetProperty(path, "visible", on, time_in_recording=t)

@@ -8,8 +8,8 @@ import dataclasses as dc
 
 from pydrake.geometry import MeshcatVisualizer, MeshcatVisualizerParams, Role
 
-from lbdrake.viz.meshcat_scene import (ControllerVisualizer, LidarCloudRecorder, PerceptionVisualizer,
-                                      draw_junction, draw_static_scene)
+from lbdrake.viz.meshcat_scene import (ControllerVisualizer, FaultVisualizer, LidarCloudRecorder,
+                                      PerceptionVisualizer, draw_junction, draw_static_scene)
 
 
 @dc.dataclass(frozen=True)
@@ -24,10 +24,11 @@ class VisualizedPorts:
 
 
 def add_meshcat(builder, world, meshcat, config, ports: VisualizedPorts, horizon_s: float, approaches=(),
-                camera=None, show_camera_frustum: bool = False, stereo=None) -> MeshcatVisualizer:
+                camera=None, show_camera_frustum: bool = False, stereo=None, faults=()) -> MeshcatVisualizer:
     """``config`` is the VisualizationConfig; ``approaches`` the hidden approaches (conflict zones;
     with their phantoms under caution); ``camera`` the pole camera's config, its frustum drawn
-    when it is in use; ``stereo`` the rover's StereoCameraConfig."""
+    when it is in use; ``stereo`` the rover's StereoCameraConfig; ``faults`` the fault timeline
+    (a marker per fault while it lasts)."""
     period = 1.0 / config.publish_rate_hz
     params = MeshcatVisualizerParams(publish_period=period, role=Role.kIllustration, prefix="scene")
     visualizer = MeshcatVisualizer.AddToBuilder(builder, world.scene_graph, meshcat, params)
@@ -40,6 +41,10 @@ def add_meshcat(builder, world, meshcat, config, ports: VisualizedPorts, horizon
     builder.Connect(ports.obstacles, cv.GetInputPort("obstacles"))
     if ports.visible_length is not None:
         builder.Connect(ports.visible_length, cv.GetInputPort("visible_length"))
+    if faults:
+        fv = builder.AddSystem(FaultVisualizer(meshcat, period, faults,
+                                               camera.position if show_camera_frustum else None))
+        builder.Connect(ports.ego_state, fv.GetInputPort("ego_state"))
     if config.show_perceived:
         pv = builder.AddSystem(PerceptionVisualizer(meshcat, period))
         builder.Connect(ports.obstacles, pv.get_input_port())
