@@ -212,7 +212,16 @@ def _make_controller(s: Scenario, policy: Policy, world: World, camera_raycaster
     # Remembered obstacles the lidar sees through are forgotten (free-space evidence).
     return make_controller(s.controller, world.ego, s.ego.cruise_speed_mps, s.ego.dynamics, s.friction_mu, policy,
                            approaches=s.occlusion_approaches, camera_position=s.infrastructure_camera.position,
-                           v2i_coverage_m=coverage, sensor_positions_B={"lidar": list(s.ego.lidars[0].mount.xyz)})
+                           v2i_coverage_m=coverage, sensor_positions_B={"lidar": list(s.ego.lidars[0].mount.xyz)},
+                           camera_point_height_frac=_camera_point_height_frac(s))
+
+
+def _camera_point_height_frac(s: Scenario) -> float:
+    """Where up a body the pole camera's ground point is taken: the detector's image box centre
+    is at half its height, its bottom centre (and the oracle's footprint) on the ground."""
+    if s.perception_source == "sensors" and s.infrastructure_camera.detector.image_point == "box_centre":
+        return 0.5
+    return 0.0
 
 
 def _logged_ports(world: World, w: _Wiring, controller, oracle, monitor) -> dict:

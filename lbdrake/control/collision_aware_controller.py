@@ -248,7 +248,8 @@ class CollisionAwareController(LeafSystem):
     def __init__(self, config: ControllerConfig, path: Path, cruise_speed_mps: float,
                  ego: EgoGeometry, max_decel_mps2: float, max_accel_mps2: float,
                  stopping_distance, caution: str = "off", conflict_points=(), response_time_s: float = 0.15,
-                 camera_position=None, v2i_coverage_m=(), sensor_positions_B=None, name: str = "controller"):
+                 camera_position=None, v2i_coverage_m=(), sensor_positions_B=None,
+                 camera_point_height_frac: float = 0.5, name: str = "controller"):
         super().__init__()
         self.set_name(name)
         self._config = config
@@ -268,6 +269,10 @@ class CollisionAwareController(LeafSystem):
         self._v2i_coverage = [float(c) for c in v2i_coverage_m]
         # Where the infrastructure camera is (x, y, z), for telling its tracks of the rover itself.
         self._camera = None if camera_position is None else np.asarray(camera_position, float)
+        # Where up the rover the camera's ground point is taken (a fraction of its height): 0.5
+        # for an image box's centre (lands beyond the rover), 0 for its bottom centre or the
+        # oracle's footprint (no height error).
+        self._camera_point_frac = float(camera_point_height_frac)
         self._sensors_B = {k: np.asarray(p, float) for k, p in (sensor_positions_B or {}).items()}
         self._ego_state = self.DeclareVectorInputPort("ego_state", 6)
         self._obstacles = self.DeclareAbstractInputPort("obstacles", AbstractValue.Make(ObstacleList()))
@@ -580,11 +585,12 @@ class CollisionAwareController(LeafSystem):
         p = ob.predicted_center(t)
         d = math.hypot(p[0] - px, p[1] - py)
         if self._camera is not None:
-            # The camera maps the rover's image box centre to the ground where its ray through
-            # the rover's mid-height lands: beyond the rover, away from the camera, by a factor
-            # H / (H - h/2) of the horizontal distance (0.8 m at 8 m). Measure to that segment.
+            # The camera maps the rover's image point to the ground where its ray through that
+            # height of the rover lands: for the box centre (mid-height) beyond the rover, away
+            # from the camera, by a factor H / (H - h/2) of the horizontal distance (0.8 m at
+            # 8 m); for the bottom centre at its foot. Measure to that segment.
             c, H = self._camera[:2], self._camera[2]
-            h = min(self._ego.height_m / 2, 0.9 * H)
+            h = min(self._ego.height_m * self._camera_point_frac, 0.9 * H)
             q0 = np.array([px, py])
             q1 = c + (q0 - c) * H / (H - h)
             seg = q1 - q0

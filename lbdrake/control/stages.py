@@ -28,7 +28,8 @@ def response_time_s(dynamics: VehicleDynamicsConfig, config: ControllerConfig) -
 
 def make_controller(config: ControllerConfig, ego: Vehicle, cruise_speed_mps: float, dynamics: VehicleDynamicsConfig,
                     friction_mu: float, policy: Policy, approaches=(), camera_position=None,
-                    v2i_coverage_m=(), sensor_positions_B=None) -> CollisionAwareController:
+                    v2i_coverage_m=(), sensor_positions_B=None,
+                    camera_point_height_frac: float = 0.5) -> CollisionAwareController:
     """The controller block for the rover (no wiring): usable on its own in unit tests.
     ``sensor_positions_B``: per obstacle source, its sensor's position on the rover (body frame,
     e.g. ``{"lidar": lidar.mount.xyz}``): remembered obstacles that sensor sees through are
@@ -45,7 +46,7 @@ def make_controller(config: ControllerConfig, ego: Vehicle, cruise_speed_mps: fl
         response_time_s=response_time_s(dynamics, config),
         camera_position=camera_position if policy.connected else None,
         v2i_coverage_m=v2i_coverage_m if policy.caution.uses_v2i else (),
-        sensor_positions_B=sensor_positions_B)
+        sensor_positions_B=sensor_positions_B, camera_point_height_frac=camera_point_height_frac)
 
 
 def add_controller(builder, controller: CollisionAwareController, inputs: ControllerInputs,

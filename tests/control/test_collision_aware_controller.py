@@ -21,10 +21,10 @@ EGO = EgoGeometry(0.3, 0.225, DYN.wheelbase_m)          # the rover: 0.6 x 0.45 
 PATH = Path([[-10, 0], [10, 0]])                         # 20 m; x = 0 is arc length 10
 
 
-def _controller(camera_position=None, **cfg):
+def _controller(camera_position=None, camera_point_height_frac=0.5, **cfg):
     c = CollisionAwareController(ControllerConfig(**cfg), PATH, 1.2, EGO, max_decel_mps2=2.5,
                                  max_accel_mps2=1.5, stopping_distance=lambda v: stopping_distance(v, DYN, MU),
-                                 camera_position=camera_position)
+                                 camera_position=camera_position, camera_point_height_frac=camera_point_height_frac)
     return c, c.CreateDefaultContext()
 
 
@@ -398,6 +398,19 @@ def test_camera_tracks_along_the_rovers_parallax_segment_are_the_rover():
     _, status = _step(c, ctx, [0, 0, 0, 1.2, 0, 0], [_camera_track(PARALLAX_END_X)])
     assert status.mode == Mode.STOP
     assert status.free_distance_m == pytest.approx(_corridor_free_distance(PARALLAX_END_X), abs=0.021)
+
+
+def test_a_camera_that_places_bodies_by_their_foot_has_no_parallax_segment():
+    # The bottom-centre image point (and the oracle's footprint) lands on the rover itself: a
+    # standing track at the box-centre parallax end is then an obstacle, half way still the rover
+    # only within its radius and margins.
+    c, ctx = _controller(camera_position=CAMERA, camera_point_height_frac=0.0)
+    _, status = _step(c, ctx, [0, 0, 0, 1.2, 0, 0], [_camera_track(PARALLAX_END_X)])
+    assert status.mode == Mode.STOP
+    assert status.free_distance_m == pytest.approx(_corridor_free_distance(PARALLAX_END_X), abs=0.021)
+    c, ctx = _controller(camera_position=CAMERA, camera_point_height_frac=0.0)
+    _, status = _step(c, ctx, [0, 0, 0, 1.2, 0, 0], [_camera_track(0.2)])
+    assert status.mode == Mode.CRUISE
 
 
 def test_camera_tracks_beyond_the_self_detection_margins_are_obstacles():
