@@ -178,7 +178,7 @@ def family_yaml() -> str:
 # The rover must clear the junction within this long of the last agent leaving the conflict zone
 # (unless caution must hold it: nothing can vouch for the hidden lane).
 CLEAR_AFTER_S = 3.0
-# The controller's safety distance (the family keeps the controller's defaults).
+# The controller's safety distance, for records that do not carry their run's.
 SAFETY_DISTANCE_M = ControllerConfig().safety_distance_m
 
 
@@ -198,8 +198,11 @@ def family_measure(result) -> dict:
         inside = [k for k in range(len(ta)) if abs(built.ego.path.project((xa[0, k], xa[1, k]))[1]) <= reach]
         exits.append(float(ta[inside[-1]]) if inside else 0.0)
     last_exit = max(exits) if exits else 0.0
+    cfg = built.scenario.controller
     return dict(ghost_reactions=ghosts, reacting_samples=len(reacting), last_agent_exit_s=last_exit,
-                drive_to_clear_s=_drive_to_clear_s(result, last_exit))
+                drive_to_clear_s=_drive_to_clear_s(result, last_exit),
+                # The run's own controller settings, for the checks (a user's family may change them).
+                safety_distance_m=cfg.safety_distance_m, resume_clear_s=cfg.resume_clear_s)
 
 
 def _drive_to_clear_s(result, t: float) -> float | None:
@@ -260,13 +263,13 @@ def outcome_class(rec: dict) -> str:
 def clear_allowed_s(rec: dict) -> float:
     """How soon after the last agent left the rover must have cleared the junction: CLEAR_AFTER_S,
     or, where merely driving through from where it waited takes longer than that allows (it
-    stopped short, at rest), that drive plus the controller's resume hysteresis (resume_clear_s:
-    the risk must stay away that long before it speeds up) -- 3 s is then physically impossible.
-    (The family keeps the controller's defaults.)"""
+    stopped short, at rest), that drive plus the controller's resume hysteresis (the run's
+    resume_clear_s: the risk must stay away that long before it speeds up) -- 3 s is then
+    physically impossible."""
     drive = rec.get("drive_to_clear_s")
     if drive is None:
         return CLEAR_AFTER_S
-    return max(CLEAR_AFTER_S, drive + ControllerConfig().resume_clear_s)
+    return max(CLEAR_AFTER_S, drive + rec.get("resume_clear_s", ControllerConfig().resume_clear_s))
 
 
 def check_case(case: FamilyCase, rec: dict, expectation: dict | None) -> list[str]:
@@ -289,7 +292,7 @@ def check_case(case: FamilyCase, rec: dict, expectation: dict | None) -> list[st
         problems.append(f"{rec['ghost_reactions']} control periods reacted to ghosts")
     stop_feasible = expectation is not None and any(e.stop_feasible for e in expectation.agents)
     gap = rec.get("min_gap_m")
-    if stop_feasible and not rec["collision"] and gap is not None and gap < SAFETY_DISTANCE_M:
+    if stop_feasible and not rec["collision"] and gap is not None and gap < rec.get("safety_distance_m", SAFETY_DISTANCE_M):
         problems.append(f"min gap {gap:.2f} m < the controller's safety distance where stopping short was feasible")
     return problems
 

@@ -64,3 +64,22 @@ def test_a_short_family_subset_in_closed_loop(tmp_path):
     # Resumes: nothing runs again.
     again = family.run_family(tmp_path, cases, jobs=1, progress=lambda m: None)
     assert sorted(r["wall_time_s"] for r in again) == sorted(r["wall_time_s"] for r in records.values())
+    # The checks use the run's own controller settings, recorded with it.
+    assert cautious["safety_distance_m"] == load_scenario(DIAGRAMS / family.FAMILY_FILE,
+                                                          "seed003_connected_cautious").controller.safety_distance_m
+
+
+def test_the_checks_read_the_runs_own_safety_distance_and_resume_hysteresis():
+    case = next(c for c in family.CASES if c.name == "seed003_connected")
+
+    class Exp:            # stopping short was feasible
+        agents = (type("E", (), {"stop_feasible": True})(),)
+        avoidable = True
+
+    rec = dict(status="ok", collision=False, junction_clear_s=9.0, last_agent_exit_s=4.0, end_reason="junction cleared",
+               ghost_reactions=0, min_gap_m=0.2, drive_to_clear_s=3.5, safety_distance_m=0.1, resume_clear_s=2.0)
+    # Gap 0.2 m above its own 0.1 m safety distance; cleared 5 s after, allowed 3.5 + 2.0 s.
+    assert family.check_case(case, rec, Exp()) == []
+    stricter = dict(rec, safety_distance_m=0.3, resume_clear_s=1.0)
+    problems = family.check_case(case, stricter, Exp())
+    assert any("min gap 0.20 m" in p for p in problems) and any("allowed 4.5 s" in p for p in problems)
