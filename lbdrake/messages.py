@@ -47,6 +47,9 @@ class Obstacle:
 @dc.dataclass(frozen=True)
 class ObstacleList:
     obstacles: tuple[Obstacle, ...] = ()
+    # Capture time of the data the list describes (the camera frame it came from), so that an
+    # empty list also says how old it is; None: not known (the newest obstacle's stamp then).
+    stamp: float | None = None
 
     def __len__(self) -> int:
         return len(self.obstacles)

@@ -110,7 +110,9 @@ class V2iLink(LeafSystem):
         bad = (u_state < cfg.burst_enter) if not bad else not (u_state < cfg.burst_leave)
         p_loss = cfg.burst_loss if bad else cfg.loss
         t = context.get_time()
-        capture = max((o.stamp for o in tracks), default=t)
+        # How old what is sent is: the list's own capture time (an empty list too), else its
+        # newest track's; with neither, now.
+        capture = tracks.stamp if tracks.stamp is not None else max((o.stamp for o in tracks), default=t)
         if u_loss < p_loss or active(self._outages, t):
             slot.set_value(dc.replace(s, bad=bad, sent=n + 1, lost=s.lost + 1))
             return

@@ -79,7 +79,7 @@ class FaultInjector:
 
     def pole_camera_tracks(self, builder, port, model):
         """The pole camera's tracks (ObstacleList) on their way to the link: blackout, freeze."""
-        key = lambda tracks: tuple((o.id, o.stamp) for o in tracks)
+        key = lambda tracks: (tracks.stamp, tuple((o.id, o.stamp) for o in tracks))     # an empty list too
         return self._gates(builder, "pole_camera", port, model, lambda f: dict(mode=HOLD, key=key))
 
     def scan_pose(self, builder, port):

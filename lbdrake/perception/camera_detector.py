@@ -298,7 +298,7 @@ class CameraDetector(LeafSystem):
             out.append(Obstacle(id=_CAMERA_TRACK_ID_BASE + tr.id, name="", source="camera", stamp=tr.stamp,
                                 p_W=(float(tr.x[0]), float(tr.x[1])), yaw=yaw, half_extents=tuple(cfg.half_extents),
                                 v_W=v, position_sigma=tr.position_sigma, velocity_sigma=tr.velocity_sigma))
-        queue = s.queue.advance(t).push(ObstacleList(tuple(out)), capture_s=t, produced_s=t)
+        queue = s.queue.advance(t).push(ObstacleList(tuple(out), stamp=t), capture_s=t, produced_s=t)
         slot.set_value(_DetState(tracker, queue, len(dets)))
 
 

@@ -370,14 +370,21 @@ class OraclePerception(LeafSystem):
         output.set_value(ObstacleList(self._newest_ready(context, "onboard") if self._report_onboard else ()))
 
     def _calc_camera_obstacles(self, context, output):
-        output.set_value(ObstacleList(self._newest_ready(context, "camera")))
+        # Stamped with its capture time, so that an empty list says how old it is too.
+        stamp, obs = self._newest_capture(context, "camera")
+        output.set_value(ObstacleList(obs, stamp=stamp))
 
     def _newest_ready(self, context, channel: str) -> tuple:
         """The channel's newest capture whose latency has passed (empty before the first)."""
+        return self._newest_capture(context, channel)[1]
+
+    def _newest_capture(self, context, channel: str) -> tuple[float | None, tuple]:
+        """(capture time, obstacles) of the channel's newest capture whose latency has passed
+        ((None, ()) before the first)."""
         items = context.get_abstract_state(self._captures).get_value().pending.get(channel, ())
         t = context.get_time()
-        ready = [obs for (stamp, obs) in items if stamp + self._latency[channel] <= t + 1e-9]
-        return tuple(ready[-1]) if ready else ()
+        ready = [(stamp, obs) for (stamp, obs) in items if stamp + self._latency[channel] <= t + 1e-9]
+        return (ready[-1][0], tuple(ready[-1][1])) if ready else (None, ())
 
     def _calc_first_observed(self, context, output):
         first = context.get_abstract_state(self._captures).get_value().first_seen

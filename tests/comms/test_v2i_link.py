@@ -18,25 +18,27 @@ FILE = SCENARIOS / "blind_corner.yaml"
 
 
 class _Tracks(LeafSystem):
-    """Camera tracks captured `ages` s before now (one track per age; none for an empty list)."""
+    """Camera tracks captured `ages` s before now (one track per age; none for an empty list);
+    ``list_age``: the list itself stamped that long before now (None: unstamped)."""
 
-    def __init__(self, ages=(0.0,)):
+    def __init__(self, ages=(0.0,), list_age=None):
         super().__init__()
         self._ages = tuple(ages)
+        self._list_age = list_age
         self.DeclareAbstractOutputPort("tracks", lambda: AbstractValue.Make(ObstacleList()), self._calc)
 
     def _calc(self, context, output):
         t = context.get_time()
         output.set_value(ObstacleList(tuple(
             Obstacle(id=k, name="", source="camera", stamp=t - age, p_W=(0, 0), yaw=0.0, half_extents=(0.2, 0.1))
-            for k, age in enumerate(self._ages))))
+            for k, age in enumerate(self._ages)), stamp=None if self._list_age is None else t - self._list_age))
 
 
-def _link(config, t_end, seed=0, ages=(0.0,), **faults):
+def _link(config, t_end, seed=0, ages=(0.0,), list_age=None, **faults):
     """(times, V2iStats of fields x samples) after every simulator step."""
     builder = DiagramBuilder()
     link = builder.AddSystem(V2iLink(config, seed, **faults))
-    src = builder.AddSystem(_Tracks(ages))
+    src = builder.AddSystem(_Tracks(ages, list_age))
     builder.Connect(src.get_output_port(), link.GetInputPort("tracks"))
     diagram = builder.Build()
     sim = Simulator(diagram)
@@ -68,10 +70,15 @@ def test_data_age_counts_from_the_tracks_capture_not_from_the_send():
     age = stats.data_age_s[t > 0.5]
     assert age.min() == pytest.approx(latency + 0.25, abs=1e-6)
     assert age.max() <= latency + 0.25 + period + 0.006
-    # No tracks at all: the empty message is stamped with its send time.
+    # No tracks at all and no stamp on the list: the empty message is stamped with its send time.
     t, stats = _link(V2iConfig(rate_hz=1 / period, latency_s=latency), 2.0, ages=())
     age = stats.data_age_s[t > 0.5]
     assert age.min() == pytest.approx(latency, abs=1e-6) and age.max() <= latency + period + 0.006
+    # An empty list stamped with its frame's capture time (the camera detector's, the oracle's)
+    # carries that age: a camera frozen on an empty frame shows as old data, not fresh.
+    t, stats = _link(V2iConfig(rate_hz=1 / period, latency_s=latency), 2.0, ages=(), list_age=0.4)
+    age = stats.data_age_s[t > 0.6]
+    assert age.min() == pytest.approx(latency + 0.4, abs=1e-6) and age.max() <= latency + 0.4 + period + 0.006
 
 
 def test_link_loses_the_configured_fraction_independent_and_in_bursts():
