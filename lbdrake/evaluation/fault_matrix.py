@@ -200,9 +200,12 @@ def run_matrix(out, jobs: int = 2, progress=print) -> tuple[list, list[dict]]:
 
     trials = matrix_trials()
     executor = InProcess() if jobs <= 1 else ProcessPool(jobs)
-    records = run_into_folder(trials, Path(out), executor, progress,
+    # connected_cautious first: its rows carry the matrix's goal.
+    order = sorted(trials, key=lambda t: t.header["policy"] != "connected_cautious")
+    records = run_into_folder(order, Path(out), executor, progress,
                               lambda done: f"{done.trial.key}: {_verdict(done.record)}")
-    return trials, records
+    by_key = {t.key: r for t, r in zip(order, records)}
+    return trials, [by_key[t.key] for t in trials]
 
 
 def _verdict(rec: dict) -> str:
