@@ -55,9 +55,12 @@ class EkfConfig:
     process_noise_scale: float = 1.0
     # Once the newest IMU sample is older than IMU_SILENT_PERIODS sample periods (a blackout or a
     # frozen IMU: the same sample again) the filter still propagates with it -- the vehicle moves
-    # on, and the held sample is the best guess -- but with its white noise this many times
-    # larger, so that the covariance says the estimate is coasting.
-    silent_imu_noise_scale: float = 10.0
+    # on, and the held sample is the best guess -- but the sample says nothing of what it does
+    # now: the process noise is then that of a vehicle that may accelerate and turn by these
+    # (white, per sqrt(s)), so that the covariance says the estimate is coasting and the scan
+    # matches take over.
+    silent_imu_accel_sigma_mps2: float = 1.5
+    silent_imu_gyro_sigma_radps: float = 0.3
     # Initial uncertainty around the scenario's start pose.
     initial_position_sigma_m: float = 0.1
     initial_yaw_sigma_deg: float = 1.0
@@ -82,9 +85,9 @@ class EkfConfig:
                      "initial_velocity_sigma_mps"):
             if not (math.isfinite(getattr(self, name)) and getattr(self, name) > 0):
                 raise ScenarioError(f"field '{prefix}.{name}': must be > 0, got {getattr(self, name)!r}")
-        if not 1.0 <= self.silent_imu_noise_scale <= 1000.0:       # NaN fails too
-            raise ScenarioError(f"field '{prefix}.silent_imu_noise_scale': 1 (no inflation) .. 1000, "
-                                f"got {self.silent_imu_noise_scale!r}")
+        for name, limit in (("silent_imu_accel_sigma_mps2", 100.0), ("silent_imu_gyro_sigma_radps", 10.0)):
+            if not 0.0 < getattr(self, name) <= limit:       # NaN fails too
+                raise ScenarioError(f"field '{prefix}.{name}': in (0, {limit:g}], got {getattr(self, name)!r}")
 
 
 def skew(w):
@@ -241,9 +244,17 @@ class Ekf(LeafSystem):
         # time up to t, so the estimate refers to now (before the first sample it waits).
         dt = t - x[L.time]
         R = self.rotation(x)
-        if imu[6] >= 0 and dt > 0:
-            f = imu[0:3] - x[L.ba]
-            w = imu[3:6] - x[L.bg]
+        silent = t - imu[6] > IMU_SILENT_PERIODS * self._dt if imu[6] >= 0 else t > IMU_SILENT_PERIODS * self._dt
+        if dt > 0 and (imu[6] >= 0 or silent):
+            if imu[6] >= 0:
+                f = imu[0:3] - x[L.ba]
+                w = imu[3:6] - x[L.bg]
+            else:
+                # No sample at all yet, long after the first was due (an IMU silent from the
+                # start): coast at constant velocity and attitude, the covariance growing, so
+                # that the scan matches can take over instead of being gated by a filter that
+                # thinks it stands still where it started.
+                f, w = R.T @ np.array([0.0, 0.0, G]), np.zeros(3)
             # Specific force rotated with the mid-step attitude: plain Euler would leave the
             # velocity of a turning vehicle a constant half step behind its heading.
             a_W = R @ so3_exp(0.5 * w * dt) @ f + np.array([0.0, 0.0, -G])
@@ -258,8 +269,10 @@ class Ekf(LeafSystem):
             Phi[6:9, 6:9] = so3_exp(-w * dt)
             Phi[6:9, 12:15] = -np.eye(3) * dt
             Q = self._Q * (dt / self._dt)
-            if t - imu[6] > IMU_SILENT_PERIODS * self._dt:
-                Q = Q * cfg.silent_imu_noise_scale ** 2
+            if silent:
+                Q = Q.copy()
+                Q[3:6, 3:6] += np.eye(3) * cfg.silent_imu_accel_sigma_mps2 ** 2 * dt
+                Q[6:9, 6:9] += np.eye(3) * cfg.silent_imu_gyro_sigma_radps ** 2 * dt
             P = Phi @ P @ Phi.T + Q
             x[L.last_imu] = imu[6]
             x[L.time] = t

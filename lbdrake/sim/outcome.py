@@ -404,7 +404,7 @@ def _ekf_silent_since(built, log: RunLog, f) -> tuple[float | None, str] | None:
     if f.target == "imu":
         limit, age = IMU_SILENT_PERIODS / built.scenario.ego.imu.rate_hz, inn.imu_age_s
         how = (f"the EKF: its newest IMU sample older than {IMU_SILENT_PERIODS:g} sample periods "
-               f"({limit:.3f} s); it propagates the held sample with ekf.silent_imu_noise_scale x its noise")
+               f"({limit:.3f} s); it coasts on the held sample, its process noise a vehicle's (ekf.silent_imu_*)")
     else:
         limit, age = SILENCE_PERIODS / _producer_rate_hz(built, f.target), inn.scan_age_s
         how = (f"the EKF: no new scan-pose measurement for {SILENCE_PERIODS:g} scan periods ({limit:.3f} s); "

@@ -287,3 +287,16 @@ def test_a_lidar_blackout_takes_the_lidar_out_of_what_caution_trusts_while_it_la
     assert np.all(silent[1] < 0.5)                                             # the stereo kept speaking
     (f,) = r.outcome.faults
     assert f["detected_s"] == pytest.approx(onset) and "occlusion monitor" in f["detection"]
+
+
+def test_an_imu_silent_from_the_start_leaves_the_ekf_coasting_not_standing_still():
+    # No sample at all for the first second: the EKF coasts at its initial velocity with a
+    # vehicle's process noise, so the scan matches are taken (none gated, no pose reset) and it
+    # stays within centimetres; standing still at the start pose it was 1.2 m off after a second.
+    s, r = _drive("{target: imu, kind: blackout, start_s: 0.0, end_s: 1.0}")
+    o = r.outcome
+    assert o.scan_matches_gated == 0 and o.ekf_pose_resets == 0
+    t, _, _, e = errors(r.series)
+    assert np.max(np.hypot(e[:, 0], e[:, 1])[t > 0.2]) < 0.1
+    (f,) = o.faults
+    assert f["detected_s"] == 0.0 and f["detection"].startswith("the EKF")
