@@ -252,6 +252,9 @@ def _cli_cases():
         (["reproduce", "family", "--jobs", "0", "--out", "{out}"], "--jobs: "),
         (["reproduce", "family", "--out", "{d}/a_file"], "--out: "),
         (["reproduce", "seed004"], "unknown study"),
+        (["reproduce", "faults", "--only", "lidar", "--out", "{out}"], "--only: "),
+        (["reproduce", "faults", "--jobs", "0", "--out", "{out}"], "--jobs: "),
+        (["reproduce", "faults", "--out", "{d}/a_file"], "--out: "),
         (["report", "{d}/a_file"], "report: "),
         (["report", "{out}"], "report: "),
     ]
