@@ -124,10 +124,12 @@ def matrix_trials(file_dir: Path | None = None) -> list:
 
     d = Path(file_dir or DIAGRAMS_DIR)
     starts = start_times(d / BLIND_CORNER)
+    # A run ends once the rover is through the junction (what follows is the drive to the far wall).
+    through = "simulation.end_when_junction_cleared: true"
     out = []
     for policy in POLICIES:
         out.append(Trial(key=f"blind_corner/{policy}/no_fault", file=str(d / BLIND_CORNER), scenario=CONDITION,
-                         overrides=(f"policy: {policy}",),
+                         overrides=(f"policy: {policy}", through),
                          header=dict(site="blind_corner", policy=policy, fault="no fault", start="-"),
                          measure=matrix_measure))
         for fault in BLIND_CORNER_FAULTS:
@@ -136,7 +138,7 @@ def matrix_trials(file_dir: Path | None = None) -> list:
             for when, t0 in starts.items():
                 out.append(Trial(key=f"blind_corner/{policy}/{fault.target}_{fault.kind}_{when}",
                                  file=str(d / BLIND_CORNER), scenario=CONDITION,
-                                 overrides=(f"policy: {policy}", fault.yaml(t0, LENGTH_S)),
+                                 overrides=(f"policy: {policy}", through, fault.yaml(t0, LENGTH_S)),
                                  header=dict(site="blind_corner", policy=policy, fault=fault.label, start=when,
                                              start_s=t0),
                                  measure=matrix_measure))

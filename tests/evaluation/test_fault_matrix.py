@@ -33,15 +33,16 @@ def test_the_plan_runs_every_fault_each_policy_has_a_producer_for():
     assert {t.header["fault"] for t in garage} == {"no fault"} | {f.label for f in fm.GARAGE_FAULTS}
     # Every fault lasts LENGTH_S from its start.
     t = next(t for t in corner if t.key == "blind_corner/connected/v2i_outage_at")
-    assert f"start_s: {fm.start_times()['at']}" in t.overrides[1]
-    assert f"end_s: {round(fm.start_times()['at'] + fm.LENGTH_S, 3)}" in t.overrides[1]
+    assert f"start_s: {fm.start_times()['at']}" in t.overrides[-1]
+    assert f"end_s: {round(fm.start_times()['at'] + fm.LENGTH_S, 3)}" in t.overrides[-1]
 
 
 def _expect(policy, fault, when):
     t0 = fm.start_times()[when]
     f = next(f for f in fm.BLIND_CORNER_FAULTS if f.label == fault)
     return fm.expect_under_fault(str(DIAGRAMS_DIR / fm.BLIND_CORNER), fm.CONDITION,
-                                 (f"policy: {policy}", f.yaml(t0, fm.LENGTH_S)))
+                                 (f"policy: {policy}", "simulation.end_when_junction_cleared: true",
+                                  f.yaml(t0, fm.LENGTH_S)))
 
 
 def test_withholding_the_pole_camera_leaves_connected_only_its_late_onboard_view():
