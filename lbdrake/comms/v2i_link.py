@@ -111,8 +111,9 @@ class V2iLink(LeafSystem):
         p_loss = cfg.burst_loss if bad else cfg.loss
         t = context.get_time()
         # How old what is sent is: the list's own capture time (an empty list too), else its
-        # newest track's; with neither, now.
-        capture = tracks.stamp if tracks.stamp is not None else max((o.stamp for o in tracks), default=t)
+        # newest track's; an empty list without a stamp carries no data at all (the camera has
+        # not produced a frame: before its first, or held there by a fault).
+        capture = tracks.stamp if tracks.stamp is not None else max((o.stamp for o in tracks), default=-np.inf)
         if u_loss < p_loss or active(self._outages, t):
             slot.set_value(dc.replace(s, bad=bad, sent=n + 1, lost=s.lost + 1))
             return

@@ -699,11 +699,13 @@ class CollisionAwareController(LeafSystem):
 def v2i_distrusted(caution: str, data_age_s, t, cfg: ControllerConfig):
     """Whether caution takes over from the V2I data (scalars or arrays of samples):
     connected_cautious ("when_v2i_stale") once the data is older than v2i_fresh_s; connected
-    ("when_v2i_lost") once the link has been silent for v2i_lost_s since its newest data, or
-    since the start of the run."""
+    ("when_v2i_lost") once the link has been silent for v2i_lost_s -- each counted from the
+    newest data's capture, or, before any data, from the start of the run (the link has that
+    long to deliver its first)."""
+    age = np.minimum(data_age_s, t)
     if caution == "when_v2i_stale":
-        return data_age_s > cfg.v2i_fresh_s
-    return np.minimum(data_age_s, t) > cfg.v2i_lost_s
+        return age > cfg.v2i_fresh_s
+    return age > cfg.v2i_lost_s
 
 
 def _extents_along(ob, axis) -> float:

@@ -23,13 +23,14 @@ def _run(policy, *faults, duration=3.5):
 @pytest.mark.parametrize("kind", ["outage", "freeze"])
 def test_a_link_dead_from_the_start_is_noticed_and_the_rover_does_not_collide(policy, kind):
     # Nothing ever arrives: on onboard sensing alone the rover is hit at 3.2 m/s (seed 003's
-    # condition 3; ``connected`` did exactly that before it watched the link). The link counts
-    # as lost once the run is v2i_lost_s old (connected) or at once (connected_cautious: no data).
+    # condition 3; ``connected`` did exactly that before it watched the link). The link has its
+    # limit from the start to deliver: it counts as lost once the run is v2i_lost_s old
+    # (connected), resp. v2i_fresh_s (connected_cautious).
     s, o = _run(policy, f"{{target: v2i, kind: {kind}, start_s: 0.0}}")
     assert not o.collision
     (f,) = o.faults
     cfg = ControllerConfig()
-    expected = cfg.v2i_lost_s if policy == "connected" else 0.0
+    expected = cfg.v2i_lost_s if policy == "connected" else cfg.v2i_fresh_s
     assert f["detected_s"] == pytest.approx(expected, abs=1 / s.simulation.log_rate_hz + 1e-6)
     # The caution acts (limits the speed) once it has to, not at once: the rover is far out.
     assert f["reacted_s"] is not None and f["reacted_s"] >= f["detected_s"]
@@ -50,3 +51,14 @@ def test_a_healthy_link_is_never_reported_lost():
     _, o = _run("connected", "{target: v2i, kind: outage, start_s: 3.0, end_s: 3.1}", duration=2.5)
     (f,) = o.faults
     assert f["detected_s"] is None and f["reacted_s"] is None
+
+
+@pytest.mark.parametrize("kind", ["blackout", "freeze"])
+def test_a_pole_camera_silent_from_the_start_is_no_data_not_fresh_data(kind):
+    # The gate holds what the camera side had at t = 0: no frame yet, an unstamped empty list.
+    # The link used to stamp it with the send time, so connected_cautious took an empty lane as
+    # freshly vouched for and was hit; it is no data, caution takes over at v2i_fresh_s.
+    s, o = _run("connected_cautious", f"{{target: pole_camera, kind: {kind}, start_s: 0.0, end_s: 2.5}}")
+    assert not o.collision
+    (f,) = o.faults
+    assert f["detected_s"] == pytest.approx(s.controller.v2i_fresh_s, abs=1 / s.simulation.log_rate_hz + 1e-6)

@@ -70,10 +70,10 @@ def test_data_age_counts_from_the_tracks_capture_not_from_the_send():
     age = stats.data_age_s[t > 0.5]
     assert age.min() == pytest.approx(latency + 0.25, abs=1e-6)
     assert age.max() <= latency + 0.25 + period + 0.006
-    # No tracks at all and no stamp on the list: the empty message is stamped with its send time.
+    # No tracks and no stamp on the list: no data at all (no camera frame yet), however many
+    # such messages arrive.
     t, stats = _link(V2iConfig(rate_hz=1 / period, latency_s=latency), 2.0, ages=())
-    age = stats.data_age_s[t > 0.5]
-    assert age.min() == pytest.approx(latency, abs=1e-6) and age.max() <= latency + period + 0.006
+    assert np.isinf(stats.data_age_s).all() and stats.delivered[-1] > 10
     # An empty list stamped with its frame's capture time (the camera detector's, the oracle's)
     # carries that age: a camera frozen on an empty frame shows as old data, not fresh.
     t, stats = _link(V2iConfig(rate_hz=1 / period, latency_s=latency), 2.0, ages=(), list_age=0.4)

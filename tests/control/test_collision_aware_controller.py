@@ -278,11 +278,17 @@ def test_stale_v2i_turns_caution_on_and_fresh_v2i_off():
     _, status = _cautious_step(c, ctx, 1.0, visible=0.5, v2i_age=0.1)
     assert status.mode == Mode.CRUISE                             # fresh V2I covers the lane
     c, ctx = _cautious("when_v2i_stale")
-    _, status = _cautious_step(c, ctx, 1.0, visible=0.5, v2i_age=2.0)
+    _, status = _cautious_step(c, ctx, 1.0, visible=0.5, v2i_age=2.0, t=5.0)
     assert status.mode == Mode.SLOW and status.threat_id == ThreatMarker.CAUTION  # stale: caution as fallback
     c, ctx = _cautious("when_v2i_stale")
-    _, status = _cautious_step(c, ctx, 1.0, visible=0.5, v2i_age=math.inf)
+    _, status = _cautious_step(c, ctx, 1.0, visible=0.5, v2i_age=math.inf, t=5.0)
     assert status.mode == Mode.SLOW                               # nothing ever received
+    # Before any data the link has v2i_fresh_s from the start to deliver its first.
+    fresh = ControllerConfig().v2i_fresh_s
+    for t, mode in ((fresh - 0.05, Mode.CRUISE), (fresh + 0.05, Mode.SLOW)):
+        c, ctx = _cautious("when_v2i_stale")
+        _, status = _cautious_step(c, ctx, 1.0, visible=0.5, v2i_age=math.inf, t=t)
+        assert status.mode == mode
 
 
 def test_connected_falls_back_to_caution_only_once_the_link_is_lost():
@@ -295,7 +301,7 @@ def test_connected_falls_back_to_caution_only_once_the_link_is_lost():
     _, status = _cautious_step(c, ctx, 1.0, visible=0.5, v2i_age=between, t=5.0)
     assert status.mode == Mode.CRUISE
     c, ctx = _cautious("when_v2i_stale")
-    _, status = _cautious_step(c, ctx, 1.0, visible=0.5, v2i_age=between)
+    _, status = _cautious_step(c, ctx, 1.0, visible=0.5, v2i_age=between, t=5.0)
     assert status.mode == Mode.SLOW                               # connected_cautious is stricter
     for age in (cfg.v2i_lost_s + 0.1, math.inf):
         c, ctx = _cautious("when_v2i_lost")
@@ -311,10 +317,10 @@ def test_stale_v2i_still_vouches_for_the_cameras_stretch_less_what_a_phantom_cov
     # The pole camera sees 12 m of the lane. 0.8 s old: a phantom at 3 m/s could be 2.4 m closer,
     # 9.6 m is still vouched for: the rover goes on. 4 s old: nothing is left, caution holds.
     c, ctx = _cautious("when_v2i_stale", v2i_coverage_m=[12.0])
-    _, status = _cautious_step(c, ctx, 1.0, visible=0.5, v2i_age=0.8)
+    _, status = _cautious_step(c, ctx, 1.0, visible=0.5, v2i_age=0.8, t=5.0)
     assert status.mode == Mode.CRUISE
     c, ctx = _cautious("when_v2i_stale", v2i_coverage_m=[12.0])
-    _, status = _cautious_step(c, ctx, 1.0, visible=0.5, v2i_age=4.0)
+    _, status = _cautious_step(c, ctx, 1.0, visible=0.5, v2i_age=4.0, t=5.0)
     assert status.mode == Mode.SLOW and status.threat_id == ThreatMarker.CAUTION
 
 
