@@ -44,6 +44,8 @@ AFTER_S = 0.5
 # The garage drive: cut to 40 s (the rover is deep in the car park's GNSS outage from ~11 s).
 GARAGE_DURATION_S = 40.0
 GARAGE_STARTS_S = (15.0, 25.0, 35.0)
+# And one long lidar blackout, for the INS-only drift per second of blackout.
+GARAGE_LONG_BLACKOUT = (20.0, 10.0)          # start, length (s)
 # A consumer MEMS IMU after a shock (lbdrake/faults/timeline.py's bounds are 20x this).
 BIAS_STEP = [0.5, 0.0, 0.0, 0.0, 0.0, 0.05]
 
@@ -155,6 +157,12 @@ def matrix_trials(file_dir: Path | None = None) -> list:
                              header=dict(site="garage", policy="onboard", fault=fault.label, start=f"{t0:g} s",
                                          start_s=t0),
                              measure=matrix_measure))
+    t0, length = GARAGE_LONG_BLACKOUT
+    out.append(Trial(key=f"garage/lidar_blackout_{t0:g}s_for_{length:g}s", file=str(d / GARAGE), scenario=GARAGE_DRIVE,
+                     overrides=(*garage, GARAGE_FAULTS[0].yaml(t0, length)),
+                     header=dict(site="garage", policy="onboard", fault=f"lidar blackout {length:g} s",
+                                 start=f"{t0:g} s", start_s=t0),
+                     measure=matrix_measure))
     return out
 
 
@@ -235,7 +243,7 @@ def _detection(rec: dict) -> str:
 def format_matrix(trials: list, records: list[dict]) -> tuple[str, dict]:
     """The blind-corner table (collisions, physics, detection) and the garage table (drift)."""
     by = {t.key: r for t, r in zip(trials, records)}
-    head = f"{'fault':<22} {'start':<6} {'policy':<18} {'physics':<34} | {'outcome':<26} | detected"
+    head = f"{'fault':<22} {'start':<6} {'policy':<18} {'physics (once the fault began)':<34} | {'outcome':<26} | detected"
     lines = ["Condition 3 (sensor stack, EKF), each fault for "
              f"{LENGTH_S:g} s from: " + ", ".join(f"{k} {v:.3f} s" for k, v in start_times().items()), "",
              head, "-" * len(head)]
@@ -252,7 +260,8 @@ def format_matrix(trials: list, records: list[dict]) -> tuple[str, dict]:
         avoidable = exp is not None and exp.avoidable
         totals["avoidable_collisions"] += hit and avoidable
         totals["cautious_avoidable_collisions"] += hit and avoidable and t.header["policy"] == "connected_cautious"
-        phys = "-" if exp is None else ("avoidable: " if exp.avoidable else "unavoidable: ") + exp.why
+        phys = "-" if exp is None else (exp.why if exp.avoidable or exp.why.startswith("unavoidable")
+                                         else "unavoidable: " + exp.why)
         flag = "  <- avoidable collision" if hit and avoidable else ""
         lines.append(f"{t.header['fault']:<22} {t.header['start']:<6} {t.header['policy']:<18} {phys:<34.34} | "
                      f"{_verdict(rec):<26.26} | {_detection(rec)}{flag}")
@@ -260,7 +269,8 @@ def format_matrix(trials: list, records: list[dict]) -> tuple[str, dict]:
               f"avoidable by physics once the fault began ({totals['cautious_avoidable_collisions']} for "
               f"connected_cautious); {totals['errors']} errors.", ""]
     ghead = f"{'fault':<22} {'start':<6} | {'outcome':<26} | {'err start':>9} {'err end':>8} {'drift m/s':>9} | detected"
-    lines += [f"Car-park drive (garage_drive, {GARAGE_DURATION_S:g} s, EKF), each fault for {LENGTH_S:g} s:", "",
+    lines += [f"Car-park drive (garage_drive, {GARAGE_DURATION_S:g} s, EKF), each fault for {LENGTH_S:g} s unless named; "
+              f"horizontal EKF error at the fault's start and end (m):", "",
               ghead, "-" * len(ghead)]
     drifts = []
     for t in trials:
@@ -272,9 +282,10 @@ def format_matrix(trials: list, records: list[dict]) -> tuple[str, dict]:
         outcome = _verdict(rec) if not ok or rec["collision"] else f"no collision, rmse {rec.get('localization_rmse_m') or 0:.3f} m"
         lines.append(f"{t.header['fault']:<22} {t.header['start']:<6} | {outcome:<26.26} | {num('error_at_start_m'):>9} "
                      f"{num('error_at_end_m'):>8} {num('drift_mps'):>9} | {_detection(rec)}")
-        if ok and t.header["fault"] in ("lidar blackout", "scan matcher blackout") and rec.get("drift_mps") is not None:
+        if ok and t.header["fault"].startswith(("lidar blackout", "scan matcher blackout")) and rec.get("drift_mps") is not None:
             drifts.append(rec["drift_mps"])
     if drifts:
-        lines += ["", f"INS-only drift while the lidar or the scan matcher is silent: {np.mean(drifts):.3f} m per "
-                  f"second of blackout (mean of {len(drifts)}, max {max(drifts):.3f})."]
+        lines += ["", f"INS-only drift while the lidar or the scan matcher is silent: {np.mean(drifts):+.3f} m per "
+                  f"second of blackout (mean of {len(drifts)}, max {max(drifts):+.3f}; growth of the horizontal error "
+                  f"over the window / its length)."]
     return "\n".join(lines), totals
