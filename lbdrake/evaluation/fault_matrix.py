@@ -158,11 +158,15 @@ def matrix_trials(file_dir: Path | None = None) -> list:
                                          start_s=t0),
                              measure=matrix_measure))
     t0, length = GARAGE_LONG_BLACKOUT
-    out.append(Trial(key=f"garage/lidar_blackout_{t0:g}s_for_{length:g}s", file=str(d / GARAGE), scenario=GARAGE_DRIVE,
-                     overrides=(*garage, GARAGE_FAULTS[0].yaml(t0, length)),
-                     header=dict(site="garage", policy="onboard", fault=f"lidar blackout {length:g} s",
-                                 start=f"{t0:g} s", start_s=t0),
-                     measure=matrix_measure))
+    for grade in (None, "consumer"):          # the drive's tactical IMU, and a consumer MEMS one
+        imu = () if grade is None else (f"ego.imu.grade: {grade}",)
+        out.append(Trial(key=f"garage/lidar_blackout_{t0:g}s_for_{length:g}s" + (f"_{grade}_imu" if grade else ""),
+                         file=str(d / GARAGE), scenario=GARAGE_DRIVE,
+                         overrides=(*garage, *imu, GARAGE_FAULTS[0].yaml(t0, length)),
+                         header=dict(site="garage", policy="onboard",
+                                     fault=f"lidar blackout {length:g} s" + (f", {grade} IMU" if grade else ""),
+                                     start=f"{t0:g} s", start_s=t0),
+                         measure=matrix_measure))
     return out
 
 
@@ -282,10 +286,11 @@ def format_matrix(trials: list, records: list[dict]) -> tuple[str, dict]:
         outcome = _verdict(rec) if not ok or rec["collision"] else f"no collision, rmse {rec.get('localization_rmse_m') or 0:.3f} m"
         lines.append(f"{t.header['fault']:<22} {t.header['start']:<6} | {outcome:<26.26} | {num('error_at_start_m'):>9} "
                      f"{num('error_at_end_m'):>8} {num('drift_mps'):>9} | {_detection(rec)}")
-        if ok and t.header["fault"].startswith(("lidar blackout", "scan matcher blackout")) and rec.get("drift_mps") is not None:
+        if (ok and t.header["fault"].startswith(("lidar blackout", "scan matcher blackout")) and "IMU" not in t.header["fault"]
+                and rec.get("drift_mps") is not None):
             drifts.append(rec["drift_mps"])
     if drifts:
         lines += ["", f"INS-only drift while the lidar or the scan matcher is silent: {np.mean(drifts):+.3f} m per "
-                  f"second of blackout (mean of {len(drifts)}, max {max(drifts):+.3f}; growth of the horizontal error "
-                  f"over the window / its length)."]
+                  f"second of blackout with the drive's tactical IMU (mean of {len(drifts)}, max {max(drifts):+.3f}; "
+                  f"growth of the horizontal error over the window / its length)."]
     return "\n".join(lines), totals

@@ -30,7 +30,8 @@ def test_the_plan_runs_every_fault_each_policy_has_a_producer_for():
         assert len(rows) == 1 + 3 * n                # the fault-free run and three starts per fault
     assert len({t.key for t in trials}) == len(trials)
     garage = [t for t in trials if t.header["site"] == "garage"]
-    assert {t.header["fault"] for t in garage} == ({"no fault", f"lidar blackout {fm.GARAGE_LONG_BLACKOUT[1]:g} s"}
+    long = f"lidar blackout {fm.GARAGE_LONG_BLACKOUT[1]:g} s"
+    assert {t.header["fault"] for t in garage} == ({"no fault", long, long + ", consumer IMU"}
                                                    | {f.label for f in fm.GARAGE_FAULTS})
     # Every fault lasts LENGTH_S from its start.
     t = next(t for t in corner if t.key == "blind_corner/connected/v2i_outage_at")
