@@ -272,11 +272,11 @@ def format_matrix(trials: list, records: list[dict]) -> tuple[str, dict]:
     lines += ["", f"{totals['runs']} runs: {totals['collisions']} collisions, {totals['avoidable_collisions']} of them "
               f"avoidable by physics once the fault began ({totals['cautious_avoidable_collisions']} for "
               f"connected_cautious); {totals['errors']} errors.", ""]
-    ghead = f"{'fault':<22} {'start':<6} | {'outcome':<26} | {'err start':>9} {'err end':>8} {'drift m/s':>9} | detected"
+    ghead = f"{'fault':<33} {'start':<6} | {'outcome':<26} | {'err start':>9} {'err end':>8} {'drift m/s':>9} | detected"
     lines += [f"Car-park drive (garage_drive, {GARAGE_DURATION_S:g} s, EKF), each fault for {LENGTH_S:g} s unless named; "
               f"horizontal EKF error at the fault's start and end (m):", "",
               ghead, "-" * len(ghead)]
-    drifts = []
+    drifts = {}
     for t in trials:
         if t.header["site"] != "garage" or t.key not in by:
             continue
@@ -284,13 +284,14 @@ def format_matrix(trials: list, records: list[dict]) -> tuple[str, dict]:
         ok = rec.get("status") == "ok"
         num = lambda k: "-" if not ok or rec.get(k) is None else f"{rec[k]:.3f}"
         outcome = _verdict(rec) if not ok or rec["collision"] else f"no collision, rmse {rec.get('localization_rmse_m') or 0:.3f} m"
-        lines.append(f"{t.header['fault']:<22} {t.header['start']:<6} | {outcome:<26.26} | {num('error_at_start_m'):>9} "
+        lines.append(f"{t.header['fault']:<33} {t.header['start']:<6} | {outcome:<26.26} | {num('error_at_start_m'):>9} "
                      f"{num('error_at_end_m'):>8} {num('drift_mps'):>9} | {_detection(rec)}")
-        if (ok and t.header["fault"].startswith(("lidar blackout", "scan matcher blackout")) and "IMU" not in t.header["fault"]
-                and rec.get("drift_mps") is not None):
-            drifts.append(rec["drift_mps"])
+        if ok and t.header["fault"].startswith(("lidar blackout", "scan matcher blackout")) and rec.get("drift_mps") is not None:
+            grade = "consumer" if "consumer IMU" in t.header["fault"] else "tactical"
+            drifts.setdefault(grade, []).append(rec["drift_mps"])
     if drifts:
-        lines += ["", f"INS-only drift while the lidar or the scan matcher is silent: {np.mean(drifts):+.3f} m per "
-                  f"second of blackout with the drive's tactical IMU (mean of {len(drifts)}, max {max(drifts):+.3f}; "
-                  f"growth of the horizontal error over the window / its length)."]
+        lines += ["", "INS-only drift while the lidar or the scan matcher is silent (growth of the horizontal error "
+                  "over the window / its length): " + "; ".join(
+                      f"{grade} IMU {np.mean(v):+.3f} m per second of blackout (mean of {len(v)}, max {max(v):+.3f})"
+                      for grade, v in drifts.items()) + "."]
     return "\n".join(lines), totals
