@@ -244,6 +244,35 @@ def _detection(rec: dict) -> str:
     return f"{f['detected_s']:.2f} s ({how})" + ("" if reacted is None else f", reacted {reacted:.2f} s")
 
 
+def _summary(trials, by, cells) -> list[str]:
+    """Per fault (rows) and policy (columns): collisions / runs, with how many physics allowed
+    avoiding ("3/3 (0 av.)": three collisions, none avoidable), and how the fault was detected."""
+    faults = list(dict.fromkeys(t.header["fault"] for t in trials if t.header["site"] == "blind_corner"))
+    head = f"{'fault (x before, at, after)':<28}" + "".join(f" {p:>20}" for p in POLICIES) + "  detected by"
+    out = ["Collisions / runs (how many of them avoidable by physics once the fault began):", "", head,
+           "-" * len(head)]
+    for fault in faults:
+        row = f"{fault:<28}"
+        how = []
+        for p in POLICIES:
+            c = cells.get((fault, p))
+            if not c:
+                row += f" {'n/a':>20}"
+                continue
+            hits = sum(h for h, _, _ in c)
+            avoid = sum(h and a for h, a, _ in c)
+            row += f" {f'{hits}/{len(c)} ({avoid} av.)':>20}"
+            for _, _, rec in c:
+                f = (rec.get("faults") or [None])[0]
+                if f and f.get("detected_s") is not None:
+                    name = (f.get("detection") or "").split(":")[0].split(" (")[0]
+                    name = "its stamps stand still (logs)" if "stopped advancing" in name else name
+                    if name not in how:
+                        how.append(name)
+        out.append(row + "  " + (" / ".join(how) or "-"))
+    return out
+
+
 def format_matrix(trials: list, records: list[dict]) -> tuple[str, dict]:
     """The blind-corner table (collisions, physics, detection) and the garage table (drift)."""
     by = {t.key: r for t, r in zip(trials, records)}
@@ -252,6 +281,7 @@ def format_matrix(trials: list, records: list[dict]) -> tuple[str, dict]:
              f"{LENGTH_S:g} s from: " + ", ".join(f"{k} {v:.3f} s" for k, v in start_times().items()), "",
              head, "-" * len(head)]
     totals = dict(runs=0, collisions=0, avoidable_collisions=0, cautious_avoidable_collisions=0, errors=0)
+    cells = {}
     for t in trials:
         if t.header["site"] != "blind_corner" or t.key not in by:
             continue
@@ -267,11 +297,13 @@ def format_matrix(trials: list, records: list[dict]) -> tuple[str, dict]:
         phys = "-" if exp is None else (exp.why if exp.avoidable or exp.why.startswith("unavoidable")
                                          else "unavoidable: " + exp.why)
         flag = "  <- avoidable collision" if hit and avoidable else ""
+        cells.setdefault((t.header["fault"], t.header["policy"]), []).append((hit, avoidable, rec))
         lines.append(f"{t.header['fault']:<22} {t.header['start']:<6} {t.header['policy']:<18} {phys:<34.34} | "
                      f"{_verdict(rec):<26.26} | {_detection(rec)}{flag}")
     lines += ["", f"{totals['runs']} runs: {totals['collisions']} collisions, {totals['avoidable_collisions']} of them "
               f"avoidable by physics once the fault began ({totals['cautious_avoidable_collisions']} for "
               f"connected_cautious); {totals['errors']} errors.", ""]
+    lines = _summary(trials, by, cells) + [""] + lines
     ghead = f"{'fault':<33} {'start':<6} | {'outcome':<26} | {'err start':>9} {'err end':>8} {'drift m/s':>9} | detected"
     lines += [f"Car-park drive (garage_drive, {GARAGE_DURATION_S:g} s, EKF), each fault for {LENGTH_S:g} s unless named; "
               f"horizontal EKF error at the fault's start and end (m):", "",
