@@ -90,16 +90,56 @@ def _max_jobs() -> int:
     return JOBS_PER_CPU * (os.cpu_count() or 1)
 
 
-def private_meshcat(host: str = "localhost"):
-    """Drake's Meshcat, which records the replay and always runs a web server: bound to the
-    loopback interface unless the user names another (``--meshcat-host``, warned about: Meshcat
-    has no authentication, anyone who reaches the port sees and drives the scene)."""
+def private_meshcat(host: str = "localhost", live: bool = True):
+    """Drake's Meshcat, which records the replay and always runs a web server. Live (``--meshcat``):
+    bound to the loopback interface unless the user names another (``--meshcat-host``, warned
+    about: Meshcat has no authentication, anyone who reaches the port sees and drives the scene).
+    Only recording the replay: its server is started inside a network namespace of its own where
+    the OS allows it (``_in_private_network``), so nothing on this machine or beyond can reach it
+    and no socket shows; elsewhere on the loopback interface."""
     from pydrake.geometry import Meshcat, MeshcatParams
 
     if host not in ("localhost", "127.0.0.1", "::1"):
         print(f"warning: Meshcat on '{host}' is reachable from other machines without authentication",
               file=sys.stderr, flush=True)
-    return Meshcat(MeshcatParams(host=host))
+    make = lambda: Meshcat(MeshcatParams(host=host))
+    if not live:
+        meshcat = _in_private_network(make)
+        if meshcat is not None:
+            return meshcat
+    return make()
+
+
+# linux/sched.h
+_CLONE_NEWNET = 0x40000000
+
+
+def _in_private_network(make):
+    """``make()`` with the calling thread moved into a new, empty network namespace, then moved
+    back: the threads ``make`` starts (Meshcat's web server) stay in the private one, the caller
+    does not. None, without calling ``make``, where the OS refuses (unshare needs CAP_SYS_ADMIN:
+    root, or a container that grants it)."""
+    import ctypes
+    import ctypes.util
+
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or None, use_errno=True)
+        own = os.open("/proc/thread-self/ns/net", os.O_RDONLY)
+    except OSError:
+        return None
+    try:
+        if libc.unshare(_CLONE_NEWNET) != 0:
+            return None
+        try:
+            return make()
+        finally:
+            if libc.setns(own, _CLONE_NEWNET) != 0:       # would leave this thread cut off: say so
+                raise OSError(ctypes.get_errno(), "could not return to the network namespace after "
+                                                  "starting the replay recorder")
+    finally:
+        os.close(own)
 
 
 def _run(args) -> int:
@@ -108,7 +148,7 @@ def _run(args) -> int:
     scenario = load_scenario(args.file, args.scenario, args.overrides)
     out = Path(args.out or Path("out") / args.scenario)
     _writable_folder("--out", out)
-    meshcat = private_meshcat(args.meshcat_host if args.meshcat else "localhost")
+    meshcat = private_meshcat(args.meshcat_host if args.meshcat else "localhost", live=args.meshcat)
     if args.meshcat:
         print(f"Meshcat live at {meshcat.web_url()} (simulating in real time)", flush=True)
     result = simulate(scenario, name=args.scenario, meshcat=meshcat, record=True,
