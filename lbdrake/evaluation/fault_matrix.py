@@ -12,7 +12,8 @@ controller (the connected stack's pipeline latency, lbdrake/analysis/feasibility
 for the onboard policies) are not run.
 
 Physics per run (``expect_under_fault``): the feasibility analysis with the faulted channel's
-data withheld in the window (a lidar or stereo blackout or freeze: that channel; a pole-camera
+data withheld in the window (a stereo blackout or freeze: the stereo camera's; a lidar one: the
+lidar's and the stereo camera's, whose points reach the detector with the scans; a pole-camera
 fault or a link outage or freeze: the pole camera's), so "avoidable" means some remaining
 channel still shows the agent in time to stop short, clear or let it pass. For the cautious
 ``connected_cautious`` -- which promises to treat missing V2I data as a hidden agent -- it is also
@@ -84,8 +85,11 @@ GARAGE_FAULTS = (
     MatrixFault("GNSS blackout", "gnss", "blackout"),
 )
 CONNECTED_ONLY = ("pole_camera", "v2i")
-# Which perception channel (feasibility.py's names) a fault's target withholds.
-WITHHELD_CHANNEL = {"lidar": "lidar", "stereo": "stereo", "pole_camera": "pole_camera", "v2i": "pole_camera"}
+# Which perception channels (feasibility.py's names) a fault's target withholds: the stereo
+# points reach the detector with the lidar's scans (lidar_stereo_fusion.py), so a silent lidar
+# silences both.
+WITHHELD_CHANNELS = {"lidar": ("lidar", "stereo"), "stereo": ("stereo",), "pole_camera": ("pole_camera",),
+                     "v2i": ("pole_camera",)}
 
 
 def start_times(file: Path | None = None) -> dict[str, float]:
@@ -190,13 +194,13 @@ def expect_under_fault(file: str, scenario: str, overrides) -> FaultExpectation 
         return None
     case = case_of(s)
     fault = s.faults[0] if s.faults else None
-    channel = WITHHELD_CHANNEL.get(fault.target) if fault is not None else None
-    if channel is not None:
-        case = dc.replace(case, outages={channel: ((fault.start_s, fault.end_s),)})
+    channels = WITHHELD_CHANNELS.get(fault.target, ()) if fault is not None else ()
+    if channels:
+        case = dc.replace(case, outages={c: ((fault.start_s, fault.end_s),) for c in channels})
     e = expect(case)
     if e.avoidable:
         return FaultExpectation(True, e.summary)
-    if s.policy == "connected_cautious" and channel == "pole_camera":
+    if s.policy == "connected_cautious" and "pole_camera" in channels:
         notice = fault.start_s + 1.0 / s.v2i.rate_hz
         need = case.stopping_distance_m + case.stop_margin_m
         room = min(a.conflict.zone_near_x_m for a in e.agents) - float(case.rover.front_x(notice))
