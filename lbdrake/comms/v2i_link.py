@@ -135,8 +135,9 @@ class V2iLink(LeafSystem):
                 continue              # the receiver hands on what it had
             if cap > capture:
                 received, capture = tracks, cap
-            else:
+            elif cap > -np.inf:
                 stale += 1            # overtaken by a newer message: older data is ignored
+            # (a message carrying no data at all, sent before the camera's first frame, is neither)
         slot.set_value(dc.replace(s, in_flight=rest, received=received, received_capture=capture,
                                   delivered=s.delivered + len(due), stale_arrivals=stale))
 

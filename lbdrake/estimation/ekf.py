@@ -234,48 +234,54 @@ class Ekf(LeafSystem):
 
     # -- update --------------------------------------------------------------------------------------
 
+    def _propagate(self, x, P, imu, t):
+        """The IMU mechanization from the state's time up to t (returns x, P)."""
+        cfg = self._config
+        # The update at t integrates the newest IMU sample (taken at t - dt) from the state's
+        # time up to t, so the estimate refers to now (before the first sample it waits).
+        dt = t - x[L.time]
+        R = self.rotation(x)
+        silent = t - imu[6] > IMU_SILENT_PERIODS * self._dt if imu[6] >= 0 else t > IMU_SILENT_PERIODS * self._dt
+        if not (dt > 0 and (imu[6] >= 0 or silent)):
+            return x, P
+        if imu[6] >= 0:
+            f = imu[0:3] - x[L.ba]
+            w = imu[3:6] - x[L.bg]
+        else:
+            # No sample at all yet, long after the first was due (an IMU silent from the
+            # start): coast at constant velocity and attitude, the covariance growing, so
+            # that the scan matches can take over instead of being gated by a filter that
+            # thinks it stands still where it started.
+            f, w = R.T @ np.array([0.0, 0.0, G]), np.zeros(3)
+        # Specific force rotated with the mid-step attitude: plain Euler would leave the
+        # velocity of a turning vehicle a constant half step behind its heading.
+        a_W = R @ so3_exp(0.5 * w * dt) @ f + np.array([0.0, 0.0, -G])
+        x[L.p] += x[L.v] * dt + 0.5 * a_W * dt * dt
+        x[L.v] += a_W * dt
+        R_new = R @ so3_exp(w * dt)
+        x[L.q] = RotationMatrix(R_new).ToQuaternion().wxyz()
+        Phi = np.eye(15)
+        Phi[0:3, 3:6] = np.eye(3) * dt
+        Phi[3:6, 6:9] = -R @ skew(f) * dt
+        Phi[3:6, 9:12] = -R * dt
+        Phi[6:9, 6:9] = so3_exp(-w * dt)
+        Phi[6:9, 12:15] = -np.eye(3) * dt
+        Q = self._Q * (dt / self._dt)
+        if silent:
+            Q = Q.copy()
+            Q[3:6, 3:6] += np.eye(3) * cfg.silent_imu_accel_sigma_mps2 ** 2 * dt
+            Q[6:9, 6:9] += np.eye(3) * cfg.silent_imu_gyro_sigma_radps ** 2 * dt
+        x[L.last_imu] = imu[6]
+        x[L.time] = t
+        return x, Phi @ P @ Phi.T + Q
+
     def _update(self, context, discrete_state):
         cfg = self._config
         x = context.get_discrete_state(self._xd).get_value().copy()
         P = x[L.P].reshape(15, 15)
         t = context.get_time()
         imu = self._imu.Eval(context)
-        # The update at t integrates the newest IMU sample (taken at t - dt) from the state's
-        # time up to t, so the estimate refers to now (before the first sample it waits).
-        dt = t - x[L.time]
-        R = self.rotation(x)
-        silent = t - imu[6] > IMU_SILENT_PERIODS * self._dt if imu[6] >= 0 else t > IMU_SILENT_PERIODS * self._dt
-        if dt > 0 and (imu[6] >= 0 or silent):
-            if imu[6] >= 0:
-                f = imu[0:3] - x[L.ba]
-                w = imu[3:6] - x[L.bg]
-            else:
-                # No sample at all yet, long after the first was due (an IMU silent from the
-                # start): coast at constant velocity and attitude, the covariance growing, so
-                # that the scan matches can take over instead of being gated by a filter that
-                # thinks it stands still where it started.
-                f, w = R.T @ np.array([0.0, 0.0, G]), np.zeros(3)
-            # Specific force rotated with the mid-step attitude: plain Euler would leave the
-            # velocity of a turning vehicle a constant half step behind its heading.
-            a_W = R @ so3_exp(0.5 * w * dt) @ f + np.array([0.0, 0.0, -G])
-            x[L.p] += x[L.v] * dt + 0.5 * a_W * dt * dt
-            x[L.v] += a_W * dt
-            R_new = R @ so3_exp(w * dt)
-            x[L.q] = RotationMatrix(R_new).ToQuaternion().wxyz()
-            Phi = np.eye(15)
-            Phi[0:3, 3:6] = np.eye(3) * dt
-            Phi[3:6, 6:9] = -R @ skew(f) * dt
-            Phi[3:6, 9:12] = -R * dt
-            Phi[6:9, 6:9] = so3_exp(-w * dt)
-            Phi[6:9, 12:15] = -np.eye(3) * dt
-            Q = self._Q * (dt / self._dt)
-            if silent:
-                Q = Q.copy()
-                Q[3:6, 3:6] += np.eye(3) * cfg.silent_imu_accel_sigma_mps2 ** 2 * dt
-                Q[6:9, 6:9] += np.eye(3) * cfg.silent_imu_gyro_sigma_radps ** 2 * dt
-            P = Phi @ P @ Phi.T + Q
-            x[L.last_imu] = imu[6]
-            x[L.time] = t
+        x, P = self._propagate(x, P, imu, t)
         # History of nominal poses for measurements that refer to the past.
         i = int(x[L.hist_i]) % _HIST
         h = x[L.hist].reshape(_HIST, 8)

@@ -74,6 +74,7 @@ def test_data_age_counts_from_the_tracks_capture_not_from_the_send():
     # such messages arrive.
     t, stats = _link(V2iConfig(rate_hz=1 / period, latency_s=latency), 2.0, ages=())
     assert np.isinf(stats.data_age_s).all() and stats.delivered[-1] > 10
+    assert stats.stale_arrivals[-1] == 0             # no data is not old data
     # An empty list stamped with its frame's capture time (the camera detector's, the oracle's)
     # carries that age: a camera frozen on an empty frame shows as old data, not fresh.
     t, stats = _link(V2iConfig(rate_hz=1 / period, latency_s=latency), 2.0, ages=(), list_age=0.4)
