@@ -30,7 +30,7 @@ INS-only drift of a lidar or scan-matcher blackout).
 from __future__ import annotations
 
 import dataclasses as dc
-import math
+import functools
 from pathlib import Path
 
 import numpy as np
@@ -92,8 +92,10 @@ WITHHELD_CHANNELS = {"lidar": ("lidar", "stereo"), "stereo": ("stereo",), "pole_
                      "v2i": ("pole_camera",)}
 
 
+@functools.lru_cache(maxsize=None)
 def start_times(file: Path | None = None) -> dict[str, float]:
-    """``before``, ``at`` and ``after`` on condition 3, from the connected stack's physics."""
+    """``before``, ``at`` and ``after`` on condition 3, from the connected stack's physics
+    (computed once per file and process; do not change the returned dict)."""
     from lbdrake.analysis.feasibility import expect_case
     from lbdrake.scenario import load_scenario
 

@@ -20,6 +20,26 @@ SDFS = sorted(MODELS.glob("*.sdf"))
 SCENARIOS = [(f, n) for f in sorted(DIAGRAMS.glob("*.yaml")) for n in scenario_names(f)]
 
 
+def _runs():
+    """The scenarios the build-and-run test runs: every one, except that of the scenario
+    family's cases that differ only in their policy one runs (a connected one where there is,
+    the costliest path: pole camera, calibration, link); every case loads (below), and the
+    policies run in closed loop in tests/closed_loop and tests/evaluation/test_family.py."""
+    from lbdrake.evaluation.family import CASES, FAMILY_FILE
+
+    policy = {c.name: c.policy for c in CASES}
+    groups = {}
+    for f, n in SCENARIOS:
+        key = (f, n[:-len(policy[n]) - 1]) if f.name == FAMILY_FILE and n in policy else (f, n)
+        groups.setdefault(key, []).append((f, n))
+    return [max(g, key=lambda fn: policy.get(fn[1], "").startswith("connected")) for g in groups.values()]
+
+
+@pytest.mark.parametrize("file,name", SCENARIOS, ids=lambda x: getattr(x, "stem", x))
+def test_every_scenario_loads(file, name):
+    assert load_scenario(file, name).ego.cruise_speed_mps >= 0
+
+
 def _model(sdf):
     # Drake's extension elements (<drake:...>) use a prefix the files do not declare.
     text = sdf.read_text().replace("<drake:", "<drake_").replace("</drake:", "</drake_")
@@ -125,7 +145,7 @@ def test_rover_and_rc_car_sizes_follow_seed_003():
     assert _floats(mount.find("pose").text) == pytest.approx([*MountConfig().xyz, *MountConfig().rpy_deg])
 
 
-@pytest.mark.parametrize("file,name", SCENARIOS, ids=lambda x: getattr(x, "stem", x))
+@pytest.mark.parametrize("file,name", _runs(), ids=lambda x: getattr(x, "stem", x))
 def test_scenario_builds_and_runs_short(file, name):
     # The production scenario files themselves: every one loads, builds and runs.
     scenario = load_scenario(file, name, ["simulation.duration_s: 0.3"])
