@@ -25,6 +25,7 @@ reproduce and sweep share one trial engine (lbdrake/evaluation/trials.py).
 from __future__ import annotations
 
 import argparse
+import logging
 import math
 import os
 import sys
@@ -104,9 +105,14 @@ def private_meshcat(host: str = "localhost", live: bool = True):
               file=sys.stderr, flush=True)
     make = lambda: Meshcat(MeshcatParams(host=host))
     if not live:
-        meshcat = _in_private_network(make)
-        if meshcat is not None:
-            return meshcat
+        # Its "listening at http://..." line would name a server nobody can, or need, reach.
+        log = logging.getLogger("drake")
+        level = log.level
+        log.setLevel(max(level, logging.WARNING))
+        try:
+            return _in_private_network(make) or make()
+        finally:
+            log.setLevel(level)
     return make()
 
 

@@ -35,6 +35,7 @@ def _addresses_while_running(args, tmp_path) -> set[str]:
     finally:
         out, err = proc.communicate(timeout=300)
     assert proc.returncode == 0, err
+    _addresses_while_running.output = out + err
     return seen
 
 
@@ -78,6 +79,8 @@ def test_run_without_meshcat_shows_no_listening_socket(tmp_path):
     else:
         assert all(a.startswith("127.0.0.1:") or a.startswith("[::1]:") for a in seen), seen
     assert (tmp_path / "run" / "replay.html").stat().st_size > 10_000
+    # Nor does it name a server URL nobody needs (the recorder's).
+    assert "Meshcat listening" not in _addresses_while_running.output
 
 
 def test_live_meshcat_is_on_loopback_unless_another_host_is_named(tmp_path):
