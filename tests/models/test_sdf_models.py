@@ -22,9 +22,10 @@ SCENARIOS = [(f, n) for f in sorted(DIAGRAMS.glob("*.yaml")) for n in scenario_n
 
 def _runs():
     """The scenarios the build-and-run test runs: every one, except that of the scenario
-    family's cases that differ only in their policy one runs (a connected one where there is,
-    the costliest path: pole camera, calibration, link); every case loads (below), and the
-    policies run in closed loop in tests/closed_loop and tests/evaluation/test_family.py."""
+    family's cases that differ only in their policy one runs (an onboard one where there is:
+    the pole camera's calibration on the generated worlds is tested in tests/perception, the
+    connected policies in closed loop in tests/closed_loop and tests/evaluation/test_family.py);
+    every case loads (below)."""
     from lbdrake.evaluation.family import CASES, FAMILY_FILE
 
     policy = {c.name: c.policy for c in CASES}
@@ -32,7 +33,7 @@ def _runs():
     for f, n in SCENARIOS:
         key = (f, n[:-len(policy[n]) - 1]) if f.name == FAMILY_FILE and n in policy else (f, n)
         groups.setdefault(key, []).append((f, n))
-    return [max(g, key=lambda fn: policy.get(fn[1], "").startswith("connected")) for g in groups.values()]
+    return [min(g, key=lambda fn: policy.get(fn[1], "").startswith("connected")) for g in groups.values()]
 
 
 @pytest.mark.parametrize("file,name", SCENARIOS, ids=lambda x: getattr(x, "stem", x))
