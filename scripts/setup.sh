@@ -1,11 +1,11 @@
 #!/usr/bin/env bash
 # Installs what a fresh Debian machine lacks for lbdrake: system libraries (Open3D/VTK need
-# libusb, GL and EGL; the browser test needs Chromium; `lbdrake diagram` needs Graphviz), then
-# a virtual environment at .venv with lbdrake and its Python dependencies.
+# libusb, GL and EGL; the browser test needs Chromium; `lbdrake diagram` needs Graphviz; the
+# Meshcat privacy test reads the listening sockets with iproute2's ss), then a virtual environment at .venv with lbdrake and its Python dependencies.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-debs=(libusb-1.0-0 libgl1 libegl1 chromium graphviz python3-venv)
+debs=(libusb-1.0-0 libgl1 libegl1 chromium graphviz python3-venv iproute2)
 missing=()
 for pkg in "${debs[@]}"; do
   dpkg-query -W -f='${Status}' "$pkg" 2>/dev/null | grep -q "install ok installed" || missing+=("$pkg")
