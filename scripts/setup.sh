@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Installs what a fresh Debian machine lacks for lbdrake: system libraries (Open3D/VTK need
 # libusb, GL and EGL; the browser test needs Chromium; `lbdrake diagram` needs Graphviz; the
-# Meshcat privacy test reads the listening sockets with iproute2's ss), then a virtual environment at .venv with lbdrake and its Python dependencies.
+# Meshcat privacy test reads the listening sockets with iproute2's ss), then a virtual
+# environment at .venv with lbdrake and its Python dependencies.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
