@@ -46,6 +46,7 @@ import numpy as np
 from lbdrake.analysis.model_boxes import BodyExtent, Box, model_boxes, read_boxes
 from lbdrake.analysis.motion import AgentMotion, RoverMotion, agent_arc_lengths, braking_travel
 from lbdrake.analysis.visibility import CameraRule, LidarRule, Occluders, View
+from lbdrake.builder import oracle_config
 from lbdrake.control.path import Path
 from lbdrake.control.policy import Policy
 from lbdrake.geometry.camera import camera_rotation
@@ -467,7 +468,7 @@ def channel_latencies(scenario) -> dict[str, Latency]:
     cam = s.infrastructure_camera
     v2i = [("V2I message period", 1.0 / s.v2i.rate_hz), ("V2I latency", s.v2i.latency_s + s.v2i.jitter_s)]
     if s.perception_source == "oracle":
-        oracle = s.oracle.resolved(s.ego.lidars[0].resolved().rotation_rate_hz, s.obstacle_detector)
+        oracle = oracle_config(s)
         onboard = Latency((("capture period", 1.0 / oracle.onboard_rate_hz),
                            ("onboard latency", oracle.onboard_latency_s), control))
         return {"lidar": onboard, "stereo": onboard,
@@ -475,7 +476,7 @@ def channel_latencies(scenario) -> dict[str, Latency]:
                                         ("camera processing", s.oracle.camera_processing_s), *v2i, control))}
     scan = 1.0 / s.ego.lidars[0].resolved().rotation_rate_hz
     det = s.obstacle_detector
-    confirm = ("track confirmation", (det.tracker.confirm_hits - 1 + det.tracker.velocity_checks) * scan)
+    confirm = ("track confirmation", det.tracker.detections_to_trust * scan)
     processing = ("detector processing", det.processing_latency_s)
     cam_det = cam.detector
     return {"lidar": Latency((("scan completes", scan), confirm, processing, control)),

@@ -104,8 +104,9 @@ def start_times(file: Path | None = None) -> dict[str, float]:
     return {"before": 0.0, "at": round(known, 3), "after": round(known + AFTER_S, 3)}
 
 
-def _drift(result) -> dict:
-    """Growth of the EKF's horizontal error over the fault window, per second of it."""
+def matrix_measure(result) -> dict:
+    """A run's extra record fields: the growth of the EKF's horizontal error over the fault
+    window, per second of it."""
     from lbdrake.estimation.accuracy import errors
 
     if "ekf_pose" not in result.series or not result.built.scenario.faults:
@@ -121,10 +122,6 @@ def _drift(result) -> dict:
     return dict(error_at_start_m=float(horizontal[ia]), error_at_end_m=float(horizontal[ib]),
                 error_peak_2s_after_m=float(after.max()) if len(after) else None,
                 drift_mps=float((horizontal[ib] - horizontal[ia]) / (b - a)))
-
-
-def matrix_measure(result) -> dict:
-    return _drift(result)
 
 
 def matrix_trials(file_dir: Path | None = None) -> list:

@@ -67,9 +67,8 @@ class OracleConfig:
         """This config with the onboard pipeline's 0s replaced by the sensor stack's (the first
         lidar's scan rate ``lidar_rate_hz``; the ObstacleDetectorConfig ``detector``)."""
         rate = self.onboard_rate_hz or lidar_rate_hz
-        trk = detector.tracker
         latency = self.onboard_latency_s or (detector.processing_latency_s
-                                             + (trk.confirm_hits - 1 + trk.velocity_checks) / lidar_rate_hz)
+                                             + detector.tracker.detections_to_trust / lidar_rate_hz)
         return dc.replace(self, onboard_rate_hz=rate, onboard_latency_s=latency)
 
     def validate(self, prefix: str = "oracle") -> None:
@@ -268,10 +267,8 @@ class OraclePerception(LeafSystem):
     def _stereo_fov(self, d_C, dist):
         """Inside the stereo camera's frustum and depth range (camera frame: z forward)."""
         z = d_C[:, 2]
-        zs = np.maximum(z, 1e-9)
-        tan_h, tan_v = self._stereo_tan
-        return ((z >= self._stereo.min_depth_m) & (z <= self._stereo.max_depth_m)
-                & (np.abs(d_C[:, 0] / zs) <= tan_h) & (np.abs(d_C[:, 1] / zs) <= tan_v))
+        return (_in_frustum(d_C, *self._stereo_tan) & (z >= self._stereo.min_depth_m)
+                & (z <= self._stereo.max_depth_m))
 
     def _stereo_sees(self, X_WB: RigidTransform, poses, query) -> dict:
         """Target id -> whether the stereo camera sees a point of that moving body above the
@@ -284,10 +281,7 @@ class OraclePerception(LeafSystem):
         return {t.id: bool(np.any(seen & (p[:, 2] >= cut))) for t, (p, seen) in zip(self._dynamic_targets, per_target)}
 
     def _camera_fov(self, d_C, dist):
-        z = d_C[:, 2]
-        zs = np.maximum(z, 1e-9)
-        return ((z > 0) & (np.abs(d_C[:, 0] / zs) <= self._tan_h) & (np.abs(d_C[:, 1] / zs) <= self._tan_v)
-                & (dist <= self._camera.max_range_m))
+        return _in_frustum(d_C, self._tan_h, self._tan_v) & (dist <= self._camera.max_range_m)
 
     def _report(self, targets, flags, query, velocities, source, t) -> tuple:
         out = []
@@ -398,6 +392,14 @@ class OraclePerception(LeafSystem):
             seen.update(ids)
         flags = [1.0 if t.id in seen else 0.0 for t in self._dynamic_targets]
         output.SetFromVector(flags if flags else [0.0])
+
+
+def _in_frustum(d_C: np.ndarray, tan_h: float, tan_v: float) -> np.ndarray:
+    """Per direction (N, 3) in a camera frame C (x right, y down, z forward): in front of the
+    camera and inside its horizontal and vertical field of view (tangents of the half angles)."""
+    z = d_C[:, 2]
+    zs = np.maximum(z, 1e-9)
+    return (z > 0) & (np.abs(d_C[:, 0] / zs) <= tan_h) & (np.abs(d_C[:, 1] / zs) <= tan_v)
 
 
 def _yaw_of(X: RigidTransform) -> float:

@@ -39,6 +39,12 @@ class TrackerConfig:
     # A track is deleted after this long without a detection.
     max_coast_s: float = 1.0
 
+    @property
+    def detections_to_trust(self) -> int:
+        """Detections after the first before a track's velocity is trusted: what its pipeline's
+        latency counts in sensor periods."""
+        return self.confirm_hits - 1 + self.velocity_checks
+
 
 @dc.dataclass(frozen=True)
 class Track:

@@ -10,6 +10,7 @@ from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import LeafSystem
 
 from lbdrake.control.collision_aware_controller import ControllerStatus, Mode
+from lbdrake.faults.timeline import active
 from lbdrake.messages import ObstacleList
 from lbdrake.messages import LidarScan, colour_points
 
@@ -218,7 +219,7 @@ class FaultVisualizer(LeafSystem):
     """The scenario's fault timeline in the replay: per fault, a marker named after it
     (``/faults/<k>_<target>_<kind>``, so Meshcat's scene tree says which) in its target's colour,
     shown while the fault lasts -- over the rover for its own producers, on the pole for the
-    pole camera and the link (there, a line from the pole to the rover too)."""
+    pole camera and the link."""
 
     def __init__(self, meshcat: Meshcat, period_s: float, faults, camera_position=None, prefix: str = "/faults"):
         super().__init__()
@@ -228,7 +229,7 @@ class FaultVisualizer(LeafSystem):
         self._paths = [f"{prefix}/{k}_{f.target}_{f.kind}" for k, f in enumerate(self._faults)]
         self._pole = None if camera_position is None else np.asarray(camera_position, float)
         self._ego = self.DeclareVectorInputPort("ego_state", 6)
-        for k, (f, path) in enumerate(zip(self._faults, self._paths)):
+        for f, path in zip(self._faults, self._paths):
             meshcat.SetObject(path, Box(0.12, 0.12, 0.12), _FAULT_COLOURS[f.target])
             meshcat.SetProperty(path, "visible", False)
         self.DeclarePeriodicPublishEvent(period_s, 0.0, self._publish)
@@ -242,7 +243,7 @@ class FaultVisualizer(LeafSystem):
         x = self._ego.Eval(context)
         m = self._meshcat
         for k, (f, path) in enumerate(zip(self._faults, self._paths)):
-            on = f.start_s <= t < f.end_s
+            on = active([(f.start_s, f.end_s)], t)
             if self._on_pole(f):
                 p = self._pole + [0.0, 0.0, 0.25 + _FAULT_STEP_Z_M * k]
             else:

@@ -5,8 +5,6 @@ not when the corner first uncovers it (issue 13, defect 5)."""
 
 import math
 
-from lbdrake.builder import oracle_config
-
 import numpy as np
 import pytest
 
