@@ -146,11 +146,19 @@ def test_rover_and_rc_car_sizes_follow_seed_003():
     assert _floats(mount.find("pose").text) == pytest.approx([*MountConfig().xyz, *MountConfig().rpy_deg])
 
 
-@pytest.mark.parametrize("file,name", _runs(), ids=lambda x: getattr(x, "stem", x))
-def test_scenario_builds_and_runs_short(file, name):
+def run_short(file, name):
+    """Loads, builds and runs a production scenario for 0.3 s: it must run without collision."""
     # The production scenario files themselves: every one loads, builds and runs.
     scenario = load_scenario(file, name, ["simulation.duration_s: 0.3"])
     result = simulate(scenario, name=name)
     assert result.outcome.sim_time_s == pytest.approx(0.3)
     assert result.outcome.collision is False
     assert result.outcome.scenario == name and result.outcome.end_reason
+
+
+# The family's runs are in test_family_scenarios_run.py: a file of their own, so that the two
+# test workers (which take whole files) share them.
+@pytest.mark.parametrize("file,name", [fn for fn in _runs() if fn[0].name != "scenario_family.yaml"],
+                         ids=lambda x: getattr(x, "stem", x))
+def test_scenario_builds_and_runs_short(file, name):
+    run_short(file, name)
