@@ -44,7 +44,7 @@ import math
 import numpy as np
 from pydrake.common.containers import namedview
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import LeafSystem
+from pydrake.systems.framework import LeafSystem, ValueProducer
 
 from lbdrake.comms.v2i_link import V2iStats
 from lbdrake.control.path import Path, pure_pursuit_steer
@@ -288,6 +288,12 @@ class CollisionAwareController(LeafSystem):
         self._xd = self.DeclareDiscreteState(x0[:])
         # Obstacles remembered from earlier inputs, by (source, id), with their sighting record.
         self._memory = self.DeclareAbstractState(AbstractValue.Make(_Memory()))
+        # The recalled obstacles, computed once per control period: the discrete update (the
+        # decision) and the unrestricted one (the memory) both read them from the same context.
+        self._recalled = self.DeclareCacheEntry(
+            "obstacles recalled and the memory to keep",
+            ValueProducer(allocate=lambda: AbstractValue.Make(([], _Memory())),
+                          calc=lambda context, value: value.set_value(self._recall(context))))
         self.DeclarePeriodicDiscreteUpdateEvent(1.0 / config.rate_hz, 0.0, self._update)
         self.DeclarePeriodicUnrestrictedUpdateEvent(1.0 / config.rate_hz, 0.0, self._remember)
         # Forced versions, for unit tests and stepping by hand.
@@ -556,7 +562,7 @@ class CollisionAwareController(LeafSystem):
         if self._at_rest(o):
             fresh = [q for q in returns if q.stamp > o.stamp]
             origin = self._sensor_origin(context, o.source, fresh)
-            if origin is not None and any(_sight_line_through(origin, q, o) for q in fresh):
+            if origin is not None and _sight_lines_through(origin, fresh, o):
                 return True                                          # the sensor sees through it
         cfg = self._config
         memory = cfg.obstacle_memory_s if (o.static or o.velocity_known) else cfg.unconfirmed_memory_s
@@ -603,14 +609,14 @@ class CollisionAwareController(LeafSystem):
 
 
     def _remember(self, context, state):
-        state.get_mutable_abstract_state(self._memory).set_value(self._recall(context)[1])
+        state.get_mutable_abstract_state(self._memory).set_value(self._recalled.Eval(context)[1])
 
     def _update(self, context, discrete_state):
         cfg = self._config
         x = ControllerState(context.get_discrete_state(self._xd).get_value().copy())
         mode_prev, last_high = int(x.mode), x.last_demanded_s
         px, py, yaw, vx, vy, _ = self._ego_state.Eval(context)
-        obstacles = self._recall(context)[0]
+        obstacles = self._recalled.Eval(context)[0]
         t = context.get_time()
         speed = math.cos(yaw) * vx + math.sin(yaw) * vy
         s_body, _ = self._path.project((px, py))
@@ -737,53 +743,58 @@ def _zone_edge(ds: np.ndarray, g: np.ndarray, k0: int, step: int) -> float:
     return float(ds[a] + (ds[b] - ds[a]) * (0.0 - g[a]) / (g[b] - g[a]))
 
 
-def _sight_line_through(origin, q, r) -> bool:
-    """Does a measured sight line from the sensor at ``origin`` (x, y, z) to the return ``q``
-    pass through obstacle ``r``'s footprint, within its height span, before reaching ``q``?
-    The rays to ``q`` end at its centre and at heights over its z range; returns or obstacles of
-    unknown height (an infinite top) prove nothing."""
-    if not (math.isfinite(q.z_range[1]) and math.isfinite(r.z_range[1])):
+def _sight_lines_through(origin, returns, r) -> bool:
+    """Does a measured sight line from the sensor at ``origin`` (x, y, z) to any of the
+    ``returns`` pass through obstacle ``r``'s footprint, within its height span, before reaching
+    that return? The rays to a return end at its centre and at heights over its z range; returns
+    or obstacles of unknown height (an infinite top) prove nothing. Vectorised over the returns
+    (a scan brings dozens, checked against every remembered obstacle each control period)."""
+    if not math.isfinite(r.z_range[1]):
         return False
+    qs = [q for q in returns if math.isfinite(q.z_range[1])]
+    if not qs:
+        return False
+    p_q = np.array([q.p_W[:2] for q in qs], float)                        # (N, 2)
+    rad = np.array([q.radius for q in qs])
+    zq = np.array([q.z_range for q in qs], float)                          # (N, 2)
     o = np.asarray(origin[:2], float)
-    d = np.asarray(q.p_W, float) - o
-    length = float(np.linalg.norm(d))
-    if length <= q.radius + 1e-9:
-        return False
-    # The segment o + lam d in r's frame, clipped to its rectangle (slabs).
+    d = p_q - o
+    length = np.hypot(d[:, 0], d[:, 1])
+    # The segment o + lam d in r's frame, clipped to its rectangle (slabs), up to q's near side.
     c, s = math.cos(r.yaw), math.sin(r.yaw)
     rot = np.array([[c, s], [-s, c]])
-    a0, a1 = rot @ (o - np.asarray(r.p_W, float)), rot @ d
-    lo, hi = 0.0, 1.0 - q.radius / length                     # up to q's near side
-    for k in range(2):
-        h = r.half_extents[k]
-        if abs(a1[k]) < 1e-12:
-            if abs(a0[k]) > h:
-                return False
-            continue
-        t0, t1 = sorted(((-h - a0[k]) / a1[k], (h - a0[k]) / a1[k]))
-        lo, hi = max(lo, t0), min(hi, t1)
-    if (hi - lo) * length < _MIN_SEE_THROUGH_M:
-        return False
-    # Ray heights at lam: z0 + (zq - z0) lam for zq over q's z range; r spans [bottom, top].
-    z0 = float(origin[2])
-    return _heights_meet(z0, q.z_range, r.z_range, lo, hi)
+    a0, a1 = rot @ (o - np.asarray(r.p_W[:2], float)), d @ rot.T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        lo = np.zeros(len(qs))
+        hi = 1.0 - rad / np.maximum(length, 1e-12)
+        ok = length > rad + 1e-9
+        for k in range(2):
+            h = r.half_extents[k]
+            flat = np.abs(a1[:, k]) < 1e-12
+            ok &= ~(flat & (abs(a0[k]) > h))
+            t0, t1 = (-h - a0[k]) / a1[:, k], (h - a0[k]) / a1[:, k]
+            lo = np.where(flat, lo, np.maximum(lo, np.minimum(t0, t1)))
+            hi = np.where(flat, hi, np.minimum(hi, np.maximum(t0, t1)))
+        ok &= (hi - lo) * length >= _MIN_SEE_THROUGH_M
+        if not ok.any():
+            return False
+        return bool(_heights_meet(float(origin[2]), zq[ok], r.z_range, lo[ok], hi[ok]).any())
 
 
-def _heights_meet(z0: float, zq, zr, lo: float, hi: float) -> bool:
-    """Is there a lam in [lo, hi] and a ray height between z0 + (zq[0] - z0) lam and
-    z0 + (zq[1] - z0) lam that lies within [zr[0], zr[1]]? (Both bounds are linear in lam, so
+def _heights_meet(z0: float, zq, zr, lo, hi) -> np.ndarray:
+    """Per sight line: is there a lam in [lo, hi] and a ray height between z0 + (zq[0] - z0) lam
+    and z0 + (zq[1] - z0) lam that lies within [zr[0], zr[1]]? (Both bounds are linear in lam, so
     checking the interval's ends and the lams where a bound meets zr's ends suffices.)"""
-    cands = [lo, hi]
-    for zb in zq:
-        slope = zb - z0
-        if abs(slope) > 1e-12:
-            cands += [(zr_k - z0) / slope for zr_k in zr]
-    for lam in cands:
-        if lo - 1e-12 <= lam <= hi + 1e-12:
-            a, b = sorted((z0 + (zq[0] - z0) * lam, z0 + (zq[1] - z0) * lam))
-            if a <= zr[1] + 1e-9 and b >= zr[0] - 1e-9:
-                return True
-    return False
+    slope = zq - z0                                                        # (N, 2)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        meet = [(zr_k - z0) / slope[:, b] for b in range(2) for zr_k in zr]
+    cands = np.column_stack([lo, hi] + [np.where(np.abs(slope[:, b]) > 1e-12, m, lo)
+                                        for b, m in zip((0, 0, 1, 1), meet)])   # (N, 6)
+    valid = (cands >= lo[:, None] - 1e-12) & (cands <= hi[:, None] + 1e-12)
+    z_a = z0 + slope[:, :1] * cands
+    z_b = z0 + slope[:, 1:] * cands
+    low, high = np.minimum(z_a, z_b), np.maximum(z_a, z_b)
+    return (valid & (low <= zr[1] + 1e-9) & (high >= zr[0] - 1e-9)).any(axis=1)
 
 
 def _rectangles_overlap(centres, headings, half, c_b, yaw_b, half_b) -> np.ndarray:

@@ -4,8 +4,10 @@ placements of an agent."""
 
 from __future__ import annotations
 
+import hashlib
 import math
 import zlib
+from collections import OrderedDict
 
 import numpy as np
 from pydrake.systems.sensors import RgbdSensor
@@ -16,6 +18,14 @@ from lbdrake.perception.camera_detector import (CameraCalibration, ReadNoise, ap
                                                 fit_mlr, grid_homography, grounded, image_points, to_ground,
                                                 union_box)
 from lbdrake.sensors.infrastructure_camera import camera_pose, intrinsics
+
+# Renders of calibration placements, kept per process: a sweep's trials share a site (the same
+# static scene, camera and agent models) and calibrate it on the same placements, so each
+# worker renders them once. An entry is the patch of the render that differs from the empty
+# scene's, keyed by the empty scene's image, the agent's visual geometry and the placement;
+# the read noise (the trial's seed) is added afterwards, as for a fresh render.
+_PATCHES: OrderedDict = OrderedDict()
+_PATCH_BUDGET_BYTES = 256 * 2 ** 20
 
 
 def calibrate(diagram, sensor: RgbdSensor, plant, cfg, detector_cfg, movers, samples, seed: int) -> CameraCalibration:
@@ -32,14 +42,19 @@ def calibrate(diagram, sensor: RgbdSensor, plant, cfg, detector_cfg, movers, sam
 
     noise = ReadNoise(cfg.noise_sigma, (cfg.height, cfg.width, 3), seed + 1)
 
-    def image(frame: int | None):
-        # As the camera delivers it (a copy: the port's image buffer is reused); ``frame`` picks
-        # the read noise (None: noise-free).
-        return expose(sensor.color_image_output_port().Eval(sensor_context).data, cfg.brightness,
-                      noise.frame(frame) if frame is not None else None)
+    def render():
+        return sensor.color_image_output_port().Eval(sensor_context).data.copy()
+
+    def image(rgba, frame: int | None):
+        # As the camera delivers it; ``frame`` picks the read noise (None: noise-free).
+        return expose(rgba, cfg.brightness, noise.frame(frame) if frame is not None else None)
+
+    empty = render()
+    inspector = sensor.query_object_input_port().Eval(sensor_context).inspector()
+    scene_key = (hashlib.sha1(empty).hexdigest(), empty.shape, tuple(cfg.position), tuple(cfg.look_at), cfg.hfov_deg)
 
     # The background model of the empty junction (noise-free: the mean of many frames).
-    background = image(None)
+    background = image(empty, None)
     X_WC = camera_pose(cfg)
     fx, fy, cx, cy = intrinsics(cfg)
     H, residual = grid_homography(X_WC, fx, fy, cx, cy, tuple(cfg.grid_origin), cfg.grid_size_m, cfg.grid_points,
@@ -50,12 +65,17 @@ def calibrate(diagram, sensor: RgbdSensor, plant, cfg, detector_cfg, movers, sam
                                  raw_error_m=np.nan, corrected_error_m=np.nan, background=background)
     pairs = []
     for joint, centre_B, placements in samples:
+        looks = appearance(plant, inspector, joint)
         for x, y, yaw in placements:
-            joint.set_pose(plant_context, [x, y], yaw)
             # The noise frame follows from the placement, not from the order of the placements.
-            frame = zlib.crc32(f"{x:.6f} {y:.6f} {yaw:.6f}".encode())
-            boxes = detect_blobs(image(frame), background, detector_cfg)
-            joint.set_pose(plant_context, [200.0, 250.0], 0.0)      # out of view again
+            placement = f"{x:.6f} {y:.6f} {yaw:.6f}"
+            key = (scene_key, looks, placement)
+            if key not in _PATCHES:
+                joint.set_pose(plant_context, [x, y], yaw)
+                _keep_patch(key, empty, render())
+                joint.set_pose(plant_context, [200.0, 250.0], 0.0)      # out of view again
+            boxes = detect_blobs(image(_with_patch(empty, _PATCHES[key]), zlib.crc32(placement.encode())),
+                                 background, detector_cfg)
             if not boxes:
                 continue
             # Only this agent is in the scene: all foreground is it (a car's body and cabin, or a
@@ -84,13 +104,51 @@ def calibrate(diagram, sensor: RgbdSensor, plant, cfg, detector_cfg, movers, sam
                              corrected_error_m=err_fit, background=background, samples=len(raw))
 
 
+def appearance(plant, inspector, joint) -> str:
+    """What the camera sees of the body on ``joint``: its visual geometries' shapes, poses and
+    perception properties, as a digest."""
+    h = hashlib.sha1()
+    for gid in plant.GetVisualGeometriesForBody(joint.child_body()):
+        h.update(repr(inspector.GetShape(gid)).encode())
+        h.update(inspector.GetPoseInFrame(gid).GetAsMatrix4().tobytes())
+        props = inspector.GetPerceptionProperties(gid)
+        if props is not None:
+            for group in sorted(props.GetGroupNames()):
+                for name, value in sorted(props.GetPropertiesInGroup(group).items()):
+                    h.update(f"{group}/{name}={value.get_value()!r}".encode())
+    return h.hexdigest()
+
+
+def _keep_patch(key, empty: np.ndarray, rgba: np.ndarray) -> None:
+    """Keeps the box of ``rgba`` that differs from ``empty`` (none: the agent out of sight)."""
+    rows, cols = np.nonzero((rgba != empty).any(axis=2))
+    if len(rows) == 0:
+        patch = (0, 0, rgba[:0, :0].copy())
+    else:
+        r0, c0 = int(rows.min()), int(cols.min())
+        patch = (r0, c0, rgba[r0:int(rows.max()) + 1, c0:int(cols.max()) + 1].copy())
+    _PATCHES[key] = patch
+    while sum(p[2].nbytes for p in _PATCHES.values()) > _PATCH_BUDGET_BYTES and len(_PATCHES) > 1:
+        _PATCHES.popitem(last=False)
+
+
+def _with_patch(empty: np.ndarray, patch) -> np.ndarray:
+    r0, c0, pixels = patch
+    out = empty.copy()
+    out[r0:r0 + pixels.shape[0], c0:c0 + pixels.shape[1]] = pixels
+    return out
+
+
 def calibration_placements(path, cfg, s_from: float = 0.0, step_m: float = 0.5,
                            offsets_m=(-0.4, 0.0, 0.4), margin_px: int = 40) -> list:
     """RC-car placements (x, y, yaw) along its path from arc length ``s_from`` (negative: the
     approach before the path's first point) and beside it, heading down the path, kept where
     the camera sees the ground well inside its image and within its range."""
     out = []
-    for s in np.arange(s_from, path.length + 1e-9, step_m):
+    # On a lattice of step_m from the path's start, so that trials starting their agents at
+    # different places share the site's placements (and their renders).
+    s_first = math.ceil(s_from / step_m - 1e-9) * step_m
+    for s in np.arange(s_first, path.length + 1e-9, step_m):
         p, yaw = path.point_at(s), path.heading_at(s)
         left = np.array([-math.sin(yaw), math.cos(yaw)])
         out.extend((float(q[0]), float(q[1]), yaw) for q in (p + d * left for d in offsets_m))

@@ -59,10 +59,13 @@ def deskew(scan: LidarScan, omega_S: np.ndarray, v_S: np.ndarray) -> LidarScan:
     """The scan with every point moved into the sensor frame at the scan's end."""
     if len(scan) == 0:
         return scan
-    lag = scan.period_s - scan.time.astype(float)            # t_e - t_i >= 0
-    R, t = se3_exp_many(omega_S, v_S, lag)                     # X_{S_i S_e}
-    p = scan.xyz.astype(float) - t
-    p_e = np.einsum("nji,nj->ni", R, p)                        # R^T (p_i - t)
+    # A lidar fires its lasers in groups (a VLP-16 column: 16 points at one time), so the
+    # motion is computed once per distinct firing time.
+    times, group = np.unique(scan.time, return_inverse=True)
+    R, t = se3_exp_many(omega_S, v_S, scan.period_s - times.astype(float))   # X_{S_i S_e}, t_e - t_i >= 0
+    group = group.ravel()
+    p = scan.xyz.astype(float) - t[group]
+    p_e = np.einsum("nji,nj->ni", R[group], p)                 # R^T (p_i - t)
     return dc.replace(scan, xyz=p_e.astype(np.float32))
 
 

@@ -52,3 +52,37 @@ def test_one_calibration_locates_a_walker_and_an_rc_car_alike():
                 assert np.linalg.norm(xy[0] - p) < 0.3, (agent.name, p, xy)
         assert found >= 3, agent.name
         assert math.isfinite(found)
+
+
+def test_a_calibration_from_kept_renders_equals_a_fresh_one(connected_build, monkeypatch):
+    # A sweep's worker calibrates every trial's site from the renders it kept: the result must be
+    # the one fresh renders give, for another seed (the read noise) and another agent start too.
+    import numpy as np
+    from lbdrake.comms.stages import calibrate_pole_camera
+    from lbdrake.perception import camera_calibration
+
+    b = connected_build
+    det, pole = b.diagram.GetSubsystemByName("camera_detector"), b.diagram.GetSubsystemByName("pole_camera")
+    renders = []
+    port = type(pole.color_image_output_port())
+    eval_port = port.Eval
+    monkeypatch.setattr(port, "Eval", lambda self, c: (renders.append(1), eval_port(self, c))[1])
+
+    def calibration(start_s, seed, fresh):
+        if fresh:
+            camera_calibration._PATCHES.clear()
+        renders.clear()
+        infra = type("Infra", (), {"camera_detector": det, "pole_camera": pole})
+        calibrate_pole_camera(b.diagram, b.world, infra, b.scenario.infrastructure_camera, [start_s], seed)
+        return det.calibration, len(renders)
+
+    kept, n_kept = calibration(-4.3, 7, fresh=False)
+    fresh, n_fresh = calibration(-4.3, 7, fresh=True)
+    assert n_kept == 1 < n_fresh                       # only the empty scene rendered again
+    for field in ("H", "mlr", "background"):
+        np.testing.assert_array_equal(getattr(kept, field), getattr(fresh, field))
+    assert kept.samples == fresh.samples and kept.corrected_error_m == fresh.corrected_error_m
+    # A later start: its placements (from -4.5 m on the 0.5 m lattice) are a subset of those kept
+    # for the start at -4.3 m (from -5 m), so only the empty scene is rendered.
+    _, n_other = calibration(-3.6, 8, fresh=False)
+    assert n_other == 1
