@@ -40,11 +40,13 @@ sweep: $(STAMP)
 	  --map 'agents[0].speed_mps,agents[0].start_s_m,collision' --map 'v2i.latency_s,v2i.loss,cleared'
 
 # The same 1,000 trials (same draws and seeds) on the sensor stack in fast sensor mode: lidar,
-# stereo (depth + SGBM noise law), the rendered pole camera at 15 fps over V2I, scan matcher + EKF
+# stereo (depth + SGBM noise law), the rendered pole camera at 15 fps (rendering only where a body
+# moves) over V2I, scan matcher + EKF
 # (resumes). bench/oracle_agreement.py pairs its rows with make sweep's.
 sweep-sensors: $(STAMP)
 	$(VENV)/bin/lbdrake sweep diagrams/blind_corner.yaml --scenario condition_3 \
 	  --set 'ego.stereo.mode: fast' --set 'infrastructure_camera.rate_hz: 15.0' \
+	  --set 'infrastructure_camera.render: changed_region' \
 	  --set 'simulation: {duration_s: 8.0, end_when_junction_cleared: true, plant_time_step_s: 0.004}' \
 	  --vary 'policy=choice(onboard, onboard_cautious, connected, connected_cautious)' \
 	  --vary 'agents[0].speed_mps=normal(2.975, 0.681, 1.5, 4.5)' \

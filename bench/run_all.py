@@ -30,10 +30,12 @@ from lbdrake.sim.runner import simulate  # noqa: E402
 FILE = DIAGRAMS_DIR / "blind_corner.yaml"
 # Full fidelity: SGBM stereo, the 640 x 480 pole camera at 30 fps, lidar, EKF, 1 ms plant.
 FULL = ("policy: connected",)
-# Fast mode: stereo depth + noise law, the pole camera at 15 fps, 4 ms plant and actuator step.
+# Fast mode: stereo depth + noise law, the pole camera at 15 fps rendering only where a body
+# moves, 4 ms plant and actuator step.
 # (At 320 x 240 the far RC car shrinks below the detector's 3 x 3 opening and the connected
 # rover brakes too late.)
 FAST = ("policy: connected", "ego.stereo.mode: fast", "infrastructure_camera.rate_hz: 15.0",
+        "infrastructure_camera.render: changed_region",
         "simulation.plant_time_step_s: 0.004")
 # The labelled reference: ground-truth visibility filter instead of sensors, truth localization.
 ORACLE = ("policy: connected", "perception_source: oracle", "localization: ground_truth")

@@ -13,7 +13,7 @@ from lbdrake.messages import ObstacleList
 from lbdrake.perception.camera_calibration import calibrate, calibration_placements
 from lbdrake.perception.camera_detector import CameraDetector
 from lbdrake.geometry.bodies import body_samples, footprint
-from lbdrake.sensors.infrastructure_camera import add_infrastructure_camera, check_sees_junction
+from lbdrake.sensors.infrastructure_camera import add_infrastructure_camera, check_sees_junction, mover_boxes
 from lbdrake.vehicle.stages import World
 
 
@@ -46,7 +46,8 @@ def add_infrastructure(builder, world: World, camera_cfg, v2i_cfg: V2iConfig, se
         v2i = _link(builder, v2i_cfg, seed, faults, tracks)
         return Infrastructure(v2i.GetOutputPort("received"), v2i, tracks=tracks)
     check_sees_junction(camera_cfg)
-    pole_camera = add_infrastructure_camera(builder, world.scene_graph, camera_cfg)
+    pole_camera = add_infrastructure_camera(builder, world.scene_graph, camera_cfg, mover_boxes(
+        world.plant, world.scene_graph, [v.body for v in world.vehicles]))
     detector = builder.AddSystem(CameraDetector(camera_cfg.detector, camera_cfg.rate_hz, camera_cfg.brightness,
                                                 camera_cfg.noise_sigma, seed))
     builder.Connect(pole_camera.color_image_output_port(), detector.GetInputPort("image"))

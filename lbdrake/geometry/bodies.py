@@ -28,6 +28,24 @@ def body_samples(plant, scene_graph, body, spacing: float) -> np.ndarray:
     return np.concatenate(samples)
 
 
+def visual_box(plant, scene_graph, body, spacing: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
+    """Corners (lo, hi) of the body-frame box around everything drawn on a body and on the
+    bodies welded to it (what a camera can see of it)."""
+    inspector = scene_graph.model_inspector()
+    ctx = plant.CreateDefaultContext()
+    samples = []
+    for b in plant.GetBodiesWeldedTo(body):
+        if is_world(plant, b):
+            continue
+        X_BBi = plant.CalcRelativeTransform(ctx, body.body_frame(), b.body_frame())
+        for gid in plant.GetVisualGeometriesForBody(b):
+            samples.append(shape_samples(inspector.GetShape(gid), X_BBi @ inspector.GetPoseInFrame(gid), spacing))
+    if not samples:
+        return np.zeros(3), np.zeros(3)
+    pts = np.concatenate(samples)
+    return pts.min(axis=0), pts.max(axis=0)
+
+
 def footprint(samples_B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Centre and half extents (x, y) of the sample points' bounding box in the body frame."""
     lo, hi = samples_B[:, :2].min(axis=0), samples_B[:, :2].max(axis=0)

@@ -10,7 +10,6 @@ import zlib
 from collections import OrderedDict
 
 import numpy as np
-from pydrake.systems.sensors import RgbdSensor
 
 from lbdrake.errors import ScenarioError
 from lbdrake.geometry.camera import project
@@ -28,7 +27,7 @@ _PATCHES: OrderedDict = OrderedDict()
 _PATCH_BUDGET_BYTES = 256 * 2 ** 20
 
 
-def calibrate(diagram, sensor: RgbdSensor, plant, cfg, detector_cfg, movers, samples, seed: int) -> CameraCalibration:
+def calibrate(diagram, sensor, plant, cfg, detector_cfg, movers, samples, seed: int) -> CameraCalibration:
     """Background of the empty scene (every body in ``movers`` parked far away), the grid
     homography (``cfg``'s grid), and the MLR fit on sample placements: ``samples`` is a list of
     (planar joint, footprint centre in the body frame, [(x, y, yaw), ...]) — every agent placed
@@ -49,6 +48,7 @@ def calibrate(diagram, sensor: RgbdSensor, plant, cfg, detector_cfg, movers, sam
         # As the camera delivers it; ``frame`` picks the read noise (None: noise-free).
         return expose(rgba, cfg.brightness, noise.frame(frame) if frame is not None else None)
 
+    sensor.set_background(None)              # whole renders while calibrating
     empty = render()
     inspector = sensor.query_object_input_port().Eval(sensor_context).inspector()
     scene_key = (hashlib.sha1(empty).hexdigest(), empty.shape, tuple(cfg.position), tuple(cfg.look_at), cfg.hfov_deg)
@@ -61,6 +61,7 @@ def calibrate(diagram, sensor: RgbdSensor, plant, cfg, detector_cfg, movers, sam
                                   pixel_noise_px=0.1, seed=seed)
     if not samples:
         # Nothing to place: no correction beyond the homography.
+        sensor.set_background(empty)
         return CameraCalibration(H=H, mlr=np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]), grid_residual_m=residual,
                                  raw_error_m=np.nan, corrected_error_m=np.nan, background=background)
     pairs = []
@@ -100,6 +101,7 @@ def calibrate(diagram, sensor: RgbdSensor, plant, cfg, detector_cfg, movers, sam
     err_raw = float(np.mean(np.linalg.norm(raw[held] - truth[held], axis=1)))
     err_fit = float(np.mean(np.linalg.norm(apply_mlr(A, raw[held]) - truth[held], axis=1)))
     A = fit_mlr(raw, truth)            # the correction used in the run: all placements
+    sensor.set_background(empty)       # the changed-region renders paste into the empty scene
     return CameraCalibration(H=H, mlr=A, grid_residual_m=residual, raw_error_m=err_raw,
                              corrected_error_m=err_fit, background=background, samples=len(raw))
 

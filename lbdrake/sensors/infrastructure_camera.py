@@ -1,5 +1,5 @@
-"""The pole camera of seed 003 §2.4-2.6: a world-fixed Drake ``RgbdSensor`` (RenderEngineVtk),
-2.5 m up, 640 x 480 at 30 fps, looking at the junction. Its images go to the
+"""The pole camera of seed 003 §2.4-2.6: a world-fixed colour camera rendered by SceneGraph
+(RenderEngineVtk), 2.5 m up, 640 x 480 at 30 fps, looking at the junction. Its images go to the
 ``CameraDetector`` (perception) and from there over the V2I link to the rover. Its calibration
 (background, grid homography, MLR) is perception's: ``perception/camera_calibration.py``."""
 
@@ -7,10 +7,12 @@ import dataclasses as dc
 import math
 
 import numpy as np
-from pydrake.geometry import (ClippingRange, ColorRenderCamera, DepthRange, DepthRenderCamera,
-                              MakeRenderEngineVtk, RenderCameraCore, RenderEngineVtkParams)
+from pydrake.common.value import AbstractValue
+from pydrake.geometry import (ClippingRange, ColorRenderCamera, MakeRenderEngineVtk, QueryObject, RenderCameraCore,
+                              RenderEngineVtkParams)
 from pydrake.math import RigidTransform
-from pydrake.systems.sensors import CameraInfo, RgbdSensor
+from pydrake.systems.framework import LeafSystem
+from pydrake.systems.sensors import CameraInfo, ImageRgba8U
 
 from lbdrake.errors import ScenarioError
 from lbdrake.geometry.camera import camera_rotation, project
@@ -28,6 +30,14 @@ GRID_POINTS = 7
 BYTES_PER_PIXEL = 64
 MAX_FRAME_MIB = 512
 MAX_RATE_HZ = 120.0
+
+
+# How the pole camera renders: "full" renders every image whole; "changed_region" renders only
+# the part of the image where a moving body can be and pastes it into the image of the scene
+# without them (the calibration's), for fast sensor mode (README, performance).
+RENDER_MODES = ("full", "changed_region")
+# Pixels added around a moving body's projected box (its antialiased edge, rounding).
+REGION_MARGIN_PX = 4
 
 
 # (No ``from __future__ import annotations`` in this module: Drake's YAML loader reads the field
@@ -55,6 +65,8 @@ class PoleCameraConfig:
     grid_origin: list[float] = dc.field(default_factory=lambda: list(GRID_ORIGIN))
     grid_size_m: float = GRID_SIZE_M
     grid_points: int = GRID_POINTS
+    # "full", or "changed_region" (fast mode: RENDER_MODES).
+    render: str = "full"
 
     def validate(self, prefix: str = "infrastructure_camera") -> None:
         """Checks the camera's own values; whether it sees the junction is ``check_sees_junction``."""
@@ -82,6 +94,8 @@ class PoleCameraConfig:
             raise ScenarioError(f"field '{prefix}.grid_origin': expected [x, y]")
         if not (math.isfinite(self.grid_size_m) and self.grid_size_m > 0):
             raise ScenarioError(f"field '{prefix}.grid_size_m': must be > 0, got {self.grid_size_m!r}")
+        if self.render not in RENDER_MODES:
+            raise ScenarioError(f"field '{prefix}.render': one of {', '.join(RENDER_MODES)}, got {self.render!r}")
         if self.grid_points < 3:
             raise ScenarioError(f"field '{prefix}.grid_points': at least 3 per side for a homography, "
                                 f"got {self.grid_points}")
@@ -102,18 +116,106 @@ def camera_pose(cfg) -> RigidTransform:
     return RigidTransform(camera_rotation(cfg.position, cfg.look_at), np.asarray(cfg.position, float))
 
 
-def add_infrastructure_camera(builder, scene_graph, cfg, name: str = "pole_camera") -> RgbdSensor:
+class PoleCamera(LeafSystem):
+    """A world-fixed colour camera. Input ``geometry_query``; output ``color_image``
+    (ImageRgba8U, what Drake's RgbdSensor renders). With ``render: changed_region`` and an image
+    of the scene without its movers set (``set_background``), only the region where a mover's
+    visual box projects (and the principal point, which a pinhole crop must contain) is
+    rendered, as a camera with the same focal length and a shifted principal point: the same
+    rays, fewer pixels. Where no mover is in view, nothing is rendered."""
+
+    def __init__(self, cfg, world_frame_id, movers=(), name: str = "pole_camera"):
+        """``movers``: (FrameId, (8, 3) corners of the body's visual box in that frame), per
+        body that moves."""
+        super().__init__()
+        self.set_name(name)
+        self._cfg = cfg
+        self._world = world_frame_id
+        self._movers = [(fid, np.asarray(c, float)) for fid, c in movers]
+        self._intrinsics = intrinsics(cfg)
+        self._X_WC = camera_pose(cfg)
+        self._camera = self._render_camera(0, 0, cfg.width, cfg.height)
+        self._background = None
+        self._query = self.DeclareAbstractInputPort("geometry_query", AbstractValue.Make(QueryObject()))
+        self.DeclareAbstractOutputPort("color_image", lambda: AbstractValue.Make(ImageRgba8U(cfg.width, cfg.height)),
+                                       self._calc, prerequisites_of_calc={self.all_input_ports_ticket()})
+
+    def query_object_input_port(self):
+        return self._query
+
+    def color_image_output_port(self):
+        return self.GetOutputPort("color_image")
+
+    def set_background(self, rgba: np.ndarray | None) -> None:
+        """The image of the scene without its movers (None: render every image whole). Set
+        before simulating, like a calibration."""
+        if rgba is not None and self._cfg.render == "changed_region":
+            self._background = np.array(rgba, np.uint8).reshape(self._cfg.height, self._cfg.width, 4)
+        else:
+            self._background = None
+
+    def _render_camera(self, u0: int, v0: int, w: int, h: int) -> ColorRenderCamera:
+        fx, fy, cx, cy = self._intrinsics
+        info = CameraInfo(w, h, fx, fy, cx - u0, cy - v0)
+        return ColorRenderCamera(RenderCameraCore(RENDERER, info, ClippingRange(0.05, 100.0), RigidTransform()), False)
+
+    def changed_region(self, query) -> tuple[int, int, int, int] | None:
+        """(u0, v0, u1, v1) of the pixels a mover can cover, with the principal point; None when
+        no mover is in view."""
+        fx, fy, cx, cy = self._intrinsics
+        W, H = self._cfg.width, self._cfg.height
+        R_CW = self._X_WC.rotation().matrix().T
+        boxes = []
+        for fid, corners_F in self._movers:
+            p_C = (query.GetPoseInWorld(fid).multiply(corners_F.T).T - self._X_WC.translation()) @ R_CW.T
+            if (p_C[:, 2] <= 0.05).all():
+                continue                                   # behind the camera
+            if (p_C[:, 2] <= 0.05).any():
+                return 0, 0, W, H                          # straddles the image plane
+            u, v = fx * p_C[:, 0] / p_C[:, 2] + cx, fy * p_C[:, 1] / p_C[:, 2] + cy
+            box = (math.floor(u.min()) - REGION_MARGIN_PX, math.floor(v.min()) - REGION_MARGIN_PX,
+                   math.ceil(u.max()) + REGION_MARGIN_PX, math.ceil(v.max()) + REGION_MARGIN_PX)
+            if box[2] > 0 and box[3] > 0 and box[0] < W and box[1] < H:
+                boxes.append(box)
+        if not boxes:
+            return None
+        c0, c1 = math.floor(cx) - 1, math.floor(cy) - 1          # the principal point strictly inside
+        return (max(0, min(min(b[0] for b in boxes), c0)), max(0, min(min(b[1] for b in boxes), c1)),
+                min(W, max(max(b[2] for b in boxes), c0 + 3)), min(H, max(max(b[3] for b in boxes), c1 + 3)))
+
+    def _calc(self, context, output) -> None:
+        query = self._query.Eval(context)
+        image = output.get_mutable_value()
+        if self._background is None:
+            image.mutable_data[:] = query.RenderColorImage(self._camera, self._world, self._X_WC).data
+            return
+        image.mutable_data[:] = self._background
+        region = self.changed_region(query)
+        if region is None:
+            return
+        u0, v0, u1, v1 = region
+        crop = query.RenderColorImage(self._render_camera(u0, v0, u1 - u0, v1 - v0), self._world, self._X_WC)
+        image.mutable_data[v0:v1, u0:u1] = crop.data
+
+
+def add_infrastructure_camera(builder, scene_graph, cfg, movers=(), name: str = "pole_camera") -> PoleCamera:
+    """The pole camera, on ``scene_graph``'s renderer; ``movers`` as PoleCamera takes them."""
     if not scene_graph.HasRenderer(RENDERER):
         scene_graph.AddRenderer(RENDERER, MakeRenderEngineVtk(RenderEngineVtkParams()))
-    fx, fy, cx, cy = intrinsics(cfg)
-    info = CameraInfo(cfg.width, cfg.height, fx, fy, cx, cy)
-    core = RenderCameraCore(RENDERER, info, ClippingRange(0.05, 100.0), RigidTransform())
-    sensor = builder.AddSystem(RgbdSensor(scene_graph.world_frame_id(), camera_pose(cfg),
-                                          ColorRenderCamera(core, False),
-                                          DepthRenderCamera(core, DepthRange(0.1, 60.0))))
-    sensor.set_name(name)
-    builder.Connect(scene_graph.get_query_output_port(), sensor.query_object_input_port())
-    return sensor
+    camera = builder.AddSystem(PoleCamera(cfg, scene_graph.world_frame_id(), movers, name))
+    builder.Connect(scene_graph.get_query_output_port(), camera.query_object_input_port())
+    return camera
+
+
+def mover_boxes(plant, scene_graph, bodies) -> list:
+    """PoleCamera's ``movers`` for these bodies: (FrameId, corners of the visual box)."""
+    from lbdrake.geometry.bodies import visual_box
+    out = []
+    for body in bodies:
+        lo, hi = visual_box(plant, scene_graph, body)
+        corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+        out.append((plant.GetBodyFrameIdOrThrow(body.index()), corners))
+    return out
 
 
 def check_sees_junction(cfg) -> None:

@@ -62,3 +62,68 @@ def test_pole_camera_lane_coverage_is_cut_by_its_depth_range():
         s.infrastructure_camera.max_range_m = range_m
         coverage = pole_camera_lane_coverage(s.infrastructure_camera, s.occlusion_approaches, raycaster)
         assert list(coverage) == [pytest.approx(expected)]
+
+
+@pytest.fixture(scope="module")
+def changed_region_build():
+    b = build(load_scenario(FILE, "condition_3", ["policy: connected", "ego.stereo.mode: fast",
+                                                  "infrastructure_camera.render: changed_region"]))
+    ctx = b.diagram.CreateDefaultContext()
+    b.set_initial_conditions(ctx)
+    return b, ctx
+
+
+def _image(cam, ctx):
+    return cam.color_image_output_port().Eval(cam.GetMyContextFromRoot(ctx)).data.copy()
+
+
+def test_changed_region_renders_cover_every_changed_pixel_and_detect_what_whole_renders_do(changed_region_build):
+    # Fast mode's pole camera renders only where a moving body can be: every pixel in which a
+    # whole render differs from the empty scene lies in that region, and the detector finds the
+    # same objects at the same places in both images, along the RC car's whole lane.
+    b, ctx = changed_region_build
+    cam, det = b.diagram.GetSubsystemByName("pole_camera"), b.diagram.GetSubsystemByName("camera_detector")
+    background = cam._background.copy()
+    pc = b.plant.GetMyMutableContextFromRoot(ctx)
+    agent = b.agents[0]
+    seen = crops = 0
+    placements = np.arange(-3.0, agent.path.length, 0.75)
+    for k, s in enumerate(placements):
+        agent.joint.set_pose(pc, list(agent.path.point_at(s)), agent.path.heading_at(s))
+        fast = _image(cam, ctx)
+        cam.set_background(None)
+        whole = _image(cam, ctx)
+        cam.set_background(background)
+        changed = (whole != background).any(axis=2)
+        region = cam.changed_region(cam.query_object_input_port().Eval(cam.GetMyContextFromRoot(ctx)))
+        assert region is not None
+        u0, v0, u1, v1 = region
+        outside = changed.copy()
+        outside[v0:v1, u0:u1] = False
+        assert not outside.any(), (s, np.argwhere(outside)[:3])
+        crops += (u1 - u0) * (v1 - v0) < 0.6 * changed.size        # a crop, not the frame
+        # Seams: a crop is rasterised on its own, so a few edge pixels differ a little.
+        assert (np.abs(fast.astype(int) - whole.astype(int)).max(axis=2) > 10).mean() < 1e-3
+        xy_fast, xy_whole = det.locate(fast, frame=k), det.locate(whole, frame=k)
+        assert len(xy_fast) == len(xy_whole)
+        if len(xy_whole):
+            seen += 1
+            assert np.abs(np.sort(xy_fast, axis=0) - np.sort(xy_whole, axis=0)).max() < 0.01
+    assert seen >= 5
+    # The whole frame only where the car passes beside the camera, straddling its image plane.
+    assert crops >= 0.8 * len(placements)
+
+
+def test_changed_region_renders_nothing_when_no_body_moves_in_view(changed_region_build):
+    b, ctx = changed_region_build
+    cam = b.diagram.GetSubsystemByName("pole_camera")
+    pc = b.plant.GetMyMutableContextFromRoot(ctx)
+    for k, v in enumerate(b.world.vehicles):
+        v.joint.set_pose(pc, [200.0 + 10 * k, 200.0], 0.0)
+    assert cam.changed_region(cam.query_object_input_port().Eval(cam.GetMyContextFromRoot(ctx))) is None
+    np.testing.assert_array_equal(_image(cam, ctx), cam._background)
+
+
+def test_an_unknown_render_mode_is_an_error_naming_the_field():
+    with pytest.raises(ScenarioError, match="blind_corner.yaml: scenario 'condition_3'.*infrastructure_camera.render"):
+        load_scenario(FILE, "condition_3", ["policy: connected", "infrastructure_camera.render: crop"])
