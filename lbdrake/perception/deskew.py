@@ -19,28 +19,34 @@ from pydrake.systems.framework import LeafSystem
 from lbdrake.messages import LidarScan
 
 
-def _skew(w):
-    return np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]])
-
-
-def se3_exp_many(omega: np.ndarray, v: np.ndarray, dt: np.ndarray):
-    """Rotations (N, 3, 3) and translations (N, 3) of Exp((omega, v) * dt) for each dt."""
+def moved_back(p: np.ndarray, omega: np.ndarray, v: np.ndarray, dt: np.ndarray) -> np.ndarray:
+    """R_i^T (p_i - t_i) for X_i = (R_i, t_i) = Exp((omega, v) dt_i), per point: where a point
+    measured at p_i in the frame at time t_i lies in the frame at t_i + dt_i, under a constant
+    twist. Rodrigues on the vectors (no per-point matrices): with unit axis k and theta = |omega| dt,
+    R^T x = x cos(theta) - sin(theta) k x x + (1 - cos(theta)) (k . x) k, and
+    t = dt (v + a k x v + b k x (k x v)), a = (1 - cos theta) / theta, b = (theta - sin theta) / theta."""
     dt = np.asarray(dt, float)
     w = float(np.linalg.norm(omega))
-    theta = w * dt
-    n = len(dt)
     if w < 1e-9:
-        return np.broadcast_to(np.eye(3), (n, 3, 3)).copy(), np.outer(dt, v)
-    K = _skew(omega / w)
-    K2 = K @ K
+        return p - np.outer(dt, v)                       # a pure translation
+    k = np.asarray(omega, float) / w
+    kv = np.cross(k, v)
+    kkv = np.cross(k, kv)
+    theta = w * dt
     s, c = np.sin(theta), np.cos(theta)
-    R = np.eye(3)[None] + s[:, None, None] * K[None] + (1 - c)[:, None, None] * K2[None]
     with np.errstate(invalid="ignore", divide="ignore"):
         a = np.where(theta > 1e-9, (1 - c) / theta, 0.5 * theta)
         b = np.where(theta > 1e-9, (theta - s) / theta, theta ** 2 / 6)
-    V = np.eye(3)[None] + a[:, None, None] * K[None] + b[:, None, None] * K2[None]
-    trans = np.einsum("nij,j->ni", V, v) * dt[:, None]
-    return R, trans
+    x = p - np.column_stack([dt, dt * a, dt * b]) @ np.array([v, kv, kkv])    # p - t (one matmul)
+    along = (1 - c) * (x @ k)
+    k_x = np.empty_like(x)                                 # k x x, by components (np.cross is slow)
+    k_x[:, 0] = k[1] * x[:, 2] - k[2] * x[:, 1]
+    k_x[:, 1] = k[2] * x[:, 0] - k[0] * x[:, 2]
+    k_x[:, 2] = k[0] * x[:, 1] - k[1] * x[:, 0]
+    x *= c[:, None]
+    x -= s[:, None] * k_x
+    x += along[:, None] * k
+    return x
 
 
 def sensor_twist(ego_state, X_BS: RigidTransform):
@@ -59,13 +65,8 @@ def deskew(scan: LidarScan, omega_S: np.ndarray, v_S: np.ndarray) -> LidarScan:
     """The scan with every point moved into the sensor frame at the scan's end."""
     if len(scan) == 0:
         return scan
-    # A lidar fires its lasers in groups (a VLP-16 column: 16 points at one time), so the
-    # motion is computed once per distinct firing time.
-    times, group = np.unique(scan.time, return_inverse=True)
-    R, t = se3_exp_many(omega_S, v_S, scan.period_s - times.astype(float))   # X_{S_i S_e}, t_e - t_i >= 0
-    group = group.ravel()
-    p = scan.xyz.astype(float) - t[group]
-    p_e = np.einsum("nji,nj->ni", R[group], p)                 # R^T (p_i - t)
+    p_e = moved_back(scan.xyz.astype(float), np.asarray(omega_S, float), np.asarray(v_S, float),
+                     scan.period_s - scan.time.astype(float))          # t_e - t_i >= 0
     return dc.replace(scan, xyz=p_e.astype(np.float32))
 
 
