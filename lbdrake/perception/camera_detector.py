@@ -194,7 +194,9 @@ class ReadNoise:
         self.sigma = float(sigma)
         self.shape = tuple(shape)
         rng = np.random.default_rng([seed, 30303])
-        self._bank = [np.rint(rng.normal(0.0, sigma, shape)).astype(np.int16) for _ in range(frames)] if sigma > 0 else []
+        # Drawn in single precision: 7 M values per bank, a tenth of a second per detector in double.
+        self._bank = [np.rint(sigma * rng.standard_normal(shape, dtype=np.float32)).astype(np.int16)
+                      for _ in range(frames)] if sigma > 0 else []
         self._seed = int(seed)
 
     def frame(self, k: int):
