@@ -43,6 +43,11 @@ class ScanMatcherConfig:
     # The ICP family finishes with a pass at this tighter correspondence distance.
     refine_correspondence_m: float = 0.3
     max_iterations: int = 30
+    # Tracking: ndt_icp skips its coarse NDT stage when the previous scan matched (was
+    # accepted) at most this long before, as KISS-ICP and Autoware track from the last pose: the
+    # EKF's guess is then within millimetres, well inside ICP's basin. After a rejection, a
+    # dropout or at the start, NDT runs. 0: NDT on every scan.
+    track_within_s: float = 0.25
     map_voxel_m: float = 0.4                # the map as registration target
     crop_radius_m: float = 30.0             # map cropped around the guess (re-cropped after
                                             # the guess moved a quarter of it)
@@ -65,7 +70,10 @@ class ScanMatcherConfig:
             raise ScenarioError(f"field '{prefix}.ndt_resolutions_m': needs cell sizes > 0")
         for f in dc.fields(self):
             v = getattr(self, f.name)
-            if f.name not in ("method", "ndt_resolutions_m") and not (math.isfinite(v) and v > 0):
+            if f.name == "track_within_s":
+                if not (math.isfinite(v) and v >= 0):
+                    raise ScenarioError(f"field '{prefix}.{f.name}': must be >= 0, got {v}")
+            elif f.name not in ("method", "ndt_resolutions_m") and not (math.isfinite(v) and v > 0):
                 raise ScenarioError(f"field '{prefix}.{f.name}': must be > 0, got {v}")
         if self.min_fitness > 1:
             raise ScenarioError(f"field '{prefix}.min_fitness': a fraction in (0, 1]")
@@ -118,13 +126,14 @@ class MapIndex:
 
 
 def register(points_B: np.ndarray, map_index: MapIndex, X_WB_guess: RigidTransform,
-             config: ScanMatcherConfig, method: str | None = None) -> MatchResult:
-    """Registers body-frame scan points against the map from a guess; gates the result."""
+             config: ScanMatcherConfig, method: str | None = None, tracking: bool = False) -> MatchResult:
+    """Registers body-frame scan points against the map from a guess; gates the result.
+    ``tracking``: the guess comes from a recent match, so ndt_icp starts at its ICP stage."""
     with one_thread():
-        return _register(points_B, map_index, X_WB_guess, config, method)
+        return _register(points_B, map_index, X_WB_guess, config, method, tracking)
 
 
-def _register(points_B, map_index, X_WB_guess, config, method) -> MatchResult:
+def _register(points_B, map_index, X_WB_guess, config, method, tracking=False) -> MatchResult:
     method = method or config.method
     t0 = time.perf_counter()
     src = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points_B, float)))
@@ -135,38 +144,8 @@ def _register(points_B, map_index, X_WB_guess, config, method) -> MatchResult:
         return MatchResult(X_WB_guess, np.eye(6) * 1e6, 0.0, math.inf, False, True, "too few points",
                            1e3 * (time.perf_counter() - t0))
     crit = reg.ICPConvergenceCriteria(max_iteration=config.max_iterations)
-    if method in ("ndt", "ndt_icp"):
-        for res in config.ndt_resolutions_m:
-            opt = reg.NormalDistributionsTransformOption()
-            opt.voxel_size = res
-            opt.max_iteration = config.max_iterations
-            result = reg.registration_ndt(src, tgt, opt, init)
-            init = np.asarray(result.transformation)
-        if method == "ndt_icp":
-            result = reg.registration_icp(src, tgt, config.max_correspondence_m, init,
-                                          reg.TransformationEstimationPointToPlane(), crit)
-    elif method == "icp":
-        result = reg.registration_icp(src, tgt, config.max_correspondence_m, init,
-                                      reg.TransformationEstimationPointToPoint(), crit)
-    elif method == "icp_plane":
-        result = reg.registration_icp(src, tgt, config.max_correspondence_m, init,
-                                      reg.TransformationEstimationPointToPlane(), crit)
-    elif method == "gicp":
-        result = reg.registration_generalized_icp(src, tgt, config.max_correspondence_m, init,
-                                                  reg.TransformationEstimationForGeneralizedICP(), crit)
-    else:
-        raise ValueError(f"unknown matcher '{method}'")
-    # Fitness (fraction of scan points with a map point within max_correspondence_m) is judged
-    # on the main stage: the tight final pass counts fewer by design.
-    fitness = float(result.fitness)
-    main_corr = np.asarray(result.correspondence_set)
-    if method != "ndt":
-        est = {"icp": reg.TransformationEstimationPointToPoint(),
-               "gicp": reg.TransformationEstimationForGeneralizedICP()}.get(method, reg.TransformationEstimationPointToPlane())
-        fine = (reg.registration_generalized_icp if method == "gicp" else reg.registration_icp)(
-            src, tgt, config.refine_correspondence_m, np.asarray(result.transformation), est, crit)
-        if fine.fitness > 0:
-            result = fine
+    tracked = _track(src, tgt, init, config, crit) if tracking and method == "ndt_icp" else None
+    result, fitness, main_corr = tracked or _coarse_to_fine(src, tgt, init, config, crit, method)
     T = np.asarray(result.transformation)
     compute_ms = 1e3 * (time.perf_counter() - t0)
     X = RigidTransform(T)
@@ -186,6 +165,52 @@ def _register(points_B, map_index, X_WB_guess, config, method) -> MatchResult:
     elif d_rot > config.max_rotation_jump_deg:
         rejected, reason = True, f"jump {d_rot:.1f} deg from the prediction"
     return MatchResult(X, cov, fitness, rmse, fitness > 0, rejected, reason, compute_ms)
+
+
+def _coarse_to_fine(src, tgt, init, config, crit, method):
+    """(final result, fitness, main-stage correspondences) of ``method`` from ``init``."""
+    if method in ("ndt", "ndt_icp"):
+        for res in config.ndt_resolutions_m:
+            opt = reg.NormalDistributionsTransformOption()
+            opt.voxel_size = res
+            opt.max_iteration = config.max_iterations
+            result = reg.registration_ndt(src, tgt, opt, init)
+            init = np.asarray(result.transformation)
+    if method in ("ndt_icp", "icp_plane"):
+        result = reg.registration_icp(src, tgt, config.max_correspondence_m, init,
+                                      reg.TransformationEstimationPointToPlane(), crit)
+    elif method == "icp":
+        result = reg.registration_icp(src, tgt, config.max_correspondence_m, init,
+                                      reg.TransformationEstimationPointToPoint(), crit)
+    elif method == "gicp":
+        result = reg.registration_generalized_icp(src, tgt, config.max_correspondence_m, init,
+                                                  reg.TransformationEstimationForGeneralizedICP(), crit)
+    elif method != "ndt":
+        raise ValueError(f"unknown matcher '{method}'")
+    # Fitness (fraction of scan points with a map point within max_correspondence_m) is judged
+    # on the main stage: the tight final pass counts fewer by design.
+    fitness = float(result.fitness)
+    main_corr = np.asarray(result.correspondence_set)
+    if method != "ndt":
+        est = {"icp": reg.TransformationEstimationPointToPoint(),
+               "gicp": reg.TransformationEstimationForGeneralizedICP()}.get(method, reg.TransformationEstimationPointToPlane())
+        fine = (reg.registration_generalized_icp if method == "gicp" else reg.registration_icp)(
+            src, tgt, config.refine_correspondence_m, np.asarray(result.transformation), est, crit)
+        if fine.fitness > 0:
+            result = fine
+    return result, fitness, main_corr
+
+
+def _track(src, tgt, init, config, crit):
+    """ndt_icp from a guess within millimetres: only the tight point-to-plane pass, then the
+    main stage's fitness and correspondences at max_correspondence_m, searched once at the
+    result. None when the tight pass finds nothing (the guess was not that good after all)."""
+    fine = reg.registration_icp(src, tgt, config.refine_correspondence_m, init,
+                                reg.TransformationEstimationPointToPlane(), crit)
+    if fine.fitness <= 0:
+        return None
+    main = reg.evaluate_registration(src, tgt, config.max_correspondence_m, np.asarray(fine.transformation))
+    return fine, float(main.fitness), np.asarray(main.correspondence_set)
 
 
 def _covariance(src, tgt, T, rmse, config, corr=None) -> np.ndarray:
@@ -265,7 +290,9 @@ class ScanMatcher(LeafSystem):
         g = self._guess.Eval(context)
         X_guess = RigidTransform(RollPitchYaw(g[3:6]), g[:3])
         points_B = scan.xyz.astype(float) @ self._X_BS.rotation().matrix().T + self._X_BS.translation()
-        r = register(points_B, self._map, X_guess, self._config)
+        # x[0:2]: the previous result's stamp (scan end) and whether it was accepted.
+        tracking = bool(x[1]) and x[0] >= 0 and scan.stamp + scan.period_s - x[0] <= self._config.track_within_s + 1e-9
+        r = register(points_B, self._map, X_guess, self._config, tracking=tracking)
         rpy = RollPitchYaw(r.X_WB.rotation()).vector()
         diag = MatcherDiagnostics(x[44:50])
         accepted_count, rejected_count = diag.accepted_count + (not r.rejected), diag.rejected_count + r.rejected

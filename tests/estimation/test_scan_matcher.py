@@ -97,3 +97,38 @@ def test_a_match_that_jumps_beyond_the_gate_is_rejected_and_counted(garage_scan)
 def test_bad_matcher_method_names_the_field():
     with pytest.raises(ScenarioError, match=r"scan_matcher\.method"):
         load_scenario(GARAGE, "garage_drive", ["scan_matcher.method: bogus"])
+
+
+def test_after_an_accepted_match_the_next_scan_is_tracked_without_ndt(garage_scan, monkeypatch):
+    # Tracking (KISS-ICP, Autoware): the scan after an accepted one starts at the tight ICP pass
+    # from the EKF's guess; the first scan, and a scan after a rejection, run NDT first. The
+    # tracked match is as accurate as the coarse-to-fine one.
+    from lbdrake.estimation import scan_matcher as sm
+    import dataclasses as dc
+
+    s, built, lidar, scan, X_WB = garage_scan
+    ndt_calls = []
+    ndt = sm.reg.registration_ndt
+    monkeypatch.setattr(sm.reg, "registration_ndt", lambda *a: (ndt_calls.append(1), ndt(*a))[1])
+    matcher = ScanMatcher(s.scan_matcher, built.localization.prior_map, lidar.X_BS, period_s=0.1, offset_s=0.0)
+    near = RigidTransform(RollPitchYaw(0, 0, 1e-3), [0.004, -0.003, 0.0])
+    ctx = _matcher_context(matcher, scan, X_WB @ near)
+    matcher.ExecuteForcedEvents(ctx)                                  # first scan: coarse to fine
+    assert len(ndt_calls) == len(s.scan_matcher.ndt_resolutions_m)
+    first = matcher.GetOutputPort("measurement").Eval(ctx).copy()
+    assert first[1] == 1.0
+    # The next scan, one period later, from the same place.
+    nxt = dc.replace(scan, stamp=scan.stamp + scan.period_s)
+    matcher.GetInputPort("scan").FixValue(ctx, AbstractValue.Make(nxt))
+    matcher.ExecuteForcedEvents(ctx)
+    assert len(ndt_calls) == len(s.scan_matcher.ndt_resolutions_m)   # tracked: no NDT
+    m = matcher.GetOutputPort("measurement").Eval(ctx)
+    assert m[1] == 1.0
+    X_first, X_tracked = (RigidTransform(RollPitchYaw(v[5:8]), v[2:5]) for v in (first, m))
+    assert np.linalg.norm((X_WB.inverse() @ X_tracked).translation()) < 0.01
+    assert np.linalg.norm((X_first.inverse() @ X_tracked).translation()) < 0.005
+    # Long after the last match (a dropout): NDT again.
+    late = dc.replace(scan, stamp=scan.stamp + 2.0)
+    matcher.GetInputPort("scan").FixValue(ctx, AbstractValue.Make(late))
+    matcher.ExecuteForcedEvents(ctx)
+    assert len(ndt_calls) == 2 * len(s.scan_matcher.ndt_resolutions_m)
