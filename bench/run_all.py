@@ -1,11 +1,17 @@
-"""The benchmark table: every cost next to its baseline, measured in the same run.
+"""The benchmark table of issue 15's goals: every cost next to its baseline, measured in the same
+run, and whether the goal is met.
 
-    .venv/bin/python bench/run_all.py [--repeat N] [--sweep-trials N] [--skip-sweep] [--profile-only]
+    .venv/bin/python bench/run_all.py [--repeat N] [--sweep-trials N] [--sensor-sweep-trials N]
+                                      [--skip-sweep] [--profile-only]
 
-Rows: lidar throughput vs one bare Open3D cast_rays call on the same rays; scan matcher vs the
-bare Open3D registration calls; stereo frame cost (full SGBM and fast); EKF step; closed-loop
-real-time factor of the blind corner in full fidelity, in fast mode and on the oracle reference,
-with a profile of where the fast mode's time goes; sweep throughput on 1 and 2 Dask workers.
+[5] kernels: lidar throughput vs one bare Open3D cast_rays call on the same rays; a full stereo
+frame's share of real time; the scan matcher's median time per scan in the car-park drive and
+its accuracy (plus cold-guess registrations vs the bare Open3D calls, and the EKF step).
+[1] closed-loop real-time factor of condition 3 connected, full fidelity and fast sensor mode
+(and the oracle reference). [2] the same runs' wall time over the time spent in library kernels
+(renders, ray casts, registrations, OpenCV, clustering, contact queries; from a profile of the
+same scenario). [3], [6] sweep throughput of make sweep's and make sweep-sensors' plans on 1 and 2
+Dask workers, the scaling, and the projected time of 1,000 trials. Then where the time goes.
 """
 
 import argparse
@@ -16,6 +22,8 @@ import tempfile
 import time
 from collections import defaultdict
 from pathlib import Path
+
+import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
@@ -42,6 +50,10 @@ ORACLE = ("policy: connected", "perception_source: oracle", "localization: groun
 # make sweep's trials: the oracle reference with the 4 ms dynamics, run until through the junction.
 SWEEP_SETS = ("perception_source: oracle", "localization: ground_truth",
               "simulation: {duration_s: 8.0, end_when_junction_cleared: true, plant_time_step_s: 0.004}")
+# make sweep-sensors' trials: the same plan on the sensor stack in fast sensor mode.
+SENSOR_SWEEP_SETS = ("ego.stereo.mode: fast", "infrastructure_camera.rate_hz: 15.0",
+                     "infrastructure_camera.render: changed_region",
+                     "simulation: {duration_s: 8.0, end_when_junction_cleared: true, plant_time_step_s: 0.004}")
 SWEEP_VARY = ("policy=choice(onboard, onboard_cautious, connected, connected_cautious)",
               "agents[0].speed_mps=normal(2.975, 0.681, 1.5, 4.5)", "agents[0].start_s_m=uniform(-6.0, -3.0)",
               "ego.start_s_m=uniform(-1.5, -0.3)", "friction_mu=uniform(0.5, 0.85)",
@@ -56,8 +68,20 @@ def closed_loop(overrides, duration=4.0):
     return o.sim_time_s / o.wall_time_s, o.sim_time_s, o.wall_time_s, total - o.wall_time_s
 
 
+# The library kernels of goal 2 (issue 15): renders, ray casts, registrations, SGBM and the other
+# OpenCV image operations, clustering, contact queries. A port Eval asked by the stereo camera is
+# its RgbdSensor render.
+KERNEL_NAMES = ("RenderColorImage", "RenderDepthImage", "RenderLabelImage", "ComputePointPairPenetration",
+                "ComputeSignedDistancePairwiseClosestPoints", "ComputeSignedDistanceToPoint", "HasCollisions")
+
+
+def _is_kernel(func: str) -> bool:
+    return "open3d" in func or "cv2" in func or any(k in func for k in KERNEL_NAMES)
+
+
 def profile(overrides, duration=3.0):
-    """Share of the simulation's time per lbdrake module (own time), plus Drake/other."""
+    """Share of the simulation's time per lbdrake module (own time), plus Drake/other; and the
+    seconds spent in library kernels (KERNEL_NAMES, Open3D, OpenCV, the stereo renders)."""
     s = load_scenario(FILE, "condition_3", list(overrides) + [f"simulation.duration_s: {duration}"])
     prof = cProfile.Profile()
     prof.enable()
@@ -65,13 +89,16 @@ def profile(overrides, duration=3.0):
     prof.disable()
     stats = pstats.Stats(prof)
     by = defaultdict(float)
-    total = 0.0
+    total = kernels = 0.0
 
     def module(file):
         return file.split("/lbdrake/")[-1] if "/lbdrake/" in file else "other"
 
     for (file, _, func), (_, _, tottime, _, callers) in stats.stats.items():
         total += tottime
+        kernels += tottime if _is_kernel(func) else 0.0
+        if func.endswith(".Eval>") or func == "<built-in method pydrake.systems.framework.Eval>":
+            kernels += sum(ctt for (cfile, _, _), (_, _, ctt, _) in callers.items() if cfile.endswith("stereo_camera.py"))
         if "/lbdrake/" in file:
             by[module(file)] += tottime
         elif "open3d" in file or "open3d" in func:
@@ -93,15 +120,15 @@ def profile(overrides, duration=3.0):
                 by[f"drake {name}"] += tottime
         else:
             by["other python"] += tottime
-    return sorted(((k, v / total) for k, v in by.items()), key=lambda kv: -kv[1])[:12], total
+    return sorted(((k, v / total) for k, v in by.items()), key=lambda kv: -kv[1])[:12], total, kernels
 
 
-def sweep_rate(workers, trials):
+def sweep_rate(workers, trials, sets=SWEEP_SETS):
     """make sweep's trials per second on a local cluster: end to end (cluster start and the
     workers' first imports included), and while running (trials / the busiest worker's time in
     trials)."""
     from lbdrake.evaluation.sweep import TIMING, SweepPlan, parse_vary, read_rows, sweep
-    plan = SweepPlan(str(FILE), "condition_3", SWEEP_SETS, parse_vary(list(SWEEP_VARY)), trials, 0)
+    plan = SweepPlan(str(FILE), "condition_3", sets, parse_vary(list(SWEEP_VARY)), trials, 0)
     with tempfile.TemporaryDirectory() as d:
         t0 = time.perf_counter()
         sweep(plan, Path(d), workers=workers, progress=False, log=lambda m: None)
@@ -113,49 +140,35 @@ def sweep_rate(workers, trials):
     return end_to_end, trials / max(busy.values())
 
 
+def matcher_in_the_loop(duration=30.0):
+    """The car-park drive on the EKF: median registration time per scan and horizontal RMSE."""
+    from lbdrake.estimation.accuracy import errors
+    from lbdrake.estimation.scan_matcher import MatcherDiagnostics
+    s = load_scenario(DIAGRAMS_DIR / "parking_garage.yaml", "garage_drive", [f"simulation.duration_s: {duration}"])
+    r = simulate(s, name="garage_drive")
+    _, _, _, e = errors(r.series)
+    ms = MatcherDiagnostics(r.series["scan_match_diagnostics"][1]).compute_ms
+    per_scan = ms[np.r_[True, np.diff(ms) != 0] & (ms > 0)]     # the log holds each value until the next scan
+    return float(np.median(per_scan)), float(np.sqrt(np.mean(e[:, 0] ** 2 + e[:, 1] ** 2)))
+
+
+def _met(ok: bool) -> str:
+    return "met" if ok else "NOT MET"
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--repeat", type=int, default=20)
     ap.add_argument("--sweep-trials", type=int, default=100)
+    ap.add_argument("--sensor-sweep-trials", type=int, default=10, help="per worker")
     ap.add_argument("--skip-sweep", action="store_true")
     ap.add_argument("--profile-only", action="store_true", help="only the closed-loop profiles")
     args = ap.parse_args()
     if args.profile_only:
         return print_profiles()
-    rows = []
-
-    (_, slices, n, bare, ours, ratio, cast, model), = bench_lidar.run("VLP-16", args.repeat, (36,))
-    rows.append(("lidar VLP-16 scan (36 slices, 28,800 rays)", f"{ours:.2f} ms", f"bare cast_rays {bare:.2f} ms",
-                 f"{ratio:.2f}x throughput", "goal >= 0.7x"))
-    scans = bench_localization._scans(3)
-    for method, (b, o) in bench_localization.measure_matchers(scans, ("ndt", "ndt_icp"), max(3, args.repeat // 4)).items():
-        rows.append((f"scan matcher {method} (car park, 0.11 m guess)", f"{o:.1f} ms", f"bare Open3D {b:.1f} ms",
-                     f"{o / b:.2f}x time", "goal <= 25 ms, overhead <= 10 %"))
-    st = bench_stereo.measure(args.repeat)
-    rows.append(("stereo frame, full (render pair + SGBM)", f"{st['full']:.1f} ms", f"render pair {st['render_pair']:.1f} ms",
-                 f"{st['full'] * st['rate_hz'] / 10:.0f} % of real time at {st['rate_hz']:g} Hz", "goal <= 40 %"))
-    rows.append(("stereo frame, fast (depth + noise law)", f"{st['fast']:.1f} ms", f"render depth {st['render_depth']:.1f} ms",
-                 f"{st['fast'] * st['rate_hz'] / 10:.0f} % of real time", ""))
-    prop, upd = bench_localization.measure_ekf(scans[0][4])
-    rows.append(("EKF step (200 Hz)", f"{1e3 * prop:.0f} us", f"with scan update {1e3 * upd:.0f} us",
-                 f"{prop * 200 / 10:.1f} % of a core", ""))
-    rtf = {}
-    for name, ov in (("full fidelity", FULL), ("fast mode", FAST), ("oracle reference", ORACLE),
-                     ("oracle reference, 4 ms dynamics", ORACLE + ("simulation.plant_time_step_s: 0.004",))):
-        r, sim_t, wall, build = closed_loop(ov)
-        rtf[name] = r
-        goal = {"full fidelity": "goal >= 2x", "fast mode": "goal >= 30x"}.get(name, "")
-        rows.append((f"closed loop condition 3 connected, {name}", f"{r:.2f}x real time",
-                     f"{sim_t:.1f} s simulated in {wall:.1f} s", f"build + calibration {build:.1f} s", goal))
+    rows = kernel_rows(args.repeat) + closed_loop_rows()
     if not args.skip_sweep:
-        (e1, r1), (e2, r2) = sweep_rate(1, args.sweep_trials), sweep_rate(2, args.sweep_trials)
-        n = args.sweep_trials
-        rows.append((f"sweep, make sweep's trials, 1 worker ({n} trials)", f"{r1:.2f} trials/s running",
-                     f"{e1:.2f} trials/s end to end", "", ""))
-        rows.append((f"sweep, make sweep's trials, 2 workers ({n} trials)", f"{r2:.2f} trials/s running",
-                     f"{e2:.2f} trials/s end to end", f"scaling {100 * r2 / (2 * r1):.0f} % running, "
-                     f"{100 * e2 / (2 * e1):.0f} % end to end", "goal >= 80 %"))
-        rows.append(("  -> 1,000 trials at 2 workers", f"{1000 / r2 / 60:.1f} min", "", "", "goal <= 10 min"))
+        rows += sweep_rows(args.sweep_trials, args.sensor_sweep_trials)
     w = [max(len(r[i]) for r in rows) for i in range(5)]
     for r in rows:
         print("  ".join(c.ljust(w[i]) for i, c in enumerate(r)))
@@ -163,9 +176,68 @@ def main():
     print_profiles()
 
 
+def kernel_rows(repeat):
+    """Goal 5: lidar, stereo and scan matcher against their baselines."""
+    rows = []
+    (_, slices, n, bare, ours, ratio, cast, model), = bench_lidar.run("VLP-16", repeat, (36,))
+    rows.append(("[5] lidar VLP-16 scan (36 slices, 28,800 rays)", f"{ours:.2f} ms", f"bare cast_rays {bare:.2f} ms",
+                 f"{ratio:.2f}x throughput", f">= 0.7x: {_met(ratio >= 0.7)}"))
+    st = bench_stereo.measure(repeat)
+    share = st["full"] * st["rate_hz"] / 10
+    rows.append(("[5] stereo frame, full (render pair + SGBM)", f"{st['full']:.1f} ms", f"render pair {st['render_pair']:.1f} ms",
+                 f"{share:.0f} % of real time at {st['rate_hz']:g} Hz", f"<= 40 %: {_met(share <= 40)}"))
+    rows.append(("    stereo frame, fast (depth + noise law)", f"{st['fast']:.1f} ms", f"render depth {st['render_depth']:.1f} ms",
+                 f"{st['fast'] * st['rate_hz'] / 10:.0f} % of real time", ""))
+    median_ms, rmse = matcher_in_the_loop()
+    rows.append(("[5] scan matcher ndt_icp in the loop (car park, 30 s)", f"{median_ms:.1f} ms median",
+                 f"horizontal RMSE {100 * rmse:.2f} cm", "", f"<= 15 ms and <= 1 cm: {_met(median_ms <= 15 and rmse <= 0.01)}"))
+    scans = bench_localization._scans(3)
+    for method, (b, o) in bench_localization.measure_matchers(scans, ("ndt", "ndt_icp"), max(3, repeat // 4)).items():
+        rows.append((f"    scan matcher {method}, cold (0.11 m guess)", f"{o:.1f} ms", f"bare Open3D {b:.1f} ms",
+                     f"{o / b:.2f}x time", ""))
+    prop, upd = bench_localization.measure_ekf(scans[0][4])
+    rows.append(("    EKF step (200 Hz)", f"{1e3 * prop:.0f} us", f"with scan update {1e3 * upd:.0f} us",
+                 f"{prop * 200 / 10:.1f} % of a core", ""))
+    return rows
+
+
+def closed_loop_rows():
+    """Goal 1 (real-time factor) and goal 2 (wall time over the kernels' time, same scenario)."""
+    rows = []
+    for name, ov, goal in (("full fidelity", FULL, 1.0), ("fast sensor mode", FAST, 2.0), ("oracle reference", ORACLE, None),
+                           ("oracle reference, 4 ms dynamics", ORACLE + ("simulation.plant_time_step_s: 0.004",), None)):
+        r, sim_t, wall, build = closed_loop(ov)
+        rows.append((f"[1] closed loop condition 3 connected, {name}" if goal else f"    closed loop, {name}",
+                     f"{r:.2f}x real time", f"{sim_t:.1f} s simulated in {wall:.1f} s", f"build + calibration {build:.1f} s",
+                     f">= {goal:g}x: {_met(r >= goal)}" if goal else ""))
+        if goal:
+            _, profiled, kernels = profile(ov, duration=sim_t)
+            over = wall / max(kernels, 1e-9)
+            rows.append((f"[2] {name}: wall / library kernels", f"{over:.2f}x", f"kernels {kernels:.1f} s of {wall:.1f} s wall",
+                         f"Python and framework {100 * (1 - kernels / wall):.0f} %", f"<= 1.25x: {_met(over <= 1.25)}"))
+    return rows
+
+
+def sweep_rows(trials, sensor_trials):
+    """Goals 3 and 6: the sweep plans' throughput and scaling from 1 to 2 workers."""
+    rows = []
+    for label, sets, n, budget in (("oracle reference", SWEEP_SETS, trials, 10.0),
+                                   ("sensor stack, fast mode", SENSOR_SWEEP_SETS, sensor_trials, 60.0)):
+        (e1, r1), (e2, r2) = sweep_rate(1, n, sets), sweep_rate(2, 2 * n, sets)
+        rows.append((f"    sweep {label}, 1 worker ({n} trials)", f"{r1:.3f} trials/s running", f"{e1:.3f} end to end", "", ""))
+        scaling = r2 / (2 * r1)
+        rows.append((f"[6] sweep {label}, 2 workers ({2 * n} trials)", f"{r2:.3f} trials/s running",
+                     f"{e2:.3f} end to end", f"scaling {100 * scaling:.0f} % running, {100 * e2 / (2 * e1):.0f} % end to end",
+                     f">= 85 %: {_met(scaling >= 0.85)}" if "sensor" in label else ""))
+        minutes = 1000 / r2 / 60
+        rows.append((f"[3]   -> 1,000 trials at 2 workers", f"{minutes:.1f} min projected", "", "",
+                     f"<= {budget:g} min: {_met(minutes <= budget)}"))
+    return rows
+
+
 def print_profiles():
     for name, ov in (("full fidelity", FULL), ("fast mode", FAST)):
-        shares, total = profile(ov)
+        shares, total, _ = profile(ov)
         print(f"where the {name} time goes (cProfile own time, {total:.1f} s for 3 s simulated):")
         for k, v in shares:
             print(f"  {100 * v:5.1f} %  {k}")
