@@ -306,10 +306,11 @@ class Lidar(LeafSystem):
         R = X_WS[:, :3, :3].astype(np.float32)
         rays = np.empty((len(p.time), 6), dtype=np.float32)
         if self._equal_slices:
+            # Written in place, slice by slice (no temporaries: this is a third of the wrapper).
             n = len(p.time) // p.slices
-            d = np.matmul(p.directions_S.reshape(p.slices, n, 3), R.transpose(0, 2, 1))
-            rays[:, 3:] = d.reshape(-1, 3)
-            rays[:, :3] = np.repeat(X_WS[:, :3, 3], n, axis=0)
+            by_slice = rays.reshape(p.slices, n, 6)
+            np.matmul(p.directions_S.reshape(p.slices, n, 3), R.transpose(0, 2, 1), out=by_slice[:, :, 3:])
+            by_slice[:, :, :3] = X_WS[:, None, :3, 3]
         else:
             for k in range(p.slices):
                 lo, hi = p.slice_start[k], p.slice_start[k + 1]
