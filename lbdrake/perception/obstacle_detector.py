@@ -2,7 +2,7 @@
 
 Pipeline per scan: points to the vehicle body frame (mount X_BS) -> drop the rover's own
 footprint, points beyond ``max_range_m`` and the ground (a height cut, or a RANSAC plane with
-Open3D ``segment_plane``) -> voxel downsampling -> Euclidean clustering with Open3D DBSCAN ->
+Open3D ``segment_plane``) -> voxel downsampling -> Euclidean clustering (DBSCAN, perception/euclidean_clusters.py) ->
 per cluster: point count, rings, centroid and oriented footprint (L-shape fit) in the world
 frame, placed with the vehicle pose at the scan's capture time (its end, where a deskewed scan's
 sensor frame is): the ``ego_state`` estimate at the processing tick, taken back along its own
@@ -39,6 +39,7 @@ from lbdrake.errors import ScenarioError
 from lbdrake.geometry.open3d_threads import one_thread
 from lbdrake.messages import STEREO_RING_OFFSET, LidarScan, Obstacle, ObstacleList
 from lbdrake.perception import tracking
+from lbdrake.perception.euclidean_clusters import cluster_labels
 from lbdrake.perception.latency_queue import LatencyQueue, QueueStats
 
 _STRUCTURE_ID_BASE = 1_000_000
@@ -188,8 +189,7 @@ def segment(points_B: np.ndarray, rings: np.ndarray, X_WB: RigidTransform,
         return []
     # DBSCAN on one point per voxel; every point then takes its voxel's label.
     _, first, inv = np.unique(_cell_keys(p, config.voxel_size_m), return_index=True, return_inverse=True)
-    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p[first]))
-    labels = np.asarray(cloud.cluster_dbscan(config.cluster_eps_m, 2, print_progress=False))
+    labels = cluster_labels(p[first], config.cluster_eps_m)      # DBSCAN, 2 points to a core
     full_label = labels[inv.ravel()]
     R = X_WB.rotation().matrix()
     found = []
