@@ -50,9 +50,10 @@ def _union(parent, i, j):
 
 
 @numba.njit(cache=True)
-def _labels(p, eps):
+def _grid(p, side):
+    """Each point's cell (N, 3), the grid's dims, the points in cell order, and per occupied
+    cell its key and where its points start in that order."""
     n = p.shape[0]
-    side = eps / np.sqrt(3.0) * (1.0 - 1e-12)       # strictly inside: a cell's diagonal < eps
     cell = np.empty((n, 3), np.int64)
     for k in range(3):
         lo = np.floor(p[:, k].min() / side)
@@ -64,7 +65,6 @@ def _labels(p, eps):
     key = (cell[:, 0] * dims[1] + cell[:, 1]) * dims[2] + cell[:, 2]
     order = np.argsort(key, kind="mergesort")
     sorted_key = key[order]
-    # The occupied cells: their keys and where their points start in ``order``.
     n_cells = 1
     for a in range(1, n):
         n_cells += sorted_key[a] != sorted_key[a - 1]
@@ -77,6 +77,15 @@ def _labels(p, eps):
             c += 1
             cell_key[c], start[c] = sorted_key[a], a
     start[n_cells] = n
+    return cell, dims, order, cell_key, start
+
+
+@numba.njit(cache=True)
+def _labels(p, eps):
+    n = p.shape[0]
+    side = eps / np.sqrt(3.0) * (1.0 - 1e-12)       # strictly inside: a cell's diagonal < eps
+    cell, dims, order, cell_key, start = _grid(p, side)
+    n_cells = cell_key.shape[0]
     # Cell key -> occupied cell index: a dense table when the grid is small enough (the usual
     # case: a scan's points within tens of metres), else a binary search.
     total = dims[0] * dims[1] * dims[2]
