@@ -47,7 +47,7 @@ def add_infrastructure(builder, world: World, camera_cfg, v2i_cfg: V2iConfig, se
         return Infrastructure(v2i.GetOutputPort("received"), v2i, tracks=tracks)
     check_sees_junction(camera_cfg)
     pole_camera = add_infrastructure_camera(builder, world.scene_graph, camera_cfg, mover_boxes(
-        world.plant, world.scene_graph, [v.body for v in world.vehicles]))
+        world.plant, world.scene_graph))
     detector = builder.AddSystem(CameraDetector(camera_cfg.detector, camera_cfg.rate_hz, camera_cfg.brightness,
                                                 camera_cfg.noise_sigma, seed))
     builder.Connect(pole_camera.color_image_output_port(), detector.GetInputPort("image"))

@@ -4,6 +4,7 @@ their collision geometries, whether they are welded to the world, and their disp
 from __future__ import annotations
 
 import numpy as np
+from pydrake.multibody.tree import BodyIndex
 
 from lbdrake.geometry.shapes import shape_samples
 
@@ -28,22 +29,23 @@ def body_samples(plant, scene_graph, body, spacing: float) -> np.ndarray:
     return np.concatenate(samples)
 
 
-def visual_box(plant, scene_graph, body, spacing: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
-    """Corners (lo, hi) of the body-frame box around everything drawn on a body and on the
-    bodies welded to it (what a camera can see of it)."""
+def visual_box(plant, scene_graph, body, spacing: float = 0.05) -> tuple[np.ndarray, np.ndarray] | None:
+    """Corners (lo, hi) of the body-frame box around what is drawn on ``body`` itself (what a
+    camera can see of it); None when nothing is."""
     inspector = scene_graph.model_inspector()
-    ctx = plant.CreateDefaultContext()
-    samples = []
-    for b in plant.GetBodiesWeldedTo(body):
-        if is_world(plant, b):
-            continue
-        X_BBi = plant.CalcRelativeTransform(ctx, body.body_frame(), b.body_frame())
-        for gid in plant.GetVisualGeometriesForBody(b):
-            samples.append(shape_samples(inspector.GetShape(gid), X_BBi @ inspector.GetPoseInFrame(gid), spacing))
+    samples = [shape_samples(inspector.GetShape(gid), inspector.GetPoseInFrame(gid), spacing)
+               for gid in plant.GetVisualGeometriesForBody(body)]
     if not samples:
-        return np.zeros(3), np.zeros(3)
+        return None
     pts = np.concatenate(samples)
     return pts.min(axis=0), pts.max(axis=0)
+
+
+def moving_bodies(plant) -> list:
+    """Every body that is not welded to the world (vehicles, their wheels, anything jointed)."""
+    static = {b.index() for b in plant.GetBodiesWeldedTo(plant.world_body())}
+    bodies = (plant.get_body(BodyIndex(i)) for i in range(plant.num_bodies()))
+    return [b for b in bodies if b.index() not in static]
 
 
 def footprint(samples_B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -36,8 +36,10 @@ MAX_RATE_HZ = 120.0
 # the part of the image where a moving body can be and pastes it into the image of the scene
 # without them (the calibration's), for fast sensor mode (README, performance).
 RENDER_MODES = ("full", "changed_region")
-# Pixels added around a moving body's projected box (its antialiased edge, rounding).
+# Pixels added around a moving body's projected box (its antialiased edge, rounding), and the
+# box's own padding (surface samples lie a hair inside a curved surface).
 REGION_MARGIN_PX = 4
+MOVER_PAD_M = 0.01
 
 
 # (No ``from __future__ import annotations`` in this module: Drake's YAML loader reads the field
@@ -207,12 +209,16 @@ def add_infrastructure_camera(builder, scene_graph, cfg, movers=(), name: str = 
     return camera
 
 
-def mover_boxes(plant, scene_graph, bodies) -> list:
-    """PoleCamera's ``movers`` for these bodies: (FrameId, corners of the visual box)."""
-    from lbdrake.geometry.bodies import visual_box
+def mover_boxes(plant, scene_graph) -> list:
+    """PoleCamera's ``movers``: (FrameId, corners of its visual box) of every drawn body that
+    is not welded to the world."""
+    from lbdrake.geometry.bodies import moving_bodies, visual_box
     out = []
-    for body in bodies:
-        lo, hi = visual_box(plant, scene_graph, body)
+    for body in moving_bodies(plant):
+        box = visual_box(plant, scene_graph, body)
+        if box is None:
+            continue
+        lo, hi = box[0] - MOVER_PAD_M, box[1] + MOVER_PAD_M
         corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
         out.append((plant.GetBodyFrameIdOrThrow(body.index()), corners))
     return out

@@ -127,3 +127,31 @@ def test_changed_region_renders_nothing_when_no_body_moves_in_view(changed_regio
 def test_an_unknown_render_mode_is_an_error_naming_the_field():
     with pytest.raises(ScenarioError, match="blind_corner.yaml: scenario 'condition_3'.*infrastructure_camera.render"):
         load_scenario(FILE, "condition_3", ["policy: connected", "infrastructure_camera.render: crop"])
+
+
+def test_every_drawn_body_not_welded_to_the_world_is_a_mover():
+    # A wheel on a revolute joint moves with its own frame: it gets a box of its own; a body
+    # welded to the world does not; a body with nothing drawn on it neither.
+    from pydrake.geometry import Box, Cylinder, SceneGraph
+    from pydrake.math import RigidTransform
+    from pydrake.multibody.plant import MultibodyPlant
+    from pydrake.multibody.tree import RevoluteJoint, SpatialInertia
+    from pydrake.systems.framework import DiagramBuilder
+    from lbdrake.sensors.infrastructure_camera import mover_boxes
+
+    builder = DiagramBuilder()
+    plant = builder.AddSystem(MultibodyPlant(0.001))
+    sg = builder.AddSystem(SceneGraph())
+    plant.RegisterAsSourceForSceneGraph(sg)
+    M = SpatialInertia.SolidBoxWithMass(1.0, 0.1, 0.1, 0.1)
+    wall, car, wheel, _ghost = (plant.AddRigidBody(n, M) for n in ("wall", "car", "wheel", "ghost"))
+    plant.WeldFrames(plant.world_frame(), wall.body_frame())
+    plant.AddJoint(RevoluteJoint("axle", car.body_frame(), wheel.body_frame(), [0, 1, 0]))
+    for body, shape in ((wall, Box(4, 0.2, 2)), (car, Box(0.4, 0.2, 0.1)), (wheel, Cylinder(0.05, 0.02))):
+        plant.RegisterVisualGeometry(body, RigidTransform(), shape, body.name(), [0.5, 0.5, 0.5, 1.0])
+    plant.Finalize()
+    boxes = {fid: c for fid, c in mover_boxes(plant, sg)}
+    frames = {plant.GetBodyFrameIdOrThrow(b.index()): b.name() for b in (car, wheel)}
+    assert set(boxes) == set(frames)
+    hi = boxes[plant.GetBodyFrameIdOrThrow(car.index())].max(axis=0)
+    assert np.all(hi >= [0.2, 0.1, 0.05]) and np.all(hi <= [0.2 + 0.011, 0.1 + 0.011, 0.05 + 0.011])   # padded
