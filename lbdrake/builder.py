@@ -39,6 +39,10 @@ from lbdrake.viz.stages import VisualizedPorts, add_meshcat
 __all__ = ["BuiltScenario", "Localization", "Vehicle", "build"]
 
 
+# Where pydrake keeps a diagram's Python systems alive (an implementation detail; see release()).
+_REF_CYCLE_PEERS = "_pydrake_internal_ref_cycle_peers"
+
+
 @dc.dataclass
 class BuiltScenario:
     scenario: Scenario
@@ -64,6 +68,24 @@ class BuiltScenario:
     # The static scene mirrored for the pole camera's sight lines (connected policies).
     camera_raycaster: object | None = None
     world: World | None = None
+    builder: DiagramBuilder | None = dc.field(default=None, repr=False)
+
+    def release(self) -> None:
+        """Lets Python free the diagram once nothing will use it again (a trial engine's worker
+        runs hundreds): pydrake keeps every diagram that holds a Python LeafSystem alive for
+        good through the ref-cycle peer sets it gives the builder, the diagram and each Python
+        system (drake#22515, #23161; ~50 MB a sensor-stack trial). Clearing those sets breaks
+        the cycles. Nothing of this scenario may be used afterwards."""
+        holders, stack = [self.builder, self.diagram], [self.diagram]
+        while stack:
+            for system in stack.pop().GetSystems():
+                holders.append(system)
+                if hasattr(system, "GetSystems"):
+                    stack.append(system)
+        for h in holders:
+            peers = getattr(h, "__dict__", {}).get(_REF_CYCLE_PEERS)
+            if peers is not None:
+                peers.clear()
 
     def set_initial_conditions(self, root_context) -> None:
         """Places every vehicle at its start, at its start speed, actuators in steady state."""
@@ -122,7 +144,7 @@ def build(scenario: Scenario, meshcat: Meshcat | None = None) -> BuiltScenario:
     return BuiltScenario(s, diagram, world.plant, world.scene_graph, world.ego, world.agents, controller, oracle,
                          monitor, loggers, visualizer, meshcat, w.lidars, w.onboard.detector if w.onboard else None,
                          _static_footprints(world, oracle), w.localization.localization,
-                         w.detections, camera_raycaster, world)
+                         w.detections, camera_raycaster, world, builder)
 
 
 # ---------------------------------------------------------------------------------------------

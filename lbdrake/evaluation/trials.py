@@ -92,6 +92,7 @@ def run_trial(trial: Trial) -> dict:
         record.update(status="ok", **result.outcome.to_json())
         if trial.measure is not None:
             record.update(trial.measure(result))
+        result.built.release()           # a worker runs hundreds of trials: free this one's diagram
     except Exception as e:     # recorded with the trial; the run goes on
         record.update(status="error", error=f"{type(e).__name__}: {e}",
                       traceback=traceback.format_exc(limit=4))
@@ -212,6 +213,17 @@ class ProcessPool:
                 yield failed(futures[fut], e)
 
 
+# A local worker's memory limit: its share of 80 % of the machine's memory; its nanny restarts
+# it at 95 % of that.
+WORKER_MEMORY_SHARE = 0.8
+WORKER_MEMORY_TERMINATE = 0.95
+
+
+def worker_memory_limit(workers: int) -> int:
+    import psutil
+    return int(WORKER_MEMORY_SHARE * psutil.virtual_memory().total / max(workers, 1))
+
+
 class DaskCluster:
     """Runs the trials on Dask: on the scheduler at ``scheduler``, else on a local cluster of
     ``workers`` single-threaded processes started with ``worker_env()``. Entering connects (a
@@ -222,6 +234,7 @@ class DaskCluster:
         self.client = self.cluster = None
 
     def __enter__(self):
+        import dask
         from distributed import Client, LocalCluster
 
         if self.scheduler:
@@ -233,8 +246,19 @@ class DaskCluster:
             return self
         if self.workers <= 0:
             raise ScenarioError(f"--workers: must be > 0, got {self.workers}")
+        # Each worker process grows with the trials it runs (the native memory of the renderers
+        # and ray-casting scenes of each diagram is not all given back, ~20 MB a sensor-stack
+        # trial): its nanny restarts it at the memory limit, and the trial it was running is
+        # run again on a fresh worker. No spilling or pausing: a trial's memory is its own.
+        self._memory_config = dask.config.set({
+            "distributed.worker.memory.target": False, "distributed.worker.memory.spill": False,
+            "distributed.worker.memory.pause": False, "distributed.worker.memory.terminate": WORKER_MEMORY_TERMINATE})
+        self._memory_config.__enter__()
+        # The scheduler's HTTP endpoint (health, metrics) on a free loopback port: with the
+        # dashboard off it would take 8787, which a second sweep on the machine then warns about.
         self.cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
-                                    dashboard_address=None, silence_logs=40, env=worker_env())
+                                    dashboard_address="127.0.0.1:0", silence_logs=40, env=worker_env(),
+                                    memory_limit=worker_memory_limit(self.workers))
         self.client = Client(self.cluster)
         return self
 
@@ -244,6 +268,7 @@ class DaskCluster:
         finally:
             if self.cluster is not None:
                 self.cluster.close()
+                self._memory_config.__exit__(None, None, None)
 
     def run(self, trials: list[Trial]) -> Iterator[Done]:
         from distributed import as_completed

@@ -144,3 +144,63 @@ def test_every_executor_runs_its_workers_on_one_raycast_and_one_openmp_thread(ex
     if executor == "process_pool":
         assert dict(os.environ) == before
     assert "LBDRAKE_RAYCAST_THREADS" not in os.environ
+
+
+_DIAGRAMS = []
+
+
+def _keep_weak_diagram(result) -> dict:
+    import weakref
+    _DIAGRAMS.append(weakref.ref(result.built.diagram))
+    return {}
+
+
+def test_a_finished_trials_diagram_is_freed():
+    # pydrake keeps diagrams with Python systems alive for good (drake#22515): a sweep worker
+    # running hundreds of sensor-stack trials grew by ~50 MB a trial until the machine ran out
+    # of memory. run_trial releases each trial's diagram once its record is made.
+    import gc
+    _DIAGRAMS.clear()
+    for k in range(2):
+        rec = trials.run_trial(_trial(f"t{k}", overrides=("policy: connected", "ego.stereo.mode: fast",
+                                                            "simulation.duration_s: 0.2"), measure=_keep_weak_diagram))
+        assert rec["status"] == "ok"
+    gc.collect()
+    assert len(_DIAGRAMS) == 2 and all(ref() is None for ref in _DIAGRAMS)
+
+
+def _hog_once(marker: str, mib: int) -> str:
+    """Grows past the worker's memory limit the first time (then the nanny must restart the
+    worker and Dask run this again), returns at once the second time."""
+    import pathlib
+    import time
+    import numpy as np
+    m = pathlib.Path(marker)
+    if m.exists():
+        return "rerun on a fresh worker"
+    m.write_text("1")
+    block = np.ones(mib * 2 ** 20 // 8)          # touched: resident
+    time.sleep(30)
+    return f"not restarted ({block.size})"
+
+
+def _memory_fractions(dask_worker):
+    m = dask_worker.memory_manager
+    return m.memory_target_fraction, m.memory_spill_fraction, m.memory_pause_fraction
+
+
+def test_a_local_worker_past_its_memory_limit_is_restarted_and_its_trial_run_again(tmp_path, monkeypatch):
+    # Each sensor-stack trial leaves some native memory behind in its worker; the local cluster
+    # gives every worker a memory limit, never pauses it, and restarts it past the limit.
+    import psutil
+    share = 1500 * 2 ** 20 / psutil.virtual_memory().total          # a 1.5 GiB limit
+    monkeypatch.setattr(trials, "WORKER_MEMORY_SHARE", share)
+    with trials.DaskCluster(workers=1) as cluster:
+        info = cluster.client.scheduler_info()["workers"]
+        assert [w["memory_limit"] for w in info.values()] == [trials.worker_memory_limit(1)]
+        # Never paused (a paused worker takes no trial until its memory falls, which a leak
+        # never does: the sweep stalled), never spilling.
+        fractions = cluster.client.run(_memory_fractions)
+        assert list(fractions.values()) == [(False, False, False)]
+        fut = cluster.client.submit(_hog_once, str(tmp_path / "marker"), 2500, pure=False)
+        assert fut.result(timeout=120) == "rerun on a fresh worker"
