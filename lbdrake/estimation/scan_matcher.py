@@ -10,9 +10,11 @@ points, is rejected and counted, as Autoware's NDT matcher does; the filter then
 the IMU.
 """
 
+import atexit
 import dataclasses as dc
 import math
 import time
+import weakref
 
 import numpy as np
 import open3d as o3d
@@ -92,6 +94,17 @@ class MatchResult:
     compute_ms: float
 
 
+# Map indices holding an Open3D tensor search index: dropped at exit, before Open3D's memory
+# manager reports every tensor still alive then as a leak (a warning in every run's output).
+_WITH_SEARCH: "weakref.WeakSet[MapIndex]" = weakref.WeakSet()
+
+
+@atexit.register
+def _drop_search_indices() -> None:
+    for m in list(_WITH_SEARCH):
+        m._search = None
+
+
 class MapIndex:
     """The map as Open3D clouds, with normals, cropped around a point on demand."""
 
@@ -112,6 +125,7 @@ class MapIndex:
         self._xy = pts[:, :2]
 
         self._cached = None      # (centre, radius, cloud)
+        self._search = None      # (cloud, its nearest-neighbour index)
 
     def crop(self, center_xy, radius: float) -> o3d.geometry.PointCloud:
         c = np.asarray(center_xy, float)[:2]
@@ -123,6 +137,21 @@ class MapIndex:
         cloud = self.cloud.select_by_index(np.flatnonzero(d2 <= (1.25 * radius) ** 2))
         self._cached = (c, radius, cloud)
         return cloud
+
+    def correspondences(self, cloud: o3d.geometry.PointCloud, points_W: np.ndarray, max_distance: float) -> np.ndarray:
+        """(K, 2) [point index, nearest point of ``cloud``] for the points within
+        ``max_distance`` of it: Open3D's evaluate_registration correspondences, on a search
+        index built once per crop (evaluate_registration builds a k-d tree on every call, as
+        long as the registration itself)."""
+        if self._search is None or self._search[0] is not cloud:
+            nns = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(np.asarray(cloud.points, dtype=np.float64)))
+            nns.knn_index()
+            self._search = (cloud, nns)
+            _WITH_SEARCH.add(self)
+        idx, d2 = self._search[1].knn_search(o3d.core.Tensor(np.ascontiguousarray(points_W, dtype=np.float64)), 1)
+        idx, d2 = idx.numpy().ravel(), d2.numpy().ravel()
+        ok = np.flatnonzero(d2 <= max_distance ** 2)
+        return np.column_stack([ok, idx[ok]]).astype(np.int64)
 
 
 def register(points_B: np.ndarray, map_index: MapIndex, X_WB_guess: RigidTransform,
@@ -144,7 +173,7 @@ def _register(points_B, map_index, X_WB_guess, config, method, tracking=False) -
         return MatchResult(X_WB_guess, np.eye(6) * 1e6, 0.0, math.inf, False, True, "too few points",
                            1e3 * (time.perf_counter() - t0))
     crit = reg.ICPConvergenceCriteria(max_iteration=config.max_iterations)
-    tracked = _track(src, tgt, init, config, crit) if tracking and method == "ndt_icp" else None
+    tracked = _track(src, tgt, map_index, init, config, crit) if tracking and method == "ndt_icp" else None
     result, fitness, main_corr = tracked or _coarse_to_fine(src, tgt, init, config, crit, method)
     T = np.asarray(result.transformation)
     compute_ms = 1e3 * (time.perf_counter() - t0)
@@ -201,7 +230,7 @@ def _coarse_to_fine(src, tgt, init, config, crit, method):
     return result, fitness, main_corr
 
 
-def _track(src, tgt, init, config, crit):
+def _track(src, tgt, map_index, init, config, crit):
     """ndt_icp from a guess within millimetres: only the tight point-to-plane pass, then the
     main stage's fitness and correspondences at max_correspondence_m, searched once at the
     result. None when the tight pass finds nothing (the guess was not that good after all)."""
@@ -209,8 +238,9 @@ def _track(src, tgt, init, config, crit):
                                 reg.TransformationEstimationPointToPlane(), crit)
     if fine.fitness <= 0:
         return None
-    main = reg.evaluate_registration(src, tgt, config.max_correspondence_m, np.asarray(fine.transformation))
-    return fine, float(main.fitness), np.asarray(main.correspondence_set)
+    T = np.asarray(fine.transformation)
+    corr = map_index.correspondences(tgt, np.asarray(src.points) @ T[:3, :3].T + T[:3, 3], config.max_correspondence_m)
+    return fine, len(corr) / max(len(src.points), 1), corr
 
 
 def _covariance(src, tgt, T, rmse, config, corr=None) -> np.ndarray:

@@ -132,3 +132,32 @@ def test_after_an_accepted_match_the_next_scan_is_tracked_without_ndt(garage_sca
     matcher.GetInputPort("scan").FixValue(ctx, AbstractValue.Make(late))
     matcher.ExecuteForcedEvents(ctx)
     assert len(ndt_calls) == 2 * len(s.scan_matcher.ndt_resolutions_m)
+
+
+def test_the_tracked_correspondences_are_open3ds_and_nothing_is_reported_at_exit(tmp_path):
+    # The tracked match searches the main stage's correspondences on an index kept per map
+    # crop: the same pairs as Open3D's evaluate_registration; and the index is gone before
+    # Open3D's memory manager would report it at exit as a leak (a warning in every run).
+    import subprocess
+    import sys
+    script = """
+import numpy as np, open3d as o3d
+from lbdrake.estimation.scan_matcher import MapIndex
+from lbdrake.mapping.prior_map import PriorMap
+rng = np.random.default_rng(0)
+pts = rng.uniform(-10, 10, (5000, 3)); nrm = np.tile([0.0, 0.0, 1.0], (5000, 1))
+m = MapIndex(PriorMap(points=pts, normals=nrm, key="test"))
+tgt = m.crop([0.0, 0.0], 30.0)
+q = pts[:300] + rng.normal(0, 0.3, (300, 3))
+mine = m.correspondences(tgt, q, 0.5)
+src = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(q))
+theirs = np.asarray(o3d.pipelines.registration.evaluate_registration(src, tgt, 0.5, np.eye(4)).correspondence_set)
+theirs = theirs[np.argsort(theirs[:, 0])]
+assert len(mine) > 100 and np.array_equal(mine, theirs), (mine[:3], theirs[:3])
+import ctypes
+ctypes.pythonapi.Py_IncRef(ctypes.py_object(m))   # never freed, as a diagram pydrake keeps holds its own
+print("ok")
+"""
+    r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.stdout.strip() == "ok" and "Open3D" not in r.stdout + r.stderr, r.stdout + r.stderr
