@@ -213,6 +213,8 @@ class ProcessPool:
                 yield failed(futures[fut], e)
 
 
+# How long --scheduler is tried before it is reported unreachable.
+SCHEDULER_CONNECT_TIMEOUT = "5s"
 # A local worker's memory limit: its share of 80 % of the machine's memory; its nanny restarts
 # it at 95 % of that.
 WORKER_MEMORY_SHARE = 0.8
@@ -239,7 +241,7 @@ class DaskCluster:
 
         if self.scheduler:
             try:
-                self.client = Client(self.scheduler, timeout="5s")
+                self.client = Client(self.scheduler, timeout=SCHEDULER_CONNECT_TIMEOUT)
             except (OSError, TimeoutError, ValueError) as e:
                 raise ScenarioError(f"--scheduler: cannot reach the Dask scheduler at '{self.scheduler}' "
                                     f"({e})") from None

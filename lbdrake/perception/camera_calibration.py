@@ -107,10 +107,12 @@ def calibrate(diagram, sensor, plant, cfg, detector_cfg, movers, samples, seed: 
 
 
 def appearance(plant, inspector, joint) -> str:
-    """What the camera sees of the body on ``joint``: its visual geometries' shapes, poses and
-    perception properties, as a digest."""
+    """What the camera sees of what ``joint`` moves (its body and every body beyond it, a
+    wheel too): their visual geometries' shapes, poses and perception properties, as a digest."""
     h = hashlib.sha1()
-    for gid in plant.GetVisualGeometriesForBody(joint.child_body()):
+    bodies = [plant.get_body(i) for i in sorted(plant.GetBodiesKinematicallyAffectedBy([joint.index()]))]
+    for gid in (g for b in bodies for g in plant.GetVisualGeometriesForBody(b)):
+        h.update(inspector.GetName(gid).encode())
         h.update(repr(inspector.GetShape(gid)).encode())
         h.update(inspector.GetPoseInFrame(gid).GetAsMatrix4().tobytes())
         props = inspector.GetPerceptionProperties(gid)

@@ -132,7 +132,9 @@ def test_bad_sweep_input_fails_before_any_trial(tmp_path, vary, trials, message)
     assert not (tmp_path / "results.csv").exists()
 
 
-def test_unreachable_scheduler_is_a_clear_error(tmp_path):
+def test_unreachable_scheduler_is_a_clear_error(tmp_path, monkeypatch):
+    from lbdrake.evaluation import trials
+    monkeypatch.setattr(trials, "SCHEDULER_CONNECT_TIMEOUT", "1s")      # the same error, sooner
     with pytest.raises(ScenarioError, match="cannot reach the Dask scheduler"):
         sweep(_plan(2), tmp_path, scheduler="tcp://127.0.0.1:9", progress=False, log=lambda m: None)
     assert not (tmp_path / "results.csv").exists()
