@@ -251,16 +251,17 @@ class DaskCluster:
         # Each worker process grows with the trials it runs (the native memory of the renderers
         # and ray-casting scenes of each diagram is not all given back, ~20 MB a sensor-stack
         # trial): its nanny restarts it at the memory limit, and the trial it was running is
-        # run again on a fresh worker. No spilling or pausing: a trial's memory is its own.
-        self._memory_config = dask.config.set({
-            "distributed.worker.memory.target": False, "distributed.worker.memory.spill": False,
-            "distributed.worker.memory.pause": False, "distributed.worker.memory.terminate": WORKER_MEMORY_TERMINATE})
-        self._memory_config.__enter__()
+        # run again on a fresh worker. No spilling or pausing: a trial's memory is its own. (Each
+        # nanny keeps the config it was made with, for every restart of its worker.)
+        memory = {"distributed.worker.memory.target": False, "distributed.worker.memory.spill": False,
+                  "distributed.worker.memory.pause": False,
+                  "distributed.worker.memory.terminate": WORKER_MEMORY_TERMINATE}
         # The scheduler's HTTP endpoint (health, metrics) on a free loopback port: with the
         # dashboard off it would take 8787, which a second sweep on the machine then warns about.
-        self.cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
-                                    dashboard_address="127.0.0.1:0", silence_logs=40, env=worker_env(),
-                                    memory_limit=worker_memory_limit(self.workers))
+        with dask.config.set(memory):
+            self.cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
+                                        dashboard_address="127.0.0.1:0", silence_logs=40, env=worker_env(),
+                                        memory_limit=worker_memory_limit(self.workers))
         self.client = Client(self.cluster)
         return self
 
@@ -270,7 +271,6 @@ class DaskCluster:
         finally:
             if self.cluster is not None:
                 self.cluster.close()
-                self._memory_config.__exit__(None, None, None)
 
     def run(self, trials: list[Trial]) -> Iterator[Done]:
         from distributed import as_completed

@@ -19,6 +19,15 @@ def camera_rotation(position, look_at) -> RotationMatrix:
     return RotationMatrix(np.column_stack([right, down, f]))
 
 
+def in_camera(points_W: np.ndarray, X_WC: RigidTransform) -> np.ndarray:
+    """The points (N, 3) in the camera frame C (x right, y down, z forward: z is the depth)."""
+    return (points_W - X_WC.translation()) @ X_WC.rotation().matrix()
+
+
+def pixels(p_C: np.ndarray, fx, fy, cx, cy) -> np.ndarray:
+    """Pinhole image coordinates (N, 2) of camera-frame points in front of the camera."""
+    return np.stack([fx * p_C[:, 0] / p_C[:, 2] + cx, fy * p_C[:, 1] / p_C[:, 2] + cy], axis=1)
+
+
 def project(points_W: np.ndarray, X_WC: RigidTransform, fx, fy, cx, cy) -> np.ndarray:
-    p = (points_W - X_WC.translation()) @ X_WC.rotation().matrix()
-    return np.stack([fx * p[:, 0] / p[:, 2] + cx, fy * p[:, 1] / p[:, 2] + cy], axis=1)
+    return pixels(in_camera(points_W, X_WC), fx, fy, cx, cy)

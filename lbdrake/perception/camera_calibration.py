@@ -25,6 +25,7 @@ from lbdrake.sensors.infrastructure_camera import camera_pose, intrinsics
 # the read noise (the trial's seed) is added afterwards, as for a fresh render.
 _PATCHES: OrderedDict = OrderedDict()
 _PATCH_BUDGET_BYTES = 256 * 2 ** 20
+_patch_bytes = 0                     # held by _PATCHES
 
 
 def calibrate(diagram, sensor, plant, cfg, detector_cfg, movers, samples, seed: int) -> CameraCalibration:
@@ -123,6 +124,13 @@ def appearance(plant, inspector, joint) -> str:
     return h.hexdigest()
 
 
+def clear_kept_renders() -> None:
+    """Forgets every kept calibration render (the next calibration renders afresh)."""
+    global _patch_bytes
+    _PATCHES.clear()
+    _patch_bytes = 0
+
+
 def _keep_patch(key, empty: np.ndarray, rgba: np.ndarray) -> None:
     """Keeps the box of ``rgba`` that differs from ``empty`` (none: the agent out of sight)."""
     rows, cols = np.nonzero((rgba != empty).any(axis=2))
@@ -131,9 +139,11 @@ def _keep_patch(key, empty: np.ndarray, rgba: np.ndarray) -> None:
     else:
         r0, c0 = int(rows.min()), int(cols.min())
         patch = (r0, c0, rgba[r0:int(rows.max()) + 1, c0:int(cols.max()) + 1].copy())
+    global _patch_bytes
     _PATCHES[key] = patch
-    while sum(p[2].nbytes for p in _PATCHES.values()) > _PATCH_BUDGET_BYTES and len(_PATCHES) > 1:
-        _PATCHES.popitem(last=False)
+    _patch_bytes += patch[2].nbytes
+    while _patch_bytes > _PATCH_BUDGET_BYTES and len(_PATCHES) > 1:
+        _patch_bytes -= _PATCHES.popitem(last=False)[1][2].nbytes
 
 
 def _with_patch(empty: np.ndarray, patch) -> np.ndarray:

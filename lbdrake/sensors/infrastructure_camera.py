@@ -15,7 +15,8 @@ from pydrake.systems.framework import LeafSystem
 from pydrake.systems.sensors import CameraInfo, ImageRgba8U
 
 from lbdrake.errors import ScenarioError
-from lbdrake.geometry.camera import camera_rotation, project
+from lbdrake.geometry.bodies import moving_bodies, visual_box
+from lbdrake.geometry.camera import camera_rotation, in_camera, pixels, project
 from lbdrake.sensors.stereo_camera import RENDERER
 
 # Seed 003 §2.5: a 3 x 3 m grid of 7 x 7 points on the floor of the junction, as
@@ -166,15 +167,14 @@ class PoleCamera(LeafSystem):
         no mover is in view."""
         fx, fy, cx, cy = self._intrinsics
         W, H = self._cfg.width, self._cfg.height
-        R_CW = self._X_WC.rotation().matrix().T
         boxes = []
         for fid, corners_F in self._movers:
-            p_C = (query.GetPoseInWorld(fid).multiply(corners_F.T).T - self._X_WC.translation()) @ R_CW.T
+            p_C = in_camera(query.GetPoseInWorld(fid).multiply(corners_F.T).T, self._X_WC)
             if (p_C[:, 2] <= 0.05).all():
                 continue                                   # behind the camera
             if (p_C[:, 2] <= 0.05).any():
                 return 0, 0, W, H                          # straddles the image plane
-            u, v = fx * p_C[:, 0] / p_C[:, 2] + cx, fy * p_C[:, 1] / p_C[:, 2] + cy
+            u, v = pixels(p_C, fx, fy, cx, cy).T
             box = (math.floor(u.min()) - REGION_MARGIN_PX, math.floor(v.min()) - REGION_MARGIN_PX,
                    math.ceil(u.max()) + REGION_MARGIN_PX, math.ceil(v.max()) + REGION_MARGIN_PX)
             if box[2] > 0 and box[3] > 0 and box[0] < W and box[1] < H:
@@ -212,7 +212,6 @@ def add_infrastructure_camera(builder, scene_graph, cfg, movers=(), name: str = 
 def mover_boxes(plant, scene_graph) -> list:
     """PoleCamera's ``movers``: (FrameId, corners of its visual box) of every drawn body that
     is not welded to the world."""
-    from lbdrake.geometry.bodies import moving_bodies, visual_box
     out = []
     for body in moving_bodies(plant):
         box = visual_box(plant, scene_graph, body)

@@ -70,7 +70,7 @@ def test_a_calibration_from_kept_renders_equals_a_fresh_one(connected_build, mon
 
     def calibration(start_s, seed, fresh):
         if fresh:
-            camera_calibration._PATCHES.clear()
+            camera_calibration.clear_kept_renders()
         renders.clear()
         infra = type("Infra", (), {"camera_detector": det, "pole_camera": pole})
         calibrate_pole_camera(b.diagram, b.world, infra, b.scenario.infrastructure_camera, [start_s], seed)
