@@ -2,7 +2,9 @@
 
 Each new (deskewed) scan is moved to the body frame, voxel-filtered and registered against the
 map cropped around the initial guess, with Open3D: NDT (``registration_ndt``), ICP point-to-point,
-ICP point-to-plane or generalized ICP. The initial guess is the EKF prediction (seed 002). The
+ICP point-to-plane or generalized ICP. Point-to-plane ICP is Open3D's algorithm run on a k-d tree
+kept per map crop (``MapIndex.point_to_plane_icp``; Open3D rebuilds one on every call, which
+cost more than the registration). The initial guess is the EKF prediction (seed 002). The
 result comes with a covariance: the inverse of the point-to-plane information of the final
 alignment scaled by the fit's squared RMS and ``covariance_scale``, a fitness score, a converged flag and the
 compute time. A result that jumps further from the prediction than the gates, or fits too few
@@ -10,14 +12,13 @@ points, is rejected and counted, as Autoware's NDT matcher does; the filter then
 the IMU.
 """
 
-import atexit
 import dataclasses as dc
 import math
 import time
-import weakref
 
 import numpy as np
 import open3d as o3d
+from scipy.spatial import cKDTree
 from pydrake.common.containers import namedview
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform, RollPitchYaw
@@ -94,17 +95,6 @@ class MatchResult:
     compute_ms: float
 
 
-# Map indices holding an Open3D tensor search index: dropped at exit, before Open3D's memory
-# manager reports every tensor still alive then as a leak (a warning in every run's output).
-_WITH_SEARCH: "weakref.WeakSet[MapIndex]" = weakref.WeakSet()
-
-
-@atexit.register
-def _drop_search_indices() -> None:
-    for m in list(_WITH_SEARCH):
-        m._search = None
-
-
 class MapIndex:
     """The map as Open3D clouds, with normals, cropped around a point on demand."""
 
@@ -125,7 +115,7 @@ class MapIndex:
         self._xy = pts[:, :2]
 
         self._cached = None      # (centre, radius, cloud)
-        self._search = None      # (cloud, its nearest-neighbour index)
+        self._search = None      # (cloud, its k-d tree)
 
     def crop(self, center_xy, radius: float) -> o3d.geometry.PointCloud:
         c = np.asarray(center_xy, float)[:2]
@@ -138,20 +128,49 @@ class MapIndex:
         self._cached = (c, radius, cloud)
         return cloud
 
+    def _tree(self, cloud: o3d.geometry.PointCloud) -> cKDTree:
+        if self._search is None or self._search[0] is not cloud:
+            # Sliding-midpoint splits: built in 2/3 of the time of a balanced tree, and
+            # answer these queries faster.
+            self._search = (cloud, cKDTree(np.asarray(cloud.points), balanced_tree=False))
+        return self._search[1]
+
     def correspondences(self, cloud: o3d.geometry.PointCloud, points_W: np.ndarray, max_distance: float) -> np.ndarray:
         """(K, 2) [point index, nearest point of ``cloud``] for the points within
-        ``max_distance`` of it: Open3D's evaluate_registration correspondences, on a search
-        index built once per crop (evaluate_registration builds a k-d tree on every call, as
-        long as the registration itself)."""
-        if self._search is None or self._search[0] is not cloud:
-            nns = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(np.asarray(cloud.points, dtype=np.float64)))
-            nns.knn_index()
-            self._search = (cloud, nns)
-            _WITH_SEARCH.add(self)
-        idx, d2 = self._search[1].knn_search(o3d.core.Tensor(np.ascontiguousarray(points_W, dtype=np.float64)), 1)
-        idx, d2 = idx.numpy().ravel(), d2.numpy().ravel()
-        ok = np.flatnonzero(d2 <= max_distance ** 2)
-        return np.column_stack([ok, idx[ok]]).astype(np.int64)
+        ``max_distance`` of it: Open3D's evaluate_registration correspondences, on a k-d tree
+        built once per crop (Open3D builds one on every registration call: 10 ms for a car
+        park crop, longer than the tracked registration itself)."""
+        d, j = self._tree(cloud).query(points_W, distance_upper_bound=max_distance)
+        ok = np.flatnonzero(np.isfinite(d))
+        return np.column_stack([ok, j[ok]]).astype(np.int64)
+
+    def point_to_plane_icp(self, cloud: o3d.geometry.PointCloud, points: np.ndarray, T0: np.ndarray,
+                           max_distance: float, max_iterations: int):
+        """Open3D's point-to-plane ``registration_icp`` on this crop's k-d tree: the same
+        Gauss-Newton step per iteration (correspondences within ``max_distance``, the linearised
+        point-to-plane least squares, the update applied on the left) and the same stop (relative
+        change of fitness and inlier RMSE below 1e-6). Returns (T, fitness, inlier RMSE,
+        correspondences at T)."""
+        q_all, n_all = np.asarray(cloud.points), np.asarray(cloud.normals)
+        T, prev = np.asarray(T0, float).copy(), None
+        for i in range(max_iterations + 1):
+            p = points @ T[:3, :3].T + T[:3, 3]
+            corr = self.correspondences(cloud, p, max_distance)
+            if len(corr) < 6:
+                return T, 0.0, 0.0, corr
+            p, q, n = p[corr[:, 0]], q_all[corr[:, 1]], n_all[corr[:, 1]]
+            fitness, rmse = len(corr) / len(points), float(np.sqrt(np.mean(np.sum((p - q) ** 2, axis=1))))
+            if i == max_iterations or (prev is not None and abs(prev[0] - fitness) < 1e-6
+                                       and abs(prev[1] - rmse) < 1e-6):
+                return T, fitness, rmse, corr
+            prev = (fitness, rmse)
+            J = np.concatenate([np.cross(p, n), n], axis=1)              # [rotation, translation]
+            x = np.linalg.lstsq(J.T @ J, -J.T @ np.einsum("ij,ij->i", p - q, n), rcond=None)[0]
+            step = np.eye(4)
+            step[:3, :3] = RollPitchYaw(x[:3]).ToRotationMatrix().matrix()
+            step[:3, 3] = x[3:]
+            T = step @ T
+        return T, fitness, rmse, corr
 
 
 def register(points_B: np.ndarray, map_index: MapIndex, X_WB_guess: RigidTransform,
@@ -173,8 +192,8 @@ def _register(points_B, map_index, X_WB_guess, config, method, tracking=False) -
         return MatchResult(X_WB_guess, np.eye(6) * 1e6, 0.0, math.inf, False, True, "too few points",
                            1e3 * (time.perf_counter() - t0))
     crit = reg.ICPConvergenceCriteria(max_iteration=config.max_iterations)
-    tracked = _track(src, tgt, map_index, init, config, crit) if tracking and method == "ndt_icp" else None
-    result, fitness, main_corr = tracked or _coarse_to_fine(src, tgt, init, config, crit, method)
+    tracked = _track(src, tgt, map_index, init, config) if tracking and method == "ndt_icp" else None
+    result, fitness, main_corr = tracked or _coarse_to_fine(src, tgt, map_index, init, config, crit, method)
     T = np.asarray(result.transformation)
     compute_ms = 1e3 * (time.perf_counter() - t0)
     X = RigidTransform(T)
@@ -196,7 +215,17 @@ def _register(points_B, map_index, X_WB_guess, config, method, tracking=False) -
     return MatchResult(X, cov, fitness, rmse, fitness > 0, rejected, reason, compute_ms)
 
 
-def _coarse_to_fine(src, tgt, init, config, crit, method):
+def _plane_icp(map_index, src, tgt, init, max_distance, config):
+    """Point-to-plane ICP on the crop's kept k-d tree, as an Open3D RegistrationResult."""
+    T, fitness, rmse, corr = map_index.point_to_plane_icp(tgt, np.asarray(src.points), init, max_distance,
+                                                          config.max_iterations)
+    result = reg.RegistrationResult()
+    result.transformation, result.fitness, result.inlier_rmse = T, fitness, rmse
+    result.correspondence_set = o3d.utility.Vector2iVector(corr.astype(np.int32))
+    return result
+
+
+def _coarse_to_fine(src, tgt, map_index, init, config, crit, method):
     """(final result, fitness, main-stage correspondences) of ``method`` from ``init``."""
     if method in ("ndt", "ndt_icp"):
         for res in config.ndt_resolutions_m:
@@ -206,8 +235,7 @@ def _coarse_to_fine(src, tgt, init, config, crit, method):
             result = reg.registration_ndt(src, tgt, opt, init)
             init = np.asarray(result.transformation)
     if method in ("ndt_icp", "icp_plane"):
-        result = reg.registration_icp(src, tgt, config.max_correspondence_m, init,
-                                      reg.TransformationEstimationPointToPlane(), crit)
+        result = _plane_icp(map_index, src, tgt, init, config.max_correspondence_m, config)
     elif method == "icp":
         result = reg.registration_icp(src, tgt, config.max_correspondence_m, init,
                                       reg.TransformationEstimationPointToPoint(), crit)
@@ -220,22 +248,23 @@ def _coarse_to_fine(src, tgt, init, config, crit, method):
     # on the main stage: the tight final pass counts fewer by design.
     fitness = float(result.fitness)
     main_corr = np.asarray(result.correspondence_set)
-    if method != "ndt":
+    if method in ("ndt_icp", "icp_plane"):
+        fine = _plane_icp(map_index, src, tgt, np.asarray(result.transformation), config.refine_correspondence_m, config)
+    elif method != "ndt":
         est = {"icp": reg.TransformationEstimationPointToPoint(),
-               "gicp": reg.TransformationEstimationForGeneralizedICP()}.get(method, reg.TransformationEstimationPointToPlane())
+               "gicp": reg.TransformationEstimationForGeneralizedICP()}[method]
         fine = (reg.registration_generalized_icp if method == "gicp" else reg.registration_icp)(
             src, tgt, config.refine_correspondence_m, np.asarray(result.transformation), est, crit)
-        if fine.fitness > 0:
-            result = fine
+    if method != "ndt" and fine.fitness > 0:
+        result = fine
     return result, fitness, main_corr
 
 
-def _track(src, tgt, map_index, init, config, crit):
+def _track(src, tgt, map_index, init, config):
     """ndt_icp from a guess within millimetres: only the tight point-to-plane pass, then the
     main stage's fitness and correspondences at max_correspondence_m, searched once at the
     result. None when the tight pass finds nothing (the guess was not that good after all)."""
-    fine = reg.registration_icp(src, tgt, config.refine_correspondence_m, init,
-                                reg.TransformationEstimationPointToPlane(), crit)
+    fine = _plane_icp(map_index, src, tgt, init, config.refine_correspondence_m, config)
     if fine.fitness <= 0:
         return None
     T = np.asarray(fine.transformation)

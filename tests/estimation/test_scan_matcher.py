@@ -134,30 +134,40 @@ def test_after_an_accepted_match_the_next_scan_is_tracked_without_ndt(garage_sca
     assert len(ndt_calls) == 2 * len(s.scan_matcher.ndt_resolutions_m)
 
 
-def test_the_tracked_correspondences_are_open3ds_and_nothing_is_reported_at_exit(tmp_path):
-    # The tracked match searches the main stage's correspondences on an index kept per map
-    # crop: the same pairs as Open3D's evaluate_registration; and the index is gone before
-    # Open3D's memory manager would report it at exit as a leak (a warning in every run).
-    import subprocess
-    import sys
-    script = """
-import numpy as np, open3d as o3d
-from lbdrake.estimation.scan_matcher import MapIndex
-from lbdrake.mapping.prior_map import PriorMap
-rng = np.random.default_rng(0)
-pts = rng.uniform(-10, 10, (5000, 3)); nrm = np.tile([0.0, 0.0, 1.0], (5000, 1))
-m = MapIndex(PriorMap(points=pts, normals=nrm, key="test"))
-tgt = m.crop([0.0, 0.0], 30.0)
-q = pts[:300] + rng.normal(0, 0.3, (300, 3))
-mine = m.correspondences(tgt, q, 0.5)
-src = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(q))
-theirs = np.asarray(o3d.pipelines.registration.evaluate_registration(src, tgt, 0.5, np.eye(4)).correspondence_set)
-theirs = theirs[np.argsort(theirs[:, 0])]
-assert len(mine) > 100 and np.array_equal(mine, theirs), (mine[:3], theirs[:3])
-import ctypes
-ctypes.pythonapi.Py_IncRef(ctypes.py_object(m))   # never freed, as a diagram pydrake keeps holds its own
-print("ok")
-"""
-    r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
-    assert r.returncode == 0, r.stderr[-2000:]
-    assert r.stdout.strip() == "ok" and "Open3D" not in r.stdout + r.stderr, r.stdout + r.stderr
+def test_the_kept_tree_correspondences_are_open3ds():
+    # Correspondences searched on the k-d tree kept per map crop: the same pairs as Open3D's
+    # evaluate_registration (nearest map point within the distance).
+    import open3d as o3d
+    from lbdrake.estimation.scan_matcher import MapIndex
+    from lbdrake.mapping.prior_map import PriorMap
+    rng = np.random.default_rng(0)
+    pts = rng.uniform(-10, 10, (5000, 3))
+    m = MapIndex(PriorMap(points=pts, normals=np.tile([0.0, 0.0, 1.0], (5000, 1)), key="test"))
+    tgt = m.crop([0.0, 0.0], 30.0)
+    q = pts[:300] + rng.normal(0, 0.3, (300, 3))
+    mine = m.correspondences(tgt, q, 0.5)
+    src = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(q))
+    theirs = np.asarray(o3d.pipelines.registration.evaluate_registration(src, tgt, 0.5, np.eye(4)).correspondence_set)
+    assert len(mine) > 100 and np.array_equal(mine, theirs[np.argsort(theirs[:, 0])])
+
+
+@pytest.mark.parametrize("max_distance", [0.3, 1.0])
+def test_kept_tree_point_to_plane_icp_is_open3ds(garage_scan, max_distance):
+    # MapIndex.point_to_plane_icp runs Open3D's point-to-plane registration_icp (same step, same
+    # stop) on the crop's kept k-d tree: the same transformation, fitness and inlier RMSE on a
+    # real scan from a guess 5 cm and 1 deg off.
+    import open3d as o3d
+    s, built, lidar, scan, X_WB = garage_scan
+    cfg, m = s.scan_matcher, built.localization.matcher.map_index
+    pts = scan.xyz.astype(float) @ lidar.X_BS.rotation().matrix().T + lidar.X_BS.translation()
+    src = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts)).voxel_down_sample(cfg.voxel_size_m)
+    init = (X_WB @ RigidTransform(RollPitchYaw(0, 0, math.radians(1.0)), [0.04, -0.03, 0.0])).GetAsMatrix4()
+    tgt = m.crop(init[:2, 3], cfg.crop_radius_m)
+    reg = o3d.pipelines.registration
+    theirs = reg.registration_icp(src, tgt, max_distance, init, reg.TransformationEstimationPointToPlane(),
+                                  reg.ICPConvergenceCriteria(max_iteration=cfg.max_iterations))
+    T, fitness, rmse, corr = m.point_to_plane_icp(tgt, np.asarray(src.points), init, max_distance, cfg.max_iterations)
+    assert np.allclose(T, theirs.transformation, atol=1e-9)
+    assert fitness == pytest.approx(theirs.fitness, abs=1e-12) and rmse == pytest.approx(theirs.inlier_rmse, rel=1e-9)
+    assert len(corr) == len(theirs.correspondence_set)
+    assert np.linalg.norm(T[:3, 3] - X_WB.translation()) < 0.01
