@@ -267,9 +267,17 @@ def _track(src, tgt, map_index, init, config):
     fine = _plane_icp(map_index, src, tgt, init, config.refine_correspondence_m, config)
     if fine.fitness <= 0:
         return None
-    T = np.asarray(fine.transformation)
-    corr = map_index.correspondences(tgt, np.asarray(src.points) @ T[:3, :3].T + T[:3, 3], config.max_correspondence_m)
-    return fine, len(corr) / max(len(src.points), 1), corr
+    T, P = np.asarray(fine.transformation), np.asarray(src.points)
+    # A point's nearest map point is the same at any search distance: only the points the
+    # tight pass left unmatched are searched again, out to max_correspondence_m.
+    tight = np.asarray(fine.correspondence_set).astype(np.int64)
+    unmatched = np.ones(len(P), bool)
+    unmatched[tight[:, 0]] = False
+    rest = np.flatnonzero(unmatched)
+    far = map_index.correspondences(tgt, P[rest] @ T[:3, :3].T + T[:3, 3], config.max_correspondence_m)
+    corr = np.concatenate([tight, np.column_stack([rest[far[:, 0]], far[:, 1]])])
+    corr = corr[np.argsort(corr[:, 0], kind="stable")]
+    return fine, len(corr) / max(len(P), 1), corr
 
 
 def _covariance(src, tgt, T, rmse, config, corr=None) -> np.ndarray:
