@@ -28,7 +28,7 @@ from lbdrake.perception.occlusion_monitor import pole_camera_lane_coverage
 from lbdrake.perception.oracle import OraclePerception
 from lbdrake.perception.stages import (OnboardPerception, add_occlusion_monitor, add_onboard_perception, add_oracle,
                                        merge_obstacle_channels)
-from lbdrake.scenario import Scenario
+from lbdrake.scenario import Scenario, register_packages
 from lbdrake.sensors.lidar import add_lidar
 from lbdrake.sim.collision_monitor import CollisionMonitor
 from lbdrake.sim.detection_recorder import DetectionRecorder
@@ -109,7 +109,8 @@ class _Wiring:
 
 
 def build(scenario: Scenario, meshcat: Meshcat | None = None) -> BuiltScenario:
-    s, policy, builder = scenario, Policy.of(scenario.policy), DiagramBuilder()
+    # A sweep worker builds scenarios it did not load: their own packages are added here too.
+    s, policy, builder = register_packages(scenario), Policy.of(scenario.policy), DiagramBuilder()
     w = _Wiring(faults=FaultInjector(tuple(s.faults), s.seed))
     world = _add_world(builder, s)
     camera_raycaster = world.raycaster(onboard=False) if policy.connected else None

@@ -1,5 +1,6 @@
 """lbdrake command line. Scenario commands take FILE --scenario NAME [--set YAML ...] (overrides
-applied in order); a bad input is one error line and exit status 2.
+applied in order) [--package-path NAME=DIR ...]; FILE is a path or a package URI
+(package://lbdrake/diagrams/blind_corner.yaml). A bad input is one error line and exit status 2.
 
   run                simulate a scenario; print its outcome; write summary.json, timing.json, the
                      time series, the resolved scenario.yaml, versions.json and replay.html to --out
@@ -31,16 +32,35 @@ import os
 import sys
 from pathlib import Path
 
+import yaml
+
 from lbdrake.errors import ScenarioError
+from lbdrake.paths import add_package_path, parse_package_path
 from lbdrake.scenario import load_scenario
 
 
 def _add_scenario_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("file", help="scenario file, e.g. diagrams/blind_corner.yaml")
+    p.add_argument("file", help="scenario file, e.g. diagrams/blind_corner.yaml or "
+                                "package://lbdrake/diagrams/blind_corner.yaml")
     p.add_argument("--scenario", required=True, help="scenario name in FILE")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="YAML",
                    help="override as YAML, e.g. 'policy: connected' or 'ego.cruise_speed_mps: 2'; "
                         "repeatable, applied in order")
+    p.add_argument("--package-path", dest="package_paths", action="append", default=[], metavar="NAME=DIR",
+                   help="resolve package://NAME/... (models, scenario files) in DIR; repeatable")
+
+
+def _add_package_paths(args) -> None:
+    """Adds --package-path's packages to this process (FILE may be in one) and to the scenario
+    (as its package_paths field, which a sweep's workers read)."""
+    folders = {}
+    for text in getattr(args, "package_paths", []):
+        name, folder = parse_package_path(text)
+        add_package_path(name, folder)
+        folders[name] = str(Path(folder).expanduser().resolve())
+    if folders:
+        args.overrides = [yaml.safe_dump({"package_paths": folders}, default_flow_style=True).strip(),
+                          *args.overrides]
 
 
 # --------------------------------------------------------------------------------------------
@@ -397,6 +417,7 @@ def _report(args) -> int:
 def main(argv=None) -> int:
     try:
         args = _parser().parse_args(argv)
+        _add_package_paths(args)
         return args.func(args)
     except ScenarioError as e:
         print(f"lbdrake: error: {e}", file=sys.stderr)

@@ -42,7 +42,7 @@ from lbdrake.perception.occlusion_monitor import ApproachConfig
 from lbdrake.estimation.ekf import EkfConfig
 from lbdrake.estimation.scan_matcher import ScanMatcherConfig
 from lbdrake.mapping.prior_map import PriorMapConfig
-from lbdrake.paths import absolute_model_uri, resolve_model_uri
+from lbdrake.paths import absolute_model_uri, add_package_path, resolve_model_uri, resolve_scenario_file
 from lbdrake.sensors.gnss import GnssConfig
 from lbdrake.sensors.imu import ImuConfig
 from lbdrake.perception.obstacle_detector import ObstacleDetectorConfig
@@ -161,6 +161,9 @@ class Scenario:
     # generated world the rover's path, the hidden approaches, the pole camera's pose and grid
     # follow the junction unless the scenario sets them, and an agent may name its ``arm``.
     world: str = "package://lbdrake/blind_corner.sdf"
+    # A user's own model packages: NAME -> folder (relative to the scenario file), so that
+    # package://NAME/... resolves for the world, vehicles and objects (as --package-path does).
+    package_paths: dict[str, str] = dc.field(default_factory=dict)
     junction: JunctionConfig = dc.field(default_factory=JunctionConfig)
     # Tyre-road friction coefficient: dry 0.85, wet 0.5.
     friction_mu: float = 0.85
@@ -740,9 +743,9 @@ def load_scenario(filename: str | Path, name: str, overrides: typing.Sequence[st
     """Loads scenario ``name`` from ``filename`` and applies YAML ``overrides`` in order.
 
     Raises ScenarioError with one line naming the file, the scenario and the field."""
-    path = Path(filename)
+    path = resolve_scenario_file(filename)
     data = _read_file(path)
-    where = f"{path}: scenario '{name}'"
+    where = f"{filename}: scenario '{name}'"
     if name not in data:
         close = difflib.get_close_matches(name, list(data), n=1)
         hint = f" (did you mean '{close[0]}'?)" if close else ""
@@ -759,8 +762,10 @@ def load_scenario(filename: str | Path, name: str, overrides: typing.Sequence[st
     # Plain model paths written in a file are relative to that file (like an SDF's includes);
     # those given with --set are relative to the current directory, like any command-line path.
     scenario = _models_relative_to(scenario, path.resolve().parent)
+    scenario = register_packages(scenario, path.resolve().parent, where)
     for text in overrides:
         scenario = apply_override(scenario, text, where=f"{where}: --set '{text}'")
+    scenario = register_packages(scenario, Path.cwd(), where)
     try:
         scenario = follow_junction(scenario)
         _validate(scenario)
@@ -806,6 +811,16 @@ def _models_relative_to(scenario: Scenario, base: Path) -> Scenario:
                    static_objects=[dc.replace(o, model=absolute_model_uri(o.model, base))
                                    for o in scenario.static_objects])
     return s
+
+
+def register_packages(scenario: Scenario, base: Path | None = None, where: str = "scenario") -> Scenario:
+    """Adds the scenario's ``package_paths`` to this process (a sweep worker does it when it
+    builds the scenario) and returns the scenario with each folder absolute (from ``base``)."""
+    folders = {}
+    for name, folder in scenario.package_paths.items():
+        folders[name] = str(Path(folder) if Path(folder).is_absolute() else (base or Path.cwd()) / folder)
+        add_package_path(name, folders[name], where=f"{where}: field 'package_paths.{name}'")
+    return dc.replace(scenario, package_paths=folders) if folders != scenario.package_paths else scenario
 
 
 def apply_override(scenario: Scenario, text: str, where: str = "override") -> Scenario:

@@ -9,7 +9,7 @@ model, in the format of the hand-written worlds (models/blind_corner.sdf)."""
 import dataclasses as dc
 import math
 
-# Colours and textures of models/tools/generate_worlds.py (the hand-written worlds).
+# Colours and textures of scripts/generate_worlds.py (the hand-written worlds).
 WALL_COLOUR = "0.75 0.72 0.65 1.0"
 GROUND_COLOUR = "0.45 0.45 0.47 1.0"
 POLE_COLOUR = "0.2 0.2 0.2 1.0"

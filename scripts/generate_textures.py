@@ -1,13 +1,13 @@
 """Writes the textures stereo matching needs (models/textures/*.png): band-limited random grey
 patterns, seeded, so that every surface has detail at the scales SGBM matches. Run from the
-repository root: .venv/bin/python models/tools/generate_textures.py"""
+repository root: .venv/bin/python scripts/generate_textures.py"""
 
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-OUT = Path(__file__).resolve().parents[1] / "textures"
+OUT = Path(__file__).resolve().parents[1] / "lbdrake" / "models" / "textures"
 
 
 def pattern(h, w, blob_px, seed, tint, contrast=1.0):

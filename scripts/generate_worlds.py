@@ -2,7 +2,7 @@
 underground car park and seed 000's annular corridor (three variants). Run from the repository
 root:
 
-    .venv/bin/python models/tools/generate_worlds.py
+    .venv/bin/python scripts/generate_worlds.py
 
 The generated .sdf files are committed; this script documents how they were made. Surfaces
 carry the grey textures of models/textures (see generate_textures.py) so that stereo matching
@@ -10,7 +10,7 @@ finds detail; the ground is made of 6 m textured tiles."""
 
 from pathlib import Path
 
-MODELS = Path(__file__).resolve().parents[1]
+MODELS = Path(__file__).resolve().parents[1] / "lbdrake" / "models"
 CONCRETE, PILLAR, CAR_COLOURS = "0.7 0.7 0.68 1.0", "0.6 0.6 0.62 1.0", ["0.1 0.25 0.8 1.0", "0.75 0.1 0.1 1.0", "0.85 0.85 0.85 1.0", "0.15 0.15 0.15 1.0"]
 WALL = "0.75 0.72 0.65 1.0"
 
