@@ -14,6 +14,7 @@ the IMU.
 
 import dataclasses as dc
 import math
+import re
 import time
 
 import numpy as np
@@ -192,8 +193,14 @@ def _register(points_B, map_index, X_WB_guess, config, method, tracking=False) -
         return MatchResult(X_WB_guess, np.eye(6) * 1e6, 0.0, math.inf, False, True, "too few points",
                            1e3 * (time.perf_counter() - t0))
     crit = reg.ICPConvergenceCriteria(max_iteration=config.max_iterations)
-    tracked = _track(src, tgt, map_index, init, config) if tracking and method == "ndt_icp" else None
-    result, fitness, main_corr = tracked or _coarse_to_fine(src, tgt, map_index, init, config, crit, method)
+    try:
+        tracked = _track(src, tgt, map_index, init, config) if tracking and method == "ndt_icp" else None
+        result, fitness, main_corr = tracked or _coarse_to_fine(src, tgt, map_index, init, config, crit, method)
+    except RuntimeError as e:
+        # Open3D raises for a map crop it cannot register against (NDT: "No target NDT voxels"
+        # when the map near the guess is too sparse for a cell): a rejected scan, counted, not a crash.
+        return MatchResult(X_WB_guess, np.eye(6) * 1e6, 0.0, math.inf, False, True,
+                           f"registration failed: {_open3d_message(e)}", 1e3 * (time.perf_counter() - t0))
     T = np.asarray(result.transformation)
     compute_ms = 1e3 * (time.perf_counter() - t0)
     X = RigidTransform(T)
@@ -223,6 +230,12 @@ def _plane_icp(map_index, src, tgt, init, max_distance, config):
     result.transformation, result.fitness, result.inlier_rmse = T, fitness, rmse
     result.correspondence_set = o3d.utility.Vector2iVector(corr.astype(np.int32))
     return result
+
+
+def _open3d_message(e: Exception) -> str:
+    """Open3D's error text without its colour codes and source location."""
+    text = re.sub(r"\x1b\[[0-9;]*m", "", str(e)).strip()
+    return text.rsplit(": ", 1)[-1][:120]
 
 
 def _coarse_to_fine(src, tgt, map_index, init, config, crit, method):

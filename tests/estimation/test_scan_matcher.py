@@ -171,3 +171,16 @@ def test_kept_tree_point_to_plane_icp_is_open3ds(garage_scan, max_distance):
     assert fitness == pytest.approx(theirs.fitness, abs=1e-12) and rmse == pytest.approx(theirs.inlier_rmse, rel=1e-9)
     assert len(corr) == len(theirs.correspondence_set)
     assert np.linalg.norm(T[:3, 3] - X_WB.translation()) < 0.01
+
+
+def test_a_map_too_sparse_to_register_against_is_a_rejected_match_not_a_crash():
+    # NDT needs cells with several map points; a map of isolated points gives Open3D nothing
+    # to register against, and it raises: the matcher rejects the scan with the reason.
+    from lbdrake.estimation.scan_matcher import MapIndex
+    from lbdrake.mapping.prior_map import PriorMap
+    rng = np.random.default_rng(1)
+    grid = np.stack(np.meshgrid(np.arange(-20, 21, 5.0), np.arange(-20, 21, 5.0), [0.0]), -1).reshape(-1, 3)
+    m = MapIndex(PriorMap(points=grid, normals=np.tile([0.0, 0.0, 1.0], (len(grid), 1)), key="sparse"))
+    scan = rng.uniform(-10, 10, (500, 3))
+    r = register(scan, m, RigidTransform(), ScanMatcherConfig(method="ndt"))
+    assert r.rejected and r.reason.startswith("registration failed: No target NDT voxels"), r.reason
