@@ -98,6 +98,7 @@ OUT_OF_RANGE = [
     ("ego.stereo.rate_hz: 500", "ego.stereo.rate_hz", "(0, 120] fps"),
     ("ego.stereo.image_noise_std: -1", "ego.stereo.image_noise_std", ">= 0"),
     ("infrastructure_camera: {width: 100000, height: 100000}", "infrastructure_camera.width", "MiB per frame"),
+    ("infrastructure_camera.grid_points: 1000000", "infrastructure_camera.grid_points", "in [3, 1000]"),
     ("ego.cruise_speed_mps: 1e6", "ego.cruise_speed_mps", "[0, 30] m/s"),
     ("agents[0].speed_mps: 1e6", "agents[0].speed_mps", "[0, 30] m/s"),
     ("ego.dynamics.max_accel_mps2: 100", "ego.dynamics.max_accel_mps2", "mu g"),

@@ -151,8 +151,8 @@ def write_report(folder: Path, maps=(), log=_warn) -> list[Path]:
     """Writes the report into ``folder``. ``maps``: (key_x, key_y, metric) outcome maps; by default
     the collision rate over the first two numeric varied keys. The first map is outcome_map.png,
     further ones outcome_map_2.png, ... ``log``: one line per row of results.csv not counted."""
-    import matplotlib
-    matplotlib.use("Agg")
+    from lbdrake.viz.plot_style import pyplot
+    pyplot()                    # the Agg backend and lbdrake's one plotting style
 
     folder = Path(folder)
     results = folder / RESULTS
@@ -200,6 +200,19 @@ def _write_maps(folder: Path, ok: list[dict], policies: list[str], maps) -> list
     return written
 
 
+def _bin_edges(values: list[float], bins: int = 30) -> np.ndarray:
+    """Edges shared by every policy's histogram of a metric. Values that (nearly) coincide, as a
+    small sweep's can, get a bin width of their own scale: matplotlib refuses 30 bins over a
+    range of a few ulps ("Too many bins for data range")."""
+    if not values:
+        return np.linspace(0.0, 1.0, bins + 1)
+    lo, hi = min(values), max(values)
+    if hi - lo < 1e-6 * max(1.0, abs(lo), abs(hi)):
+        half = 0.05 * max(1.0, abs(lo))
+        lo, hi = lo - half, hi + half
+    return np.linspace(lo, hi, bins + 1)
+
+
 def _write_distributions(folder: Path, ok: list[dict], policies: list[str]) -> Path:
     import matplotlib.pyplot as plt
 
@@ -207,10 +220,12 @@ def _write_distributions(folder: Path, ok: list[dict], policies: list[str]) -> P
                ("braking_distance_m", "braking distance (m)")]
     fig, axes = plt.subplots(1, 3, figsize=(14, 3.8))
     for ax, (key, label) in zip(axes, metrics):
-        for policy in policies:
-            v = [x for x in (_num(r[key]) for r in ok if _policy(r) == policy) if x is not None]
+        values = {policy: [x for x in (_num(r[key]) for r in ok if _policy(r) == policy) if x is not None]
+                  for policy in policies}
+        edges = _bin_edges([x for v in values.values() for x in v])
+        for policy, v in values.items():
             if v:
-                ax.hist(v, bins=30, alpha=0.55, label=f"{policy} (n={len(v)})")
+                ax.hist(v, bins=edges, alpha=0.55, label=f"{policy} (n={len(v)})")
         ax.set_xlabel(label)
         ax.set_ylabel("trials")
         if ax.get_legend_handles_labels()[0]:

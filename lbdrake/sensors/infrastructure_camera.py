@@ -45,6 +45,10 @@ MOVER_PAD_M = 0.01
 
 # (No ``from __future__ import annotations`` in this module: Drake's YAML loader reads the field
 # types of the config below as written.)
+# More calibration grid points per side than any ground grid is drawn with (its lines are 1 cm).
+MAX_GRID_POINTS = 1000
+
+
 @dc.dataclass
 class PoleCameraConfig:
     """The pole camera of seed 003 §2.4-2.6 / §3.2 (2.5 m high, 640 x 480, 30 fps, 90° FOV): the
@@ -99,8 +103,10 @@ class PoleCameraConfig:
             raise ScenarioError(f"field '{prefix}.grid_size_m': must be > 0, got {self.grid_size_m!r}")
         if self.render not in RENDER_MODES:
             raise ScenarioError(f"field '{prefix}.render': one of {', '.join(RENDER_MODES)}, got {self.render!r}")
-        if self.grid_points < 3:
-            raise ScenarioError(f"field '{prefix}.grid_points': at least 3 per side for a homography, "
+        if not 3 <= self.grid_points <= MAX_GRID_POINTS:
+            # At least 3 per side for a homography; the calibration fits every grid point's
+            # pixel, so an unbounded count is unbounded memory (10**6 per side: 10**12 points).
+            raise ScenarioError(f"field '{prefix}.grid_points': in [3, {MAX_GRID_POINTS}] per side, "
                                 f"got {self.grid_points}")
 
     def grid_xy(self) -> tuple[np.ndarray, np.ndarray]:

@@ -188,3 +188,21 @@ def test_distributions_read_numbers_as_users_write_them():
     assert parse_distribution("uniform(1, 1e3)", "--vary").args == (1, 1000.0)
     assert parse_distribution("normal(2.975, 6.81e-1)", "--vary").args == (2.975, 0.681)
     assert parse_distribution("1e-3", "--vary").args == (0.001,)
+
+
+def test_histogram_bins_of_coinciding_values_are_drawable():
+    # A small sweep's metric can take one value up to a few ulps: 30 bins over that range are
+    # refused by matplotlib; the report's shared edges give them a width of the value's scale.
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from lbdrake.evaluation.report import _bin_edges
+    values = [0.4412, 0.4412 + 1e-16, 0.4412 - 1e-16]
+    edges = _bin_edges(values)
+    assert len(edges) == 31 and np.all(np.diff(edges) > 0) and edges[0] < min(values) and max(values) < edges[-1]
+    fig, ax = plt.subplots()
+    counts, _, _ = ax.hist(values, bins=edges)
+    plt.close(fig)
+    assert counts.sum() == 3
+    assert np.allclose(_bin_edges([0.0, 3.0])[[0, -1]], [0.0, 3.0])
