@@ -1,7 +1,10 @@
 """Accuracy of a pose estimate against ground truth: per-axis error statistics of seed 000 table 2
 (ME, MAE, MSE, SD) and seed 002 table 4 (mean, STD, RMSE), the heading error in degrees, and
 TUM trajectory files (``t x y z qx qy qz qw``) that ``evo_ape tum truth.tum estimate.tum`` reads.
-Used by the run's outcome and by ``lbdrake eval-localization``."""
+The statistics evo also computes (RMSE of the position error, horizontally and in 3-D) are
+checked against evo's APE in tests/evaluation/test_evo_agreement.py; evo is GPL-3.0, so it is
+a test dependency, not imported by lbdrake (BSD-3-Clause). Used by the run's outcome and by
+``lbdrake eval-localization``."""
 
 from __future__ import annotations
 
@@ -67,7 +70,12 @@ def stats(label: str, e: np.ndarray, mask: np.ndarray | None = None) -> Localiza
 
 
 def write_tum(path: Path, t: np.ndarray, pose: np.ndarray) -> None:
-    """pose: (6, N) [x, y, z, roll, pitch, yaw]."""
+    """pose: (6, N) [x, y, z, roll, pitch, yaw]. Truth and estimate are written with the same
+    stamps t (the loggers share one rate), so evo's nearest-time association pairs row k with row
+    k as ``errors`` does, as long as the stamps stay strictly increasing at 1 us."""
+    stamps = np.round(np.asarray(t, dtype=float), 6)
+    if len(stamps) > 1 and not np.all(np.diff(stamps) > 0):
+        raise ValueError(f"{path}: TUM stamps must increase strictly at 1 us resolution")
     rows = []
     for k in range(len(t)):
         q = RollPitchYaw(pose[3:6, k]).ToQuaternion()

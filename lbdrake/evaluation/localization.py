@@ -16,9 +16,8 @@ __all__ = ["AXES", "AxisStats", "LocalizationStats", "errors", "evaluate", "form
 
 
 def plot(out: Path, label: str, t, est, truth, e, zones=()) -> list[Path]:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from lbdrake.viz.plot_style import pyplot
+    plt = pyplot()
     paths = []
     fig, ax = plt.subplots(figsize=(8, 5))
     for z in zones:

@@ -88,3 +88,11 @@ def test_outage_mask_marks_the_samples_inside_outage_zones_only():
     truth = np.zeros((6, 4))
     truth[0] = [5.0, -5.0, 10.0, 11.0]           # inside, multipath, on the edge, outside
     np.testing.assert_array_equal(outage_mask(truth, zones), [True, False, True, False])
+
+
+def test_tum_stamps_that_do_not_increase_at_one_microsecond_are_refused(tmp_path):
+    # evo pairs truth and estimate rows by nearest stamp: two rows on one stamp would pair wrongly.
+    pose = np.zeros((6, 3))
+    with pytest.raises(ValueError, match="increase strictly"):
+        write_tum(tmp_path / "estimate.tum", np.array([0.0, 0.02, 0.0200001]), pose)
+    write_tum(tmp_path / "estimate.tum", np.array([0.0, 0.02, 0.020001]), pose)
