@@ -57,3 +57,8 @@ sweep-sensors: $(STAMP)
 
 bench: $(STAMP)
 	$(VENV)/bin/python bench/run_all.py
+
+# docs/scenario_reference.md from the scenario's config dataclasses (a test keeps it current).
+.PHONY: docs
+docs: $(STAMP)
+	$(VENV)/bin/python scripts/scenario_reference.py
