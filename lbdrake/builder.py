@@ -22,6 +22,8 @@ from lbdrake.control.policy import Caution, Policy
 from lbdrake.control.stages import ControllerInputs, add_controller, make_controller
 from lbdrake.estimation.stages import Localization, LocalizationConfigs, LocalizationWiring, add_localization
 from lbdrake.faults.injection import FaultInjector
+from lbdrake.io.bag_recorder import BagConfig, BagRecorder
+from lbdrake.io.stages import BagSources, add_bag_recorder, lidar_source, pole_camera_source, stereo_sources
 from lbdrake.mapping.prior_map import build_prior_map
 from lbdrake.messages import LidarScan
 from lbdrake.perception.occlusion_monitor import pole_camera_lane_coverage
@@ -69,6 +71,8 @@ class BuiltScenario:
     camera_raycaster: object | None = None
     world: World | None = None
     builder: DiagramBuilder | None = dc.field(default=None, repr=False)
+    # The ROS 2 bag being recorded (build(bag=...)); close it when the run ends.
+    bag: BagRecorder | None = None
 
     def release(self) -> None:
         """Lets Python free the diagram once nothing will use it again (a trial engine's worker
@@ -108,7 +112,7 @@ class _Wiring:
     detections: DetectionRecorder | None = None
 
 
-def build(scenario: Scenario, meshcat: Meshcat | None = None) -> BuiltScenario:
+def build(scenario: Scenario, meshcat: Meshcat | None = None, bag: BagConfig | None = None) -> BuiltScenario:
     # A sweep worker builds scenarios it did not load: their own packages are added here too.
     s, policy, builder = register_packages(scenario), Policy.of(scenario.policy), DiagramBuilder()
     w = _Wiring(faults=FaultInjector(tuple(s.faults), s.seed))
@@ -117,7 +121,7 @@ def build(scenario: Scenario, meshcat: Meshcat | None = None) -> BuiltScenario:
     oracle = add_oracle(builder, world, oracle_config(s), s.ego.lidars[0], s.infrastructure_camera if policy.connected else None,
                         report_onboard=s.perception_source == "oracle", camera_raycaster=camera_raycaster,
                         stereo=s.ego.stereo)
-    w.lidars, w.scans = _add_lidars(builder, world, s, _lidar_needed(s, meshcat), w.faults)
+    w.lidars, w.scans = _add_lidars(builder, world, s, _lidar_needed(s, meshcat) or bag is not None, w.faults)
     w.localization = add_localization(builder, world, _localization_configs(s), w.lidars[0] if w.lidars else None,
                                       s.seed, scan=w.scans[0] if w.scans else None, faults=w.faults)
     _add_perception_channels(builder, world, s, policy, oracle, w)
@@ -136,6 +140,7 @@ def build(scenario: Scenario, meshcat: Meshcat | None = None) -> BuiltScenario:
     loggers = add_loggers(builder, _logged_ports(world, w, controller, oracle, monitor), s.simulation.log_rate_hz)
     _export_ports(builder, world, w, controller, monitor)
     visualizer = _add_meshcat(builder, world, s, policy, meshcat, w, controller) if meshcat is not None else None
+    recorder = add_bag_recorder(builder, bag, _bag_sources(builder, s, w, controller)) if bag is not None else None
     w.faults.check_all_placed()
     diagram = builder.Build()
     diagram.set_name("lbdrake_" + s.policy)
@@ -145,7 +150,7 @@ def build(scenario: Scenario, meshcat: Meshcat | None = None) -> BuiltScenario:
     return BuiltScenario(s, diagram, world.plant, world.scene_graph, world.ego, world.agents, controller, oracle,
                          monitor, loggers, visualizer, meshcat, w.lidars, w.onboard.detector if w.onboard else None,
                          _static_footprints(world, oracle), w.localization.localization,
-                         w.detections, camera_raycaster, world, builder)
+                         w.detections, camera_raycaster, world, builder, recorder)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -285,6 +290,27 @@ def _export_ports(builder, world: World, w: _Wiring, controller, monitor) -> Non
     builder.ExportOutput(controller.GetOutputPort("status"), "controller_status")
     builder.ExportOutput(monitor.GetOutputPort("contact"), "contact")
     builder.ExportOutput(world.scene_graph.get_query_output_port(), "query")
+
+
+def _bag_sources(builder, s: Scenario, w: _Wiring, controller) -> BagSources:
+    """What a bag records: every sensor in the diagram, ground truth, the EKF, the obstacle
+    channels (onboard perception's, or the oracle's; the V2I link's) and the controller."""
+    loc = w.localization.localization
+    src = BagSources(w.localization.truth_state, controller.GetOutputPort("status"), s.controller.rate_hz,
+                     lidars=[lidar_source(lidar) for lidar in w.lidars], approaches=list(s.occlusion_approaches),
+                     obstacle_channels={"/perception/obstacles": w.channels.get("onboard", w.obstacles)})
+    if loc is not None:
+        src.imu, src.imu_config, src.ekf, src.prior_map = loc.imu, s.ego.imu, loc.ekf, loc.prior_map
+        src.gnss, src.gnss_rate_hz = loc.gnss, s.gnss.rate_hz
+    if "v2i" in w.channels:
+        src.obstacle_channels["/v2i/tracks"] = w.channels["v2i"]
+    if w.infrastructure is not None and w.infrastructure.pole_camera is not None:
+        src.cameras.append(pole_camera_source(w.infrastructure.pole_camera, s.infrastructure_camera))
+    if w.onboard is not None and w.onboard.stereo is not None:
+        name = s.ego.stereo.name
+        src.cameras += stereo_sources(builder.GetSubsystemByName(f"{name}_left"),
+                                      builder.GetSubsystemByName(f"{name}_right"), s.ego.stereo)
+    return src
 
 
 def _add_meshcat(builder, world: World, s: Scenario, policy: Policy, meshcat, w: _Wiring, controller):

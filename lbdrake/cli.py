@@ -3,14 +3,17 @@ applied in order) [--package-path NAME=DIR ...]; FILE is a path or a package URI
 (package://lbdrake/diagrams/blind_corner.yaml). A bad input is one error line and exit status 2.
 
   run                simulate a scenario; print its outcome; write summary.json, timing.json, the
-                     time series, the resolved scenario.yaml, versions.json and replay.html to --out
-                     (default out/SCENARIO); --meshcat serves it live
+                     time series, the resolved scenario.yaml, versions.json, plots.png and
+                     replay.html to --out (default out/SCENARIO); --meshcat serves it live; --bag [DIR] records a ROS 2
+                     bag (MCAP) of it (default OUT/bag)
   diagram            write the Graphviz picture of the built diagram (.svg, .png or .dot)
   scan               write one scan of every rover lidar (sensor frame, .npz) started at --at
   calibrate-lidars   lidar-lidar extrinsics by NDT from two scans taken at the same time
                      (seed 001 §4.3), from an initial --guess 'x y z roll pitch yaw'
   eval-localization  drive once per --matchers entry; print ME, MAE, MSE, SD and RMSE per axis
                      and heading; write TUM files, plots and the table
+  localize           localize a recorded bag (PointCloud2 + Imu (+ NavSatFix)) offline against a
+                     --map with the simulation's deskew, scan matcher and EKF; TUM files, statistics
   reproduce          closed-loop studies, one JSON record per trial (resumes): seed003 = its
                      tables 2 and 8 and the V2I latency x loss robustness matrix; family = the
                      scenario family (diagrams/scenario_family.yaml) checked against physics;
@@ -174,12 +177,17 @@ def _run(args) -> int:
     scenario = load_scenario(args.file, args.scenario, args.overrides)
     out = Path(args.out or Path("out") / args.scenario)
     _writable_folder("--out", out)
+    bag = _bag_config(args.bag, out)
     meshcat = private_meshcat(args.meshcat_host if args.meshcat else "localhost", live=args.meshcat)
     if args.meshcat:
         print(f"Meshcat live at {meshcat.web_url()} (simulating in real time)", flush=True)
+    # The bar only on a terminal: a log file or a pipe gets the outcome alone.
     result = simulate(scenario, name=args.scenario, meshcat=meshcat, record=True,
-                      realtime_rate=1.0 if args.meshcat else 0.0)
+                      realtime_rate=1.0 if args.meshcat else 0.0, bag=bag,
+                      progress=not args.quiet and sys.stderr.isatty())
     paths = write_outputs(result, out)
+    if bag is not None:
+        paths.update(_bag_paths(result.built.bag.path))
     print(format_outcome(result.outcome))
     for k, p in paths.items():
         print(f"  {k:<17} {p}")
@@ -189,6 +197,26 @@ def _run(args) -> int:
         except EOFError:
             pass
     return 0
+
+
+def _bag_config(text: str | None, out: Path):
+    """--bag's BagConfig (None without --bag): OUT/bag, or the folder given; checked now."""
+    if text is None:
+        return None
+    from lbdrake.io.bag_recorder import BagConfig
+
+    bag = BagConfig(path=str(Path(text) if text else out / "bag"))
+    bag.validate("--bag")
+    return bag
+
+
+def _bag_paths(bag: Path) -> dict:
+    from lbdrake.io.stages import PRIOR_MAP_FILE
+
+    paths = {"bag": bag}
+    if (bag / PRIOR_MAP_FILE).exists():
+        paths["prior_map"] = bag / PRIOR_MAP_FILE
+    return paths
 
 
 def _diagram(args) -> int:
@@ -308,6 +336,28 @@ def _eval_localization(args) -> int:
     return 0
 
 
+def _localize(args) -> int:
+    from lbdrake.evaluation.localize_bag import localize, offline_config, parse_origin, parse_pose
+    from lbdrake.io.bag_reader import Topics
+
+    cfg = offline_config(args.config, args.scenario, args.overrides)
+    if args.extrinsics is not None:
+        cfg.X_BS = parse_pose("--extrinsics", args.extrinsics)
+    initial = parse_pose("--initial-pose", args.initial_pose) if args.initial_pose is not None else None
+    origin = parse_origin("--origin", args.origin) if args.origin is not None else None
+    out = Path(args.out)
+    _writable_folder("--out", out)
+    topics = Topics(args.lidar_topic, args.imu_topic, args.gnss_topic, args.truth_topic)
+    summary = localize(args.bag, args.map, out, topics, cfg, initial, origin)
+    if "table" in summary:
+        print(summary["table"])
+    print(f"  {summary['scans']} scans ({summary['scan_accepted']:.0f} matches used, "
+          f"{summary['scan_gated_by_ekf']:.0f} gated, {summary['matcher_rejected']:.0f} rejected), "
+          f"{summary['imu_samples']} IMU samples, {summary['gnss_fixes']} GNSS fixes; wrote {out}/estimate.tum"
+          + (", truth.tum, path.png, error.png, stats.json, table.txt" if "table" in summary else ", stats.json"))
+    return 0
+
+
 def _reproduce_family(args) -> int:
     from lbdrake.evaluation import family
 
@@ -417,6 +467,10 @@ def _report(args) -> int:
 def main(argv=None) -> int:
     try:
         args = _parser().parse_args(argv)
+        if args.verbose:
+            # pydrake passes the "drake" logger's level on to Drake's C++ log.
+            logging.basicConfig(level=logging.DEBUG, format="%(levelname)s %(name)s: %(message)s")
+            logging.getLogger("drake").setLevel(logging.DEBUG)
         _add_package_paths(args)
         return args.func(args)
     except ScenarioError as e:
@@ -426,6 +480,8 @@ def main(argv=None) -> int:
 
 def _parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="lbdrake", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("-v", "--verbose", action="store_true",
+                        help="debug logging (lbdrake, Drake, Dask) on stderr; before the command: lbdrake -v run ...")
     sub = parser.add_subparsers(dest="command", required=True)
     _add_scenario_commands(sub)
     _add_evaluation_commands(sub)
@@ -438,9 +494,13 @@ def _add_scenario_commands(sub) -> None:
     _add_scenario_args(run)
     run.add_argument("--out", help="output folder (default out/SCENARIO)")
     run.add_argument("--meshcat", action="store_true", help="serve Meshcat live and print its URL")
+    run.add_argument("--quiet", action="store_true", help="no progress bar (there is none when stderr is not a terminal)")
     run.add_argument("--meshcat-host", default="localhost",
                      help="interface Meshcat listens on with --meshcat (default localhost; another one "
                           "exposes it, unauthenticated, to the network)")
+    run.add_argument("--bag", nargs="?", const="", default=None, metavar="DIR",
+                     help="also record a ROS 2 bag (rosbag2, MCAP) of the run into DIR (default OUT/bag; "
+                          "must not exist), with prior_map.pcd when localization runs")
     run.set_defaults(func=_run)
     dia = sub.add_parser("diagram", help="write the Graphviz picture of the built diagram")
     _add_scenario_args(dia)
@@ -468,6 +528,7 @@ def _add_scenario_commands(sub) -> None:
 
 
 def _add_evaluation_commands(sub) -> None:
+    _add_localize_command(sub)
     rep = sub.add_parser("reproduce", help="reproduce a study in closed loop: seed003 = tables 2 and 8 "
                                            "and the V2I latency x loss robustness matrix; family = the "
                                            "scenario family checked against physics; faults = the fault "
@@ -506,6 +567,29 @@ def _add_evaluation_commands(sub) -> None:
     rp.add_argument("dir", help="the sweep's --out folder")
     rp.add_argument("--map", dest="maps", action="append", default=[], metavar="X,Y[,RATE]", help=map_help)
     rp.set_defaults(func=_report)
+
+
+def _add_localize_command(sub) -> None:
+    loc = sub.add_parser("localize", help="localize a recorded bag offline against a map (the simulation's "
+                                          "deskew, scan matcher and EKF); TUM files and statistics")
+    loc.add_argument("bag", help="ROS 2 bag folder (MCAP or SQLite storage) or ROS 1 .bag")
+    loc.add_argument("--map", required=True, help="prior map point cloud (.pcd, .ply)")
+    loc.add_argument("--config", help="scenario file whose EKF, matcher, IMU grade, lidar mount and GNSS zones "
+                                      "to use (default: lbdrake's defaults)")
+    loc.add_argument("--scenario", help="scenario name in --config")
+    loc.add_argument("--set", dest="overrides", action="append", default=[], metavar="YAML",
+                     help="override of the --config scenario, as in run")
+    for kind, what in (("lidar", "sensor_msgs/msg/PointCloud2"), ("imu", "sensor_msgs/msg/Imu"),
+                       ("gnss", "sensor_msgs/msg/NavSatFix")):
+        loc.add_argument(f"--{kind}-topic", help=f"{what} topic (default: the only one in the bag)")
+    loc.add_argument("--truth-topic", help="ground-truth nav_msgs/msg/Odometry topic: truth.tum and the statistics")
+    loc.add_argument("--extrinsics", help="lidar mount X_BS as 'x y z roll pitch yaw' (m, deg; default --config's, "
+                                          "else the bag's /tf_static)")
+    loc.add_argument("--initial-pose", help="start pose 'x y z roll pitch yaw' (m, deg; default the truth's first)")
+    loc.add_argument("--origin", help="'latitude longitude altitude' of the map frame's origin, for NavSatFix "
+                                      "(default: the bag's metadata, else lbdrake's LocalOrigin)")
+    loc.add_argument("--out", required=True, help="output folder")
+    loc.set_defaults(func=_localize)
 
 
 if __name__ == "__main__":

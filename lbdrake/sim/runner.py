@@ -20,6 +20,7 @@ from lbdrake.sim.collision_monitor import Contact
 from lbdrake.sim.outcome import (JUNCTION_CLEAR_M, STANDSTILL_SPEED, TIMING_FIELDS, Outcome,  # noqa: F401
                                  compute_outcome)
 from lbdrake.versions import versions
+from lbdrake.viz.run_plots import write_run_plots
 
 @dc.dataclass
 class RunResult:
@@ -88,21 +89,55 @@ class EndRules:
         return EventStatus.ReachedTermination(self._built.diagram, reason)
 
 
+class ProgressBar:
+    """tqdm over simulated time with the real-time factor, updated from the simulator's monitor
+    at most every ``every_s`` of wall time (the monitor runs after every step)."""
+
+    def __init__(self, duration_s: float, every_s: float = 0.2, file=None):
+        from tqdm import tqdm
+        self._bar = tqdm(total=round(duration_s, 3), leave=False, dynamic_ncols=True, file=file, desc="simulating",
+                         bar_format="{desc} {n:.2f}/{total:.2f} s simulated |{bar}| {elapsed} wall{postfix}")
+        self._every, self._wall0, self._next = every_s, time.perf_counter(), 0.0
+
+    def watching(self, monitor):
+        def watched(root_context):
+            wall = time.perf_counter() - self._wall0
+            if wall >= self._next:
+                self._next = wall + self._every
+                t = root_context.get_time()
+                self._bar.n = round(min(t, self._bar.total), 3)
+                self._bar.set_postfix_str(f"{t / max(wall, 1e-9):.2f}x real time", refresh=True)
+            return monitor(root_context)
+        return watched
+
+    def close(self) -> None:
+        self._bar.close()
+
+
 def simulate(scenario: Scenario, name: str = "scenario", meshcat=None, record: bool = False,
-             realtime_rate: float = 0.0) -> RunResult:
-    built = build(scenario, meshcat=meshcat)
+             realtime_rate: float = 0.0, bag=None, progress: bool = False) -> RunResult:
+    """``bag``: a BagConfig (lbdrake/io/bag_recorder.py) to record a ROS 2 bag of the run.
+    ``progress``: a progress bar on stderr (simulated time, real-time factor)."""
+    built = build(scenario, meshcat=meshcat, bag=bag)
     simulator = Simulator(built.diagram)
     context = simulator.get_mutable_context()
     built.set_initial_conditions(context)
     rules = EndRules(built, context)
-    simulator.set_monitor(rules)
+    bar = ProgressBar(scenario.simulation.duration_s) if progress else None
+    simulator.set_monitor(rules if bar is None else bar.watching(rules))
     simulator.set_target_realtime_rate(realtime_rate)
     if record and built.visualizer is not None:
         built.visualizer.StartRecording(False)
-    simulator.Initialize()
-    wall0 = time.perf_counter()
-    simulator.AdvanceTo(scenario.simulation.duration_s)
-    wall = time.perf_counter() - wall0
+    try:
+        simulator.Initialize()
+        wall0 = time.perf_counter()
+        simulator.AdvanceTo(scenario.simulation.duration_s)
+        wall = time.perf_counter() - wall0
+    finally:
+        if built.bag is not None:
+            built.bag.close()          # however the run ends (early, or failing): a readable bag
+        if bar is not None:
+            bar.close()
     if record and built.visualizer is not None:
         built.visualizer.StopRecording()
         built.visualizer.PublishRecording()
@@ -120,7 +155,7 @@ def simulate(scenario: Scenario, name: str = "scenario", meshcat=None, record: b
 def write_outputs(result: RunResult, out_dir: Path) -> dict:
     """Writes summary.json (the outcome; its wall-clock timing in timing.json), timeseries.npz, the resolved scenario (``scenario.yaml``: load it with
     ``lbdrake run scenario.yaml --scenario NAME`` to run the same again) with ``versions.json``,
-    and replay.html when recorded; returns the paths."""
+    plots.png (lbdrake/viz/run_plots.py) and replay.html when recorded; returns the paths."""
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = {"summary": out_dir / "summary.json", "timing": out_dir / "timing.json",
              "timeseries": out_dir / "timeseries.npz", "scenario": out_dir / "scenario.yaml",
@@ -138,6 +173,8 @@ def write_outputs(result: RunResult, out_dir: Path) -> dict:
     np.savez_compressed(paths["timeseries"], **arrays)
     paths["scenario"].write_text(dump_scenario(result.built.scenario, result.outcome.scenario))
     paths["versions"].write_text(json.dumps(versions(), indent=2) + "\n")
+    paths["plots"] = out_dir / "plots.png"
+    write_run_plots(result.built, result.outcome, result.series, paths["plots"])
     if result.built.meshcat is not None:
         paths["replay"] = out_dir / "replay.html"
         paths["replay"].write_text(result.built.meshcat.StaticHtml())

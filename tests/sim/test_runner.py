@@ -55,3 +55,38 @@ def test_a_run_ends_on_a_lasting_stop_for_a_wall_and_not_before():
     hold_start = t[broken[-1] + 1] if len(broken) else t[0]
     period, log_dt = 1.0 / s.controller.rate_hz, 1.0 / s.simulation.log_rate_hz
     assert o.sim_time_s - hold_start == pytest.approx(s.simulation.end_after_standstill_s, abs=period + log_dt)
+
+
+def test_the_progress_bar_shows_simulated_time_and_the_real_time_factor():
+    import io
+
+    from lbdrake.sim.runner import ProgressBar
+
+    class Context:
+        def __init__(self, t):
+            self.t = t
+
+        def get_time(self):
+            return self.t
+
+    out = io.StringIO()
+    bar = ProgressBar(2.0, every_s=0.0, file=out)
+    seen = []
+    watched = bar.watching(lambda c: seen.append(c.t) or "status")
+    assert [watched(Context(t)) for t in (0.5, 1.25)] == ["status", "status"]   # the monitor's answer passes
+    bar.close()
+    assert seen == [0.5, 1.25]
+    assert "1.25/2.00 s simulated" in out.getvalue() and "x real time" in out.getvalue()
+
+
+def test_a_run_without_a_terminal_prints_the_outcome_and_nothing_on_stderr(tmp_path):
+    # Quiet by default: no progress bar when stderr is not a terminal, no warning, no Meshcat line.
+    import subprocess
+    import sys
+    r = subprocess.run([sys.executable, "-m", "lbdrake.cli", "run", str(SCENARIOS / "blind_corner.yaml"),
+                        "--scenario", "condition_3", "--set", "policy: connected",
+                        "--set", "simulation.duration_s: 0.3", "--out", str(tmp_path)],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0 and r.stderr == "", r.stderr
+    assert r.stdout.startswith("scenario condition_3  policy connected")
+    assert "simulating" not in r.stdout and "Meshcat" not in r.stdout and "plots.png" in r.stdout
