@@ -19,8 +19,8 @@ import open3d as o3d
 
 from lbdrake.builder import build
 from lbdrake.geometry.scene_raycaster import shape_to_open3d
-from lbdrake.scenario import load_scenario
 from lbdrake.paths import DIAGRAMS_DIR
+from lbdrake.scenario import load_scenario
 
 
 def _median_ms(fn, repeat):
@@ -52,9 +52,15 @@ def _combined_scene(built, context):
 def run(preset: str, repeat: int, slices_list):
     rows = []
     for slices in slices_list:
-        scenario = load_scenario(DIAGRAMS_DIR / "blind_corner.yaml", "condition_1", [
-            f"ego.lidars[0].preset: {preset}", f"ego.lidars[0].slices_per_revolution: {slices}",
-            "agents[0].start_s_m: 3.0"])     # the RC car crossing in front of the rover
+        scenario = load_scenario(
+            DIAGRAMS_DIR / "blind_corner.yaml",
+            "condition_1",
+            [
+                f"ego.lidars[0].preset: {preset}",
+                f"ego.lidars[0].slices_per_revolution: {slices}",
+                "agents[0].start_s_m: 3.0",
+            ],
+        )  # the RC car crossing in front of the rover
         built = build(scenario)
         ctx = built.diagram.CreateDefaultContext()
         built.set_initial_conditions(ctx)
@@ -65,18 +71,29 @@ def run(preset: str, repeat: int, slices_list):
         poses = np.array([X_WS.GetAsMatrix4()] * slices)
         dynamic = {f: np.array([X.GetAsMatrix4()] * slices) for f, X in dyn.items()}
         d_W = lidar.pattern.directions_S @ X_WS.rotation().matrix().T
-        rays = o3d.core.Tensor(np.concatenate(
-            [np.broadcast_to(X_WS.translation(), d_W.shape), d_W], axis=1).astype(np.float32))
+        rays = o3d.core.Tensor(
+            np.concatenate([np.broadcast_to(X_WS.translation(), d_W.shape), d_W], axis=1).astype(np.float32)
+        )
         scene = _combined_scene(built, ctx)
         from lbdrake.geometry.scene_raycaster import RAYCAST_THREADS
+
         bare = _median_ms(lambda: scene.cast_rays(rays, nthreads=RAYCAST_THREADS), repeat)
         ours = _median_ms(lambda: lidar.cast_revolution(poses, dynamic, 0), repeat)
         # Where our time goes: the measurement model (noise, intensity, return probability);
         # the rest is building the rays per slice and casting (static scene + moving bodies).
         prepared = rays.numpy().copy()
         hits = lidar._raycaster.cast_prepared(prepared, lidar.pattern.slice_start, dynamic)
-        model = _median_ms(lambda: lidar._measure(hits, lidar.pattern.directions_S, prepared[:, 3:], lidar.pattern.ring,
-                                                  lidar.pattern.time, np.random.default_rng(0)), repeat)
+        model = _median_ms(
+            lambda: lidar._measure(
+                hits,
+                lidar.pattern.directions_S,
+                prepared[:, 3:],
+                lidar.pattern.ring,
+                lidar.pattern.time,
+                np.random.default_rng(0),
+            ),
+            repeat,
+        )
         n = lidar.rays_per_revolution
         rows.append((preset, slices, n, bare, ours, bare / ours, ours - model, model))
     return rows
@@ -86,13 +103,16 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--repeat", type=int, default=30)
     args = ap.parse_args()
-    print(f"{'preset':<10} {'slices':>6} {'rays':>7} {'bare ms':>8} {'ours ms':>8} "
-          f"{'Mrays/s':>8} {'ours/bare':>10} {'rays+cast':>10} {'model':>6}")
-    for preset, slices_list in (("VLP-16", (1, 10, 36, 72)), ("Pandar40", (36,)),
-                                ("Livox-HAP", (10,))):
+    print(
+        f"{'preset':<10} {'slices':>6} {'rays':>7} {'bare ms':>8} {'ours ms':>8} "
+        f"{'Mrays/s':>8} {'ours/bare':>10} {'rays+cast':>10} {'model':>6}"
+    )
+    for preset, slices_list in (("VLP-16", (1, 10, 36, 72)), ("Pandar40", (36,)), ("Livox-HAP", (10,))):
         for preset_, slices, n, bare, ours, ratio, cast, model in run(preset, args.repeat, slices_list):
-            print(f"{preset_:<10} {slices:>6} {n:>7} {bare:>8.2f} {ours:>8.2f} {n / ours / 1e3:>8.2f} "
-                  f"{ratio:>10.2f} {cast:>10.2f} {model:>6.2f}")
+            print(
+                f"{preset_:<10} {slices:>6} {n:>7} {bare:>8.2f} {ours:>8.2f} {n / ours / 1e3:>8.2f} "
+                f"{ratio:>10.2f} {cast:>10.2f} {model:>6.2f}"
+            )
 
 
 if __name__ == "__main__":

@@ -29,9 +29,16 @@ reg = o3d.pipelines.registration
 def _scans(n=5):
     out = []
     for x0 in np.linspace(3.0, 30.0, n):
-        s = load_scenario(DIAGRAMS_DIR / "parking_garage.yaml", "garage_drive", [
-            "ego.cruise_speed_mps: 0.0", "localization: ekf_passive", f"ego.path: [[{x0}, -2.0], [36.0, -2.0]]",
-            "ego.start_s_m: 0.3"])
+        s = load_scenario(
+            DIAGRAMS_DIR / "parking_garage.yaml",
+            "garage_drive",
+            [
+                "ego.cruise_speed_mps: 0.0",
+                "localization: ekf_passive",
+                f"ego.path: [[{x0}, -2.0], [36.0, -2.0]]",
+                "ego.start_s_m: 0.3",
+            ],
+        )
         b = build(s)
         sim = Simulator(b.diagram)
         ctx = sim.get_mutable_context()
@@ -63,13 +70,16 @@ def bare_call(method, src, tgt, init, cfg):
         opt.max_iteration = cfg.max_iterations
         return reg.registration_ndt(src, tgt, opt, init)
     if method == "icp_plane":
-        return reg.registration_icp(src, tgt, cfg.max_correspondence_m, init,
-                                    reg.TransformationEstimationPointToPlane(), crit)
+        return reg.registration_icp(
+            src, tgt, cfg.max_correspondence_m, init, reg.TransformationEstimationPointToPlane(), crit
+        )
     if method == "gicp":
-        return reg.registration_generalized_icp(src, tgt, cfg.max_correspondence_m, init,
-                                                reg.TransformationEstimationForGeneralizedICP(), crit)
-    return reg.registration_icp(src, tgt, cfg.max_correspondence_m, init,
-                                reg.TransformationEstimationPointToPoint(), crit)
+        return reg.registration_generalized_icp(
+            src, tgt, cfg.max_correspondence_m, init, reg.TransformationEstimationForGeneralizedICP(), crit
+        )
+    return reg.registration_icp(
+        src, tgt, cfg.max_correspondence_m, init, reg.TransformationEstimationPointToPoint(), crit
+    )
 
 
 def measure_matchers(scans, methods, repeat):
@@ -82,6 +92,7 @@ def measure_matchers(scans, methods, repeat):
             src = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts)).voxel_down_sample(cfg.voxel_size_m)
             tgt = m.crop(guess.translation(), cfg.crop_radius_m)
             init = guess.GetAsMatrix4()
+
             # The same registration steps as ours (NDT then ICP for ndt_icp; the ICP family's
             # final tight pass), so the difference is the wrapper: crop, downsampling,
             # covariance and gates.
@@ -96,6 +107,7 @@ def measure_matchers(scans, methods, repeat):
                     if method == "ndt_icp":
                         r = bare_call("icp_plane", src, tgt, np.asarray(r.transformation), cfg)
                     return bare_call(fine, src, tgt, np.asarray(r.transformation), tight)
+
             bare.append(_median_ms(bare_fn, repeat))
             ours.append(_median_ms(lambda: register(pts, m, guess, cfg, method), repeat))
         out[method] = (statistics.median(bare), statistics.median(ours))
@@ -134,7 +146,9 @@ def main():
     ap.add_argument("--repeat", type=int, default=10)
     args = ap.parse_args()
     scans = _scans()
-    print(f"{'matcher':<10} {'bare ms':>8} {'ours ms':>8} {'overhead':>9}   (median over {len(scans)} scans x {args.repeat})")
+    print(
+        f"{'matcher':<10} {'bare ms':>8} {'ours ms':>8} {'overhead':>9}   (median over {len(scans)} scans x {args.repeat})"
+    )
     for method, (b, o) in measure_matchers(scans, ("ndt", "icp", "icp_plane", "gicp", "ndt_icp"), args.repeat).items():
         print(f"{method:<10} {b:8.1f} {o:8.1f} {100 * (o / b - 1):8.0f} %")
     prop, upd = measure_ekf(scans[0][4])

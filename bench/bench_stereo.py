@@ -31,8 +31,11 @@ def _ms(fn, repeat):
 
 def measure(repeat: int = 20) -> dict:
     """Median ms per step of a full-mode and a fast-mode stereo frame."""
-    s = load_scenario(DIAGRAMS_DIR / "blind_corner.yaml", "condition_1",
-                      ["perception_source: sensors", "localization: ground_truth", "ego.cruise_speed_mps: 0.0"])
+    s = load_scenario(
+        DIAGRAMS_DIR / "blind_corner.yaml",
+        "condition_1",
+        ["perception_source: sensors", "localization: ground_truth", "ego.cruise_speed_mps: 0.0"],
+    )
     b = build(s)
     sim = Simulator(b.diagram)
     ctx = sim.get_mutable_context()
@@ -46,7 +49,7 @@ def measure(repeat: int = 20) -> dict:
 
     def fresh():
         bump[0] += 1
-        ctx.SetTime(0.01 + 1e-6 * bump[0])     # invalidates the cached images: a new render
+        ctx.SetTime(0.01 + 1e-6 * bump[0])  # invalidates the cached images: a new render
 
     def render_pair():
         fresh()
@@ -66,10 +69,19 @@ def measure(repeat: int = 20) -> dict:
     depth = render_depth()[:, :, 0]
     t_render_depth = _ms(render_depth, repeat)
     t_fast = _ms(lambda: disparity_fast(depth, cfg, rng), repeat)
-    return dict(render_pair=t_render, sgbm=t_sgbm, points=t_points, render_depth=t_render_depth,
-                fast_noise=t_fast, full=t_render + t_sgbm + t_points, fast=t_render_depth + t_fast + t_points,
-                rate_hz=cfg.rate_hz, num_disparities=cfg.num_disparities, block_size=cfg.block_size,
-                point_stride=cfg.point_stride)
+    return dict(
+        render_pair=t_render,
+        sgbm=t_sgbm,
+        points=t_points,
+        render_depth=t_render_depth,
+        fast_noise=t_fast,
+        full=t_render + t_sgbm + t_points,
+        fast=t_render_depth + t_fast + t_points,
+        rate_hz=cfg.rate_hz,
+        num_disparities=cfg.num_disparities,
+        block_size=cfg.block_size,
+        point_stride=cfg.point_stride,
+    )
 
 
 def main():
@@ -80,14 +92,21 @@ def main():
     t_render, t_sgbm, t_points = m["render_pair"], m["sgbm"], m["points"]
     t_render_depth, t_fast = m["render_depth"], m["fast_noise"]
 
-    class cfg:                      # what the printout names
-        rate_hz, num_disparities, block_size, point_stride = (m["rate_hz"], m["num_disparities"],
-                                                              m["block_size"], m["point_stride"])
+    class cfg:  # what the printout names
+        rate_hz, num_disparities, block_size, point_stride = (
+            m["rate_hz"],
+            m["num_disparities"],
+            m["block_size"],
+            m["point_stride"],
+        )
+
     full = t_render + t_sgbm + t_points
     fast = t_render_depth + t_fast + t_points
     print(f"{'step':<42} {'ms':>7}")
     print(f"{'full: render left + right colour':<42} {t_render:7.1f}")
-    print(f"{'full: SGBM (' + str(cfg.num_disparities) + ' disparities, block ' + str(cfg.block_size) + ')':<42} {t_sgbm:7.1f}")
+    print(
+        f"{'full: SGBM (' + str(cfg.num_disparities) + ' disparities, block ' + str(cfg.block_size) + ')':<42} {t_sgbm:7.1f}"
+    )
     print(f"{'back-projection (stride ' + str(cfg.point_stride) + ')':<42} {t_points:7.1f}")
     print(f"{'full: frame':<42} {full:7.1f}   {full * cfg.rate_hz / 10:.0f} % of real time at {cfg.rate_hz:g} Hz")
     print(f"{'fast: render left depth':<42} {t_render_depth:7.1f}")

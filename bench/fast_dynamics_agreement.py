@@ -46,15 +46,24 @@ def main():
     with tempfile.TemporaryDirectory() as d:
         ref, rate_ref = run(0.001, args.trials, args.workers, Path(d) / "1ms")
         fast, rate_fast = run(0.004, args.trials, args.workers, Path(d) / "4ms")
-    same = [(a["collision"], a["stopped"], a["end_reason"]) == (b["collision"], b["stopped"], b["end_reason"])
-            for a, b in zip(ref, fast)]
+    same = [
+        (a["collision"], a["stopped"], a["end_reason"]) == (b["collision"], b["stopped"], b["end_reason"])
+        for a, b in zip(ref, fast)
+    ]
     gap = np.array([abs(_float(a["min_gap_m"]) - _float(b["min_gap_m"])) for a, b in zip(ref, fast)])
     gap = gap[np.isfinite(gap)]
-    hit = np.array([abs(_float(a["collision_speed_mps"]) - _float(b["collision_speed_mps"]))
-                    for a, b in zip(ref, fast) if a["collision"].lower() == b["collision"].lower() == "true"])
+    hit = np.array(
+        [
+            abs(_float(a["collision_speed_mps"]) - _float(b["collision_speed_mps"]))
+            for a, b in zip(ref, fast)
+            if a["collision"].lower() == b["collision"].lower() == "true"
+        ]
+    )
     print(f"{sum(same)}/{len(same)} trials end the same way (collision, stopped, end reason)")
-    print(f"min gap |1 ms - 4 ms|: median {1e3 * np.median(gap):.1f} mm, 90 % {1e3 * np.quantile(gap, 0.9):.1f} mm, "
-          f"max {1e3 * gap.max():.1f} mm")
+    print(
+        f"min gap |1 ms - 4 ms|: median {1e3 * np.median(gap):.1f} mm, 90 % {1e3 * np.quantile(gap, 0.9):.1f} mm, "
+        f"max {1e3 * gap.max():.1f} mm"
+    )
     if len(hit):
         print(f"collision speed |1 ms - 4 ms| over {len(hit)} collisions: max {hit.max():.3f} m/s")
     print(f"throughput: 1 ms {rate_ref:.2f} trials/s, 4 ms {rate_fast:.2f} trials/s ({rate_fast / rate_ref:.2f}x)")

@@ -52,10 +52,14 @@ def pairs(oracle_dir: Path, sensors_dir: Path) -> list[tuple[dict, dict]]:
 
 
 def table(ps: list[tuple[dict, dict]]) -> list[str]:
-    lines = ["| policy | pairs | same outcome class | 95 % interval | collisions oracle | collisions sensors "
-             "| each rate inside the other's 95 % interval |", "|---|---|---|---|---|---|---|"]
-    groups = [("all", ps)] + [(pol, [p for p in ps if p[0]["vary:policy"] == pol])
-                              for pol in sorted({p[0]["vary:policy"] for p in ps})]
+    lines = [
+        "| policy | pairs | same outcome class | 95 % interval | collisions oracle | collisions sensors "
+        "| each rate inside the other's 95 % interval |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    groups = [("all", ps)] + [
+        (pol, [p for p in ps if p[0]["vary:policy"] == pol]) for pol in sorted({p[0]["vary:policy"] for p in ps})
+    ]
     for name, g in groups:
         n = len(g)
         agree = sum(outcome_class(o) == outcome_class(s) for o, s in g)
@@ -65,9 +69,11 @@ def table(ps: list[tuple[dict, dict]]) -> list[str]:
         (olo, ohi), (slo, shi) = wilson(ko, n), wilson(ks, n)
         inside = olo <= ks / max(n, 1) <= ohi and slo <= ko / max(n, 1) <= shi
         met = "met" if agree / max(n, 1) >= GOAL else "**not met**"
-        lines.append(f"| {name} | {n} | {agree} ({100 * agree / max(n, 1):.1f} %, {met}) | {100 * lo:.1f}–{100 * hi:.1f} % "
-                     f"| {ko} ({100 * ko / max(n, 1):.1f} %, {100 * olo:.1f}–{100 * ohi:.1f} %) "
-                     f"| {ks} ({100 * ks / max(n, 1):.1f} %, {100 * slo:.1f}–{100 * shi:.1f} %) | {'yes' if inside else 'no'} |")
+        lines.append(
+            f"| {name} | {n} | {agree} ({100 * agree / max(n, 1):.1f} %, {met}) | {100 * lo:.1f}–{100 * hi:.1f} % "
+            f"| {ko} ({100 * ko / max(n, 1):.1f} %, {100 * olo:.1f}–{100 * ohi:.1f} %) "
+            f"| {ks} ({100 * ks / max(n, 1):.1f} %, {100 * slo:.1f}–{100 * shi:.1f} %) | {'yes' if inside else 'no'} |"
+        )
     return lines
 
 
@@ -76,8 +82,11 @@ def disagreements(ps: list[tuple[dict, dict]]) -> list[str]:
         x = _num(v)
         return "-" if x is None else fmt.format(x)
 
-    lines = ["| trial | policy | oracle → sensors | agent speed, start | v2i latency, loss | threat first reported "
-             "(o / s) | brake onset (o / s) | min gap m (o / s) |", "|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "| trial | policy | oracle → sensors | agent speed, start | v2i latency, loss | threat first reported "
+        "(o / s) | brake onset (o / s) | min gap m (o / s) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for o, s in ps:
         if outcome_class(o) == outcome_class(s):
             continue
@@ -86,7 +95,8 @@ def disagreements(ps: list[tuple[dict, dict]]) -> list[str]:
             f"| {f(o['vary:agents[0].speed_mps'])} m/s, {f(o['vary:agents[0].start_s_m'])} m "
             f"| {f(o['vary:v2i.latency_s'])} s, {f(o['vary:v2i.loss'])} "
             f"| {f(o['threat_first_observable_s'])} / {f(s['threat_first_observable_s'])} s "
-            f"| {f(o['brake_onset_s'])} / {f(s['brake_onset_s'])} s | {f(o['min_gap_m'])} / {f(s['min_gap_m'])} |")
+            f"| {f(o['brake_onset_s'])} / {f(s['brake_onset_s'])} s | {f(o['min_gap_m'])} / {f(s['min_gap_m'])} |"
+        )
     return lines
 
 

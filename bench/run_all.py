@@ -27,9 +27,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-import bench_lidar          # noqa: E402
-import bench_localization   # noqa: E402
-import bench_stereo         # noqa: E402
+import bench_lidar  # noqa: E402
+import bench_localization  # noqa: E402
+import bench_stereo  # noqa: E402
 
 from lbdrake.paths import DIAGRAMS_DIR  # noqa: E402
 from lbdrake.scenario import load_scenario  # noqa: E402
@@ -42,22 +42,37 @@ FULL = ("policy: connected",)
 # moves, 4 ms plant and actuator step.
 # (At 320 x 240 the far RC car shrinks below the detector's 3 x 3 opening and the connected
 # rover brakes too late.)
-FAST = ("policy: connected", "ego.stereo.mode: fast", "infrastructure_camera.rate_hz: 15.0",
-        "infrastructure_camera.render: changed_region",
-        "simulation.plant_time_step_s: 0.004")
+FAST = (
+    "policy: connected",
+    "ego.stereo.mode: fast",
+    "infrastructure_camera.rate_hz: 15.0",
+    "infrastructure_camera.render: changed_region",
+    "simulation.plant_time_step_s: 0.004",
+)
 # The labelled reference: ground-truth visibility filter instead of sensors, truth localization.
 ORACLE = ("policy: connected", "perception_source: oracle", "localization: ground_truth")
 # make sweep's trials: the oracle reference with the 4 ms dynamics, run until through the junction.
-SWEEP_SETS = ("perception_source: oracle", "localization: ground_truth",
-              "simulation: {duration_s: 8.0, end_when_junction_cleared: true, plant_time_step_s: 0.004}")
+SWEEP_SETS = (
+    "perception_source: oracle",
+    "localization: ground_truth",
+    "simulation: {duration_s: 8.0, end_when_junction_cleared: true, plant_time_step_s: 0.004}",
+)
 # make sweep-sensors' trials: the same plan on the sensor stack in fast sensor mode.
-SENSOR_SWEEP_SETS = ("ego.stereo.mode: fast", "infrastructure_camera.rate_hz: 15.0",
-                     "infrastructure_camera.render: changed_region",
-                     "simulation: {duration_s: 8.0, end_when_junction_cleared: true, plant_time_step_s: 0.004}")
-SWEEP_VARY = ("policy=choice(onboard, onboard_cautious, connected, connected_cautious)",
-              "agents[0].speed_mps=normal(2.975, 0.681, 1.5, 4.5)", "agents[0].start_s_m=uniform(-6.0, -3.0)",
-              "ego.start_s_m=uniform(-1.5, -0.3)", "friction_mu=uniform(0.5, 0.85)",
-              "v2i.latency_s=uniform(0.0, 0.5)", "v2i.loss=uniform(0.0, 0.5)")
+SENSOR_SWEEP_SETS = (
+    "ego.stereo.mode: fast",
+    "infrastructure_camera.rate_hz: 15.0",
+    "infrastructure_camera.render: changed_region",
+    "simulation: {duration_s: 8.0, end_when_junction_cleared: true, plant_time_step_s: 0.004}",
+)
+SWEEP_VARY = (
+    "policy=choice(onboard, onboard_cautious, connected, connected_cautious)",
+    "agents[0].speed_mps=normal(2.975, 0.681, 1.5, 4.5)",
+    "agents[0].start_s_m=uniform(-6.0, -3.0)",
+    "ego.start_s_m=uniform(-1.5, -0.3)",
+    "friction_mu=uniform(0.5, 0.85)",
+    "v2i.latency_s=uniform(0.0, 0.5)",
+    "v2i.loss=uniform(0.0, 0.5)",
+)
 
 
 def closed_loop(overrides, duration=4.0):
@@ -71,8 +86,15 @@ def closed_loop(overrides, duration=4.0):
 # The library kernels of goal 2 (issue 15): renders, ray casts, registrations, SGBM and the other
 # OpenCV image operations, clustering, contact queries. A port Eval asked by the stereo camera is
 # its RgbdSensor render.
-KERNEL_NAMES = ("RenderColorImage", "RenderDepthImage", "RenderLabelImage", "ComputePointPairPenetration",
-                "ComputeSignedDistancePairwiseClosestPoints", "ComputeSignedDistanceToPoint", "HasCollisions")
+KERNEL_NAMES = (
+    "RenderColorImage",
+    "RenderDepthImage",
+    "RenderLabelImage",
+    "ComputePointPairPenetration",
+    "ComputeSignedDistancePairwiseClosestPoints",
+    "ComputeSignedDistanceToPoint",
+    "HasCollisions",
+)
 
 
 def _is_kernel(func: str) -> bool:
@@ -98,7 +120,9 @@ def profile(overrides, duration=3.0):
         total += tottime
         kernels += tottime if _is_kernel(func) else 0.0
         if func.endswith(".Eval>") or func == "<built-in method pydrake.systems.framework.Eval>":
-            kernels += sum(ctt for (cfile, _, _), (_, _, ctt, _) in callers.items() if cfile.endswith("stereo_camera.py"))
+            kernels += sum(
+                ctt for (cfile, _, _), (_, _, ctt, _) in callers.items() if cfile.endswith("stereo_camera.py")
+            )
         if "/lbdrake/" in file:
             by[module(file)] += tottime
         elif "open3d" in file or "open3d" in func:
@@ -128,6 +152,7 @@ def sweep_rate(workers, trials, sets=SWEEP_SETS):
     workers' first imports included), and while running (trials / the busiest worker's time in
     trials)."""
     from lbdrake.evaluation.sweep import TIMING, SweepPlan, parse_vary, read_rows, sweep
+
     plan = SweepPlan(str(FILE), "condition_3", sets, parse_vary(list(SWEEP_VARY)), trials, 0)
     with tempfile.TemporaryDirectory() as d:
         t0 = time.perf_counter()
@@ -144,11 +169,12 @@ def matcher_in_the_loop(duration=30.0):
     """The car-park drive on the EKF: median registration time per scan and horizontal RMSE."""
     from lbdrake.estimation.accuracy import errors
     from lbdrake.estimation.scan_matcher import MatcherDiagnostics
+
     s = load_scenario(DIAGRAMS_DIR / "parking_garage.yaml", "garage_drive", [f"simulation.duration_s: {duration}"])
     r = simulate(s, name="garage_drive")
     _, _, _, e = errors(r.series)
     ms = MatcherDiagnostics(r.series["scan_match_diagnostics"][1]).compute_ms
-    per_scan = ms[np.r_[True, np.diff(ms) != 0] & (ms > 0)]     # the log holds each value until the next scan
+    per_scan = ms[np.r_[True, np.diff(ms) != 0] & (ms > 0)]  # the log holds each value until the next scan
     return float(np.median(per_scan)), float(np.sqrt(np.mean(e[:, 0] ** 2 + e[:, 1] ** 2)))
 
 
@@ -179,59 +205,135 @@ def main():
 def kernel_rows(repeat):
     """Goal 5: lidar, stereo and scan matcher against their baselines."""
     rows = []
-    (_, slices, n, bare, ours, ratio, cast, model), = bench_lidar.run("VLP-16", repeat, (36,))
-    rows.append(("[5] lidar VLP-16 scan (36 slices, 28,800 rays)", f"{ours:.2f} ms", f"bare cast_rays {bare:.2f} ms",
-                 f"{ratio:.2f}x throughput", f">= 0.7x: {_met(ratio >= 0.7)}"))
+    ((_, slices, n, bare, ours, ratio, cast, model),) = bench_lidar.run("VLP-16", repeat, (36,))
+    rows.append(
+        (
+            "[5] lidar VLP-16 scan (36 slices, 28,800 rays)",
+            f"{ours:.2f} ms",
+            f"bare cast_rays {bare:.2f} ms",
+            f"{ratio:.2f}x throughput",
+            f">= 0.7x: {_met(ratio >= 0.7)}",
+        )
+    )
     st = bench_stereo.measure(repeat)
     share = st["full"] * st["rate_hz"] / 10
-    rows.append(("[5] stereo frame, full (render pair + SGBM)", f"{st['full']:.1f} ms", f"render pair {st['render_pair']:.1f} ms",
-                 f"{share:.0f} % of real time at {st['rate_hz']:g} Hz", f"<= 40 %: {_met(share <= 40)}"))
-    rows.append(("    stereo frame, fast (depth + noise law)", f"{st['fast']:.1f} ms", f"render depth {st['render_depth']:.1f} ms",
-                 f"{st['fast'] * st['rate_hz'] / 10:.0f} % of real time", ""))
+    rows.append(
+        (
+            "[5] stereo frame, full (render pair + SGBM)",
+            f"{st['full']:.1f} ms",
+            f"render pair {st['render_pair']:.1f} ms",
+            f"{share:.0f} % of real time at {st['rate_hz']:g} Hz",
+            f"<= 40 %: {_met(share <= 40)}",
+        )
+    )
+    rows.append(
+        (
+            "    stereo frame, fast (depth + noise law)",
+            f"{st['fast']:.1f} ms",
+            f"render depth {st['render_depth']:.1f} ms",
+            f"{st['fast'] * st['rate_hz'] / 10:.0f} % of real time",
+            "",
+        )
+    )
     median_ms, rmse = matcher_in_the_loop()
-    rows.append(("[5] scan matcher ndt_icp in the loop (car park, 30 s)", f"{median_ms:.1f} ms median",
-                 f"horizontal RMSE {100 * rmse:.2f} cm", "", f"<= 15 ms and <= 1 cm: {_met(median_ms <= 15 and rmse <= 0.01)}"))
+    rows.append(
+        (
+            "[5] scan matcher ndt_icp in the loop (car park, 30 s)",
+            f"{median_ms:.1f} ms median",
+            f"horizontal RMSE {100 * rmse:.2f} cm",
+            "",
+            f"<= 15 ms and <= 1 cm: {_met(median_ms <= 15 and rmse <= 0.01)}",
+        )
+    )
     scans = bench_localization._scans(3)
     for method, (b, o) in bench_localization.measure_matchers(scans, ("ndt", "ndt_icp"), max(3, repeat // 4)).items():
-        rows.append((f"    scan matcher {method}, cold (0.11 m guess)", f"{o:.1f} ms", f"bare Open3D {b:.1f} ms",
-                     f"{o / b:.2f}x time", ""))
+        rows.append(
+            (
+                f"    scan matcher {method}, cold (0.11 m guess)",
+                f"{o:.1f} ms",
+                f"bare Open3D {b:.1f} ms",
+                f"{o / b:.2f}x time",
+                "",
+            )
+        )
     prop, upd = bench_localization.measure_ekf(scans[0][4])
-    rows.append(("    EKF step (200 Hz)", f"{1e3 * prop:.0f} us", f"with scan update {1e3 * upd:.0f} us",
-                 f"{prop * 200 / 10:.1f} % of a core", ""))
+    rows.append(
+        (
+            "    EKF step (200 Hz)",
+            f"{1e3 * prop:.0f} us",
+            f"with scan update {1e3 * upd:.0f} us",
+            f"{prop * 200 / 10:.1f} % of a core",
+            "",
+        )
+    )
     return rows
 
 
 def closed_loop_rows():
     """Goal 1 (real-time factor) and goal 2 (wall time over the kernels' time, same scenario)."""
     rows = []
-    for name, ov, goal in (("full fidelity", FULL, 1.0), ("fast sensor mode", FAST, 2.0), ("oracle reference", ORACLE, None),
-                           ("oracle reference, 4 ms dynamics", ORACLE + ("simulation.plant_time_step_s: 0.004",), None)):
+    for name, ov, goal in (
+        ("full fidelity", FULL, 1.0),
+        ("fast sensor mode", FAST, 2.0),
+        ("oracle reference", ORACLE, None),
+        ("oracle reference, 4 ms dynamics", ORACLE + ("simulation.plant_time_step_s: 0.004",), None),
+    ):
         r, sim_t, wall, build = closed_loop(ov)
-        rows.append((f"[1] closed loop condition 3 connected, {name}" if goal else f"    closed loop, {name}",
-                     f"{r:.2f}x real time", f"{sim_t:.1f} s simulated in {wall:.1f} s", f"build + calibration {build:.1f} s",
-                     f">= {goal:g}x: {_met(r >= goal)}" if goal else ""))
+        rows.append(
+            (
+                f"[1] closed loop condition 3 connected, {name}" if goal else f"    closed loop, {name}",
+                f"{r:.2f}x real time",
+                f"{sim_t:.1f} s simulated in {wall:.1f} s",
+                f"build + calibration {build:.1f} s",
+                f">= {goal:g}x: {_met(r >= goal)}" if goal else "",
+            )
+        )
         if goal:
             _, profiled, kernels = profile(ov, duration=sim_t)
             over = wall / max(kernels, 1e-9)
-            rows.append((f"[2] {name}: wall / library kernels", f"{over:.2f}x", f"kernels {kernels:.1f} s of {wall:.1f} s wall",
-                         f"Python and framework {100 * (1 - kernels / wall):.0f} %", f"<= 1.25x: {_met(over <= 1.25)}"))
+            rows.append(
+                (
+                    f"[2] {name}: wall / library kernels",
+                    f"{over:.2f}x",
+                    f"kernels {kernels:.1f} s of {wall:.1f} s wall",
+                    f"Python and framework {100 * (1 - kernels / wall):.0f} %",
+                    f"<= 1.25x: {_met(over <= 1.25)}",
+                )
+            )
     return rows
 
 
 def sweep_rows(trials, sensor_trials):
     """Goals 3 and 6: the sweep plans' throughput and scaling from 1 to 2 workers."""
     rows = []
-    for label, sets, n, budget in (("oracle reference", SWEEP_SETS, trials, 10.0),
-                                   ("sensor stack, fast mode", SENSOR_SWEEP_SETS, sensor_trials, 60.0)):
+    for label, sets, n, budget in (
+        ("oracle reference", SWEEP_SETS, trials, 10.0),
+        ("sensor stack, fast mode", SENSOR_SWEEP_SETS, sensor_trials, 60.0),
+    ):
         (e1, r1), (e2, r2) = sweep_rate(1, n, sets), sweep_rate(2, 2 * n, sets)
-        rows.append((f"    sweep {label}, 1 worker ({n} trials)", f"{r1:.3f} trials/s running", f"{e1:.3f} end to end", "", ""))
+        rows.append(
+            (f"    sweep {label}, 1 worker ({n} trials)", f"{r1:.3f} trials/s running", f"{e1:.3f} end to end", "", "")
+        )
         scaling = r2 / (2 * r1)
-        rows.append((f"[6] sweep {label}, 2 workers ({2 * n} trials)", f"{r2:.3f} trials/s running",
-                     f"{e2:.3f} end to end", f"scaling {100 * scaling:.0f} % running, {100 * e2 / (2 * e1):.0f} % end to end",
-                     f">= 85 %: {_met(scaling >= 0.85)}" if "sensor" in label else ""))
+        rows.append(
+            (
+                f"[6] sweep {label}, 2 workers ({2 * n} trials)",
+                f"{r2:.3f} trials/s running",
+                f"{e2:.3f} end to end",
+                f"scaling {100 * scaling:.0f} % running, {100 * e2 / (2 * e1):.0f} % end to end",
+                f">= 85 %: {_met(scaling >= 0.85)}" if "sensor" in label else "",
+            )
+        )
         minutes = 1000 / r2 / 60
-        rows.append((f"[3]   -> 1,000 trials at 2 workers", f"{minutes:.1f} min projected", "", "",
-                     f"<= {budget:g} min: {_met(minutes <= budget)}"))
+        rows.append(
+            (
+                "[3]   -> 1,000 trials at 2 workers",
+                f"{minutes:.1f} min projected",
+                "",
+                "",
+                f"<= {budget:g} min: {_met(minutes <= budget)}",
+            )
+        )
     return rows
 
 
@@ -241,6 +343,7 @@ def print_profiles():
         print(f"where the {name} time goes (cProfile own time, {total:.1f} s for 3 s simulated):")
         for k, v in shares:
             print(f"  {100 * v:5.1f} %  {k}")
+
 
 if __name__ == "__main__":
     main()

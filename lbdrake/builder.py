@@ -28,8 +28,13 @@ from lbdrake.mapping.prior_map import build_prior_map
 from lbdrake.messages import LidarScan
 from lbdrake.perception.occlusion_monitor import pole_camera_lane_coverage
 from lbdrake.perception.oracle import OraclePerception
-from lbdrake.perception.stages import (OnboardPerception, add_occlusion_monitor, add_onboard_perception, add_oracle,
-                                       merge_obstacle_channels)
+from lbdrake.perception.stages import (
+    OnboardPerception,
+    add_occlusion_monitor,
+    add_onboard_perception,
+    add_oracle,
+    merge_obstacle_channels,
+)
 from lbdrake.scenario import Scenario, register_packages
 from lbdrake.sensors.lidar import add_lidar
 from lbdrake.sim.collision_monitor import CollisionMonitor
@@ -100,16 +105,67 @@ class BuiltScenario:
 @dc.dataclass
 class _Wiring:
     """The ports and blocks the stages hand on to each other, filled in stage order."""
+
     lidars: list = dc.field(default_factory=list)
-    scans: list = dc.field(default_factory=list)        # each lidar's scan as its readers get it (faults)
+    scans: list = dc.field(default_factory=list)  # each lidar's scan as its readers get it (faults)
     faults: FaultInjector = dc.field(default_factory=FaultInjector)
     localization: LocalizationWiring | None = None
     onboard: OnboardPerception | None = None
     infrastructure: Infrastructure | None = None
-    channels: dict = dc.field(default_factory=dict)     # perception channel -> ObstacleList port
+    channels: dict = dc.field(default_factory=dict)  # perception channel -> ObstacleList port
     obstacles: object = None
     occlusion: object | None = None
     detections: DetectionRecorder | None = None
+
+
+def _add_oracle(builder, world: World, s: Scenario, policy: Policy, camera_raycaster):
+    """The oracle reference: ground-truth channels by the sight-line and beam rules (the
+    obstacles with oracle perception; the metrics' first-observable times always)."""
+    return add_oracle(
+        builder,
+        world,
+        oracle_config(s),
+        s.ego.lidars[0],
+        s.infrastructure_camera if policy.connected else None,
+        report_onboard=s.perception_source == "oracle",
+        camera_raycaster=camera_raycaster,
+        stereo=s.ego.stereo,
+    )
+
+
+def _add_controller(builder, world: World, s: Scenario, policy: Policy, camera_raycaster, w: _Wiring):
+    return add_controller(
+        builder,
+        _make_controller(s, policy, world, camera_raycaster),
+        ControllerInputs(
+            w.localization.ego_state,
+            w.obstacles,
+            w.occlusion.GetOutputPort("visible_length") if w.occlusion else None,
+            w.infrastructure.v2i.GetOutputPort("stats") if w.infrastructure else None,
+        ),
+        world.ego,
+    )
+
+
+def _add_occlusion(builder, world: World, s: Scenario, policy: Policy, w: _Wiring):
+    """The occlusion monitor, for the policies with caution. connected watches its link with
+    caution as the fallback: only where the map has hidden approaches (the cautious policies
+    require them)."""
+    if policy.caution is Caution.OFF or (not s.occlusion_approaches and policy.caution is Caution.WHEN_V2I_LOST):
+        return None
+    return add_occlusion_monitor(
+        builder,
+        world,
+        s.occlusion_approaches,
+        s.ego.lidars[0],
+        s.obstacle_detector,
+        w.onboard.stereo if w.onboard else None,
+        s.ego.stereo,
+        s.controller.rate_hz,
+        s.policy,
+        scan=w.scans[0] if w.scans else None,
+        stereo_points=w.onboard.stereo_points if w.onboard else None,
+    )
 
 
 def build(scenario: Scenario, meshcat: Meshcat | None = None, bag: BagConfig | None = None) -> BuiltScenario:
@@ -118,24 +174,20 @@ def build(scenario: Scenario, meshcat: Meshcat | None = None, bag: BagConfig | N
     w = _Wiring(faults=FaultInjector(tuple(s.faults), s.seed))
     world = _add_world(builder, s)
     camera_raycaster = world.raycaster(onboard=False) if policy.connected else None
-    oracle = add_oracle(builder, world, oracle_config(s), s.ego.lidars[0], s.infrastructure_camera if policy.connected else None,
-                        report_onboard=s.perception_source == "oracle", camera_raycaster=camera_raycaster,
-                        stereo=s.ego.stereo)
+    oracle = _add_oracle(builder, world, s, policy, camera_raycaster)
     w.lidars, w.scans = _add_lidars(builder, world, s, _lidar_needed(s, meshcat) or bag is not None, w.faults)
-    w.localization = add_localization(builder, world, _localization_configs(s), w.lidars[0] if w.lidars else None,
-                                      s.seed, scan=w.scans[0] if w.scans else None, faults=w.faults)
+    w.localization = add_localization(
+        builder,
+        world,
+        _localization_configs(s),
+        w.lidars[0] if w.lidars else None,
+        s.seed,
+        scan=w.scans[0] if w.scans else None,
+        faults=w.faults,
+    )
     _add_perception_channels(builder, world, s, policy, oracle, w)
-    # connected watches its link with caution as the fallback: only where the map has hidden
-    # approaches (the cautious policies require them).
-    if policy.caution is not Caution.OFF and (s.occlusion_approaches or policy.caution is not Caution.WHEN_V2I_LOST):
-        w.occlusion = add_occlusion_monitor(builder, world, s.occlusion_approaches, s.ego.lidars[0],
-                                            s.obstacle_detector, w.onboard.stereo if w.onboard else None,
-                                            s.ego.stereo, s.controller.rate_hz, s.policy,
-                                            scan=w.scans[0] if w.scans else None,
-                                            stereo_points=w.onboard.stereo_points if w.onboard else None)
-    controller = add_controller(builder, _make_controller(s, policy, world, camera_raycaster), ControllerInputs(
-        w.localization.ego_state, w.obstacles, w.occlusion.GetOutputPort("visible_length") if w.occlusion else None,
-        w.infrastructure.v2i.GetOutputPort("stats") if w.infrastructure else None), world.ego)
+    w.occlusion = _add_occlusion(builder, world, s, policy, w)
+    controller = _add_controller(builder, world, s, policy, camera_raycaster, w)
     monitor = add_collision_monitor(builder, world)
     loggers = add_loggers(builder, _logged_ports(world, w, controller, oracle, monitor), s.simulation.log_rate_hz)
     _export_ports(builder, world, w, controller, monitor)
@@ -145,12 +197,32 @@ def build(scenario: Scenario, meshcat: Meshcat | None = None, bag: BagConfig | N
     diagram = builder.Build()
     diagram.set_name("lbdrake_" + s.policy)
     if w.infrastructure is not None:
-        calibrate_pole_camera(diagram, world, w.infrastructure, s.infrastructure_camera,
-                              [a.start_s_m for a in s.agents], s.seed)
-    return BuiltScenario(s, diagram, world.plant, world.scene_graph, world.ego, world.agents, controller, oracle,
-                         monitor, loggers, visualizer, meshcat, w.lidars, w.onboard.detector if w.onboard else None,
-                         _static_footprints(world, oracle), w.localization.localization,
-                         w.detections, camera_raycaster, world, builder, recorder)
+        calibrate_pole_camera(
+            diagram, world, w.infrastructure, s.infrastructure_camera, [a.start_s_m for a in s.agents], s.seed
+        )
+    return BuiltScenario(
+        s,
+        diagram,
+        world.plant,
+        world.scene_graph,
+        world.ego,
+        world.agents,
+        controller,
+        oracle,
+        monitor,
+        loggers,
+        visualizer,
+        meshcat,
+        w.lidars,
+        w.onboard.detector if w.onboard else None,
+        _static_footprints(world, oracle),
+        w.localization.localization,
+        w.detections,
+        camera_raycaster,
+        world,
+        builder,
+        recorder,
+    )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -164,26 +236,51 @@ def oracle_config(s: Scenario):
 
 def _add_world(builder, s: Scenario) -> World:
     ego = VehicleSpec(s.ego.name, s.ego.model, s.ego.path, s.ego.start_s_m, s.ego.cruise_speed_mps, s.ego.dynamics)
-    agents = [VehicleSpec(a.name, a.model, a.path, a.start_s_m, a.speed_mps, a.dynamics, a.foam_block, a.profile)
-              for a in s.agents]
-    return add_world_and_vehicles(builder, s.world, ego, agents, s.static_objects, s.friction_mu,
-                                  s.simulation.plant_time_step_s, junction=s.junction)
+    agents = [
+        VehicleSpec(a.name, a.model, a.path, a.start_s_m, a.speed_mps, a.dynamics, a.foam_block, a.profile)
+        for a in s.agents
+    ]
+    return add_world_and_vehicles(
+        builder,
+        s.world,
+        ego,
+        agents,
+        s.static_objects,
+        s.friction_mu,
+        s.simulation.plant_time_step_s,
+        junction=s.junction,
+    )
 
 
 def _lidar_needed(s: Scenario, meshcat) -> bool:
     # The oracle reference on ground truth reads no lidar: it is simulated only when shown (or
     # asked for), which makes sweeps on the reference ~15 % cheaper and changes no result.
-    return (s.perception_source == "sensors" or s.localization != "ground_truth"
-            or s.simulation.always_simulate_lidar or (meshcat is not None and s.visualization.show_lidar))
+    return (
+        s.perception_source == "sensors"
+        or s.localization != "ground_truth"
+        or s.simulation.always_simulate_lidar
+        or (meshcat is not None and s.visualization.show_lidar)
+    )
 
 
 def _add_lidars(builder, world: World, s: Scenario, needed: bool, faults: FaultInjector) -> tuple[list, list]:
     """The lidars and their scan ports as their readers get them: the first lidar's (the one
     localization and perception read) through its faults."""
-    lidars = [add_lidar(builder, world.plant, world.scene_graph, cfg, world.ego.body, seed=s.seed, index=i,
-                        reflectivity=s.surface_reflectivity, default_reflectivity=s.default_reflectivity,
-                        raycaster=world.raycaster(onboard=True))
-              for i, cfg in enumerate(s.ego.lidars if needed else ())]
+    lidars = [
+        add_lidar(
+            builder,
+            world.plant,
+            world.scene_graph,
+            cfg,
+            world.ego.body,
+            seed=s.seed,
+            index=i,
+            reflectivity=s.surface_reflectivity,
+            default_reflectivity=s.default_reflectivity,
+            raycaster=world.raycaster(onboard=True),
+        )
+        for i, cfg in enumerate(s.ego.lidars if needed else ())
+    ]
     scans = [lidar.GetOutputPort("scan") for lidar in lidars]
     if scans:
         scans[0] = faults.lidar_scan(builder, scans[0], LidarScan.empty(lidars[0].get_name()))
@@ -192,28 +289,46 @@ def _add_lidars(builder, world: World, s: Scenario, needed: bool, faults: FaultI
 
 def _localization_configs(s: Scenario) -> LocalizationConfigs:
     d = s.ego.dynamics
-    return LocalizationConfigs(s.localization, s.ego.imu, s.gnss, s.prior_map, s.scan_matcher, s.ekf,
-                               d.wheelbase_m, d.cg_to_front_axle_m)
+    return LocalizationConfigs(
+        s.localization, s.ego.imu, s.gnss, s.prior_map, s.scan_matcher, s.ekf, d.wheelbase_m, d.cg_to_front_axle_m
+    )
 
 
 def _add_perception_channels(builder, world: World, s: Scenario, policy: Policy, oracle, w: _Wiring) -> None:
     """Onboard perception and the link: the obstacle channels the controller reads, merged."""
     if s.perception_source == "sensors":
-        w.onboard = add_onboard_perception(builder, world, s.obstacle_detector, s.ego.stereo, w.lidars[0],
-                                           w.localization.deskew, w.localization.ego_state, s.seed,
-                                           prior_map=_prior_map(world, s, w), scan=w.scans[0], faults=w.faults)
+        w.onboard = add_onboard_perception(
+            builder,
+            world,
+            s.obstacle_detector,
+            s.ego.stereo,
+            w.lidars[0],
+            w.localization.deskew,
+            w.localization.ego_state,
+            s.seed,
+            prior_map=_prior_map(world, s, w),
+            scan=w.scans[0],
+            faults=w.faults,
+        )
         w.channels["onboard"] = w.onboard.obstacles
         if policy.connected:
-            w.infrastructure = add_infrastructure(builder, world, s.infrastructure_camera, s.v2i, s.seed,
-                                                  faults=w.faults)
+            w.infrastructure = add_infrastructure(
+                builder, world, s.infrastructure_camera, s.v2i, s.seed, faults=w.faults
+            )
             w.channels["v2i"] = w.infrastructure.received
         w.obstacles = merge_obstacle_channels(builder, w.channels)
     elif policy.connected:
         # The oracle reference: its camera channel travels over the same V2I link (latency,
         # loss, staleness for connected_cautious) as the pole camera's tracks do.
-        w.infrastructure = add_infrastructure(builder, world, s.infrastructure_camera, s.v2i, s.seed,
-                                              oracle_camera_obstacles=oracle.GetOutputPort("camera_obstacles"),
-                                              faults=w.faults)
+        w.infrastructure = add_infrastructure(
+            builder,
+            world,
+            s.infrastructure_camera,
+            s.v2i,
+            s.seed,
+            oracle_camera_obstacles=oracle.GetOutputPort("camera_obstacles"),
+            faults=w.faults,
+        )
         w.channels = {"onboard": oracle.GetOutputPort("obstacles"), "v2i": w.infrastructure.received}
         w.obstacles = merge_obstacle_channels(builder, w.channels)
     else:
@@ -223,7 +338,7 @@ def _add_perception_channels(builder, world: World, s: Scenario, policy: Policy,
         # (before the link) give the time of first observation at the infrastructure.
         recorded = dict(w.channels)
         if w.infrastructure is not None and w.infrastructure.camera_detector is not None:
-            recorded["pole_camera"] = w.infrastructure.tracks     # as the camera side sends them (faults)
+            recorded["pole_camera"] = w.infrastructure.tracks  # as the camera side sends them (faults)
         w.detections = add_detection_recorder(builder, world, recorded, s.controller.rate_hz)
 
 
@@ -235,13 +350,25 @@ def _prior_map(world: World, s: Scenario, w: _Wiring):
 
 
 def _make_controller(s: Scenario, policy: Policy, world: World, camera_raycaster) -> CollisionAwareController:
-    coverage = (pole_camera_lane_coverage(s.infrastructure_camera, s.occlusion_approaches, camera_raycaster)
-                if policy.caution.uses_v2i else ())
+    coverage = (
+        pole_camera_lane_coverage(s.infrastructure_camera, s.occlusion_approaches, camera_raycaster)
+        if policy.caution.uses_v2i
+        else ()
+    )
     # Remembered obstacles the lidar sees through are forgotten (free-space evidence).
-    return make_controller(s.controller, world.ego, s.ego.cruise_speed_mps, s.ego.dynamics, s.friction_mu, policy,
-                           approaches=s.occlusion_approaches, camera_position=s.infrastructure_camera.position,
-                           v2i_coverage_m=coverage, sensor_positions_B={"lidar": list(s.ego.lidars[0].mount.xyz)},
-                           camera_point_height_frac=_camera_point_height_frac(s))
+    return make_controller(
+        s.controller,
+        world.ego,
+        s.ego.cruise_speed_mps,
+        s.ego.dynamics,
+        s.friction_mu,
+        policy,
+        approaches=s.occlusion_approaches,
+        camera_position=s.infrastructure_camera.position,
+        v2i_coverage_m=coverage,
+        sensor_positions_B={"lidar": list(s.ego.lidars[0].mount.xyz)},
+        camera_point_height_frac=_camera_point_height_frac(s),
+    )
 
 
 def _camera_point_height_frac(s: Scenario) -> float:
@@ -256,18 +383,25 @@ def _logged_ports(world: World, w: _Wiring, controller, oracle, monitor) -> dict
     ports = {"ego_state": w.localization.truth_state}
     loc = w.localization.localization
     if loc is not None:
-        ports.update(ekf_pose=loc.ekf.GetOutputPort("pose"), ekf_ego_state=loc.ekf.GetOutputPort("ego_state"),
-                     ekf_innovation=loc.ekf.GetOutputPort("innovation"),
-                     ekf_covariance=loc.ekf.GetOutputPort("covariance"), ekf_state=loc.ekf.GetOutputPort("state"),
-                     scan_match=loc.matcher.GetOutputPort("measurement"),
-                     scan_match_diagnostics=loc.matcher.GetOutputPort("diagnostics"),
-                     truth_pose=loc.truth_pose.GetOutputPort("pose"))
+        ports.update(
+            ekf_pose=loc.ekf.GetOutputPort("pose"),
+            ekf_ego_state=loc.ekf.GetOutputPort("ego_state"),
+            ekf_innovation=loc.ekf.GetOutputPort("innovation"),
+            ekf_covariance=loc.ekf.GetOutputPort("covariance"),
+            ekf_state=loc.ekf.GetOutputPort("state"),
+            scan_match=loc.matcher.GetOutputPort("measurement"),
+            scan_match_diagnostics=loc.matcher.GetOutputPort("diagnostics"),
+            truth_pose=loc.truth_pose.GetOutputPort("pose"),
+        )
         if loc.gnss is not None:
             ports["gnss"] = loc.gnss.GetOutputPort("fix")
-    ports.update(ego_actuator=world.ego.forces.GetOutputPort("actuator"),
-                 controller_status=controller.GetOutputPort("status"),
-                 controller_command=controller.GetOutputPort("command"),
-                 observable=oracle.GetOutputPort("observable"), gaps=monitor.GetOutputPort("gaps"))
+    ports.update(
+        ego_actuator=world.ego.forces.GetOutputPort("actuator"),
+        controller_status=controller.GetOutputPort("status"),
+        controller_command=controller.GetOutputPort("command"),
+        observable=oracle.GetOutputPort("observable"),
+        gaps=monitor.GetOutputPort("gaps"),
+    )
     if w.infrastructure is not None:
         ports["v2i_stats"] = w.infrastructure.v2i.GetOutputPort("stats")
     if w.occlusion is not None:
@@ -296,9 +430,14 @@ def _bag_sources(builder, s: Scenario, w: _Wiring, controller) -> BagSources:
     """What a bag records: every sensor in the diagram, ground truth, the EKF, the obstacle
     channels (onboard perception's, or the oracle's; the V2I link's) and the controller."""
     loc = w.localization.localization
-    src = BagSources(w.localization.truth_state, controller.GetOutputPort("status"), s.controller.rate_hz,
-                     lidars=[lidar_source(lidar) for lidar in w.lidars], approaches=list(s.occlusion_approaches),
-                     obstacle_channels={"/perception/obstacles": w.channels.get("onboard", w.obstacles)})
+    src = BagSources(
+        w.localization.truth_state,
+        controller.GetOutputPort("status"),
+        s.controller.rate_hz,
+        lidars=[lidar_source(lidar) for lidar in w.lidars],
+        approaches=list(s.occlusion_approaches),
+        obstacle_channels={"/perception/obstacles": w.channels.get("onboard", w.obstacles)},
+    )
     if loc is not None:
         src.imu, src.imu_config, src.ekf, src.prior_map = loc.imu, s.ego.imu, loc.ekf, loc.prior_map
         src.gnss, src.gnss_rate_hz = loc.gnss, s.gnss.rate_hz
@@ -308,20 +447,34 @@ def _bag_sources(builder, s: Scenario, w: _Wiring, controller) -> BagSources:
         src.cameras.append(pole_camera_source(w.infrastructure.pole_camera, s.infrastructure_camera))
     if w.onboard is not None and w.onboard.stereo is not None:
         name = s.ego.stereo.name
-        src.cameras += stereo_sources(builder.GetSubsystemByName(f"{name}_left"),
-                                      builder.GetSubsystemByName(f"{name}_right"), s.ego.stereo)
+        src.cameras += stereo_sources(
+            builder.GetSubsystemByName(f"{name}_left"), builder.GetSubsystemByName(f"{name}_right"), s.ego.stereo
+        )
     return src
 
 
 def _add_meshcat(builder, world: World, s: Scenario, policy: Policy, meshcat, w: _Wiring, controller):
     ports = VisualizedPorts(
-        controller.GetOutputPort("status"), w.localization.ego_state, w.obstacles,
+        controller.GetOutputPort("status"),
+        w.localization.ego_state,
+        w.obstacles,
         w.occlusion.GetOutputPort("visible_length") if w.occlusion is not None else None,
         tuple((cfg, scan, lidar.spec.rotation_rate_hz) for cfg, lidar, scan in zip(s.ego.lidars, w.lidars, w.scans)),
-        w.onboard.stereo_points if w.onboard is not None else None)
-    return add_meshcat(builder, world, meshcat, s.visualization, ports, s.controller.horizon_s, s.occlusion_approaches,
-                       s.infrastructure_camera, show_camera_frustum=policy.connected, stereo=s.ego.stereo,
-                       faults=s.faults)
+        w.onboard.stereo_points if w.onboard is not None else None,
+    )
+    return add_meshcat(
+        builder,
+        world,
+        meshcat,
+        s.visualization,
+        ports,
+        s.controller.horizon_s,
+        s.occlusion_approaches,
+        s.infrastructure_camera,
+        show_camera_frustum=policy.connected,
+        stereo=s.ego.stereo,
+        faults=s.faults,
+    )
 
 
 def _static_footprints(world: World, oracle: OraclePerception) -> list:

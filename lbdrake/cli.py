@@ -6,6 +6,7 @@ applied in order) [--package-path NAME=DIR ...]; FILE is a path or a package URI
                      time series, the resolved scenario.yaml, versions.json, plots.png and
                      replay.html to --out (default out/SCENARIO); --meshcat serves it live; --bag [DIR] records a ROS 2
                      bag (MCAP) of it (default OUT/bag)
+  export             a ROS 2 bag of a finished run (its scenario.yaml run again; checked against summary.json)
   diagram            write the Graphviz picture of the built diagram (.svg, .png or .dot)
   scan               write one scan of every rover lidar (sensor frame, .npz) started at --at
   calibrate-lidars   lidar-lidar extrinsics by NDT from two scans taken at the same time
@@ -43,14 +44,26 @@ from lbdrake.scenario import load_scenario
 
 
 def _add_scenario_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("file", help="scenario file, e.g. diagrams/blind_corner.yaml or "
-                                "package://lbdrake/diagrams/blind_corner.yaml")
+    p.add_argument(
+        "file", help="scenario file, e.g. diagrams/blind_corner.yaml or package://lbdrake/diagrams/blind_corner.yaml"
+    )
     p.add_argument("--scenario", required=True, help="scenario name in FILE")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="YAML",
-                   help="override as YAML, e.g. 'policy: connected' or 'ego.cruise_speed_mps: 2'; "
-                        "repeatable, applied in order")
-    p.add_argument("--package-path", dest="package_paths", action="append", default=[], metavar="NAME=DIR",
-                   help="resolve package://NAME/... (models, scenario files) in DIR; repeatable")
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="YAML",
+        help="override as YAML, e.g. 'policy: connected' or 'ego.cruise_speed_mps: 2'; repeatable, applied in order",
+    )
+    p.add_argument(
+        "--package-path",
+        dest="package_paths",
+        action="append",
+        default=[],
+        metavar="NAME=DIR",
+        help="resolve package://NAME/... (models, scenario files) in DIR; repeatable",
+    )
 
 
 def _add_package_paths(args) -> None:
@@ -62,8 +75,7 @@ def _add_package_paths(args) -> None:
         add_package_path(name, folder)
         folders[name] = str(Path(folder).expanduser().resolve())
     if folders:
-        args.overrides = [yaml.safe_dump({"package_paths": folders}, default_flow_style=True).strip(),
-                          *args.overrides]
+        args.overrides = [yaml.safe_dump({"package_paths": folders}, default_flow_style=True).strip(), *args.overrides]
 
 
 # --------------------------------------------------------------------------------------------
@@ -124,8 +136,11 @@ def private_meshcat(host: str = "localhost", live: bool = True):
     from pydrake.geometry import Meshcat, MeshcatParams
 
     if host not in ("localhost", "127.0.0.1", "::1"):
-        print(f"warning: Meshcat on '{host}' is reachable from other machines without authentication",
-              file=sys.stderr, flush=True)
+        print(
+            f"warning: Meshcat on '{host}' is reachable from other machines without authentication",
+            file=sys.stderr,
+            flush=True,
+        )
     make = lambda: Meshcat(MeshcatParams(host=host))
     if not live:
         # Its "listening at http://..." line would name a server nobody can, or need, reach.
@@ -164,9 +179,10 @@ def _in_private_network(make):
         try:
             return make()
         finally:
-            if libc.setns(own, _CLONE_NEWNET) != 0:       # would leave this thread cut off: say so
-                raise OSError(ctypes.get_errno(), "could not return to the network namespace after "
-                                                  "starting the replay recorder")
+            if libc.setns(own, _CLONE_NEWNET) != 0:  # would leave this thread cut off: say so
+                raise OSError(
+                    ctypes.get_errno(), "could not return to the network namespace after starting the replay recorder"
+                )
     finally:
         os.close(own)
 
@@ -182,9 +198,15 @@ def _run(args) -> int:
     if args.meshcat:
         print(f"Meshcat live at {meshcat.web_url()} (simulating in real time)", flush=True)
     # The bar only on a terminal: a log file or a pipe gets the outcome alone.
-    result = simulate(scenario, name=args.scenario, meshcat=meshcat, record=True,
-                      realtime_rate=1.0 if args.meshcat else 0.0, bag=bag,
-                      progress=not args.quiet and sys.stderr.isatty())
+    result = simulate(
+        scenario,
+        name=args.scenario,
+        meshcat=meshcat,
+        record=True,
+        realtime_rate=1.0 if args.meshcat else 0.0,
+        bag=bag,
+        progress=not args.quiet and sys.stderr.isatty(),
+    )
     paths = write_outputs(result, out)
     if bag is not None:
         paths.update(_bag_paths(result.built.bag.path))
@@ -208,6 +230,43 @@ def _bag_config(text: str | None, out: Path):
     bag = BagConfig(path=str(Path(text) if text else out / "bag"))
     bag.validate("--bag")
     return bag
+
+
+def _export(args) -> int:
+    """Re-runs a run folder's resolved scenario with a bag recorder. Same scenario and seed give
+    the same run, so the bag is that run's; the re-run's outcome is checked against summary.json."""
+    import json
+
+    from lbdrake.scenario import load_yaml
+    from lbdrake.sim.outcome import TIMING_FIELDS
+    from lbdrake.sim.runner import format_outcome, simulate
+
+    run = Path(args.dir)
+    resolved, summary_file = run / "scenario.yaml", run / "summary.json"
+    if not resolved.is_file() or not summary_file.is_file():
+        raise ScenarioError(
+            f"export: '{run}' is not a run folder (no scenario.yaml and summary.json: the --out of lbdrake run)"
+        )
+    names = list(load_yaml(resolved.read_text()) or {})
+    if len(names) != 1:
+        raise ScenarioError(f"export: {resolved}: expected the one resolved scenario of a run, found {len(names)}")
+    scenario = load_scenario(resolved, names[0])
+    bag = _bag_config(args.bag or "", run)
+    result = simulate(scenario, name=names[0], bag=bag, progress=sys.stderr.isatty())
+    again = {k: v for k, v in result.outcome.to_json().items() if k not in TIMING_FIELDS}
+    recorded = json.loads(summary_file.read_text())
+    print(format_outcome(result.outcome))
+    for k, p in _bag_paths(result.built.bag.path).items():
+        print(f"  {k:<17} {p}")
+    if again != recorded:
+        differ = sorted(k for k in set(again) | set(recorded) if again.get(k) != recorded.get(k))
+        print(
+            f"lbdrake: warning: the re-run differs from {summary_file} in {', '.join(differ)} (run with "
+            f"another lbdrake version? see its versions.json)",
+            file=sys.stderr,
+        )
+        return 1
+    return 0
 
 
 def _bag_paths(bag: Path) -> dict:
@@ -251,10 +310,16 @@ def _scan(args) -> int:
     from lbdrake.builder import build
 
     # The scan is the point here, whatever reads it in the scenario's own loop.
-    scenario = load_scenario(args.file, args.scenario,
-                             list(args.overrides) + ["simulation.always_simulate_lidar: true"])
-    _finite("--at", args.at, 0.0, scenario.simulation.duration_s,
-            " s (from the start to the scenario's simulation.duration_s)")
+    scenario = load_scenario(
+        args.file, args.scenario, list(args.overrides) + ["simulation.always_simulate_lidar: true"]
+    )
+    _finite(
+        "--at",
+        args.at,
+        0.0,
+        scenario.simulation.duration_s,
+        " s (from the start to the scenario's simulation.duration_s)",
+    )
     _writable_folder("--out", Path(args.out))
     built = build(scenario)
     sim = Simulator(built.diagram)
@@ -264,14 +329,23 @@ def _scan(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     # A scan is published at the first slice after its revolution: run until each has one
     # that started at or after --at.
-    period = max(l.spec.rotation_rate_hz ** -1 for l in built.lidars)
+    period = max(lidar.spec.rotation_rate_hz**-1 for lidar in built.lidars)
     sim.AdvanceTo(args.at + period * 1.05 + 0.01)
     for lidar in built.lidars:
         scan = lidar.GetOutputPort("scan").Eval(lidar.GetMyContextFromRoot(ctx))
         path = out / f"{lidar.get_name()}.npz"
         X = scan.X_WS_start.GetAsMatrix4()
-        np.savez_compressed(path, xyz=scan.xyz, intensity=scan.intensity, ring=scan.ring, time=scan.time,
-                            range=scan.range, stamp=scan.stamp, X_WS_start=X, X_BS=lidar.X_BS.GetAsMatrix4())
+        np.savez_compressed(
+            path,
+            xyz=scan.xyz,
+            intensity=scan.intensity,
+            ring=scan.ring,
+            time=scan.time,
+            range=scan.range,
+            stamp=scan.stamp,
+            X_WS_start=X,
+            X_BS=lidar.X_BS.GetAsMatrix4(),
+        )
         print(f"{lidar.get_name()}: {len(scan)} points from t = {scan.stamp:.3f} s -> {path}")
     return 0
 
@@ -287,8 +361,9 @@ def _calibrate(args) -> int:
     except ValueError:
         guess = []
     if len(guess) != 6 or not all(map(math.isfinite, guess)):
-        raise ScenarioError(f"--guess: expected 'x y z roll pitch yaw' (m, deg), six finite numbers, "
-                            f"got '{args.guess}'")
+        raise ScenarioError(
+            f"--guess: expected 'x y z roll pitch yaw' (m, deg), six finite numbers, got '{args.guess}'"
+        )
     _finite("--voxel", args.voxel, 1e-3, MAX_NDT_VOXEL_M, " m (NDT voxel size; seed 001: 0.5)")
     X_guess = RigidTransform(RollPitchYaw(np.radians(guess[3:])), guess[:3])
     source, target = _read_scan("source", args.source, load_points), _read_scan("target", args.target, load_points)
@@ -312,8 +387,9 @@ def _read_scan(what: str, path: str, load_points):
         reason = (str(e).strip().splitlines() or [type(e).__name__])[0]
         raise ScenarioError(f"{what}: cannot read the scan '{path}': {reason}") from None
     if points.ndim != 2 or points.shape[1] != 3 or len(points) < 10 or not np.isfinite(points).all():
-        raise ScenarioError(f"{what}: '{path}' holds {points.shape} values, expected at least 10 finite "
-                            f"[x, y, z] points")
+        raise ScenarioError(
+            f"{what}: '{path}' holds {points.shape} values, expected at least 10 finite [x, y, z] points"
+        )
     return points
 
 
@@ -325,7 +401,7 @@ def _eval_localization(args) -> int:
     for m in matchers:
         if m != "none" and m not in MATCHERS:
             raise ScenarioError(f"--matchers: unknown matcher '{m}' (one of {', '.join(MATCHERS)}, or none)")
-    load_scenario(args.file, args.scenario, args.overrides)          # bad input fails here, first
+    load_scenario(args.file, args.scenario, args.overrides)  # bad input fails here, first
     out = Path(args.out or Path("out") / "localization" / args.scenario)
     _writable_folder("--out", out)
     rows = evaluate(args.file, args.scenario, matchers, args.overrides, out)
@@ -351,10 +427,12 @@ def _localize(args) -> int:
     summary = localize(args.bag, args.map, out, topics, cfg, initial, origin)
     if "table" in summary:
         print(summary["table"])
-    print(f"  {summary['scans']} scans ({summary['scan_accepted']:.0f} matches used, "
-          f"{summary['scan_gated_by_ekf']:.0f} gated, {summary['matcher_rejected']:.0f} rejected), "
-          f"{summary['imu_samples']} IMU samples, {summary['gnss_fixes']} GNSS fixes; wrote {out}/estimate.tum"
-          + (", truth.tum, path.png, error.png, stats.json, table.txt" if "table" in summary else ", stats.json"))
+    print(
+        f"  {summary['scans']} scans ({summary['scan_accepted']:.0f} matches used, "
+        f"{summary['scan_gated_by_ekf']:.0f} gated, {summary['matcher_rejected']:.0f} rejected), "
+        f"{summary['imu_samples']} IMU samples, {summary['gnss_fixes']} GNSS fixes; wrote {out}/estimate.tum"
+        + (", truth.tum, path.png, error.png, stats.json, table.txt" if "table" in summary else ", stats.json")
+    )
     return 0
 
 
@@ -420,31 +498,52 @@ def _reproduce(args) -> int:
             raise ScenarioError(f"--rc-speeds: unknown model '{m}' (one of {', '.join(seed003.RC_SPEED_MODELS)})")
     out = Path(args.out)
     _writable_folder("--out", out)
-    report = seed003.reproduce(out, parts, args.trials, args.matrix_trials, args.jobs,
-                               progress=lambda m: print(m, flush=True), rc_speed_models=models)
+    report = seed003.reproduce(
+        out,
+        parts,
+        args.trials,
+        args.matrix_trials,
+        args.jobs,
+        progress=lambda m: print(m, flush=True),
+        rc_speed_models=models,
+    )
     print()
     print(report)
-    print(f"\nEvery trial's record is in {out}/<part>/<trial>.json; the tables in {out}/report.txt. "
-          f"Run again to resume: finished trials are not repeated.")
+    print(
+        f"\nEvery trial's record is in {out}/<part>/<trial>.json; the tables in {out}/report.txt. "
+        f"Run again to resume: finished trials are not repeated."
+    )
     return 0
 
 
 def _sweep(args) -> int:
-    from lbdrake.evaluation.sweep import SweepPlan, parse_vary, sweep
-
     from lbdrake.evaluation.report import check_map_keys, parse_map, write_report
+    from lbdrake.evaluation.sweep import SweepPlan, parse_vary, sweep
 
     _count("--trials", args.trials)
     _count("--workers", args.workers, _max_jobs(), f" ({JOBS_PER_CPU} per CPU)")
     if args.seed < 0:
         raise ScenarioError(f"--seed: must be >= 0 (a seed of numpy's generators), got {args.seed}")
     _writable_folder("--out", Path(args.out))
-    plan = SweepPlan(file=args.file, scenario=args.scenario, sets=tuple(args.overrides),
-                     vary=parse_vary(args.vary), trials=args.trials, seed=args.seed)
+    plan = SweepPlan(
+        file=args.file,
+        scenario=args.scenario,
+        sets=tuple(args.overrides),
+        vary=parse_vary(args.vary),
+        trials=args.trials,
+        seed=args.seed,
+    )
     maps = [parse_map(m) for m in args.maps]
-    check_map_keys(maps, [k for k in plan.vary if k != "policy"])     # fails now, not after the sweep
-    sweep(plan, Path(args.out), workers=args.workers, scheduler=args.scheduler, resume=args.resume,
-          progress=not args.no_progress, log=lambda m: print(m, flush=True))
+    check_map_keys(maps, [k for k in plan.vary if k != "policy"])  # fails now, not after the sweep
+    sweep(
+        plan,
+        Path(args.out),
+        workers=args.workers,
+        scheduler=args.scheduler,
+        resume=args.resume,
+        progress=not args.no_progress,
+        log=lambda m: print(m, flush=True),
+    )
     if args.report:
         for p in write_report(Path(args.out), maps):
             print(f"  wrote {p}")
@@ -480,8 +579,12 @@ def main(argv=None) -> int:
 
 def _parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="lbdrake", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("-v", "--verbose", action="store_true",
-                        help="debug logging (lbdrake, Drake, Dask) on stderr; before the command: lbdrake -v run ...")
+    parser.add_argument(
+        "-v",
+        "--verbose",
+        action="store_true",
+        help="debug logging (lbdrake, Drake, Dask) on stderr; before the command: lbdrake -v run ...",
+    )
     sub = parser.add_subparsers(dest="command", required=True)
     _add_scenario_commands(sub)
     _add_evaluation_commands(sub)
@@ -489,19 +592,35 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _add_scenario_commands(sub) -> None:
-    run = sub.add_parser("run", help="simulate a scenario, print the outcome, write summary, "
-                                     "time series and replay.html")
+    run = sub.add_parser(
+        "run", help="simulate a scenario, print the outcome, write summary, time series and replay.html"
+    )
     _add_scenario_args(run)
     run.add_argument("--out", help="output folder (default out/SCENARIO)")
     run.add_argument("--meshcat", action="store_true", help="serve Meshcat live and print its URL")
-    run.add_argument("--quiet", action="store_true", help="no progress bar (there is none when stderr is not a terminal)")
-    run.add_argument("--meshcat-host", default="localhost",
-                     help="interface Meshcat listens on with --meshcat (default localhost; another one "
-                          "exposes it, unauthenticated, to the network)")
-    run.add_argument("--bag", nargs="?", const="", default=None, metavar="DIR",
-                     help="also record a ROS 2 bag (rosbag2, MCAP) of the run into DIR (default OUT/bag; "
-                          "must not exist), with prior_map.pcd when localization runs")
+    run.add_argument(
+        "--quiet", action="store_true", help="no progress bar (there is none when stderr is not a terminal)"
+    )
+    run.add_argument(
+        "--meshcat-host",
+        default="localhost",
+        help="interface Meshcat listens on with --meshcat (default localhost; another one "
+        "exposes it, unauthenticated, to the network)",
+    )
+    run.add_argument(
+        "--bag",
+        nargs="?",
+        const="",
+        default=None,
+        metavar="DIR",
+        help="also record a ROS 2 bag (rosbag2, MCAP) of the run into DIR (default OUT/bag; "
+        "must not exist), with prior_map.pcd when localization runs",
+    )
     run.set_defaults(func=_run)
+    exp = sub.add_parser("export", help="record a ROS 2 bag of a finished run: its resolved scenario.yaml run again")
+    exp.add_argument("dir", help="the run's --out folder (holds scenario.yaml and summary.json)")
+    exp.add_argument("--bag", default=None, metavar="DIR", help="bag folder (default DIR/bag; must not exist)")
+    exp.set_defaults(func=_export)
     dia = sub.add_parser("diagram", help="write the Graphviz picture of the built diagram")
     _add_scenario_args(dia)
     dia.add_argument("--out", required=True, help="output file (.svg, .png or .dot)")
@@ -511,46 +630,74 @@ def _add_scenario_commands(sub) -> None:
     scan.add_argument("--at", type=float, default=0.0, help="simulation time of the scan start (s)")
     scan.add_argument("--out", required=True, help="output folder")
     scan.set_defaults(func=_scan)
-    cal = sub.add_parser("calibrate-lidars", help="lidar-lidar extrinsics by NDT (seed 001 §4.3): "
-                                                  "pose of SOURCE's frame in TARGET's frame")
+    cal = sub.add_parser(
+        "calibrate-lidars",
+        help="lidar-lidar extrinsics by NDT (seed 001 §4.3): pose of SOURCE's frame in TARGET's frame",
+    )
     cal.add_argument("source", help="scan of the source lidar (.npz from 'lbdrake scan', .pcd, .ply, .npy)")
     cal.add_argument("target", help="scan of the target lidar, taken at the same time")
     cal.add_argument("--guess", required=True, help="initial X_TS as 'x y z roll pitch yaw' (m, deg)")
     cal.add_argument("--voxel", type=float, default=0.5, help="NDT voxel size (m), seed 001: 0.5")
     cal.set_defaults(func=_calibrate)
-    ev = sub.add_parser("eval-localization", help="run the drive per matcher; print ME, MAE, MSE, SD, "
-                                                   "RMSE per axis and heading; write TUM files and plots")
+    ev = sub.add_parser(
+        "eval-localization",
+        help="run the drive per matcher; print ME, MAE, MSE, SD, RMSE per axis and heading; write TUM files and plots",
+    )
     _add_scenario_args(ev)
-    ev.add_argument("--matchers", default="ndt,icp,gicp",
-                    help="comma-separated: ndt, icp, icp_plane, gicp, ndt_icp, or none (INS/GNSS only)")
+    ev.add_argument(
+        "--matchers",
+        default="ndt,icp,gicp",
+        help="comma-separated: ndt, icp, icp_plane, gicp, ndt_icp, or none (INS/GNSS only)",
+    )
     ev.add_argument("--out", help="output folder (default out/localization/SCENARIO)")
     ev.set_defaults(func=_eval_localization)
 
 
 def _add_evaluation_commands(sub) -> None:
     _add_localize_command(sub)
-    rep = sub.add_parser("reproduce", help="reproduce a study in closed loop: seed003 = tables 2 and 8 "
-                                           "and the V2I latency x loss robustness matrix; family = the "
-                                           "scenario family checked against physics; faults = the fault "
-                                           "matrix")
+    rep = sub.add_parser(
+        "reproduce",
+        help="reproduce a study in closed loop: seed003 = tables 2 and 8 "
+        "and the V2I latency x loss robustness matrix; family = the "
+        "scenario family checked against physics; faults = the fault "
+        "matrix",
+    )
     rep.add_argument("paper", help="seed003, family or faults")
-    rep.add_argument("--only", help="seed003: comma-separated parts: table2, table8, matrix (default all); "
-                                    "family: comma-separated case names (default all)")
+    rep.add_argument(
+        "--only",
+        help="seed003: comma-separated parts: table2, table8, matrix (default all); "
+        "family: comma-separated case names (default all)",
+    )
     rep.add_argument("--trials", type=int, default=10, help="trials per condition / case (paper: 10)")
-    rep.add_argument("--rc-speeds", default="normal,table1",
-                     help="table 2's RC car speeds: normal = drawn from N(2.975, 0.681) m/s, table1 = "
-                          "table 1's ten trial means; comma-separated (default both)")
+    rep.add_argument(
+        "--rc-speeds",
+        default="normal,table1",
+        help="table 2's RC car speeds: normal = drawn from N(2.975, 0.681) m/s, table1 = "
+        "table 1's ten trial means; comma-separated (default both)",
+    )
     rep.add_argument("--matrix-trials", type=int, default=3, help="trials per matrix cell")
-    rep.add_argument("--jobs", type=int, default=max(1, min(2, os.cpu_count() or 1)),
-                     help="trials run in parallel, one process each (default: up to 2)")
+    rep.add_argument(
+        "--jobs",
+        type=int,
+        default=max(1, min(2, os.cpu_count() or 1)),
+        help="trials run in parallel, one process each (default: up to 2)",
+    )
     rep.add_argument("--out", default=None, help="results folder (resumes from what is there; default out/PAPER)")
     rep.set_defaults(func=_reproduce)
-    sw = sub.add_parser("sweep", help="Monte Carlo sweep on Dask: sampled overrides per trial, one "
-                                      "diagram per trial, results appended to DIR/results.csv")
+    sw = sub.add_parser(
+        "sweep",
+        help="Monte Carlo sweep on Dask: sampled overrides per trial, one "
+        "diagram per trial, results appended to DIR/results.csv",
+    )
     _add_scenario_args(sw)
-    sw.add_argument("--vary", action="append", default=[], metavar="KEY=DIST",
-                    help="e.g. 'agents[0].speed_mps=normal(2.975, 0.681, 1.5, 4.5)', "
-                         "'v2i.latency_s=uniform(0, 0.5)', 'policy=choice(onboard, connected)', 'seed=randint(0, 9)'")
+    sw.add_argument(
+        "--vary",
+        action="append",
+        default=[],
+        metavar="KEY=DIST",
+        help="e.g. 'agents[0].speed_mps=normal(2.975, 0.681, 1.5, 4.5)', "
+        "'v2i.latency_s=uniform(0, 0.5)', 'policy=choice(onboard, connected)', 'seed=randint(0, 9)'",
+    )
     sw.add_argument("--trials", type=int, required=True)
     sw.add_argument("--workers", type=int, default=2, help="local Dask worker processes (default 2)")
     sw.add_argument("--scheduler", help="address of an existing Dask scheduler (tcp://host:8786)")
@@ -559,8 +706,10 @@ def _add_evaluation_commands(sub) -> None:
     sw.add_argument("--resume", action="store_true", help="continue the sweep in --out, skipping recorded trials")
     sw.add_argument("--no-progress", action="store_true", help="no progress bar")
     sw.add_argument("--report", action="store_true", help="write the report (lbdrake report) when done")
-    map_help = ("outcome map 'KEY_X,KEY_Y[,collision|cleared|stopped]' over two --vary keys, one panel per "
-                "policy (repeatable; default: collision rate over the first two numeric keys)")
+    map_help = (
+        "outcome map 'KEY_X,KEY_Y[,collision|cleared|stopped]' over two --vary keys, one panel per "
+        "policy (repeatable; default: collision rate over the first two numeric keys)"
+    )
     sw.add_argument("--map", dest="maps", action="append", default=[], metavar="X,Y[,RATE]", help=map_help)
     sw.set_defaults(func=_sweep)
     rp = sub.add_parser("report", help="plots and an HTML page for a sweep folder")
@@ -570,24 +719,44 @@ def _add_evaluation_commands(sub) -> None:
 
 
 def _add_localize_command(sub) -> None:
-    loc = sub.add_parser("localize", help="localize a recorded bag offline against a map (the simulation's "
-                                          "deskew, scan matcher and EKF); TUM files and statistics")
+    loc = sub.add_parser(
+        "localize",
+        help="localize a recorded bag offline against a map (the simulation's "
+        "deskew, scan matcher and EKF); TUM files and statistics",
+    )
     loc.add_argument("bag", help="ROS 2 bag folder (MCAP or SQLite storage) or ROS 1 .bag")
     loc.add_argument("--map", required=True, help="prior map point cloud (.pcd, .ply)")
-    loc.add_argument("--config", help="scenario file whose EKF, matcher, IMU grade, lidar mount and GNSS zones "
-                                      "to use (default: lbdrake's defaults)")
+    loc.add_argument(
+        "--config",
+        help="scenario file whose EKF, matcher, IMU grade, lidar mount and GNSS zones "
+        "to use (default: lbdrake's defaults)",
+    )
     loc.add_argument("--scenario", help="scenario name in --config")
-    loc.add_argument("--set", dest="overrides", action="append", default=[], metavar="YAML",
-                     help="override of the --config scenario, as in run")
-    for kind, what in (("lidar", "sensor_msgs/msg/PointCloud2"), ("imu", "sensor_msgs/msg/Imu"),
-                       ("gnss", "sensor_msgs/msg/NavSatFix")):
+    loc.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="YAML",
+        help="override of the --config scenario, as in run",
+    )
+    for kind, what in (
+        ("lidar", "sensor_msgs/msg/PointCloud2"),
+        ("imu", "sensor_msgs/msg/Imu"),
+        ("gnss", "sensor_msgs/msg/NavSatFix"),
+    ):
         loc.add_argument(f"--{kind}-topic", help=f"{what} topic (default: the only one in the bag)")
     loc.add_argument("--truth-topic", help="ground-truth nav_msgs/msg/Odometry topic: truth.tum and the statistics")
-    loc.add_argument("--extrinsics", help="lidar mount X_BS as 'x y z roll pitch yaw' (m, deg; default --config's, "
-                                          "else the bag's /tf_static)")
+    loc.add_argument(
+        "--extrinsics",
+        help="lidar mount X_BS as 'x y z roll pitch yaw' (m, deg; default --config's, else the bag's /tf_static)",
+    )
     loc.add_argument("--initial-pose", help="start pose 'x y z roll pitch yaw' (m, deg; default the truth's first)")
-    loc.add_argument("--origin", help="'latitude longitude altitude' of the map frame's origin, for NavSatFix "
-                                      "(default: the bag's metadata, else lbdrake's LocalOrigin)")
+    loc.add_argument(
+        "--origin",
+        help="'latitude longitude altitude' of the map frame's origin, for NavSatFix "
+        "(default: the bag's metadata, else lbdrake's LocalOrigin)",
+    )
     loc.add_argument("--out", required=True, help="output folder")
     loc.set_defaults(func=_localize)
 

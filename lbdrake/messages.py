@@ -17,17 +17,17 @@ from pydrake.perception import BaseField, Fields, PointCloud
 
 @dc.dataclass(frozen=True)
 class Obstacle:
-    id: int                      # stable identity (a track id, or the body index for the oracle)
-    name: str                    # what it is, when known ("rc_car", "far_wall"); "" otherwise
-    source: str                  # "lidar", "camera", "stereo", ...
-    stamp: float                 # capture time of the measurement (s, simulation clock)
-    p_W: tuple[float, float]     # footprint centre in the world frame
-    yaw: float                   # footprint orientation (rad)
+    id: int  # stable identity (a track id, or the body index for the oracle)
+    name: str  # what it is, when known ("rc_car", "far_wall"); "" otherwise
+    source: str  # "lidar", "camera", "stereo", ...
+    stamp: float  # capture time of the measurement (s, simulation clock)
+    p_W: tuple[float, float]  # footprint centre in the world frame
+    yaw: float  # footprint orientation (rad)
     half_extents: tuple[float, float]  # footprint half length / half width (m)
     v_W: tuple[float, float] = (0.0, 0.0)  # ground velocity (m/s)
-    static: bool = False         # part of the fixed structure (walls)
+    static: bool = False  # part of the fixed structure (walls)
     velocity_known: bool = True  # False for a new detection whose velocity is not estimated yet
-    z_range: tuple[float, float] = (0.0, math.inf)   # bottom and top above the ground (m)
+    z_range: tuple[float, float] = (0.0, math.inf)  # bottom and top above the ground (m)
     position_sigma: float = 0.0  # 1-sigma position uncertainty at the capture time (m)
     velocity_sigma: float = 0.0  # 1-sigma velocity uncertainty (m/s), per axis, worst axis
 
@@ -41,7 +41,7 @@ class Obstacle:
         return math.hypot(*self.half_extents)
 
     def __deepcopy__(self, memo):
-        return self          # immutable: Drake's Value copies need not copy it
+        return self  # immutable: Drake's Value copies need not copy it
 
 
 @dc.dataclass(frozen=True)
@@ -58,7 +58,7 @@ class ObstacleList:
         return iter(self.obstacles)
 
     def __deepcopy__(self, memo):
-        return self          # immutable
+        return self  # immutable
 
 
 # Stereo points merged into a lidar scan carry ring = STEREO_RING_OFFSET + their 16-pixel row band
@@ -71,14 +71,14 @@ class LidarScan:
     """One revolution (frame) of points in XYZIRT layout plus range, in the sensor frame."""
 
     sensor: str
-    stamp: float                     # scan start time (simulation clock, s)
-    xyz: np.ndarray                  # (N, 3) float32, sensor frame at each point's firing time
-    intensity: np.ndarray            # (N,) float32, rho cos(theta) / R^2
-    ring: np.ndarray                 # (N,) uint16
-    time: np.ndarray                 # (N,) float32, s since stamp
-    range: np.ndarray                # (N,) float32, measured range (m)
-    slice_times: np.ndarray = dc.field(default_factory=lambda: np.zeros(0))   # (S,) absolute
-    slice_poses: tuple = ()          # (S,) true X_WS at the slice times (RigidTransform)
+    stamp: float  # scan start time (simulation clock, s)
+    xyz: np.ndarray  # (N, 3) float32, sensor frame at each point's firing time
+    intensity: np.ndarray  # (N,) float32, rho cos(theta) / R^2
+    ring: np.ndarray  # (N,) uint16
+    time: np.ndarray  # (N,) float32, s since stamp
+    range: np.ndarray  # (N,) float32, measured range (m)
+    slice_times: np.ndarray = dc.field(default_factory=lambda: np.zeros(0))  # (S,) absolute
+    slice_poses: tuple = ()  # (S,) true X_WS at the slice times (RigidTransform)
     period_s: float = 0.1
     truth_range: np.ndarray = dc.field(default_factory=lambda: np.zeros(0, np.float32))  # noiseless
 
@@ -86,7 +86,7 @@ class LidarScan:
         return len(self.xyz)
 
     def __deepcopy__(self, memo):
-        return self                  # never mutated: Drake's value copies may share it
+        return self  # never mutated: Drake's value copies may share it
 
     @property
     def X_WS_start(self) -> RigidTransform:
@@ -117,17 +117,34 @@ class LidarScan:
         return cloud
 
     @staticmethod
-    def from_parts(sensor, stamp, part, slice_times, slice_poses, period) -> "LidarScan":
+    def from_parts(sensor, stamp, part, slice_times, slice_poses, period) -> LidarScan:
         xyz, intensity, ring, time, rng, truth = part
-        return LidarScan(sensor=sensor, stamp=stamp, xyz=xyz, intensity=intensity, ring=ring, time=time,
-                         range=rng, slice_times=slice_times, slice_poses=tuple(slice_poses),
-                         period_s=period, truth_range=truth)
+        return LidarScan(
+            sensor=sensor,
+            stamp=stamp,
+            xyz=xyz,
+            intensity=intensity,
+            ring=ring,
+            time=time,
+            range=rng,
+            slice_times=slice_times,
+            slice_poses=tuple(slice_poses),
+            period_s=period,
+            truth_range=truth,
+        )
 
     @staticmethod
-    def empty(sensor: str = "") -> "LidarScan":
+    def empty(sensor: str = "") -> LidarScan:
         z = np.zeros(0, np.float32)
-        return LidarScan(sensor=sensor, stamp=0.0, xyz=np.zeros((0, 3), np.float32), intensity=z,
-                         ring=np.zeros(0, np.uint16), time=z, range=z)
+        return LidarScan(
+            sensor=sensor,
+            stamp=0.0,
+            xyz=np.zeros((0, 3), np.float32),
+            intensity=z,
+            ring=np.zeros(0, np.uint16),
+            time=z,
+            range=z,
+        )
 
 
 def colour_points(scan: LidarScan, colour_by: str) -> np.ndarray:
@@ -136,7 +153,7 @@ def colour_points(scan: LidarScan, colour_by: str) -> np.ndarray:
         v = scan.ring / max(1.0, float(scan.ring.max(initial=1)))
     else:
         li = np.log10(np.maximum(scan.intensity, 1e-6))
-        v = np.clip((li + 4.0) / 4.0, 0.0, 1.0)      # 1e-4 .. 1
+        v = np.clip((li + 4.0) / 4.0, 0.0, 1.0)  # 1e-4 .. 1
     r = np.clip(255 * (1.5 * v - 0.25), 0, 255)
     g = np.clip(255 * (1.2 * v), 0, 255)
     b = np.clip(255 * (1.0 - v), 0, 255)

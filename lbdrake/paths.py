@@ -62,16 +62,18 @@ def add_lbdrake_package(package_map: PackageMap) -> None:
 
 
 def _package_file(uri: str) -> Path:
-    name, _, rest = uri[len("package://"):].partition("/")
+    name, _, rest = uri[len("package://") :].partition("/")
     if uri.startswith(_DIAGRAMS_PREFIX):
-        return DIAGRAMS_DIR / uri[len(_DIAGRAMS_PREFIX):]
+        return DIAGRAMS_DIR / uri[len(_DIAGRAMS_PREFIX) :]
     if name == PACKAGE:
         return MODELS_DIR / rest
     if name in _user_packages:
         return _user_packages[name] / rest
     known = ", ".join([PACKAGE, *_user_packages])
-    raise FileNotFoundError(f"unknown package '{name}' in '{uri}' (known: {known}; add one with "
-                            f"--package-path NAME=DIR or the scenario's package_paths)")
+    raise FileNotFoundError(
+        f"unknown package '{name}' in '{uri}' (known: {known}; add one with "
+        f"--package-path NAME=DIR or the scenario's package_paths)"
+    )
 
 
 def resolve_model_uri(uri: str) -> Path:

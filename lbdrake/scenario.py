@@ -18,7 +18,6 @@ files parsed; start poses clear.
 This module is the loader: it imports every block's config; no config imports it.
 """
 
-
 import copy
 import dataclasses as dc
 import difflib
@@ -32,36 +31,36 @@ from pathlib import Path
 import yaml
 from pydrake.common.yaml import yaml_dump_typed, yaml_load_typed
 
-from lbdrake.errors import ScenarioError  # noqa: F401  (re-exported: lbdrake.scenario.ScenarioError)
-from lbdrake.faults.injection import NEEDS
-from lbdrake.faults.timeline import FaultConfig
 from lbdrake.comms.v2i_link import V2iConfig
 from lbdrake.control.collision_aware_controller import ControllerConfig
 from lbdrake.control.policy import Policy
-from lbdrake.perception.occlusion_monitor import ApproachConfig
+from lbdrake.errors import ScenarioError  # noqa: F401  (re-exported: lbdrake.scenario.ScenarioError)
 from lbdrake.estimation.ekf import EkfConfig
 from lbdrake.estimation.scan_matcher import ScanMatcherConfig
+
+# The policies (onboard, onboard_cautious, connected, connected_cautious) are decoded in
+# lbdrake/control/policy.py.
+# The perception sources and localizations are defined by the stages that build them.
+from lbdrake.estimation.stages import LOCALIZATIONS  # noqa: E402
+from lbdrake.faults.injection import NEEDS
+from lbdrake.faults.timeline import FaultConfig
 from lbdrake.mapping.prior_map import PriorMapConfig
 from lbdrake.paths import absolute_model_uri, add_package_path, resolve_model_uri, resolve_scenario_file
-from lbdrake.sensors.gnss import GnssConfig
-from lbdrake.sensors.imu import ImuConfig
-from lbdrake.perception.obstacle_detector import ObstacleDetectorConfig
-from lbdrake.perception.oracle import OracleConfig
+
 # InfrastructureCameraConfig is re-exported (lbdrake.scenario.InfrastructureCameraConfig).
 from lbdrake.perception.camera_detector import InfrastructureCameraConfig
+from lbdrake.perception.obstacle_detector import ObstacleDetectorConfig
+from lbdrake.perception.occlusion_monitor import ApproachConfig
+from lbdrake.perception.oracle import OracleConfig
+from lbdrake.perception.stages import PERCEPTION_SOURCES  # noqa: E402
+from lbdrake.sensors.gnss import GnssConfig
+from lbdrake.sensors.imu import ImuConfig
 from lbdrake.sensors.infrastructure_camera import check_sees_junction
 from lbdrake.sensors.lidar import LidarConfig
 from lbdrake.sensors.stereo_camera import StereoCameraConfig
 from lbdrake.vehicle.path_driver import SpeedProfile
-from lbdrake.worlds.junction import GENERATED_WORLD, JunctionConfig, generate, world_file
 from lbdrake.vehicle.vehicle_forces import GRAVITY, VehicleDynamicsConfig, braking_decel, stopping_distance
-
-# The policies (onboard, onboard_cautious, connected, connected_cautious) are decoded in
-# lbdrake/control/policy.py.
-
-# The perception sources and localizations are defined by the stages that build them.
-from lbdrake.estimation.stages import LOCALIZATIONS  # noqa: E402
-from lbdrake.perception.stages import PERCEPTION_SOURCES  # noqa: E402
+from lbdrake.worlds.junction import GENERATED_WORLD, JunctionConfig, generate, world_file
 
 
 def _rover_dynamics() -> VehicleDynamicsConfig:
@@ -71,8 +70,13 @@ def _rover_dynamics() -> VehicleDynamicsConfig:
 def _rc_car_dynamics() -> VehicleDynamicsConfig:
     # A hobby RC car: short wheelbase, strong motor, no real braking need (it never brakes here).
     return VehicleDynamicsConfig(
-        wheelbase_m=0.3, cg_to_front_axle_m=0.15, max_accel_mps2=4.0, max_decel_mps2=4.0,
-        dead_time_s=0.02, lag_time_constant_s=0.05)
+        wheelbase_m=0.3,
+        cg_to_front_axle_m=0.15,
+        max_accel_mps2=4.0,
+        max_decel_mps2=4.0,
+        dead_time_s=0.02,
+        lag_time_constant_s=0.05,
+    )
 
 
 @dc.dataclass
@@ -175,8 +179,7 @@ class Scenario:
     ego: EgoConfig = dc.field(default_factory=EgoConfig)
     agents: list[AgentConfig] = dc.field(default_factory=lambda: [AgentConfig()])
     static_objects: list[StaticObjectConfig] = dc.field(default_factory=list)
-    infrastructure_camera: InfrastructureCameraConfig = dc.field(
-        default_factory=InfrastructureCameraConfig)
+    infrastructure_camera: InfrastructureCameraConfig = dc.field(default_factory=InfrastructureCameraConfig)
     v2i: V2iConfig = dc.field(default_factory=V2iConfig)
     # Hidden approaches the rover knows from its map (for occlusion-aware caution).
     occlusion_approaches: list[ApproachConfig] = dc.field(default_factory=list)
@@ -187,8 +190,9 @@ class Scenario:
     # in a scenario file or a --set updates this one, and the patterns it writes are searched
     # first, in the order written (a later --set before an earlier one): a pattern you write
     # wins over the defaults. A default pattern cannot be removed, only set to another value.
-    surface_reflectivity: dict[str, float] = dc.field(default_factory=lambda: {
-        "*rc_car*": 0.8, "*far_wall*": 0.6, "*camera_pole*": 0.3})
+    surface_reflectivity: dict[str, float] = dc.field(
+        default_factory=lambda: {"*rc_car*": 0.8, "*far_wall*": 0.6, "*camera_pole*": 0.3}
+    )
     default_reflectivity: float = 0.5
     controller: ControllerConfig = dc.field(default_factory=ControllerConfig)
     gnss: GnssConfig = dc.field(default_factory=GnssConfig)
@@ -215,7 +219,8 @@ class _Yaml12Loader(yaml.SafeLoader):
 _Yaml12Loader.add_implicit_resolver(
     "tag:yaml.org,2002:float",
     re.compile(r"^[-+]?(?:(?:[0-9]+\.[0-9]*|\.[0-9]+)(?:[eE][-+]?[0-9]+)?|[0-9]+[eE][-+]?[0-9]+)$"),
-    list("-+0123456789."))
+    list("-+0123456789."),
+)
 
 
 def load_yaml(text: str):
@@ -229,15 +234,15 @@ def load_yaml(text: str):
 
 def _type_name(tp) -> str:
     return {float: "a number", int: "an integer", str: "a string", bool: "true or false"}.get(
-        tp, getattr(tp, "__name__", str(tp)))
+        tp, getattr(tp, "__name__", str(tp))
+    )
 
 
 def _check_node(value, tp, path: str) -> None:
     origin = typing.get_origin(tp)
     if dc.is_dataclass(tp):
         if not isinstance(value, dict):
-            raise ScenarioError(f"field '{path}': expected a mapping of {tp.__name__} fields, "
-                                f"got {value!r}")
+            raise ScenarioError(f"field '{path}': expected a mapping of {tp.__name__} fields, got {value!r}")
         hints = typing.get_type_hints(tp)
         for key, sub in value.items():
             sub_path = f"{path}.{key}" if path else str(key)
@@ -275,8 +280,10 @@ def _check_mapping(value, tp, path: str) -> None:
     """A ``dict[str, T]`` field (surface_reflectivity: glob pattern -> number)."""
     key_tp, item_tp = typing.get_args(tp)
     if not isinstance(value, dict):
-        raise ScenarioError(f"field '{path}': expected a mapping (key: {_type_name(key_tp)}, value: "
-                            f"{_type_name(item_tp)}), got {value!r}")
+        raise ScenarioError(
+            f"field '{path}': expected a mapping (key: {_type_name(key_tp)}, value: "
+            f"{_type_name(item_tp)}), got {value!r}"
+        )
     for key, item in value.items():
         if not isinstance(key, key_tp):
             raise ScenarioError(f"field '{path}': key {key!r} is not {_type_name(key_tp)}")
@@ -319,7 +326,7 @@ def _expand_dotted(data: dict, base: Scenario) -> dict:
                     raise ScenarioError(f"field '{key}': no element {idx} in '{part}'")
                 lst = node.setdefault(part, [dc.asdict(x) for x in items])
                 elem = lst[idx]
-                rest = ".".join(parts[i + 2:])
+                rest = ".".join(parts[i + 2 :])
                 if not rest:
                     lst[idx] = value
                 else:
@@ -391,8 +398,10 @@ def _check_numbers(s: Scenario) -> None:
         if not math.isfinite(v):
             raise ScenarioError(f"field '{path}': must be a finite number, got {v!r}")
         if path.endswith("rate_hz") and not path.endswith("rotation_rate_hz") and v > MAX_RATE_HZ:
-            raise ScenarioError(f"field '{path}': {v:g} Hz is beyond {MAX_RATE_HZ:g} Hz (nothing simulated here runs "
-                                f"faster; every rate is a periodic event of the simulation)")
+            raise ScenarioError(
+                f"field '{path}': {v:g} Hz is beyond {MAX_RATE_HZ:g} Hz (nothing simulated here runs "
+                f"faster; every rate is a periodic event of the simulation)"
+            )
 
 
 def _model_exists(path: str, uri: str, kind: str = "vehicle") -> None:
@@ -421,7 +430,7 @@ def _model_problem(file: str, mtime_ns: int, kind: str) -> str | None:
     add_lbdrake_package(parser.package_map())
     try:
         instances = parser.AddModels(file)
-    except Exception as e:                      # Drake raises RuntimeError with a long message
+    except Exception as e:  # Drake raises RuntimeError with a long message
         return "not a loadable SDFormat/URDF model (" + (str(e).strip().splitlines() or ["?"])[0][:200] + ")"
     if len(instances) != 1:
         return f"holds {len(instances)} models, expected one"
@@ -458,8 +467,10 @@ _DYNAMICS_LIMITS = {
 def _actuator_periods(path: str, d: VehicleDynamicsConfig) -> list[tuple[float, str]]:
     """What a vehicle's actuator update must resolve: its lags and its dead time (a whole number
     of updates), as (seconds, field)."""
-    periods = [(d.lag_time_constant_s, f"{path}.lag_time_constant_s"),
-               (d.steer_time_constant_s, f"{path}.steer_time_constant_s")]
+    periods = [
+        (d.lag_time_constant_s, f"{path}.lag_time_constant_s"),
+        (d.steer_time_constant_s, f"{path}.steer_time_constant_s"),
+    ]
     if d.dead_time_s > 0:
         periods.append((d.dead_time_s, f"{path}.dead_time_s"))
     return periods
@@ -476,35 +487,42 @@ def _check_dynamics(path: str, d: VehicleDynamicsConfig) -> None:
         if limit and v > limit[0]:
             raise ScenarioError(f"field '{path}.{f.name}': must be at most {limit[0]:g} {limit[1]}, got {v!r}")
     if d.cg_to_front_axle_m >= d.wheelbase_m:
-        raise ScenarioError(f"field '{path}.cg_to_front_axle_m': must be less than the "
-                            f"wheelbase ({d.wheelbase_m} m)")
+        raise ScenarioError(f"field '{path}.cg_to_front_axle_m': must be less than the wheelbase ({d.wheelbase_m} m)")
     shortest, what = min(_actuator_periods(path, d))
     if d.actuator_period_s > shortest:
-        raise ScenarioError(f"field '{path}.actuator_period_s': {d.actuator_period_s:g} s is longer than "
-                            f"{what} ({shortest:g} s), which the actuator must resolve: at most {shortest:g} s")
+        raise ScenarioError(
+            f"field '{path}.actuator_period_s': {d.actuator_period_s:g} s is longer than "
+            f"{what} ({shortest:g} s), which the actuator must resolve: at most {shortest:g} s"
+        )
 
 
 def _check_speed(path: str, v: float) -> None:
     if not 0 <= v <= MAX_SPEED_MPS:
-        raise ScenarioError(f"field '{path}': must be in [0, {MAX_SPEED_MPS:g}] m/s ({MAX_SPEED_MPS * 3.6:g} km/h, "
-                            f"faster than any vehicle these scenarios model), got {v!r}")
+        raise ScenarioError(
+            f"field '{path}': must be in [0, {MAX_SPEED_MPS:g}] m/s ({MAX_SPEED_MPS * 3.6:g} km/h, "
+            f"faster than any vehicle these scenarios model), got {v!r}"
+        )
 
 
 def _check_modes(s: Scenario) -> None:
     Policy.of(s.policy)
     if s.perception_source not in PERCEPTION_SOURCES:
-        raise ScenarioError(f"field 'perception_source': unknown source '{s.perception_source}' "
-                            f"(one of {', '.join(PERCEPTION_SOURCES)})")
+        raise ScenarioError(
+            f"field 'perception_source': unknown source '{s.perception_source}' "
+            f"(one of {', '.join(PERCEPTION_SOURCES)})"
+        )
     if s.localization not in LOCALIZATIONS:
-        raise ScenarioError(f"field 'localization': unknown localization '{s.localization}' "
-                            f"(one of {', '.join(LOCALIZATIONS)})")
+        raise ScenarioError(
+            f"field 'localization': unknown localization '{s.localization}' (one of {', '.join(LOCALIZATIONS)})"
+        )
 
 
 def _check_world(s: Scenario) -> None:
     _positive("friction_mu", s.friction_mu)
     if s.friction_mu > 2.0:
-        raise ScenarioError(f"field 'friction_mu': {s.friction_mu} is not a tyre-road friction "
-                            "coefficient (expected 0 < mu <= 2)")
+        raise ScenarioError(
+            f"field 'friction_mu': {s.friction_mu} is not a tyre-road friction coefficient (expected 0 < mu <= 2)"
+        )
     if s.seed < 0:
         raise ScenarioError(f"field 'seed': must be >= 0, got {s.seed}")
     if s.world == GENERATED_WORLD:
@@ -519,8 +537,10 @@ def _check_world(s: Scenario) -> None:
 def _check_simulation(s: Scenario) -> None:
     _positive("simulation.duration_s", s.simulation.duration_s)
     if s.simulation.duration_s > MAX_DURATION_S:
-        raise ScenarioError(f"field 'simulation.duration_s': must be at most {MAX_DURATION_S:g} s (an hour; these "
-                            f"scenarios last seconds), got {s.simulation.duration_s!r}")
+        raise ScenarioError(
+            f"field 'simulation.duration_s': must be at most {MAX_DURATION_S:g} s (an hour; these "
+            f"scenarios last seconds), got {s.simulation.duration_s!r}"
+        )
     _positive("simulation.plant_time_step_s", s.simulation.plant_time_step_s)
     _positive("simulation.end_after_standstill_s", s.simulation.end_after_standstill_s)
     _positive("simulation.log_rate_hz", s.simulation.log_rate_hz)
@@ -534,16 +554,20 @@ def _check_time_step(s: Scenario) -> None:
     periods = [(1.0 / s.controller.rate_hz, "the controller's period (1 / controller.rate_hz)")]
     if s.localization != "ground_truth":
         periods.append((1.0 / s.ego.imu.rate_hz, "the IMU's sample period (1 / ego.imu.rate_hz)"))
-    for path, d in [("ego.dynamics", s.ego.dynamics), *((f"agents[{i}].dynamics", a.dynamics)
-                                                          for i, a in enumerate(s.agents))]:
+    for path, d in [
+        ("ego.dynamics", s.ego.dynamics),
+        *((f"agents[{i}].dynamics", a.dynamics) for i, a in enumerate(s.agents)),
+    ]:
         periods.append((d.lateral_slip_time_constant_s, f"{path}.lateral_slip_time_constant_s"))
         if d.actuator_period_s == 0:
             periods += _actuator_periods(path, d)
     shortest, what = min(periods)
     dt = s.simulation.plant_time_step_s
     if dt > shortest * (1 + 1e-9):
-        raise ScenarioError(f"field 'simulation.plant_time_step_s': {dt:g} s is longer than {what}, {shortest:g} s, "
-                            f"which the plant must resolve: at most {shortest:g} s")
+        raise ScenarioError(
+            f"field 'simulation.plant_time_step_s': {dt:g} s is longer than {what}, {shortest:g} s, "
+            f"which the plant must resolve: at most {shortest:g} s"
+        )
 
 
 def _check_lookahead(s: Scenario) -> None:
@@ -553,17 +577,23 @@ def _check_lookahead(s: Scenario) -> None:
     stop = stopping_distance(v, d, s.friction_mu)
     if stop > MAX_LOOKAHEAD_M:
         field = "ego.dynamics.max_decel_mps2" if d.max_decel_mps2 == braking_decel(d, s.friction_mu) else "friction_mu"
-        raise ScenarioError(f"field '{field}': the stopping distance from the cruise speed ({v:g} m/s) would be "
-                            f"{stop:.0f} m, beyond the controller's {MAX_LOOKAHEAD_M:g} m look-ahead (it samples its "
-                            f"path over that distance at every step)")
+        raise ScenarioError(
+            f"field '{field}': the stopping distance from the cruise speed ({v:g} m/s) would be "
+            f"{stop:.0f} m, beyond the controller's {MAX_LOOKAHEAD_M:g} m look-ahead (it samples its "
+            f"path over that distance at every step)"
+        )
     if v * c.horizon_s > MAX_LOOKAHEAD_M:
-        raise ScenarioError(f"field 'controller.horizon_s': cruise speed x horizon = {v * c.horizon_s:.0f} m, beyond "
-                            f"the controller's {MAX_LOOKAHEAD_M:g} m look-ahead (it samples its path over it at "
-                            f"every step)")
+        raise ScenarioError(
+            f"field 'controller.horizon_s': cruise speed x horizon = {v * c.horizon_s:.0f} m, beyond "
+            f"the controller's {MAX_LOOKAHEAD_M:g} m look-ahead (it samples its path over it at "
+            f"every step)"
+        )
     steps = c.horizon_s / c.prediction_step_s
     if steps > MAX_PREDICTION_STEPS:
-        raise ScenarioError(f"field 'controller.prediction_step_s': horizon_s / prediction_step_s = {steps:.0f} "
-                            f"prediction steps at every control step, at most {MAX_PREDICTION_STEPS}")
+        raise ScenarioError(
+            f"field 'controller.prediction_step_s': horizon_s / prediction_step_s = {steps:.0f} "
+            f"prediction steps at every control step, at most {MAX_PREDICTION_STEPS}"
+        )
 
 
 def _check_localization(s: Scenario) -> None:
@@ -662,7 +692,10 @@ def _check_placements(s: Scenario) -> None:
     vehicles = [("ego", s.ego.name, s.ego.model, frozen(s.ego.path), s.ego.start_s_m)]
     vehicles += [(f"agents[{i}]", a.name, a.model, frozen(a.path), a.start_s_m) for i, a in enumerate(s.agents)]
     objects = [(f"static_objects[{i}]", o.name, o.model, tuple(o.pose)) for i, o in enumerate(s.static_objects)]
-    files = tuple((f, resolve_model_uri(f).stat().st_mtime_ns) for f in {world, *(v[2] for v in vehicles), *(o[2] for o in objects)})
+    files = tuple(
+        (f, resolve_model_uri(f).stat().st_mtime_ns)
+        for f in {world, *(v[2] for v in vehicles), *(o[2] for o in objects)}
+    )
     _placements_checked(world, tuple(vehicles), tuple(objects), files)
 
 
@@ -705,13 +738,28 @@ def _check_faults(s: Scenario) -> None:
     for i, f in enumerate(s.faults):
         f.validate(f"faults[{i}]")
         if f.target not in present:
-            raise ScenarioError(f"field 'faults[{i}].target': nothing in this scenario receives '{f.target}' "
-                                f"(it needs {NEEDS[f.target]})")
+            raise ScenarioError(
+                f"field 'faults[{i}].target': nothing in this scenario receives '{f.target}' "
+                f"(it needs {NEEDS[f.target]})"
+            )
 
 
-_CHECKS = (_check_numbers, _check_modes, _check_localization, _check_world, _check_simulation, _check_ego,
-           _check_lidars, _check_agents_and_objects, _check_infrastructure, _check_approaches,
-           _check_perception_and_control, _check_time_step, _check_faults, _check_placements)
+_CHECKS = (
+    _check_numbers,
+    _check_modes,
+    _check_localization,
+    _check_world,
+    _check_simulation,
+    _check_ego,
+    _check_lidars,
+    _check_agents_and_objects,
+    _check_infrastructure,
+    _check_approaches,
+    _check_perception_and_control,
+    _check_time_step,
+    _check_faults,
+    _check_placements,
+)
 
 
 def _validate(s: Scenario) -> None:
@@ -749,13 +797,11 @@ def load_scenario(filename: str | Path, name: str, overrides: typing.Sequence[st
     if name not in data:
         close = difflib.get_close_matches(name, list(data), n=1)
         hint = f" (did you mean '{close[0]}'?)" if close else ""
-        raise ScenarioError(f"{path}: unknown scenario '{name}'{hint}; "
-                            f"available: {', '.join(map(str, data))}")
+        raise ScenarioError(f"{path}: unknown scenario '{name}'{hint}; available: {', '.join(map(str, data))}")
     raw = data[name] if data[name] is not None else {}
     try:
         _check_node(raw, Scenario, "")
-        scenario = yaml_load_typed(schema=Scenario, filename=str(path), child_name=name,
-                                   defaults=Scenario())
+        scenario = yaml_load_typed(schema=Scenario, filename=str(path), child_name=name, defaults=Scenario())
         scenario = _written_patterns_first(scenario, raw)
     except ScenarioError as e:
         raise ScenarioError(f"{where}: {e}") from None
@@ -791,25 +837,30 @@ def follow_junction(s: Scenario) -> Scenario:
     for i, a in enumerate(s.agents):
         if a.arm:
             if a.arm not in g.agent_paths:
-                raise ScenarioError(f"field 'agents[{i}].arm': '{a.arm}' is not an arm of this "
-                                    f"{s.junction.kind} junction (one of {', '.join(g.agent_paths)})")
+                raise ScenarioError(
+                    f"field 'agents[{i}].arm': '{a.arm}' is not an arm of this "
+                    f"{s.junction.kind} junction (one of {', '.join(g.agent_paths)})"
+                )
             a = dc.replace(a, path=g.agent_paths[a.arm])
         agents.append(a)
-    approaches = s.occlusion_approaches or [ApproachConfig(name=a.name, lane=[list(p) for p in a.lane],
-                                                           height_m=a.height_m) for a in g.approaches]
+    approaches = s.occlusion_approaches or [
+        ApproachConfig(name=a.name, lane=[list(p) for p in a.lane], height_m=a.height_m) for a in g.approaches
+    ]
     cam, default_cam = s.infrastructure_camera, defaults.infrastructure_camera
-    cam = dc.replace(cam, **{k: v for k, v in g.pole_camera_fields().items()
-                             if getattr(cam, k) == getattr(default_cam, k)})
+    cam = dc.replace(
+        cam, **{k: v for k, v in g.pole_camera_fields().items() if getattr(cam, k) == getattr(default_cam, k)}
+    )
     return dc.replace(s, ego=ego, agents=agents, occlusion_approaches=approaches, infrastructure_camera=cam)
 
 
 def _models_relative_to(scenario: Scenario, base: Path) -> Scenario:
-    s = dc.replace(scenario, world=absolute_model_uri(scenario.world, base) if scenario.world != GENERATED_WORLD
-                   else scenario.world,
-                   ego=dc.replace(scenario.ego, model=absolute_model_uri(scenario.ego.model, base)),
-                   agents=[dc.replace(a, model=absolute_model_uri(a.model, base)) for a in scenario.agents],
-                   static_objects=[dc.replace(o, model=absolute_model_uri(o.model, base))
-                                   for o in scenario.static_objects])
+    s = dc.replace(
+        scenario,
+        world=absolute_model_uri(scenario.world, base) if scenario.world != GENERATED_WORLD else scenario.world,
+        ego=dc.replace(scenario.ego, model=absolute_model_uri(scenario.ego.model, base)),
+        agents=[dc.replace(a, model=absolute_model_uri(a.model, base)) for a in scenario.agents],
+        static_objects=[dc.replace(o, model=absolute_model_uri(o.model, base)) for o in scenario.static_objects],
+    )
     return s
 
 
@@ -859,8 +910,10 @@ def dump_scenario(scenario: Scenario, name: str) -> str:
     the loader would merge it back in, so no file can hold that scenario."""
     missing = [p for p in Scenario().surface_reflectivity if p not in scenario.surface_reflectivity]
     if missing:
-        raise ValueError(f"scenario '{name}' cannot be written: surface_reflectivity lacks the default "
-                         f"pattern(s) {', '.join(missing)} (set them to a value instead)")
+        raise ValueError(
+            f"scenario '{name}' cannot be written: surface_reflectivity lacks the default "
+            f"pattern(s) {', '.join(missing)} (set them to a value instead)"
+        )
     resolved = copy.deepcopy(scenario)
     if resolved.world != GENERATED_WORLD:
         resolved.world = absolute_model_uri(resolved.world)
@@ -869,8 +922,7 @@ def dump_scenario(scenario: Scenario, name: str) -> str:
     document = load_yaml(yaml_dump_typed(resolved, schema=Scenario, child_name=name))
     document[name]["surface_reflectivity"] = dict(resolved.surface_reflectivity)
     header = f"# Resolved scenario '{name}' as run (lbdrake.scenario.dump_scenario).\n"
-    return header + yaml.dump(document, Dumper=_DrakeLayoutDumper, sort_keys=False,
-                              default_flow_style=None)
+    return header + yaml.dump(document, Dumper=_DrakeLayoutDumper, sort_keys=False, default_flow_style=None)
 
 
 class _DrakeLayoutDumper(yaml.SafeDumper):

@@ -18,7 +18,7 @@ def pattern(h, w, blob_px, seed, tint, contrast=1.0):
         img += weight * cv2.GaussianBlur(n, (0, 0), scale)
     img = (img - img.mean()) / (img.std() + 1e-9)
     img = np.clip(0.5 + 0.18 * contrast * img, 0, 1)
-    rgb = np.stack([img * t for t in tint[::-1]], axis=2)        # BGR
+    rgb = np.stack([img * t for t in tint[::-1]], axis=2)  # BGR
     return (255 * np.clip(rgb, 0, 1)).astype(np.uint8)
 
 
@@ -26,9 +26,9 @@ def pattern(h, w, blob_px, seed, tint, contrast=1.0):
 # texture, so the models keep their colours (and Meshcat, which shows the diffuse colour).
 TEXTURES = {
     # name: (height, width, blob size px, seed, RGB tint)
-    "concrete": (128, 1024, 1.2, 1, (1.0, 1.0, 1.0)),   # long walls (stretched over each face)
-    "asphalt": (256, 256, 1.2, 2, (1.0, 1.0, 1.0)),     # ground tiles
-    "speckle": (128, 128, 1.0, 3, (1.0, 1.0, 1.0)),     # vehicles and small objects
+    "concrete": (128, 1024, 1.2, 1, (1.0, 1.0, 1.0)),  # long walls (stretched over each face)
+    "asphalt": (256, 256, 1.2, 2, (1.0, 1.0, 1.0)),  # ground tiles
+    "speckle": (128, 128, 1.0, 3, (1.0, 1.0, 1.0)),  # vehicles and small objects
 }
 
 if __name__ == "__main__":

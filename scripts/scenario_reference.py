@@ -32,9 +32,22 @@ REPO = Path(__file__).resolve().parents[1]
 OUTPUT = REPO / "docs" / "scenario_reference.md"
 
 # Units by the field name's suffix (the code's naming convention), longest suffix first.
-UNITS = (("_mps2", "m/s²"), ("_radps", "rad/s"), ("_mps", "m/s"), ("_dps", "deg/s"), ("_per_s", "1/s"),
-         ("_m2", "m²"), ("_m", "m"), ("_s", "s"), ("_hz", "Hz"), ("_deg", "deg"), ("_rad", "rad"),
-         ("_px", "px"), ("_ppm", "ppm"), ("_g", "g"))
+UNITS = (
+    ("_mps2", "m/s²"),
+    ("_radps", "rad/s"),
+    ("_mps", "m/s"),
+    ("_dps", "deg/s"),
+    ("_per_s", "1/s"),
+    ("_m2", "m²"),
+    ("_m", "m"),
+    ("_s", "s"),
+    ("_hz", "Hz"),
+    ("_deg", "deg"),
+    ("_rad", "rad"),
+    ("_px", "px"),
+    ("_ppm", "ppm"),
+    ("_g", "g"),
+)
 SEED = re.compile(r"\b[Ss]eeds? (\d{3})")
 # Probe values: what a user might get wrong. No huge integer: a count is not always bounded
 # (infrastructure_camera.grid_points: 10**6 asks for 10**12 grid points).
@@ -110,17 +123,17 @@ def default_text(value) -> str:
 
 @dc.dataclass
 class Row:
-    path: str                 # dotted, lists as [] (ego.lidars[].mount.xyz)
+    path: str  # dotted, lists as [] (ego.lidars[].mount.xyz)
     name: str
     tp: object
     default: object
     doc: str
-    section: str = ""         # the section of a nested dataclass
+    section: str = ""  # the section of a nested dataclass
 
 
 @dc.dataclass
 class Section:
-    path: str                 # "" for the Scenario itself
+    path: str  # "" for the Scenario itself
     cls: type
     rows: list
 
@@ -172,11 +185,17 @@ def probe_base():
     from lbdrake.faults.timeline import FaultConfig
     from lbdrake.sensors.gnss import GnssZone
 
-    s = sc.Scenario(world="junction", policy="connected", perception_source="sensors", localization="ekf",
-                    static_objects=[sc.StaticObjectConfig()], faults=[FaultConfig()])
+    s = sc.Scenario(
+        world="junction",
+        policy="connected",
+        perception_source="sensors",
+        localization="ekf",
+        static_objects=[sc.StaticObjectConfig()],
+        faults=[FaultConfig()],
+    )
     s.gnss.enabled, s.gnss.zones = True, [GnssZone()]
     s = sc.follow_junction(s)
-    check(s)                  # raises if the base itself is refused
+    check(s)  # raises if the base itself is refused
     return s
 
 
@@ -206,7 +225,7 @@ def _probes(row: Row) -> tuple:
     """(value, how the document writes it) for each probe of ``row``."""
     if row.tp in PROBES:
         if row.tp is str and (row.name in ("name", "model") or "://" in str(row.default) or row.path == "world"):
-            return ()          # any name; a model file is checked by loading it
+            return ()  # any name; a model file is checked by loading it
         return tuple((v, f"{v:g}".replace("e+0", "e") if isinstance(v, float) else repr(v)) for v in PROBES[row.tp])
     origin = typing.get_origin(row.tp)
     if origin is list and not _item_dataclass(row.tp):
@@ -283,8 +302,15 @@ def _row_line(row: Row, base) -> str:
     tp = type_name(row.tp)
     if row.section:
         tp = f"[{tp}](#{_anchor(row.section)})"
-    cells = (name, tp, f"`{default_text(row.default)}`" if not row.section else default_text(row.default),
-             unit_of(row.name), accepted(base, row), seeds_cited(row.doc), row.doc)
+    cells = (
+        name,
+        tp,
+        f"`{default_text(row.default)}`" if not row.section else default_text(row.default),
+        unit_of(row.name),
+        accepted(base, row),
+        seeds_cited(row.doc),
+        row.doc,
+    )
     return "| " + " | ".join(_cell(c) for c in cells) + " |"
 
 
@@ -306,7 +332,9 @@ def render() -> str:
         doc = section.cls.__doc__
         if doc and not doc.startswith(section.cls.__name__ + "("):
             out.append(" " + " ".join(inspect.cleandoc(doc).split()))
-        out.append("\n\n| field | type | default | unit | refused | seed | description |\n|---|---|---|---|---|---|---|\n")
+        out.append(
+            "\n\n| field | type | default | unit | refused | seed | description |\n|---|---|---|---|---|---|---|\n"
+        )
         out.extend(_row_line(row, base) + "\n" for row in section.rows)
     return "".join(out)
 

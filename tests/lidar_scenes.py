@@ -3,8 +3,15 @@ function of time, so that a Lidar can be run through its ports in a real diagram
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.geometry import (Box, FramePoseVector, GeometryFrame, GeometryInstance, HalfSpace, PerceptionProperties,
-                              SceneGraph)
+from pydrake.geometry import (
+    Box,
+    FramePoseVector,
+    GeometryFrame,
+    GeometryInstance,
+    HalfSpace,
+    PerceptionProperties,
+    SceneGraph,
+)
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
@@ -42,6 +49,7 @@ def lidar_detector_rig(config: LidarConfig, shapes, detector_config, seed=0, gro
     rate (as the builder wires it), the vehicle pose fixed at the origin. Returns (simulator,
     lidar, detector)."""
     from pydrake.systems.primitives import ConstantVectorSource
+
     from lbdrake.perception.obstacle_detector import ObstacleDetector
 
     builder, lidar, _ = _lidar_diagram(config, shapes, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), seed, ground)

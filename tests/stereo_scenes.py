@@ -1,9 +1,14 @@
 """A stereo rig in front of a textured plane: SceneGraph + the two cameras + StereoDepth."""
 
 import numpy as np
-from pydrake.geometry import (Box, GeometryFrame, GeometryInstance, IllustrationProperties, MakePhongIllustrationProperties,
-                              PerceptionProperties, SceneGraph)
-from pydrake.geometry import Rgba
+from pydrake.geometry import (
+    Box,
+    GeometryFrame,
+    GeometryInstance,
+    PerceptionProperties,
+    Rgba,
+    SceneGraph,
+)
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import DiagramBuilder
 
@@ -26,9 +31,10 @@ def stereo_rig(config, shapes, seed=0):
         props.AddProperty("label", "id", __import__("pydrake.geometry", fromlist=["RenderLabel"]).RenderLabel(1))
         sg.AssignRole(src, gid, props)
     body = sg.RegisterFrame(src, GeometryFrame("rig_body"))
+    from pydrake.common.value import AbstractValue
     from pydrake.geometry import FramePoseVector
     from pydrake.systems.primitives import ConstantValueSource
-    from pydrake.common.value import AbstractValue
+
     poses = FramePoseVector()
     poses.set_value(body, RigidTransform())
     src_sys = builder.AddSystem(ConstantValueSource(AbstractValue.Make(poses)))
@@ -44,10 +50,11 @@ def depth_errors(config, distance, seed=0, slant_deg=35.0):
     see a textured plane crossing the left optical axis at `distance`, turned by slant_deg about
     the vertical so that its disparity varies across the image."""
     from pydrake.math import RotationMatrix
+
     th = np.radians(slant_deg)
     X_BC = config.X_BC_left()
     centre_B = X_BC @ np.array([0.0, 0.0, distance])
-    n_B = np.array([np.cos(th), np.sin(th), 0.0])        # plane normal, body frame
+    n_B = np.array([np.cos(th), np.sin(th), 0.0])  # plane normal, body frame
     X_WG = RigidTransform(RotationMatrix.MakeZRotation(th), centre_B + 0.05 * n_B)
     # The plane grows with the distance, so its texture has the same detail in the image.
     shapes = [("wall", Box(0.1, 3.0 * distance, 2.0 * distance), X_WG, "concrete")]
@@ -60,6 +67,6 @@ def depth_errors(config, distance, seed=0, slant_deg=35.0):
     n_C = R_CB @ n_B
     c_C = X_BC.inverse() @ centre_B
     p = pts.xyz.astype(float)
-    ray = p / p[:, 2:3]                                   # z = 1 along each ray
+    ray = p / p[:, 2:3]  # z = 1 along each ray
     z_true = (n_C @ c_C) / (ray @ n_C)
     return p[:, 2] - z_true, z_true, pts, stereo

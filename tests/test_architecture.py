@@ -46,7 +46,7 @@ def find_cycle(graph: dict) -> list | None:
         path.append(v)
         for w in sorted(graph[v]):
             if state.get(w) == "open":
-                return path[path.index(w):] + [w]
+                return path[path.index(w) :] + [w]
             if w not in state and (c := visit(w)):
                 return c
         state[v] = "done"
@@ -93,8 +93,11 @@ def _functions():
 
 
 def test_no_function_in_the_package_is_longer_than_80_lines():
-    long = [f"{p}:{n.lineno} {n.name} ({n.end_lineno - n.lineno + 1} lines)" for p, n in _functions()
-            if n.end_lineno - n.lineno + 1 > MAX_FUNCTION_LINES]
+    long = [
+        f"{p}:{n.lineno} {n.name} ({n.end_lineno - n.lineno + 1} lines)"
+        for p, n in _functions()
+        if n.end_lineno - n.lineno + 1 > MAX_FUNCTION_LINES
+    ]
     assert long == []
 
 
@@ -129,18 +132,33 @@ def test_the_positional_pattern_catches_what_it_should():
 def test_sensors_import_nothing_above_them():
     # Sensors sit below perception, estimation, control and comms (the blocks that read them);
     # messages, geometry and errors sit below the sensors.
-    above = ("lbdrake.perception", "lbdrake.estimation", "lbdrake.control", "lbdrake.comms", "lbdrake.sim",
-             "lbdrake.evaluation", "lbdrake.builder", "lbdrake.scenario", "lbdrake.viz")
-    bad = {m: sorted(d for d in deps if d.startswith(above))
-           for m, deps in import_graph().items() if m.startswith("lbdrake.sensors.")}
+    above = (
+        "lbdrake.perception",
+        "lbdrake.estimation",
+        "lbdrake.control",
+        "lbdrake.comms",
+        "lbdrake.sim",
+        "lbdrake.evaluation",
+        "lbdrake.builder",
+        "lbdrake.scenario",
+        "lbdrake.viz",
+    )
+    bad = {
+        m: sorted(d for d in deps if d.startswith(above))
+        for m, deps in import_graph().items()
+        if m.startswith("lbdrake.sensors.")
+    }
     assert {m: d for m, d in bad.items() if d} == {}
 
 
 def test_the_readme_layout_lists_every_module():
     text = (REPO / "README.md").read_text()
-    layout = text[text.index("## Layout"):]
-    layout = layout[:layout.index("```", layout.index("```") + 3)]
-    missing = [str(p.relative_to(PACKAGE)) for p in sorted(PACKAGE.rglob("*.py"))
-               if p.name != "__init__.py" and str(p.relative_to(PACKAGE)) not in layout]
+    layout = text[text.index("## Layout") :]
+    layout = layout[: layout.index("```", layout.index("```") + 3)]
+    missing = [
+        str(p.relative_to(PACKAGE))
+        for p in sorted(PACKAGE.rglob("*.py"))
+        if p.name != "__init__.py" and str(p.relative_to(PACKAGE)) not in layout
+    ]
     assert missing == []
-    assert "../shared" not in text            # users never see the design workspace
+    assert "../shared" not in text  # users never see the design workspace

@@ -86,8 +86,11 @@ OUT_OF_RANGE = [
     # The shortest period the plant must resolve here is the IMU's (200 Hz, EKF localization).
     ("simulation.plant_time_step_s: 10", "simulation.plant_time_step_s", "at most 0.005 s"),
     ("simulation.plant_time_step_s: 0.03", "simulation.plant_time_step_s", "IMU's sample period"),
-    ("agents[0].dynamics.lateral_slip_time_constant_s: 0.0001", "simulation.plant_time_step_s",
-     "agents[0].dynamics.lateral_slip_time_constant_s"),
+    (
+        "agents[0].dynamics.lateral_slip_time_constant_s: 0.0001",
+        "simulation.plant_time_step_s",
+        "agents[0].dynamics.lateral_slip_time_constant_s",
+    ),
     ("ego.dynamics.actuator_period_s: 1", "ego.dynamics.actuator_period_s", "at most 0.05 s"),
     ("ego.lidars[0].rotation_rate_hz: 1e9", "ego.lidars[0].rotation_rate_hz", "rays per second"),
     ("ego.lidars[0].rotation_rate_hz: 150", "ego.lidars[0].rotation_rate_hz", "(0, 100] Hz"),
@@ -128,8 +131,11 @@ MODELS_BAD = [
     ("agents[0].model: package://lbdrake/blind_corner.sdf", "agents[0].model", 'no link named "body"'),
     ("agents[0].model: {D}/truncated.sdf", "agents[0].model", "not a loadable SDFormat/URDF model"),
     ("ego.model: package://lbdrake/blind_corner.sdf", "ego.model", 'no link named "body"'),
-    ("static_objects: [{name: p, model: package://lbdrake/blind_corner.sdf}]", "static_objects[0].model",
-     'no link named "body"'),
+    (
+        "static_objects: [{name: p, model: package://lbdrake/blind_corner.sdf}]",
+        "static_objects[0].model",
+        'no link named "body"',
+    ),
 ]
 
 
@@ -150,18 +156,21 @@ def test_bad_values_in_a_scenario_file_name_the_file(tmp_path):
         load_scenario(f, "mine")
 
 
-@pytest.mark.parametrize("config,prefix,field", [
-    (V2iConfig(latency_s=math.nan), "v2i", "latency_s"),
-    (V2iConfig(jitter_s=math.inf), "v2i", "jitter_s"),
-    (V2iConfig(rate_hz=math.inf), "v2i", "rate_hz"),
-    (LidarConfig(rotation_rate_hz=math.nan), "lidar", "rotation_rate_hz"),
-    (LidarConfig(range_sigma_m=math.nan), "lidar", "range_sigma_m"),
-    (LidarConfig(detection_softness=math.nan), "lidar", "detection_softness"),
-    (ImuConfig(noise_scale=math.nan), "imu", "noise_scale"),
-    (GnssConfig(sigma_horizontal_m=math.nan), "gnss", "sigma_horizontal_m"),
-    (StereoCameraConfig(disparity_sigma_px=math.nan), "stereo", "disparity_sigma_px"),
-    (ScanMatcherConfig(ndt_resolutions_m=[math.nan]), "scan_matcher", "ndt_resolutions_m"),
-])
+@pytest.mark.parametrize(
+    "config,prefix,field",
+    [
+        (V2iConfig(latency_s=math.nan), "v2i", "latency_s"),
+        (V2iConfig(jitter_s=math.inf), "v2i", "jitter_s"),
+        (V2iConfig(rate_hz=math.inf), "v2i", "rate_hz"),
+        (LidarConfig(rotation_rate_hz=math.nan), "lidar", "rotation_rate_hz"),
+        (LidarConfig(range_sigma_m=math.nan), "lidar", "range_sigma_m"),
+        (LidarConfig(detection_softness=math.nan), "lidar", "detection_softness"),
+        (ImuConfig(noise_scale=math.nan), "imu", "noise_scale"),
+        (GnssConfig(sigma_horizontal_m=math.nan), "gnss", "sigma_horizontal_m"),
+        (StereoCameraConfig(disparity_sigma_px=math.nan), "stereo", "disparity_sigma_px"),
+        (ScanMatcherConfig(ndt_resolutions_m=[math.nan]), "scan_matcher", "ndt_resolutions_m"),
+    ],
+)
 def test_config_validate_rejects_nan_and_infinity_by_itself(config, prefix, field):
     # Without the loader's walk over every number: a check like `v < 0` lets NaN through.
     with pytest.raises(ScenarioError, match=rf"field '{prefix}\.{field}'"):
@@ -177,8 +186,11 @@ def test_ekf_validate_rejects_nan():
 
 
 def test_yaml_1_2_numbers_are_read_as_numbers(tmp_path):
-    s = load_scenario(FILE, NAME, ["friction_mu: 0.85e0", "simulation.plant_time_step_s: 1e-3",
-                                   "ego.cruise_speed_mps: 12e-1", "seed: 7"])
+    s = load_scenario(
+        FILE,
+        NAME,
+        ["friction_mu: 0.85e0", "simulation.plant_time_step_s: 1e-3", "ego.cruise_speed_mps: 12e-1", "seed: 7"],
+    )
     assert (s.friction_mu, s.simulation.plant_time_step_s, s.ego.cruise_speed_mps, s.seed) == (0.85, 0.001, 1.2, 7)
     assert type(s.seed) is int
     f = tmp_path / "mine.yaml"
@@ -189,8 +201,16 @@ def test_yaml_1_2_numbers_are_read_as_numbers(tmp_path):
 
 def test_the_limits_themselves_are_accepted():
     # Every bound is inclusive: the IMU's period as the plant step, 30 m/s, a 100 Hz lidar.
-    s = load_scenario(FILE, NAME, ["simulation.plant_time_step_s: 0.005", "ego.cruise_speed_mps: 30",
-                                   "agents[0].speed_mps: 30", "ego.lidars[0].rotation_rate_hz: 100"])
+    s = load_scenario(
+        FILE,
+        NAME,
+        [
+            "simulation.plant_time_step_s: 0.005",
+            "ego.cruise_speed_mps: 30",
+            "agents[0].speed_mps: 30",
+            "ego.lidars[0].rotation_rate_hz: 100",
+        ],
+    )
     assert s.simulation.plant_time_step_s == 0.005 and s.ego.cruise_speed_mps == 30
     # On ground truth there is no IMU: the controller's 50 Hz period (and the RC car's 0.02 s dead
     # time) bound the step.
@@ -243,8 +263,10 @@ def _cli_cases():
         (["sweep", f, "--scenario", n, "--trials", "0", "--out", "{out}"], "--trials: "),
         (["sweep", f, "--scenario", n, "--trials", "abc", "--out", "{out}"], "argument --trials"),
         (["sweep", f, "--scenario", n, "--trials", "2", "--out", "{d}/a_file"], "--out: "),
-        (["sweep", f, "--scenario", n, "--trials", "2", "--vary", "v2i.latency_s=uniform(0, 100)", "--out", "{out}"],
-         "field 'v2i.latency_s'"),
+        (
+            ["sweep", f, "--scenario", n, "--trials", "2", "--vary", "v2i.latency_s=uniform(0, 100)", "--out", "{out}"],
+            "field 'v2i.latency_s'",
+        ),
         (["reproduce", "seed003", "--jobs", "1000000", "--out", "{out}"], "--jobs: "),
         (["reproduce", "seed003", "--trials", "0", "--out", "{out}"], "--trials: "),
         (["reproduce", "seed003", "--matrix-trials", "-1", "--out", "{out}"], "--matrix-trials: "),
@@ -280,18 +302,28 @@ def test_cli_bad_input_is_one_line_and_exit_code_2(argv, needle, bad_files, tmp_
 # --- the command line as a user runs it -------------------------------------------------------
 
 
-@pytest.mark.parametrize("args,needle", [
-    (["scan", str(FILE), "--scenario", NAME, "--at", "nan"], "--at: "),     # was a Drake abort
-    (["run", str(FILE), "--scenario", NAME, "--set", "simulation.plant_time_step_s: 10"],
-     "field 'simulation.plant_time_step_s'"),
-    (["run", str(FILE), "--scenario", NAME, "--set", "ego.lidars[0].rotation_rate_hz: 1.0e9"], "rays per second"),
-    (["run", str(FILE), "--scenario", NAME, "--set", "ego.cruise_speed_mps: 1e6"], "[0, 30] m/s"),
-    (["run", str(FILE), "--scenario", NAME, "--set", "world: package://lbdrake/rc_car.sdf"], "not a world"),
-])
+@pytest.mark.parametrize(
+    "args,needle",
+    [
+        (["scan", str(FILE), "--scenario", NAME, "--at", "nan"], "--at: "),  # was a Drake abort
+        (
+            ["run", str(FILE), "--scenario", NAME, "--set", "simulation.plant_time_step_s: 10"],
+            "field 'simulation.plant_time_step_s'",
+        ),
+        (["run", str(FILE), "--scenario", NAME, "--set", "ego.lidars[0].rotation_rate_hz: 1.0e9"], "rays per second"),
+        (["run", str(FILE), "--scenario", NAME, "--set", "ego.cruise_speed_mps: 1e6"], "[0, 30] m/s"),
+        (["run", str(FILE), "--scenario", NAME, "--set", "world: package://lbdrake/rc_car.sdf"], "not a world"),
+    ],
+)
 def test_cli_process_bad_input_is_one_line_and_exit_code_2(args, needle, tmp_path):
     out = tmp_path / "out"
-    proc = subprocess.run([sys.executable, "-m", "lbdrake.cli", *args, "--out", str(out)],
-                          capture_output=True, text=True, cwd=REPO, timeout=120)
+    proc = subprocess.run(
+        [sys.executable, "-m", "lbdrake.cli", *args, "--out", str(out)],
+        capture_output=True,
+        text=True,
+        cwd=REPO,
+        timeout=120,
+    )
     assert proc.returncode == 2, proc.stderr
     line = _one_line(proc.stderr)
     assert line.startswith("lbdrake: error: ") and needle in line
@@ -299,9 +331,14 @@ def test_cli_process_bad_input_is_one_line_and_exit_code_2(args, needle, tmp_pat
 
 
 def test_run_with_an_existing_file_as_out_fails_before_simulating(bad_files):
-    proc = subprocess.run([sys.executable, "-m", "lbdrake.cli", "run", str(FILE), "--scenario", NAME,
-                           "--out", str(bad_files / "a_file")], capture_output=True, text=True, cwd=REPO, timeout=120)
+    proc = subprocess.run(
+        [sys.executable, "-m", "lbdrake.cli", "run", str(FILE), "--scenario", NAME, "--out", str(bad_files / "a_file")],
+        capture_output=True,
+        text=True,
+        cwd=REPO,
+        timeout=120,
+    )
     assert proc.returncode == 2
     assert _one_line(proc.stderr) == f"lbdrake: error: --out: '{bad_files / 'a_file'}' exists and is not a folder"
-    assert proc.stdout == ""            # no outcome printed: nothing was simulated
+    assert proc.stdout == ""  # no outcome printed: nothing was simulated
     assert (bad_files / "a_file").read_text() == "I am a file\n"

@@ -64,6 +64,7 @@ _CHUNK = 48
 @dc.dataclass(frozen=True)
 class Latency:
     """A pipeline's latency as named terms (s), so that a table can say what it is made of."""
+
     terms: tuple[tuple[str, float], ...]
 
     @property
@@ -79,6 +80,7 @@ class SensorChannel:
     """A sensor and its detection rule. Onboard: its frame S in the rover's body frame B (X_BS);
     world-fixed: in the world frame. ``low_m``: the lowest point of an agent that counts (the
     detector's ground cut; 0 for the pole camera's foreground detection)."""
+
     name: str
     rule: LidarRule | CameraRule
     R_BS: np.ndarray
@@ -91,12 +93,12 @@ class SensorChannel:
         """What the channel sees of the agent at times t (N,)."""
         t = np.atleast_1d(np.asarray(t, float))
         p_WS = np.broadcast_to(self.p_BS, (len(t), 3)).copy()
-        if self.onboard:                       # the rover drives along +x, yaw 0: R_WB = I
+        if self.onboard:  # the rover drives along +x, yaw 0: R_WB = I
             p_WS[:, 0] += rover.body_x(t)
         p_W = agent.body_points(t, self.low_m)
         o = p_WS[:, None, None, :]
         visible = occluders.clear(o, p_W)
-        p_S = (p_W - o) @ self.R_BS              # R_WS = R_BS: rows of R_SW applied
+        p_S = (p_W - o) @ self.R_BS  # R_WS = R_BS: rows of R_SW applied
         return self.rule.view(p_S, visible)
 
 
@@ -104,26 +106,37 @@ def lidar_channel(lidar_cfg, ground_cut_m: float, min_rings: int, latency: Laten
     """The rover's lidar (a LidarConfig: preset, overrides, mount, fov_center_deg)."""
     spec = lidar_cfg.resolved()
     X_BS = lidar_cfg.mount.transform()
-    rule = LidarRule(elevations_rad=np.sort(np.radians(spec.elevations_deg)), min_range_m=spec.min_range_m,
-                     max_range_m=spec.max_range_m, horizontal_fov_rad=math.radians(spec.horizontal_fov_deg),
-                     fov_center_rad=math.radians(lidar_cfg.fov_center_deg), ground_cut_m=ground_cut_m,
-                     min_rings=int(min_rings))
+    rule = LidarRule(
+        elevations_rad=np.sort(np.radians(spec.elevations_deg)),
+        min_range_m=spec.min_range_m,
+        max_range_m=spec.max_range_m,
+        horizontal_fov_rad=math.radians(spec.horizontal_fov_deg),
+        fov_center_rad=math.radians(lidar_cfg.fov_center_deg),
+        ground_cut_m=ground_cut_m,
+        min_rings=int(min_rings),
+    )
     return SensorChannel("lidar", rule, X_BS.rotation().matrix(), X_BS.translation(), True, latency, ground_cut_m)
 
 
 def stereo_channel(stereo_cfg, ground_cut_m: float, latency: Latency) -> SensorChannel:
     """The rover's stereo camera (StereoCameraConfig): its left camera's frustum and depth range."""
     X_BC = stereo_cfg.X_BC_left()
-    rule = CameraRule(math.tan(math.radians(stereo_cfg.hfov_deg) / 2), math.tan(math.radians(stereo_cfg.vfov_deg) / 2),
-                      stereo_cfg.min_depth_m, stereo_cfg.max_depth_m, range_is_depth=True)
+    rule = CameraRule(
+        math.tan(math.radians(stereo_cfg.hfov_deg) / 2),
+        math.tan(math.radians(stereo_cfg.vfov_deg) / 2),
+        stereo_cfg.min_depth_m,
+        stereo_cfg.max_depth_m,
+        range_is_depth=True,
+    )
     return SensorChannel("stereo", rule, X_BC.rotation().matrix(), X_BC.translation(), True, latency, ground_cut_m)
 
 
 def pole_camera_channel(camera_cfg, latency: Latency) -> SensorChannel:
     """The pole camera (PoleCameraConfig): frustum and range from its pose, as the oracle's."""
     tan_h = math.tan(math.radians(camera_cfg.hfov_deg) / 2)
-    rule = CameraRule(tan_h, tan_h * camera_cfg.height / camera_cfg.width, 0.0, camera_cfg.max_range_m,
-                      range_is_depth=False)
+    rule = CameraRule(
+        tan_h, tan_h * camera_cfg.height / camera_cfg.width, 0.0, camera_cfg.max_range_m, range_is_depth=False
+    )
     R_WC = camera_rotation(camera_cfg.position, camera_cfg.look_at).matrix()
     return SensorChannel("pole_camera", rule, R_WC, np.asarray(camera_cfg.position, float), False, latency, 0.0)
 
@@ -136,6 +149,7 @@ def pole_camera_channel(camera_cfg, latency: Latency) -> SensorChannel:
 class ChannelTiming:
     """When a channel first observes an agent (inf: not within the search window) and why not
     earlier. ``limited_by``: "sight line", "field of view", "range" or "rings (at most n < m)"."""
+
     channel: str
     first_in_sight_s: float
     first_observed_s: float
@@ -150,7 +164,7 @@ class ChannelTiming:
 
 
 def _views(channel: SensorChannel, rover, agent, occluders, t: np.ndarray) -> View:
-    parts = [channel.view(rover, agent, occluders, t[k:k + _CHUNK]) for k in range(0, len(t), _CHUNK)]
+    parts = [channel.view(rover, agent, occluders, t[k : k + _CHUNK]) for k in range(0, len(t), _CHUNK)]
     rings = None if parts[0].rings is None else np.concatenate([p.rings for p in parts])
     fields = ("in_sight", "in_fov", "in_range", "observed")
     return View(*(np.concatenate([getattr(p, f) for p in parts]) for f in fields), rings=rings)
@@ -193,8 +207,15 @@ def _in_windows(t, windows) -> np.ndarray:
     return out
 
 
-def first_observation(channel: SensorChannel, rover: RoverMotion, agent: AgentMotion, occluders: Occluders,
-                      t_max: float, step_s: float = SEARCH_STEP_S, outages=()) -> ChannelTiming:
+def first_observation(
+    channel: SensorChannel,
+    rover: RoverMotion,
+    agent: AgentMotion,
+    occluders: Occluders,
+    t_max: float,
+    step_s: float = SEARCH_STEP_S,
+    outages=(),
+) -> ChannelTiming:
     """The channel's first observation of the agent within [0, t_max]: searched at ``step_s``,
     its edge refined by bisection. ``outages``: [start, end) windows of capture time in which the
     channel delivers nothing (a fault: blackout, frozen data, a link outage)."""
@@ -230,15 +251,16 @@ def first_observation(channel: SensorChannel, rover: RoverMotion, agent: AgentMo
 @dc.dataclass(frozen=True)
 class Conflict:
     """Where and when the agent's lane and the rover's path conflict, at constant speeds."""
+
     lane_x_m: float
-    side: float                    # +1: the agent comes from +y, -1: from -y
-    zone_near_x_m: float           # the rover's front must stay short of it
-    zone_far_x_m: float            # the rover's rear must be past it to be clear
-    corridor_half_width_m: float   # rover half width + safety distance
+    side: float  # +1: the agent comes from +y, -1: from -y
+    zone_near_x_m: float  # the rover's front must stay short of it
+    zone_far_x_m: float  # the rover's rear must be past it to be clear
+    corridor_half_width_m: float  # rover half width + safety distance
     rover_enters_s: float
     rover_clears_s: float
-    agent_arrives_s: float         # its front within safety_distance_m of the rover's corridor
-    agent_leaves_s: float          # its rear past the corridor on the other side
+    agent_arrives_s: float  # its front within safety_distance_m of the rover's corridor
+    agent_leaves_s: float  # its rear past the corridor on the other side
 
 
 def _crossing(path: Path) -> tuple[float, float, float]:
@@ -255,18 +277,26 @@ def _crossing(path: Path) -> tuple[float, float, float]:
 def conflict_of(rover: RoverMotion, agent: AgentMotion, safety_distance_m: float) -> Conflict:
     s_cross, lane_x, heading = _crossing(agent.path)
     if abs(math.cos(heading)) > 1e-6:
-        raise ValueError(f"{agent.name}: its path must cross the rover's at a right angle (heading "
-                         f"{math.degrees(heading):.1f} deg)")
+        raise ValueError(
+            f"{agent.name}: its path must cross the rover's at a right angle (heading {math.degrees(heading):.1f} deg)"
+        )
     side = -math.copysign(1.0, math.sin(heading))
-    left_x = -math.sin(heading)                  # world x of the agent's body y axis
+    left_x = -math.sin(heading)  # world x of the agent's body y axis
     e = agent.extent
     xs = sorted(lane_x + left_x * (e.centre_y_m + k * e.half_width_m) for k in (-1.0, 1.0))
     near, far = xs[0] - safety_distance_m, xs[1]
     w = rover.extent.half_width_m + abs(rover.extent.centre_y_m) + safety_distance_m
-    return Conflict(lane_x_m=lane_x, side=side, zone_near_x_m=near, zone_far_x_m=far, corridor_half_width_m=w,
-                    rover_enters_s=rover.time_front_at(near), rover_clears_s=rover.time_rear_at(far),
-                    agent_arrives_s=agent.time_body_at(s_cross - w - e.front_m),
-                    agent_leaves_s=agent.time_body_at(s_cross + w + e.rear_m))
+    return Conflict(
+        lane_x_m=lane_x,
+        side=side,
+        zone_near_x_m=near,
+        zone_far_x_m=far,
+        corridor_half_width_m=w,
+        rover_enters_s=rover.time_front_at(near),
+        rover_clears_s=rover.time_rear_at(far),
+        agent_arrives_s=agent.time_body_at(s_cross - w - e.front_m),
+        agent_leaves_s=agent.time_body_at(s_cross + w + e.rear_m),
+    )
 
 
 # ------------------------------------------------------------------------------------------------
@@ -276,12 +306,13 @@ def conflict_of(rover: RoverMotion, agent: AgentMotion, safety_distance_m: float
 @dc.dataclass(frozen=True)
 class Case:
     """Everything the expectation needs, derived from a scenario (``case_of``) or built by hand."""
+
     policy: str
     rover: RoverMotion
     agents: tuple[AgentMotion, ...]
     occluders: Occluders
-    channels: tuple[SensorChannel, ...]    # the policy's
-    dynamics: VehicleDynamicsConfig        # the rover's
+    channels: tuple[SensorChannel, ...]  # the policy's
+    dynamics: VehicleDynamicsConfig  # the rover's
     friction_mu: float
     stop_margin_m: float
     safety_distance_m: float
@@ -298,25 +329,26 @@ class Case:
 class Expectation:
     """What physics allows for one agent, with every number that led to it (times in s from the
     start, positions in m along x)."""
+
     agent: str
     policy: str
     channels: tuple[ChannelTiming, ...]
     conflict: Conflict
     speed_mps: float
-    known_s: float                 # the earliest time the rover can act on the agent (inf: never)
-    known_by: str                  # the channel that gives it ("" if none)
-    front_x_at_known_m: float      # the rover's front then (nan if never)
-    room_m: float                  # from its front then to the conflict zone (-inf if never)
+    known_s: float  # the earliest time the rover can act on the agent (inf: never)
+    known_by: str  # the channel that gives it ("" if none)
+    front_x_at_known_m: float  # the rover's front then (nan if never)
+    room_m: float  # from its front then to the conflict zone (-inf if never)
     stopping_distance_m: float
-    stop_need_m: float             # stopping distance + stop margin
+    stop_need_m: float  # stopping distance + stop margin
     stop_feasible: bool
-    clear_slack_s: float           # the agent's arrival less the rover's clearing (>= 0: clears)
+    clear_slack_s: float  # the agent's arrival less the rover's clearing (>= 0: clears)
     clear_feasible: bool
     # Full braking from known_s keeps its front short of the zone until the agent has left it:
     # the front's distance to the zone then (>= 0: it lets the agent pass; -inf if never known).
     yield_room_m: float
     yield_feasible: bool
-    agent_passes_first: bool       # its rear leaves before the rover's front enters the zone
+    agent_passes_first: bool  # its rear leaves before the rover's front enters the zone
     avoidable: bool
     # "stops short", "goes through", "stops short or goes through" (both possible: the controller
     # chooses), "brakes and lets it pass", "no conflict: the agent passes first" or
@@ -351,9 +383,11 @@ def _unavoidable_reason(timings, e: dict) -> str:
     if not math.isfinite(e["known_s"]):
         why = "; ".join(f"{c.channel}: {c.limited_by}" for c in timings) or "no sensor channel"
         return f"not observable before the rover reaches the conflict zone ({why})"
-    return (f"known at {e['known_s']:.2f} s by {e['known_by']}: room {e['room_m']:.2f} m < need "
-            f"{e['stop_need_m']:.2f} m, it would clear the zone {-e['clear_slack_s']:.2f} s after the agent "
-            f"arrives, and full braking reaches the zone {-e['yield_room_m']:.2f} m before the agent has left")
+    return (
+        f"known at {e['known_s']:.2f} s by {e['known_by']}: room {e['room_m']:.2f} m < need "
+        f"{e['stop_need_m']:.2f} m, it would clear the zone {-e['clear_slack_s']:.2f} s after the agent "
+        f"arrives, and full braking reaches the zone {-e['yield_room_m']:.2f} m before the agent has left"
+    )
 
 
 def _classify(timings, e: dict) -> str:
@@ -387,8 +421,10 @@ def expect_agent(case: Case, agent: AgentMotion) -> Expectation:
     c = conflict_of(rover, agent, case.safety_distance_m)
     # Observing later than this cannot help: the rover is in the zone, or the agent has gone.
     deadline = min(c.rover_enters_s, c.agent_leaves_s)
-    timings = tuple(first_observation(ch, rover, agent, case.occluders, deadline,
-                                      outages=tuple(case.outages.get(ch.name, ()))) for ch in case.channels)
+    timings = tuple(
+        first_observation(ch, rover, agent, case.occluders, deadline, outages=tuple(case.outages.get(ch.name, ())))
+        for ch in case.channels
+    )
     best = min(timings, key=lambda ct: ct.known_s, default=None)
     known = best.known_s if best is not None else math.inf
     e = dict(known_s=known, known_by=best.channel if best is not None and math.isfinite(known) else "")
@@ -402,8 +438,16 @@ def expect_agent(case: Case, agent: AgentMotion) -> Expectation:
     e["yield_feasible"] = bool(e["yield_room_m"] >= 0.0)
     e["agent_passes_first"] = bool(c.agent_leaves_s <= c.rover_enters_s)
     e["avoidable"] = any(e[k] for k in ("stop_feasible", "clear_feasible", "yield_feasible", "agent_passes_first"))
-    return Expectation(agent=agent.name, policy=case.policy, channels=timings, conflict=c, speed_mps=rover.speed_mps,
-                       stopping_distance_m=case.stopping_distance_m, expected_class=_classify(timings, e), **e)
+    return Expectation(
+        agent=agent.name,
+        policy=case.policy,
+        channels=timings,
+        conflict=c,
+        speed_mps=rover.speed_mps,
+        stopping_distance_m=case.stopping_distance_m,
+        expected_class=_classify(timings, e),
+        **e,
+    )
 
 
 @dc.dataclass(frozen=True)
@@ -411,6 +455,7 @@ class CaseExpectation:
     """Every agent's expectation. The case is avoidable when each agent is; its class is the
     first unavoidable agent's, else the first that needs the rover to brake (stop short or let
     it pass), else the first agent's."""
+
     policy: str
     agents: tuple[Expectation, ...]
 
@@ -440,8 +485,13 @@ class CaseExpectation:
         return e.summary if len(self.agents) == 1 else f"{e.agent}: {e.summary}"
 
     def as_dict(self) -> dict:
-        return {"policy": self.policy, "avoidable": self.avoidable, "expected_class": self.expected_class,
-                "summary": self.summary, "agents": [e.as_dict() for e in self.agents]}
+        return {
+            "policy": self.policy,
+            "avoidable": self.avoidable,
+            "expected_class": self.expected_class,
+            "summary": self.summary,
+            "agents": [e.as_dict() for e in self.agents],
+        }
 
     def get(self, key: str, default=None):
         """Mapping-style access to ``as_dict()`` (the family table reads it so)."""
@@ -469,23 +519,41 @@ def channel_latencies(scenario) -> dict[str, Latency]:
     v2i = [("V2I message period", 1.0 / s.v2i.rate_hz), ("V2I latency", s.v2i.latency_s + s.v2i.jitter_s)]
     if s.perception_source == "oracle":
         oracle = oracle_config(s)
-        onboard = Latency((("capture period", 1.0 / oracle.onboard_rate_hz),
-                           ("onboard latency", oracle.onboard_latency_s), control))
-        return {"lidar": onboard, "stereo": onboard,
-                "pole_camera": Latency((("camera frame", 1.0 / cam.rate_hz),
-                                        ("camera processing", s.oracle.camera_processing_s), *v2i, control))}
+        onboard = Latency(
+            (("capture period", 1.0 / oracle.onboard_rate_hz), ("onboard latency", oracle.onboard_latency_s), control)
+        )
+        return {
+            "lidar": onboard,
+            "stereo": onboard,
+            "pole_camera": Latency(
+                (
+                    ("camera frame", 1.0 / cam.rate_hz),
+                    ("camera processing", s.oracle.camera_processing_s),
+                    *v2i,
+                    control,
+                )
+            ),
+        }
     scan = 1.0 / s.ego.lidars[0].resolved().rotation_rate_hz
     det = s.obstacle_detector
     confirm = ("track confirmation", det.tracker.detections_to_trust * scan)
     processing = ("detector processing", det.processing_latency_s)
     cam_det = cam.detector
-    return {"lidar": Latency((("scan completes", scan), confirm, processing, control)),
-            "stereo": Latency((("stereo frame", 1.0 / s.ego.stereo.rate_hz), ("next lidar scan", scan), confirm,
-                               processing, control)),
-            "pole_camera": Latency((("camera frame", 1.0 / cam.rate_hz),
-                                    ("track confirmation", (cam_det.tracker.confirm_hits - 1) / cam.rate_hz),
-                                    ("camera processing", float(getattr(cam_det, "processing_latency_s", 0.0))),
-                                    *v2i, control))}
+    return {
+        "lidar": Latency((("scan completes", scan), confirm, processing, control)),
+        "stereo": Latency(
+            (("stereo frame", 1.0 / s.ego.stereo.rate_hz), ("next lidar scan", scan), confirm, processing, control)
+        ),
+        "pole_camera": Latency(
+            (
+                ("camera frame", 1.0 / cam.rate_hz),
+                ("track confirmation", (cam_det.tracker.confirm_hits - 1) / cam.rate_hz),
+                ("camera processing", float(getattr(cam_det, "processing_latency_s", 0.0))),
+                *v2i,
+                control,
+            )
+        ),
+    }
 
 
 def policy_channels(scenario) -> tuple[SensorChannel, ...]:
@@ -509,8 +577,11 @@ def policy_channels(scenario) -> tuple[SensorChannel, ...]:
 def world_boxes(scenario) -> list[Box]:
     """The static scene's collision boxes: the world (generated from ``junction`` or read from
     its file) and the static objects at their poses."""
-    text = (generate(scenario.junction).sdf if scenario.world == GENERATED_WORLD
-            else resolve_model_uri(scenario.world).read_text())
+    text = (
+        generate(scenario.junction).sdf
+        if scenario.world == GENERATED_WORLD
+        else resolve_model_uri(scenario.world).read_text()
+    )
     boxes = read_boxes(text, where=str(scenario.world))
     for obj in scenario.static_objects:
         x, y, yaw_deg = obj.pose
@@ -522,8 +593,9 @@ def _rover_motion(ego) -> RoverMotion:
     pts = np.asarray(ego.path, float)
     if np.any(np.abs(pts[:, 1]) > 1e-9) or np.any(np.diff(pts[:, 0]) <= 0.0):
         raise ValueError(f"the analysis needs the rover's path straight along +x at y = 0, got {ego.path}")
-    return RoverMotion(float(pts[0, 0] + ego.start_s_m), float(ego.cruise_speed_mps),
-                       BodyExtent.of(model_boxes(ego.model)))
+    return RoverMotion(
+        float(pts[0, 0] + ego.start_s_m), float(ego.cruise_speed_mps), BodyExtent.of(model_boxes(ego.model))
+    )
 
 
 def agent_motion(agent, mu: float, t_max: float) -> AgentMotion:
@@ -531,8 +603,9 @@ def agent_motion(agent, mu: float, t_max: float) -> AgentMotion:
     boxes = model_boxes(agent.model) + (model_boxes(FOAM_BLOCK_MODEL) if agent.foam_block else [])
     extent = BodyExtent.of(boxes)
     path = Path(agent.path)
-    t, s = agent_arc_lengths(path, agent.start_s_m - extent.front_m, agent.speed_mps, agent.profile,
-                             agent.dynamics, mu, t_max)
+    t, s = agent_arc_lengths(
+        path, agent.start_s_m - extent.front_m, agent.speed_mps, agent.profile, agent.dynamics, mu, t_max
+    )
     return AgentMotion(agent.name, path, extent, t, s)
 
 
@@ -541,8 +614,14 @@ def case_of(scenario) -> Case:
     s = scenario
     rover = _rover_motion(s.ego)
     horizon = s.simulation.duration_s + 10.0
-    return Case(policy=s.policy, rover=rover,
-                agents=tuple(agent_motion(a, s.friction_mu, horizon) for a in s.agents),
-                occluders=Occluders.of(world_boxes(s)), channels=policy_channels(s), dynamics=s.ego.dynamics,
-                friction_mu=s.friction_mu, stop_margin_m=s.controller.stop_margin_m,
-                safety_distance_m=s.controller.safety_distance_m)
+    return Case(
+        policy=s.policy,
+        rover=rover,
+        agents=tuple(agent_motion(a, s.friction_mu, horizon) for a in s.agents),
+        occluders=Occluders.of(world_boxes(s)),
+        channels=policy_channels(s),
+        dynamics=s.ego.dynamics,
+        friction_mu=s.friction_mu,
+        stop_margin_m=s.controller.stop_margin_m,
+        safety_distance_m=s.controller.safety_distance_m,
+    )

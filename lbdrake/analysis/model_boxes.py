@@ -28,6 +28,7 @@ _PREFIXED_TAG = re.compile(r"<(/?)([A-Za-z_][\w.-]*):")
 @dc.dataclass(frozen=True)
 class Box:
     """An oriented box: centre p_MBo (x, y, z), half extents along its own axes, yaw about z."""
+
     name: str
     centre: tuple[float, float, float]
     half: tuple[float, float, float]
@@ -44,7 +45,7 @@ class Box:
         R = np.array([[c, -s], [s, c]])
         return local @ R.T + np.asarray(self.centre[:2])
 
-    def placed(self, x: float, y: float, yaw: float) -> "Box":
+    def placed(self, x: float, y: float, yaw: float) -> Box:
         """This box of a model placed at (x, y, yaw) in the world."""
         c, s = math.cos(yaw), math.sin(yaw)
         cx, cy, cz = self.centre
@@ -101,7 +102,7 @@ def _box(name: str, p_MG: np.ndarray, R_MG: np.ndarray, half: np.ndarray) -> Box
     tilted = abs(R_MG[2, 2] - 1.0) > _ANGLE_TOL
     if not tilted:
         return Box(name, tuple(map(float, p_MG)), tuple(map(float, half)), math.atan2(R_MG[1, 0], R_MG[0, 0]))
-    extent = np.abs(R_MG) @ half          # axis-aligned bounding box of the rotated box
+    extent = np.abs(R_MG) @ half  # axis-aligned bounding box of the rotated box
     return Box(name, tuple(map(float, p_MG)), tuple(map(float, extent)), 0.0)
 
 
@@ -123,8 +124,9 @@ def read_boxes(sdf_text: str, where: str = "sdf") -> list[Box]:
             col_where = f"{link_where} collision {col.get('name')}"
             p_LG, rpy_G = _pose(col, col_where)
             half = _shape_half_extents(col.find("geometry"), col_where)
-            boxes.append(_box(f"{link.get('name')}/{col.get('name')}", p_ML + R_ML @ p_LG,
-                              R_ML @ _rotation(rpy_G), half))
+            boxes.append(
+                _box(f"{link.get('name')}/{col.get('name')}", p_ML + R_ML @ p_LG, R_ML @ _rotation(rpy_G), half)
+            )
     return boxes
 
 
@@ -138,10 +140,11 @@ def model_boxes(uri: str) -> list[Box]:
 class BodyExtent:
     """A vehicle's collision bounding box in its body frame B (x forward, z up, origin on the
     ground): what the builder calls half_length (``front_m``, origin to front) and half_width."""
-    front_m: float                 # body origin to the front
-    rear_m: float                  # body origin to the rear
+
+    front_m: float  # body origin to the front
+    rear_m: float  # body origin to the rear
     half_width_m: float
-    centre_y_m: float              # lateral offset of the footprint's centre
+    centre_y_m: float  # lateral offset of the footprint's centre
     bottom_m: float
     top_m: float
 
@@ -150,12 +153,17 @@ class BodyExtent:
         return self.front_m + self.rear_m
 
     @staticmethod
-    def of(boxes: list[Box]) -> "BodyExtent":
+    def of(boxes: list[Box]) -> BodyExtent:
         if not boxes:
             raise ValueError("a vehicle without collision geometry has no extent")
         xy = np.concatenate([b.corners_xy() for b in boxes])
         z = np.array([b.z_range for b in boxes])
         lo, hi = xy.min(axis=0), xy.max(axis=0)
-        return BodyExtent(front_m=float(hi[0]), rear_m=float(-lo[0]), half_width_m=float(0.5 * (hi[1] - lo[1])),
-                          centre_y_m=float(0.5 * (hi[1] + lo[1])), bottom_m=float(z[:, 0].min()),
-                          top_m=float(z[:, 1].max()))
+        return BodyExtent(
+            front_m=float(hi[0]),
+            rear_m=float(-lo[0]),
+            half_width_m=float(0.5 * (hi[1] - lo[1])),
+            centre_y_m=float(0.5 * (hi[1] + lo[1])),
+            bottom_m=float(z[:, 0].min()),
+            top_m=float(z[:, 1].max()),
+        )

@@ -29,7 +29,8 @@ _BRAKE_HOLD_SPEED = 0.02
 @dc.dataclass(frozen=True)
 class RoverMotion:
     """The rover on a straight path along +x at y = 0, at constant speed."""
-    front_x0_m: float              # its front at t = 0
+
+    front_x0_m: float  # its front at t = 0
     speed_mps: float
     extent: BodyExtent
 
@@ -54,6 +55,7 @@ class RoverMotion:
 class AgentMotion:
     """An agent on its path: arc length of its body origin ``s_body`` at times ``t`` (beyond the
     last sample it goes on at its last speed)."""
+
     name: str
     path: Path
     extent: BodyExtent
@@ -92,8 +94,12 @@ class AgentMotion:
         spacing = max(spacing_m, 2.0 * (x1 - x0 + y1 - y0) / max_points)
         nx, ny = max(1, math.ceil((x1 - x0) / spacing)), max(1, math.ceil((y1 - y0) / spacing))
         xs, ys = np.linspace(x0, x1, nx + 1), np.linspace(y0, y1, ny + 1)
-        pts = [np.column_stack([xs, np.full_like(xs, y0)]), np.column_stack([xs, np.full_like(xs, y1)]),
-               np.column_stack([np.full(ny - 1, x0), ys[1:-1]]), np.column_stack([np.full(ny - 1, x1), ys[1:-1]])]
+        pts = [
+            np.column_stack([xs, np.full_like(xs, y0)]),
+            np.column_stack([xs, np.full_like(xs, y1)]),
+            np.column_stack([np.full(ny - 1, x0), ys[1:-1]]),
+            np.column_stack([np.full(ny - 1, x1), ys[1:-1]]),
+        ]
         return np.concatenate(pts)
 
     def body_points(self, t, low_m: float, levels: int = 5, outline_B: np.ndarray | None = None) -> np.ndarray:
@@ -106,12 +112,25 @@ class AgentMotion:
         wy = xy[:, None, 1] + s * outline[None, :, 0] + c * outline[None, :, 1]
         z = np.linspace(max(low_m, self.extent.bottom_m), self.extent.top_m, levels)
         n, k = wx.shape
-        return np.stack([np.broadcast_to(wx[..., None], (n, k, levels)), np.broadcast_to(wy[..., None], (n, k, levels)),
-                         np.broadcast_to(z, (n, k, levels))], axis=-1)
+        return np.stack(
+            [
+                np.broadcast_to(wx[..., None], (n, k, levels)),
+                np.broadcast_to(wy[..., None], (n, k, levels)),
+                np.broadcast_to(z, (n, k, levels)),
+            ],
+            axis=-1,
+        )
 
 
-def agent_arc_lengths(path: Path, s_body0: float, speed_mps: float, profile: SpeedProfile,
-                      dynamics: VehicleDynamicsConfig, mu: float, t_max: float) -> tuple[np.ndarray, np.ndarray]:
+def agent_arc_lengths(
+    path: Path,
+    s_body0: float,
+    speed_mps: float,
+    profile: SpeedProfile,
+    dynamics: VehicleDynamicsConfig,
+    mu: float,
+    t_max: float,
+) -> tuple[np.ndarray, np.ndarray]:
     """(t, s_body) of an agent over [0, t_max]: its driver's command through its actuator."""
     if profile.kind == "constant":
         return np.array([0.0, t_max]), np.array([s_body0, s_body0 + speed_mps * t_max])
@@ -130,8 +149,9 @@ def agent_arc_lengths(path: Path, s_body0: float, speed_mps: float, profile: Spe
     for k in range(steps):
         if k % every == 0:
             target, stop_began = driver.target_speed(k * dt, s, u, stop_began)
-            command = min(max(driver_cfg.speed_gain_per_s * (target - u), -dynamics.max_accel_mps2),
-                          dynamics.max_accel_mps2)
+            command = min(
+                max(driver_cfg.speed_gain_per_s * (target - u), -dynamics.max_accel_mps2), dynamics.max_accel_mps2
+            )
         delay.append(min(max(command, lo), hi))
         applied += alpha * (delay.pop(0) - applied)
         accel = applied if applied >= 0.0 else applied * min(u / _BRAKE_HOLD_SPEED, 1.0)

@@ -31,25 +31,29 @@ _EPS = 1e-9
 @dc.dataclass(frozen=True)
 class Occluders:
     """Static boxes that hide what is behind them (walls, parked cars, poles)."""
+
     names: tuple[str, ...]
-    centre: np.ndarray        # (M, 2)
-    half: np.ndarray          # (M, 2)
-    cos: np.ndarray           # (M,) of each box's yaw
+    centre: np.ndarray  # (M, 2)
+    half: np.ndarray  # (M, 2)
+    cos: np.ndarray  # (M,) of each box's yaw
     sin: np.ndarray
-    z_lo: np.ndarray          # (M,)
+    z_lo: np.ndarray  # (M,)
     z_hi: np.ndarray
 
     @staticmethod
-    def of(boxes: list[Box], min_top_m: float = 0.01) -> "Occluders":
+    def of(boxes: list[Box], min_top_m: float = 0.01) -> Occluders:
         """The boxes that stand above the ground (``min_top_m``); ground tiles hide nothing."""
         kept = [b for b in boxes if b.z_range[1] > min_top_m]
         yaw = np.array([b.yaw for b in kept], float)
-        return Occluders(names=tuple(b.name for b in kept),
-                         centre=np.array([b.centre[:2] for b in kept], float).reshape(-1, 2),
-                         half=np.array([b.half[:2] for b in kept], float).reshape(-1, 2),
-                         cos=np.cos(yaw), sin=np.sin(yaw),
-                         z_lo=np.array([b.z_range[0] for b in kept], float),
-                         z_hi=np.array([b.z_range[1] for b in kept], float))
+        return Occluders(
+            names=tuple(b.name for b in kept),
+            centre=np.array([b.centre[:2] for b in kept], float).reshape(-1, 2),
+            half=np.array([b.half[:2] for b in kept], float).reshape(-1, 2),
+            cos=np.cos(yaw),
+            sin=np.sin(yaw),
+            z_lo=np.array([b.z_range[0] for b in kept], float),
+            z_hi=np.array([b.z_range[1] for b in kept], float),
+        )
 
     def __len__(self) -> int:
         return len(self.names)
@@ -85,6 +89,7 @@ class Occluders:
 class View:
     """Per time: some point of the agent in sight (static scene only), inside the field of view
     (frustum or horizontal sector), within range; observed by the channel's rule; lidar rings."""
+
     in_sight: np.ndarray
     in_fov: np.ndarray
     in_range: np.ndarray
@@ -102,12 +107,12 @@ def in_sector(azimuth: np.ndarray, centre_rad: float, width_rad: float) -> np.nd
 
 @dc.dataclass(frozen=True)
 class LidarRule:
-    elevations_rad: np.ndarray     # the beam table, sorted
+    elevations_rad: np.ndarray  # the beam table, sorted
     min_range_m: float
     max_range_m: float
     horizontal_fov_rad: float
     fov_center_rad: float
-    ground_cut_m: float            # the detector's ground removal: returns below it do not count
+    ground_cut_m: float  # the detector's ground removal: returns below it do not count
     min_rings: int
 
     def view(self, p_S: np.ndarray, visible: np.ndarray) -> View:
@@ -119,46 +124,61 @@ class LidarRule:
         hi = np.where(visible, el, -np.inf).max(axis=-1)[..., None]
         seen = visible.any(axis=-1)
         centre = p_S.mean(axis=-2)
-        in_fov = seen & in_sector(np.arctan2(centre[..., 1], centre[..., 0]), self.fov_center_rad,
-                                  self.horizontal_fov_rad)
+        in_fov = seen & in_sector(
+            np.arctan2(centre[..., 1], centre[..., 0]), self.fov_center_rad, self.horizontal_fov_rad
+        )
         e = self.elevations_rad
         slant = np.hypot(centre[..., 0], centre[..., 1])[..., None] / np.cos(e)
         ranged = in_fov[..., None] & (slant >= self.min_range_m) & (slant <= self.max_range_m)
         hits = ranged & (e >= lo - _EPS) & (e <= hi + _EPS)
         rings = hits.any(axis=1).sum(axis=-1)
-        return View(in_sight=seen.any(axis=1), in_fov=in_fov.any(axis=1), in_range=ranged.any(axis=(1, 2)),
-                    observed=rings >= self.min_rings, rings=rings)
+        return View(
+            in_sight=seen.any(axis=1),
+            in_fov=in_fov.any(axis=1),
+            in_range=ranged.any(axis=(1, 2)),
+            observed=rings >= self.min_rings,
+            rings=rings,
+        )
 
 
 @dc.dataclass(frozen=True)
 class CameraRule:
     """A pinhole camera in its frame C (x right, y down, z forward)."""
+
     tan_half_h: float
     tan_half_v: float
     min_range_m: float
     max_range_m: float
-    range_is_depth: bool           # stereo: depth z; the pole camera: distance
+    range_is_depth: bool  # stereo: depth z; the pole camera: distance
 
     def view(self, p_C: np.ndarray, visible: np.ndarray) -> View:
         """``p_C`` (N, K, L, 3): points of the agent in the camera frame; ``visible``: in sight."""
         z = p_C[..., 2]
         zs = np.where(z > _EPS, z, np.inf)
-        frustum = (z > _EPS) & (np.abs(p_C[..., 0] / zs) <= self.tan_half_h + _EPS) & (
-            np.abs(p_C[..., 1] / zs) <= self.tan_half_v + _EPS)
+        frustum = (
+            (z > _EPS)
+            & (np.abs(p_C[..., 0] / zs) <= self.tan_half_h + _EPS)
+            & (np.abs(p_C[..., 1] / zs) <= self.tan_half_v + _EPS)
+        )
         r = z if self.range_is_depth else np.linalg.norm(p_C, axis=-1)
         ranged = (r >= self.min_range_m) & (r <= self.max_range_m)
         seen_fov = visible & frustum
         axes = (1, 2)
-        return View(in_sight=visible.any(axis=axes), in_fov=seen_fov.any(axis=axes),
-                    in_range=(seen_fov & ranged).any(axis=axes), observed=(seen_fov & ranged).any(axis=axes))
+        return View(
+            in_sight=visible.any(axis=axes),
+            in_fov=seen_fov.any(axis=axes),
+            in_range=(seen_fov & ranged).any(axis=axes),
+            observed=(seen_fov & ranged).any(axis=axes),
+        )
 
 
 # ------------------------------------------------------------------------------------------------
 # The ring rule in closed form (level lidar, agent face-on)
 
 
-def ring_distance_intervals(elevations_rad, mount_height_m: float, low_m: float, top_m: float,
-                            depth_m: float = 0.0) -> np.ndarray:
+def ring_distance_intervals(
+    elevations_rad, mount_height_m: float, low_m: float, top_m: float, depth_m: float = 0.0
+) -> np.ndarray:
     """(B, 2): per beam, the horizontal distances d of the agent's near face at which the beam
     lands on the agent between ``low_m`` (the ground cut, or the agent's bottom if higher) and
     ``top_m``: on the near face where low <= h + d tan(e) <= top, or, looking down on it, on its
@@ -170,10 +190,10 @@ def ring_distance_intervals(elevations_rad, mount_height_m: float, low_m: float,
         if abs(tk) < 1e-15:
             out[k] = (0.0, np.inf) if low_m <= h <= top_m else (np.inf, -np.inf)
             continue
-        a, b = sorted(((low_m - h) / tk, (top_m - h) / tk))      # near-face hits: z in [low, top]
+        a, b = sorted(((low_m - h) / tk, (top_m - h) / tk))  # near-face hits: z in [low, top]
         a = max(a, 0.0)
         if tk < 0.0 and h > top_m:
-            a = max(a - depth_m, 0.0)                            # lands on the top face behind
+            a = max(a - depth_m, 0.0)  # lands on the top face behind
         out[k] = (a, b) if a <= b else (np.inf, -np.inf)
     return out
 
@@ -189,7 +209,7 @@ def distances_with_rings(intervals: np.ndarray, min_rings: int) -> list[tuple[fl
     ok = intervals[:, 0] <= intervals[:, 1]
     events = sorted([(a, 0) for a in intervals[ok, 0]] + [(b, 1) for b in intervals[ok, 1]])
     out, count, start = [], 0, None
-    for d, kind in events:                     # at equal d an opening comes before a closing
+    for d, kind in events:  # at equal d an opening comes before a closing
         count += 1 if kind == 0 else -1
         if kind == 0 and count == min_rings:
             start = d
@@ -199,8 +219,9 @@ def distances_with_rings(intervals: np.ndarray, min_rings: int) -> list[tuple[fl
     return out
 
 
-def lane_sight_reach(occluders: Occluders, p_WS, lane_x: float, side: float, height_m: float,
-                     y_max: float, step_m: float = 0.01) -> float:
+def lane_sight_reach(
+    occluders: Occluders, p_WS, lane_x: float, side: float, height_m: float, y_max: float, step_m: float = 0.01
+) -> float:
     """How far from the rover's path (|y|, on ``side`` = +1 or -1) the points (lane_x, y,
     height_m) of a lane stay in sight of a sensor at p_WS, from the path outwards: refined by
     bisection to 1e-9 m. ``y_max`` if all of it is in sight."""

@@ -18,17 +18,19 @@ reg = o3d.pipelines.registration
 
 @dc.dataclass
 class CalibrationResult:
-    X_TS: RigidTransform        # pose of the source lidar frame S in the target lidar frame T
+    X_TS: RigidTransform  # pose of the source lidar frame S in the target lidar frame T
     fitness: float
     inlier_rmse_m: float
-    ndt_fitness: float           # fitness after the NDT stage alone
+    ndt_fitness: float  # fitness after the NDT stage alone
 
     def describe(self) -> str:
         rpy = np.degrees(RollPitchYaw(self.X_TS.rotation()).vector())
         p = self.X_TS.translation()
-        return (f"X_TS translation [m] {p[0]:+.4f} {p[1]:+.4f} {p[2]:+.4f}  "
-                f"rpy [deg] {rpy[0]:+.3f} {rpy[1]:+.3f} {rpy[2]:+.3f}  "
-                f"fitness {self.fitness:.3f}  rmse {self.inlier_rmse_m:.4f} m")
+        return (
+            f"X_TS translation [m] {p[0]:+.4f} {p[1]:+.4f} {p[2]:+.4f}  "
+            f"rpy [deg] {rpy[0]:+.3f} {rpy[1]:+.3f} {rpy[2]:+.3f}  "
+            f"fitness {self.fitness:.3f}  rmse {self.inlier_rmse_m:.4f} m"
+        )
 
 
 def _cloud(points: np.ndarray, voxel: float) -> o3d.geometry.PointCloud:
@@ -38,10 +40,16 @@ def _cloud(points: np.ndarray, voxel: float) -> o3d.geometry.PointCloud:
     return c
 
 
-def calibrate_lidar_pair(source_points: np.ndarray, target_points: np.ndarray,
-                         X_TS_guess: RigidTransform, ndt_voxel_m: float = 0.5,
-                         convergence_m: float = 0.01, max_iterations: int = 60,
-                         refine: bool = True, downsample_m: float = 0.05) -> CalibrationResult:
+def calibrate_lidar_pair(
+    source_points: np.ndarray,
+    target_points: np.ndarray,
+    X_TS_guess: RigidTransform,
+    ndt_voxel_m: float = 0.5,
+    convergence_m: float = 0.01,
+    max_iterations: int = 60,
+    refine: bool = True,
+    downsample_m: float = 0.05,
+) -> CalibrationResult:
     """X_TS (source lidar frame in target lidar frame) from simultaneous scans, each in its own
     sensor frame."""
     src = _cloud(source_points, downsample_m)
@@ -58,12 +66,22 @@ def calibrate_lidar_pair(source_points: np.ndarray, target_points: np.ndarray,
     if refine:
         tgt.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=0.3, max_nn=30))
         for dist in (0.2, 0.05):
-            icp = reg.registration_icp(src, tgt, dist, T, reg.TransformationEstimationPointToPlane(),
-                                       reg.ICPConvergenceCriteria(max_iteration=50))
+            icp = reg.registration_icp(
+                src,
+                tgt,
+                dist,
+                T,
+                reg.TransformationEstimationPointToPlane(),
+                reg.ICPConvergenceCriteria(max_iteration=50),
+            )
             T = icp.transformation
         result = icp
-    return CalibrationResult(X_TS=RigidTransform(np.asarray(T)), fitness=float(result.fitness),
-                             inlier_rmse_m=float(result.inlier_rmse), ndt_fitness=ndt_fitness)
+    return CalibrationResult(
+        X_TS=RigidTransform(np.asarray(T)),
+        fitness=float(result.fitness),
+        inlier_rmse_m=float(result.inlier_rmse),
+        ndt_fitness=ndt_fitness,
+    )
 
 
 def load_points(path) -> np.ndarray:

@@ -23,7 +23,6 @@ from lbdrake.errors import ScenarioError
 from lbdrake.faults.timeline import active
 from lbdrake.messages import ObstacleList
 
-
 MAX_RATE_HZ = 100.0
 MAX_DELAY_S = 10.0
 
@@ -42,14 +41,18 @@ class V2iConfig:
 
     def validate(self, prefix: str) -> None:
         if not 0 < self.rate_hz <= MAX_RATE_HZ:
-            raise ScenarioError(f"field '{prefix}.rate_hz': must be in (0, {MAX_RATE_HZ:g}] Hz (V2X messages "
-                                f"come at 1-100 Hz; SAE J2735 basic safety messages at 10 Hz), got {self.rate_hz}")
+            raise ScenarioError(
+                f"field '{prefix}.rate_hz': must be in (0, {MAX_RATE_HZ:g}] Hz (V2X messages "
+                f"come at 1-100 Hz; SAE J2735 basic safety messages at 10 Hz), got {self.rate_hz}"
+            )
         # Written as `not (0 <= v <= max)`: NaN and infinity fail too.
         for name in ("latency_s", "jitter_s"):
             v = getattr(self, name)
             if not 0 <= v <= MAX_DELAY_S:
-                raise ScenarioError(f"field '{prefix}.{name}': must be in [0, {MAX_DELAY_S:g}] s (older data is "
-                                    f"of no use to a controller with a few seconds' horizon), got {v}")
+                raise ScenarioError(
+                    f"field '{prefix}.{name}': must be in [0, {MAX_DELAY_S:g}] s (older data is "
+                    f"of no use to a controller with a few seconds' horizon), got {v}"
+                )
         for name in ("loss", "burst_enter", "burst_leave", "burst_loss"):
             v = getattr(self, name)
             if not 0.0 <= v <= 1.0:
@@ -58,7 +61,7 @@ class V2iConfig:
 
 @dc.dataclass(frozen=True)
 class _LinkState:
-    in_flight: tuple = ()          # ((arrival time, capture time, ObstacleList), ...)
+    in_flight: tuple = ()  # ((arrival time, capture time, ObstacleList), ...)
     received: ObstacleList = ObstacleList()
     received_capture: float = -np.inf
     bad: bool = False
@@ -92,11 +95,18 @@ class V2iLink(LeafSystem):
         self._tick = min(0.005, 0.5 / config.rate_hz)
         self.DeclarePeriodicUnrestrictedUpdateEvent(1.0 / config.rate_hz, 0.0, self._send)
         self.DeclarePeriodicUnrestrictedUpdateEvent(self._tick, 0.0, self._deliver)
-        self.DeclareAbstractOutputPort("received", lambda: AbstractValue.Make(ObstacleList()),
-                                       lambda c, o: o.set_value(c.get_abstract_state(self._state).get_value().received),
-                                       prerequisites_of_calc={self.xa_ticket()})
-        self.DeclareVectorOutputPort("stats", len(V2iStats.get_fields()), self._calc_stats,
-                                     prerequisites_of_calc={self.xa_ticket(), self.time_ticket()})
+        self.DeclareAbstractOutputPort(
+            "received",
+            lambda: AbstractValue.Make(ObstacleList()),
+            lambda c, o: o.set_value(c.get_abstract_state(self._state).get_value().received),
+            prerequisites_of_calc={self.xa_ticket()},
+        )
+        self.DeclareVectorOutputPort(
+            "stats",
+            len(V2iStats.get_fields()),
+            self._calc_stats,
+            prerequisites_of_calc={self.xa_ticket(), self.time_ticket()},
+        )
 
     def _send(self, context, state):
         slot = state.get_mutable_abstract_state(self._state)
@@ -132,14 +142,22 @@ class V2iLink(LeafSystem):
         frozen = active(self._freezes, t)
         for _, cap, tracks in sorted(due, key=lambda m: m[0]):
             if frozen:
-                continue              # the receiver hands on what it had
+                continue  # the receiver hands on what it had
             if cap > capture:
                 received, capture = tracks, cap
             elif cap > -np.inf:
-                stale += 1            # overtaken by a newer message: older data is ignored
+                stale += 1  # overtaken by a newer message: older data is ignored
             # (a message carrying no data at all, sent before the camera's first frame, is neither)
-        slot.set_value(dc.replace(s, in_flight=rest, received=received, received_capture=capture,
-                                  delivered=s.delivered + len(due), stale_arrivals=stale))
+        slot.set_value(
+            dc.replace(
+                s,
+                in_flight=rest,
+                received=received,
+                received_capture=capture,
+                delivered=s.delivered + len(due),
+                stale_arrivals=stale,
+            )
+        )
 
     def _calc_stats(self, context, output):
         s: _LinkState = context.get_abstract_state(self._state).get_value()

@@ -36,7 +36,6 @@ Modes (``Mode``): cruise, slow, stop. The threat is an obstacle id, or one of ``
 ``status`` output's fields; ``ControllerState`` the discrete state's.
 """
 
-
 import dataclasses as dc
 import enum
 import math
@@ -48,13 +47,13 @@ from pydrake.systems.framework import LeafSystem, ValueProducer
 
 from lbdrake.comms.v2i_link import V2iStats
 from lbdrake.control.path import Path, pure_pursuit_steer
-from lbdrake.messages import Obstacle, ObstacleList
 from lbdrake.errors import ScenarioError
-
+from lbdrake.messages import Obstacle, ObstacleList
 
 
 class Mode(enum.IntEnum):
     """What the controller does; ordered: a higher mode is more restrictive."""
+
     CRUISE = 0
     SLOW = 1
     STOP = 2
@@ -62,30 +61,59 @@ class Mode(enum.IntEnum):
 
 class ThreatMarker(enum.IntEnum):
     """Threat ids that are not obstacles (obstacle ids are >= 0)."""
+
     NONE = -1
-    GOAL = -2           # the end of the path
-    CAUTION = -3        # a phantom agent behind an occlusion
+    GOAL = -2  # the end of the path
+    CAUTION = -3  # a phantom agent behind an occlusion
 
 
 class Decision(enum.IntEnum):
     """Stop or go for a moving threat whose path crosses the rover's (``ControllerStatus.decision``)."""
-    NONE = 0            # no crossing threat: no decision (time to conflict rules, if a risk exists)
-    STOP_SHORT = 1      # it can stop short of the conflict zone with margin: it does
-    GO_THROUGH = 2      # it cannot, but clears the zone ahead of the agent with margin: no braking
-    NEITHER = 3         # neither is feasible: full braking (the lowest impact speed)
+
+    NONE = 0  # no crossing threat: no decision (time to conflict rules, if a risk exists)
+    STOP_SHORT = 1  # it can stop short of the conflict zone with margin: it does
+    GO_THROUGH = 2  # it cannot, but clears the zone ahead of the agent with margin: no braking
+    NEITHER = 3  # neither is feasible: full braking (the lowest impact speed)
 
 
 # The ``status`` output: mode, threat id, free distance along the path (m), minimum predicted gap
 # (m), threat treated as at rest (0/1: also when only within its velocity uncertainty), where the
 # threat is (x, y), threat known to stand still (0/1: what the rover may wait for for good), and
 # the stop-or-go decision for the threat (``Decision``; 0 when no crossing threat was assessed).
-ControllerStatus = namedview("ControllerStatus", [
-    "mode", "threat_id", "free_distance_m", "min_predicted_gap_m", "threat_at_rest", "threat_x", "threat_y",
-    "threat_stays", "decision", "threat_stamp_s"])
+ControllerStatus = namedview(
+    "ControllerStatus",
+    [
+        "mode",
+        "threat_id",
+        "free_distance_m",
+        "min_predicted_gap_m",
+        "threat_at_rest",
+        "threat_x",
+        "threat_y",
+        "threat_stays",
+        "decision",
+        "threat_stamp_s",
+    ],
+)
 # The discrete state: the command, the status fields and when the current mode was last demanded.
-ControllerState = namedview("ControllerState", [
-    "accel", "steer", "mode", "threat_id", "free_distance_m", "min_gap_m", "last_demanded_s", "threat_at_rest",
-    "threat_x", "threat_y", "threat_stays", "decision", "threat_stamp_s"])
+ControllerState = namedview(
+    "ControllerState",
+    [
+        "accel",
+        "steer",
+        "mode",
+        "threat_id",
+        "free_distance_m",
+        "min_gap_m",
+        "last_demanded_s",
+        "threat_at_rest",
+        "threat_x",
+        "threat_y",
+        "threat_stays",
+        "decision",
+        "threat_stamp_s",
+    ],
+)
 
 # Below this crossing angle (sin 0.25: about 15 deg) an agent moves along the rover's path
 # (alongside, ahead, oncoming), not across it: there is no lane to stop short of or to clear.
@@ -182,10 +210,24 @@ class ControllerConfig:
             v = getattr(self, f.name)
             if f.name in ("stop_at_path_end",):
                 continue
-            if f.name in ("stop_margin_m", "corridor_margin_m", "safety_distance_m", "slow_margin_s",
-                          "resume_clear_s", "obstacle_memory_s", "at_rest_speed_mps", "overhead_clearance_m",
-                          "caution_margin_m", "prediction_sigma_rate_mps", "prediction_sigmas", "phantom_half_width_m",
-                          "self_detection_margin_m", "go_margin_s", "static_min_span_s", "unconfirmed_memory_s"):
+            if f.name in (
+                "stop_margin_m",
+                "corridor_margin_m",
+                "safety_distance_m",
+                "slow_margin_s",
+                "resume_clear_s",
+                "obstacle_memory_s",
+                "at_rest_speed_mps",
+                "overhead_clearance_m",
+                "caution_margin_m",
+                "prediction_sigma_rate_mps",
+                "prediction_sigmas",
+                "phantom_half_width_m",
+                "self_detection_margin_m",
+                "go_margin_s",
+                "static_min_span_s",
+                "unconfirmed_memory_s",
+            ):
                 ok = v >= 0
             elif f.name == "slow_speed_fraction":
                 ok = 0 < v <= 1
@@ -213,20 +255,22 @@ class EgoGeometry:
 class Crossing:
     """Where a moving obstacle's predicted path crosses the rover's, and what the rover can do
     about it. Distances are the travel of the rover's body along its path from now."""
-    stop_room_m: float     # until its footprint comes within safety_distance_m of the agent's lane (<= 0: inside)
-    clear_m: float         # until its rear is past the lane's far edge (<= 0: through; inf: beyond reach)
-    arrival_s: float       # the agent's earliest arrival within safety_distance_m of the rover's corridor
-    clear_s: float         # the rover's time to clear: its response at its speed, then comfort acceleration
+
+    stop_room_m: float  # until its footprint comes within safety_distance_m of the agent's lane (<= 0: inside)
+    clear_m: float  # until its rear is past the lane's far edge (<= 0: through; inf: beyond reach)
+    arrival_s: float  # the agent's earliest arrival within safety_distance_m of the rover's corridor
+    clear_s: float  # the rover's time to clear: its response at its speed, then comfort acceleration
     decision: Decision
 
 
 @dc.dataclass(frozen=True)
 class _Sighting:
     """A remembered obstacle: its latest report, and how long it has been seen at one place."""
+
     obstacle: Obstacle
-    anchor: tuple[float, float]      # where it was first seen at its current place
-    since_s: float                   # the capture time of that first sighting
-    count: int                       # inputs (distinct capture times) that saw it there
+    anchor: tuple[float, float]  # where it was first seen at its current place
+    since_s: float  # the capture time of that first sighting
+    count: int  # inputs (distinct capture times) that saw it there
 
 
 @dc.dataclass(frozen=True)
@@ -234,7 +278,7 @@ class _Memory:
     sightings: tuple[_Sighting, ...] = ()
 
     def __deepcopy__(self, memo):
-        return self                  # immutable
+        return self  # immutable
 
 
 class CollisionAwareController(LeafSystem):
@@ -245,11 +289,24 @@ class CollisionAwareController(LeafSystem):
     (x, y, z in the body frame, z above the ground); the pole camera's is ``camera_position``
     (world). Sources with a known position clear remembered obstacles they see through."""
 
-    def __init__(self, config: ControllerConfig, path: Path, cruise_speed_mps: float,
-                 ego: EgoGeometry, max_decel_mps2: float, max_accel_mps2: float,
-                 stopping_distance, caution: str = "off", conflict_points=(), response_time_s: float = 0.15,
-                 camera_position=None, v2i_coverage_m=(), sensor_positions_B=None,
-                 camera_point_height_frac: float = 0.5, name: str = "controller"):
+    def __init__(
+        self,
+        config: ControllerConfig,
+        path: Path,
+        cruise_speed_mps: float,
+        ego: EgoGeometry,
+        max_decel_mps2: float,
+        max_accel_mps2: float,
+        stopping_distance,
+        caution: str = "off",
+        conflict_points=(),
+        response_time_s: float = 0.15,
+        camera_position=None,
+        v2i_coverage_m=(),
+        sensor_positions_B=None,
+        camera_point_height_frac: float = 0.5,
+        name: str = "controller",
+    ):
         super().__init__()
         self.set_name(name)
         self._config = config
@@ -258,12 +315,12 @@ class CollisionAwareController(LeafSystem):
         self._ego = ego
         self._max_decel = max_decel_mps2
         self._max_accel = max_accel_mps2
-        self._stopping_distance = stopping_distance   # v -> distance from brake command to rest
+        self._stopping_distance = stopping_distance  # v -> distance from brake command to rest
         # caution: "off", "always" (onboard_cautious), "when_v2i_stale" (connected_cautious) or
         # "when_v2i_lost" (connected).
         self._caution = caution
         self._conflict_s = [path.project(p)[0] for p in conflict_points]
-        self._response = response_time_s              # dead time + lag + a control period
+        self._response = response_time_s  # dead time + lag + a control period
         # Per approach: how far along the hidden lane the pole camera sees (its V2I data vouches
         # for that stretch as of the message's capture time).
         self._v2i_coverage = [float(c) for c in v2i_coverage_m]
@@ -292,17 +349,20 @@ class CollisionAwareController(LeafSystem):
         # decision) and the unrestricted one (the memory) both read them from the same context.
         self._recalled = self.DeclareCacheEntry(
             "obstacles recalled and the memory to keep",
-            ValueProducer(allocate=lambda: AbstractValue.Make(([], _Memory())),
-                          calc=lambda context, value: value.set_value(self._recall(context))))
+            ValueProducer(
+                allocate=lambda: AbstractValue.Make(([], _Memory())),
+                calc=lambda context, value: value.set_value(self._recall(context)),
+            ),
+        )
         self.DeclarePeriodicDiscreteUpdateEvent(1.0 / config.rate_hz, 0.0, self._update)
         self.DeclarePeriodicUnrestrictedUpdateEvent(1.0 / config.rate_hz, 0.0, self._remember)
         # Forced versions, for unit tests and stepping by hand.
         self.DeclareForcedDiscreteUpdateEvent(self._update)
         self.DeclareForcedUnrestrictedUpdateEvent(self._remember)
-        self.DeclareVectorOutputPort("command", 2, self._calc_command,
-                                     prerequisites_of_calc={self.xd_ticket()})
-        self.DeclareVectorOutputPort("status", len(ControllerStatus.get_fields()), self._calc_status,
-                                     prerequisites_of_calc={self.xd_ticket()})
+        self.DeclareVectorOutputPort("command", 2, self._calc_command, prerequisites_of_calc={self.xd_ticket()})
+        self.DeclareVectorOutputPort(
+            "status", len(ControllerStatus.get_fields()), self._calc_status, prerequisites_of_calc={self.xd_ticket()}
+        )
 
     # -- risk ------------------------------------------------------------------------------------
 
@@ -318,8 +378,11 @@ class CollisionAwareController(LeafSystem):
         # A track whose speed is within its own uncertainty is not known to move: a cluster
         # centroid that wanders over a parked object must not look like a crossing agent.
         speed = math.hypot(*ob.v_W)
-        return (ob.static or speed < self._config.at_rest_speed_mps
-                or speed < self._config.moving_sigmas * ob.velocity_sigma)
+        return (
+            ob.static
+            or speed < self._config.at_rest_speed_mps
+            or speed < self._config.moving_sigmas * ob.velocity_sigma
+        )
 
     def _known_at_rest(self, ob) -> bool:
         # Static, or a track whose velocity is known and small: what the rover may wait for for good.
@@ -341,7 +404,8 @@ class CollisionAwareController(LeafSystem):
         yaw_b = np.array([ob.yaw for ob in still])
         # Only obstacles within reach of the swept corridor need the exact test.
         near = np.min(np.linalg.norm(centres[::10, None, :] - c_b[None], axis=2), axis=0) <= (
-            np.hypot(*ego_half) + np.hypot(half_b[:, 0], half_b[:, 1]) + 0.2 + 10 * 0.02)
+            np.hypot(*ego_half) + np.hypot(half_b[:, 0], half_b[:, 1]) + 0.2 + 10 * 0.02
+        )
         if not np.any(near):
             return math.inf, -1
         idx = np.flatnonzero(near)
@@ -366,8 +430,7 @@ class CollisionAwareController(LeafSystem):
             centres = np.asarray(ob.p_W) + np.outer(ages, ob.v_W)
             # Prediction uncertainty grows with the age of the information.
             sigma = ob.position_sigma + cfg.prediction_sigma_rate_mps * np.maximum(ages, 0.0)
-            gap = (np.linalg.norm(ego - centres, axis=1) - self._ego.radius - ob.radius
-                   - cfg.prediction_sigmas * sigma)
+            gap = np.linalg.norm(ego - centres, axis=1) - self._ego.radius - ob.radius - cfg.prediction_sigmas * sigma
             min_gap = min(min_gap, float(gap.min()))
             hit = gap < cfg.safety_distance_m
             if np.any(hit):
@@ -389,18 +452,18 @@ class CollisionAwareController(LeafSystem):
         limit = math.inf
         s_front = s_body + self._ego.half_length_m
         for k, (s_c, seen) in enumerate(zip(self._conflict_s, visible)):
-            D = s_c - s_front - cfg.phantom_half_width_m    # to where the phantom's lane begins
+            D = s_c - s_front - cfg.phantom_half_width_m  # to where the phantom's lane begins
             clear = D + 2 * self._ego.half_length_m + 2 * cfg.phantom_half_width_m + 0.2
             if clear < 0:
-                continue                                   # the rover's rear is past the lane
+                continue  # the rover's rear is past the lane
             if D < cfg.caution_margin_m and speed > 0.05:
-                continue                                   # committed: braking now stops in the lane
+                continue  # committed: braking now stops in the lane
             if k < len(self._v2i_coverage) and math.isfinite(v2i_age):
                 seen = max(seen, self._v2i_coverage[k] - cfg.phantom_speed_mps * v2i_age)
             # Until the phantom, from the edge of what is observed, reaches the rover's side.
             t_phantom = max(seen - self._ego.half_width_m, 0.0) / max(cfg.phantom_speed_mps, 1e-6)
             if self._time_to_drive(clear, speed) < t_phantom:
-                continue                                   # through before a phantom could come
+                continue  # through before a phantom could come
             room = max(D - cfg.caution_margin_m, 0.0)
             # v t_r + v^2 / (2a) <= room
             tr = self._response
@@ -433,22 +496,25 @@ class CollisionAwareController(LeafSystem):
         u = v_a / np.linalg.norm(v_a)
         n = np.array([-u[1], u[0]])
         c0 = ob.predicted_center(t_now)
-        l_a, w_a = _extents_along(ob, u), _extents_along(ob, n)     # half length / half width of its lane
+        l_a, w_a = _extents_along(ob, u), _extents_along(ob, n)  # half length / half width of its lane
         back = (self._ego.radius + ob.radius + cfg.safety_distance_m) / _MIN_CROSSING_SIN + _ZONE_STEP_M
         reach = max(speed, self._cruise) * cfg.horizon_s + back
         ds = np.arange(-back, reach, _ZONE_STEP_M)
         p = self._path.points_at(s_body + ds)
         h = self._path.headings_at(s_body + ds)
         lateral, along = (p - c0) @ n, (p - c0) @ u
-        sin_cross = np.abs(np.cos(h) * n[0] + np.sin(h) * n[1])      # |heading . n|
+        sin_cross = np.abs(np.cos(h) * n[0] + np.sin(h) * n[1])  # |heading . n|
         # The rover's half extent across the agent's lane.
-        r_n = self._ego.half_length_m * sin_cross + self._ego.half_width_m * np.sqrt(np.maximum(1.0 - sin_cross ** 2, 0.0))
-        k = np.flatnonzero((lateral[:-1] * lateral[1:] <= 0.0) & (sin_cross[:-1] >= _MIN_CROSSING_SIN)
-                           & (along[:-1] >= -l_a))
+        r_n = self._ego.half_length_m * sin_cross + self._ego.half_width_m * np.sqrt(
+            np.maximum(1.0 - sin_cross**2, 0.0)
+        )
+        k = np.flatnonzero(
+            (lateral[:-1] * lateral[1:] <= 0.0) & (sin_cross[:-1] >= _MIN_CROSSING_SIN) & (along[:-1] >= -l_a)
+        )
         if len(k) == 0:
             return None
         k0 = int(k[0])
-        gap = np.abs(lateral) - r_n - w_a               # rover footprint to the lane, across it
+        gap = np.abs(lateral) - r_n - w_a  # rover footprint to the lane, across it
         stop_room = _zone_edge(ds, gap - cfg.safety_distance_m, k0, -1)
         clear = _zone_edge(ds, gap, k0, +1)
         heading = float(h[k0])
@@ -461,23 +527,23 @@ class CollisionAwareController(LeafSystem):
         corridor at the crossing: its predicted distance less prediction_sigmas times its
         position sigma (growing with the age of the information, as in ``moving_risk``)."""
         cfg = self._config
-        m = np.array([-math.sin(heading), math.cos(heading)])          # across the rover's path
+        m = np.array([-math.sin(heading), math.cos(heading)])  # across the rover's path
         offset, closing = float((c0 - p_cross) @ m), float(np.asarray(ob.v_W) @ m)
         if offset * closing > 0.0:
-            closing = 0.0                                                 # moving away from the path
+            closing = 0.0  # moving away from the path
         k = cfg.prediction_sigmas
         sigma0 = ob.position_sigma + cfg.prediction_sigma_rate_mps * max(t_now - ob.stamp, 0.0)
-        room = (abs(offset) - self._ego.half_width_m - cfg.safety_distance_m - _extents_along(ob, m) - k * sigma0)
+        room = abs(offset) - self._ego.half_width_m - cfg.safety_distance_m - _extents_along(ob, m) - k * sigma0
         return float(max(room, 0.0) / max(abs(closing) + k * cfg.prediction_sigma_rate_mps, 1e-9))
 
     def _decide(self, speed: float, stop_room: float, clear: float, clear_s: float, arrival: float) -> Decision:
         """Stop short if it can (with stopping_need's margin), else go through if it clears
         go_margin_s ahead of the agent's arrival, else neither."""
         if clear <= 0.0:
-            return Decision.GO_THROUGH       # its rear is past the lane: braking cannot help
+            return Decision.GO_THROUGH  # its rear is past the lane: braking cannot help
         standing_outside = speed < _STANDSTILL_MPS and stop_room >= 0.0
         if self.stopping_need(speed) <= stop_room or standing_outside:
-            return Decision.STOP_SHORT       # holds whatever the agent does next: preferred
+            return Decision.STOP_SHORT  # holds whatever the agent does next: preferred
         if clear_s + self._config.go_margin_s <= arrival:
             return Decision.GO_THROUGH
         return Decision.NEITHER
@@ -509,8 +575,8 @@ class CollisionAwareController(LeafSystem):
                 mode, threat, decision = m, ob.id, d
         if going is not None:
             if mode == Mode.STOP:
-                return Mode.STOP, threat, Decision.NEITHER     # a stop here stands in the lane it could clear
-            return Mode.CRUISE, going, Decision.GO_THROUGH     # slowing would eat the clearing margin
+                return Mode.STOP, threat, Decision.NEITHER  # a stop here stands in the lane it could clear
+            return Mode.CRUISE, going, Decision.GO_THROUGH  # slowing would eat the clearing margin
         return mode, threat, decision
 
     # -- memory ----------------------------------------------------------------------------------
@@ -521,8 +587,11 @@ class CollisionAwareController(LeafSystem):
         clear = self._ego.height_m + self._config.overhead_clearance_m
         t = context.get_time()
         px, py, _, vx, vy, _ = self._ego_state.Eval(context)
-        return [o for o in self._obstacles.Eval(context)
-                if o.z_range[0] <= clear and not self._is_self(o, px, py, vx, vy, t)]
+        return [
+            o
+            for o in self._obstacles.Eval(context)
+            if o.z_range[0] <= clear and not self._is_self(o, px, py, vx, vy, t)
+        ]
 
     def _recall(self, context) -> tuple[list, _Memory]:
         """The current input plus the remembered obstacles it no longer contains and that are
@@ -546,7 +615,7 @@ class CollisionAwareController(LeafSystem):
 
     def _sighted(self, before: _Sighting | None, o) -> _Sighting:
         if before is not None and o.stamp == before.obstacle.stamp:
-            return dc.replace(before, obstacle=o)                   # the same input again
+            return dc.replace(before, obstacle=o)  # the same input again
         if before is not None and math.dist(o.p_W, before.anchor) <= self._config.static_place_tolerance_m:
             return _Sighting(o, before.anchor, before.since_s, before.count + 1)
         return _Sighting(o, (float(o.p_W[0]), float(o.p_W[1])), o.stamp, 1)
@@ -554,8 +623,11 @@ class CollisionAwareController(LeafSystem):
     def _proven_static(self, s: _Sighting) -> bool:
         """Known to be at rest and seen at one place often and long enough to be remembered for good."""
         cfg = self._config
-        return (self._known_at_rest(s.obstacle) and s.count >= cfg.static_min_observations
-                and s.obstacle.stamp - s.since_s >= cfg.static_min_span_s - 1e-9)
+        return (
+            self._known_at_rest(s.obstacle)
+            and s.count >= cfg.static_min_observations
+            and s.obstacle.stamp - s.since_s >= cfg.static_min_span_s - 1e-9
+        )
 
     def _forgotten(self, context, s: _Sighting, returns) -> bool:
         o = s.obstacle
@@ -563,7 +635,7 @@ class CollisionAwareController(LeafSystem):
             fresh = [q for q in returns if q.stamp > o.stamp]
             origin = self._sensor_origin(context, o.source, fresh)
             if origin is not None and _sight_lines_through(origin, fresh, o):
-                return True                                          # the sensor sees through it
+                return True  # the sensor sees through it
         cfg = self._config
         memory = cfg.obstacle_memory_s if (o.static or o.velocity_known) else cfg.unconfirmed_memory_s
         return not self._proven_static(s) and context.get_time() - o.stamp > memory
@@ -607,7 +679,6 @@ class CollisionAwareController(LeafSystem):
             return True
         return d < self._ego.radius + 2 * margin and math.hypot(ob.v_W[0] - vx, ob.v_W[1] - vy) < 0.6
 
-
     def _remember(self, context, state):
         state.get_mutable_abstract_state(self._memory).set_value(self._recalled.Eval(context)[1])
 
@@ -635,8 +706,11 @@ class CollisionAwareController(LeafSystem):
         risk_mode, risk_threat, decision = self._risk_mode(t, s_body, v, conflicts)
         if risk_mode > mode or (decision == Decision.GO_THROUGH and mode == Mode.CRUISE):
             mode, threat = risk_mode, risk_threat
-        if mode < mode_prev and decision != Decision.GO_THROUGH and self._goes_through(t, s_body, v, obstacles,
-                                                                                        int(x.threat_id)):
+        if (
+            mode < mode_prev
+            and decision != Decision.GO_THROUGH
+            and self._goes_through(t, s_body, v, obstacles, int(x.threat_id))
+        ):
             decision, threat = Decision.GO_THROUGH, int(x.threat_id)
         going = decision == Decision.GO_THROUGH and mode < Mode.STOP
         # Hysteresis: relax to a lower mode only after resume_clear_s without the higher one;
@@ -665,8 +739,9 @@ class CollisionAwareController(LeafSystem):
         x.decision, x.threat_stamp_s = int(decision), stamp
         discrete_state.get_mutable_vector(self._xd).SetFromVector(x[:])
 
-    def _command(self, context, s_body: float, speed: float, mode: Mode, threat: int,
-                 going: bool) -> tuple[float, Mode, int]:
+    def _command(
+        self, context, s_body: float, speed: float, mode: Mode, threat: int, going: bool
+    ) -> tuple[float, Mode, int]:
         """The acceleration for the mode (full braking to stop, the comfort acceleration towards
         the mode's speed, and the caution limit), and the mode and threat caution may raise."""
         cfg = self._config
@@ -685,7 +760,7 @@ class CollisionAwareController(LeafSystem):
             # short of the hidden lane: above it, only full braking keeps that true.
             return -self._max_decel, mode, threat
         if going:
-            accel = max(accel, 0.0)     # through the lane at its speed or faster: no braking
+            accel = max(accel, 0.0)  # through the lane at its speed or faster: no braking
         return accel, mode, threat
 
     def _calc_command(self, context, output):
@@ -727,16 +802,16 @@ def _zone_edge(ds: np.ndarray, g: np.ndarray, k0: int, step: int) -> float:
     interpolated between samples; the first (-1) or infinity (+1) when it stays inside."""
     inside = g < 0.0
     if step < 0:
-        out = np.flatnonzero(~inside[:k0 + 1])
+        out = np.flatnonzero(~inside[: k0 + 1])
         if len(out) == 0:
             return float(ds[0])
-        j = int(out[-1])                       # outside at j, inside at j + 1
+        j = int(out[-1])  # outside at j, inside at j + 1
         a, b = j, j + 1
     else:
-        out = np.flatnonzero(~inside[k0 + 1:])
+        out = np.flatnonzero(~inside[k0 + 1 :])
         if len(out) == 0:
             return math.inf
-        b = k0 + 1 + int(out[0])               # inside at b - 1, outside at b
+        b = k0 + 1 + int(out[0])  # inside at b - 1, outside at b
         a = b - 1
     if g[a] == g[b]:
         return float(ds[b])
@@ -754,9 +829,9 @@ def _sight_lines_through(origin, returns, r) -> bool:
     qs = [q for q in returns if math.isfinite(q.z_range[1])]
     if not qs:
         return False
-    p_q = np.array([q.p_W[:2] for q in qs], float)                        # (N, 2)
+    p_q = np.array([q.p_W[:2] for q in qs], float)  # (N, 2)
     rad = np.array([q.radius for q in qs])
-    zq = np.array([q.z_range for q in qs], float)                          # (N, 2)
+    zq = np.array([q.z_range for q in qs], float)  # (N, 2)
     o = np.asarray(origin[:2], float)
     d = p_q - o
     length = np.hypot(d[:, 0], d[:, 1])
@@ -785,11 +860,12 @@ def _heights_meet(z0: float, zq, zr, lo, hi) -> np.ndarray:
     """Per sight line: is there a lam in [lo, hi] and a ray height between z0 + (zq[0] - z0) lam
     and z0 + (zq[1] - z0) lam that lies within [zr[0], zr[1]]? (Both bounds are linear in lam, so
     checking the interval's ends and the lams where a bound meets zr's ends suffices.)"""
-    slope = zq - z0                                                        # (N, 2)
+    slope = zq - z0  # (N, 2)
     with np.errstate(divide="ignore", invalid="ignore"):
         meet = [(zr_k - z0) / slope[:, b] for b in range(2) for zr_k in zr]
-    cands = np.column_stack([lo, hi] + [np.where(np.abs(slope[:, b]) > 1e-12, m, lo)
-                                        for b, m in zip((0, 0, 1, 1), meet)])   # (N, 6)
+    cands = np.column_stack(
+        [lo, hi] + [np.where(np.abs(slope[:, b]) > 1e-12, m, lo) for b, m in zip((0, 0, 1, 1), meet)]
+    )  # (N, 6)
     valid = (cands >= lo[:, None] - 1e-12) & (cands <= hi[:, None] + 1e-12)
     z_a = z0 + slope[:, :1] * cands
     z_b = z0 + slope[:, 1:] * cands
@@ -801,11 +877,11 @@ def _rectangles_overlap(centres, headings, half, c_b, yaw_b, half_b) -> np.ndarr
     """Separating-axis test of rectangles A (centres (N, 2), headings (N,), common half extents)
     against rectangles B (centres (M, 2), yaws (M,), half extents (M, 2)): (N, M), True where
     they overlap."""
-    ua = np.stack([np.cos(headings), np.sin(headings)], axis=1)[:, None, :]       # (N, 1, 2)
+    ua = np.stack([np.cos(headings), np.sin(headings)], axis=1)[:, None, :]  # (N, 1, 2)
     va = np.stack([-ua[..., 1], ua[..., 0]], axis=-1)
-    ub = np.stack([np.cos(yaw_b), np.sin(yaw_b)], axis=1)[None, :, :]             # (1, M, 2)
+    ub = np.stack([np.cos(yaw_b), np.sin(yaw_b)], axis=1)[None, :, :]  # (1, M, 2)
     vb = np.stack([-ub[..., 1], ub[..., 0]], axis=-1)
-    d = c_b[None, :, :] - centres[:, None, :]                                      # (N, M, 2)
+    d = c_b[None, :, :] - centres[:, None, :]  # (N, M, 2)
     hb0, hb1 = half_b[None, :, 0], half_b[None, :, 1]
     overlap = np.ones(d.shape[:2], dtype=bool)
     for axis in (ua, va, ub, vb):

@@ -27,8 +27,10 @@ class Path:
         self.length = float(self.s_points[-1])
         # Plain floats for the scalar projection (called at control rates: numpy's per-call
         # overhead on a handful of segments would cost 10x the arithmetic).
-        self._segments = [(float(a[0]), float(a[1]), float(u[0]), float(u[1]), float(l), float(s0))
-                          for a, u, l, s0 in zip(p[:-1], self._dir, seg_len, self.s_points[:-1])]
+        self._segments = [
+            (float(a[0]), float(a[1]), float(u[0]), float(u[1]), float(length), float(s0))
+            for a, u, length, s0 in zip(p[:-1], self._dir, seg_len, self.s_points[:-1])
+        ]
 
     def _segment(self, s: float) -> int:
         i = int(np.searchsorted(self.s_points, s, side="right")) - 1
@@ -65,25 +67,25 @@ class Path:
                 t = 0.0
             if k < last and t > length:
                 t = length
-            dx, dy = px - (ax + ux * t), py - (ay + uy * t)    # rounding as a + u t: decides vertex ties
+            dx, dy = px - (ax + ux * t), py - (ay + uy * t)  # rounding as a + u t: decides vertex ties
             d2 = dx * dx + dy * dy
             if d2 < best[0]:
                 best = (d2, s0 + t, ux * ry - uy * rx)
         return best[1], best[2]
 
-    def crossing(self, other: "Path", extend_other: bool = True) -> tuple[float, float] | None:
+    def crossing(self, other: Path, extend_other: bool = True) -> tuple[float, float] | None:
         """Where ``other`` first crosses this path: (s on this path, s on other), or None. This
         path is taken as drawn; ``other`` also along the extensions of its end segments (an agent
         may start before its first point, a lane may end short of the road)."""
         best = None
-        for i, (a, d, la, sa) in enumerate(zip(self.points[:-1], self._dir, self._seg_len, self.s_points[:-1])):
+        for a, d, la, sa in zip(self.points[:-1], self._dir, self._seg_len, self.s_points[:-1]):
             for j, (b, e, lb, sb) in enumerate(zip(other.points[:-1], other._dir, other._seg_len, other.s_points[:-1])):
                 den = d[0] * e[1] - d[1] * e[0]
                 if abs(den) < 1e-12:
-                    continue                                  # parallel segments never cross
+                    continue  # parallel segments never cross
                 r = b - a
-                t = (r[0] * e[1] - r[1] * e[0]) / den          # along this segment
-                u = (r[0] * d[1] - r[1] * d[0]) / den          # along the other's
+                t = (r[0] * e[1] - r[1] * e[0]) / den  # along this segment
+                u = (r[0] * d[1] - r[1] * d[0]) / den  # along the other's
                 lo = -math.inf if (extend_other and j == 0) else 0.0
                 hi = math.inf if (extend_other and j == len(other._seg) - 1) else lb
                 if -1e-9 <= t <= la + 1e-9 and lo - 1e-9 <= u <= hi + 1e-9:
@@ -93,8 +95,7 @@ class Path:
         return best
 
 
-def pure_pursuit_steer(x: float, y: float, yaw: float, path: Path, lookahead_m: float,
-                       wheelbase_m: float) -> float:
+def pure_pursuit_steer(x: float, y: float, yaw: float, path: Path, lookahead_m: float, wheelbase_m: float) -> float:
     """Steering angle that drives the rear axle toward the path point one lookahead ahead."""
     s, _ = path.project((x, y))
     target = path.point_at(s + lookahead_m)

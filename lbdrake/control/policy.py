@@ -15,10 +15,11 @@ from lbdrake.errors import ScenarioError
 
 class Caution(enum.Enum):
     """When the controller limits its speed for phantom agents behind occlusions."""
+
     OFF = "off"
-    ALWAYS = "always"                    # onboard_cautious
-    WHEN_V2I_STALE = "when_v2i_stale"    # connected_cautious: only while the V2I data is old
-    WHEN_V2I_LOST = "when_v2i_lost"      # connected: only once the link has gone silent
+    ALWAYS = "always"  # onboard_cautious
+    WHEN_V2I_STALE = "when_v2i_stale"  # connected_cautious: only while the V2I data is old
+    WHEN_V2I_LOST = "when_v2i_lost"  # connected: only once the link has gone silent
 
     @property
     def uses_v2i(self) -> bool:
@@ -29,20 +30,23 @@ class Caution(enum.Enum):
 @dc.dataclass(frozen=True)
 class Policy:
     name: str
-    connected: bool          # the pole camera's tracks reach the rover over V2I
+    connected: bool  # the pole camera's tracks reach the rover over V2I
     caution: Caution
 
     @staticmethod
-    def of(name: str) -> "Policy":
+    def of(name: str) -> Policy:
         try:
             return POLICIES[name]
         except KeyError:
             raise ScenarioError(f"field 'policy': unknown policy '{name}' (one of {', '.join(POLICIES)})") from None
 
 
-POLICIES = {p.name: p for p in (
-    Policy("onboard", connected=False, caution=Caution.OFF),
-    Policy("onboard_cautious", connected=False, caution=Caution.ALWAYS),
-    Policy("connected", connected=True, caution=Caution.WHEN_V2I_LOST),
-    Policy("connected_cautious", connected=True, caution=Caution.WHEN_V2I_STALE),
-)}
+POLICIES = {
+    p.name: p
+    for p in (
+        Policy("onboard", connected=False, caution=Caution.OFF),
+        Policy("onboard_cautious", connected=False, caution=Caution.ALWAYS),
+        Policy("connected", connected=True, caution=Caution.WHEN_V2I_LOST),
+        Policy("connected_cautious", connected=True, caution=Caution.WHEN_V2I_STALE),
+    )
+}

@@ -15,6 +15,7 @@ from lbdrake.vehicle.vehicle_forces import VehicleDynamicsConfig, braking_decel,
 @dc.dataclass(frozen=True)
 class ControllerInputs:
     """The ports the controller reads; None where the diagram has no such source."""
+
     ego_state: object
     obstacles: object
     visible_length: object | None = None
@@ -26,16 +27,27 @@ def response_time_s(dynamics: VehicleDynamicsConfig, config: ControllerConfig) -
     return dynamics.dead_time_s + dynamics.lag_time_constant_s + 1.0 / config.rate_hz
 
 
-def make_controller(config: ControllerConfig, ego: Vehicle, cruise_speed_mps: float, dynamics: VehicleDynamicsConfig,
-                    friction_mu: float, policy: Policy, approaches=(), camera_position=None,
-                    v2i_coverage_m=(), sensor_positions_B=None,
-                    camera_point_height_frac: float = 0.5) -> CollisionAwareController:
+def make_controller(
+    config: ControllerConfig,
+    ego: Vehicle,
+    cruise_speed_mps: float,
+    dynamics: VehicleDynamicsConfig,
+    friction_mu: float,
+    policy: Policy,
+    approaches=(),
+    camera_position=None,
+    v2i_coverage_m=(),
+    sensor_positions_B=None,
+    camera_point_height_frac: float = 0.5,
+) -> CollisionAwareController:
     """The controller block for the rover (no wiring): usable on its own in unit tests.
     ``sensor_positions_B``: per obstacle source, its sensor's position on the rover (body frame,
     e.g. ``{"lidar": lidar.mount.xyz}``): remembered obstacles that sensor sees through are
     forgotten (none given: only the memory's time and static-evidence rules apply)."""
     return CollisionAwareController(
-        config, ego.path, cruise_speed_mps,
+        config,
+        ego.path,
+        cruise_speed_mps,
         EgoGeometry(ego.half_length, ego.half_width, dynamics.wheelbase_m, ego.height),
         max_decel_mps2=braking_decel(dynamics, friction_mu),
         max_accel_mps2=dynamics.max_accel_mps2,
@@ -46,11 +58,14 @@ def make_controller(config: ControllerConfig, ego: Vehicle, cruise_speed_mps: fl
         response_time_s=response_time_s(dynamics, config),
         camera_position=camera_position if policy.connected else None,
         v2i_coverage_m=v2i_coverage_m if policy.caution.uses_v2i else (),
-        sensor_positions_B=sensor_positions_B, camera_point_height_frac=camera_point_height_frac)
+        sensor_positions_B=sensor_positions_B,
+        camera_point_height_frac=camera_point_height_frac,
+    )
 
 
-def add_controller(builder, controller: CollisionAwareController, inputs: ControllerInputs,
-                   ego: Vehicle) -> CollisionAwareController:
+def add_controller(
+    builder, controller: CollisionAwareController, inputs: ControllerInputs, ego: Vehicle
+) -> CollisionAwareController:
     builder.AddSystem(controller)
     builder.Connect(inputs.ego_state, controller.GetInputPort("ego_state"))
     if inputs.visible_length is not None:

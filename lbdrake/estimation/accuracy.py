@@ -15,7 +15,6 @@ from pathlib import Path
 import numpy as np
 from pydrake.math import RollPitchYaw
 
-
 AXES = ("east", "north", "up")
 
 
@@ -29,24 +28,35 @@ class AxisStats:
     max_abs: float
 
     @staticmethod
-    def of(e: np.ndarray) -> "AxisStats":
+    def of(e: np.ndarray) -> AxisStats:
         if len(e) == 0:
             return AxisStats(*(math.nan,) * 6)
-        return AxisStats(float(e.mean()), float(np.abs(e).mean()), float((e ** 2).mean()), float(e.std()),
-                         float(np.sqrt((e ** 2).mean())), float(np.abs(e).max()))
+        return AxisStats(
+            float(e.mean()),
+            float(np.abs(e).mean()),
+            float((e**2).mean()),
+            float(e.std()),
+            float(np.sqrt((e**2).mean())),
+            float(np.abs(e).max()),
+        )
 
 
 @dc.dataclass
 class LocalizationStats:
     label: str
     samples: int
-    axes: dict            # axis -> AxisStats
+    axes: dict  # axis -> AxisStats
     horizontal_rmse_m: float
-    heading: AxisStats    # degrees
+    heading: AxisStats  # degrees
 
     def to_json(self) -> dict:
-        return {"label": self.label, "samples": self.samples, "horizontal_rmse_m": self.horizontal_rmse_m,
-                "axes": {k: dc.asdict(v) for k, v in self.axes.items()}, "heading_deg": dc.asdict(self.heading)}
+        return {
+            "label": self.label,
+            "samples": self.samples,
+            "horizontal_rmse_m": self.horizontal_rmse_m,
+            "axes": {k: dc.asdict(v) for k, v in self.axes.items()},
+            "heading_deg": dc.asdict(self.heading),
+        }
 
 
 def errors(series: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -64,9 +74,13 @@ def errors(series: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray
 def stats(label: str, e: np.ndarray, mask: np.ndarray | None = None) -> LocalizationStats:
     if mask is not None:
         e = e[mask]
-    return LocalizationStats(label, len(e), {a: AxisStats.of(e[:, i]) for i, a in enumerate(AXES)},
-                             float(np.sqrt(np.mean(e[:, 0] ** 2 + e[:, 1] ** 2))) if len(e) else math.nan,
-                             AxisStats.of(e[:, 3]))
+    return LocalizationStats(
+        label,
+        len(e),
+        {a: AxisStats.of(e[:, i]) for i, a in enumerate(AXES)},
+        float(np.sqrt(np.mean(e[:, 0] ** 2 + e[:, 1] ** 2))) if len(e) else math.nan,
+        AxisStats.of(e[:, 3]),
+    )
 
 
 def write_tum(path: Path, t: np.ndarray, pose: np.ndarray) -> None:
@@ -79,6 +93,8 @@ def write_tum(path: Path, t: np.ndarray, pose: np.ndarray) -> None:
     rows = []
     for k in range(len(t)):
         q = RollPitchYaw(pose[3:6, k]).ToQuaternion()
-        rows.append(f"{t[k]:.6f} {pose[0, k]:.6f} {pose[1, k]:.6f} {pose[2, k]:.6f} "
-                    f"{q.x():.9f} {q.y():.9f} {q.z():.9f} {q.w():.9f}")
+        rows.append(
+            f"{t[k]:.6f} {pose[0, k]:.6f} {pose[1, k]:.6f} {pose[2, k]:.6f} "
+            f"{q.x():.9f} {q.y():.9f} {q.z():.9f} {q.w():.9f}"
+        )
     path.write_text("\n".join(rows) + "\n")

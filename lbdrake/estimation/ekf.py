@@ -24,15 +24,15 @@ from pydrake.common.containers import namedview
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 from pydrake.systems.framework import LeafSystem
 
-from lbdrake.sensors.imu import G, IMU_GRADES
 from lbdrake.errors import ScenarioError
+from lbdrake.sensors.imu import IMU_GRADES, G
 
 # chi-square quantiles (dof 1..6): 0.999 for gating; 0.025 / 0.975 for consistency checks.
 CHI2_999 = (10.828, 13.816, 16.266, 18.467, 20.515, 22.458)
 CHI2_025 = (0.000982, 0.0506, 0.216, 0.484, 0.831, 1.237, 1.690, 2.180, 2.700)
 CHI2_975 = (5.024, 7.378, 9.348, 11.143, 12.833, 14.449, 16.013, 17.535, 19.023)
 
-_HIST = 64          # nominal poses kept for delayed measurements (at the IMU rate)
+_HIST = 64  # nominal poses kept for delayed measurements (at the IMU rate)
 
 
 @dc.dataclass
@@ -73,20 +73,29 @@ class EkfConfig:
         if self.scan_update not in ("pose", "position_heading"):
             raise ScenarioError(f"field '{prefix}.scan_update': 'pose' or 'position_heading'")
         if not imu_rate_hz >= self.min_imu_rate_hz:
-            raise ScenarioError(f"field 'ego.imu.rate_hz': {imu_rate_hz} Hz is below the EKF's "
-                                f"{self.min_imu_rate_hz} Hz")
+            raise ScenarioError(
+                f"field 'ego.imu.rate_hz': {imu_rate_hz} Hz is below the EKF's {self.min_imu_rate_hz} Hz"
+            )
         if self.gate_probability != 0.999:
             raise ScenarioError(f"field '{prefix}.gate_probability': only 0.999 is tabulated")
         if not 0 <= self.reset_after_rejections <= 1000:
-            raise ScenarioError(f"field '{prefix}.reset_after_rejections': scan matches in a row, 0 (never) .. 1000, "
-                                f"got {self.reset_after_rejections!r}")
-        for name in ("nonholonomic_sigma_mps", "nonholonomic_rate_hz", "process_noise_scale",
-                     "initial_position_sigma_m", "initial_yaw_sigma_deg", "initial_tilt_sigma_deg",
-                     "initial_velocity_sigma_mps"):
+            raise ScenarioError(
+                f"field '{prefix}.reset_after_rejections': scan matches in a row, 0 (never) .. 1000, "
+                f"got {self.reset_after_rejections!r}"
+            )
+        for name in (
+            "nonholonomic_sigma_mps",
+            "nonholonomic_rate_hz",
+            "process_noise_scale",
+            "initial_position_sigma_m",
+            "initial_yaw_sigma_deg",
+            "initial_tilt_sigma_deg",
+            "initial_velocity_sigma_mps",
+        ):
             if not (math.isfinite(getattr(self, name)) and getattr(self, name) > 0):
                 raise ScenarioError(f"field '{prefix}.{name}': must be > 0, got {getattr(self, name)!r}")
         for name, limit in (("silent_imu_accel_sigma_mps2", 100.0), ("silent_imu_gyro_sigma_radps", 10.0)):
-            if not 0.0 < getattr(self, name) <= limit:       # NaN fails too
+            if not 0.0 < getattr(self, name) <= limit:  # NaN fails too
                 raise ScenarioError(f"field '{prefix}.{name}': in (0, {limit:g}], got {getattr(self, name)!r}")
 
 
@@ -99,7 +108,7 @@ def so3_exp(w):
     K = skew(w)
     if th < 1e-9:
         return np.eye(3) + K
-    return np.eye(3) + math.sin(th) / th * K + (1 - math.cos(th)) / th ** 2 * (K @ K)
+    return np.eye(3) + math.sin(th) / th * K + (1 - math.cos(th)) / th**2 * (K @ K)
 
 
 def so3_log(R):
@@ -118,10 +127,10 @@ class _Layout:
     # bookkeeping
     hist_i = 241 + 8 * _HIST
     last_scan, last_gnss, last_imu, last_nhc = hist_i + 1, hist_i + 2, hist_i + 3, hist_i + 4
-    counts = slice(hist_i + 5, hist_i + 9)     # scan accepted, scan gated, gnss accepted, gnss gated
-    nis = slice(hist_i + 9, hist_i + 13)       # scan NIS, its dof, gnss NIS, nhc NIS
-    time = hist_i + 13                         # the time the nominal state refers to
-    reject_run, resets = hist_i + 14, hist_i + 15   # scan matches rejected in a row; pose resets
+    counts = slice(hist_i + 5, hist_i + 9)  # scan accepted, scan gated, gnss accepted, gnss gated
+    nis = slice(hist_i + 9, hist_i + 13)  # scan NIS, its dof, gnss NIS, nhc NIS
+    time = hist_i + 13  # the time the nominal state refers to
+    reject_run, resets = hist_i + 14, hist_i + 15  # scan matches rejected in a row; pose resets
     size = hist_i + 16
 
 
@@ -132,9 +141,22 @@ L = _Layout
 # Mahalanobis-gated scan and GNSS updates.
 # ``imu_age_s`` and ``scan_age_s``: how old the newest IMU sample and scan-pose measurement the
 # filter has were at its last update (a silent producer: its age grows).
-EkfInnovation = namedview("EkfInnovation", [
-    "scan_nis", "scan_dof", "gnss_nis", "nhc_nis", "scan_accepted", "scan_gated", "gnss_accepted", "gnss_gated",
-    "scan_resets", "imu_age_s", "scan_age_s"])
+EkfInnovation = namedview(
+    "EkfInnovation",
+    [
+        "scan_nis",
+        "scan_dof",
+        "gnss_nis",
+        "nhc_nis",
+        "scan_accepted",
+        "scan_gated",
+        "gnss_accepted",
+        "gnss_gated",
+        "scan_resets",
+        "imu_age_s",
+        "scan_age_s",
+    ],
+)
 # The IMU is silent (its sample held) once the newest sample is this many sample periods old.
 IMU_SILENT_PERIODS = 3.0
 
@@ -146,8 +168,17 @@ class Ekf(LeafSystem):
     ``pose`` [x, y, z, roll, pitch, yaw], ``state`` (16 nominal), ``covariance`` (225),
     ``innovation`` (``EkfInnovation``)."""
 
-    def __init__(self, config: EkfConfig, imu_grade: str, imu_rate_hz: float, X_WB0: RigidTransform,
-                 v_W0, imu_noise_scale: float = 1.0, nonholonomic_point_B=(0.0, 0.0, 0.0), name: str = "ekf"):
+    def __init__(
+        self,
+        config: EkfConfig,
+        imu_grade: str,
+        imu_rate_hz: float,
+        X_WB0: RigidTransform,
+        v_W0,
+        imu_noise_scale: float = 1.0,
+        nonholonomic_point_B=(0.0, 0.0, 0.0),
+        name: str = "ekf",
+    ):
         super().__init__()
         self.set_name(name)
         self._config = config
@@ -156,28 +187,8 @@ class Ekf(LeafSystem):
         # body origin slips sideways in a turn by the sideslip angle).
         self._r_nhc = np.asarray(nonholonomic_point_B, float)
         spec = IMU_GRADES[imu_grade]
-        k = config.process_noise_scale * max(imu_noise_scale, 1e-3)
-        dt = self._dt
-        self._Q = np.diag(np.concatenate([np.zeros(3), np.full(3, (k * spec.accel_noise_density) ** 2 * dt),
-                                          np.full(3, (k * spec.gyro_noise_density) ** 2 * dt),
-                                          np.full(3, (k * spec.accel_bias_random_walk) ** 2 * dt),
-                                          np.full(3, (k * spec.gyro_bias_random_walk) ** 2 * dt)]))
-        # A floor on attitude and velocity noise keeps an ideal IMU's filter from locking up.
-        self._Q[3:9, 3:9] += np.eye(6) * 1e-12
-        x0 = np.zeros(L.size)
-        x0[L.p] = X_WB0.translation()
-        x0[L.v] = np.asarray(v_W0, float)
-        x0[L.q] = X_WB0.rotation().ToQuaternion().wxyz()
-        c = config
-        tilt, yaw = math.radians(c.initial_tilt_sigma_deg), math.radians(c.initial_yaw_sigma_deg)
-        P0 = np.diag(np.concatenate([[c.initial_position_sigma_m ** 2] * 2 + [0.05 ** 2],
-                                     [c.initial_velocity_sigma_mps ** 2] * 3, [tilt ** 2, tilt ** 2, yaw ** 2],
-                                     [max(spec.accel_bias_sigma, 1e-4) ** 2] * 3,
-                                     [max(spec.gyro_bias_sigma, 1e-6) ** 2] * 3]))
-        x0[L.P] = P0.ravel()
-        x0[L.hist] = np.tile(np.concatenate([[-1.0], x0[L.p], x0[L.q]]), _HIST)
-        x0[L.last_scan] = x0[L.last_gnss] = x0[L.last_imu] = -1.0
-        x0[L.last_nhc] = -np.inf
+        self._Q = _process_noise(spec, config.process_noise_scale * max(imu_noise_scale, 1e-3), self._dt)
+        x0 = _initial_state(config, spec, X_WB0, v_W0)
         self._imu = self.DeclareVectorInputPort("imu", 7)
         self._scan = self.DeclareVectorInputPort("scan_pose", 8)
         self._scan_cov = self.DeclareVectorInputPort("scan_covariance", 36)
@@ -186,19 +197,32 @@ class Ekf(LeafSystem):
         self.DeclarePeriodicDiscreteUpdateEvent(self._dt, 0.0, self._update)
         self.DeclareForcedDiscreteUpdateEvent(self._update)
         deps = {self.xd_ticket()}
-        self.DeclareVectorOutputPort("ego_state", 6, self._calc_ego, prerequisites_of_calc=deps | {self.input_port_ticket(self._imu.get_index())})
+        self.DeclareVectorOutputPort(
+            "ego_state", 6, self._calc_ego, prerequisites_of_calc=deps | {self.input_port_ticket(self._imu.get_index())}
+        )
         self.DeclareVectorOutputPort("pose", 6, self._calc_pose, prerequisites_of_calc=deps)
-        self.DeclareVectorOutputPort("state", 16, lambda ctx, o: o.SetFromVector(ctx.get_discrete_state(self._xd).value()[:16]),
-                                     prerequisites_of_calc=deps)
-        self.DeclareVectorOutputPort("covariance", 225, lambda ctx, o: o.SetFromVector(ctx.get_discrete_state(self._xd).value()[L.P]),
-                                     prerequisites_of_calc=deps)
-        self.DeclareVectorOutputPort("innovation", len(EkfInnovation.get_fields()), self._calc_innovation, prerequisites_of_calc=deps)
+        self.DeclareVectorOutputPort(
+            "state",
+            16,
+            lambda ctx, o: o.SetFromVector(ctx.get_discrete_state(self._xd).value()[:16]),
+            prerequisites_of_calc=deps,
+        )
+        self.DeclareVectorOutputPort(
+            "covariance",
+            225,
+            lambda ctx, o: o.SetFromVector(ctx.get_discrete_state(self._xd).value()[L.P]),
+            prerequisites_of_calc=deps,
+        )
+        self.DeclareVectorOutputPort(
+            "innovation", len(EkfInnovation.get_fields()), self._calc_innovation, prerequisites_of_calc=deps
+        )
 
     # -- helpers -----------------------------------------------------------------------------------
 
     @staticmethod
     def rotation(x) -> np.ndarray:
         from pydrake.common.eigen_geometry import Quaternion
+
         q = x[L.q]
         return RotationMatrix(Quaternion(q / np.linalg.norm(q))).matrix()
 
@@ -229,6 +253,7 @@ class Ekf(LeafSystem):
             return x[L.p], self.rotation(x)
         i = int(np.argmin(np.where(valid, np.abs(h[:, 0] - t), np.inf)))
         from pydrake.common.eigen_geometry import Quaternion
+
         q = h[i, 4:8]
         return h[i, 1:4], RotationMatrix(Quaternion(q / np.linalg.norm(q))).matrix()
 
@@ -269,8 +294,8 @@ class Ekf(LeafSystem):
         Q = self._Q * (dt / self._dt)
         if silent:
             Q = Q.copy()
-            Q[3:6, 3:6] += np.eye(3) * cfg.silent_imu_accel_sigma_mps2 ** 2 * dt
-            Q[6:9, 6:9] += np.eye(3) * cfg.silent_imu_gyro_sigma_radps ** 2 * dt
+            Q[3:6, 3:6] += np.eye(3) * cfg.silent_imu_accel_sigma_mps2**2 * dt
+            Q[6:9, 6:9] += np.eye(3) * cfg.silent_imu_gyro_sigma_radps**2 * dt
         x[L.last_imu] = imu[6]
         x[L.time] = t
         return x, Phi @ P @ Phi.T + Q
@@ -312,13 +337,13 @@ class Ekf(LeafSystem):
             v_B = Rn.T @ x[L.v]
             w_B = imu[3:6] - x[L.bg] if imu[6] >= 0 else np.zeros(3)
             r = self._r_nhc
-            v_pt = v_B + np.cross(w_B, r)            # velocity of the no-slip point, body frame
+            v_pt = v_B + np.cross(w_B, r)  # velocity of the no-slip point, body frame
             C = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
             Hn = np.zeros((2, 15))
             Hn[:, 3:6] = C @ Rn.T
             Hn[:, 6:9] = C @ skew(v_B)
-            Hn[:, 12:15] = C @ skew(r)               # d(w x r)/d(db_g), with w = w_m - b_g
-            Rn_ = np.eye(2) * cfg.nonholonomic_sigma_mps ** 2
+            Hn[:, 12:15] = C @ skew(r)  # d(w x r)/d(db_g), with w = w_m - b_g
+            Rn_ = np.eye(2) * cfg.nonholonomic_sigma_mps**2
             x, P, nis, _ = self._correct(x, P, -C @ v_pt, Hn, Rn_, 2)
             x[L.nis.start + 3] = nis
         x[L.P] = P.ravel()
@@ -340,7 +365,7 @@ class Ekf(LeafSystem):
             Rw = self.rotation(x)
             H = np.zeros((4, 15))
             H[0:3, 0:3] = np.eye(3)
-            H[3, 6:9] = Rw[2, :]          # world-z component of the body-frame angle error
+            H[3, 6:9] = Rw[2, :]  # world-z component of the body-frame angle error
             yaw_err = (R_at @ r_th)[2]
             r = np.concatenate([r_p, [yaw_err]])
             Rm = np.zeros((4, 4))
@@ -371,7 +396,7 @@ class Ekf(LeafSystem):
         P[np.arange(15), np.arange(15)] = keep
         P[0:3, 0:3] = cov[0:3, 0:3]
         P[6:9, 6:9] = cov[3:6, 3:6]
-        P[3:6, 3:6] += np.eye(3) * self._config.initial_velocity_sigma_mps ** 2
+        P[3:6, 3:6] += np.eye(3) * self._config.initial_velocity_sigma_mps**2
         x[L.reject_run] = 0
         x[L.resets] += 1
         return x, P
@@ -392,5 +417,50 @@ class Ekf(LeafSystem):
     def _calc_innovation(self, context, output):
         x = context.get_discrete_state(self._xd).get_value()
         now = x[L.time]
-        output.SetFromVector(np.concatenate([x[L.nis], x[L.counts], [x[L.resets], now - x[L.last_imu],
-                                                                   now - x[L.last_scan]]]))
+        output.SetFromVector(
+            np.concatenate([x[L.nis], x[L.counts], [x[L.resets], now - x[L.last_imu], now - x[L.last_scan]]])
+        )
+
+
+def _process_noise(spec, k: float, dt: float) -> np.ndarray:
+    """Q per IMU step from the grade's noise densities and bias random walks (scaled by k)."""
+    Q = np.diag(
+        np.concatenate(
+            [
+                np.zeros(3),
+                np.full(3, (k * spec.accel_noise_density) ** 2 * dt),
+                np.full(3, (k * spec.gyro_noise_density) ** 2 * dt),
+                np.full(3, (k * spec.accel_bias_random_walk) ** 2 * dt),
+                np.full(3, (k * spec.gyro_bias_random_walk) ** 2 * dt),
+            ]
+        )
+    )
+    # A floor on attitude and velocity noise keeps an ideal IMU's filter from locking up.
+    Q[3:9, 3:9] += np.eye(6) * 1e-12
+    return Q
+
+
+def _initial_state(c: "EkfConfig", spec, X_WB0: RigidTransform, v_W0) -> np.ndarray:
+    """The discrete state at the start: the initial pose and velocity, P0 from the config's
+    initial sigmas and the grade's bias sigmas, an empty pose history."""
+    x0 = np.zeros(L.size)
+    x0[L.p] = X_WB0.translation()
+    x0[L.v] = np.asarray(v_W0, float)
+    x0[L.q] = X_WB0.rotation().ToQuaternion().wxyz()
+    tilt, yaw = math.radians(c.initial_tilt_sigma_deg), math.radians(c.initial_yaw_sigma_deg)
+    P0 = np.diag(
+        np.concatenate(
+            [
+                [c.initial_position_sigma_m**2] * 2 + [0.05**2],
+                [c.initial_velocity_sigma_mps**2] * 3,
+                [tilt**2, tilt**2, yaw**2],
+                [max(spec.accel_bias_sigma, 1e-4) ** 2] * 3,
+                [max(spec.gyro_bias_sigma, 1e-6) ** 2] * 3,
+            ]
+        )
+    )
+    x0[L.P] = P0.ravel()
+    x0[L.hist] = np.tile(np.concatenate([[-1.0], x0[L.p], x0[L.q]]), _HIST)
+    x0[L.last_scan] = x0[L.last_gnss] = x0[L.last_imu] = -1.0
+    x0[L.last_nhc] = -np.inf
+    return x0

@@ -19,16 +19,16 @@ import time
 
 import numpy as np
 import open3d as o3d
-from scipy.spatial import cKDTree
 from pydrake.common.containers import namedview
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.systems.framework import LeafSystem
+from scipy.spatial import cKDTree
 
+from lbdrake.errors import ScenarioError
 from lbdrake.geometry.open3d_threads import one_thread
 from lbdrake.mapping.prior_map import PriorMap
 from lbdrake.messages import LidarScan
-from lbdrake.errors import ScenarioError
 
 reg = o3d.pipelines.registration
 # ndt_icp: NDT from the guess, then point-to-plane ICP from NDT's result (coarse to fine).
@@ -40,10 +40,10 @@ class ScanMatcherConfig:
     # ndt_icp (default): NDT, then point-to-plane ICP; plain "ndt" is Open3D's NDT alone, which
     # leaves several centimetres of error in the car park (README, localization).
     method: str = "ndt_icp"
-    voxel_size_m: float = 0.4               # scan downsampling
+    voxel_size_m: float = 0.4  # scan downsampling
     # NDT cell sizes, coarse to fine (multi-resolution NDT, Magnusson 2009).
     ndt_resolutions_m: list[float] = dc.field(default_factory=lambda: [1.0])
-    max_correspondence_m: float = 1.0       # ICP family
+    max_correspondence_m: float = 1.0  # ICP family
     # The ICP family finishes with a pass at this tighter correspondence distance.
     refine_correspondence_m: float = 0.3
     max_iterations: int = 30
@@ -52,9 +52,9 @@ class ScanMatcherConfig:
     # EKF's guess is then within millimetres, well inside ICP's basin. After a rejection, a
     # dropout or at the start, NDT runs. 0: NDT on every scan.
     track_within_s: float = 0.25
-    map_voxel_m: float = 0.4                # the map as registration target
-    crop_radius_m: float = 30.0             # map cropped around the guess (re-cropped after
-                                            # the guess moved a quarter of it)
+    map_voxel_m: float = 0.4  # the map as registration target
+    crop_radius_m: float = 30.0  # map cropped around the guess (re-cropped after
+    # the guess moved a quarter of it)
     # Gates against the prediction for gross failures; finer consistency is the EKF's
     # Mahalanobis gate, which knows how uncertain the prediction is.
     max_translation_jump_m: float = 2.0
@@ -68,8 +68,9 @@ class ScanMatcherConfig:
 
     def validate(self, prefix: str) -> None:
         if self.method not in MATCHERS:
-            raise ScenarioError(f"field '{prefix}.method': unknown matcher '{self.method}' "
-                                f"(one of {', '.join(MATCHERS)})")
+            raise ScenarioError(
+                f"field '{prefix}.method': unknown matcher '{self.method}' (one of {', '.join(MATCHERS)})"
+            )
         if not self.ndt_resolutions_m or any(not (math.isfinite(r) and r > 0) for r in self.ndt_resolutions_m):
             raise ScenarioError(f"field '{prefix}.ndt_resolutions_m': needs cell sizes > 0")
         for f in dc.fields(self):
@@ -86,8 +87,8 @@ class ScanMatcherConfig:
 @dc.dataclass(frozen=True)
 class MatchResult:
     X_WB: RigidTransform
-    covariance: np.ndarray      # 6 x 6, order [x, y, z, roll, pitch, yaw] (world translation,
-                                # body-frame rotation error)
+    covariance: np.ndarray  # 6 x 6, order [x, y, z, roll, pitch, yaw] (world translation,
+    # body-frame rotation error)
     fitness: float
     rmse: float
     converged: bool
@@ -115,8 +116,8 @@ class MapIndex:
         self.cloud.normals = o3d.utility.Vector3dVector(nrm)
         self._xy = pts[:, :2]
 
-        self._cached = None      # (centre, radius, cloud)
-        self._search = None      # (cloud, its k-d tree)
+        self._cached: tuple | None = None  # (centre, radius, cloud)
+        self._search: tuple | None = None  # (cloud, its k-d tree)
 
     def crop(self, center_xy, radius: float) -> o3d.geometry.PointCloud:
         c = np.asarray(center_xy, float)[:2]
@@ -145,8 +146,14 @@ class MapIndex:
         ok = np.flatnonzero(np.isfinite(d))
         return np.column_stack([ok, j[ok]]).astype(np.int64)
 
-    def point_to_plane_icp(self, cloud: o3d.geometry.PointCloud, points: np.ndarray, T0: np.ndarray,
-                           max_distance: float, max_iterations: int):
+    def point_to_plane_icp(
+        self,
+        cloud: o3d.geometry.PointCloud,
+        points: np.ndarray,
+        T0: np.ndarray,
+        max_distance: float,
+        max_iterations: int,
+    ):
         """Open3D's point-to-plane ``registration_icp`` on this crop's k-d tree: the same
         Gauss-Newton step per iteration (correspondences within ``max_distance``, the linearised
         point-to-plane least squares, the update applied on the left) and the same stop (relative
@@ -161,11 +168,12 @@ class MapIndex:
                 return T, 0.0, 0.0, corr
             p, q, n = p[corr[:, 0]], q_all[corr[:, 1]], n_all[corr[:, 1]]
             fitness, rmse = len(corr) / len(points), float(np.sqrt(np.mean(np.sum((p - q) ** 2, axis=1))))
-            if i == max_iterations or (prev is not None and abs(prev[0] - fitness) < 1e-6
-                                       and abs(prev[1] - rmse) < 1e-6):
+            if i == max_iterations or (
+                prev is not None and abs(prev[0] - fitness) < 1e-6 and abs(prev[1] - rmse) < 1e-6
+            ):
                 return T, fitness, rmse, corr
             prev = (fitness, rmse)
-            J = np.concatenate([np.cross(p, n), n], axis=1)              # [rotation, translation]
+            J = np.concatenate([np.cross(p, n), n], axis=1)  # [rotation, translation]
             x = np.linalg.lstsq(J.T @ J, -J.T @ np.einsum("ij,ij->i", p - q, n), rcond=None)[0]
             step = np.eye(4)
             step[:3, :3] = RollPitchYaw(x[:3]).ToRotationMatrix().matrix()
@@ -174,8 +182,14 @@ class MapIndex:
         return T, fitness, rmse, corr
 
 
-def register(points_B: np.ndarray, map_index: MapIndex, X_WB_guess: RigidTransform,
-             config: ScanMatcherConfig, method: str | None = None, tracking: bool = False) -> MatchResult:
+def register(
+    points_B: np.ndarray,
+    map_index: MapIndex,
+    X_WB_guess: RigidTransform,
+    config: ScanMatcherConfig,
+    method: str | None = None,
+    tracking: bool = False,
+) -> MatchResult:
     """Registers body-frame scan points against the map from a guess; gates the result.
     ``tracking``: the guess comes from a recent match, so ndt_icp starts at its ICP stage."""
     with one_thread():
@@ -190,8 +204,9 @@ def _register(points_B, map_index, X_WB_guess, config, method, tracking=False) -
     tgt = map_index.crop(X_WB_guess.translation(), config.crop_radius_m)
     init = X_WB_guess.GetAsMatrix4()
     if len(src.points) < 20 or len(tgt.points) < 20:
-        return MatchResult(X_WB_guess, np.eye(6) * 1e6, 0.0, math.inf, False, True, "too few points",
-                           1e3 * (time.perf_counter() - t0))
+        return MatchResult(
+            X_WB_guess, np.eye(6) * 1e6, 0.0, math.inf, False, True, "too few points", 1e3 * (time.perf_counter() - t0)
+        )
     crit = reg.ICPConvergenceCriteria(max_iteration=config.max_iterations)
     try:
         tracked = _track(src, tgt, map_index, init, config) if tracking and method == "ndt_icp" else None
@@ -199,8 +214,16 @@ def _register(points_B, map_index, X_WB_guess, config, method, tracking=False) -
     except RuntimeError as e:
         # Open3D raises for a map crop it cannot register against (NDT: "No target NDT voxels"
         # when the map near the guess is too sparse for a cell): a rejected scan, counted, not a crash.
-        return MatchResult(X_WB_guess, np.eye(6) * 1e6, 0.0, math.inf, False, True,
-                           f"registration failed: {_open3d_message(e)}", 1e3 * (time.perf_counter() - t0))
+        return MatchResult(
+            X_WB_guess,
+            np.eye(6) * 1e6,
+            0.0,
+            math.inf,
+            False,
+            True,
+            f"registration failed: {_open3d_message(e)}",
+            1e3 * (time.perf_counter() - t0),
+        )
     T = np.asarray(result.transformation)
     compute_ms = 1e3 * (time.perf_counter() - t0)
     X = RigidTransform(T)
@@ -224,8 +247,9 @@ def _register(points_B, map_index, X_WB_guess, config, method, tracking=False) -
 
 def _plane_icp(map_index, src, tgt, init, max_distance, config):
     """Point-to-plane ICP on the crop's kept k-d tree, as an Open3D RegistrationResult."""
-    T, fitness, rmse, corr = map_index.point_to_plane_icp(tgt, np.asarray(src.points), init, max_distance,
-                                                          config.max_iterations)
+    T, fitness, rmse, corr = map_index.point_to_plane_icp(
+        tgt, np.asarray(src.points), init, max_distance, config.max_iterations
+    )
     result = reg.RegistrationResult()
     result.transformation, result.fitness, result.inlier_rmse = T, fitness, rmse
     result.correspondence_set = o3d.utility.Vector2iVector(corr.astype(np.int32))
@@ -250,11 +274,13 @@ def _coarse_to_fine(src, tgt, map_index, init, config, crit, method):
     if method in ("ndt_icp", "icp_plane"):
         result = _plane_icp(map_index, src, tgt, init, config.max_correspondence_m, config)
     elif method == "icp":
-        result = reg.registration_icp(src, tgt, config.max_correspondence_m, init,
-                                      reg.TransformationEstimationPointToPoint(), crit)
+        result = reg.registration_icp(
+            src, tgt, config.max_correspondence_m, init, reg.TransformationEstimationPointToPoint(), crit
+        )
     elif method == "gicp":
-        result = reg.registration_generalized_icp(src, tgt, config.max_correspondence_m, init,
-                                                  reg.TransformationEstimationForGeneralizedICP(), crit)
+        result = reg.registration_generalized_icp(
+            src, tgt, config.max_correspondence_m, init, reg.TransformationEstimationForGeneralizedICP(), crit
+        )
     elif method != "ndt":
         raise ValueError(f"unknown matcher '{method}'")
     # Fitness (fraction of scan points with a map point within max_correspondence_m) is judged
@@ -262,12 +288,17 @@ def _coarse_to_fine(src, tgt, map_index, init, config, crit, method):
     fitness = float(result.fitness)
     main_corr = np.asarray(result.correspondence_set)
     if method in ("ndt_icp", "icp_plane"):
-        fine = _plane_icp(map_index, src, tgt, np.asarray(result.transformation), config.refine_correspondence_m, config)
+        fine = _plane_icp(
+            map_index, src, tgt, np.asarray(result.transformation), config.refine_correspondence_m, config
+        )
     elif method != "ndt":
-        est = {"icp": reg.TransformationEstimationPointToPoint(),
-               "gicp": reg.TransformationEstimationForGeneralizedICP()}[method]
+        est = {
+            "icp": reg.TransformationEstimationPointToPoint(),
+            "gicp": reg.TransformationEstimationForGeneralizedICP(),
+        }[method]
         fine = (reg.registration_generalized_icp if method == "gicp" else reg.registration_icp)(
-            src, tgt, config.refine_correspondence_m, np.asarray(result.transformation), est, crit)
+            src, tgt, config.refine_correspondence_m, np.asarray(result.transformation), est, crit
+        )
     if method != "ndt" and fine.fitness > 0:
         result = fine
     return result, fitness, main_corr
@@ -307,10 +338,10 @@ def _covariance(src, tgt, T, rmse, config, corr=None) -> np.ndarray:
     p = np.asarray(src.points)[corr[:, 0]] @ T[:3, :3].T + T[:3, 3]
     q = np.asarray(tgt.points)[corr[:, 1]]
     n = np.asarray(tgt.normals)[corr[:, 1]]
-    J = np.concatenate([np.cross(p, n), n], axis=1)                  # (N, 6): [rotation, translation]
+    J = np.concatenate([np.cross(p, n), n], axis=1)  # (N, 6): [rotation, translation]
     info = J.T @ J
     resid = np.einsum("ij,ij->i", p - q, n)
-    sigma2 = max(float(np.sqrt(np.mean(resid ** 2))), config.min_sigma_m) ** 2 * config.covariance_scale
+    sigma2 = max(float(np.sqrt(np.mean(resid**2))), config.min_sigma_m) ** 2 * config.covariance_scale
     cov_rt = sigma2 * np.linalg.pinv(info + 1e-9 * np.eye(6), rcond=1e-12)
     P = np.zeros((6, 6))
     P[:3, :3], P[3:, 3:] = cov_rt[3:, 3:], cov_rt[:3, :3]
@@ -329,8 +360,9 @@ def _covariance(src, tgt, T, rmse, config, corr=None) -> np.ndarray:
 
 # The ``diagnostics`` output: the last registration's fitness, inlier RMSE (m, -1 when none),
 # compute time (ms), whether it converged (0/1), and the running counts of accepted and rejected scans.
-MatcherDiagnostics = namedview("MatcherDiagnostics", [
-    "fitness", "rmse_m", "compute_ms", "converged", "accepted_count", "rejected_count"])
+MatcherDiagnostics = namedview(
+    "MatcherDiagnostics", ["fitness", "rmse_m", "compute_ms", "converged", "accepted_count", "rejected_count"]
+)
 
 
 class ScanMatcher(LeafSystem):
@@ -339,8 +371,15 @@ class ScanMatcher(LeafSystem):
     (body pose at the scan end; stamp -1 before the first), ``covariance`` (36, row major) and
     ``diagnostics`` (``MatcherDiagnostics``)."""
 
-    def __init__(self, config: ScanMatcherConfig, prior: PriorMap, X_BS: RigidTransform,
-                 period_s: float, offset_s: float, name: str = "scan_matcher"):
+    def __init__(
+        self,
+        config: ScanMatcherConfig,
+        prior: PriorMap,
+        X_BS: RigidTransform,
+        period_s: float,
+        offset_s: float,
+        name: str = "scan_matcher",
+    ):
         super().__init__()
         self.set_name(name)
         self._config = config
@@ -353,10 +392,12 @@ class ScanMatcher(LeafSystem):
         self._xd = self.DeclareDiscreteState(x0)
         self.DeclarePeriodicDiscreteUpdateEvent(period_s, offset_s, self._update)
         self.DeclareForcedDiscreteUpdateEvent(self._update)
-        get = lambda lo, hi: (lambda c, o: o.SetFromVector(c.get_discrete_state(self._xd).value()[lo:hi]))
+        get = lambda lo, hi: lambda c, o: o.SetFromVector(c.get_discrete_state(self._xd).value()[lo:hi])
         self.DeclareVectorOutputPort("measurement", 8, get(0, 8), prerequisites_of_calc={self.xd_ticket()})
         self.DeclareVectorOutputPort("covariance", 36, get(8, 44), prerequisites_of_calc={self.xd_ticket()})
-        self.DeclareVectorOutputPort("diagnostics", len(MatcherDiagnostics.get_fields()), get(44, 50), prerequisites_of_calc={self.xd_ticket()})
+        self.DeclareVectorOutputPort(
+            "diagnostics", len(MatcherDiagnostics.get_fields()), get(44, 50), prerequisites_of_calc={self.xd_ticket()}
+        )
 
     @property
     def map_index(self) -> MapIndex:
@@ -378,7 +419,13 @@ class ScanMatcher(LeafSystem):
         accepted_count, rejected_count = diag.accepted_count + (not r.rejected), diag.rejected_count + r.rejected
         x[:8] = [scan.stamp + scan.period_s, 0.0 if r.rejected else 1.0, *r.X_WB.translation(), *rpy]
         x[8:44] = r.covariance.ravel()
-        x[44:50] = [r.fitness, r.rmse if math.isfinite(r.rmse) else -1, r.compute_ms, float(r.converged),
-                    accepted_count, rejected_count]
+        x[44:50] = [
+            r.fitness,
+            r.rmse if math.isfinite(r.rmse) else -1,
+            r.compute_ms,
+            float(r.converged),
+            accepted_count,
+            rejected_count,
+        ]
         x[50] = scan.stamp
         discrete_state.get_mutable_vector(self._xd).SetFromVector(x)

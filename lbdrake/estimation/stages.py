@@ -12,8 +12,8 @@ from pydrake.systems.primitives import ConstantVectorSource
 
 from lbdrake.errors import ScenarioError
 from lbdrake.estimation.ekf import Ekf, EkfConfig
-from lbdrake.faults.injection import FaultInjector
 from lbdrake.estimation.scan_matcher import ScanMatcher, ScanMatcherConfig
+from lbdrake.faults.injection import FaultInjector
 from lbdrake.mapping.prior_map import PriorMap, PriorMapConfig, build_prior_map
 from lbdrake.perception.deskew import Deskew
 from lbdrake.sensors.gnss import Gnss, GnssConfig
@@ -43,7 +43,8 @@ class Localization:
 @dc.dataclass(frozen=True)
 class LocalizationConfigs:
     """The configs the localization stage reads (each block's own)."""
-    mode: str                      # one of LOCALIZATIONS
+
+    mode: str  # one of LOCALIZATIONS
     imu: ImuConfig
     gnss: GnssConfig
     prior_map: PriorMapConfig
@@ -55,21 +56,29 @@ class LocalizationConfigs:
 
 @dc.dataclass
 class LocalizationWiring:
-    ego_state: object              # the port the controller and perception read [x, y, yaw, vx, vy, yaw_rate]
-    truth_state: object            # the plant's state of the rover
-    deskew: Deskew | None          # the deskewed scan of the first lidar, when the EKF runs
+    ego_state: object  # the port the controller and perception read [x, y, yaw, vx, vy, yaw_rate]
+    truth_state: object  # the plant's state of the rover
+    deskew: Deskew | None  # the deskewed scan of the first lidar, when the EKF runs
     localization: Localization | None
 
 
-def add_localization(builder, world: World, cfg: LocalizationConfigs, lidar, seed: int, scan=None,
-                     faults: FaultInjector | None = None) -> LocalizationWiring:
+def add_localization(
+    builder, world: World, cfg: LocalizationConfigs, lidar, seed: int, scan=None, faults: FaultInjector | None = None
+) -> LocalizationWiring:
     """``scan``: the lidar's scan as it reaches its readers (default the lidar's own port);
     ``faults``: the scenario's IMU, GNSS and scan-matcher faults, put where those enter."""
     truth_state = world.plant.get_state_output_port(world.ego.instance)
     if cfg.mode == "ground_truth":
         return LocalizationWiring(truth_state, truth_state, None, None)
-    loc = _add_ekf_stack(builder, world, cfg, lidar, seed, scan if scan is not None else lidar.GetOutputPort("scan"),
-                         faults or FaultInjector())
+    loc = _add_ekf_stack(
+        builder,
+        world,
+        cfg,
+        lidar,
+        seed,
+        scan if scan is not None else lidar.GetOutputPort("scan"),
+        faults or FaultInjector(),
+    )
     ego_state = loc.ekf.GetOutputPort("ego_state") if cfg.mode == "ekf" else truth_state
     return LocalizationWiring(ego_state, truth_state, loc.deskew if cfg.mode == "ekf" else None, loc)
 
@@ -78,13 +87,16 @@ def check_map_covers_path(prior: PriorMap, path_points) -> None:
     lo, hi = prior.bounds
     for p in path_points:
         if not prior.covers(p, margin=1.0):
-            raise ScenarioError(f"field 'prior_map': the map ({lo[0]:.1f}..{hi[0]:.1f}, {lo[1]:.1f}.."
-                                f"{hi[1]:.1f} m) does not cover the rover's path point "
-                                f"[{p[0]:.1f}, {p[1]:.1f}]")
+            raise ScenarioError(
+                f"field 'prior_map': the map ({lo[0]:.1f}..{hi[0]:.1f}, {lo[1]:.1f}.."
+                f"{hi[1]:.1f} m) does not cover the rover's path point "
+                f"[{p[0]:.1f}, {p[1]:.1f}]"
+            )
 
 
-def _add_ekf_stack(builder, world: World, cfg: LocalizationConfigs, lidar, seed: int, scan,
-                   faults: FaultInjector) -> Localization:
+def _add_ekf_stack(
+    builder, world: World, cfg: LocalizationConfigs, lidar, seed: int, scan, faults: FaultInjector
+) -> Localization:
     plant, ego = world.plant, world.ego
     body_index = int(ego.body.index())
     prior = build_prior_map(world.inspector, world.static_poses, cfg.prior_map)
@@ -95,8 +107,10 @@ def _add_ekf_stack(builder, world: World, cfg: LocalizationConfigs, lidar, seed:
         gnss = builder.AddSystem(Gnss(cfg.gnss, body_index, seed=seed))
         builder.Connect(plant.get_body_poses_output_port(), gnss.GetInputPort("body_poses"))
     ekf = builder.AddSystem(_make_ekf(world, cfg))
-    builder.Connect(faults.imu_sample(builder, imu.GetOutputPort("measurement"), cfg.imu, imu_white_sigma(cfg.imu)),
-                    ekf.GetInputPort("imu"))
+    builder.Connect(
+        faults.imu_sample(builder, imu.GetOutputPort("measurement"), cfg.imu, imu_white_sigma(cfg.imu)),
+        ekf.GetInputPort("imu"),
+    )
     if gnss is not None:
         builder.Connect(faults.gnss_fix(builder, gnss.GetOutputPort("fix")), ekf.GetInputPort("gnss"))
     else:
@@ -108,8 +122,9 @@ def _add_ekf_stack(builder, world: World, cfg: LocalizationConfigs, lidar, seed:
     builder.Connect(ekf.GetOutputPort("ego_state"), deskew.GetInputPort("ego_state"))
     period = 1.0 / lidar.spec.rotation_rate_hz
     # Matched just after each revolution's last slice is in.
-    matcher = builder.AddSystem(ScanMatcher(cfg.scan_matcher, prior, lidar.X_BS, period,
-                                            offset_s=period / lidar.pattern.slices + 1e-3))
+    matcher = builder.AddSystem(
+        ScanMatcher(cfg.scan_matcher, prior, lidar.X_BS, period, offset_s=period / lidar.pattern.slices + 1e-3)
+    )
     builder.Connect(deskew.GetOutputPort("scan"), matcher.GetInputPort("scan"))
     builder.Connect(ekf.GetOutputPort("pose"), matcher.GetInputPort("guess"))
     builder.Connect(faults.scan_pose(builder, matcher.GetOutputPort("measurement")), ekf.GetInputPort("scan_pose"))
@@ -122,8 +137,11 @@ def _add_ekf_stack(builder, world: World, cfg: LocalizationConfigs, lidar, seed:
 def imu_white_sigma(imu: ImuConfig) -> np.ndarray:
     """The IMU's white-noise sigma per sample [accel (3), gyro (3)], as ``Imu`` draws it."""
     spec = imu.spec
-    return imu.noise_scale * np.array([spec.accel_noise_density] * 3 + [spec.gyro_noise_density] * 3) * math.sqrt(
-        imu.rate_hz)
+    return (
+        imu.noise_scale
+        * np.array([spec.accel_noise_density] * 3 + [spec.gyro_noise_density] * 3)
+        * math.sqrt(imu.rate_hz)
+    )
 
 
 def _make_ekf(world: World, cfg: LocalizationConfigs) -> Ekf:
@@ -133,5 +151,12 @@ def _make_ekf(world: World, cfg: LocalizationConfigs) -> Ekf:
     X_WB0 = RigidTransform(RotationMatrix.MakeZRotation(yaw), [x, y, 0.0])
     v0 = [ego.start_speed * math.cos(yaw), ego.start_speed * math.sin(yaw), 0.0]
     rear_axle_B = (-(cfg.wheelbase_m - cfg.cg_to_front_axle_m), 0.0, 0.0)
-    return Ekf(cfg.ekf, cfg.imu.grade, cfg.imu.rate_hz, X_WB0, v0, imu_noise_scale=cfg.imu.noise_scale,
-               nonholonomic_point_B=rear_axle_B)
+    return Ekf(
+        cfg.ekf,
+        cfg.imu.grade,
+        cfg.imu.rate_hz,
+        X_WB0,
+        v0,
+        imu_noise_scale=cfg.imu.noise_scale,
+        nonholonomic_point_B=rear_axle_B,
+    )

@@ -28,22 +28,45 @@ FAMILY_FILE = "scenario_family.yaml"
 LEAD_S = 0.3
 # Later agents arrive this much after the one before (s).
 FOLLOW_S = 1.5
-ROVER_HALF_LENGTH_M = 0.3          # models/rover.sdf: 0.6 m long, body origin at the centre
+ROVER_HALF_LENGTH_M = 0.3  # models/rover.sdf: 0.6 m long, body origin at the centre
 
 # Agent kinds: model, speed, half length along its path (models/*.sdf), dynamics.
-_RC_DYNAMICS = dict(wheelbase_m=0.3, cg_to_front_axle_m=0.15, max_accel_mps2=4.0, max_decel_mps2=4.0,
-                    dead_time_s=0.02, lag_time_constant_s=0.05)
+_RC_DYNAMICS = dict(
+    wheelbase_m=0.3,
+    cg_to_front_axle_m=0.15,
+    max_accel_mps2=4.0,
+    max_decel_mps2=4.0,
+    dead_time_s=0.02,
+    lag_time_constant_s=0.05,
+)
 AGENT_KINDS = {
-    "rc_car": dict(model="package://lbdrake/rc_car.sdf", speed_mps=2.975, half_length_m=0.225,
-                   dynamics=_RC_DYNAMICS),
-    "rc_car_foam": dict(model="package://lbdrake/rc_car.sdf", speed_mps=2.975, half_length_m=0.225,
-                        dynamics=_RC_DYNAMICS, foam_block=True),
-    "pedestrian": dict(model="package://lbdrake/pedestrian.sdf", speed_mps=1.4, half_length_m=0.15,
-                       dynamics=dict(wheelbase_m=0.3, cg_to_front_axle_m=0.15, max_accel_mps2=1.5,
-                                     max_decel_mps2=2.0)),
-    "small_car": dict(model="package://lbdrake/small_car.sdf", speed_mps=4.0, half_length_m=1.75,
-                      dynamics=dict(wheelbase_m=2.3, cg_to_front_axle_m=1.15, max_accel_mps2=2.5,
-                                    max_decel_mps2=6.0, dead_time_s=0.3, lag_time_constant_s=0.1)),
+    "rc_car": dict(model="package://lbdrake/rc_car.sdf", speed_mps=2.975, half_length_m=0.225, dynamics=_RC_DYNAMICS),
+    "rc_car_foam": dict(
+        model="package://lbdrake/rc_car.sdf",
+        speed_mps=2.975,
+        half_length_m=0.225,
+        dynamics=_RC_DYNAMICS,
+        foam_block=True,
+    ),
+    "pedestrian": dict(
+        model="package://lbdrake/pedestrian.sdf",
+        speed_mps=1.4,
+        half_length_m=0.15,
+        dynamics=dict(wheelbase_m=0.3, cg_to_front_axle_m=0.15, max_accel_mps2=1.5, max_decel_mps2=2.0),
+    ),
+    "small_car": dict(
+        model="package://lbdrake/small_car.sdf",
+        speed_mps=4.0,
+        half_length_m=1.75,
+        dynamics=dict(
+            wheelbase_m=2.3,
+            cg_to_front_axle_m=1.15,
+            max_accel_mps2=2.5,
+            max_decel_mps2=6.0,
+            dead_time_s=0.3,
+            lag_time_constant_s=0.1,
+        ),
+    ),
 }
 LIDARS = {
     "VLP-16": dict(preset="VLP-16"),
@@ -140,8 +163,13 @@ def case_scenario(case: FamilyCase) -> dict:
     for k, (kind_name, arm) in enumerate(zip(case.agents, _arms(case))):
         kind = AGENT_KINDS[kind_name]
         path = g.agent_paths[arm]
-        agent = dict(name=f"{kind_name}_{k + 1}" if len(case.agents) > 1 else kind_name, model=kind["model"],
-                     arm=arm, speed_mps=kind["speed_mps"], dynamics=dict(kind["dynamics"]))
+        agent = dict(
+            name=f"{kind_name}_{k + 1}" if len(case.agents) > 1 else kind_name,
+            model=kind["model"],
+            arm=arm,
+            speed_mps=kind["speed_mps"],
+            dynamics=dict(kind["dynamics"]),
+        )
         if arm == "opposite":
             # Traffic from the opposite arm keeps to its own lane (the one as far from the far
             # side as the hidden arm's is from the near side), not head-on into the first agent.
@@ -153,12 +181,17 @@ def case_scenario(case: FamilyCase) -> dict:
         if kind.get("foam_block"):
             agent["foam_block"] = True
         agents.append(agent)
-    return dict(world="junction", junction=case.junction(), policy=case.policy, perception_source="sensors",
-                localization="ekf", seed=1000 + CASES.index(case) if case in CASES else 1000,
-                ego=dict(start_s_m=rover_start, cruise_speed_mps=case.rover_speed_mps,
-                         lidars=[dict(LIDARS[case.lidar])]),
-                agents=agents,
-                simulation=dict(duration_s=10.0, end_when_junction_cleared=True))
+    return dict(
+        world="junction",
+        junction=case.junction(),
+        policy=case.policy,
+        perception_source="sensors",
+        localization="ekf",
+        seed=1000 + CASES.index(case) if case in CASES else 1000,
+        ego=dict(start_s_m=rover_start, cruise_speed_mps=case.rover_speed_mps, lidars=[dict(LIDARS[case.lidar])]),
+        agents=agents,
+        simulation=dict(duration_s=10.0, end_when_junction_cleared=True),
+    )
 
 
 def family_scenarios() -> dict:
@@ -166,9 +199,11 @@ def family_scenarios() -> dict:
 
 
 def family_yaml() -> str:
-    head = ("# The scenario family (lbdrake/evaluation/family.py writes this file; a test keeps them equal).\n"
-            "# Run one case: lbdrake run diagrams/scenario_family.yaml --scenario NAME\n"
-            "# Run all and check them against physics: lbdrake reproduce family\n")
+    head = (
+        "# The scenario family (lbdrake/evaluation/family.py writes this file; a test keeps them equal).\n"
+        "# Run one case: lbdrake run diagrams/scenario_family.yaml --scenario NAME\n"
+        "# Run all and check them against physics: lbdrake reproduce family\n"
+    )
     return head + yaml.safe_dump(family_scenarios(), sort_keys=False, default_flow_style=None, width=110)
 
 
@@ -199,10 +234,15 @@ def family_measure(result) -> dict:
         exits.append(float(ta[inside[-1]]) if inside else 0.0)
     last_exit = max(exits) if exits else 0.0
     cfg = built.scenario.controller
-    return dict(ghost_reactions=ghosts, reacting_samples=len(reacting), last_agent_exit_s=last_exit,
-                drive_to_clear_s=_drive_to_clear_s(result, last_exit),
-                # The run's own controller settings, for the checks (a user's family may change them).
-                safety_distance_m=cfg.safety_distance_m, resume_clear_s=cfg.resume_clear_s)
+    return dict(
+        ghost_reactions=ghosts,
+        reacting_samples=len(reacting),
+        last_agent_exit_s=last_exit,
+        drive_to_clear_s=_drive_to_clear_s(result, last_exit),
+        # The run's own controller settings, for the checks (a user's family may change them).
+        safety_distance_m=cfg.safety_distance_m,
+        resume_clear_s=cfg.resume_clear_s,
+    )
 
 
 def _drive_to_clear_s(result, t: float) -> float | None:
@@ -221,8 +261,9 @@ def _drive_to_clear_s(result, t: float) -> float | None:
     te, xe = result.series["ego_state"]
     k = min(int(np.searchsorted(te, t)), len(te) - 1)
     path = built.ego.path
-    need = (max(path.project(a.lane[0])[0] + JUNCTION_CLEAR_M for a in approaches)
-            - (path.project((xe[0, k], xe[1, k]))[0] - built.ego.rear_length))
+    need = max(path.project(a.lane[0])[0] + JUNCTION_CLEAR_M for a in approaches) - (
+        path.project((xe[0, k], xe[1, k]))[0] - built.ego.rear_length
+    )
     cfg, v = s.controller, float(math.hypot(xe[3, k], xe[4, k]))
     a_max = min(cfg.comfort_accel_mps2, s.ego.dynamics.max_accel_mps2)
     elapsed = response_time_s(s.ego.dynamics, cfg)
@@ -243,10 +284,20 @@ def family_trials(cases=None, file: str | None = None) -> list:
     file = file or str(DIAGRAMS_DIR / FAMILY_FILE)
     out = []
     for case in cases or CASES:
-        for stack, overrides in (("sensors", ()), ("oracle", ("perception_source: oracle",
-                                                             "localization: ground_truth"))):
-            out.append(Trial(key=f"{stack}/{case.name}", file=file, scenario=case.name, overrides=overrides,
-                             header=dict(case=case.name, stack=stack, policy=case.policy), measure=family_measure))
+        for stack, overrides in (
+            ("sensors", ()),
+            ("oracle", ("perception_source: oracle", "localization: ground_truth")),
+        ):
+            out.append(
+                Trial(
+                    key=f"{stack}/{case.name}",
+                    file=file,
+                    scenario=case.name,
+                    overrides=overrides,
+                    header=dict(case=case.name, stack=stack, policy=case.policy),
+                    measure=family_measure,
+                )
+            )
     return out
 
 
@@ -285,14 +336,23 @@ def check_case(case: FamilyCase, rec: dict, expectation: dict | None) -> list[st
     if not rec["collision"] and rec.get("junction_clear_s") is None:
         if rec["end_reason"] != "held by caution":
             problems.append(f"did not clear the junction (ended by {rec['end_reason']})")
-    elif rec.get("junction_clear_s") is not None and rec["junction_clear_s"] > rec["last_agent_exit_s"] + clear_allowed_s(rec):
-        problems.append(f"cleared {rec['junction_clear_s'] - rec['last_agent_exit_s']:.1f} s after the last agent left "
-                        f"(allowed {clear_allowed_s(rec):.1f} s)")
+    elif rec.get("junction_clear_s") is not None and rec["junction_clear_s"] > rec[
+        "last_agent_exit_s"
+    ] + clear_allowed_s(rec):
+        problems.append(
+            f"cleared {rec['junction_clear_s'] - rec['last_agent_exit_s']:.1f} s after the last agent left "
+            f"(allowed {clear_allowed_s(rec):.1f} s)"
+        )
     if rec.get("ghost_reactions"):
         problems.append(f"{rec['ghost_reactions']} control periods reacted to ghosts")
     stop_feasible = expectation is not None and any(e.stop_feasible for e in expectation.agents)
     gap = rec.get("min_gap_m")
-    if stop_feasible and not rec["collision"] and gap is not None and gap < rec.get("safety_distance_m", SAFETY_DISTANCE_M):
+    if (
+        stop_feasible
+        and not rec["collision"]
+        and gap is not None
+        and gap < rec.get("safety_distance_m", SAFETY_DISTANCE_M)
+    ):
         problems.append(f"min gap {gap:.2f} m < the controller's safety distance where stopping short was feasible")
     return problems
 
@@ -304,8 +364,13 @@ def run_family(out, cases=None, jobs: int = 2, progress=print) -> list[dict]:
     from lbdrake.evaluation.trials import InProcess, ProcessPool, run_into_folder
 
     executor = InProcess() if jobs <= 1 else ProcessPool(jobs)
-    return run_into_folder(family_trials(cases), Path(out), executor, progress,
-                           lambda done: f"{done.trial.key}: {done.record.get('error') or outcome_class(done.record)}")
+    return run_into_folder(
+        family_trials(cases),
+        Path(out),
+        executor,
+        progress,
+        lambda done: f"{done.trial.key}: {done.record.get('error') or outcome_class(done.record)}",
+    )
 
 
 def _summary(exp) -> str:
@@ -319,11 +384,21 @@ def _avoidable(exp) -> bool:
 def format_family(records: list[dict], expectations: dict) -> tuple[str, dict]:
     """The family table and its totals. ``expectations``: case name -> physics expectation."""
     by = {(r["stack"], r["case"]): r for r in records}
-    head = (f"{'case':<28} {'policy':<18} {'expected (physics)':<30} | {'sensors':<10} {'min gap':>7} "
-            f"{'clear s':>7} | {'oracle':<10} | checks")
+    head = (
+        f"{'case':<28} {'policy':<18} {'expected (physics)':<30} | {'sensors':<10} {'min gap':>7} "
+        f"{'clear s':>7} | {'oracle':<10} | checks"
+    )
     lines = [head, "-" * len(head)]
-    totals = dict(cases=0, passed=0, avoidable_collisions=0, permanent_stops=0, ghost_reactions=0,
-                  agree=0, compared=0, impossible=0)
+    totals = dict(
+        cases=0,
+        passed=0,
+        avoidable_collisions=0,
+        permanent_stops=0,
+        ghost_reactions=0,
+        agree=0,
+        compared=0,
+        impossible=0,
+    )
     for case in CASES:
         rec, ref = by.get(("sensors", case.name)), by.get(("oracle", case.name))
         if rec is None:
@@ -341,35 +416,52 @@ def format_family(records: list[dict], expectations: dict) -> tuple[str, dict]:
             totals["agree"] += outcome_class(ref) == outcome_class(rec)
         gap = rec.get("min_gap_m")
         clear = rec.get("junction_clear_s")
-        lines.append(f"{case.name:<28} {case.policy:<18} {_summary(exp):<30.30} | "
-                     f"{outcome_class(rec):<10} {'-' if gap is None else f'{gap:.2f}':>7} "
-                     f"{'-' if clear is None else f'{clear:.2f}':>7} | "
-                     f"{outcome_class(ref) if ref else '-':<10} | {'ok' if not problems else '; '.join(problems)}")
+        lines.append(
+            f"{case.name:<28} {case.policy:<18} {_summary(exp):<30.30} | "
+            f"{outcome_class(rec):<10} {'-' if gap is None else f'{gap:.2f}':>7} "
+            f"{'-' if clear is None else f'{clear:.2f}':>7} | "
+            f"{outcome_class(ref) if ref else '-':<10} | {'ok' if not problems else '; '.join(problems)}"
+        )
     lines.append("")
-    disagreements = [disagreement(case, by[("sensors", case.name)], by[("oracle", case.name)], expectations.get(case.name))
-                     for case in CASES if ("sensors", case.name) in by and ("oracle", case.name) in by
-                     and outcome_class(by[("sensors", case.name)]) != outcome_class(by[("oracle", case.name)])]
+    disagreements = [
+        disagreement(case, by[("sensors", case.name)], by[("oracle", case.name)], expectations.get(case.name))
+        for case in CASES
+        if ("sensors", case.name) in by
+        and ("oracle", case.name) in by
+        and outcome_class(by[("sensors", case.name)]) != outcome_class(by[("oracle", case.name)])
+    ]
     if disagreements:
         lines += ["Oracle/sensor disagreements:"] + [f"  {d}" for d in disagreements] + [""]
-    lines.append(f"{totals['passed']}/{totals['cases']} cases pass every check; avoidable collisions "
-                 f"{totals['avoidable_collisions']}; permanent stops {totals['permanent_stops']}; control periods "
-                 f"reacting to ghosts {totals['ghost_reactions']}; physically unavoidable cases {totals['impossible']}; "
-                 f"oracle/sensor outcome agreement {totals['agree']}/{totals['compared']}.")
+    lines.append(
+        f"{totals['passed']}/{totals['cases']} cases pass every check; avoidable collisions "
+        f"{totals['avoidable_collisions']}; permanent stops {totals['permanent_stops']}; control periods "
+        f"reacting to ghosts {totals['ghost_reactions']}; physically unavoidable cases {totals['impossible']}; "
+        f"oracle/sensor outcome agreement {totals['agree']}/{totals['compared']}."
+    )
     return "\n".join(lines), totals
 
 
 def disagreement(case: FamilyCase, rec: dict, ref: dict, exp) -> str:
     """One line: how the sensor stack and the oracle reference came apart in a case, and why --
     when each first had the agent, and when each braked."""
+
     def at(v):
         return "never" if v is None else f"{v:.2f} s"
 
-    first = lambda r: min([v for v in (r.get("onboard_found_s"), r.get("pole_camera_found_s"),
-                                        r.get("threat_first_observable_s")) if v is not None], default=None)
-    why = ("physically unavoidable: the outcome turns on the timing, " if not _avoidable(exp) else "")
-    return (f"{case.name}: sensors {outcome_class(rec)}, oracle {outcome_class(ref)} -- {why}first had the agent: "
-            f"sensors {at(first(rec))}, oracle {at(first(ref))}; braked: sensors {at(rec.get('brake_onset_s'))} "
-            f"({rec.get('brake_cause') or '-'}), oracle {at(ref.get('brake_onset_s'))} ({ref.get('brake_cause') or '-'})")
+    first = lambda r: min(
+        [
+            v
+            for v in (r.get("onboard_found_s"), r.get("pole_camera_found_s"), r.get("threat_first_observable_s"))
+            if v is not None
+        ],
+        default=None,
+    )
+    why = "physically unavoidable: the outcome turns on the timing, " if not _avoidable(exp) else ""
+    return (
+        f"{case.name}: sensors {outcome_class(rec)}, oracle {outcome_class(ref)} -- {why}first had the agent: "
+        f"sensors {at(first(rec))}, oracle {at(first(ref))}; braked: sensors {at(rec.get('brake_onset_s'))} "
+        f"({rec.get('brake_cause') or '-'}), oracle {at(ref.get('brake_onset_s'))} ({ref.get('brake_cause') or '-'})"
+    )
 
 
 def expectations(cases=None) -> dict:

@@ -46,7 +46,7 @@ AFTER_S = 0.5
 GARAGE_DURATION_S = 40.0
 GARAGE_STARTS_S = (15.0, 25.0, 35.0)
 # And one long lidar blackout, for the INS-only drift per second of blackout.
-GARAGE_LONG_BLACKOUT = (20.0, 10.0)          # start, length (s)
+GARAGE_LONG_BLACKOUT = (20.0, 10.0)  # start, length (s)
 # A consumer MEMS IMU after a shock (lbdrake/faults/timeline.py's bounds are 20x this).
 BIAS_STEP = [0.5, 0.0, 0.0, 0.0, 0.0, 0.05]
 
@@ -56,7 +56,7 @@ class MatrixFault:
     label: str
     target: str
     kind: str
-    extra: tuple = ()              # (("bias", [...]),) and the like
+    extra: tuple = ()  # (("bias", [...]),) and the like
 
     def yaml(self, start_s: float, length_s: float) -> str:
         fields = dict(target=self.target, kind=self.kind, start_s=round(start_s, 3), end_s=round(start_s + length_s, 3))
@@ -88,11 +88,15 @@ CONNECTED_ONLY = ("pole_camera", "v2i")
 # Which perception channels (feasibility.py's names) a fault's target withholds: the stereo
 # points reach the detector with the lidar's scans (lidar_stereo_fusion.py), so a silent lidar
 # silences both.
-WITHHELD_CHANNELS = {"lidar": ("lidar", "stereo"), "stereo": ("stereo",), "pole_camera": ("pole_camera",),
-                     "v2i": ("pole_camera",)}
+WITHHELD_CHANNELS = {
+    "lidar": ("lidar", "stereo"),
+    "stereo": ("stereo",),
+    "pole_camera": ("pole_camera",),
+    "v2i": ("pole_camera",),
+}
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def start_times(file: Path | None = None) -> dict[str, float]:
     """``before``, ``at`` and ``after`` on condition 3, from the connected stack's physics
     (computed once per file and process; do not change the returned dict)."""
@@ -118,10 +122,13 @@ def matrix_measure(result) -> dict:
     if b <= a:
         return {}
     ia, ib = int(np.searchsorted(t, a)), min(int(np.searchsorted(t, b)), len(t) - 1)
-    after = horizontal[ib:min(len(t), ib + int(round(2.0 / max(t[1] - t[0], 1e-9))))]
-    return dict(error_at_start_m=float(horizontal[ia]), error_at_end_m=float(horizontal[ib]),
-                error_peak_2s_after_m=float(after.max()) if len(after) else None,
-                drift_mps=float((horizontal[ib] - horizontal[ia]) / (b - a)))
+    after = horizontal[ib : min(len(t), ib + int(round(2.0 / max(t[1] - t[0], 1e-9))))]
+    return dict(
+        error_at_start_m=float(horizontal[ia]),
+        error_at_end_m=float(horizontal[ib]),
+        error_peak_2s_after_m=float(after.max()) if len(after) else None,
+        drift_mps=float((horizontal[ib] - horizontal[ia]) / (b - a)),
+    )
 
 
 def matrix_trials(file_dir: Path | None = None) -> list:
@@ -133,43 +140,75 @@ def matrix_trials(file_dir: Path | None = None) -> list:
     through = "simulation.end_when_junction_cleared: true"
     out = []
     for policy in POLICIES:
-        out.append(Trial(key=f"blind_corner/{policy}/no_fault", file=str(d / BLIND_CORNER), scenario=CONDITION,
-                         overrides=(f"policy: {policy}", through),
-                         header=dict(site="blind_corner", policy=policy, fault="no fault", start="-"),
-                         measure=matrix_measure))
+        out.append(
+            Trial(
+                key=f"blind_corner/{policy}/no_fault",
+                file=str(d / BLIND_CORNER),
+                scenario=CONDITION,
+                overrides=(f"policy: {policy}", through),
+                header=dict(site="blind_corner", policy=policy, fault="no fault", start="-"),
+                measure=matrix_measure,
+            )
+        )
         for fault in BLIND_CORNER_FAULTS:
             if fault.target in CONNECTED_ONLY and not policy.startswith("connected"):
                 continue
             for when, t0 in starts.items():
-                out.append(Trial(key=f"blind_corner/{policy}/{fault.target}_{fault.kind}_{when}",
-                                 file=str(d / BLIND_CORNER), scenario=CONDITION,
-                                 overrides=(f"policy: {policy}", through, fault.yaml(t0, LENGTH_S)),
-                                 header=dict(site="blind_corner", policy=policy, fault=fault.label, start=when,
-                                             start_s=t0),
-                                 measure=matrix_measure))
+                out.append(
+                    Trial(
+                        key=f"blind_corner/{policy}/{fault.target}_{fault.kind}_{when}",
+                        file=str(d / BLIND_CORNER),
+                        scenario=CONDITION,
+                        overrides=(f"policy: {policy}", through, fault.yaml(t0, LENGTH_S)),
+                        header=dict(site="blind_corner", policy=policy, fault=fault.label, start=when, start_s=t0),
+                        measure=matrix_measure,
+                    )
+                )
     garage = (f"simulation.duration_s: {GARAGE_DURATION_S}",)
-    out.append(Trial(key="garage/no_fault", file=str(d / GARAGE), scenario=GARAGE_DRIVE, overrides=garage,
-                     header=dict(site="garage", policy="onboard", fault="no fault", start="-"), measure=matrix_measure))
+    out.append(
+        Trial(
+            key="garage/no_fault",
+            file=str(d / GARAGE),
+            scenario=GARAGE_DRIVE,
+            overrides=garage,
+            header=dict(site="garage", policy="onboard", fault="no fault", start="-"),
+            measure=matrix_measure,
+        )
+    )
     for fault in GARAGE_FAULTS:
         starts_g = GARAGE_STARTS_S if fault.target == "lidar" else (GARAGE_STARTS_S[1],)
         if fault.target == "gnss":
-            starts_g = (2.0,)             # outside, where GNSS works
+            starts_g = (2.0,)  # outside, where GNSS works
         for t0 in starts_g:
-            out.append(Trial(key=f"garage/{fault.target}_{fault.kind}_{t0:g}s", file=str(d / GARAGE),
-                             scenario=GARAGE_DRIVE, overrides=(*garage, fault.yaml(t0, LENGTH_S)),
-                             header=dict(site="garage", policy="onboard", fault=fault.label, start=f"{t0:g} s",
-                                         start_s=t0),
-                             measure=matrix_measure))
+            out.append(
+                Trial(
+                    key=f"garage/{fault.target}_{fault.kind}_{t0:g}s",
+                    file=str(d / GARAGE),
+                    scenario=GARAGE_DRIVE,
+                    overrides=(*garage, fault.yaml(t0, LENGTH_S)),
+                    header=dict(site="garage", policy="onboard", fault=fault.label, start=f"{t0:g} s", start_s=t0),
+                    measure=matrix_measure,
+                )
+            )
     t0, length = GARAGE_LONG_BLACKOUT
-    for grade in (None, "consumer"):          # the drive's tactical IMU, and a consumer MEMS one
+    for grade in (None, "consumer"):  # the drive's tactical IMU, and a consumer MEMS one
         imu = () if grade is None else (f"ego.imu.grade: {grade}",)
-        out.append(Trial(key=f"garage/lidar_blackout_{t0:g}s_for_{length:g}s" + (f"_{grade}_imu" if grade else ""),
-                         file=str(d / GARAGE), scenario=GARAGE_DRIVE,
-                         overrides=(*garage, *imu, GARAGE_FAULTS[0].yaml(t0, length)),
-                         header=dict(site="garage", policy="onboard",
-                                     fault=f"lidar blackout {length:g} s" + (f", {grade} IMU" if grade else ""),
-                                     start=f"{t0:g} s", start_s=t0),
-                         measure=matrix_measure))
+        out.append(
+            Trial(
+                key=f"garage/lidar_blackout_{t0:g}s_for_{length:g}s" + (f"_{grade}_imu" if grade else ""),
+                file=str(d / GARAGE),
+                scenario=GARAGE_DRIVE,
+                overrides=(*garage, *imu, GARAGE_FAULTS[0].yaml(t0, length)),
+                header=dict(
+                    site="garage",
+                    policy="onboard",
+                    fault=f"lidar blackout {length:g} s" + (f", {grade} IMU" if grade else ""),
+                    start=f"{t0:g} s",
+                    start_s=t0,
+                ),
+                measure=matrix_measure,
+            )
+        )
     return out
 
 
@@ -219,8 +258,9 @@ def run_matrix(out, jobs: int = 2, progress=print) -> tuple[list, list[dict]]:
     executor = InProcess() if jobs <= 1 else ProcessPool(jobs)
     # connected_cautious first: its rows carry the matrix's goal.
     order = sorted(trials, key=lambda t: t.header["policy"] != "connected_cautious")
-    records = run_into_folder(order, Path(out), executor, progress,
-                              lambda done: f"{done.trial.key}: {_verdict(done.record)}")
+    records = run_into_folder(
+        order, Path(out), executor, progress, lambda done: f"{done.trial.key}: {_verdict(done.record)}"
+    )
     by_key = {t.key: r for t, r in zip(order, records)}
     return trials, [by_key[t.key] for t in trials]
 
@@ -252,8 +292,7 @@ def _summary(trials, by, cells) -> list[str]:
     avoiding ("3/3 (0 av.)": three collisions, none avoidable), and how the fault was detected."""
     faults = list(dict.fromkeys(t.header["fault"] for t in trials if t.header["site"] == "blind_corner"))
     head = f"{'fault (x before, at, after)':<28}" + "".join(f" {p:>20}" for p in POLICIES) + "  detected by"
-    out = ["Collisions / runs (how many of them avoidable by physics once the fault began):", "", head,
-           "-" * len(head)]
+    out = ["Collisions / runs (how many of them avoidable by physics once the fault began):", "", head, "-" * len(head)]
     for fault in faults:
         row = f"{fault:<28}"
         how = []
@@ -279,10 +318,23 @@ def _summary(trials, by, cells) -> list[str]:
 def format_matrix(trials: list, records: list[dict]) -> tuple[str, dict]:
     """The blind-corner table (collisions, physics, detection) and the garage table (drift)."""
     by = {t.key: r for t, r in zip(trials, records)}
-    head = f"{'fault':<22} {'start':<6} {'policy':<18} {'physics (once the fault began)':<34} | {'outcome':<26} | detected"
-    lines = ["Condition 3 (sensor stack, EKF), each fault for "
-             f"{LENGTH_S:g} s from: " + ", ".join(f"{k} {v:.3f} s" for k, v in start_times().items()), "",
-             head, "-" * len(head)]
+    lines, totals, cells = _blind_corner_table(trials, by)
+    lines = _summary(trials, by, cells) + [""] + lines + _garage_table(trials, by)
+    return "\n".join(lines), totals
+
+
+def _blind_corner_table(trials: list, by: dict) -> tuple[list[str], dict, dict]:
+    """The blind-corner table's lines (collisions, physics, detection), the totals, the cells."""
+    head = (
+        f"{'fault':<22} {'start':<6} {'policy':<18} {'physics (once the fault began)':<34} | {'outcome':<26} | detected"
+    )
+    lines = [
+        "Condition 3 (sensor stack, EKF), each fault for "
+        f"{LENGTH_S:g} s from: " + ", ".join(f"{k} {v:.3f} s" for k, v in start_times().items()),
+        "",
+        head,
+        "-" * len(head),
+    ]
     totals = dict(runs=0, collisions=0, avoidable_collisions=0, cautious_avoidable_collisions=0, errors=0)
     cells = {}
     for t in trials:
@@ -297,36 +349,71 @@ def format_matrix(trials: list, records: list[dict]) -> tuple[str, dict]:
         avoidable = exp is not None and exp.avoidable
         totals["avoidable_collisions"] += hit and avoidable
         totals["cautious_avoidable_collisions"] += hit and avoidable and t.header["policy"] == "connected_cautious"
-        phys = "-" if exp is None else (exp.why if exp.avoidable or exp.why.startswith("unavoidable")
-                                         else "unavoidable: " + exp.why)
+        phys = (
+            "-"
+            if exp is None
+            else (exp.why if exp.avoidable or exp.why.startswith("unavoidable") else "unavoidable: " + exp.why)
+        )
         flag = "  <- avoidable collision" if hit and avoidable else ""
         cells.setdefault((t.header["fault"], t.header["policy"]), []).append((hit, avoidable, rec))
-        lines.append(f"{t.header['fault']:<22} {t.header['start']:<6} {t.header['policy']:<18} {phys:<34.34} | "
-                     f"{_verdict(rec):<26.26} | {_detection(rec)}{flag}")
-    lines += ["", f"{totals['runs']} runs: {totals['collisions']} collisions, {totals['avoidable_collisions']} of them "
-              f"avoidable by physics once the fault began ({totals['cautious_avoidable_collisions']} for "
-              f"connected_cautious); {totals['errors']} errors.", ""]
-    lines = _summary(trials, by, cells) + [""] + lines
-    ghead = f"{'fault':<33} {'start':<6} | {'outcome':<26} | {'err start':>9} {'err end':>8} {'drift m/s':>9} | detected"
-    lines += [f"Car-park drive (garage_drive, {GARAGE_DURATION_S:g} s, EKF), each fault for {LENGTH_S:g} s unless named; "
-              f"horizontal EKF error at the fault's start and end (m):", "",
-              ghead, "-" * len(ghead)]
+        lines.append(
+            f"{t.header['fault']:<22} {t.header['start']:<6} {t.header['policy']:<18} {phys:<34.34} | "
+            f"{_verdict(rec):<26.26} | {_detection(rec)}{flag}"
+        )
+    lines += [
+        "",
+        f"{totals['runs']} runs: {totals['collisions']} collisions, {totals['avoidable_collisions']} of them "
+        f"avoidable by physics once the fault began ({totals['cautious_avoidable_collisions']} for "
+        f"connected_cautious); {totals['errors']} errors.",
+        "",
+    ]
+    return lines, totals, cells
+
+
+def _garage_table(trials: list, by: dict) -> list[str]:
+    """The garage table's lines: the EKF's error at each fault's start and end, the INS drift."""
+    ghead = (
+        f"{'fault':<33} {'start':<6} | {'outcome':<26} | {'err start':>9} {'err end':>8} {'drift m/s':>9} | detected"
+    )
+    lines = [
+        f"Car-park drive (garage_drive, {GARAGE_DURATION_S:g} s, EKF), each fault for {LENGTH_S:g} s unless named; "
+        f"horizontal EKF error at the fault's start and end (m):",
+        "",
+        ghead,
+        "-" * len(ghead),
+    ]
     drifts = {}
     for t in trials:
         if t.header["site"] != "garage" or t.key not in by:
             continue
         rec = by[t.key]
         ok = rec.get("status") == "ok"
-        num = lambda k: "-" if not ok or rec.get(k) is None else f"{rec[k]:.3f}"
-        outcome = _verdict(rec) if not ok or rec["collision"] else f"no collision, rmse {rec.get('localization_rmse_m') or 0:.3f} m"
-        lines.append(f"{t.header['fault']:<33} {t.header['start']:<6} | {outcome:<26.26} | {num('error_at_start_m'):>9} "
-                     f"{num('error_at_end_m'):>8} {num('drift_mps'):>9} | {_detection(rec)}")
-        if ok and t.header["fault"].startswith(("lidar blackout", "scan matcher blackout")) and rec.get("drift_mps") is not None:
+        num = lambda k, ok=ok, rec=rec: "-" if not ok or rec.get(k) is None else f"{rec[k]:.3f}"
+        outcome = (
+            _verdict(rec)
+            if not ok or rec["collision"]
+            else f"no collision, rmse {rec.get('localization_rmse_m') or 0:.3f} m"
+        )
+        lines.append(
+            f"{t.header['fault']:<33} {t.header['start']:<6} | {outcome:<26.26} | {num('error_at_start_m'):>9} "
+            f"{num('error_at_end_m'):>8} {num('drift_mps'):>9} | {_detection(rec)}"
+        )
+        if (
+            ok
+            and t.header["fault"].startswith(("lidar blackout", "scan matcher blackout"))
+            and rec.get("drift_mps") is not None
+        ):
             grade = "consumer" if "consumer IMU" in t.header["fault"] else "tactical"
             drifts.setdefault(grade, []).append(rec["drift_mps"])
     if drifts:
-        lines += ["", "INS-only drift while the lidar or the scan matcher is silent (growth of the horizontal error "
-                  "over the window / its length): " + "; ".join(
-                      f"{grade} IMU {np.mean(v):+.3f} m per second of blackout (mean of {len(v)}, max {max(v):+.3f})"
-                      for grade, v in drifts.items()) + "."]
-    return "\n".join(lines), totals
+        lines += [
+            "",
+            "INS-only drift while the lidar or the scan matcher is silent (growth of the horizontal error "
+            "over the window / its length): "
+            + "; ".join(
+                f"{grade} IMU {np.mean(v):+.3f} m per second of blackout (mean of {len(v)}, max {max(v):+.3f})"
+                for grade, v in drifts.items()
+            )
+            + ".",
+        ]
+    return lines

@@ -11,19 +11,31 @@ from lbdrake.estimation.accuracy import AXES, AxisStats, LocalizationStats, erro
 from lbdrake.estimation.ekf import EkfInnovation
 from lbdrake.estimation.scan_matcher import MatcherDiagnostics
 
-__all__ = ["AXES", "AxisStats", "LocalizationStats", "errors", "evaluate", "format_table", "outage_mask", "plot", "stats",
-           "write_tum"]
+__all__ = [
+    "AXES",
+    "AxisStats",
+    "LocalizationStats",
+    "errors",
+    "evaluate",
+    "format_table",
+    "outage_mask",
+    "plot",
+    "stats",
+    "write_tum",
+]
 
 
 def plot(out: Path, label: str, t, est, truth, e, zones=()) -> list[Path]:
     from lbdrake.viz.plot_style import pyplot
+
     plt = pyplot()
     paths = []
     fig, ax = plt.subplots(figsize=(8, 5))
     for z in zones:
         x0, y0, x1, y1 = z.box
-        ax.add_patch(plt.Rectangle((x0, y0), x1 - x0, y1 - y0, color="0.85", zorder=0,
-                                   label=f"GNSS {z.mode}: {z.name}"))
+        ax.add_patch(
+            plt.Rectangle((x0, y0), x1 - x0, y1 - y0, color="0.85", zorder=0, label=f"GNSS {z.mode}: {z.name}")
+        )
     ax.plot(truth[0], truth[1], "k-", lw=2, label="truth")
     ax.plot(est[0], est[1], "r--", lw=1.2, label=f"estimate ({label})")
     ax.set_aspect("equal")
@@ -60,14 +72,18 @@ def outage_mask(truth: np.ndarray, zones) -> np.ndarray:
 
 
 def format_table(rows: list[LocalizationStats]) -> str:
-    head = (f"{'run':<28} {'axis':<8} {'ME':>8} {'MAE':>8} {'MSE':>9} {'SD':>8} {'RMSE':>8} {'max':>8}")
+    head = f"{'run':<28} {'axis':<8} {'ME':>8} {'MAE':>8} {'MSE':>9} {'SD':>8} {'RMSE':>8} {'max':>8}"
     lines = [head, "-" * len(head)]
     for r in rows:
         for a in AXES:
             s = r.axes[a]
-            lines.append(f"{r.label:<28} {a:<8} {s.ME:8.4f} {s.MAE:8.4f} {s.MSE:9.5f} {s.SD:8.4f} {s.RMSE:8.4f} {s.max_abs:8.4f}")
+            lines.append(
+                f"{r.label:<28} {a:<8} {s.ME:8.4f} {s.MAE:8.4f} {s.MSE:9.5f} {s.SD:8.4f} {s.RMSE:8.4f} {s.max_abs:8.4f}"
+            )
         h = r.heading
-        lines.append(f"{r.label:<28} {'yaw deg':<8} {h.ME:8.4f} {h.MAE:8.4f} {h.MSE:9.5f} {h.SD:8.4f} {h.RMSE:8.4f} {h.max_abs:8.4f}")
+        lines.append(
+            f"{r.label:<28} {'yaw deg':<8} {h.ME:8.4f} {h.MAE:8.4f} {h.MSE:9.5f} {h.SD:8.4f} {h.RMSE:8.4f} {h.max_abs:8.4f}"
+        )
     return "\n".join(lines)
 
 
@@ -99,11 +115,16 @@ def evaluate(file, scenario_name: str, matchers: list[str], overrides, out: Path
         inn = EkfInnovation(result.series["ekf_innovation"][1])
         diag = MatcherDiagnostics(result.series["scan_match_diagnostics"][1])
         ms = diag.compute_ms
-        extra_info = {"scan_accepted": float(inn.scan_accepted[-1]), "scan_gated_by_ekf": float(inn.scan_gated[-1]),
-                      "matcher_rejected": float(diag.rejected_count[-1]),
-                      "matcher_median_ms": float(np.median(ms[ms > 0])) if np.any(ms > 0) else None,
-                      "gnss_accepted": float(inn.gnss_accepted[-1]), "gnss_gated": float(inn.gnss_gated[-1]),
-                      "collision": result.outcome.collision, "sim_time_s": result.outcome.sim_time_s}
+        extra_info = {
+            "scan_accepted": float(inn.scan_accepted[-1]),
+            "scan_gated_by_ekf": float(inn.scan_gated[-1]),
+            "matcher_rejected": float(diag.rejected_count[-1]),
+            "matcher_median_ms": float(np.median(ms[ms > 0])) if np.any(ms > 0) else None,
+            "gnss_accepted": float(inn.gnss_accepted[-1]),
+            "gnss_gated": float(inn.gnss_gated[-1]),
+            "collision": result.outcome.collision,
+            "sim_time_s": result.outcome.sim_time_s,
+        }
         (d / "stats.json").write_text(json.dumps({"runs": [r.to_json() for r in run], **extra_info}, indent=2) + "\n")
         rows.extend(run)
     return rows

@@ -27,9 +27,9 @@ from lbdrake.estimation.scan_matcher import MatcherDiagnostics, ScanMatcher, Sca
 from lbdrake.estimation.stages import check_map_covers_path
 from lbdrake.evaluation.localization import errors, format_table, outage_mask, plot, stats, write_tum
 from lbdrake.io.bag_reader import Recording, Topics, read_recording
-from lbdrake.io.ros_messages import LocalOrigin
 from lbdrake.io.bag_source import BagSource, BagSourceConfig
 from lbdrake.io.map_file import read_map_file
+from lbdrake.io.ros_messages import LocalOrigin
 from lbdrake.perception.deskew import Deskew
 from lbdrake.sensors.imu import ImuConfig
 
@@ -37,14 +37,15 @@ from lbdrake.sensors.imu import ImuConfig
 @dc.dataclass
 class OfflineConfig:
     """What the offline diagram's blocks are set up with."""
-    imu: ImuConfig = dc.field(default_factory=ImuConfig)              # grade and noise scale (process noise)
+
+    imu: ImuConfig = dc.field(default_factory=ImuConfig)  # grade and noise scale (process noise)
     scan_matcher: ScanMatcherConfig = dc.field(default_factory=ScanMatcherConfig)
     ekf: EkfConfig = dc.field(default_factory=EkfConfig)
     source: BagSourceConfig = dc.field(default_factory=BagSourceConfig)
-    X_BS: RigidTransform | None = None                                # lidar mount (body <- sensor)
+    X_BS: RigidTransform | None = None  # lidar mount (body <- sensor)
     nonholonomic_point_B: tuple = (0.0, 0.0, 0.0)
-    gnss_zones: list = dc.field(default_factory=list)                 # outage zones, for the statistics
-    gnss_sigma: tuple = (1.0, 2.0)                                    # fixes without a covariance
+    gnss_zones: list = dc.field(default_factory=list)  # outage zones, for the statistics
+    gnss_sigma: tuple = (1.0, 2.0)  # fixes without a covariance
     # The matcher runs this long after a scan's end (the live diagram: a slice and 1 ms after).
     match_delay_s: float = 1e-3
 
@@ -52,10 +53,10 @@ class OfflineConfig:
 @dc.dataclass
 class OfflineResult:
     recording: Recording
-    t: np.ndarray                    # estimate log times (s since the recording's origin)
-    estimate: np.ndarray             # (6, N) [x, y, z, roll, pitch, yaw]
-    innovation: np.ndarray           # EkfInnovation at the end
-    diagnostics: np.ndarray          # (len(MatcherDiagnostics), N)
+    t: np.ndarray  # estimate log times (s since the recording's origin)
+    estimate: np.ndarray  # (6, N) [x, y, z, roll, pitch, yaw]
+    innovation: np.ndarray  # EkfInnovation at the end
+    diagnostics: np.ndarray  # (len(MatcherDiagnostics), N)
 
 
 def offline_config(config_file=None, scenario: str | None = None, overrides=()) -> OfflineConfig:
@@ -73,9 +74,15 @@ def offline_config(config_file=None, scenario: str | None = None, overrides=()) 
     s = load_scenario(config_file, scenario, overrides)
     d = s.ego.dynamics
     g = s.gnss
-    return OfflineConfig(s.ego.imu, s.scan_matcher, s.ekf, X_BS=s.ego.lidars[0].mount.transform(),
-                         nonholonomic_point_B=(-(d.wheelbase_m - d.cg_to_front_axle_m), 0.0, 0.0),
-                         gnss_zones=list(g.zones), gnss_sigma=(g.sigma_horizontal_m, g.sigma_vertical_m))
+    return OfflineConfig(
+        s.ego.imu,
+        s.scan_matcher,
+        s.ekf,
+        X_BS=s.ego.lidars[0].mount.transform(),
+        nonholonomic_point_B=(-(d.wheelbase_m - d.cg_to_front_axle_m), 0.0, 0.0),
+        gnss_zones=list(g.zones),
+        gnss_sigma=(g.sigma_horizontal_m, g.sigma_vertical_m),
+    )
 
 
 def parse_pose(flag: str, text: str) -> RigidTransform:
@@ -105,8 +112,10 @@ def initial_state(rec: Recording, initial_pose: RigidTransform | None):
     if initial_pose is not None:
         return initial_pose, np.zeros(3)
     if not len(rec.truth_t):
-        raise ScenarioError(f"{rec.path}: the EKF needs a start pose: give --truth-topic (its first pose) "
-                            f"or --initial-pose 'x y z roll pitch yaw'")
+        raise ScenarioError(
+            f"{rec.path}: the EKF needs a start pose: give --truth-topic (its first pose) "
+            f"or --initial-pose 'x y z roll pitch yaw'"
+        )
     p = rec.truth_pose[:, 0]
     return RigidTransform(RollPitchYaw(p[3:6]), p[:3]), rec.truth_v_W[:, 0]
 
@@ -124,8 +133,17 @@ def build_offline(rec: Recording, prior, cfg: OfflineConfig, X_WB0: RigidTransfo
     builder = DiagramBuilder()
     source = builder.AddSystem(BagSource(rec, cfg.source))
     tick = source.tick_s
-    ekf = builder.AddSystem(Ekf(cfg.ekf, cfg.imu.grade, 1.0 / tick, X_WB0, v_W0,
-                                imu_noise_scale=cfg.imu.noise_scale, nonholonomic_point_B=cfg.nonholonomic_point_B))
+    ekf = builder.AddSystem(
+        Ekf(
+            cfg.ekf,
+            cfg.imu.grade,
+            1.0 / tick,
+            X_WB0,
+            v_W0,
+            imu_noise_scale=cfg.imu.noise_scale,
+            nonholonomic_point_B=cfg.nonholonomic_point_B,
+        )
+    )
     builder.Connect(source.GetOutputPort("imu"), ekf.GetInputPort("imu"))
     builder.Connect(source.GetOutputPort("gnss"), ekf.GetInputPort("gnss"))
     scan = source.GetOutputPort("scan")
@@ -135,15 +153,21 @@ def build_offline(rec: Recording, prior, cfg: OfflineConfig, X_WB0: RigidTransfo
         builder.Connect(ekf.GetOutputPort("ego_state"), deskew.GetInputPort("ego_state"))
         scan = deskew.GetOutputPort("scan")
     first_end = rec.scans[0].stamp + rec.scan_period_s
-    matcher = builder.AddSystem(ScanMatcher(cfg.scan_matcher, prior, cfg.X_BS, rec.scan_period_s,
-                                            offset_s=max(first_end, 0.0) + cfg.match_delay_s))
+    matcher = builder.AddSystem(
+        ScanMatcher(
+            cfg.scan_matcher, prior, cfg.X_BS, rec.scan_period_s, offset_s=max(first_end, 0.0) + cfg.match_delay_s
+        )
+    )
     builder.Connect(scan, matcher.GetInputPort("scan"))
     builder.Connect(ekf.GetOutputPort("pose"), matcher.GetInputPort("guess"))
     builder.Connect(matcher.GetOutputPort("measurement"), ekf.GetInputPort("scan_pose"))
     builder.Connect(matcher.GetOutputPort("covariance"), ekf.GetInputPort("scan_covariance"))
-    logs = {"ekf_pose": _connect_log(builder, ekf.GetOutputPort("pose"), tick, "ekf_pose"),
-            "scan_match_diagnostics": _connect_log(builder, matcher.GetOutputPort("diagnostics"), tick,
-                                                   "scan_match_diagnostics")}
+    logs = {
+        "ekf_pose": _connect_log(builder, ekf.GetOutputPort("pose"), tick, "ekf_pose"),
+        "scan_match_diagnostics": _connect_log(
+            builder, matcher.GetOutputPort("diagnostics"), tick, "scan_match_diagnostics"
+        ),
+    }
     diagram = builder.Build()
     diagram.set_name("localize_bag")
     return diagram, {"source": source, "ekf": ekf, "matcher": matcher, **logs}
@@ -174,8 +198,15 @@ def estimate_at(result: OfflineResult, t: np.ndarray) -> np.ndarray:
     return out
 
 
-def localize(bag, map_path, out: Path, topics: Topics = Topics(), cfg: OfflineConfig | None = None,
-             initial_pose: RigidTransform | None = None, origin: LocalOrigin | None = None) -> dict:
+def localize(
+    bag,
+    map_path,
+    out: Path,
+    topics: Topics = Topics(),
+    cfg: OfflineConfig | None = None,
+    initial_pose: RigidTransform | None = None,
+    origin: LocalOrigin | None = None,
+) -> dict:
     """Reads and checks everything, localizes, writes the outputs; returns the summary. The
     lidar mount: ``cfg.X_BS``, else the bag's /tf_static."""
     cfg = dc.replace(cfg or OfflineConfig())
@@ -184,13 +215,17 @@ def localize(bag, map_path, out: Path, topics: Topics = Topics(), cfg: OfflineCo
     rec = read_recording(bag, topics, origin=origin, gnss_sigma=cfg.gnss_sigma)
     if cfg.X_BS is None:
         if rec.lidar_mount is None:
-            raise ScenarioError(f"{rec.path}: the lidar's mount is unknown (no /tf_static transform to the clouds' "
-                                f"frame '{rec.scans[0].sensor}'): give --extrinsics 'x y z roll pitch yaw' or "
-                                f"--config FILE --scenario NAME")
+            raise ScenarioError(
+                f"{rec.path}: the lidar's mount is unknown (no /tf_static transform to the clouds' "
+                f"frame '{rec.scans[0].sensor}'): give --extrinsics 'x y z roll pitch yaw' or "
+                f"--config FILE --scenario NAME"
+            )
         cfg.X_BS = rec.lidar_mount
     if not 1.0 / rec.imu_period_s >= cfg.ekf.min_imu_rate_hz:
-        raise ScenarioError(f"{rec.path}: topic '{rec.topics['imu']}' (IMU): {1.0 / rec.imu_period_s:.1f} Hz is "
-                            f"below the EKF's {cfg.ekf.min_imu_rate_hz:g} Hz")
+        raise ScenarioError(
+            f"{rec.path}: topic '{rec.topics['imu']}' (IMU): {1.0 / rec.imu_period_s:.1f} Hz is "
+            f"below the EKF's {cfg.ekf.min_imu_rate_hz:g} Hz"
+        )
     result = run_offline(rec, prior, cfg, initial_pose)
     return write_results(result, cfg, Path(out))
 
@@ -203,12 +238,22 @@ def write_results(result: OfflineResult, cfg: OfflineConfig, out: Path) -> dict:
     diag = MatcherDiagnostics(result.diagnostics)
     inn = EkfInnovation(result.innovation)
     ms = diag.compute_ms
-    summary = {"bag": str(rec.path), "topics": rec.topics, "scans": len(rec.scans), "imu_samples": len(rec.imu),
-               "gnss_fixes": len(rec.gnss), "deskewed": rec.point_time, "duration_s": rec.end_s,
-               "scan_accepted": float(inn.scan_accepted), "scan_gated_by_ekf": float(inn.scan_gated),
-               "matcher_rejected": float(diag.rejected_count[-1]),
-               "matcher_median_ms": float(np.median(ms[ms > 0])) if np.any(ms > 0) else None,
-               "gnss_accepted": float(inn.gnss_accepted), "gnss_gated": float(inn.gnss_gated), "runs": []}
+    summary = {
+        "bag": str(rec.path),
+        "topics": rec.topics,
+        "scans": len(rec.scans),
+        "imu_samples": len(rec.imu),
+        "gnss_fixes": len(rec.gnss),
+        "deskewed": rec.point_time,
+        "duration_s": rec.end_s,
+        "scan_accepted": float(inn.scan_accepted),
+        "scan_gated_by_ekf": float(inn.scan_gated),
+        "matcher_rejected": float(diag.rejected_count[-1]),
+        "matcher_median_ms": float(np.median(ms[ms > 0])) if np.any(ms > 0) else None,
+        "gnss_accepted": float(inn.gnss_accepted),
+        "gnss_gated": float(inn.gnss_gated),
+        "runs": [],
+    }
     if not len(rec.truth_t):
         write_tum(out / "estimate.tum", result.t, result.estimate)
         (out / "stats.json").write_text(json.dumps(summary, indent=2) + "\n")

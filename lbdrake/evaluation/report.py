@@ -56,13 +56,22 @@ def summarize(rows: list[dict]) -> list[dict]:
         z = 1.96
         centre = (p + z * z / (2 * n)) / (1 + z * z / n)
         half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
-        out.append(dict(policy=policy, trials=len(rs), errors=len(rs) - len(ok), collisions=len(coll),
-                        collision_rate=p, ci_lo=max(0.0, centre - half), ci_hi=min(1.0, centre + half),
-                        stopped=sum(_flag(r["stopped"]) for r in ok),
-                        min_gap_median_m=float(np.median(gaps)) if gaps else None,
-                        response_median_s=float(np.median(resp)) if resp else None,
-                        junction_clear_median_s=float(np.median(clear)) if clear else None,
-                        junction_cleared=len(clear)))
+        out.append(
+            dict(
+                policy=policy,
+                trials=len(rs),
+                errors=len(rs) - len(ok),
+                collisions=len(coll),
+                collision_rate=p,
+                ci_lo=max(0.0, centre - half),
+                ci_hi=min(1.0, centre + half),
+                stopped=sum(_flag(r["stopped"]) for r in ok),
+                min_gap_median_m=float(np.median(gaps)) if gaps else None,
+                response_median_s=float(np.median(resp)) if resp else None,
+                junction_clear_median_s=float(np.median(clear)) if clear else None,
+                junction_cleared=len(clear),
+            )
+        )
     return out
 
 
@@ -122,6 +131,7 @@ def _draw_map(fig, ax, rs: list[dict], kx: str | None, ky: str | None, metric: s
     if kx and ky and rs:
         bx, by, rate = map_rates(rs, kx, ky, metric)
         import matplotlib.pyplot as plt
+
         # Grey: no trial fell in the cell.
         cmap = plt.get_cmap("Reds" if metric == "collision" else "Greens").with_extremes(bad="#d0d0d0")
         im = ax.pcolormesh(bx, by, rate.T, vmin=0, vmax=1, cmap=cmap, shading="flat")
@@ -152,7 +162,8 @@ def write_report(folder: Path, maps=(), log=_warn) -> list[Path]:
     the collision rate over the first two numeric varied keys. The first map is outcome_map.png,
     further ones outcome_map_2.png, ... ``log``: one line per row of results.csv not counted."""
     from lbdrake.viz.plot_style import pyplot
-    pyplot()                    # the Agg backend and lbdrake's one plotting style
+
+    pyplot()  # the Agg backend and lbdrake's one plotting style
 
     folder = Path(folder)
     results = folder / RESULTS
@@ -169,8 +180,9 @@ def write_report(folder: Path, maps=(), log=_warn) -> list[Path]:
     written += _write_localization(folder, ok)
     summary = summarize(rows)
     not_counted = [str(b) for b in bad]
-    (folder / "summary.json").write_text(json.dumps(dict(summary=summary, settings=settings, not_counted=not_counted),
-                                                    indent=1) + "\n")
+    (folder / "summary.json").write_text(
+        json.dumps(dict(summary=summary, settings=settings, not_counted=not_counted), indent=1) + "\n"
+    )
     written.append(folder / "summary.json")
     p = folder / "report.html"
     p.write_text(_page(rows, summary, settings, timing, [q for q in written if q.suffix == ".png"], not_counted))
@@ -216,12 +228,17 @@ def _bin_edges(values: list[float], bins: int = 30) -> np.ndarray:
 def _write_distributions(folder: Path, ok: list[dict], policies: list[str]) -> Path:
     import matplotlib.pyplot as plt
 
-    metrics = [("min_gap_m", "minimum gap to an agent (m)"), ("response_time_s", "response time (s)"),
-               ("braking_distance_m", "braking distance (m)")]
+    metrics = [
+        ("min_gap_m", "minimum gap to an agent (m)"),
+        ("response_time_s", "response time (s)"),
+        ("braking_distance_m", "braking distance (m)"),
+    ]
     fig, axes = plt.subplots(1, 3, figsize=(14, 3.8))
     for ax, (key, label) in zip(axes, metrics):
-        values = {policy: [x for x in (_num(r[key]) for r in ok if _policy(r) == policy) if x is not None]
-                  for policy in policies}
+        values = {
+            policy: [x for x in (_num(r[key]) for r in ok if _policy(r) == policy) if x is not None]
+            for policy in policies
+        }
         edges = _bin_edges([x for v in values.values() for x in v])
         for policy, v in values.items():
             if v:
@@ -265,14 +282,22 @@ def _fmt(v, f="{:.2f}"):
     return "-" if v is None else f.format(v)
 
 
-def _page(rows: list[dict], summary: list[dict], settings: dict, timing: list[dict], images: list[Path],
-          not_counted: list[str]) -> str:
+def _page(
+    rows: list[dict],
+    summary: list[dict],
+    settings: dict,
+    timing: list[dict],
+    images: list[Path],
+    not_counted: list[str],
+) -> str:
     walls = [x for x in (_num(t.get("trial_wall_s")) for t in timing) if x is not None]
     rows_html = "".join(
         f"<tr><td>{html.escape(s['policy'])}</td><td>{s['trials']}</td><td>{s['errors']}</td><td>{s['collisions']}</td>"
         f"<td>{s['collision_rate']:.3f} [{s['ci_lo']:.3f}, {s['ci_hi']:.3f}]</td><td>{s['stopped']}</td>"
         f"<td>{_fmt(s['min_gap_median_m'])}</td><td>{_fmt(s['response_median_s'])}</td>"
-        f"<td>{_fmt(s['junction_clear_median_s'])} ({s['junction_cleared']})</td></tr>" for s in summary)
+        f"<td>{_fmt(s['junction_clear_median_s'])} ({s['junction_cleared']})</td></tr>"
+        for s in summary
+    )
     errors = [r for r in rows if r["status"] != "ok"]
     err_html = "".join(f"<li>trial {html.escape(r['trial'])}: {html.escape(r['error'])}</li>" for r in errors[:50])
     images_html = "".join(f'<p><img src="{q.name}" style="max-width:100%"></p>' for q in images)
@@ -280,14 +305,14 @@ def _page(rows: list[dict], summary: list[dict], settings: dict, timing: list[di
     return f"""<!doctype html><html><head><meta charset="utf-8"><title>lbdrake sweep report</title>
 <style>body{{font-family:sans-serif;max-width:1200px;margin:2em auto}}td,th{{padding:2px 8px;border-bottom:1px solid #ddd}}
 pre{{background:#f6f6f6;padding:1em;overflow:auto}}</style></head><body>
-<h1>Sweep {html.escape(str(settings.get('plan', {}).get('scenario', '')))}</h1>
+<h1>Sweep {html.escape(str(settings.get("plan", {}).get("scenario", "")))}</h1>
 <p>{len(rows)} trials ({len(errors)} with an error); median trial wall time {_fmt(float(np.median(walls)) if walls else None)} s.</p>
 <table><tr><th>policy</th><th>trials</th><th>errors</th><th>collisions</th><th>collision rate [95 % Wilson]</th>
 <th>stopped</th><th>median min gap m</th><th>median response s</th><th>median junction clear s (n)</th></tr>{rows_html}</table>
 {images_html}
-<h2>Errors</h2><ul>{err_html or '<li>none</li>'}</ul>
+<h2>Errors</h2><ul>{err_html or "<li>none</li>"}</ul>
 <h2>Rows not counted</h2><p>{len(not_counted)} lines of results.csv are torn, garbled or not a trial of this sweep's plan.</p>
-<ul>{bad_html or '<li>none</li>'}</ul>
+<ul>{bad_html or "<li>none</li>"}</ul>
 <h2>Settings and versions</h2><pre>{html.escape(json.dumps(settings, indent=1))}</pre>
 </body></html>
 """

@@ -37,11 +37,22 @@ import numpy as np
 import yaml
 
 from lbdrake.errors import ScenarioError
+
 # RESULTS, TIMING and read_rows are re-exported: the sweep folder's files and their reader.
-from lbdrake.evaluation.trials import (RESULTS, TIMING, BadRecord, CsvFile, DaskCluster, Trial,  # noqa: F401
-                                      check_rows, read_rows, record_types, run_pending)
-from lbdrake.sim.outcome import RECORD_FIELDS, TIMING_FIELDS, Outcome
+from lbdrake.evaluation.trials import (  # noqa: F401
+    RESULTS,
+    TIMING,
+    BadRecord,
+    CsvFile,
+    DaskCluster,
+    Trial,
+    check_rows,
+    read_rows,
+    record_types,
+    run_pending,
+)
 from lbdrake.scenario import apply_override, load_scenario, load_yaml, validate_scenario
+from lbdrake.sim.outcome import RECORD_FIELDS, TIMING_FIELDS, Outcome
 from lbdrake.versions import versions
 
 SETTINGS = "sweep.json"
@@ -103,8 +114,10 @@ def parse_distribution(text: str, where: str) -> Distribution:
     m = _CALL.match(text)
     if not m:
         if re.match(r"^\s*\w+\s*\(", text):
-            raise ScenarioError(f"{where}: unknown distribution '{text}' "
-                                f"(uniform(a, b), normal(mean, sd[, lo, hi]), randint(a, b), choice(v1, v2, ...))")
+            raise ScenarioError(
+                f"{where}: unknown distribution '{text}' "
+                f"(uniform(a, b), normal(mean, sd[, lo, hi]), randint(a, b), choice(v1, v2, ...))"
+            )
         try:
             value = load_yaml(text)
         except yaml.YAMLError:
@@ -118,8 +131,9 @@ def parse_distribution(text: str, where: str) -> Distribution:
     numeric = all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in args)
     if kind == "uniform" and not (len(args) == 2 and numeric and args[0] < args[1]):
         raise ScenarioError(f"{where}: uniform(a, b) needs two numbers a < b, got '{text}'")
-    if kind == "normal" and not (len(args) in (2, 4) and numeric and args[1] >= 0
-                                 and (len(args) == 2 or args[2] < args[3])):
+    if kind == "normal" and not (
+        len(args) in (2, 4) and numeric and args[1] >= 0 and (len(args) == 2 or args[2] < args[3])
+    ):
         raise ScenarioError(f"{where}: normal(mean, sd[, lo, hi]) needs sd >= 0 and lo < hi, got '{text}'")
     if kind == "randint" and not (len(args) == 2 and all(isinstance(x, int) for x in args) and args[0] <= args[1]):
         raise ScenarioError(f"{where}: randint(a, b) needs two integers a <= b, got '{text}'")
@@ -176,24 +190,30 @@ class SweepPlan:
         return self.trial(int(key)).header if re.fullmatch(r"0|[1-9][0-9]*", key) else None
 
     def settings(self) -> dict:
-        return dict(file=self.file, scenario=self.scenario, sets=list(self.sets),
-                    vary={k: d.text for k, d in self.vary.items()}, seed=self.seed)
+        return dict(
+            file=self.file,
+            scenario=self.scenario,
+            sets=list(self.sets),
+            vary={k: d.text for k, d in self.vary.items()},
+            seed=self.seed,
+        )
 
     @staticmethod
-    def of_settings(settings: dict, where: str) -> "SweepPlan":
+    def of_settings(settings: dict, where: str) -> SweepPlan:
         """The plan a sweep.json records (its ``plan`` and ``trials``); a ScenarioError naming
         ``where`` when it holds none."""
         try:
             p = settings["plan"]
             vary = parse_vary([f"{k}={text}" for k, text in p["vary"].items()])
-            return SweepPlan(str(p["file"]), str(p["scenario"]), tuple(p["sets"]), vary, int(settings["trials"]),
-                             int(p["seed"]))
+            return SweepPlan(
+                str(p["file"]), str(p["scenario"]), tuple(p["sets"]), vary, int(settings["trials"]), int(p["seed"])
+            )
         except (KeyError, TypeError, ValueError, AttributeError, ScenarioError) as e:
             raise ScenarioError(f"{where}: does not hold a sweep plan ({type(e).__name__}: {e})") from None
 
 
 def _override(key: str, value) -> str:
-    return yaml.safe_dump({key: value}, default_flow_style=True, width=10 ** 6).strip()[1:-1]
+    return yaml.safe_dump({key: value}, default_flow_style=True, width=10**6).strip()[1:-1]
 
 
 def check_plan(plan: SweepPlan) -> None:
@@ -223,12 +243,15 @@ def _check_resume(plan: SweepPlan, out: Path, columns: list[str], resume: bool) 
     if not (results.exists() and results.stat().st_size > 0):
         return []
     if not resume:
-        raise ScenarioError(f"--out: {out} already holds a sweep ({RESULTS}); pass --resume to continue it "
-                            f"or choose another folder")
+        raise ScenarioError(
+            f"--out: {out} already holds a sweep ({RESULTS}); pass --resume to continue it or choose another folder"
+        )
     old = read_settings(out)
     if old.get("plan") != plan.settings():
-        raise ScenarioError(f"--resume: {out} holds a different sweep (file, scenario, --set, --vary or --seed "
-                            f"differ: {old.get('plan')})")
+        raise ScenarioError(
+            f"--resume: {out} holds a different sweep (file, scenario, --set, --vary or --seed "
+            f"differ: {old.get('plan')})"
+        )
     cols, _ = read_rows(results)
     if cols != columns:
         raise ScenarioError(f"--resume: {results} has other columns than this sweep writes")
@@ -264,8 +287,16 @@ def _now() -> str:
     return time.strftime("%Y-%m-%dT%H:%M:%S%z")
 
 
-def sweep(plan: SweepPlan, out: Path, workers: int = 2, scheduler: str | None = None, resume: bool = False,
-          progress: bool = True, log=print, executor=None) -> Path:
+def sweep(
+    plan: SweepPlan,
+    out: Path,
+    workers: int = 2,
+    scheduler: str | None = None,
+    resume: bool = False,
+    progress: bool = True,
+    log=print,
+    executor=None,
+) -> Path:
     """Runs the sweep; returns the results file. Bad input raises ScenarioError before any trial.
     ``executor``: a trials executor (default: Dask, on ``scheduler`` or ``workers`` local processes)."""
     out = Path(out)
@@ -283,13 +314,13 @@ def sweep(plan: SweepPlan, out: Path, workers: int = 2, scheduler: str | None = 
     # Connect before touching the folder: an unreachable scheduler leaves nothing behind.
     with executor if todo else contextlib.nullcontext():
         # One record per invocation: a resumed sweep keeps the record of the runs before it.
-        this_run = dict(workers=workers, scheduler=scheduler, versions=versions(), started=_now(),
-                        trials_on_disk=len(on_disk))
+        this_run = dict(
+            workers=workers, scheduler=scheduler, versions=versions(), started=_now(), trials_on_disk=len(on_disk)
+        )
         settings = dict(plan=plan.settings(), trials=plan.trials, runs=earlier_runs + [this_run])
         out.mkdir(parents=True, exist_ok=True)
         (out / SETTINGS).write_text(json.dumps(settings, indent=1) + "\n")
-        log(f"sweep {plan.file} / {plan.scenario}: {plan.trials} trials, {len(on_disk)} on disk, "
-            f"{len(todo)} to run")
+        log(f"sweep {plan.file} / {plan.scenario}: {plan.trials} trials, {len(on_disk)} on disk, {len(todo)} to run")
         t0 = time.perf_counter()
         if todo:
             bar = _progress_bar(len(todo), progress)
@@ -300,11 +331,14 @@ def sweep(plan: SweepPlan, out: Path, workers: int = 2, scheduler: str | None = 
     this_run.update(finished=_now(), wall_time_s=wall, trials_run=len(todo))
     (out / SETTINGS).write_text(json.dumps(settings, indent=1) + "\n")
     errors = sum(r["status"] != "ok" for r in rows)
-    log(f"{len(todo)} trials in {wall:.1f} s ({len(todo) / max(wall, 1e-9):.2f} trials/s); {errors} recorded with "
-        f"an error; results in {store.results}")
+    log(
+        f"{len(todo)} trials in {wall:.1f} s ({len(todo) / max(wall, 1e-9):.2f} trials/s); {errors} recorded with "
+        f"an error; results in {store.results}"
+    )
     return store.results
 
 
 def _progress_bar(total: int, enabled: bool):
     from tqdm import tqdm
+
     return tqdm(total=total, disable=not enabled, unit="trial", smoothing=0.1)

@@ -51,8 +51,8 @@ import re
 import time
 import traceback
 import typing
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
-from typing import Callable, Iterable, Iterator
 
 from lbdrake.errors import ScenarioError
 
@@ -69,11 +69,11 @@ MAX_CSV_ERROR = 500
 
 @dc.dataclass(frozen=True)
 class Trial:
-    key: str                       # unique within its store (JsonFolder: the file's path under root)
+    key: str  # unique within its store (JsonFolder: the file's path under root)
     file: str
     scenario: str
     overrides: tuple[str, ...]
-    header: dict                   # the fields that lead the record
+    header: dict  # the fields that lead the record
     # Extra record fields from the finished run (RunResult -> dict); a module-level function, so
     # that the trial pickles into a worker.
     measure: Callable | None = None
@@ -92,10 +92,9 @@ def run_trial(trial: Trial) -> dict:
         record.update(status="ok", **result.outcome.to_json())
         if trial.measure is not None:
             record.update(trial.measure(result))
-        result.built.release()           # a worker runs hundreds of trials: free this one's diagram
-    except Exception as e:     # recorded with the trial; the run goes on
-        record.update(status="error", error=f"{type(e).__name__}: {e}",
-                      traceback=traceback.format_exc(limit=4))
+        result.built.release()  # a worker runs hundreds of trials: free this one's diagram
+    except Exception as e:  # recorded with the trial; the run goes on
+        record.update(status="error", error=f"{type(e).__name__}: {e}", traceback=traceback.format_exc(limit=4))
     return record
 
 
@@ -103,6 +102,7 @@ def run_trial(trial: Trial) -> dict:
 class Done:
     """A finished trial: its record, the worker that ran it and its wall time there (build and
     simulation; None when the worker died)."""
+
     trial: Trial
     record: dict
     worker: str | None = None
@@ -131,8 +131,9 @@ def _work_in_dask(trial: Trial, env: dict) -> Done:
 def _worker_name() -> str:
     try:
         from distributed import get_worker
+
         return get_worker().name
-    except Exception:          # not in a Dask worker (or no distributed installed)
+    except Exception:  # not in a Dask worker (or no distributed installed)
         return f"pid{os.getpid()}"
 
 
@@ -209,7 +210,7 @@ class ProcessPool:
         for fut in cf.as_completed(futures):
             try:
                 yield fut.result()
-            except Exception as e:     # the worker itself died
+            except Exception as e:  # the worker itself died
                 yield failed(futures[fut], e)
 
 
@@ -223,6 +224,7 @@ WORKER_MEMORY_TERMINATE = 0.95
 
 def worker_memory_limit(workers: int) -> int:
     import psutil
+
     return int(WORKER_MEMORY_SHARE * psutil.virtual_memory().total / max(workers, 1))
 
 
@@ -243,8 +245,9 @@ class DaskCluster:
             try:
                 self.client = Client(self.scheduler, timeout=SCHEDULER_CONNECT_TIMEOUT)
             except (OSError, TimeoutError, ValueError) as e:
-                raise ScenarioError(f"--scheduler: cannot reach the Dask scheduler at '{self.scheduler}' "
-                                    f"({e})") from None
+                raise ScenarioError(
+                    f"--scheduler: cannot reach the Dask scheduler at '{self.scheduler}' ({e})"
+                ) from None
             return self
         if self.workers <= 0:
             raise ScenarioError(f"--workers: must be > 0, got {self.workers}")
@@ -253,15 +256,24 @@ class DaskCluster:
         # trial): its nanny restarts it at the memory limit, and the trial it was running is
         # run again on a fresh worker. No spilling or pausing: a trial's memory is its own. (Each
         # nanny keeps the config it was made with, for every restart of its worker.)
-        memory = {"distributed.worker.memory.target": False, "distributed.worker.memory.spill": False,
-                  "distributed.worker.memory.pause": False,
-                  "distributed.worker.memory.terminate": WORKER_MEMORY_TERMINATE}
+        memory = {
+            "distributed.worker.memory.target": False,
+            "distributed.worker.memory.spill": False,
+            "distributed.worker.memory.pause": False,
+            "distributed.worker.memory.terminate": WORKER_MEMORY_TERMINATE,
+        }
         # The scheduler's HTTP endpoint (health, metrics) on a free loopback port: with the
         # dashboard off it would take 8787, which a second sweep on the machine then warns about.
         with dask.config.set(memory):
-            self.cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
-                                        dashboard_address="127.0.0.1:0", silence_logs=40, env=worker_env(),
-                                        memory_limit=worker_memory_limit(self.workers))
+            self.cluster = LocalCluster(
+                n_workers=self.workers,
+                threads_per_worker=1,
+                processes=True,
+                dashboard_address="127.0.0.1:0",
+                silence_logs=40,
+                env=worker_env(),
+                memory_limit=worker_memory_limit(self.workers),
+            )
         self.client = Client(self.cluster)
         return self
 
@@ -277,13 +289,15 @@ class DaskCluster:
 
         env = worker_env()
         stamp = time.time_ns()
-        futures = [self.client.submit(_work_in_dask, trial, env, key=f"lbdrake-trial-{n}-{stamp}", pure=False)
-                   for n, trial in enumerate(trials)]
+        futures = [
+            self.client.submit(_work_in_dask, trial, env, key=f"lbdrake-trial-{n}-{stamp}", pure=False)
+            for n, trial in enumerate(trials)
+        ]
         trial_of = {f.key: trial for f, trial in zip(futures, trials)}
         for fut in as_completed(futures):
             try:
                 done = fut.result()
-            except Exception as e:     # the worker died running it (retried by Dask first)
+            except Exception as e:  # the worker died running it (retried by Dask first)
                 done = failed(trial_of[fut.key], e)
             fut.release()
             yield done
@@ -300,8 +314,9 @@ def run_pending(todo: list[Trial], store, executor, on_done: Callable[[Done], No
         store.close()
 
 
-def run_into_folder(trials: list[Trial], out: Path, executor, progress: Callable[[str], None],
-                    describe: Callable[[Done], str]) -> list[dict]:
+def run_into_folder(
+    trials: list[Trial], out: Path, executor, progress: Callable[[str], None], describe: Callable[[Done], str]
+) -> list[dict]:
     """Runs the trials not yet recorded in the JSON folder ``out`` on ``executor`` (resume) and
     returns every record, in the trials' order; ``describe`` gives each finished trial's line. A
     trial file that holds no record of its trial is reported (one line) and runs again."""
@@ -311,8 +326,10 @@ def run_into_folder(trials: list[Trial], out: Path, executor, progress: Callable
         progress(f"{b}: runs again")
     todo = [t for t in trials if t.key not in records]
     n = executor.workers
-    progress(f"{len(trials)} trials: {len(trials) - len(todo)} already on disk, {len(todo)} to run "
-             f"on {n} worker{'s' if n > 1 else ''}")
+    progress(
+        f"{len(trials)} trials: {len(trials) - len(todo)} already on disk, {len(todo)} to run "
+        f"on {n} worker{'s' if n > 1 else ''}"
+    )
     count = 0
 
     def finished(done):
@@ -336,6 +353,7 @@ def run_into_folder(trials: list[Trial], out: Path, executor, progress: Callable
 class BadRecord:
     """A stored record that does not count: where it is (a file, and a CSV row's line), why, and
     its trial's key when that could be read."""
+
     where: str
     reason: str
     trial: str | None = None
@@ -404,7 +422,7 @@ class JsonFolder:
                 rec = json.loads(path.read_bytes())
             except FileNotFoundError:
                 continue
-            except (OSError, ValueError) as e:     # torn by a killed run, garbled, not UTF-8
+            except (OSError, ValueError) as e:  # torn by a killed run, garbled, not UTF-8
                 bad.append(BadRecord(str(path), f"not a JSON record ({type(e).__name__}: {e})", trial.key))
                 continue
             why = _json_problem(rec, json.loads(json.dumps(trial.header)), self.types)
@@ -425,7 +443,7 @@ class JsonFolder:
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_suffix(".json.tmp")
         tmp.write_text(json.dumps(done.record, indent=1) + "\n")
-        os.replace(tmp, path)           # atomic: a killed run never leaves half a file
+        os.replace(tmp, path)  # atomic: a killed run never leaves half a file
 
     def close(self) -> None:
         pass
@@ -475,8 +493,9 @@ def read_rows(path: Path) -> tuple[list[str], list[dict]]:
     if not lines or isinstance(lines[0][1], str):
         return [], []
     columns = lines[0][1]
-    return columns, [dict(zip(columns, cells)) for _, cells in lines[1:]
-                     if isinstance(cells, list) and len(cells) == len(columns)]
+    return columns, [
+        dict(zip(columns, cells)) for _, cells in lines[1:] if isinstance(cells, list) and len(cells) == len(columns)
+    ]
 
 
 _INT = re.compile(r"-?[0-9]+")
@@ -518,8 +537,9 @@ def _row_problem(row: dict, types: dict, header: dict | None) -> str | None:
     return None
 
 
-def check_rows(path: Path, header_of: Callable[[str], dict | None] | None = None,
-               types: dict | None = None) -> tuple[dict[str, dict], list[BadRecord]]:
+def check_rows(
+    path: Path, header_of: Callable[[str], dict | None] | None = None, types: dict | None = None
+) -> tuple[dict[str, dict], list[BadRecord]]:
     """The rows of a CSV results file that count, by trial key, and the lines that do not. A row
     counts when it has one cell per column, its cells parse as ``types`` (column -> (type, may
     be empty)), its status and error agree, its trial is an index that ``header_of`` knows (None:
@@ -592,8 +612,13 @@ class CsvFile:
     type and whether it may be empty, checked on every row read back; ``header_of``: by trial key,
     the header its row must carry, for any key of the plan (default: the trials being checked)."""
 
-    def __init__(self, folder: Path, columns: list[str], types: dict | None = None,
-                 header_of: Callable[[str], dict | None] | None = None):
+    def __init__(
+        self,
+        folder: Path,
+        columns: list[str],
+        types: dict | None = None,
+        header_of: Callable[[str], dict | None] | None = None,
+    ):
         self.folder = Path(folder)
         self.results = self.folder / RESULTS
         self.columns = list(columns)
@@ -625,9 +650,15 @@ class CsvFile:
         error = (rec.get("error") or "").replace("\n", " ")[:MAX_CSV_ERROR]
         results, timing = self._files
         results.append({**rec, "error": error})
-        timing.append(dict(trial=rec["trial"], wall_time_s=rec.get("wall_time_s"),
-                           real_time_factor=rec.get("real_time_factor"), trial_wall_s=done.wall_s,
-                           worker=done.worker))
+        timing.append(
+            dict(
+                trial=rec["trial"],
+                wall_time_s=rec.get("wall_time_s"),
+                real_time_factor=rec.get("real_time_factor"),
+                trial_wall_s=done.wall_s,
+                worker=done.worker,
+            )
+        )
 
     def close(self) -> None:
         for f in self._files:

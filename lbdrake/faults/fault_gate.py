@@ -36,29 +36,39 @@ MODES = (HOLD, EVERY_NTH, MAP)
 
 @dc.dataclass(frozen=True)
 class _GateState:
-    window: int = -1            # the window the state refers to (-1: none yet)
-    held: object = None         # HOLD: the (transformed) message captured; EVERY_NTH: the last passed
-    key: object = None          # EVERY_NTH: the newest message counted; after a window: the last one in it
-    count: int = 0              # EVERY_NTH: new messages counted in the window
-    released: bool = False      # the first step after the window has been seen
+    window: int = -1  # the window the state refers to (-1: none yet)
+    held: object = None  # HOLD: the (transformed) message captured; EVERY_NTH: the last passed
+    key: object = None  # EVERY_NTH: the newest message counted; after a window: the last one in it
+    count: int = 0  # EVERY_NTH: new messages counted in the window
+    released: bool = False  # the first step after the window has been seen
 
     def __deepcopy__(self, memo):
-        return self             # immutable (its messages are never mutated either)
+        return self  # immutable (its messages are never mutated either)
 
 
 def empty_scan(scan):
     """A LidarScan with no points that keeps the scan's stamp, sensor and timing."""
     z = np.zeros(0, np.float32)
-    return dc.replace(scan, xyz=np.zeros((0, 3), np.float32), intensity=z, ring=np.zeros(0, np.uint16),
-                      time=z, range=z, truth_range=z)
+    return dc.replace(
+        scan, xyz=np.zeros((0, 3), np.float32), intensity=z, ring=np.zeros(0, np.uint16), time=z, range=z, truth_range=z
+    )
 
 
 class FaultGate(LeafSystem):
     """``model``: a model message (abstract ports) or an int (vector ports of that size, stamp at
     ``stamp_index``). ``windows``: [(start, end), ...] in time order, not overlapping."""
 
-    def __init__(self, model, windows, mode: str = HOLD, transform=None, every: int = 1, key=None,
-                 stamp_index: int = 0, name: str = "fault_gate"):
+    def __init__(
+        self,
+        model,
+        windows,
+        mode: str = HOLD,
+        transform=None,
+        every: int = 1,
+        key=None,
+        stamp_index: int = 0,
+        name: str = "fault_gate",
+    ):
         super().__init__()
         if mode not in MODES:
             raise ValueError(f"FaultGate mode: one of {MODES}, got {mode!r}")
@@ -72,8 +82,9 @@ class FaultGate(LeafSystem):
         else:
             self._stamp_of = _message_stamp
             self._in = self.DeclareAbstractInputPort("in", AbstractValue.Make(model))
-            self.DeclareAbstractOutputPort("out", lambda: AbstractValue.Make(model),
-                                           lambda c, o: o.set_value(self._current(c)))
+            self.DeclareAbstractOutputPort(
+                "out", lambda: AbstractValue.Make(model), lambda c, o: o.set_value(self._current(c))
+            )
         self._key = key or self._stamp_of
         self.DeclareVectorOutputPort("stamp", 1, lambda c, o: o.SetFromVector([self._stamp_of(self._current(c))]))
         self._state = self.DeclareAbstractState(AbstractValue.Make(_GateState()))

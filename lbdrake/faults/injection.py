@@ -28,8 +28,14 @@ _SCAN_POSE_STAMP = 0
 # The IMU's and GNSS's gates are logged as the vector their reader gets, the others' as their
 # ``stamp`` output: where each logged ``fault_<target>`` series has the capture stamp.
 LOGGED_VECTOR_TARGETS = ("imu", "gnss")
-LOGGED_STAMP_ROW = {"lidar": 0, "stereo": 0, "pole_camera": 0, "scan_matcher": 0, "imu": _IMU_STAMP,
-                    "gnss": _GNSS_STAMP}
+LOGGED_STAMP_ROW = {
+    "lidar": 0,
+    "stereo": 0,
+    "pole_camera": 0,
+    "scan_matcher": 0,
+    "imu": _IMU_STAMP,
+    "gnss": _GNSS_STAMP,
+}
 
 # What each target needs in the scenario, for the message naming a fault that nothing receives.
 NEEDS = {
@@ -47,8 +53,8 @@ NEEDS = {
 class FaultInjector:
     faults: tuple = ()
     seed: int = 0
-    logged: dict = dc.field(default_factory=dict)       # series name -> port
-    placed: set = dc.field(default_factory=set)         # targets something receives
+    logged: dict = dc.field(default_factory=dict)  # series name -> port
+    placed: set = dc.field(default_factory=set)  # targets something receives
 
     def has(self, target: str) -> bool:
         return any(f.target == target for f in self.faults)
@@ -64,8 +70,10 @@ class FaultInjector:
         """Every fault acts on something: a fault on a producer the scenario lacks is an error."""
         for i, f in enumerate(self.faults):
             if f.target not in self.placed:
-                raise ScenarioError(f"field 'faults[{i}].target': nothing in this scenario receives "
-                                    f"'{f.target}' (it needs {NEEDS[f.target]})")
+                raise ScenarioError(
+                    f"field 'faults[{i}].target': nothing in this scenario receives "
+                    f"'{f.target}' (it needs {NEEDS[f.target]})"
+                )
 
     # -- the producers ---------------------------------------------------------------------------
 
@@ -79,7 +87,7 @@ class FaultInjector:
 
     def pole_camera_tracks(self, builder, port, model):
         """The pole camera's tracks (ObstacleList) on their way to the link: blackout, freeze."""
-        key = lambda tracks: (tracks.stamp, tuple((o.id, o.stamp) for o in tracks))     # an empty list too
+        key = lambda tracks: (tracks.stamp, tuple((o.id, o.stamp) for o in tracks))  # an empty list too
         return self._gates(builder, "pole_camera", port, model, lambda f: dict(mode=HOLD, key=key))
 
     def scan_pose(self, builder, port):
@@ -88,8 +96,9 @@ class FaultInjector:
 
     def gnss_fix(self, builder, port):
         """The GNSS fix [x, y, z, valid, sigma_h, sigma_v, stamp] to the EKF: blackout."""
-        return self._gates(builder, "gnss", port, 7, lambda f: dict(mode=MAP, transform=_no_fix,
-                                                                     stamp_index=_GNSS_STAMP))
+        return self._gates(
+            builder, "gnss", port, 7, lambda f: dict(mode=MAP, transform=_no_fix, stamp_index=_GNSS_STAMP)
+        )
 
     def imu_sample(self, builder, port, imu_cfg, white_sigma):
         """The IMU's sample [f (3), w (3), stamp] to the EKF: bias_step, noise_burst, blackout.
@@ -101,9 +110,11 @@ class FaultInjector:
                 return dict(mode=HOLD, stamp_index=_IMU_STAMP)
             if f.kind == "bias_step":
                 return dict(mode=MAP, transform=_Bias(np.asarray(f.bias, float), limit), stamp_index=_IMU_STAMP)
-            extra = np.asarray(white_sigma, float) * math.sqrt(f.factor ** 2 - 1.0)
-            return dict(mode=MAP, transform=_ExtraNoise(extra, limit, imu_cfg.rate_hz, self.seed),
-                        stamp_index=_IMU_STAMP)
+            extra = np.asarray(white_sigma, float) * math.sqrt(f.factor**2 - 1.0)
+            return dict(
+                mode=MAP, transform=_ExtraNoise(extra, limit, imu_cfg.rate_hz, self.seed), stamp_index=_IMU_STAMP
+            )
+
         return self._gates(builder, "imu", port, 7, gate)
 
     # -- helpers -----------------------------------------------------------------------------------
@@ -135,7 +146,7 @@ def _scan_gate(f) -> dict:
 def _no_fix(fix: np.ndarray) -> np.ndarray:
     """A fix without a position (as a receiver reports one in an outage), its stamp kept."""
     out = np.zeros_like(fix)
-    out[GNSS_VALID + 1:] = fix[GNSS_VALID + 1:]
+    out[GNSS_VALID + 1 :] = fix[GNSS_VALID + 1 :]
     return out
 
 
@@ -154,6 +165,7 @@ class _Bias:
 class _ExtraNoise:
     """Independent white noise per sample, drawn from the seed and the sample's index (its stamp
     times the rate), so that the same sample always gets the same noise."""
+
     sigma: np.ndarray
     limit: np.ndarray
     rate_hz: float

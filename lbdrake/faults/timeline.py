@@ -35,7 +35,6 @@ data itself (its age, its silence). The outcome (lbdrake/sim/outcome.py ``fault_
 when the data showed each fault and how.
 """
 
-
 import dataclasses as dc
 import math
 
@@ -76,11 +75,13 @@ class FaultConfig:
         if self.target not in KINDS:
             raise ScenarioError(f"field '{prefix}.target': one of {', '.join(KINDS)}, got '{self.target}'")
         if self.kind not in KINDS[self.target]:
-            raise ScenarioError(f"field '{prefix}.kind': a {self.target} fault is one of "
-                                f"{', '.join(KINDS[self.target])}, got '{self.kind}'")
+            raise ScenarioError(
+                f"field '{prefix}.kind': a {self.target} fault is one of "
+                f"{', '.join(KINDS[self.target])}, got '{self.kind}'"
+            )
         if not (math.isfinite(self.start_s) and self.start_s >= 0):
             raise ScenarioError(f"field '{prefix}.start_s': a time >= 0 s, got {self.start_s}")
-        if not self.end_s > self.start_s:        # NaN fails too
+        if not self.end_s > self.start_s:  # NaN fails too
             raise ScenarioError(f"field '{prefix}.end_s': must be after start_s ({self.start_s} s), got {self.end_s}")
         self._validate_factor(prefix)
         self._validate_bias(prefix)
@@ -88,16 +89,22 @@ class FaultConfig:
     def _validate_factor(self, prefix: str) -> None:
         f = self.factor
         if self.kind == "noise_burst":
-            if not 1.0 < f <= MAX_FACTOR:                   # NaN fails too
-                raise ScenarioError(f"field '{prefix}.factor': a noise burst multiplies the noise by a "
-                                    f"factor in (1, {MAX_FACTOR:g}], got {f}")
+            if not 1.0 < f <= MAX_FACTOR:  # NaN fails too
+                raise ScenarioError(
+                    f"field '{prefix}.factor': a noise burst multiplies the noise by a "
+                    f"factor in (1, {MAX_FACTOR:g}], got {f}"
+                )
         elif self.kind == "degraded_rate":
             if not (2 <= f <= MAX_FACTOR and f == int(f)):
-                raise ScenarioError(f"field '{prefix}.factor': a degraded rate passes every factor-th "
-                                    f"message, an integer in [2, {MAX_FACTOR:g}], got {f}")
+                raise ScenarioError(
+                    f"field '{prefix}.factor': a degraded rate passes every factor-th "
+                    f"message, an integer in [2, {MAX_FACTOR:g}], got {f}"
+                )
         elif f != 1.0:
-            raise ScenarioError(f"field '{prefix}.factor': only a noise_burst or a degraded_rate takes a "
-                                f"factor (leave it at 1), got {f}")
+            raise ScenarioError(
+                f"field '{prefix}.factor': only a noise_burst or a degraded_rate takes a "
+                f"factor (leave it at 1), got {f}"
+            )
 
     def _validate_bias(self, prefix: str) -> None:
         b = self.bias
@@ -109,9 +116,10 @@ class FaultConfig:
             raise ScenarioError(f"field '{prefix}.bias': [ax, ay, az, gx, gy, gz] (m/s^2, rad/s), got {b}")
         for name, lo, hi, unit in (("accelerometer", 0, 3, "m/s^2"), ("gyro", 3, 6, "rad/s")):
             limit = MAX_ACCEL_BIAS_MPS2 if lo == 0 else MAX_GYRO_BIAS_RADPS
-            if not all(abs(v) <= limit for v in b[lo:hi]):        # NaN fails too
-                raise ScenarioError(f"field '{prefix}.bias': the {name} bias must be within +-{limit:g} "
-                                    f"{unit} per axis, got {b[lo:hi]}")
+            if not all(abs(v) <= limit for v in b[lo:hi]):  # NaN fails too
+                raise ScenarioError(
+                    f"field '{prefix}.bias': the {name} bias must be within +-{limit:g} {unit} per axis, got {b[lo:hi]}"
+                )
         if not any(b):
             raise ScenarioError(f"field '{prefix}.bias': a bias step of zero changes nothing, got {b}")
 

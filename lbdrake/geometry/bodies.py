@@ -33,8 +33,10 @@ def visual_box(plant, scene_graph, body, spacing: float = 0.05) -> tuple[np.ndar
     """Corners (lo, hi) of the body-frame box around what is drawn on ``body`` itself (what a
     camera can see of it); None when nothing is."""
     inspector = scene_graph.model_inspector()
-    samples = [shape_samples(inspector.GetShape(gid), inspector.GetPoseInFrame(gid), spacing)
-               for gid in plant.GetVisualGeometriesForBody(body)]
+    samples = [
+        shape_samples(inspector.GetShape(gid), inspector.GetPoseInFrame(gid), spacing)
+        for gid in plant.GetVisualGeometriesForBody(body)
+    ]
     if not samples:
         return None
     pts = np.concatenate(samples)
@@ -83,5 +85,8 @@ def static_body_poses(plant) -> dict:
 
 def static_bodies_with_geometry(plant) -> list:
     """Bodies welded to the world that have collision geometry (walls, poles, parked cars)."""
-    return [b for b in plant.GetBodiesWeldedTo(plant.world_body())
-            if plant.GetCollisionGeometriesForBody(b) and not is_world(plant, b)]
+    return [
+        b
+        for b in plant.GetBodiesWeldedTo(plant.world_body())
+        if plant.GetCollisionGeometriesForBody(b) and not is_world(plant, b)
+    ]

@@ -12,7 +12,7 @@ def camera_rotation(position, look_at) -> RotationMatrix:
     f = np.asarray(look_at, float) - np.asarray(position, float)
     f /= np.linalg.norm(f)
     right = np.cross(f, [0.0, 0.0, 1.0])
-    if np.linalg.norm(right) < 1e-9:         # looking straight down or up
+    if np.linalg.norm(right) < 1e-9:  # looking straight down or up
         right = np.array([0.0, -1.0, 0.0])
     right /= np.linalg.norm(right)
     down = np.cross(f, right)

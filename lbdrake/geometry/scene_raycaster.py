@@ -14,8 +14,19 @@ import os
 
 import numpy as np
 import open3d as o3d
-from pydrake.geometry import (Box, Capsule, Convex, Cylinder, Ellipsoid, GeometrySet, HalfSpace,
-                              Mesh, Role, SceneGraphInspector, Sphere)
+from pydrake.geometry import (
+    Box,
+    Capsule,
+    Convex,
+    Cylinder,
+    Ellipsoid,
+    GeometrySet,
+    HalfSpace,
+    Mesh,
+    Role,
+    SceneGraphInspector,
+    Sphere,
+)
 from pydrake.math import RigidTransform
 
 # A half-space is mirrored as a square this wide (m); far beyond any sensor's range here.
@@ -28,18 +39,18 @@ RAYCAST_THREADS = int(os.environ.get("LBDRAKE_RAYCAST_THREADS", "0"))
 
 @dc.dataclass(frozen=True)
 class GeometryInfo:
-    geometry_id: object        # pydrake GeometryId
-    frame_id: object           # pydrake FrameId
-    name: str                  # scoped geometry name, e.g. "rover::chassis"
-    frame_name: str            # scoped frame (body) name, e.g. "rover::body"
-    reflectivity: float        # lidar reflectivity in [0, 1]
+    geometry_id: object  # pydrake GeometryId
+    frame_id: object  # pydrake FrameId
+    name: str  # scoped geometry name, e.g. "rover::chassis"
+    frame_name: str  # scoped frame (body) name, e.g. "rover::body"
+    reflectivity: float  # lidar reflectivity in [0, 1]
 
 
 @dc.dataclass
 class RayHits:
-    t_hit: np.ndarray          # (N,) float32 distance along the unit ray, inf where nothing was hit
-    geometry: np.ndarray       # (N,) index into SceneRaycaster.geometries, -1 where no hit
-    normal_W: np.ndarray       # (N, 3) float32 unit surface normal, world frame (0 where no hit)
+    t_hit: np.ndarray  # (N,) float32 distance along the unit ray, inf where nothing was hit
+    geometry: np.ndarray  # (N,) index into SceneRaycaster.geometries, -1 where no hit
+    normal_W: np.ndarray  # (N, 3) float32 unit surface normal, world frame (0 where no hit)
 
 
 def mesh_path(shape) -> str:
@@ -108,12 +119,11 @@ class SceneRaycaster:
     ``static_poses`` maps each FrameId that never moves to its pose X_WF; every other frame with
     geometry of ``role`` is treated as moving and its pose must be given to ``cast``."""
 
-    def __init__(self, inspector: SceneGraphInspector, static_poses: dict, role=Role.kPerception,
-                 exclude_frames=()):
+    def __init__(self, inspector: SceneGraphInspector, static_poses: dict, role=Role.kPerception, exclude_frames=()):
         self.geometries: list[GeometryInfo] = []
         self._static = o3d.t.geometry.RaycastingScene()
-        self._static_ids: dict[int, int] = {}   # open3d geometry id -> index into geometries
-        self._dynamic: dict = {}                 # frame_id -> (scene, {o3d id: index})
+        self._static_ids: dict[int, int] = {}  # open3d geometry id -> index into geometries
+        self._dynamic: dict = {}  # frame_id -> (scene, {o3d id: index})
         exclude = set(exclude_frames)
         world = inspector.world_frame_id()
         vertices = {}
@@ -126,9 +136,15 @@ class SceneRaycaster:
             mesh = shape_to_open3d(inspector.GetShape(gid))
             X_FG = inspector.GetPoseInFrame(gid)
             idx = len(self.geometries)
-            self.geometries.append(GeometryInfo(
-                geometry_id=gid, frame_id=frame, name=inspector.GetName(gid),
-                frame_name=inspector.GetName(frame), reflectivity=_reflectivity(inspector, gid, role)))
+            self.geometries.append(
+                GeometryInfo(
+                    geometry_id=gid,
+                    frame_id=frame,
+                    name=inspector.GetName(gid),
+                    frame_name=inspector.GetName(frame),
+                    reflectivity=_reflectivity(inspector, gid, role),
+                )
+            )
             if frame == world or frame in static_poses:
                 X_WF = static_poses.get(frame, RigidTransform())
                 mesh.transform((X_WF @ X_FG).GetAsMatrix4())
@@ -159,8 +175,9 @@ class SceneRaycaster:
         o = np.asarray(origins_W, dtype=np.float64).reshape(-1, 3)
         return self.cast_segments(o, d, np.array([0, len(d)]), [X_WF or {}])
 
-    def cast_segments(self, origins_W: np.ndarray, directions_W: np.ndarray, seg_start: np.ndarray,
-                      X_WF_per_segment: list) -> RayHits:
+    def cast_segments(
+        self, origins_W: np.ndarray, directions_W: np.ndarray, seg_start: np.ndarray, X_WF_per_segment: list
+    ) -> RayHits:
         """Casts rays in segments: rays seg_start[k]:seg_start[k+1] start at origins_W[k] and see
         the moving frames at X_WF_per_segment[k] (e.g. the slices of a spinning lidar, each cast
         from the sensor pose of its slice time). With a single segment, origins_W may also give
@@ -181,8 +198,7 @@ class SceneRaycaster:
                 raise KeyError(f"no pose given for moving frame {frame}") from None
         return self.cast_prepared(rays, seg_start, frames)
 
-    def cast_prepared(self, rays: np.ndarray, seg_start: np.ndarray, X_WF: dict,
-                      segment_cones=None) -> RayHits:
+    def cast_prepared(self, rays: np.ndarray, seg_start: np.ndarray, X_WF: dict, segment_cones=None) -> RayHits:
         """cast_segments on a ready (N, 6) float32 [origin, direction] array, with each moving
         frame's poses as X_WF[frame] = (S, 4, 4) matrices, one per segment. ``segment_cones``
         = (axes_W (S, 3), half_angles (S,)) bounds each segment's directions, so that a moving
@@ -191,7 +207,7 @@ class SceneRaycaster:
         t = res["t_hit"].numpy()
         gid = res["geometry_ids"].numpy()
         geometry = np.where(np.isfinite(t), self._static_lut[np.minimum(gid, len(self._static_lut) - 1)], -1)
-        normal = res["primitive_normals"].numpy()          # zeros where nothing was hit
+        normal = res["primitive_normals"].numpy()  # zeros where nothing was hit
         o, d = rays[:, :3], rays[:, 3:]
         for frame, (scene, _) in self._dynamic.items():
             if frame not in X_WF:

@@ -23,7 +23,7 @@ def shape_samples(shape, X_BG: RigidTransform, spacing: float) -> np.ndarray:
                 p = np.zeros((ui.size, 3))
                 p[:, i], p[:, j], p[:, k] = ui.ravel(), uj.ravel(), sgn * half[k]
                 pts.append(p)
-        p_G = np.unique(np.concatenate(pts), axis=0) * 0.999   # a hair inside the surface
+        p_G = np.unique(np.concatenate(pts), axis=0) * 0.999  # a hair inside the surface
     elif isinstance(shape, Cylinder):
         r, h = shape.radius(), shape.length()
         n = max(8, int(math.ceil(2 * math.pi * r / spacing)))

@@ -26,16 +26,20 @@ import math
 from pathlib import Path
 
 import numpy as np
-from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 from pydrake.common.eigen_geometry import Quaternion
+from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 
 from lbdrake.errors import ScenarioError
 from lbdrake.io.bag_recorder import ORIGIN_KEY
 from lbdrake.io.ros_messages import LocalOrigin, transform_from_msg
 from lbdrake.messages import LidarScan
 
-POINTCLOUD2, IMU, NAVSATFIX, ODOMETRY = ("sensor_msgs/msg/PointCloud2", "sensor_msgs/msg/Imu",
-                                         "sensor_msgs/msg/NavSatFix", "nav_msgs/msg/Odometry")
+POINTCLOUD2, IMU, NAVSATFIX, ODOMETRY = (
+    "sensor_msgs/msg/PointCloud2",
+    "sensor_msgs/msg/Imu",
+    "sensor_msgs/msg/NavSatFix",
+    "nav_msgs/msg/Odometry",
+)
 # PointField datatypes -> numpy
 _POINT_TYPES = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f4", 8: "f8"}
 TF_STATIC, TF_MESSAGE = "/tf_static", "tf2_msgs/msg/TFMessage"
@@ -45,18 +49,19 @@ NO_FIX = (0.0, 0.0, 0.0, 0.0, 1.0, 1.0, -1.0)
 @dc.dataclass
 class Recording:
     """What a bag holds for localization, stamps in seconds since ``t0_ns``."""
+
     path: Path
-    topics: dict                      # "lidar", "imu", "gnss", "truth" -> topic name (or None)
+    topics: dict  # "lidar", "imu", "gnss", "truth" -> topic name (or None)
     t0_ns: int
-    scans: list                       # LidarScan, stamp = scan start
+    scans: list  # LidarScan, stamp = scan start
     scan_period_s: float
-    point_time: bool                  # every scan has per-point times (deskew possible)
-    imu: np.ndarray                   # (N, 7) [f (3), w (3), stamp]
-    gnss: np.ndarray                  # (M, 7) [x, y, z, valid, sigma_h, sigma_v, stamp]
-    truth_t: np.ndarray               # (K,)
-    truth_pose: np.ndarray            # (6, K) [x, y, z, roll, pitch, yaw]
-    truth_v_W: np.ndarray             # (3, K)
-    lidar_mount: RigidTransform | None = None   # X_PS from /tf_static (P: base_link), when there
+    point_time: bool  # every scan has per-point times (deskew possible)
+    imu: np.ndarray  # (N, 7) [f (3), w (3), stamp]
+    gnss: np.ndarray  # (M, 7) [x, y, z, valid, sigma_h, sigma_v, stamp]
+    truth_t: np.ndarray  # (K,)
+    truth_pose: np.ndarray  # (6, K) [x, y, z, roll, pitch, yaw]
+    truth_v_W: np.ndarray  # (3, K)
+    lidar_mount: RigidTransform | None = None  # X_PS from /tf_static (P: base_link), when there
     origin: LocalOrigin = dc.field(default_factory=LocalOrigin)
 
     @property
@@ -75,6 +80,7 @@ class Recording:
 @dc.dataclass
 class Topics:
     """Topic names asked for; None: the only topic of its type (truth: none unless asked)."""
+
     lidar: str | None = None
     imu: str | None = None
     gnss: str | None = None
@@ -90,17 +96,23 @@ def _pick(reader, kind: str, msgtype: str, asked: str | None, flag: str, path: P
     topics = {name: info.msgtype for name, info in reader.topics.items()}
     if asked is not None:
         if asked not in topics:
-            raise ScenarioError(f"{path}: topic '{asked}' ({flag}) is not in the bag; its topics: "
-                                f"{', '.join(f'{n} ({t})' for n, t in sorted(topics.items())) or 'none'}")
+            raise ScenarioError(
+                f"{path}: topic '{asked}' ({flag}) is not in the bag; its topics: "
+                f"{', '.join(f'{n} ({t})' for n, t in sorted(topics.items())) or 'none'}"
+            )
         if topics[asked] != msgtype:
             raise ScenarioError(f"{path}: topic '{asked}' ({flag}) is {topics[asked]}, expected {msgtype}")
         return asked
     found = sorted(n for n, t in topics.items() if t == msgtype)
     if len(found) > 1:
-        raise ScenarioError(f"{path}: {len(found)} {msgtype} topics ({', '.join(found)}): choose the {kind} with {flag}")
+        raise ScenarioError(
+            f"{path}: {len(found)} {msgtype} topics ({', '.join(found)}): choose the {kind} with {flag}"
+        )
     if not found and required:
-        raise ScenarioError(f"{path}: no {msgtype} topic ({kind}) in the bag; its topics: "
-                            f"{', '.join(f'{n} ({t})' for n, t in sorted(topics.items())) or 'none'}")
+        raise ScenarioError(
+            f"{path}: no {msgtype} topic ({kind}) in the bag; its topics: "
+            f"{', '.join(f'{n} ({t})' for n, t in sorted(topics.items())) or 'none'}"
+        )
     return found[0] if found else None
 
 
@@ -109,22 +121,32 @@ def cloud_to_scan(msg, topic: str, path: Path, sensor: str = "lidar") -> tuple[i
     fields = {f.name: f for f in msg.fields}
     missing = [c for c in "xyz" if c not in fields]
     if missing:
-        raise ScenarioError(f"{path}: topic '{topic}': PointCloud2 has no '{missing[0]}' field "
-                            f"(fields: {', '.join(fields) or 'none'})")
+        raise ScenarioError(
+            f"{path}: topic '{topic}': PointCloud2 has no '{missing[0]}' field (fields: {', '.join(fields) or 'none'})"
+        )
     for f in fields.values():
         if f.datatype not in _POINT_TYPES:
-            raise ScenarioError(f"{path}: topic '{topic}': PointCloud2 field '{f.name}' has unknown datatype {f.datatype}")
+            raise ScenarioError(
+                f"{path}: topic '{topic}': PointCloud2 field '{f.name}' has unknown datatype {f.datatype}"
+            )
     end = ">" if msg.is_bigendian else "<"
     used = [f for f in fields.values() if f.name in ("x", "y", "z", "intensity", "ring", "time", "t", "timestamp")]
-    dtype = np.dtype({"names": [f.name for f in used], "formats": [end + _POINT_TYPES[f.datatype] for f in used],
-                      "offsets": [int(f.offset) for f in used], "itemsize": int(msg.point_step)})
+    dtype = np.dtype(
+        {
+            "names": [f.name for f in used],
+            "formats": [end + _POINT_TYPES[f.datatype] for f in used],
+            "offsets": [int(f.offset) for f in used],
+            "itemsize": int(msg.point_step),
+        }
+    )
     n, width = int(msg.width) * int(msg.height), int(msg.width)
     raw = np.asarray(msg.data, dtype=np.uint8)
     if msg.height > 1 and msg.row_step != width * msg.point_step:
-        raw = raw.reshape(int(msg.height), int(msg.row_step))[:, :width * int(msg.point_step)].ravel()
+        raw = raw.reshape(int(msg.height), int(msg.row_step))[:, : width * int(msg.point_step)].ravel()
     if raw.size < n * msg.point_step:
-        raise ScenarioError(f"{path}: topic '{topic}': PointCloud2 holds {raw.size} bytes, "
-                            f"its {n} points need {n * msg.point_step}")
+        raise ScenarioError(
+            f"{path}: topic '{topic}': PointCloud2 holds {raw.size} bytes, its {n} points need {n * msg.point_step}"
+        )
     pts = np.frombuffer(raw.tobytes(), dtype=dtype, count=n)
     xyz = np.stack([pts["x"], pts["y"], pts["z"]], axis=1).astype(np.float32)
     stamp = _stamp_ns(msg)
@@ -139,14 +161,22 @@ def cloud_to_scan(msg, topic: str, path: Path, sensor: str = "lidar") -> tuple[i
         t, has_time = np.zeros(n), False
     ok = np.all(np.isfinite(xyz), axis=1) & np.isfinite(t) & (np.linalg.norm(xyz, axis=1) > 0)
     xyz, t = xyz[ok], t[ok]
-    if has_time and len(t) and t.min() < 0:       # times relative to the scan's end: the start is earlier
+    if has_time and len(t) and t.min() < 0:  # times relative to the scan's end: the start is earlier
         stamp += int(round(t.min() * 1e9))
         t = t - t.min()
     z = np.zeros(len(xyz), np.float32)
     intensity = pts["intensity"][ok].astype(np.float32) if "intensity" in fields else z
     ring = pts["ring"][ok].astype(np.uint16) if "ring" in fields else np.zeros(len(xyz), np.uint16)
-    scan = LidarScan(sensor=sensor, stamp=0.0, xyz=xyz, intensity=intensity, ring=ring, time=t.astype(np.float32),
-                     range=np.linalg.norm(xyz, axis=1).astype(np.float32), period_s=0.0)
+    scan = LidarScan(
+        sensor=sensor,
+        stamp=0.0,
+        xyz=xyz,
+        intensity=intensity,
+        ring=ring,
+        time=t.astype(np.float32),
+        range=np.linalg.norm(xyz, axis=1).astype(np.float32),
+        period_s=0.0,
+    )
     return stamp, scan, has_time
 
 
@@ -166,7 +196,9 @@ def _fix_row(msg, origin: LocalOrigin, default_sigma) -> list:
 
 def _odom_row(msg) -> list:
     p, q, v = msg.pose.pose.position, msg.pose.pose.orientation, msg.twist.twist.linear
-    R = RotationMatrix(Quaternion(np.array([q.w, q.x, q.y, q.z]) / max(math.sqrt(q.w ** 2 + q.x ** 2 + q.y ** 2 + q.z ** 2), 1e-12)))
+    R = RotationMatrix(
+        Quaternion(np.array([q.w, q.x, q.y, q.z]) / max(math.sqrt(q.w**2 + q.x**2 + q.y**2 + q.z**2), 1e-12))
+    )
     return [p.x, p.y, p.z, *RollPitchYaw(R).vector(), *(R.matrix() @ [v.x, v.y, v.z])]
 
 
@@ -176,8 +208,10 @@ def _check_increasing(stamps_ns: list, kind: str, topic: str, path: Path) -> Non
     if len(bad):
         k = int(bad[0]) + 1
         sec = lambda ns: f"{ns // 1_000_000_000}.{ns % 1_000_000_000:09d}"
-        raise ScenarioError(f"{path}: topic '{topic}' ({kind}): stamps do not increase: message {k} at "
-                            f"{sec(stamps_ns[k])} s, the one before at {sec(stamps_ns[k - 1])} s")
+        raise ScenarioError(
+            f"{path}: topic '{topic}' ({kind}): stamps do not increase: message {k} at "
+            f"{sec(stamps_ns[k])} s, the one before at {sec(stamps_ns[k - 1])} s"
+        )
 
 
 def _open(path: Path):
@@ -189,24 +223,30 @@ def _open(path: Path):
     try:
         reader = AnyReader([path], default_typestore=get_typestore(Stores.LATEST))
         reader.open()
-    except Exception as e:     # rosbags' AnyReaderError, and its storage back ends' own
+    except Exception as e:  # rosbags' AnyReaderError, and its storage back ends' own
         reason = (str(e).strip().splitlines() or [type(e).__name__])[0]
         raise ScenarioError(f"{path}: cannot read the bag: {reason}") from None
     return reader
 
 
-def read_recording(path, topics: Topics = Topics(), origin: LocalOrigin | None = None,
-                   gnss_sigma=(1.0, 2.0)) -> Recording:
+def read_recording(
+    path, topics: Topics = Topics(), origin: LocalOrigin | None = None, gnss_sigma=(1.0, 2.0)
+) -> Recording:
     """Every message of the chosen topics, converted and checked (ScenarioError on bad input).
     ``origin``: the map frame's geodetic origin (default: the bag's, else ``LocalOrigin()``)."""
     path = Path(path)
     reader = _open(path)
     try:
-        chosen = {"lidar": _pick(reader, "lidar", POINTCLOUD2, topics.lidar, "--lidar-topic", path, True),
-                  "imu": _pick(reader, "IMU", IMU, topics.imu, "--imu-topic", path, True),
-                  "gnss": _pick(reader, "GNSS", NAVSATFIX, topics.gnss, "--gnss-topic", path, False),
-                  "truth": (_pick(reader, "ground truth", ODOMETRY, topics.truth, "--truth-topic", path, True)
-                            if topics.truth is not None else None)}
+        chosen = {
+            "lidar": _pick(reader, "lidar", POINTCLOUD2, topics.lidar, "--lidar-topic", path, True),
+            "imu": _pick(reader, "IMU", IMU, topics.imu, "--imu-topic", path, True),
+            "gnss": _pick(reader, "GNSS", NAVSATFIX, topics.gnss, "--gnss-topic", path, False),
+            "truth": (
+                _pick(reader, "ground truth", ODOMETRY, topics.truth, "--truth-topic", path, True)
+                if topics.truth is not None
+                else None
+            ),
+        }
         origin = origin or _bag_origin(reader, path)
         tf = TF_STATIC if reader.topics.get(TF_STATIC) and reader.topics[TF_STATIC].msgtype == TF_MESSAGE else None
         rows = _read_messages(reader, {**chosen, "tf": tf}, path, origin, gnss_sigma)
@@ -215,7 +255,9 @@ def read_recording(path, topics: Topics = Topics(), origin: LocalOrigin | None =
     rec = _assemble(path, chosen, rows)
     rec.origin = origin
     frame = rec.scans[0].sensor
-    mounts = [transform_from_msg(t.transform) for msg in rows["tf"] for t in msg.transforms if t.child_frame_id == frame]
+    mounts = [
+        transform_from_msg(t.transform) for msg in rows["tf"] for t in msg.transforms if t.child_frame_id == frame
+    ]
     rec.lidar_mount = mounts[0] if mounts else None
     return rec
 
@@ -228,8 +270,9 @@ def _bag_origin(reader, path: Path) -> LocalOrigin:
             try:
                 lat, lon, alt = (float(v) for v in str(custom[ORIGIN_KEY]).split())
             except ValueError:
-                raise ScenarioError(f"{path}: metadata custom_data '{ORIGIN_KEY}': expected 'lat lon alt', "
-                                    f"got '{custom[ORIGIN_KEY]}'") from None
+                raise ScenarioError(
+                    f"{path}: metadata custom_data '{ORIGIN_KEY}': expected 'lat lon alt', got '{custom[ORIGIN_KEY]}'"
+                ) from None
             return LocalOrigin(lat, lon, alt)
     return LocalOrigin()
 
@@ -260,8 +303,9 @@ def _read_messages(reader, chosen: dict, path: Path, origin: LocalOrigin, gnss_s
 def _assemble(path: Path, chosen: dict, rows: dict) -> Recording:
     for kind, need in (("lidar", 2), ("imu", 2)):
         if len(rows[kind]) < need:
-            raise ScenarioError(f"{path}: topic '{chosen[kind]}' ({kind}): {len(rows[kind])} messages, "
-                                f"at least {need} needed")
+            raise ScenarioError(
+                f"{path}: topic '{chosen[kind]}' ({kind}): {len(rows[kind])} messages, at least {need} needed"
+            )
     _check_increasing([r[0] for r in rows["imu"]], "IMU", chosen["imu"], path)
     _check_increasing([r[0] for r in rows["lidar"]], "lidar", chosen["lidar"], path)
     for kind in ("gnss", "truth"):
@@ -279,6 +323,16 @@ def _assemble(path: Path, chosen: dict, rows: dict) -> Recording:
     if not np.all(np.isfinite(imu)):
         k = int(np.flatnonzero(~np.all(np.isfinite(imu), axis=1))[0])
         raise ScenarioError(f"{path}: topic '{chosen['imu']}' (IMU): message {k} is not finite")
-    return Recording(path, chosen, int(t0), scans, period, all(r[2] for r in rows["lidar"]), imu, gnss,
-                     truth[:, 0], truth[:, 1:7].T, truth[:, 7:10].T)
-
+    return Recording(
+        path,
+        chosen,
+        int(t0),
+        scans,
+        period,
+        all(r[2] for r in rows["lidar"]),
+        imu,
+        gnss,
+        truth[:, 0],
+        truth[:, 1:7].T,
+        truth[:, 7:10].T,
+    )

@@ -12,8 +12,8 @@ from __future__ import annotations
 
 import dataclasses as dc
 import os
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
@@ -26,8 +26,17 @@ from lbdrake.io.ros_messages import LocalOrigin, serialize
 # rosbag2's metadata version rosbags writes (9: Jazzy's; Humble's ros2 bag reads it since 0.15.x).
 BAG_VERSION = 9
 # /tf_static is latched in ROS: a late subscriber (a player's) still gets the static frames.
-LATCHED = Qos(QosHistory.KEEP_LAST, 1, QosReliability.RELIABLE, QosDurability.TRANSIENT_LOCAL, QosTime(0, 0),
-              QosTime(0, 0), QosLiveliness.AUTOMATIC, QosTime(0, 0), False)
+LATCHED = Qos(
+    QosHistory.KEEP_LAST,
+    1,
+    QosReliability.RELIABLE,
+    QosDurability.TRANSIENT_LOCAL,
+    QosTime(0, 0),
+    QosTime(0, 0),
+    QosLiveliness.AUTOMATIC,
+    QosTime(0, 0),
+    False,
+)
 
 # metadata.yaml custom_data key of the world origin: "lat_deg lon_deg alt_m".
 ORIGIN_KEY = "lbdrake.origin_lat_lon_alt"
@@ -36,9 +45,10 @@ ORIGIN_KEY = "lbdrake.origin_lat_lon_alt"
 @dc.dataclass
 class BagConfig:
     """Where the bag goes and what it holds."""
-    path: str = ""                       # the bag's folder (metadata.yaml + one .mcap); must not exist yet
-    origin: LocalOrigin = dc.field(default_factory=LocalOrigin)   # world origin on WGS 84 (NavSatFix)
-    images: bool = True                  # camera images (the bulk of a bag: ~0.9 MB a 640 x 480 frame)
+
+    path: str = ""  # the bag's folder (metadata.yaml + one .mcap); must not exist yet
+    origin: LocalOrigin = dc.field(default_factory=LocalOrigin)  # world origin on WGS 84 (NavSatFix)
+    images: bool = True  # camera images (the bulk of a bag: ~0.9 MB a 640 x 480 frame)
 
     def validate(self, flag: str = "--bag") -> None:
         """The bag folder can be created and written: checked before a run, nothing created."""
@@ -61,7 +71,7 @@ class BagWriter:
     def __init__(self, path: Path, custom_data: dict | None = None):
         self.path = Path(path)
         self._custom = dict(custom_data or {})
-        self._topics: dict[str, tuple[str, bool]] = {}     # topic -> (msgtype, latched)
+        self._topics: dict[str, tuple[str, bool]] = {}  # topic -> (msgtype, latched)
         self._connections: dict = {}
         self._last: dict[str, float] = {}
         self._writer: Writer | None = None
@@ -87,8 +97,9 @@ class BagWriter:
         for key, value in self._custom.items():
             writer.set_custom_data(key, value)
         for topic, (msgtype, latched) in self._topics.items():
-            self._connections[topic] = writer.add_connection(topic, msgtype, typestore=TYPESTORE,
-                                                             offered_qos_profiles=[LATCHED] if latched else [])
+            self._connections[topic] = writer.add_connection(
+                topic, msgtype, typestore=TYPESTORE, offered_qos_profiles=[LATCHED] if latched else []
+            )
             self.counts[topic] = 0
         self._writer = writer
 
@@ -96,7 +107,7 @@ class BagWriter:
         return self._writer is not None and stamp > self._last.get(topic, -float("inf"))
 
     def write(self, topic: str, stamp: float, msg) -> None:
-        if not self.is_new(topic, stamp):
+        if not self.is_new(topic, stamp) or self._writer is None:
             return
         self._writer.write(self._connections[topic], int(round(stamp * 1e9)), serialize(msg))
         self._last[topic] = stamp
@@ -112,9 +123,9 @@ class BagWriter:
 @dc.dataclass(frozen=True)
 class _Stream:
     topic: str
-    ports: tuple                                  # the InputPorts it reads
-    stamp: Callable                               # (values, t) -> stamp (s) or None: nothing to record
-    convert: Callable                             # (values, stamp) -> message
+    ports: tuple  # the InputPorts it reads
+    stamp: Callable  # (values, t) -> stamp (s) or None: nothing to record
+    convert: Callable  # (values, stamp) -> message
 
 
 class BagRecorder(LeafSystem):
@@ -156,8 +167,16 @@ class BagRecorder(LeafSystem):
             return self.DeclareVectorInputPort(name, model)
         return self.DeclareAbstractInputPort(name, model)
 
-    def add_stream(self, topic: str, msgtype: str, inputs: dict, period_s: float, offset_s: float,
-                   stamp: Callable, convert: Callable) -> None:
+    def add_stream(
+        self,
+        topic: str,
+        msgtype: str,
+        inputs: dict,
+        period_s: float,
+        offset_s: float,
+        stamp: Callable,
+        convert: Callable,
+    ) -> None:
         """A topic written from ``inputs`` {port name: model} at t = offset_s + k period_s:
         ``stamp(values, t)`` says the stamp of what the ports hold (None: nothing yet) and
         ``convert(values, stamp)`` makes the message, only for a stamp newer than the last."""

@@ -51,18 +51,23 @@ class BagSource(LeafSystem):
         self._tick = config.tick_s or recording.imu_period_s
         self._tol = config.tolerance_s
         self._scans = recording.scans
-        self._due = (np.array([s.stamp + recording.scan_period_s for s in recording.scans]),
-                     recording.imu[:, 6], recording.gnss[:, 6])
+        self._due = (
+            np.array([s.stamp + recording.scan_period_s for s in recording.scans]),
+            recording.imu[:, 6],
+            recording.gnss[:, 6],
+        )
         self._xd = self.DeclareDiscreteState(np.zeros(3))
         self.DeclarePeriodicDiscreteUpdateEvent(self._tick, 0.0, self._update)
         self.DeclareForcedDiscreteUpdateEvent(self._update)
         deps = {self.xd_ticket()}
-        self.DeclareAbstractOutputPort("scan", lambda: AbstractValue.Make(LidarScan.empty("lidar")), self._calc_scan,
-                                       prerequisites_of_calc=deps)
+        self.DeclareAbstractOutputPort(
+            "scan", lambda: AbstractValue.Make(LidarScan.empty("lidar")), self._calc_scan, prerequisites_of_calc=deps
+        )
         self.DeclareVectorOutputPort("imu", 7, self._calc_imu, prerequisites_of_calc=deps)
         self.DeclareVectorOutputPort("gnss", 7, self._calc_gnss, prerequisites_of_calc=deps)
-        self.DeclareVectorOutputPort("released", 3, lambda c, o: o.SetFromVector(self._count(c)),
-                                     prerequisites_of_calc=deps)
+        self.DeclareVectorOutputPort(
+            "released", 3, lambda c, o: o.SetFromVector(self._count(c)), prerequisites_of_calc=deps
+        )
 
     @property
     def tick_s(self) -> float:
@@ -74,7 +79,8 @@ class BagSource(LeafSystem):
     def _update(self, context, discrete_state):
         t = context.get_time() + self._tol
         discrete_state.get_mutable_vector(self._xd).SetFromVector(
-            [np.searchsorted(due, t, side="right") for due in self._due])
+            [np.searchsorted(due, t, side="right") for due in self._due]
+        )
 
     def _calc_scan(self, context, output):
         n = int(self._count(context)[0])

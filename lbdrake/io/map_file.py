@@ -30,8 +30,10 @@ def read_map_file(path) -> PriorMap:
         cloud = o3d.io.read_point_cloud(str(p))
     points = np.asarray(cloud.points, dtype=float)
     if len(points) < MIN_MAP_POINTS:
-        raise ScenarioError(f"{p}: the map has {len(points)} points (it does not parse as {p.suffix} or is "
-                            f"empty; at least {MIN_MAP_POINTS} needed)")
+        raise ScenarioError(
+            f"{p}: the map has {len(points)} points (it does not parse as {p.suffix} or is "
+            f"empty; at least {MIN_MAP_POINTS} needed)"
+        )
     if not np.isfinite(points).all():
         raise ScenarioError(f"{p}: the map has non-finite points")
     if not cloud.has_normals() or not np.isfinite(np.asarray(cloud.normals)).all():

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses as dc
 import math
+from typing import Any
 
 import numpy as np
 from pydrake.math import RigidTransform, RotationMatrix
@@ -19,7 +20,8 @@ from rosbags.typesys import Stores, get_typestore
 from lbdrake.messages import LidarScan
 
 TYPESTORE = get_typestore(Stores.ROS2_HUMBLE)
-_T = TYPESTORE.types
+# Message classes made by rosbags at run time: typed as Any (a type checker cannot see their fields).
+_T: dict[str, Any] = TYPESTORE.types
 PointField = _T["sensor_msgs/msg/PointField"]
 Marker = _T["visualization_msgs/msg/Marker"]
 NavSatStatus = _T["sensor_msgs/msg/NavSatStatus"]
@@ -27,14 +29,33 @@ NavSatFix = _T["sensor_msgs/msg/NavSatFix"]
 
 # The fields and packed layout velodyne_pointcloud's PointcloudXYZIRT publishes (22 bytes a
 # point, little endian): tools written for real VLP-16 bags read ours unchanged.
-VELODYNE_FIELDS = (("x", 0, PointField.FLOAT32), ("y", 4, PointField.FLOAT32), ("z", 8, PointField.FLOAT32),
-                   ("intensity", 12, PointField.FLOAT32), ("ring", 16, PointField.UINT16),
-                   ("time", 18, PointField.FLOAT32))
-_XYZIRT = np.dtype({"names": [f[0] for f in VELODYNE_FIELDS], "offsets": [f[1] for f in VELODYNE_FIELDS],
-                    "formats": ["<f4", "<f4", "<f4", "<f4", "<u2", "<f4"], "itemsize": 22})
+VELODYNE_FIELDS = (
+    ("x", 0, PointField.FLOAT32),
+    ("y", 4, PointField.FLOAT32),
+    ("z", 8, PointField.FLOAT32),
+    ("intensity", 12, PointField.FLOAT32),
+    ("ring", 16, PointField.UINT16),
+    ("time", 18, PointField.FLOAT32),
+)
+_XYZIRT = np.dtype(
+    {
+        "names": [f[0] for f in VELODYNE_FIELDS],
+        "offsets": [f[1] for f in VELODYNE_FIELDS],
+        "formats": ["<f4", "<f4", "<f4", "<f4", "<u2", "<f4"],
+        "itemsize": 22,
+    }
+)
 # PointField datatype -> numpy type (sensor_msgs/PointField's constants).
-_DATATYPES = {PointField.INT8: "i1", PointField.UINT8: "u1", PointField.INT16: "i2", PointField.UINT16: "u2",
-              PointField.INT32: "i4", PointField.UINT32: "u4", PointField.FLOAT32: "f4", PointField.FLOAT64: "f8"}
+_DATATYPES = {
+    PointField.INT8: "i1",
+    PointField.UINT8: "u1",
+    PointField.INT16: "i2",
+    PointField.UINT16: "u2",
+    PointField.INT32: "i4",
+    PointField.UINT32: "u4",
+    PointField.FLOAT32: "f4",
+    PointField.FLOAT64: "f8",
+}
 
 
 def serialize(msg) -> memoryview:
@@ -74,8 +95,9 @@ def _quaternion(R: RotationMatrix):
 
 def pose_msg(X: RigidTransform):
     p = X.translation()
-    return _T["geometry_msgs/msg/Pose"](position=_T["geometry_msgs/msg/Point"](x=p[0], y=p[1], z=p[2]),
-                                        orientation=_quaternion(X.rotation()))
+    return _T["geometry_msgs/msg/Pose"](
+        position=_T["geometry_msgs/msg/Point"](x=p[0], y=p[1], z=p[2]), orientation=_quaternion(X.rotation())
+    )
 
 
 def transform_from_msg(tf) -> RigidTransform:
@@ -87,7 +109,9 @@ def transform_from_msg(tf) -> RigidTransform:
 
 
 def transform_stamped(t: float, parent: str, child: str, X_PC: RigidTransform):
-    tf = _T["geometry_msgs/msg/Transform"](translation=_vector3(X_PC.translation()), rotation=_quaternion(X_PC.rotation()))
+    tf = _T["geometry_msgs/msg/Transform"](
+        translation=_vector3(X_PC.translation()), rotation=_quaternion(X_PC.rotation())
+    )
     return _T["geometry_msgs/msg/TransformStamped"](header=header(t, parent), child_frame_id=child, transform=tf)
 
 
@@ -108,9 +132,16 @@ def scan_to_pointcloud2(scan: LidarScan, frame_id: str):
         pts["intensity"], pts["ring"], pts["time"] = scan.intensity, scan.ring, scan.time
     fields = [PointField(name=n, offset=o, datatype=d, count=1) for n, o, d in VELODYNE_FIELDS]
     return _T["sensor_msgs/msg/PointCloud2"](
-        header=header(scan.stamp, frame_id), height=1, width=len(scan), fields=fields, is_bigendian=False,
-        point_step=_XYZIRT.itemsize, row_step=_XYZIRT.itemsize * len(scan),
-        data=np.frombuffer(pts.tobytes(), np.uint8), is_dense=True)
+        header=header(scan.stamp, frame_id),
+        height=1,
+        width=len(scan),
+        fields=fields,
+        is_bigendian=False,
+        point_step=_XYZIRT.itemsize,
+        row_step=_XYZIRT.itemsize * len(scan),
+        data=np.frombuffer(pts.tobytes(), np.uint8),
+        is_dense=True,
+    )
 
 
 def read_pointcloud2(msg) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -123,11 +154,16 @@ def read_pointcloud2(msg) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarra
         raise ValueError(f"PointCloud2 has no field {', '.join(missing)} (fields: {', '.join(by_name)})")
     order = ">" if msg.is_bigendian else "<"
     names = [n for n, _, _ in VELODYNE_FIELDS]
-    dtype = np.dtype({"names": names, "offsets": [by_name[n].offset for n in names],
-                      "formats": [order + _DATATYPES[by_name[n].datatype] for n in names],
-                      "itemsize": msg.point_step})
+    dtype = np.dtype(
+        {
+            "names": names,
+            "offsets": [by_name[n].offset for n in names],
+            "formats": [order + _DATATYPES[by_name[n].datatype] for n in names],
+            "itemsize": msg.point_step,
+        }
+    )
     n = msg.width * msg.height
-    rows = np.asarray(msg.data, np.uint8).reshape(msg.height, msg.row_step)[:, :msg.width * msg.point_step]
+    rows = np.asarray(msg.data, np.uint8).reshape(msg.height, msg.row_step)[:, : msg.width * msg.point_step]
     pts = np.frombuffer(np.ascontiguousarray(rows).tobytes(), dtype=dtype, count=n)
     xyz = np.stack([pts["x"], pts["y"], pts["z"]], axis=1).astype(np.float32)
     return xyz, pts["intensity"].astype(np.float32), pts["ring"].astype(np.uint16), pts["time"].astype(np.float32)
@@ -137,8 +173,16 @@ def pointcloud2_to_scan(msg, period_s: float = 0.1) -> LidarScan:
     """The LidarScan a PointCloud2 holds (sensor = its frame id, range = |xyz|; the true slice
     poses a simulated scan carries are not in a bag)."""
     xyz, intensity, ring, time = read_pointcloud2(msg)
-    return LidarScan(sensor=msg.header.frame_id, stamp=stamp_s(msg.header.stamp), xyz=xyz, intensity=intensity,
-                     ring=ring, time=time, range=np.linalg.norm(xyz, axis=1).astype(np.float32), period_s=period_s)
+    return LidarScan(
+        sensor=msg.header.frame_id,
+        stamp=stamp_s(msg.header.stamp),
+        xyz=xyz,
+        intensity=intensity,
+        ring=ring,
+        time=time,
+        range=np.linalg.norm(xyz, axis=1).astype(np.float32),
+        period_s=period_s,
+    )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -154,10 +198,14 @@ def imu_msg(sample, frame_id: str, white_sigma) -> object:
     no_orientation = np.zeros(9)
     no_orientation[0] = -1.0
     return _T["sensor_msgs/msg/Imu"](
-        header=header(float(sample[6]), frame_id), orientation=_T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0),
-        orientation_covariance=no_orientation, angular_velocity=_vector3(sample[3:6]),
-        angular_velocity_covariance=np.diag(s[3:6] ** 2).ravel(), linear_acceleration=_vector3(sample[0:3]),
-        linear_acceleration_covariance=np.diag(s[0:3] ** 2).ravel())
+        header=header(float(sample[6]), frame_id),
+        orientation=_T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0),
+        orientation_covariance=no_orientation,
+        angular_velocity=_vector3(sample[3:6]),
+        angular_velocity_covariance=np.diag(s[3:6] ** 2).ravel(),
+        linear_acceleration=_vector3(sample[0:3]),
+        linear_acceleration_covariance=np.diag(s[0:3] ** 2).ravel(),
+    )
 
 
 # WGS 84
@@ -172,6 +220,7 @@ class LocalOrigin:
     world x east, y north, z up (an ENU tangent plane there). The default is an arbitrary,
     documented point (the Technical University of Munich's main campus); nothing in a run
     depends on it, only the NavSatFix numbers do."""
+
     lat_deg: float = 48.14966
     lon_deg: float = 11.56786
     alt_m: float = 520.0
@@ -192,7 +241,7 @@ class LocalOrigin:
         lon = math.atan2(y, x)
         r = math.hypot(x, y)
         lat = math.atan2(z, r * (1.0 - _E2))
-        for _ in range(5):                                  # converges to < 1e-12 rad in 3
+        for _ in range(5):  # converges to < 1e-12 rad in 3
             n = _A / math.sqrt(1.0 - _E2 * math.sin(lat) ** 2)
             alt = r / math.cos(lat) - n
             lat = math.atan2(z, r * (1.0 - _E2 * n / (n + alt)))
@@ -203,8 +252,13 @@ class LocalOrigin:
         """The world point of a geodetic position (the inverse of ``to_geodetic``)."""
         lat, lon = math.radians(lat_deg), math.radians(lon_deg)
         n = _A / math.sqrt(1.0 - _E2 * math.sin(lat) ** 2)
-        ecef = np.array([(n + alt_m) * math.cos(lat) * math.cos(lon), (n + alt_m) * math.cos(lat) * math.sin(lon),
-                         (n * (1 - _E2) + alt_m) * math.sin(lat)])
+        ecef = np.array(
+            [
+                (n + alt_m) * math.cos(lat) * math.cos(lon),
+                (n + alt_m) * math.cos(lat) * math.sin(lon),
+                (n * (1 - _E2) + alt_m) * math.sin(lat),
+            ]
+        )
         ecef0, R = self._ecef0_and_R()
         return R.T @ (ecef - ecef0)
 
@@ -214,14 +268,22 @@ def navsatfix_msg(fix, frame_id: str, origin: LocalOrigin):
     a fix: STATUS_NO_FIX, NaN position, covariance unknown (the held vector's position is not a
     measurement then)."""
     stamp, valid = float(fix[6]), fix[3] > 0.5
-    status = NavSatStatus(status=NavSatStatus.STATUS_FIX if valid else NavSatStatus.STATUS_NO_FIX,
-                          service=NavSatStatus.SERVICE_GPS)
+    status = NavSatStatus(
+        status=NavSatStatus.STATUS_FIX if valid else NavSatStatus.STATUS_NO_FIX, service=NavSatStatus.SERVICE_GPS
+    )
     lat, lon, alt = origin.to_geodetic(fix[0:3]) if valid else (math.nan, math.nan, math.nan)
     cov = np.diag([fix[4] ** 2, fix[4] ** 2, fix[5] ** 2]).ravel() if valid else np.zeros(9)
-    return NavSatFix(header=header(stamp, frame_id), status=status, latitude=lat, longitude=lon, altitude=alt,
-                     position_covariance=cov,
-                     position_covariance_type=(NavSatFix.COVARIANCE_TYPE_DIAGONAL_KNOWN if valid
-                                               else NavSatFix.COVARIANCE_TYPE_UNKNOWN))
+    return NavSatFix(
+        header=header(stamp, frame_id),
+        status=status,
+        latitude=lat,
+        longitude=lon,
+        altitude=alt,
+        position_covariance=cov,
+        position_covariance_type=(
+            NavSatFix.COVARIANCE_TYPE_DIAGONAL_KNOWN if valid else NavSatFix.COVARIANCE_TYPE_UNKNOWN
+        ),
+    )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -232,39 +294,70 @@ def image_msg(rgba: np.ndarray, t: float, frame_id: str):
     """A Drake RGBA image (H x W x 4 uint8) as an ``rgb8`` sensor_msgs/Image (alpha dropped)."""
     rgb = np.ascontiguousarray(np.asarray(rgba)[:, :, :3], np.uint8)
     h, w = rgb.shape[:2]
-    return _T["sensor_msgs/msg/Image"](header=header(t, frame_id), height=h, width=w, encoding="rgb8",
-                                       is_bigendian=0, step=3 * w, data=rgb.reshape(-1))
+    return _T["sensor_msgs/msg/Image"](
+        header=header(t, frame_id), height=h, width=w, encoding="rgb8", is_bigendian=0, step=3 * w, data=rgb.reshape(-1)
+    )
 
 
-def camera_info_msg(t: float, frame_id: str, width: int, height: int, fx: float, fy: float, cx: float, cy: float,
-                    baseline_tx: float = 0.0):
+def camera_info_msg(
+    t: float,
+    frame_id: str,
+    width: int,
+    height: int,
+    fx: float,
+    fy: float,
+    cx: float,
+    cy: float,
+    baseline_tx: float = 0.0,
+):
     """A distortion-free pinhole's sensor_msgs/CameraInfo. ``baseline_tx``: for the right camera
     of a rectified stereo pair, -fx * baseline (P[3], the message's convention)."""
     K = np.array([fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0])
     P = np.array([fx, 0.0, cx, baseline_tx, 0.0, fy, cy, 0.0, 0.0, 0.0, 1.0, 0.0])
     roi = _T["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0, do_rectify=False)
-    return _T["sensor_msgs/msg/CameraInfo"](header=header(t, frame_id), height=int(height), width=int(width),
-                                            distortion_model="plumb_bob", d=np.zeros(5), k=K, r=np.eye(3).ravel(),
-                                            p=P, binning_x=0, binning_y=0, roi=roi)
+    return _T["sensor_msgs/msg/CameraInfo"](
+        header=header(t, frame_id),
+        height=int(height),
+        width=int(width),
+        distortion_model="plumb_bob",
+        d=np.zeros(5),
+        k=K,
+        r=np.eye(3).ravel(),
+        p=P,
+        binning_x=0,
+        binning_y=0,
+        roi=roi,
+    )
 
 
 # ---------------------------------------------------------------------------------------------
 # Odometry
 
 
-def odometry_msg(t: float, frame_id: str, child_frame_id: str, X_WB: RigidTransform, v_W, w_W,
-                 pose_covariance=None, twist_covariance=None):
+def odometry_msg(
+    t: float,
+    frame_id: str,
+    child_frame_id: str,
+    X_WB: RigidTransform,
+    v_W,
+    w_W,
+    pose_covariance=None,
+    twist_covariance=None,
+):
     """nav_msgs/Odometry: the pose in ``frame_id``, the twist in the child (body) frame, as the
     message defines them; covariances (6 x 6, [x y z rx ry rz]) zero when not given."""
     R_BW = X_WB.rotation().inverse()
-    twist = _T["geometry_msgs/msg/Twist"](linear=_vector3(R_BW @ np.asarray(v_W, float)),
-                                          angular=_vector3(R_BW @ np.asarray(w_W, float)))
+    twist = _T["geometry_msgs/msg/Twist"](
+        linear=_vector3(R_BW @ np.asarray(v_W, float)), angular=_vector3(R_BW @ np.asarray(w_W, float))
+    )
     pc = np.zeros(36) if pose_covariance is None else np.asarray(pose_covariance, float).ravel()
     tc = np.zeros(36) if twist_covariance is None else np.asarray(twist_covariance, float).ravel()
     return _T["nav_msgs/msg/Odometry"](
-        header=header(t, frame_id), child_frame_id=child_frame_id,
+        header=header(t, frame_id),
+        child_frame_id=child_frame_id,
         pose=_T["geometry_msgs/msg/PoseWithCovariance"](pose=pose_msg(X_WB), covariance=pc),
-        twist=_T["geometry_msgs/msg/TwistWithCovariance"](twist=twist, covariance=tc))
+        twist=_T["geometry_msgs/msg/TwistWithCovariance"](twist=twist, covariance=tc),
+    )
 
 
 def planar_pose(state) -> RigidTransform:
@@ -280,17 +373,43 @@ def rgba(r: float, g: float, b: float, a: float = 1.0):
     return _T["std_msgs/msg/ColorRGBA"](r=float(r), g=float(g), b=float(b), a=float(a))
 
 
-def marker(t: float, frame_id: str, ns: str, id: int, type: int, X: RigidTransform = RigidTransform(),
-           scale=(1.0, 1.0, 1.0), colour=None, text: str = "", action: int = Marker.ADD, frame_locked: bool = False):
+def marker(
+    t: float,
+    frame_id: str,
+    ns: str,
+    id: int,
+    type: int,
+    X: RigidTransform = RigidTransform(),
+    scale=(1.0, 1.0, 1.0),
+    colour=None,
+    text: str = "",
+    action: int = Marker.ADD,
+    frame_locked: bool = False,
+):
     """One visualization_msgs/Marker (lifetime 0: until replaced or deleted)."""
     return Marker(
-        header=header(t, frame_id), ns=ns, id=int(id), type=int(type), action=int(action), pose=pose_msg(X),
-        scale=_vector3(scale), color=colour or rgba(1, 1, 1), lifetime=_T["builtin_interfaces/msg/Duration"](sec=0, nanosec=0),
-        frame_locked=frame_locked, points=[], colors=[], texture_resource="",
-        texture=_T["sensor_msgs/msg/CompressedImage"](header=header(t, frame_id), format="", data=np.zeros(0, np.uint8)),
-        uv_coordinates=[], text=text, mesh_resource="",
+        header=header(t, frame_id),
+        ns=ns,
+        id=int(id),
+        type=int(type),
+        action=int(action),
+        pose=pose_msg(X),
+        scale=_vector3(scale),
+        color=colour or rgba(1, 1, 1),
+        lifetime=_T["builtin_interfaces/msg/Duration"](sec=0, nanosec=0),
+        frame_locked=frame_locked,
+        points=[],
+        colors=[],
+        texture_resource="",
+        texture=_T["sensor_msgs/msg/CompressedImage"](
+            header=header(t, frame_id), format="", data=np.zeros(0, np.uint8)
+        ),
+        uv_coordinates=[],
+        text=text,
+        mesh_resource="",
         mesh_file=_T["visualization_msgs/msg/MeshFile"](filename="", data=np.zeros(0, np.uint8)),
-        mesh_use_embedded_materials=False)
+        mesh_use_embedded_materials=False,
+    )
 
 
 # Height of a box whose top is unknown (an obstacle list's z_range is open upwards).
@@ -305,13 +424,24 @@ def obstacle_markers(obstacles, t: float, frame_id: str, ns: str, colour):
         z0, z1 = ob.z_range
         z1 = z0 + _UNKNOWN_TOP_M if not math.isfinite(z1) else z1
         X = RigidTransform(RotationMatrix.MakeZRotation(ob.yaw), [ob.p_W[0], ob.p_W[1], 0.5 * (z0 + z1)])
-        out.append(marker(t, frame_id, ns, 2 * k, Marker.CUBE, X,
-                          (2 * ob.half_extents[0], 2 * ob.half_extents[1], max(z1 - z0, 0.01)), colour,
-                          text=ob.name or ob.source))
+        out.append(
+            marker(
+                t,
+                frame_id,
+                ns,
+                2 * k,
+                Marker.CUBE,
+                X,
+                (2 * ob.half_extents[0], 2 * ob.half_extents[1], max(z1 - z0, 0.01)),
+                colour,
+                text=ob.name or ob.source,
+            )
+        )
         speed = math.hypot(*ob.v_W)
         if ob.velocity_known and speed > 1e-3:
-            Xa = RigidTransform(RotationMatrix.MakeZRotation(math.atan2(ob.v_W[1], ob.v_W[0])),
-                                [ob.p_W[0], ob.p_W[1], z1 + 0.05])
+            Xa = RigidTransform(
+                RotationMatrix.MakeZRotation(math.atan2(ob.v_W[1], ob.v_W[0])), [ob.p_W[0], ob.p_W[1], z1 + 0.05]
+            )
             out.append(marker(t, frame_id, ns, 2 * k + 1, Marker.ARROW, Xa, (speed, 0.05, 0.05), colour))
     return _T["visualization_msgs/msg/MarkerArray"](markers=out)
 
@@ -319,21 +449,40 @@ def obstacle_markers(obstacles, t: float, frame_id: str, ns: str, colour):
 def conflict_zone_markers(approaches, t: float, frame_id: str):
     """Each hidden approach's conflict zone (where its lane meets the rover's path), drawn as
     Meshcat draws it: a 0.6 x 0.9 m amber patch on the floor."""
-    out = [marker(t, frame_id, "conflict_zone", k, Marker.CUBE,
-                  RigidTransform([float(a.lane[0][0]), float(a.lane[0][1]), 0.012]), (0.6, 0.9, 0.01),
-                  rgba(1.0, 0.85, 0.0, 0.35), text=a.name)
-           for k, a in enumerate(approaches)]
+    out = [
+        marker(
+            t,
+            frame_id,
+            "conflict_zone",
+            k,
+            Marker.CUBE,
+            RigidTransform([float(a.lane[0][0]), float(a.lane[0][1]), 0.012]),
+            (0.6, 0.9, 0.01),
+            rgba(1.0, 0.85, 0.0, 0.35),
+            text=a.name,
+        )
+        for k, a in enumerate(approaches)
+    ]
     return _T["visualization_msgs/msg/MarkerArray"](markers=out)
 
 
-_MODE_COLOURS = (rgba(0.1, 0.8, 0.2), rgba(1.0, 0.8, 0.0), rgba(0.9, 0.1, 0.1))   # cruise, slow, stop
+_MODE_COLOURS = (rgba(0.1, 0.8, 0.2), rgba(1.0, 0.8, 0.0), rgba(0.9, 0.1, 0.1))  # cruise, slow, stop
 
 
 def mode_marker(t: float, frame_id: str, mode_name: str, mode: int, detail: str = ""):
     """The controller's mode as a text over the rover (in its body frame), coloured as the
     Meshcat lamp is."""
     text = mode_name + (f" ({detail})" if detail else "")
-    m = marker(t, frame_id, "controller_mode", 0, Marker.TEXT_VIEW_FACING, RigidTransform([0.0, 0.0, 1.2]),
-               (0.2, 0.2, 0.2), _MODE_COLOURS[min(max(int(mode), 0), 2)], text=text, frame_locked=True)
+    m = marker(
+        t,
+        frame_id,
+        "controller_mode",
+        0,
+        Marker.TEXT_VIEW_FACING,
+        RigidTransform([0.0, 0.0, 1.2]),
+        (0.2, 0.2, 0.2),
+        _MODE_COLOURS[min(max(int(mode), 0), 2)],
+        text=text,
+        frame_locked=True,
+    )
     return _T["visualization_msgs/msg/MarkerArray"](markers=[m])
-

@@ -41,37 +41,38 @@ PRIOR_MAP_FILE = "prior_map.pcd"
 
 @dc.dataclass(frozen=True)
 class LidarSource:
-    name: str                      # its frame id
-    scan: object                   # LidarScan port
-    slice_dt: float                # the lidar's update period: a scan is published at a slice
+    name: str  # its frame id
+    scan: object  # LidarScan port
+    slice_dt: float  # the lidar's update period: a scan is published at a slice
     X_BS: RigidTransform
 
 
 @dc.dataclass(frozen=True)
 class CameraSource:
-    name: str                      # topics /<name>/..., frame <name>_optical
-    image: object                  # ImageRgba8U port
-    rate_hz: float                 # its reader's rate (the images it sees)
-    intrinsics: tuple              # (width, height, fx, fy, cx, cy)
-    parent: str                    # MAP (a fixed camera) or BASE_LINK
-    X_PC: RigidTransform           # optical frame in the parent
-    baseline_tx: float = 0.0       # CameraInfo P[3] of a stereo pair's right camera
+    name: str  # topics /<name>/..., frame <name>_optical
+    image: object  # ImageRgba8U port
+    rate_hz: float  # its reader's rate (the images it sees)
+    intrinsics: tuple  # (width, height, fx, fy, cx, cy)
+    parent: str  # MAP (a fixed camera) or BASE_LINK
+    X_PC: RigidTransform  # optical frame in the parent
+    baseline_tx: float = 0.0  # CameraInfo P[3] of a stereo pair's right camera
 
 
 @dc.dataclass
 class BagSources:
     """What the recorder reads, filled by the builder from earlier stages."""
-    truth_state: object            # the rover's plant state [x, y, yaw, vx, vy, wz]
+
+    truth_state: object  # the rover's plant state [x, y, yaw, vx, vy, wz]
     controller_status: object
     controller_rate_hz: float
     lidars: list = dc.field(default_factory=list)
-    imu: object | None = None      # the Imu block and its config
+    imu: object | None = None  # the Imu block and its config
     imu_config: object | None = None
-    gnss: object | None = None     # the Gnss block and its rate
+    gnss: object | None = None  # the Gnss block and its rate
     gnss_rate_hz: float = 0.0
     ekf: object | None = None
     cameras: list = dc.field(default_factory=list)
-    obstacle_channels: dict = dc.field(default_factory=dict)   # topic -> ObstacleList port
+    obstacle_channels: dict = dc.field(default_factory=dict)  # topic -> ObstacleList port
     approaches: list = dc.field(default_factory=list)
     prior_map: object | None = None
 
@@ -105,8 +106,9 @@ def write_prior_map_pcd(prior_map, path: Path) -> Path:
     return path
 
 
-def _stream(builder, rec: BagRecorder, topic: str, msgtype: str, sources: dict, period_s: float, offset_s: float,
-            stamp, convert) -> None:
+def _stream(
+    builder, rec: BagRecorder, topic: str, msgtype: str, sources: dict, period_s: float, offset_s: float, stamp, convert
+) -> None:
     """rec.add_stream with ``sources`` {port name: (source port, model)} connected."""
     rec.add_stream(topic, msgtype, {n: m for n, (_, m) in sources.items()}, period_s, offset_s, stamp, convert)
     for name, (port, _) in sources.items():
@@ -117,11 +119,17 @@ def _stream(builder, rec: BagRecorder, topic: str, msgtype: str, sources: dict, 
 def _record_lidar(builder, rec: BagRecorder, lidar: LidarSource) -> None:
     # Checked at the lidar's own slice times: a new scan appears at a slice (the first of the
     # next revolution). An initial (never cast) scan has no slice times.
-    _stream(builder, rec, f"/lidar/{lidar.name}/points", "sensor_msgs/msg/PointCloud2",
-            {f"{lidar.name}_scan": (lidar.scan, abstract(LidarScan.empty(lidar.name)))},
-            lidar.slice_dt, 0.5 * lidar.slice_dt,
-            lambda v, t: v[0].stamp if len(v[0].slice_times) else None,
-            lambda v, stamp: rm.scan_to_pointcloud2(v[0], lidar.name))
+    _stream(
+        builder,
+        rec,
+        f"/lidar/{lidar.name}/points",
+        "sensor_msgs/msg/PointCloud2",
+        {f"{lidar.name}_scan": (lidar.scan, abstract(LidarScan.empty(lidar.name)))},
+        lidar.slice_dt,
+        0.5 * lidar.slice_dt,
+        lambda v, t: v[0].stamp if len(v[0].slice_times) else None,
+        lambda v, stamp: rm.scan_to_pointcloud2(v[0], lidar.name),
+    )
 
 
 def _record_imu_gnss(builder, rec: BagRecorder, src: BagSources) -> list:
@@ -129,17 +137,31 @@ def _record_imu_gnss(builder, rec: BagRecorder, src: BagSources) -> list:
     static = []
     if src.imu is not None:
         sigma = imu_white_sigma(src.imu_config)
-        _stream(builder, rec, "/imu/data", "sensor_msgs/msg/Imu",
-                {"imu": (src.imu.GetOutputPort("measurement"), 7)}, src.imu.period_s, 0.0,
-                lambda v, t: v[0][6] if v[0][6] >= 0 else None,          # stamp -1: no sample yet
-                lambda v, stamp: rm.imu_msg(v[0], IMU_FRAME, sigma))
+        _stream(
+            builder,
+            rec,
+            "/imu/data",
+            "sensor_msgs/msg/Imu",
+            {"imu": (src.imu.GetOutputPort("measurement"), 7)},
+            src.imu.period_s,
+            0.0,
+            lambda v, t: v[0][6] if v[0][6] >= 0 else None,  # stamp -1: no sample yet
+            lambda v, stamp: rm.imu_msg(v[0], IMU_FRAME, sigma),
+        )
         static.append(rm.transform_stamped(0.0, BASE_LINK, IMU_FRAME, src.imu_config.mount.transform()))
     if src.gnss is not None:
         origin = rec.config.origin
-        _stream(builder, rec, "/gnss/fix", "sensor_msgs/msg/NavSatFix",
-                {"gnss": (src.gnss.GetOutputPort("fix"), 7)}, 1.0 / src.gnss_rate_hz, 0.0,
-                lambda v, t: v[0][6] if v[0][6] >= 0 else None,
-                lambda v, stamp: rm.navsatfix_msg(v[0], GNSS_FRAME, origin))
+        _stream(
+            builder,
+            rec,
+            "/gnss/fix",
+            "sensor_msgs/msg/NavSatFix",
+            {"gnss": (src.gnss.GetOutputPort("fix"), 7)},
+            1.0 / src.gnss_rate_hz,
+            0.0,
+            lambda v, t: v[0][6] if v[0][6] >= 0 else None,
+            lambda v, stamp: rm.navsatfix_msg(v[0], GNSS_FRAME, origin),
+        )
         # The receiver's antenna is at the body origin (Gnss).
         static.append(rm.transform_stamped(0.0, BASE_LINK, GNSS_FRAME, RigidTransform()))
     return static
@@ -152,10 +174,28 @@ def _record_camera(builder, rec: BagRecorder, cam: CameraSource) -> None:
     w, h, fx, fy, cx, cy = cam.intrinsics
     frame = f"{cam.name}_optical"
     src = {f"{cam.name}_image": (cam.image, abstract(ImageRgba8U(int(w), int(h))))}
-    _stream(builder, rec, f"/{cam.name}/image_raw", "sensor_msgs/msg/Image", src, 1.0 / cam.rate_hz, 0.0,
-            lambda v, t: t, lambda v, stamp: rm.image_msg(v[0].data, stamp, frame))
-    _stream(builder, rec, f"/{cam.name}/camera_info", "sensor_msgs/msg/CameraInfo", {}, 1.0 / cam.rate_hz, 0.0,
-            lambda v, t: t, lambda v, stamp: rm.camera_info_msg(stamp, frame, w, h, fx, fy, cx, cy, cam.baseline_tx))
+    _stream(
+        builder,
+        rec,
+        f"/{cam.name}/image_raw",
+        "sensor_msgs/msg/Image",
+        src,
+        1.0 / cam.rate_hz,
+        0.0,
+        lambda v, t: t,
+        lambda v, stamp: rm.image_msg(v[0].data, stamp, frame),
+    )
+    _stream(
+        builder,
+        rec,
+        f"/{cam.name}/camera_info",
+        "sensor_msgs/msg/CameraInfo",
+        {},
+        1.0 / cam.rate_hz,
+        0.0,
+        lambda v, t: t,
+        lambda v, stamp: rm.camera_info_msg(stamp, frame, w, h, fx, fy, cx, cy, cam.baseline_tx),
+    )
 
 
 def _truth(state) -> tuple[RigidTransform, np.ndarray, np.ndarray]:
@@ -167,16 +207,45 @@ def _record_odometry(builder, rec: BagRecorder, src: BagSources) -> None:
     controller's rate."""
     period = 1.0 / src.controller_rate_hz
     truth = {"truth_state": (src.truth_state, 6)}
-    _stream(builder, rec, "/ground_truth/odom", "nav_msgs/msg/Odometry", truth, period, 0.0, lambda v, t: t,
-            lambda v, stamp: rm.odometry_msg(stamp, MAP, BASE_LINK, *_truth(v[0])))
-    _stream(builder, rec, "/tf", "tf2_msgs/msg/TFMessage", truth, period, 0.0, lambda v, t: t,
-            lambda v, stamp: rm.tf_message([rm.transform_stamped(stamp, ODOM, BASE_LINK, _truth(v[0])[0])]))
+    _stream(
+        builder,
+        rec,
+        "/ground_truth/odom",
+        "nav_msgs/msg/Odometry",
+        truth,
+        period,
+        0.0,
+        lambda v, t: t,
+        lambda v, stamp: rm.odometry_msg(stamp, MAP, BASE_LINK, *_truth(v[0])),
+    )
+    _stream(
+        builder,
+        rec,
+        "/tf",
+        "tf2_msgs/msg/TFMessage",
+        truth,
+        period,
+        0.0,
+        lambda v, t: t,
+        lambda v, stamp: rm.tf_message([rm.transform_stamped(stamp, ODOM, BASE_LINK, _truth(v[0])[0])]),
+    )
     if src.ekf is not None:
-        ekf = {"ekf_state": (src.ekf.GetOutputPort("state"), 16),
-               "ekf_covariance": (src.ekf.GetOutputPort("covariance"), 225),
-               "ekf_ego_state": (src.ekf.GetOutputPort("ego_state"), 6)}
-        _stream(builder, rec, "/localization/odom", "nav_msgs/msg/Odometry", ekf, period, 0.0, lambda v, t: t,
-                lambda v, stamp: _ekf_odometry(stamp, *v))
+        ekf = {
+            "ekf_state": (src.ekf.GetOutputPort("state"), 16),
+            "ekf_covariance": (src.ekf.GetOutputPort("covariance"), 225),
+            "ekf_ego_state": (src.ekf.GetOutputPort("ego_state"), 6),
+        }
+        _stream(
+            builder,
+            rec,
+            "/localization/odom",
+            "nav_msgs/msg/Odometry",
+            ekf,
+            period,
+            0.0,
+            lambda v, t: t,
+            lambda v, stamp: _ekf_odometry(stamp, *v),
+        )
 
 
 def _ekf_odometry(stamp: float, state, covariance, ego_state):
@@ -190,8 +259,16 @@ def _ekf_odometry(stamp: float, state, covariance, ego_state):
     R = X_WB.rotation().matrix()
     twist = np.zeros((6, 6))
     twist[:3, :3] = R.T @ P[3:6, 3:6] @ R
-    return rm.odometry_msg(stamp, MAP, BASE_LINK, X_WB, state[3:6], [0.0, 0.0, ego_state[5]],
-                           pose_covariance=P[np.ix_(k, k)], twist_covariance=twist)
+    return rm.odometry_msg(
+        stamp,
+        MAP,
+        BASE_LINK,
+        X_WB,
+        state[3:6],
+        [0.0, 0.0, ego_state[5]],
+        pose_covariance=P[np.ix_(k, k)],
+        twist_covariance=twist,
+    )
 
 
 def _record_markers(builder, rec: BagRecorder, src: BagSources) -> None:
@@ -199,14 +276,33 @@ def _record_markers(builder, rec: BagRecorder, src: BagSources) -> None:
     for topic, port in src.obstacle_channels.items():
         colour = rm.rgba(*CHANNEL_COLOURS.get(topic, (0.6, 0.6, 0.6, 0.6)))
         name = topic.strip("/").replace("/", "_")
-        _stream(builder, rec, topic, "visualization_msgs/msg/MarkerArray", {name: (port, abstract(ObstacleList()))},
-                period, 0.0, lambda v, t: t,
-                lambda v, stamp, ns=name, c=colour: rm.obstacle_markers(v[0], stamp, MAP, ns, c))
-    _stream(builder, rec, "/controller/mode", "visualization_msgs/msg/MarkerArray",
-            {"controller_status": (src.controller_status, len(ControllerStatus.get_fields()))}, period, 0.0,
-            lambda v, t: t, lambda v, stamp: _mode_marker(stamp, ControllerStatus(v[0])))
-    rec.add_static("/planning/conflict_zones", "visualization_msgs/msg/MarkerArray",
-                   [(0.0, rm.conflict_zone_markers(src.approaches, 0.0, MAP))])
+        _stream(
+            builder,
+            rec,
+            topic,
+            "visualization_msgs/msg/MarkerArray",
+            {name: (port, abstract(ObstacleList()))},
+            period,
+            0.0,
+            lambda v, t: t,
+            lambda v, stamp, ns=name, c=colour: rm.obstacle_markers(v[0], stamp, MAP, ns, c),
+        )
+    _stream(
+        builder,
+        rec,
+        "/controller/mode",
+        "visualization_msgs/msg/MarkerArray",
+        {"controller_status": (src.controller_status, len(ControllerStatus.get_fields()))},
+        period,
+        0.0,
+        lambda v, t: t,
+        lambda v, stamp: _mode_marker(stamp, ControllerStatus(v[0])),
+    )
+    rec.add_static(
+        "/planning/conflict_zones",
+        "visualization_msgs/msg/MarkerArray",
+        [(0.0, rm.conflict_zone_markers(src.approaches, 0.0, MAP))],
+    )
 
 
 def _mode_marker(stamp: float, status):
@@ -221,22 +317,38 @@ def _mode_marker(stamp: float, status):
 
 def lidar_source(lidar) -> LidarSource:
     """A ``Lidar`` block's raw scans (as the sensor makes them; fault gates act downstream)."""
-    return LidarSource(lidar.get_name(), lidar.GetOutputPort("scan"), lidar.pattern.period_s / lidar.pattern.slices,
-                       lidar.X_BS)
+    return LidarSource(
+        lidar.get_name(), lidar.GetOutputPort("scan"), lidar.pattern.period_s / lidar.pattern.slices, lidar.X_BS
+    )
 
 
 def pole_camera_source(camera, cfg) -> CameraSource:
     """The pole camera (a ``PoleCamera`` and its PoleCameraConfig), fixed in the world."""
     from lbdrake.sensors.infrastructure_camera import camera_pose, intrinsics
 
-    return CameraSource(camera.get_name(), camera.color_image_output_port(), cfg.rate_hz,
-                        (cfg.width, cfg.height, *intrinsics(cfg)), MAP, camera_pose(cfg))
+    return CameraSource(
+        camera.get_name(),
+        camera.color_image_output_port(),
+        cfg.rate_hz,
+        (cfg.width, cfg.height, *intrinsics(cfg)),
+        MAP,
+        camera_pose(cfg),
+    )
 
 
 def stereo_sources(left, right, cfg) -> list[CameraSource]:
     """The stereo rig's two RgbdSensors (``<name>_left``, ``<name>_right``) on the rover, at
     the StereoDepth rate; the right one's P carries the baseline (-fx B)."""
     k = (cfg.width, cfg.height, cfg.fx, cfg.fy, cfg.cx, cfg.cy)
-    return [CameraSource(left.get_name(), left.color_image_output_port(), cfg.rate_hz, k, BASE_LINK, cfg.X_BC_left()),
-            CameraSource(right.get_name(), right.color_image_output_port(), cfg.rate_hz, k, BASE_LINK,
-                         cfg.X_BC_right(), baseline_tx=-cfg.fx * cfg.baseline_m)]
+    return [
+        CameraSource(left.get_name(), left.color_image_output_port(), cfg.rate_hz, k, BASE_LINK, cfg.X_BC_left()),
+        CameraSource(
+            right.get_name(),
+            right.color_image_output_port(),
+            cfg.rate_hz,
+            k,
+            BASE_LINK,
+            cfg.X_BC_right(),
+            baseline_tx=-cfg.fx * cfg.baseline_m,
+        ),
+    ]

@@ -15,14 +15,15 @@ import inspect
 import json
 import os
 import sys
+import typing
 from pathlib import Path
 
 import numpy as np
 import open3d as o3d
 from pydrake.geometry import Convex, GeometrySet, HalfSpace, Mesh, Role
 
-from lbdrake.geometry.scene_raycaster import shape_to_open3d
 from lbdrake.errors import ScenarioError
+from lbdrake.geometry.scene_raycaster import shape_to_open3d
 
 
 @dc.dataclass
@@ -44,8 +45,8 @@ class PriorMapConfig:
 
 @dc.dataclass(frozen=True)
 class PriorMap:
-    points: np.ndarray       # (N, 3) world frame
-    normals: np.ndarray      # (N, 3)
+    points: np.ndarray  # (N, 3) world frame
+    normals: np.ndarray  # (N, 3)
     key: str
 
     @property
@@ -88,7 +89,9 @@ def _shape_bytes(shape) -> bytes:
             out += hashlib.sha256(_file_bytes(Path(source.path()))).digest()
         else:
             mesh = source.in_memory()
-            files = [mesh.mesh_file] + [mesh.supporting_files[k] for k in sorted(mesh.supporting_files)]
+            files: list[typing.Any] = [mesh.mesh_file] + [
+                mesh.supporting_files[k] for k in sorted(mesh.supporting_files)
+            ]
             out += b"".join(hashlib.sha256(f.contents()).digest() for f in files)
     return out
 
@@ -108,8 +111,10 @@ def _static_geometries(inspector, static_poses: dict) -> list:
     """(name, shape, X_WG) of every perception geometry fixed to the world, in id order."""
     world = inspector.world_frame_id()
     items = []
-    for gid in sorted(inspector.GetGeometryIds(GeometrySet(inspector.GetAllGeometryIds()), Role.kPerception),
-                      key=lambda g: g.get_value()):
+    for gid in sorted(
+        inspector.GetGeometryIds(GeometrySet(inspector.GetAllGeometryIds()), Role.kPerception),
+        key=lambda g: g.get_value(),
+    ):
         frame = inspector.GetFrameId(gid)
         if frame != world and frame not in static_poses:
             continue
@@ -140,7 +145,7 @@ def _load_cached(path: Path, key: str) -> PriorMap | None:
     try:
         with np.load(path, allow_pickle=False) as d:
             points, normals, stored_key, digest = d["points"], d["normals"], str(d["key"]), str(d["sha256"])
-    except Exception as e:      # torn, garbled or foreign: whatever zip, zlib or numpy raise
+    except Exception as e:  # torn, garbled or foreign: whatever zip, zlib or numpy raise
         reason = f"unreadable ({type(e).__name__}: {e})"
     else:
         if stored_key != key:
@@ -159,8 +164,9 @@ def _save(path: Path, key: str, points: np.ndarray, normals: np.ndarray) -> None
     path.parent.mkdir(parents=True, exist_ok=True)
     # A name of this process's own: two workers building the same map must not share it.
     tmp = path.with_suffix(f".{os.getpid()}.tmp.npz")
-    np.savez_compressed(tmp, points=points, normals=normals, key=np.array(key),
-                        sha256=np.array(_digest(key, points, normals)))
+    np.savez_compressed(
+        tmp, points=points, normals=normals, key=np.array(key), sha256=np.array(_digest(key, points, normals))
+    )
     os.replace(tmp, path)
 
 
@@ -181,8 +187,9 @@ def build_prior_map(inspector, static_poses: dict, config: PriorMapConfig) -> Pr
 def _sample_map(items, config: PriorMapConfig) -> tuple[np.ndarray, np.ndarray]:
     """The map's points and normals: surface samples, the ground only around the structure."""
     o3d.utility.random.seed(0)
-    small, large = [], []
-    for name, shape, X in items:
+    small: list[tuple] = []
+    large: list[tuple] = []
+    for _name, shape, X in items:
         mesh = shape_to_open3d(shape)
         mesh.transform(X.GetAsMatrix4())
         mesh.compute_triangle_normals()
@@ -190,11 +197,12 @@ def _sample_map(items, config: PriorMapConfig) -> tuple[np.ndarray, np.ndarray]:
         # The ground: a half-space, or a large thin slab whose top is at ground level.
         top = np.asarray(mesh.vertices)[:, 2].max()
         is_large = isinstance(shape, HalfSpace) or (
-            area > config.ground_min_area_m2 and np.ptp(np.asarray(mesh.vertices)[:, 2]) <= 0.3 and top <= 0.05)
+            area > config.ground_min_area_m2 and np.ptp(np.asarray(mesh.vertices)[:, 2]) <= 0.3 and top <= 0.05
+        )
         res = config.ground_resolution_m if is_large else config.resolution_m
-        n = max(10, int(area / res ** 2))
+        n = max(10, int(area / res**2))
         if is_large and isinstance(shape, HalfSpace):
-            n = 0   # sampled below, only where the structure is
+            n = 0  # sampled below, only where the structure is
         pcd = mesh.sample_points_uniformly(number_of_points=n, use_triangle_normal=True) if n else None
         (large if is_large else small).append((pcd, mesh, res))
     clouds = [p for p, _, _ in small if p is not None]
@@ -208,18 +216,21 @@ def _sample_map(items, config: PriorMapConfig) -> tuple[np.ndarray, np.ndarray]:
     hi[:2] += config.ground_margin_m
     box = o3d.geometry.AxisAlignedBoundingBox(lo - [0, 0, 1.0], hi + [0, 0, 1.0])
     result = structure.voxel_down_sample(config.resolution_m * 0.7)
-    for pcd, mesh, res in large:
+    for pcd, _mesh, res in large:
         if pcd is None:
             continue
         part = pcd.crop(box)
         # Only the upward faces of floors and slabs can be seen.
         up = np.flatnonzero(np.asarray(part.normals)[:, 2] > 0.5)
         result += part.select_by_index(up).voxel_down_sample(res * 0.7)
-    return (np.ascontiguousarray(result.points, dtype=np.float64),
-            np.ascontiguousarray(result.normals, dtype=np.float64))
+    return (
+        np.ascontiguousarray(result.points, dtype=np.float64),
+        np.ascontiguousarray(result.normals, dtype=np.float64),
+    )
 
 
 # The cache key follows the code that samples (and meshes) and the Open3D that runs it, so that
 # no version number has to be bumped by hand when the sampling changes.
-_CODE = hashlib.sha256((inspect.getsource(_sample_map) + inspect.getsource(shape_to_open3d)
-                        + o3d.__version__).encode()).hexdigest()[:16]
+_CODE = hashlib.sha256(
+    (inspect.getsource(_sample_map) + inspect.getsource(shape_to_open3d) + o3d.__version__).encode()
+).hexdigest()[:16]

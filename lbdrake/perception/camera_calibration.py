@@ -13,9 +13,19 @@ import numpy as np
 
 from lbdrake.errors import ScenarioError
 from lbdrake.geometry.camera import project
-from lbdrake.perception.camera_detector import (CameraCalibration, ReadNoise, apply_mlr, detect_blobs, expose,
-                                                fit_mlr, grid_homography, grounded, image_points, to_ground,
-                                                union_box)
+from lbdrake.perception.camera_detector import (
+    CameraCalibration,
+    ReadNoise,
+    apply_mlr,
+    detect_blobs,
+    expose,
+    fit_mlr,
+    grid_homography,
+    grounded,
+    image_points,
+    to_ground,
+    union_box,
+)
 from lbdrake.sensors.infrastructure_camera import camera_pose, intrinsics
 
 # Renders of calibration placements, kept per process: a sweep's trials share a site (the same
@@ -24,8 +34,8 @@ from lbdrake.sensors.infrastructure_camera import camera_pose, intrinsics
 # scene's, keyed by the empty scene's image, the agent's visual geometry and the placement;
 # the read noise (the trial's seed) is added afterwards, as for a fresh render.
 _PATCHES: OrderedDict = OrderedDict()
-_PATCH_BUDGET_BYTES = 256 * 2 ** 20
-_patch_bytes = 0                     # held by _PATCHES
+_PATCH_BUDGET_BYTES = 256 * 2**20
+_patch_bytes = 0  # held by _PATCHES
 
 
 def calibrate(diagram, sensor, plant, cfg, detector_cfg, movers, samples, seed: int) -> CameraCalibration:
@@ -49,7 +59,7 @@ def calibrate(diagram, sensor, plant, cfg, detector_cfg, movers, samples, seed: 
         # As the camera delivers it; ``frame`` picks the read noise (None: noise-free).
         return expose(rgba, cfg.brightness, noise.frame(frame) if frame is not None else None)
 
-    sensor.set_background(None)              # whole renders while calibrating
+    sensor.set_background(None)  # whole renders while calibrating
     empty = render()
     inspector = sensor.query_object_input_port().Eval(sensor_context).inspector()
     scene_key = (hashlib.sha1(empty).hexdigest(), empty.shape, tuple(cfg.position), tuple(cfg.look_at), cfg.hfov_deg)
@@ -58,13 +68,20 @@ def calibrate(diagram, sensor, plant, cfg, detector_cfg, movers, samples, seed: 
     background = image(empty, None)
     X_WC = camera_pose(cfg)
     fx, fy, cx, cy = intrinsics(cfg)
-    H, residual = grid_homography(X_WC, fx, fy, cx, cy, tuple(cfg.grid_origin), cfg.grid_size_m, cfg.grid_points,
-                                  pixel_noise_px=0.1, seed=seed)
+    H, residual = grid_homography(
+        X_WC, fx, fy, cx, cy, tuple(cfg.grid_origin), cfg.grid_size_m, cfg.grid_points, pixel_noise_px=0.1, seed=seed
+    )
     if not samples:
         # Nothing to place: no correction beyond the homography.
         sensor.set_background(empty)
-        return CameraCalibration(H=H, mlr=np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]), grid_residual_m=residual,
-                                 raw_error_m=np.nan, corrected_error_m=np.nan, background=background)
+        return CameraCalibration(
+            H=H,
+            mlr=np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]),
+            grid_residual_m=residual,
+            raw_error_m=np.nan,
+            corrected_error_m=np.nan,
+            background=background,
+        )
     pairs = []
     for joint, centre_B, placements in samples:
         looks = appearance(plant, inspector, joint)
@@ -75,9 +92,10 @@ def calibrate(diagram, sensor, plant, cfg, detector_cfg, movers, samples, seed: 
             if key not in _PATCHES:
                 joint.set_pose(plant_context, [x, y], yaw)
                 _keep_patch(key, empty, render())
-                joint.set_pose(plant_context, [200.0, 250.0], 0.0)      # out of view again
-            boxes = detect_blobs(image(_with_patch(empty, _PATCHES[key]), zlib.crc32(placement.encode())),
-                                 background, detector_cfg)
+                joint.set_pose(plant_context, [200.0, 250.0], 0.0)  # out of view again
+            boxes = detect_blobs(
+                image(_with_patch(empty, _PATCHES[key]), zlib.crc32(placement.encode())), background, detector_cfg
+            )
             if not boxes:
                 continue
             # Only this agent is in the scene: all foreground is it (a car's body and cabin, or a
@@ -86,25 +104,37 @@ def calibrate(diagram, sensor, plant, cfg, detector_cfg, movers, samples, seed: 
             if not grounded([box], cfg.height):
                 continue
             c, s_ = math.cos(yaw), math.sin(yaw)
-            pairs.append((tuple(to_ground(H, image_points([box], detector_cfg.image_point))[0]),
-                          (x + c * centre_B[0] - s_ * centre_B[1], y + s_ * centre_B[0] + c * centre_B[1])))
-    tried = sum(len(p) for _, _, p in samples)
+            truth = (x + c * centre_B[0] - s_ * centre_B[1], y + s_ * centre_B[0] + c * centre_B[1])
+            pairs.append((tuple(to_ground(H, image_points([box], detector_cfg.image_point))[0]), truth))
+    A, err_raw, err_fit = _fit_held_out(pairs, sum(len(p) for _, _, p in samples), cfg, detector_cfg)
+    sensor.set_background(empty)  # the changed-region renders paste into the empty scene
+    return CameraCalibration(
+        H=H,
+        mlr=A,
+        grid_residual_m=residual,
+        raw_error_m=err_raw,
+        corrected_error_m=err_fit,
+        background=background,
+        samples=len(pairs),
+    )
+
+
+def _fit_held_out(pairs: list, tried: int, cfg, detector_cfg) -> tuple[np.ndarray, float, float]:
+    """The MLR correction from (raw ground point, truth) pairs, with the mean error before and
+    after it on held-out placements (fit on every other one, measured on the rest)."""
     if len(pairs) < 6:
         raise ScenarioError(
             f"field 'infrastructure_camera': calibration found the agents in only {len(pairs)} of "
             f"{tried} sample placements (is the junction in view and lit? brightness "
-            f"{cfg.brightness}, detector.diff_threshold {detector_cfg.diff_threshold})")
-    pairs.sort(key=lambda pr: pr[1])            # the same fit whatever the agents' order
+            f"{cfg.brightness}, detector.diff_threshold {detector_cfg.diff_threshold})"
+        )
+    pairs = sorted(pairs, key=lambda pr: pr[1])  # the same fit whatever the agents' order
     raw, truth = np.array([p[0] for p in pairs]), np.array([p[1] for p in pairs])
-    # Fit on every other placement, measure on the ones left out.
     fit, held = np.arange(len(raw)) % 2 == 0, np.arange(len(raw)) % 2 == 1
     A = fit_mlr(raw[fit], truth[fit])
     err_raw = float(np.mean(np.linalg.norm(raw[held] - truth[held], axis=1)))
     err_fit = float(np.mean(np.linalg.norm(apply_mlr(A, raw[held]) - truth[held], axis=1)))
-    A = fit_mlr(raw, truth)            # the correction used in the run: all placements
-    sensor.set_background(empty)       # the changed-region renders paste into the empty scene
-    return CameraCalibration(H=H, mlr=A, grid_residual_m=residual, raw_error_m=err_raw,
-                             corrected_error_m=err_fit, background=background, samples=len(raw))
+    return fit_mlr(raw, truth), err_raw, err_fit  # the correction used in the run: all placements
 
 
 def appearance(plant, inspector, joint) -> str:
@@ -138,7 +168,7 @@ def _keep_patch(key, empty: np.ndarray, rgba: np.ndarray) -> None:
         patch = (0, 0, rgba[:0, :0].copy())
     else:
         r0, c0 = int(rows.min()), int(cols.min())
-        patch = (r0, c0, rgba[r0:int(rows.max()) + 1, c0:int(cols.max()) + 1].copy())
+        patch = (r0, c0, rgba[r0 : int(rows.max()) + 1, c0 : int(cols.max()) + 1].copy())
     global _patch_bytes
     _PATCHES[key] = patch
     _patch_bytes += patch[2].nbytes
@@ -149,12 +179,13 @@ def _keep_patch(key, empty: np.ndarray, rgba: np.ndarray) -> None:
 def _with_patch(empty: np.ndarray, patch) -> np.ndarray:
     r0, c0, pixels = patch
     out = empty.copy()
-    out[r0:r0 + pixels.shape[0], c0:c0 + pixels.shape[1]] = pixels
+    out[r0 : r0 + pixels.shape[0], c0 : c0 + pixels.shape[1]] = pixels
     return out
 
 
-def calibration_placements(path, cfg, s_from: float = 0.0, step_m: float = 0.5,
-                           offsets_m=(-0.4, 0.0, 0.4), margin_px: int = 40) -> list:
+def calibration_placements(
+    path, cfg, s_from: float = 0.0, step_m: float = 0.5, offsets_m=(-0.4, 0.0, 0.4), margin_px: int = 40
+) -> list:
     """RC-car placements (x, y, yaw) along its path from arc length ``s_from`` (negative: the
     approach before the path's first point) and beside it, heading down the path, kept where
     the camera sees the ground well inside its image and within its range."""
@@ -172,7 +203,12 @@ def calibration_placements(path, cfg, s_from: float = 0.0, step_m: float = 0.5,
     pts = np.array([[x, y, 0.0] for x, y, _ in out])
     uv = project(pts, X_WC, *intrinsics(cfg))
     rel = pts - X_WC.translation()
-    keep = ((rel @ X_WC.rotation().matrix()[:, 2] > 0.5) & (np.linalg.norm(rel, axis=1) < cfg.max_range_m)
-            & (uv[:, 0] > margin_px) & (uv[:, 0] < cfg.width - margin_px)
-            & (uv[:, 1] > margin_px) & (uv[:, 1] < cfg.height - margin_px))
+    keep = (
+        (rel @ X_WC.rotation().matrix()[:, 2] > 0.5)
+        & (np.linalg.norm(rel, axis=1) < cfg.max_range_m)
+        & (uv[:, 0] > margin_px)
+        & (uv[:, 0] < cfg.width - margin_px)
+        & (uv[:, 1] > margin_px)
+        & (uv[:, 1] < cfg.height - margin_px)
+    )
     return [pl for pl, k in zip(out, keep) if k]

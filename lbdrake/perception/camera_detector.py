@@ -26,11 +26,11 @@ from pydrake.systems.framework import LeafSystem
 from pydrake.systems.sensors import ImageRgba8U
 
 from lbdrake.errors import ScenarioError
+from lbdrake.geometry.camera import project
+from lbdrake.messages import Obstacle, ObstacleList
 from lbdrake.perception import tracking
 from lbdrake.perception.latency_queue import LatencyQueue, QueueStats
-from lbdrake.geometry.camera import project
 from lbdrake.sensors.infrastructure_camera import PoleCameraConfig
-from lbdrake.messages import Obstacle, ObstacleList
 
 _CAMERA_TRACK_ID_BASE = 500_000
 
@@ -54,8 +54,9 @@ class CameraDetectorConfig:
     # in processing (0: no limit), the ones that find it full dropped and counted.
     processing_latency_s: float = 0.0
     max_queue_length: int = 0
-    tracker: tracking.TrackerConfig = dc.field(default_factory=lambda: tracking.TrackerConfig(
-        measurement_sigma_m=0.05, gate_m=1.5, max_coast_s=1.0))
+    tracker: tracking.TrackerConfig = dc.field(
+        default_factory=lambda: tracking.TrackerConfig(measurement_sigma_m=0.05, gate_m=1.5, max_coast_s=1.0)
+    )
 
 
 @dc.dataclass
@@ -68,25 +69,29 @@ class InfrastructureCameraConfig(PoleCameraConfig):
         super().validate(prefix)
         d = self.detector
         if not (math.isfinite(d.processing_latency_s) and d.processing_latency_s >= 0) or d.max_queue_length < 0:
-            raise ScenarioError(f"field '{prefix}.detector': processing_latency_s and max_queue_length "
-                                f"must be >= 0, got {d.processing_latency_s!r} and {d.max_queue_length!r}")
+            raise ScenarioError(
+                f"field '{prefix}.detector': processing_latency_s and max_queue_length "
+                f"must be >= 0, got {d.processing_latency_s!r} and {d.max_queue_length!r}"
+            )
         if d.image_point not in IMAGE_POINTS:
-            raise ScenarioError(f"field '{prefix}.detector.image_point': expected one of {sorted(IMAGE_POINTS)}, "
-                                f"got {d.image_point!r}")
+            raise ScenarioError(
+                f"field '{prefix}.detector.image_point': expected one of {sorted(IMAGE_POINTS)}, got {d.image_point!r}"
+            )
         if not (math.isfinite(d.merge_gap_frac) and d.merge_gap_frac >= 0):
-            raise ScenarioError(f"field '{prefix}.detector.merge_gap_frac': must be a number >= 0, "
-                                f"got {d.merge_gap_frac!r}")
+            raise ScenarioError(
+                f"field '{prefix}.detector.merge_gap_frac': must be a number >= 0, got {d.merge_gap_frac!r}"
+            )
 
 
 @dc.dataclass
 class CameraCalibration:
-    H: np.ndarray                         # image (u, v, 1) -> ground (x, y, 1)
-    mlr: np.ndarray                       # (2, 3): [x, y] = mlr @ [1, x_h, y_h]
-    grid_residual_m: float                # homography error on the grid points
-    raw_error_m: float                    # mean error of the samples before MLR
-    corrected_error_m: float              # after MLR
-    background: np.ndarray                # RGB image of the empty scene
-    samples: int = 0                      # RC-car placements found in calibration
+    H: np.ndarray  # image (u, v, 1) -> ground (x, y, 1)
+    mlr: np.ndarray  # (2, 3): [x, y] = mlr @ [1, x_h, y_h]
+    grid_residual_m: float  # homography error on the grid points
+    raw_error_m: float  # mean error of the samples before MLR
+    corrected_error_m: float  # after MLR
+    background: np.ndarray  # RGB image of the empty scene
+    samples: int = 0  # RC-car placements found in calibration
 
     @property
     def error_reduction(self) -> float:
@@ -195,8 +200,11 @@ class ReadNoise:
         self.shape = tuple(shape)
         rng = np.random.default_rng([seed, 30303])
         # Drawn in single precision: 7 M values per bank, a tenth of a second per detector in double.
-        self._bank = [np.rint(sigma * rng.standard_normal(shape, dtype=np.float32)).astype(np.int16)
-                      for _ in range(frames)] if sigma > 0 else []
+        self._bank = (
+            [np.rint(sigma * rng.standard_normal(shape, dtype=np.float32)).astype(np.int16) for _ in range(frames)]
+            if sigma > 0
+            else []
+        )
         self._seed = int(seed)
 
     def frame(self, k: int):
@@ -232,16 +240,23 @@ class CameraDetector(LeafSystem):
     "camera", stamps = capture times; each frame's released ``processing_latency_s`` after its
     capture) and ``queue_stats`` (QueueStats: frames waiting, released, dropped)."""
 
-    def __init__(self, config: CameraDetectorConfig, rate_hz: float, brightness: float = 1.0,
-                 noise_sigma: float = 0.0, seed: int = 0, calibration: CameraCalibration | None = None,
-                 name: str = "camera_detector"):
+    def __init__(
+        self,
+        config: CameraDetectorConfig,
+        rate_hz: float,
+        brightness: float = 1.0,
+        noise_sigma: float = 0.0,
+        seed: int = 0,
+        calibration: CameraCalibration | None = None,
+        name: str = "camera_detector",
+    ):
         super().__init__()
         self.set_name(name)
         self._config = config
         self._cal = calibration
         self._brightness = brightness
         self._noise_sigma = noise_sigma
-        self._noise = None                  # a constant bank, made at the first image (its size)
+        self._noise = None  # a constant bank, made at the first image (its size)
         self._seed = int(seed)
         self._rate = rate_hz
         self._image = self.DeclareAbstractInputPort("image", AbstractValue.Make(ImageRgba8U(1, 1)))
@@ -250,12 +265,18 @@ class CameraDetector(LeafSystem):
         self.DeclarePeriodicUnrestrictedUpdateEvent(1.0 / rate_hz, 0.0, self._update)
         self.DeclareForcedUnrestrictedUpdateEvent(self._update)
         ticket = {self.xa_ticket(), self.time_ticket()}
-        self.DeclareAbstractOutputPort("tracks", lambda: AbstractValue.Make(ObstacleList()),
-                                       lambda c, o: o.set_value(self._queue(c).output(c.get_time(), ObstacleList())),
-                                       prerequisites_of_calc=ticket)
-        self.DeclareVectorOutputPort("queue_stats", len(QueueStats.get_fields()),
-                                     lambda c, o: o.SetFromVector(self._queue(c).stats(c.get_time())[:]),
-                                     prerequisites_of_calc=ticket)
+        self.DeclareAbstractOutputPort(
+            "tracks",
+            lambda: AbstractValue.Make(ObstacleList()),
+            lambda c, o: o.set_value(self._queue(c).output(c.get_time(), ObstacleList())),
+            prerequisites_of_calc=ticket,
+        )
+        self.DeclareVectorOutputPort(
+            "queue_stats",
+            len(QueueStats.get_fields()),
+            lambda c, o: o.SetFromVector(self._queue(c).stats(c.get_time())[:]),
+            prerequisites_of_calc=ticket,
+        )
 
     def _queue(self, context) -> LatencyQueue:
         return context.get_abstract_state(self._state).get_value().queue
@@ -276,8 +297,10 @@ class CameraDetector(LeafSystem):
         if self._noise is None or self._noise.shape != image_rgba.shape[:2] + (3,):
             self._noise = ReadNoise(self._noise_sigma, image_rgba.shape[:2] + (3,), self._seed)
         rgb = expose(image_rgba, self._brightness, self._noise.frame(frame))
-        boxes = grounded(group_boxes(detect_blobs(rgb, self._cal.background, self._config),
-                                     self._config.merge_gap_frac), rgb.shape[0])
+        boxes = grounded(
+            group_boxes(detect_blobs(rgb, self._cal.background, self._config), self._config.merge_gap_frac),
+            rgb.shape[0],
+        )
         if not boxes:
             return np.zeros((0, 2))
         return apply_mlr(self._cal.mlr, to_ground(self._cal.H, image_points(boxes, self._config.image_point)))
@@ -297,9 +320,20 @@ class CameraDetector(LeafSystem):
             # The newest estimate, stamped with its time (coasting tracks keep their last update).
             v = (float(tr.x[2]), float(tr.x[3]))
             yaw = math.atan2(v[1], v[0]) if math.hypot(*v) > 0.2 else 0.0
-            out.append(Obstacle(id=_CAMERA_TRACK_ID_BASE + tr.id, name="", source="camera", stamp=tr.stamp,
-                                p_W=(float(tr.x[0]), float(tr.x[1])), yaw=yaw, half_extents=tuple(cfg.half_extents),
-                                v_W=v, position_sigma=tr.position_sigma, velocity_sigma=tr.velocity_sigma))
+            out.append(
+                Obstacle(
+                    id=_CAMERA_TRACK_ID_BASE + tr.id,
+                    name="",
+                    source="camera",
+                    stamp=tr.stamp,
+                    p_W=(float(tr.x[0]), float(tr.x[1])),
+                    yaw=yaw,
+                    half_extents=tuple(cfg.half_extents),
+                    v_W=v,
+                    position_sigma=tr.position_sigma,
+                    velocity_sigma=tr.velocity_sigma,
+                )
+            )
         queue = s.queue.advance(t).push(ObstacleList(tuple(out), stamp=t), capture_s=t, produced_s=t)
         slot.set_value(_DetState(tracker, queue, len(dets)))
 
@@ -314,7 +348,7 @@ class _Det:
 @dc.dataclass(frozen=True)
 class _DetState:
     tracker: tracking.TrackerState = tracking.TrackerState()
-    queue: LatencyQueue = LatencyQueue()     # of the frames' track lists
+    queue: LatencyQueue = LatencyQueue()  # of the frames' track lists
     detections: int = 0
 
     def __deepcopy__(self, memo):

@@ -28,7 +28,7 @@ def moved_back(p: np.ndarray, omega: np.ndarray, v: np.ndarray, dt: np.ndarray) 
     dt = np.asarray(dt, float)
     w = float(np.linalg.norm(omega))
     if w < 1e-9:
-        return p - np.outer(dt, v)                       # a pure translation
+        return p - np.outer(dt, v)  # a pure translation
     k = np.asarray(omega, float) / w
     kv = np.cross(k, v)
     kkv = np.cross(k, kv)
@@ -36,10 +36,10 @@ def moved_back(p: np.ndarray, omega: np.ndarray, v: np.ndarray, dt: np.ndarray) 
     s, c = np.sin(theta), np.cos(theta)
     with np.errstate(invalid="ignore", divide="ignore"):
         a = np.where(theta > 1e-9, (1 - c) / theta, 0.5 * theta)
-        b = np.where(theta > 1e-9, (theta - s) / theta, theta ** 2 / 6)
-    x = p - np.column_stack([dt, dt * a, dt * b]) @ np.array([v, kv, kkv])    # p - t (one matmul)
+        b = np.where(theta > 1e-9, (theta - s) / theta, theta**2 / 6)
+    x = p - np.column_stack([dt, dt * a, dt * b]) @ np.array([v, kv, kkv])  # p - t (one matmul)
     along = (1 - c) * (x @ k)
-    k_x = np.empty_like(x)                                 # k x x, by components (np.cross is slow)
+    k_x = np.empty_like(x)  # k x x, by components (np.cross is slow)
     k_x[:, 0] = k[1] * x[:, 2] - k[2] * x[:, 1]
     k_x[:, 1] = k[2] * x[:, 0] - k[0] * x[:, 2]
     k_x[:, 2] = k[0] * x[:, 1] - k[1] * x[:, 0]
@@ -65,8 +65,12 @@ def deskew(scan: LidarScan, omega_S: np.ndarray, v_S: np.ndarray) -> LidarScan:
     """The scan with every point moved into the sensor frame at the scan's end."""
     if len(scan) == 0:
         return scan
-    p_e = moved_back(scan.xyz.astype(float), np.asarray(omega_S, float), np.asarray(v_S, float),
-                     scan.period_s - scan.time.astype(float))          # t_e - t_i >= 0
+    p_e = moved_back(
+        scan.xyz.astype(float),
+        np.asarray(omega_S, float),
+        np.asarray(v_S, float),
+        scan.period_s - scan.time.astype(float),
+    )  # t_e - t_i >= 0
     return dc.replace(scan, xyz=p_e.astype(np.float32))
 
 

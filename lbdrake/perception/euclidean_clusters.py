@@ -29,7 +29,7 @@ def cluster_labels(points: np.ndarray, eps: float) -> np.ndarray:
 @numba.njit(cache=True)
 def _find(parent, i):
     while parent[i] != i:
-        parent[i] = parent[parent[i]]          # path halving
+        parent[i] = parent[parent[i]]  # path halving
         i = parent[i]
     return i
 
@@ -38,8 +38,10 @@ def _find(parent, i):
 # is connected from the start, and a pair of cells needs only one linking pair of points (and
 # none once they are in one component). A point's neighbours lie within two cells on each axis;
 # half of those 124 cells (the other half see this cell as theirs).
-_FORWARD = np.array([(dx, dy, dz) for dx in range(-2, 3) for dy in range(-2, 3) for dz in range(-2, 3)
-                     if (dx, dy, dz) > (0, 0, 0)], np.int64)
+_FORWARD = np.array(
+    [(dx, dy, dz) for dx in range(-2, 3) for dy in range(-2, 3) for dz in range(-2, 3) if (dx, dy, dz) > (0, 0, 0)],
+    np.int64,
+)
 
 
 @numba.njit(cache=True)
@@ -58,7 +60,7 @@ def _grid(p, side):
     for k in range(3):
         lo = np.floor(p[:, k].min() / side)
         for i in range(n):
-            cell[i, k] = np.int64(np.floor(p[i, k] / side) - lo) + 2      # >= 2: room for a -2 offset
+            cell[i, k] = np.int64(np.floor(p[i, k] / side) - lo) + 2  # >= 2: room for a -2 offset
     dims = np.empty(3, np.int64)
     for k in range(3):
         dims[k] = cell[:, k].max() + 3
@@ -83,7 +85,7 @@ def _grid(p, side):
 @numba.njit(cache=True)
 def _labels(p, eps):
     n = p.shape[0]
-    side = eps / np.sqrt(3.0) * (1.0 - 1e-12)       # strictly inside: a cell's diagonal < eps
+    side = eps / np.sqrt(3.0) * (1.0 - 1e-12)  # strictly inside: a cell's diagonal < eps
     cell, dims, order, cell_key, start = _grid(p, side)
     n_cells = cell_key.shape[0]
     # Cell key -> occupied cell index: a dense table when the grid is small enough (the usual
@@ -96,7 +98,7 @@ def _labels(p, eps):
             table[cell_key[c]] = c
     parent = np.arange(n)
     linked = np.zeros(n, np.bool_)
-    for c in range(n_cells):                         # a cell's points: one component
+    for c in range(n_cells):  # a cell's points: one component
         first = order[start[c]]
         if start[c + 1] - start[c] > 1:
             for a in range(start[c], start[c + 1]):
@@ -107,8 +109,11 @@ def _labels(p, eps):
     for c in range(n_cells):
         i0 = order[start[c]]
         for f in range(forward.shape[0]):
-            kk = ((cell[i0, 0] + forward[f, 0]) * dims[1] + cell[i0, 1] + forward[f, 1]) * dims[2] \
-                + cell[i0, 2] + forward[f, 2]
+            kk = (
+                ((cell[i0, 0] + forward[f, 0]) * dims[1] + cell[i0, 1] + forward[f, 1]) * dims[2]
+                + cell[i0, 2]
+                + forward[f, 2]
+            )
             if dense:
                 c2 = table[kk]
                 if c2 < 0:
@@ -118,7 +123,7 @@ def _labels(p, eps):
                 if c2 >= n_cells or cell_key[c2] != kk:
                     continue
             if _find(parent, i0) == _find(parent, order[start[c2]]):
-                continue                             # already one component
+                continue  # already one component
             done = False
             for a in range(start[c], start[c + 1]):
                 i = order[a]

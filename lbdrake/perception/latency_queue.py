@@ -30,18 +30,19 @@ _TIME_EPS = 1e-9
 @dc.dataclass(frozen=True)
 class LatencyQueue:
     latency_s: float = 0.0
-    max_length: int = 0                  # results waiting at most; 0: unbounded
-    pending: tuple = ()                  # ((release time, result), ...) in release order
-    newest: object = None                # the newest released result (None before the first)
+    max_length: int = 0  # results waiting at most; 0: unbounded
+    pending: tuple = ()  # ((release time, result), ...) in release order
+    newest: object = None  # the newest released result (None before the first)
     released: int = 0
     dropped: int = 0
 
     def __post_init__(self):
         if self.latency_s < 0 or self.max_length < 0:
-            raise ScenarioError(f"latency queue: latency ({self.latency_s}) and maximum length "
-                                f"({self.max_length}) must be >= 0")
+            raise ScenarioError(
+                f"latency queue: latency ({self.latency_s}) and maximum length ({self.max_length}) must be >= 0"
+            )
 
-    def push(self, result, capture_s: float, produced_s: float) -> "LatencyQueue":
+    def push(self, result, capture_s: float, produced_s: float) -> LatencyQueue:
         """Queues ``result`` of an input captured at ``capture_s`` and processed at ``produced_s``;
         released at max(capture + latency, produced), never before a result queued earlier."""
         if self.max_length and len(self.pending) >= self.max_length:
@@ -55,13 +56,12 @@ class LatencyQueue:
         """How many of the waiting results are released by time t."""
         return sum(1 for release, _ in self.pending if release <= t + _TIME_EPS)
 
-    def advance(self, t: float) -> "LatencyQueue":
+    def advance(self, t: float) -> LatencyQueue:
         """The queue at time t: every result due by then released, the newest kept."""
         k = self.due(t)
         if k == 0:
             return self
-        return dc.replace(self, pending=self.pending[k:], newest=self.pending[k - 1][1],
-                          released=self.released + k)
+        return dc.replace(self, pending=self.pending[k:], newest=self.pending[k - 1][1], released=self.released + k)
 
     def output(self, t: float, default=None):
         """The newest result released by time t (``default`` before the first)."""
@@ -78,4 +78,4 @@ class LatencyQueue:
         return QueueStats(np.array([len(self.pending) - k, self.released + k, self.dropped], float))
 
     def __deepcopy__(self, memo):
-        return self                      # immutable: Drake's value copies may share it
+        return self  # immutable: Drake's value copies may share it

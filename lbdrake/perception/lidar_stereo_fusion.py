@@ -18,7 +18,6 @@ from lbdrake.messages import STEREO_RING_OFFSET, LidarScan
 from lbdrake.sensors.stereo_camera import StereoCameraConfig
 
 
-
 @dc.dataclass
 class FusionConfig:
     gate_sigma: float = 4.0
@@ -31,12 +30,13 @@ class FusionConfig:
     max_age_periods: float = 3.0
 
 
-def fuse(lidar: LidarScan, stereo: LidarScan, X_SC: RigidTransform, cam: StereoCameraConfig,
-         config: FusionConfig) -> tuple[LidarScan, np.ndarray]:
+def fuse(
+    lidar: LidarScan, stereo: LidarScan, X_SC: RigidTransform, cam: StereoCameraConfig, config: FusionConfig
+) -> tuple[LidarScan, np.ndarray]:
     """Returns (fused point set in the lidar frame S, mask of the stereo points kept)."""
     keep = np.ones(len(stereo), bool)
     if abs(lidar.stamp - stereo.stamp) > config.max_age_periods / cam.rate_hz:
-        keep[:] = False                     # too old (or from the future of a replayed scan)
+        keep[:] = False  # too old (or from the future of a replayed scan)
     if keep.any() and len(lidar):
         # Lidar points in the camera frame, projected.
         X_CS = X_SC.inverse()
@@ -74,18 +74,22 @@ def fuse(lidar: LidarScan, stereo: LidarScan, X_SC: RigidTransform, cam: StereoC
                     lo[hit] = np.minimum(lo[hit], zmin[j[hit]])
                     hi[hit] = np.maximum(hi[hit], zmax[j[hit]])
             vetted = np.isfinite(lo)
-            sigma = zs ** 2 * cam.disparity_sigma_px / (cam.fx * cam.baseline_m)
+            sigma = zs**2 * cam.disparity_sigma_px / (cam.fx * cam.baseline_m)
             gate = np.maximum(config.gate_sigma * sigma, config.min_gate_m)
             keep = ~vetted | ((zs >= lo - gate) & (zs <= hi + gate))
     ps_S = stereo.xyz[keep].astype(float) @ X_SC.rotation().matrix().T + X_SC.translation()
     fused = LidarScan(
-        sensor=f"{lidar.sensor}+{stereo.sensor}", stamp=lidar.stamp,
+        sensor=f"{lidar.sensor}+{stereo.sensor}",
+        stamp=lidar.stamp,
         xyz=np.concatenate([lidar.xyz, ps_S.astype(np.float32)]),
         intensity=np.concatenate([lidar.intensity, stereo.intensity[keep]]),
         ring=np.concatenate([lidar.ring.astype(np.uint16), (stereo.ring[keep] + STEREO_RING_OFFSET).astype(np.uint16)]),
         time=np.concatenate([lidar.time, np.full(int(keep.sum()), lidar.period_s, np.float32)]),
         range=np.concatenate([lidar.range, np.linalg.norm(ps_S, axis=1).astype(np.float32)]),
-        slice_times=lidar.slice_times, slice_poses=lidar.slice_poses, period_s=lidar.period_s)
+        slice_times=lidar.slice_times,
+        slice_poses=lidar.slice_poses,
+        period_s=lidar.period_s,
+    )
     return fused, keep
 
 
@@ -93,8 +97,9 @@ class LidarStereoFusion(LeafSystem):
     """Inputs ``lidar_scan`` (deskewed, lidar frame S) and ``stereo_points`` (left camera frame C).
     Output ``points``: the fused set in S. X_SC is the camera's pose in the lidar frame."""
 
-    def __init__(self, config: FusionConfig, camera: StereoCameraConfig, X_SC: RigidTransform,
-                 name: str = "lidar_stereo_fusion"):
+    def __init__(
+        self, config: FusionConfig, camera: StereoCameraConfig, X_SC: RigidTransform, name: str = "lidar_stereo_fusion"
+    ):
         super().__init__()
         self.set_name(name)
         self._config, self._camera, self._X_SC = config, camera, X_SC
@@ -103,6 +108,5 @@ class LidarStereoFusion(LeafSystem):
         self.DeclareAbstractOutputPort("points", lambda: AbstractValue.Make(LidarScan.empty()), self._calc)
 
     def _calc(self, context, output):
-        fused, _ = fuse(self._lidar.Eval(context), self._stereo.Eval(context), self._X_SC, self._camera,
-                        self._config)
+        fused, _ = fuse(self._lidar.Eval(context), self._stereo.Eval(context), self._X_SC, self._camera, self._config)
         output.set_value(fused)

@@ -48,7 +48,7 @@ _TRACK_ID_BASE = 100_000
 
 @dc.dataclass
 class ObstacleDetectorConfig:
-    ground_removal: str = "height"          # "height" or "ransac"
+    ground_removal: str = "height"  # "height" or "ransac"
     # Points lower than this above the ground are ground (the oracle's detector uses the same).
     ground_clearance_m: float = 0.1
     ransac_distance_m: float = 0.05
@@ -87,14 +87,22 @@ class ObstacleDetectorConfig:
     # and stereo see different faces): a looser measurement model keeps their velocities calm. A
     # velocity is trusted once it has predicted one more detection than the two that gave it.
     tracker: tracking.TrackerConfig = dc.field(
-        default_factory=lambda: tracking.TrackerConfig(measurement_sigma_m=0.15, velocity_checks=1))
+        default_factory=lambda: tracking.TrackerConfig(measurement_sigma_m=0.15, velocity_checks=1)
+    )
 
     def validate(self, prefix: str) -> None:
         if self.ground_removal not in ("height", "ransac"):
-            raise ScenarioError(f"field '{prefix}.ground_removal': 'height' or 'ransac', "
-                                f"got '{self.ground_removal}'")
-        for name in ("max_range_m", "voxel_size_m", "cluster_eps_m", "max_cluster_extent_m", "max_object_extent_m",
-                     "structure_cell_m", "ransac_distance_m", "surface_tolerance_m"):
+            raise ScenarioError(f"field '{prefix}.ground_removal': 'height' or 'ransac', got '{self.ground_removal}'")
+        for name in (
+            "max_range_m",
+            "voxel_size_m",
+            "cluster_eps_m",
+            "max_cluster_extent_m",
+            "max_object_extent_m",
+            "structure_cell_m",
+            "ransac_distance_m",
+            "surface_tolerance_m",
+        ):
             if not getattr(self, name) > 0:
                 raise ScenarioError(f"field '{prefix}.{name}': must be > 0")
         for name in ("min_points", "min_rings"):
@@ -102,21 +110,25 @@ class ObstacleDetectorConfig:
                 raise ScenarioError(f"field '{prefix}.{name}': must be >= 1")
         if not 0 <= self.extent_percentile < 50 or not 0 < self.surface_fraction <= 1:
             raise ScenarioError(f"field '{prefix}': extent_percentile in [0, 50), surface_fraction in (0, 1]")
-        if (self.processing_latency_s < 0 or self.ground_clearance_m < 0 or self.max_queue_length < 0
-                or self.surface_reach_m < 0):
+        if (
+            self.processing_latency_s < 0
+            or self.ground_clearance_m < 0
+            or self.max_queue_length < 0
+            or self.surface_reach_m < 0
+        ):
             raise ScenarioError(f"field '{prefix}': latencies, clearances, reaches and queue lengths must be >= 0")
 
 
 @dc.dataclass(frozen=True)
 class Cluster:
-    p_W: tuple                   # footprint centre
+    p_W: tuple  # footprint centre
     yaw: float
     half_extents: tuple
-    centroid_W: tuple            # 3-D centroid
+    centroid_W: tuple  # 3-D centroid
     points: int
     rings: int
     height_m: float
-    structure: bool = False      # a cell of a cluster too large to be an object (a wall)
+    structure: bool = False  # a cell of a cluster too large to be an object (a wall)
     z_min: float = 0.0
     # A structure cell's points on the ground: their principal direction and the RMS distance
     # from the line through their centroid along it (a straight wall: ~the range noise).
@@ -141,7 +153,7 @@ class PriorStructure:
         near = self.xy[np.all((self.xy >= lo) & (self.xy <= hi), axis=1)]
         if len(near) < 2:
             return None
-        if len(xy) > 200:        # the fraction needs a sample, not every point
+        if len(xy) > 200:  # the fraction needs a sample, not every point
             xy = xy[np.linspace(0, len(xy) - 1, 200).astype(int)]
         d = np.linalg.norm(xy[:, None, :] - near[None, :, :], axis=2).min(axis=1)
         if np.mean(d <= tolerance_m) < fraction:
@@ -168,18 +180,23 @@ def _remove_ground_and_self(p: np.ndarray, rings: np.ndarray, config: ObstacleDe
     if len(p) > 3:
         cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p))
         plane, inliers = cloud.segment_plane(config.ransac_distance_m, 3, 100, probability=0.99999999)
-        if abs(plane[2]) > 0.9:   # a horizontal plane: the ground
+        if abs(plane[2]) > 0.9:  # a horizontal plane: the ground
             mask = np.ones(len(p), bool)
             mask[inliers] = False
             n = np.asarray(plane[:3]) / np.linalg.norm(plane[:3]) * np.sign(plane[2])
-            height = (p @ n + plane[3] * np.sign(plane[2]) / np.linalg.norm(plane[:3]))
+            height = p @ n + plane[3] * np.sign(plane[2]) / np.linalg.norm(plane[:3])
             mask &= height >= config.ground_clearance_m
             p, rings = p[mask], rings[mask]
     return p, rings
 
 
-def segment(points_B: np.ndarray, rings: np.ndarray, X_WB: RigidTransform,
-            config: ObstacleDetectorConfig, prior: PriorStructure | None = None) -> list[Cluster]:
+def segment(
+    points_B: np.ndarray,
+    rings: np.ndarray,
+    X_WB: RigidTransform,
+    config: ObstacleDetectorConfig,
+    prior: PriorStructure | None = None,
+) -> list[Cluster]:
     """Clusters of one scan's points (body frame) in the world frame; objects that lie on a
     static surface (a wall cell of this scan, or ``prior``) carry its direction."""
     if len(points_B) == 0:
@@ -189,7 +206,7 @@ def segment(points_B: np.ndarray, rings: np.ndarray, X_WB: RigidTransform,
         return []
     # DBSCAN on one point per voxel; every point then takes its voxel's label.
     _, first, inv = np.unique(_cell_keys(p, config.voxel_size_m), return_index=True, return_inverse=True)
-    labels = cluster_labels(p[first], config.cluster_eps_m)      # DBSCAN, 2 points to a core
+    labels = cluster_labels(p[first], config.cluster_eps_m)  # DBSCAN, 2 points to a core
     full_label = labels[inv.ravel()]
     R = X_WB.rotation().matrix()
     found = []
@@ -198,23 +215,23 @@ def segment(points_B: np.ndarray, rings: np.ndarray, X_WB: RigidTransform,
         r = rings[m]
         lidar_rings = len(np.unique(r[r < STEREO_RING_OFFSET]))
         stereo_points = int(np.count_nonzero(r >= STEREO_RING_OFFSET))
-        if int(m.sum()) < config.min_points or (lidar_rings < config.min_rings
-                                                and stereo_points < config.min_stereo_points):
+        if int(m.sum()) < config.min_points or (
+            lidar_rings < config.min_rings and stereo_points < config.min_stereo_points
+        ):
             continue
         found.extend(_footprints(p[m] @ R.T + X_WB.translation(), r, lidar_rings, config, prior))
     cells = [c for c, _ in found if c.structure]
-    return [c if c.structure else dc.replace(c, surface_dir=_surface_dir(xy, cells, prior, config))
-            for c, xy in found]
+    return [c if c.structure else dc.replace(c, surface_dir=_surface_dir(xy, cells, prior, config)) for c, xy in found]
 
 
-def _surface_dir(xy: np.ndarray, cells: list[Cluster], prior: PriorStructure | None,
-                 config: ObstacleDetectorConfig) -> tuple | None:
+def _surface_dir(
+    xy: np.ndarray, cells: list[Cluster], prior: PriorStructure | None, config: ObstacleDetectorConfig
+) -> tuple | None:
     """The direction of the static surface the object's points ``xy`` lie on, or None: the line
     of a straight wall cell of the same scan within reach, else the prior structure."""
     tol, centre = config.surface_tolerance_m, xy.mean(axis=0)
     for c in cells:
-        if (c.line_dir is None or c.line_rms_m > tol / 2
-                or math.dist(c.centroid_W[:2], centre) > config.surface_reach_m):
+        if c.line_dir is None or c.line_rms_m > tol / 2 or math.dist(c.centroid_W[:2], centre) > config.surface_reach_m:
             continue
         normal = np.array([-c.line_dir[1], c.line_dir[0]])
         across = np.abs((xy - np.asarray(c.centroid_W[:2])) @ normal)
@@ -238,7 +255,7 @@ def l_shape_footprint(xy: np.ndarray, step_deg: float = 0.5, trim: float = 1.0) 
     theta = np.radians(np.arange(0.0, 90.0, step_deg))
     e1 = np.stack([np.cos(theta), np.sin(theta)], axis=1)
     e2 = np.stack([-e1[:, 1], e1[:, 0]], axis=1)
-    c1, c2 = xy @ e1.T, xy @ e2.T                                  # (N, A)
+    c1, c2 = xy @ e1.T, xy @ e2.T  # (N, A)
     lo1, hi1 = np.percentile(c1, [trim, 100 - trim], axis=0)
     lo2, hi2 = np.percentile(c2, [trim, 100 - trim], axis=0)
     # Distance of each point to the nearer of the two edges on each axis.
@@ -247,9 +264,11 @@ def l_shape_footprint(xy: np.ndarray, step_deg: float = 0.5, trim: float = 1.0) 
     on1 = d1 < d2
     n1 = np.maximum(on1.sum(axis=0), 1)
     n2 = np.maximum((~on1).sum(axis=0), 1)
+
     def var(d, m, n):
         mean = np.where(m, d, 0.0).sum(axis=0) / n
         return np.where(m, (d - mean) ** 2, 0.0).sum(axis=0) / n
+
     cost = var(d1, on1, n1) + var(d2, ~on1, n2)
     k = int(np.argmin(cost))
     u, v = e1[k], e2[k]
@@ -298,12 +317,15 @@ def is_structure(lidar_xy: np.ndarray, config: ObstacleDetectorConfig, prior: Pr
         return span > config.max_cluster_extent_m
     if span > config.max_object_extent_m:
         return True
-    return (span > config.max_cluster_extent_m
-            and prior.direction_on(lidar_xy, config.surface_tolerance_m, config.surface_fraction) is not None)
+    return (
+        span > config.max_cluster_extent_m
+        and prior.direction_on(lidar_xy, config.surface_tolerance_m, config.surface_fraction) is not None
+    )
 
 
-def _footprints(pw: np.ndarray, rings: np.ndarray, lidar_rings: int, config,
-                prior: PriorStructure | None = None) -> list[tuple[Cluster, np.ndarray]]:
+def _footprints(
+    pw: np.ndarray, rings: np.ndarray, lidar_rings: int, config, prior: PriorStructure | None = None
+) -> list[tuple[Cluster, np.ndarray]]:
     """One object, or the structure cells of a wall, of a cluster's world points ``pw``; each
     with the ground points it was made of."""
     lidar = rings < STEREO_RING_OFFSET
@@ -317,16 +339,30 @@ def _footprints(pw: np.ndarray, rings: np.ndarray, lidar_rings: int, config,
     for group in np.split(order, bounds):
         q = pw[group]
         if not np.any(lidar[group]):
-            out.append(_object(q, lidar_rings, config))       # stereo alone makes no wall
+            out.append(_object(q, lidar_rings, config))  # stereo alone makes no wall
             continue
         lo, hi = q[:, :2].min(axis=0), q[:, :2].max(axis=0)
         c = 0.5 * (lo + hi)
         half = np.maximum(0.5 * (hi - lo), 0.05)
         u, rms = _principal_axis(q[:, :2])
-        out.append((Cluster((float(c[0]), float(c[1])), 0.0, (float(half[0]), float(half[1])),
-                            tuple(q.mean(axis=0)), len(group), lidar_rings, float(q[:, 2].max()),
-                            structure=True, z_min=float(q[:, 2].min()),
-                            line_dir=u if len(group) >= config.min_points else None, line_rms_m=rms), q[:, :2]))
+        out.append(
+            (
+                Cluster(
+                    (float(c[0]), float(c[1])),
+                    0.0,
+                    (float(half[0]), float(half[1])),
+                    tuple(q.mean(axis=0)),
+                    len(group),
+                    lidar_rings,
+                    float(q[:, 2].max()),
+                    structure=True,
+                    z_min=float(q[:, 2].min()),
+                    line_dir=u if len(group) >= config.min_points else None,
+                    line_rms_m=rms,
+                ),
+                q[:, :2],
+            )
+        )
     return out
 
 
@@ -338,11 +374,15 @@ def _object(pw: np.ndarray, rings: int, config) -> tuple[Cluster, np.ndarray]:
     inliers = np.all((c >= lo - config.voxel_size_m) & (c <= hi + config.voxel_size_m), axis=1)
     q = pw[inliers] if np.count_nonzero(inliers) >= 3 else pw
     xy = q[:, :2]
-    if len(xy) > 400:     # the fit needs the shape, not every point
+    if len(xy) > 400:  # the fit needs the shape, not every point
         xy = xy[np.linspace(0, len(xy) - 1, 400).astype(int)]
     centre, yaw, half = l_shape_footprint(xy)
-    return (Cluster(centre, yaw, half, tuple(q.mean(axis=0)), len(pw), rings, float(q[:, 2].max()),
-                    z_min=float(q[:, 2].min())), q[:, :2])
+    return (
+        Cluster(
+            centre, yaw, half, tuple(q.mean(axis=0)), len(pw), rings, float(q[:, 2].max()), z_min=float(q[:, 2].min())
+        ),
+        q[:, :2],
+    )
 
 
 def _cell_keys(p: np.ndarray, cell: float) -> np.ndarray:
@@ -385,8 +425,14 @@ class ObstacleDetector(LeafSystem):
     ``prior_structure`` (N, 3 world points of the static surfaces, the prior map) lets a cluster
     on a mapped surface be known as such; without it only the same scan's walls say so."""
 
-    def __init__(self, config: ObstacleDetectorConfig, X_BS: RigidTransform, rate_hz: float,
-                 name: str = "obstacle_detector", prior_structure: np.ndarray | None = None):
+    def __init__(
+        self,
+        config: ObstacleDetectorConfig,
+        X_BS: RigidTransform,
+        rate_hz: float,
+        name: str = "obstacle_detector",
+        prior_structure: np.ndarray | None = None,
+    ):
         super().__init__()
         self.set_name(name)
         self._config = config
@@ -402,10 +448,12 @@ class ObstacleDetector(LeafSystem):
         self.DeclarePeriodicUnrestrictedUpdateEvent(1.0 / rate_hz, 0.0, self._update)
         self.DeclareForcedUnrestrictedUpdateEvent(self._update)
         ticket = {self.xa_ticket(), self.time_ticket()}
-        self.DeclareAbstractOutputPort("obstacles", lambda: AbstractValue.Make(ObstacleList()),
-                                       self._calc, prerequisites_of_calc=ticket)
-        self.DeclareVectorOutputPort("queue_stats", len(QueueStats.get_fields()), self._calc_stats,
-                                     prerequisites_of_calc=ticket)
+        self.DeclareAbstractOutputPort(
+            "obstacles", lambda: AbstractValue.Make(ObstacleList()), self._calc, prerequisites_of_calc=ticket
+        )
+        self.DeclareVectorOutputPort(
+            "queue_stats", len(QueueStats.get_fields()), self._calc_stats, prerequisites_of_calc=ticket
+        )
 
     def set_prior_structure(self, points_W: np.ndarray) -> None:
         """The static surfaces known beforehand (configuration: set before simulating)."""
@@ -430,28 +478,52 @@ class ObstacleDetector(LeafSystem):
         t_scan = scan.stamp + scan.period_s
         clusters = self.detect(scan, body_pose_at(self._ego.Eval(context), t_scan - t))
         tracker, result = self._obstacles(old.tracker, clusters, t_scan)
-        slot.set_value(_DetectorState(last_stamp=scan.stamp, tracker=tracker,
-                                      queue=queue.push(result, capture_s=t_scan, produced_s=t)))
+        slot.set_value(
+            _DetectorState(
+                last_stamp=scan.stamp, tracker=tracker, queue=queue.push(result, capture_s=t_scan, produced_s=t)
+            )
+        )
 
     def _obstacles(self, tracker_state, clusters: list[Cluster], t_scan: float):
         """(tracker state, ObstacleList) of one scan's clusters: walls as static cells, the
         rest through the tracker."""
         cfg = self._config
         tracker = tracking.step(tracker_state, [c for c in clusters if not c.structure], t_scan, cfg.tracker)
-        obstacles = [Obstacle(id=structure_id(c.p_W, cfg.structure_cell_m), name="", source="lidar",
-                              stamp=t_scan, p_W=c.p_W, yaw=c.yaw, half_extents=c.half_extents,
-                              static=True, z_range=(c.z_min, c.height_m))
-                     for c in clusters if c.structure]
+        obstacles = [
+            Obstacle(
+                id=structure_id(c.p_W, cfg.structure_cell_m),
+                name="",
+                source="lidar",
+                stamp=t_scan,
+                p_W=c.p_W,
+                yaw=c.yaw,
+                half_extents=c.half_extents,
+                static=True,
+                z_range=(c.z_min, c.height_m),
+            )
+            for c in clusters
+            if c.structure
+        ]
         for tr in tracker.tracks:
             if tr.last_update != t_scan:
-                continue      # coasting tracks are the controller's memory to keep
+                continue  # coasting tracks are the controller's memory to keep
             known = tracking.velocity_trusted(tr, cfg.tracker)
-            obstacles.append(Obstacle(id=_TRACK_ID_BASE + tr.id, name="", source="lidar", stamp=t_scan,
-                                      p_W=(float(tr.x[0]), float(tr.x[1])), yaw=tr.yaw,
-                                      half_extents=tr.half_extents,
-                                      v_W=(float(tr.x[2]), float(tr.x[3])) if known else (0.0, 0.0),
-                                      velocity_known=known, z_range=tr.z_range,
-                                      position_sigma=tr.position_sigma, velocity_sigma=tr.velocity_sigma))
+            obstacles.append(
+                Obstacle(
+                    id=_TRACK_ID_BASE + tr.id,
+                    name="",
+                    source="lidar",
+                    stamp=t_scan,
+                    p_W=(float(tr.x[0]), float(tr.x[1])),
+                    yaw=tr.yaw,
+                    half_extents=tr.half_extents,
+                    v_W=(float(tr.x[2]), float(tr.x[3])) if known else (0.0, 0.0),
+                    velocity_known=known,
+                    z_range=tr.z_range,
+                    position_sigma=tr.position_sigma,
+                    velocity_sigma=tr.velocity_sigma,
+                )
+            )
         return tracker, ObstacleList(tuple(obstacles))
 
     def _calc(self, context, output):

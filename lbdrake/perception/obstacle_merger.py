@@ -12,8 +12,9 @@ class ObstacleMerger(LeafSystem):
     def __init__(self, sources: list[str], name: str = "obstacle_merger"):
         super().__init__()
         self.set_name(name)
-        self._inputs = [self.DeclareAbstractInputPort(f"obstacles_{s}", AbstractValue.Make(ObstacleList()))
-                        for s in sources]
+        self._inputs = [
+            self.DeclareAbstractInputPort(f"obstacles_{s}", AbstractValue.Make(ObstacleList())) for s in sources
+        ]
         self.DeclareAbstractOutputPort("obstacles", lambda: AbstractValue.Make(ObstacleList()), self._calc)
 
     def _calc(self, context, output):

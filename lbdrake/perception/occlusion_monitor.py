@@ -63,12 +63,12 @@ def _elevation(p_S: np.ndarray) -> np.ndarray:
 @dc.dataclass(frozen=True)
 class LidarCoverage:
     X_BS: RigidTransform
-    elevations_rad: np.ndarray     # the beam table (its span is the vertical field of view)
+    elevations_rad: np.ndarray  # the beam table (its span is the vertical field of view)
     ground_cut_m: float
     min_rings: int
     max_range_m: float
-    horizontal_fov_rad: float      # 2 pi for a spinning lidar
-    fov_center_rad: float          # centre of the horizontal field of view in S
+    horizontal_fov_rad: float  # 2 pi for a spinning lidar
+    fov_center_rad: float  # centre of the horizontal field of view in S
     min_range_m: float = 0.0
 
     def detects(self, X_WS: RigidTransform, xy: np.ndarray, height_m: float) -> np.ndarray:
@@ -84,7 +84,7 @@ class LidarCoverage:
         lo = np.minimum(_elevation(cut_S), _elevation(top_S))[:, None]
         hi = np.maximum(_elevation(cut_S), _elevation(top_S))[:, None]
         e = np.asarray(self.elevations_rad, float)[None, :]
-        slant = np.hypot(centre_S[:, 0], centre_S[:, 1])[:, None] / np.cos(e)     # range along each beam
+        slant = np.hypot(centre_S[:, 0], centre_S[:, 1])[:, None] / np.cos(e)  # range along each beam
         crosses = (e >= lo - 1e-12) & (e <= hi + 1e-12) & (slant >= self.min_range_m) & (slant <= self.max_range_m)
         in_fov = in_horizontal_sector(centre_S, self.fov_center_rad, self.horizontal_fov_rad)
         return in_fov & (np.sum(crosses, axis=1) >= self.min_rings)
@@ -92,7 +92,7 @@ class LidarCoverage:
 
 @dc.dataclass(frozen=True)
 class CameraCoverage:
-    X_BS: RigidTransform          # camera frame C: x right, y down, z forward
+    X_BS: RigidTransform  # camera frame C: x right, y down, z forward
     tan_half_h: float
     tan_half_v: float
     max_range_m: float
@@ -102,8 +102,12 @@ class CameraCoverage:
         centre_S = _in_sensor_frame(X_WS, xy, 0.5 * height_m)
         z = centre_S[:, 2]
         with np.errstate(divide="ignore", invalid="ignore"):
-            return ((z > 0.1) & (np.abs(centre_S[:, 0] / z) <= self.tan_half_h)
-                    & (np.abs(centre_S[:, 1] / z) <= self.tan_half_v) & (z <= self.max_range_m))
+            return (
+                (z > 0.1)
+                & (np.abs(centre_S[:, 0] / z) <= self.tan_half_h)
+                & (np.abs(centre_S[:, 1] / z) <= self.tan_half_v)
+                & (z <= self.max_range_m)
+            )
 
 
 def _lane_samples(approach: ApproachConfig, spacing_m: float):
@@ -172,6 +176,7 @@ SILENT_AFTER_PERIODS = 3.0
 class SensorHeartbeat:
     """Which sensor data a coverage stands on: an input ``data_<name>`` (a LidarScan-layout
     message, whose ``stamp`` is its capture time) and the sensor's period."""
+
     name: str
     period_s: float
 
@@ -189,8 +194,17 @@ class OcclusionMonitor(LeafSystem):
     frozen then vouches for nothing, and the cautious policies slow to what the remaining
     sensors can vouch for."""
 
-    def __init__(self, approaches, raycaster, ego_frame_id, coverages, rate_hz: float = 10.0,
-                 spacing_m: float = 0.25, heartbeats=None, name: str = "occlusion_monitor"):
+    def __init__(
+        self,
+        approaches,
+        raycaster,
+        ego_frame_id,
+        coverages,
+        rate_hz: float = 10.0,
+        spacing_m: float = 0.25,
+        heartbeats=None,
+        name: str = "occlusion_monitor",
+    ):
         super().__init__()
         self.set_name(name)
         self._rc = raycaster
@@ -201,9 +215,12 @@ class OcclusionMonitor(LeafSystem):
             raise ValueError(f"{len(self._heartbeats)} heartbeats for {len(self._coverages)} coverages")
         self._samples = [_lane_samples(a, spacing_m) for a in approaches]
         self._query = self.DeclareAbstractInputPort("query", AbstractValue.Make(QueryObject()))
-        self._data = [None if hb is None else
-                      self.DeclareAbstractInputPort(f"data_{hb.name}", AbstractValue.Make(LidarScan.empty(hb.name)))
-                      for hb in self._heartbeats]
+        self._data = [
+            None
+            if hb is None
+            else self.DeclareAbstractInputPort(f"data_{hb.name}", AbstractValue.Make(LidarScan.empty(hb.name)))
+            for hb in self._heartbeats
+        ]
         n = max(1, len(approaches))
         self._xd = self.DeclareDiscreteState(np.zeros(n))
         self._silent = self.DeclareDiscreteState(np.zeros(len(self._coverages)))
@@ -224,14 +241,20 @@ class OcclusionMonitor(LeafSystem):
     def silent(self, context) -> np.ndarray:
         """Per coverage: is its sensor silent now (its newest data too old)?"""
         t = context.get_time()
-        return np.array([port is not None and t - port.Eval(context).stamp > hb.silent_after_s
-                         for port, hb in zip(self._data, self._heartbeats)], bool)
+        return np.array(
+            [
+                port is not None and t - port.Eval(context).stamp > hb.silent_after_s
+                for port, hb in zip(self._data, self._heartbeats)
+            ],
+            bool,
+        )
 
     def _update(self, context, discrete_state):
         silent = self.silent(context)
         speaking = [c for c, quiet in zip(self._coverages, silent) if not quiet]
-        discrete_state.get_mutable_vector(self._xd).SetFromVector(self.visible_lengths(self._query.Eval(context),
-                                                                                       speaking))
+        discrete_state.get_mutable_vector(self._xd).SetFromVector(
+            self.visible_lengths(self._query.Eval(context), speaking)
+        )
         discrete_state.get_mutable_vector(self._silent).SetFromVector(silent.astype(float))
 
 

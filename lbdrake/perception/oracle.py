@@ -17,7 +17,6 @@ channel (before latency) saw it, and ``first_observed_s`` the time of the first 
 did, for the response-time metric.
 """
 
-
 import dataclasses as dc
 import math
 
@@ -28,9 +27,9 @@ from pydrake.math import RigidTransform
 from pydrake.multibody.math import SpatialVelocity
 from pydrake.systems.framework import LeafSystem
 
+from lbdrake.errors import ScenarioError
 from lbdrake.geometry.camera import camera_rotation
 from lbdrake.messages import Obstacle, ObstacleList
-from lbdrake.errors import ScenarioError
 from lbdrake.perception.occlusion_monitor import in_horizontal_sector
 
 
@@ -67,8 +66,9 @@ class OracleConfig:
         """This config with the onboard pipeline's 0s replaced by the sensor stack's (the first
         lidar's scan rate ``lidar_rate_hz``; the ObstacleDetectorConfig ``detector``)."""
         rate = self.onboard_rate_hz or lidar_rate_hz
-        latency = self.onboard_latency_s or (detector.processing_latency_s
-                                             + detector.tracker.detections_to_trust / lidar_rate_hz)
+        latency = self.onboard_latency_s or (
+            detector.processing_latency_s + detector.tracker.detections_to_trust / lidar_rate_hz
+        )
         return dc.replace(self, onboard_rate_hz=rate, onboard_latency_s=latency)
 
     def validate(self, prefix: str = "oracle") -> None:
@@ -78,8 +78,9 @@ class OracleConfig:
             if not getattr(self, name) > 0:
                 raise ScenarioError(f"field '{prefix}.{name}': must be > 0, got {getattr(self, name)}")
         if not self.onboard_rate_hz >= 0:
-            raise ScenarioError(f"field '{prefix}.onboard_rate_hz': > 0 Hz, or 0 for the lidar's scan rate, "
-                                f"got {self.onboard_rate_hz}")
+            raise ScenarioError(
+                f"field '{prefix}.onboard_rate_hz': > 0 Hz, or 0 for the lidar's scan rate, got {self.onboard_rate_hz}"
+            )
         for name in ("onboard_latency_s", "camera_processing_s", "lidar_ground_clearance_m"):
             if not getattr(self, name) >= 0:
                 raise ScenarioError(f"field '{prefix}.{name}': must be >= 0, got {getattr(self, name)}")
@@ -91,9 +92,9 @@ class OracleTarget:
 
     id: int
     name: str
-    frame_id: object             # the body's frame: sample points and footprint are in it
-    body_index: int              # into the plant's body spatial velocities
-    samples_B: np.ndarray        # (K, 3) points on the body's collision shapes
+    frame_id: object  # the body's frame: sample points and footprint are in it
+    body_index: int  # into the plant's body spatial velocities
+    samples_B: np.ndarray  # (K, 3) points on the body's collision shapes
     footprint_center_B: tuple[float, float]
     half_extents: tuple[float, float]
     static: bool
@@ -102,7 +103,7 @@ class OracleTarget:
     frame_ids: frozenset = frozenset()
     # Per sample, the index of its vertical column (samples with the same x, y in B).
     columns: np.ndarray = dc.field(default_factory=lambda: np.zeros(0, dtype=np.int64))
-    z_range: tuple = (0.0, math.inf)     # bottom and top of the body (world z at rest)
+    z_range: tuple = (0.0, math.inf)  # bottom and top of the body (world z at rest)
 
     def __post_init__(self):
         if len(self.columns) != len(self.samples_B):
@@ -115,11 +116,25 @@ class OraclePerception(LeafSystem):
     """Inputs: ``query`` (SceneGraph QueryObject), ``body_spatial_velocities`` (plant).
     Outputs: ``obstacles`` (ObstacleList), ``observable`` (one flag per dynamic target)."""
 
-    def __init__(self, config: OracleConfig, raycaster_onboard, targets: list[OracleTarget],
-                 ego_frame_id, X_BS: RigidTransform, beam_elevations_deg, lidar_range_m: float,
-                 lidar_min_range_m: float, horizontal_fov_deg: float, fov_center_deg: float,
-                 camera=None, raycaster_camera=None, camera_latency_s: float = 0.0,
-                 report_onboard: bool = True, stereo=None, name: str = "oracle_perception"):
+    def __init__(
+        self,
+        config: OracleConfig,
+        raycaster_onboard,
+        targets: list[OracleTarget],
+        ego_frame_id,
+        X_BS: RigidTransform,
+        beam_elevations_deg,
+        lidar_range_m: float,
+        lidar_min_range_m: float,
+        horizontal_fov_deg: float,
+        fov_center_deg: float,
+        camera=None,
+        raycaster_camera=None,
+        camera_latency_s: float = 0.0,
+        report_onboard: bool = True,
+        stereo=None,
+        name: str = "oracle_perception",
+    ):
         super().__init__()
         self.set_name(name)
         self._config = config
@@ -130,8 +145,7 @@ class OraclePerception(LeafSystem):
         self._ego_frame = ego_frame_id
         self._X_BS = X_BS
         self._camera = camera
-        self._latency = {"onboard": config.onboard_latency_s,
-                         "camera": camera_latency_s + config.camera_processing_s}
+        self._latency = {"onboard": config.onboard_latency_s, "camera": camera_latency_s + config.camera_processing_s}
         self._beams = np.sort(np.radians(beam_elevations_deg))
         self._lidar_range = lidar_range_m
         self._lidar_min_range = lidar_min_range_m
@@ -143,41 +157,61 @@ class OraclePerception(LeafSystem):
         self._owner_tables = {}
         self._tan_min = math.tan(self._beams[0])
         self._tan_max = math.tan(self._beams[-1])
+        self._set_cameras(stereo, camera)
+        self._declare_ports_and_events(config, camera)
+
+    def _set_cameras(self, stereo, camera) -> None:
         # The rover's stereo camera (a StereoCameraConfig), for moving bodies; None: not modelled.
         self._stereo = stereo
         if stereo is not None:
             self._X_BC_stereo = stereo.X_BC_left()
-            self._stereo_tan = (math.tan(math.radians(stereo.hfov_deg) / 2), math.tan(math.radians(stereo.vfov_deg) / 2))
+            self._stereo_tan = (
+                math.tan(math.radians(stereo.hfov_deg) / 2),
+                math.tan(math.radians(stereo.vfov_deg) / 2),
+            )
         if camera is not None:
-            self._X_WC = RigidTransform(camera_rotation(camera.position, camera.look_at),
-                                        np.asarray(camera.position, float))
+            self._X_WC = RigidTransform(
+                camera_rotation(camera.position, camera.look_at), np.asarray(camera.position, float)
+            )
             self._tan_h = math.tan(math.radians(camera.hfov_deg) / 2)
             self._tan_v = self._tan_h * camera.height / camera.width
 
+    def _declare_ports_and_events(self, config: OracleConfig, camera) -> None:
         self._query = self.DeclareAbstractInputPort("query", AbstractValue.Make(QueryObject()))
         self._velocities = self.DeclareAbstractInputPort(
-            "body_spatial_velocities", AbstractValue.Make([SpatialVelocity()]))
+            "body_spatial_velocities", AbstractValue.Make([SpatialVelocity()])
+        )
         # State per channel: newest captures not yet superseded by a delivered one.
         self._captures = self.DeclareAbstractState(AbstractValue.Make(_Captures()))
-        self.DeclarePeriodicUnrestrictedUpdateEvent(1.0 / config.onboard_rate_hz, 0.0,
-                                                    self._capture_onboard)
+        self.DeclarePeriodicUnrestrictedUpdateEvent(1.0 / config.onboard_rate_hz, 0.0, self._capture_onboard)
         if camera is not None:
-            self.DeclarePeriodicUnrestrictedUpdateEvent(1.0 / camera.rate_hz, 0.0,
-                                                        self._capture_camera)
+            self.DeclarePeriodicUnrestrictedUpdateEvent(1.0 / camera.rate_hz, 0.0, self._capture_camera)
         self.DeclareForcedUnrestrictedUpdateEvent(self._capture_all)
-        self.DeclareAbstractOutputPort("obstacles", lambda: AbstractValue.Make(ObstacleList()),
-                                       self._calc_obstacles,
-                                       prerequisites_of_calc={self.time_ticket(), self.xa_ticket()})
+        self.DeclareAbstractOutputPort(
+            "obstacles",
+            lambda: AbstractValue.Make(ObstacleList()),
+            self._calc_obstacles,
+            prerequisites_of_calc={self.time_ticket(), self.xa_ticket()},
+        )
         # The camera channel alone (for the V2I link to carry, when the camera is modelled here).
-        self.DeclareAbstractOutputPort("camera_obstacles", lambda: AbstractValue.Make(ObstacleList()),
-                                       self._calc_camera_obstacles,
-                                       prerequisites_of_calc={self.time_ticket(), self.xa_ticket()})
-        self.DeclareVectorOutputPort("observable", max(1, len(self._dynamic_targets)),
-                                     self._calc_observable,
-                                     prerequisites_of_calc={self.xa_ticket()})
-        self.DeclareVectorOutputPort("first_observed_s", max(1, len(self._dynamic_targets)),
-                                     self._calc_first_observed,
-                                     prerequisites_of_calc={self.xa_ticket()})
+        self.DeclareAbstractOutputPort(
+            "camera_obstacles",
+            lambda: AbstractValue.Make(ObstacleList()),
+            self._calc_camera_obstacles,
+            prerequisites_of_calc={self.time_ticket(), self.xa_ticket()},
+        )
+        self.DeclareVectorOutputPort(
+            "observable",
+            max(1, len(self._dynamic_targets)),
+            self._calc_observable,
+            prerequisites_of_calc={self.xa_ticket()},
+        )
+        self.DeclareVectorOutputPort(
+            "first_observed_s",
+            max(1, len(self._dynamic_targets)),
+            self._calc_first_observed,
+            prerequisites_of_calc={self.xa_ticket()},
+        )
 
     @property
     def targets(self) -> list[OracleTarget]:
@@ -197,7 +231,8 @@ class OraclePerception(LeafSystem):
     def _target_poses(self, query):
         poses = {}
         for frame in self._rc_onboard.dynamic_frames + (
-                self._rc_camera.dynamic_frames if self._rc_camera is not None else []):
+            self._rc_camera.dynamic_frames if self._rc_camera is not None else []
+        ):
             poses[frame] = query.GetPoseInWorld(frame)
         return poses
 
@@ -260,23 +295,27 @@ class OraclePerception(LeafSystem):
         """Inside the lidar's range, its beam table's elevation span and its horizontal sector."""
         horiz = np.hypot(d_S[:, 0], d_S[:, 1])
         tan_el = d_S[:, 2] / np.maximum(horiz, 1e-9)
-        return ((dist >= self._lidar_min_range) & (dist <= self._lidar_range)
-                & (tan_el >= self._tan_min) & (tan_el <= self._tan_max)
-                & in_horizontal_sector(d_S, self._lidar_fov_center, self._lidar_hfov))
+        return (
+            (dist >= self._lidar_min_range)
+            & (dist <= self._lidar_range)
+            & (tan_el >= self._tan_min)
+            & (tan_el <= self._tan_max)
+            & in_horizontal_sector(d_S, self._lidar_fov_center, self._lidar_hfov)
+        )
 
     def _stereo_fov(self, d_C, dist):
         """Inside the stereo camera's frustum and depth range (camera frame: z forward)."""
         z = d_C[:, 2]
-        return (_in_frustum(d_C, *self._stereo_tan) & (z >= self._stereo.min_depth_m)
-                & (z <= self._stereo.max_depth_m))
+        return _in_frustum(d_C, *self._stereo_tan) & (z >= self._stereo.min_depth_m) & (z <= self._stereo.max_depth_m)
 
     def _stereo_sees(self, X_WB: RigidTransform, poses, query) -> dict:
         """Target id -> whether the stereo camera sees a point of that moving body above the
         ground clearance."""
         if self._stereo is None:
             return {}
-        per_target = self._visible_samples(self._rc_onboard, X_WB @ self._X_BC_stereo, self._dynamic_targets, poses,
-                                           query, self._stereo_fov)
+        per_target = self._visible_samples(
+            self._rc_onboard, X_WB @ self._X_BC_stereo, self._dynamic_targets, poses, query, self._stereo_fov
+        )
         cut = self._config.lidar_ground_clearance_m
         return {t.id: bool(np.any(seen & (p[:, 2] >= cut))) for t, (p, seen) in zip(self._dynamic_targets, per_target)}
 
@@ -296,10 +335,20 @@ class OraclePerception(LeafSystem):
             if not tgt.static:
                 V = velocities[tgt.body_index].translational()
                 v = (float(V[0]), float(V[1]))
-            out.append(Obstacle(id=tgt.id, name=tgt.name, source=source, stamp=t,
-                                p_W=(float(p[0]), float(p[1])), yaw=yaw,
-                                half_extents=tgt.half_extents, v_W=v, static=tgt.static,
-                                z_range=tgt.z_range))
+            out.append(
+                Obstacle(
+                    id=tgt.id,
+                    name=tgt.name,
+                    source=source,
+                    stamp=t,
+                    p_W=(float(p[0]), float(p[1])),
+                    yaw=yaw,
+                    half_extents=tgt.half_extents,
+                    v_W=v,
+                    static=tgt.static,
+                    z_range=tgt.z_range,
+                )
+            )
         return tuple(out)
 
     def _capture_onboard(self, context, state):
@@ -308,12 +357,13 @@ class OraclePerception(LeafSystem):
         poses = self._target_poses(query)
         X_WB = query.GetPoseInWorld(self._ego_frame)
         X_WS = X_WB @ self._X_BS
-        per_target = self._visible_samples(self._rc_onboard, X_WS, self._targets, poses, query,
-                                           self._lidar_fov)
+        per_target = self._visible_samples(self._rc_onboard, X_WS, self._targets, poses, query, self._lidar_fov)
         need = self._config.lidar_min_rings
         stereo = self._stereo_sees(X_WB, poses, query)
-        flags = [self._rings_on(X_WS, t, p, seen) >= need or stereo.get(t.id, False)
-                 for t, (p, seen) in zip(self._targets, per_target)]
+        flags = [
+            self._rings_on(X_WS, t, p, seen) >= need or stereo.get(t.id, False)
+            for t, (p, seen) in zip(self._targets, per_target)
+        ]
         obs = self._report(self._targets, flags, query, velocities, "lidar", context.get_time())
         seen = tuple(t.id for t, f in zip(self._targets, flags) if f and not t.static)
         self._store(context, state, "onboard", obs, seen)
@@ -322,8 +372,9 @@ class OraclePerception(LeafSystem):
         query = self._query.Eval(context)
         velocities = self._velocities.Eval(context)
         poses = self._target_poses(query)
-        per_target = self._visible_samples(self._rc_camera, self._X_WC, self._dynamic_targets, poses,
-                                           query, self._camera_fov)
+        per_target = self._visible_samples(
+            self._rc_camera, self._X_WC, self._dynamic_targets, poses, query, self._camera_fov
+        )
         flags = [bool(np.any(seen)) for _, seen in per_target]
         obs = self._report(self._dynamic_targets, flags, query, velocities, "camera", context.get_time())
         seen = tuple(t.id for t, f in zip(self._dynamic_targets, flags) if f)
@@ -411,8 +462,8 @@ def _yaw_of(X: RigidTransform) -> float:
 class _Captures:
     """Oracle state; never mutated in place (each update stores a new one)."""
 
-    pending: dict = dc.field(default_factory=dict)   # channel -> ((stamp, obstacles), ...)
-    seen: dict = dc.field(default_factory=dict)      # channel -> ids seen in the newest capture
+    pending: dict = dc.field(default_factory=dict)  # channel -> ((stamp, obstacles), ...)
+    seen: dict = dc.field(default_factory=dict)  # channel -> ids seen in the newest capture
     first_seen: dict = dc.field(default_factory=dict)  # id -> time of the first capture that saw it
 
     def __deepcopy__(self, memo):

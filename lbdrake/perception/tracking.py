@@ -49,15 +49,15 @@ class TrackerConfig:
 @dc.dataclass(frozen=True)
 class Track:
     id: int
-    stamp: float                 # time of the state
-    x: np.ndarray                # [px, py, vx, vy]
-    P: np.ndarray                # 4 x 4 covariance
+    stamp: float  # time of the state
+    x: np.ndarray  # [px, py, vx, vy]
+    P: np.ndarray  # 4 x 4 covariance
     hits: int
     last_update: float
     half_extents: tuple
     yaw: float
-    consistent: int = 0          # consecutive detections that agreed with the predicted velocity
-    surface_dir: tuple | None = None   # the static surface the newest detection lay on
+    consistent: int = 0  # consecutive detections that agreed with the predicted velocity
+    surface_dir: tuple | None = None  # the static surface the newest detection lay on
     # Bottom and top of the newest detection (world z; unknown: 0, inf), so that a sensor seeing
     # past where the track was can tell it has gone.
     z_range: tuple = (0.0, math.inf)
@@ -120,14 +120,14 @@ def _measurement_model(detection):
 def _update(tr: Track, x, P, d, t: float, config: TrackerConfig) -> Track:
     """Kalman update of a predicted track with its detection, and the consistency count."""
     H, proj = _measurement_model(d)
-    Rm = proj @ proj.T * config.measurement_sigma_m ** 2
+    Rm = proj @ proj.T * config.measurement_sigma_m**2
     S = H @ P @ H.T + Rm
     r = proj @ np.asarray(d.p_W, float) - H @ x
     nis = float(r @ np.linalg.solve(S, r))
     K = P @ H.T @ np.linalg.inv(S)
     x = x + K @ r
     I_KH = np.eye(4) - K @ H
-    P = I_KH @ P @ I_KH.T + K @ Rm @ K.T          # Joseph form
+    P = I_KH @ P @ I_KH.T + K @ Rm @ K.T  # Joseph form
     on_surface = proj.shape[0] == 1
     if on_surface:
         # Forget the velocity along the surface: the visible part slides, nothing moves along it.
@@ -138,8 +138,19 @@ def _update(tr: Track, x, P, d, t: float, config: TrackerConfig) -> Track:
         P[2:, 2:] += _UNKNOWN_VELOCITY_VAR * np.outer(u, u)
     # The velocity is tested from the third detection on (two gave it): did it predict this one?
     consistent = (tr.consistent + 1 if nis <= config.consistency_chi2 else 0) if tr.hits >= 2 else 0
-    return Track(tr.id, t, x, P, tr.hits + 1, t, tuple(d.half_extents), d.yaw, consistent,
-                 tuple(d.surface_dir) if on_surface else None, _z_range(d))
+    return Track(
+        tr.id,
+        t,
+        x,
+        P,
+        tr.hits + 1,
+        t,
+        tuple(d.half_extents),
+        d.yaw,
+        consistent,
+        tuple(d.surface_dir) if on_surface else None,
+        _z_range(d),
+    )
 
 
 def _z_range(d) -> tuple:
@@ -155,7 +166,7 @@ def step(state: TrackerState, detections, t: float, config: TrackerConfig) -> Tr
     starts and ends tracks."""
     H = np.zeros((2, 4))
     H[0, 0] = H[1, 1] = 1.0
-    Rm = np.eye(2) * config.measurement_sigma_m ** 2
+    Rm = np.eye(2) * config.measurement_sigma_m**2
     predicted = []
     for tr in state.tracks:
         x, P = _predict(tr.x, tr.P, t - tr.stamp, config.accel_noise)
@@ -185,9 +196,21 @@ def step(state: TrackerState, detections, t: float, config: TrackerConfig) -> Tr
     for j, d in enumerate(detections):
         if j in used_d:
             continue
-        P0 = np.diag([config.measurement_sigma_m ** 2] * 2 + [_UNKNOWN_VELOCITY_VAR] * 2)
+        P0 = np.diag([config.measurement_sigma_m**2] * 2 + [_UNKNOWN_VELOCITY_VAR] * 2)
         surface = getattr(d, "surface_dir", None)
-        out.append(Track(next_id, t, np.array([*d.p_W, 0.0, 0.0]), P0, 1, t, tuple(d.half_extents), d.yaw,
-                         surface_dir=tuple(surface) if surface is not None else None, z_range=_z_range(d)))
+        out.append(
+            Track(
+                next_id,
+                t,
+                np.array([*d.p_W, 0.0, 0.0]),
+                P0,
+                1,
+                t,
+                tuple(d.half_extents),
+                d.yaw,
+                surface_dir=tuple(surface) if surface is not None else None,
+                z_range=_z_range(d),
+            )
+        )
         next_id += 1
     return TrackerState(tuple(sorted(out, key=lambda tr: tr.id)), next_id)

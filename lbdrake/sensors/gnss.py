@@ -12,6 +12,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import LeafSystem
+
 from lbdrake.errors import ScenarioError
 
 
@@ -19,7 +20,7 @@ from lbdrake.errors import ScenarioError
 class GnssZone:
     name: str = "car_park"
     box: list[float] = dc.field(default_factory=lambda: [0.0, 0.0, 1.0, 1.0])
-    mode: str = "outage"                     # "outage" or "multipath"
+    mode: str = "outage"  # "outage" or "multipath"
     bias_m: list[float] = dc.field(default_factory=lambda: [0.0, 0.0, 0.0])
     sigma_scale: float = 1.0
 
@@ -73,8 +74,12 @@ class Gnss(LeafSystem):
         self._xd = self.DeclareDiscreteState(np.array([0, 0, 0, 0, 1, 1, -1.0, 0.0]))
         self.DeclarePeriodicDiscreteUpdateEvent(1.0 / config.rate_hz, 0.0, self._update)
         self.DeclareForcedDiscreteUpdateEvent(self._update)
-        self.DeclareVectorOutputPort("fix", 7, lambda c, o: o.SetFromVector(c.get_discrete_state(self._xd).value()[:7]),
-                                     prerequisites_of_calc={self.xd_ticket()})
+        self.DeclareVectorOutputPort(
+            "fix",
+            7,
+            lambda c, o: o.SetFromVector(c.get_discrete_state(self._xd).value()[:7]),
+            prerequisites_of_calc={self.xd_ticket()},
+        )
 
     def zone_at(self, x: float, y: float):
         for z in self._config.zones:
@@ -101,4 +106,5 @@ class Gnss(LeafSystem):
                 fix = fix + np.asarray(zone.bias_m)
             fix = fix + sig * noise
         discrete_state.get_mutable_vector(self._xd).SetFromVector(
-            [*fix, valid, sig[0], sig[2], context.get_time(), n + 1])
+            [*fix, valid, sig[0], sig[2], context.get_time(), n + 1]
+        )

@@ -18,25 +18,25 @@ from pydrake.common.value import AbstractValue
 from pydrake.multibody.math import SpatialAcceleration, SpatialVelocity
 from pydrake.systems.framework import LeafSystem
 
-from lbdrake.sensors.lidar import MountConfig
 from lbdrake.errors import ScenarioError
+from lbdrake.sensors.lidar import MountConfig
 
 G = 9.80665
-_DEG_H = math.pi / 180.0 / 3600.0           # deg/h -> rad/s
-_DEG_SQRT_H = math.pi / 180.0 / 60.0        # deg/sqrt(h) -> rad/sqrt(s)
-_MPS_SQRT_H = 1.0 / 60.0                    # m/s/sqrt(h) -> m/s/sqrt(s)
-_UG = 1e-6 * G                              # micro-g -> m/s^2
+_DEG_H = math.pi / 180.0 / 3600.0  # deg/h -> rad/s
+_DEG_SQRT_H = math.pi / 180.0 / 60.0  # deg/sqrt(h) -> rad/sqrt(s)
+_MPS_SQRT_H = 1.0 / 60.0  # m/s/sqrt(h) -> m/s/sqrt(s)
+_UG = 1e-6 * G  # micro-g -> m/s^2
 
 
 @dc.dataclass(frozen=True)
 class ImuGrade:
     name: str
-    gyro_noise_density: float        # rad/s/sqrt(Hz)  (angle random walk)
-    accel_noise_density: float       # m/s^2/sqrt(Hz)  (velocity random walk)
-    gyro_bias_sigma: float           # rad/s, turn-on and bias-instability scale
-    accel_bias_sigma: float          # m/s^2
-    gyro_bias_random_walk: float     # rad/s^2/sqrt(Hz)
-    accel_bias_random_walk: float    # m/s^3/sqrt(Hz)
+    gyro_noise_density: float  # rad/s/sqrt(Hz)  (angle random walk)
+    accel_noise_density: float  # m/s^2/sqrt(Hz)  (velocity random walk)
+    gyro_bias_sigma: float  # rad/s, turn-on and bias-instability scale
+    accel_bias_sigma: float  # m/s^2
+    gyro_bias_random_walk: float  # rad/s^2/sqrt(Hz)
+    accel_bias_random_walk: float  # m/s^3/sqrt(Hz)
     source: str
 
 
@@ -44,17 +44,37 @@ def _grade(name, arw_deg_sqrt_h, vrw_mps_sqrt_h, gyro_bi_deg_h, accel_bi_ug, sou
     # Bias instability read as the 1-sigma bias; its random walk chosen so that the walk reaches
     # that size over tau_s (a common approximation when only bias instability is given).
     gb, ab = gyro_bi_deg_h * _DEG_H, accel_bi_ug * _UG
-    return ImuGrade(name, arw_deg_sqrt_h * _DEG_SQRT_H, vrw_mps_sqrt_h * _MPS_SQRT_H, gb, ab,
-                    gb / math.sqrt(tau_s), ab / math.sqrt(tau_s), source)
+    return ImuGrade(
+        name,
+        arw_deg_sqrt_h * _DEG_SQRT_H,
+        vrw_mps_sqrt_h * _MPS_SQRT_H,
+        gb,
+        ab,
+        gb / math.sqrt(tau_s),
+        ab / math.sqrt(tau_s),
+        source,
+    )
 
 
 IMU_GRADES = {
-    "navigation": _grade("navigation", 0.0015, 0.0004, 0.002, 10.0,
-                         "seed 002 table 1, iMAR iNAV-RQH-10018 (upper bounds taken as values)"),
+    "navigation": _grade(
+        "navigation",
+        0.0015,
+        0.0004,
+        0.002,
+        10.0,
+        "seed 002 table 1, iMAR iNAV-RQH-10018 (upper bounds taken as values)",
+    ),
     "tactical": _grade("tactical", 0.06, 0.025, 0.8, 12.0, "seed 002 table 2, NovAtel PwrPak7D-E2"),
-    "consumer": _grade("consumer", 0.3, 0.1, 2.0, 200.0,
-                       "seed 000 §3.2 (WHEELTEC N300: 2 deg/h fused gyro bias stability); ARW, VRW "
-                       "and accelerometer bias are typical consumer-MEMS datasheet values"),
+    "consumer": _grade(
+        "consumer",
+        0.3,
+        0.1,
+        2.0,
+        200.0,
+        "seed 000 §3.2 (WHEELTEC N300: 2 deg/h fused gyro bias stability); ARW, VRW "
+        "and accelerometer bias are typical consumer-MEMS datasheet values",
+    ),
 }
 
 
@@ -73,8 +93,9 @@ class ImuConfig:
 
     def validate(self, prefix: str) -> None:
         if self.grade not in IMU_GRADES:
-            raise ScenarioError(f"field '{prefix}.grade': unknown IMU grade '{self.grade}' "
-                                f"(one of {', '.join(IMU_GRADES)})")
+            raise ScenarioError(
+                f"field '{prefix}.grade': unknown IMU grade '{self.grade}' (one of {', '.join(IMU_GRADES)})"
+            )
         if not 100.0 <= self.rate_hz <= 1000.0:
             raise ScenarioError(f"field '{prefix}.rate_hz': {self.rate_hz} Hz is outside 100-1000 Hz")
         # Written as `not (v >= 0)`: NaN fails too.
@@ -84,8 +105,9 @@ class ImuConfig:
             if not (math.isfinite(getattr(self, name)) and getattr(self, name) > 0):
                 raise ScenarioError(f"field '{prefix}.{name}': must be > 0, got {getattr(self, name)!r}")
         if not math.isfinite(self.scale_factor_ppm):
-            raise ScenarioError(f"field '{prefix}.scale_factor_ppm': must be a finite number, "
-                                f"got {self.scale_factor_ppm!r}")
+            raise ScenarioError(
+                f"field '{prefix}.scale_factor_ppm': must be a finite number, got {self.scale_factor_ppm!r}"
+            )
         m = self.mount
         if len(m.xyz) != 3 or len(m.rpy_deg) != 3 or not all(map(math.isfinite, [*m.xyz, *m.rpy_deg])):
             raise ScenarioError(f"field '{prefix}.mount': xyz and rpy_deg need three finite numbers each")
@@ -110,25 +132,43 @@ class Imu(LeafSystem):
         self._seed, self._index = int(seed), int(index)
         spec, k = config.spec, config.noise_scale
         self._white = k * np.array([spec.accel_noise_density] * 3 + [spec.gyro_noise_density] * 3) / math.sqrt(self._dt)
-        self._rw = (k * np.array([spec.accel_bias_random_walk] * 3 + [spec.gyro_bias_random_walk] * 3)
-                    * math.sqrt(self._dt) * (1.0 if config.bias_random_walk else 0.0))
-        self._bias0 = k * np.array([spec.accel_bias_sigma] * 3 + [spec.gyro_bias_sigma] * 3) * (
-            1.0 if config.turn_on_bias else 0.0)
+        self._rw = (
+            k
+            * np.array([spec.accel_bias_random_walk] * 3 + [spec.gyro_bias_random_walk] * 3)
+            * math.sqrt(self._dt)
+            * (1.0 if config.bias_random_walk else 0.0)
+        )
+        self._bias0 = (
+            k
+            * np.array([spec.accel_bias_sigma] * 3 + [spec.gyro_bias_sigma] * 3)
+            * (1.0 if config.turn_on_bias else 0.0)
+        )
         self._limit = np.array([config.accel_range_g * G] * 3 + [math.radians(config.gyro_range_dps)] * 3)
         from pydrake.math import RigidTransform
+
         self._poses = self.DeclareAbstractInputPort("body_poses", AbstractValue.Make([RigidTransform()]))
         self._vel = self.DeclareAbstractInputPort("body_spatial_velocities", AbstractValue.Make([SpatialVelocity()]))
-        self._acc = self.DeclareAbstractInputPort("body_spatial_accelerations", AbstractValue.Make([SpatialAcceleration()]))
+        self._acc = self.DeclareAbstractInputPort(
+            "body_spatial_accelerations", AbstractValue.Make([SpatialAcceleration()])
+        )
         # Discrete state: [measurement (6), stamp, bias (6), true (6), sample count].
-        self._xd = self.DeclareDiscreteState(np.concatenate([[0.0, 0.0, G, 0, 0, 0, -1.0], np.full(6, np.nan),
-                                                             [0.0, 0.0, G, 0, 0, 0], [0.0]]))
+        self._xd = self.DeclareDiscreteState(
+            np.concatenate([[0.0, 0.0, G, 0, 0, 0, -1.0], np.full(6, np.nan), [0.0, 0.0, G, 0, 0, 0], [0.0]])
+        )
         self.DeclarePeriodicDiscreteUpdateEvent(self._dt, 0.0, self._update)
         self.DeclareForcedDiscreteUpdateEvent(self._update)
-        self.DeclareVectorOutputPort("measurement", 7, lambda c, o: o.SetFromVector(c.get_discrete_state(self._xd).value()[:7]),
-                                     prerequisites_of_calc={self.xd_ticket()})
-        self.DeclareVectorOutputPort("true_measurement", 6,
-                                     lambda c, o: o.SetFromVector(c.get_discrete_state(self._xd).value()[13:19]),
-                                     prerequisites_of_calc={self.xd_ticket()})
+        self.DeclareVectorOutputPort(
+            "measurement",
+            7,
+            lambda c, o: o.SetFromVector(c.get_discrete_state(self._xd).value()[:7]),
+            prerequisites_of_calc={self.xd_ticket()},
+        )
+        self.DeclareVectorOutputPort(
+            "true_measurement",
+            6,
+            lambda c, o: o.SetFromVector(c.get_discrete_state(self._xd).value()[13:19]),
+            prerequisites_of_calc={self.xd_ticket()},
+        )
 
     @property
     def period_s(self) -> float:
@@ -158,14 +198,16 @@ class Imu(LeafSystem):
         meas = true * (1.0 + 1e-6 * self._config.scale_factor_ppm) + bias + self._white * rng.standard_normal(6)
         meas = np.clip(meas, -self._limit, self._limit)
         discrete_state.get_mutable_vector(self._xd).SetFromVector(
-            np.concatenate([meas, [context.get_time()], bias, true, [n + 1]]))
+            np.concatenate([meas, [context.get_time()], bias, true, [n + 1]])
+        )
 
 
 def add_imu(builder, plant, config: ImuConfig, body, seed: int = 0, index: int = 0) -> Imu:
     """Adds an ``Imu`` on ``body`` (at ``config.mount``) to any diagram with a MultibodyPlant:
     connects the plant's body poses, velocities and accelerations; output ``measurement``."""
-    imu = builder.AddSystem(Imu(config, int(body.index()), seed=seed, index=index,
-                                name="imu" if index == 0 else f"imu_{index}"))
+    imu = builder.AddSystem(
+        Imu(config, int(body.index()), seed=seed, index=index, name="imu" if index == 0 else f"imu_{index}")
+    )
     for port in ("body_poses", "body_spatial_velocities", "body_spatial_accelerations"):
         builder.Connect(plant.GetOutputPort(port), imu.GetInputPort(port))
     return imu

@@ -8,8 +8,14 @@ import math
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.geometry import (ClippingRange, ColorRenderCamera, MakeRenderEngineVtk, QueryObject, RenderCameraCore,
-                              RenderEngineVtkParams)
+from pydrake.geometry import (
+    ClippingRange,
+    ColorRenderCamera,
+    MakeRenderEngineVtk,
+    QueryObject,
+    RenderCameraCore,
+    RenderEngineVtkParams,
+)
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import LeafSystem
 from pydrake.systems.sensors import CameraInfo, ImageRgba8U
@@ -85,10 +91,12 @@ class PoleCameraConfig:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ScenarioError(f"field '{prefix}.{name}': must be > 0, got {v!r}")
-        mib = self.width * self.height * BYTES_PER_PIXEL / 2 ** 20
+        mib = self.width * self.height * BYTES_PER_PIXEL / 2**20
         if mib > MAX_FRAME_MIB:
-            raise ScenarioError(f"field '{prefix}.width': {self.width} x {self.height} px would take ~{mib:.0f} MiB per "
-                                f"frame ({BYTES_PER_PIXEL} bytes per pixel), beyond {MAX_FRAME_MIB} MiB")
+            raise ScenarioError(
+                f"field '{prefix}.width': {self.width} x {self.height} px would take ~{mib:.0f} MiB per "
+                f"frame ({BYTES_PER_PIXEL} bytes per pixel), beyond {MAX_FRAME_MIB} MiB"
+            )
         if self.rate_hz > MAX_RATE_HZ:
             raise ScenarioError(f"field '{prefix}.rate_hz': must be in (0, {MAX_RATE_HZ:g}] fps, got {self.rate_hz}")
         if math.dist(self.position, self.look_at) < 1e-6:
@@ -106,8 +114,9 @@ class PoleCameraConfig:
         if not 3 <= self.grid_points <= MAX_GRID_POINTS:
             # At least 3 per side for a homography; the calibration fits every grid point's
             # pixel, so an unbounded count is unbounded memory (10**6 per side: 10**12 points).
-            raise ScenarioError(f"field '{prefix}.grid_points': in [3, {MAX_GRID_POINTS}] per side, "
-                                f"got {self.grid_points}")
+            raise ScenarioError(
+                f"field '{prefix}.grid_points': in [3, {MAX_GRID_POINTS}] per side, got {self.grid_points}"
+            )
 
     def grid_xy(self) -> tuple[np.ndarray, np.ndarray]:
         """The grid's x and y lines."""
@@ -146,8 +155,12 @@ class PoleCamera(LeafSystem):
         self._camera = self._render_camera(0, 0, cfg.width, cfg.height)
         self._background = None
         self._query = self.DeclareAbstractInputPort("geometry_query", AbstractValue.Make(QueryObject()))
-        self.DeclareAbstractOutputPort("color_image", lambda: AbstractValue.Make(ImageRgba8U(cfg.width, cfg.height)),
-                                       self._calc, prerequisites_of_calc={self.all_input_ports_ticket()})
+        self.DeclareAbstractOutputPort(
+            "color_image",
+            lambda: AbstractValue.Make(ImageRgba8U(cfg.width, cfg.height)),
+            self._calc,
+            prerequisites_of_calc={self.all_input_ports_ticket()},
+        )
 
     def query_object_input_port(self):
         return self._query
@@ -177,19 +190,27 @@ class PoleCamera(LeafSystem):
         for fid, corners_F in self._movers:
             p_C = in_camera(query.GetPoseInWorld(fid).multiply(corners_F.T).T, self._X_WC)
             if (p_C[:, 2] <= 0.05).all():
-                continue                                   # behind the camera
+                continue  # behind the camera
             if (p_C[:, 2] <= 0.05).any():
-                return 0, 0, W, H                          # straddles the image plane
+                return 0, 0, W, H  # straddles the image plane
             u, v = pixels(p_C, fx, fy, cx, cy).T
-            box = (math.floor(u.min()) - REGION_MARGIN_PX, math.floor(v.min()) - REGION_MARGIN_PX,
-                   math.ceil(u.max()) + REGION_MARGIN_PX, math.ceil(v.max()) + REGION_MARGIN_PX)
+            box = (
+                math.floor(u.min()) - REGION_MARGIN_PX,
+                math.floor(v.min()) - REGION_MARGIN_PX,
+                math.ceil(u.max()) + REGION_MARGIN_PX,
+                math.ceil(v.max()) + REGION_MARGIN_PX,
+            )
             if box[2] > 0 and box[3] > 0 and box[0] < W and box[1] < H:
                 boxes.append(box)
         if not boxes:
             return None
-        c0, c1 = math.floor(cx) - 1, math.floor(cy) - 1          # the principal point strictly inside
-        return (max(0, min(min(b[0] for b in boxes), c0)), max(0, min(min(b[1] for b in boxes), c1)),
-                min(W, max(max(b[2] for b in boxes), c0 + 3)), min(H, max(max(b[3] for b in boxes), c1 + 3)))
+        c0, c1 = math.floor(cx) - 1, math.floor(cy) - 1  # the principal point strictly inside
+        return (
+            max(0, min(min(b[0] for b in boxes), c0)),
+            max(0, min(min(b[1] for b in boxes), c1)),
+            min(W, max(max(b[2] for b in boxes), c0 + 3)),
+            min(H, max(max(b[3] for b in boxes), c1 + 3)),
+        )
 
     def _calc(self, context, output) -> None:
         query = self._query.Eval(context)
@@ -241,4 +262,5 @@ def check_sees_junction(cfg) -> None:
         raise ScenarioError(
             f"field 'infrastructure_camera': the camera at {list(cfg.position)} looking at {list(cfg.look_at)} "
             f"does not see the junction: {int((~inside).sum())} of {len(g)} calibration grid points "
-            f"(x {xs[0]:.2f}..{xs[-1]:.2f}, y {ys[0]:.2f}..{ys[-1]:.2f} m) fall outside its image")
+            f"(x {xs[0]:.2f}..{xs[-1]:.2f}, y {ys[0]:.2f}..{ys[-1]:.2f} m) fall outside its image"
+        )

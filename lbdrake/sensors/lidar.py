@@ -31,10 +31,9 @@ from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.perception import PointCloud
 from pydrake.systems.framework import LeafSystem
 
+from lbdrake.errors import ScenarioError
 from lbdrake.messages import LidarScan
 from lbdrake.sensors.lidar_presets import PRESETS, LidarPreset
-from lbdrake.errors import ScenarioError
-
 
 # What one lidar may cost to simulate (``LidarConfig._check_cost``): the rays of its beam pattern
 # (~30 bytes each), the rays cast per second (VLP-16: 288 000; the densest real units ~3.5
@@ -83,29 +82,37 @@ class LidarConfig:
 
     def validate(self, prefix: str) -> None:
         if self.preset != "custom" and self.preset not in PRESETS:
-            raise ScenarioError(f"field '{prefix}.preset': unknown lidar preset '{self.preset}' "
-                                f"(one of {', '.join(PRESETS)}, or custom)")
+            raise ScenarioError(
+                f"field '{prefix}.preset': unknown lidar preset '{self.preset}' "
+                f"(one of {', '.join(PRESETS)}, or custom)"
+            )
         if self.preset == "custom" and not self.beam_elevations_deg:
-            raise ScenarioError(f"field '{prefix}.beam_elevations_deg': empty beam table "
-                                "(a custom lidar needs one)")
+            raise ScenarioError(f"field '{prefix}.beam_elevations_deg': empty beam table (a custom lidar needs one)")
         if any(not (-90.0 < e < 90.0) for e in self.beam_elevations_deg):
-            raise ScenarioError(f"field '{prefix}.beam_elevations_deg': elevations must lie "
-                                "within (-90, 90) deg")
+            raise ScenarioError(f"field '{prefix}.beam_elevations_deg': elevations must lie within (-90, 90) deg")
         m = self.mount
         if len(m.xyz) != 3 or len(m.rpy_deg) != 3 or not all(map(math.isfinite, [*m.xyz, *m.rpy_deg])):
-            raise ScenarioError(f"field '{prefix}.mount': not a valid transform (xyz and rpy_deg "
-                                "need three finite numbers each)")
+            raise ScenarioError(
+                f"field '{prefix}.mount': not a valid transform (xyz and rpy_deg need three finite numbers each)"
+            )
         # 0 means "the preset's value"; written as `not v >= 0` so that NaN fails too.
         for name in ("azimuth_step_deg", "rotation_rate_hz", "min_range_m", "max_range_m"):
             if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
                 raise ScenarioError(f"field '{prefix}.{name}': must be > 0, got {getattr(self, name)}")
         if not 0 <= self.horizontal_fov_deg <= 360:
-            raise ScenarioError(f"field '{prefix}.horizontal_fov_deg': must be in (0, 360], "
-                                f"got {self.horizontal_fov_deg}")
-        if self.preset == "custom" and not (self.azimuth_step_deg > 0 and self.rotation_rate_hz > 0
-                                             and self.horizontal_fov_deg > 0 and self.max_range_m > 0):
-            raise ScenarioError(f"field '{prefix}': a custom lidar needs azimuth_step_deg, "
-                                "rotation_rate_hz, horizontal_fov_deg and max_range_m > 0")
+            raise ScenarioError(
+                f"field '{prefix}.horizontal_fov_deg': must be in (0, 360], got {self.horizontal_fov_deg}"
+            )
+        if self.preset == "custom" and not (
+            self.azimuth_step_deg > 0
+            and self.rotation_rate_hz > 0
+            and self.horizontal_fov_deg > 0
+            and self.max_range_m > 0
+        ):
+            raise ScenarioError(
+                f"field '{prefix}': a custom lidar needs azimuth_step_deg, "
+                "rotation_rate_hz, horizontal_fov_deg and max_range_m > 0"
+            )
         for name in ("range_sigma_m", "fov_center_deg", "scan_start_azimuth_deg"):
             if not math.isfinite(getattr(self, name)):
                 raise ScenarioError(f"field '{prefix}.{name}': must be a finite number, got {getattr(self, name)}")
@@ -124,37 +131,55 @@ class LidarConfig:
         """What the lidar costs to simulate, estimated before anything is built: its beam pattern
         (memory), the rays cast per second and the slice events per second (time)."""
         if spec.azimuth_step_deg > spec.horizontal_fov_deg:
-            raise ScenarioError(f"field '{prefix}.azimuth_step_deg': {spec.azimuth_step_deg:g} deg is wider "
-                                f"than the field of view ({spec.horizontal_fov_deg:g} deg)")
+            raise ScenarioError(
+                f"field '{prefix}.azimuth_step_deg': {spec.azimuth_step_deg:g} deg is wider "
+                f"than the field of view ({spec.horizontal_fov_deg:g} deg)"
+            )
         # A spinning lidar's pattern holds a whole revolution (the columns outside its field of
         # view are masked), a solid-state one its field of view (beam_pattern).
         span = 360.0 if spec.spinning else spec.horizontal_fov_deg
         per_rev = spec.channels * (round(span / spec.azimuth_step_deg) + (0 if spec.spinning else 1))
         if per_rev > MAX_RAYS_PER_REVOLUTION:
             field = "azimuth_step_deg" if self.azimuth_step_deg > 0 else "beam_elevations_deg"
-            raise ScenarioError(f"field '{prefix}.{field}': the beam pattern would hold {per_rev:.3g} rays per "
-                                f"revolution ({spec.channels} beams x {span:g} / {spec.azimuth_step_deg:g} deg "
-                                f"columns), beyond {MAX_RAYS_PER_REVOLUTION:.0e} (memory)")
+            raise ScenarioError(
+                f"field '{prefix}.{field}': the beam pattern would hold {per_rev:.3g} rays per "
+                f"revolution ({spec.channels} beams x {span:g} / {spec.azimuth_step_deg:g} deg "
+                f"columns), beyond {MAX_RAYS_PER_REVOLUTION:.0e} (memory)"
+            )
         per_s = spec.channels * spec.columns * spec.rotation_rate_hz
         if per_s > MAX_RAYS_PER_S:
-            raise ScenarioError(f"field '{prefix}.rotation_rate_hz': the lidar would cast {per_s:.3g} rays per second "
-                                f"({spec.channels} beams x {spec.columns} columns x {spec.rotation_rate_hz:g} Hz), "
-                                f"beyond {MAX_RAYS_PER_S:.0e} (real lidars give up to ~3.5e6 points/s)")
+            raise ScenarioError(
+                f"field '{prefix}.rotation_rate_hz': the lidar would cast {per_s:.3g} rays per second "
+                f"({spec.channels} beams x {spec.columns} columns x {spec.rotation_rate_hz:g} Hz), "
+                f"beyond {MAX_RAYS_PER_S:.0e} (real lidars give up to ~3.5e6 points/s)"
+            )
         if not spec.rotation_rate_hz <= MAX_ROTATION_RATE_HZ:
-            raise ScenarioError(f"field '{prefix}.rotation_rate_hz': must be in (0, {MAX_ROTATION_RATE_HZ:g}] Hz "
-                                f"(spinning lidars turn at 5-20 Hz), got {spec.rotation_rate_hz:g}")
+            raise ScenarioError(
+                f"field '{prefix}.rotation_rate_hz': must be in (0, {MAX_ROTATION_RATE_HZ:g}] Hz "
+                f"(spinning lidars turn at 5-20 Hz), got {spec.rotation_rate_hz:g}"
+            )
         events = self.slices_per_revolution * spec.rotation_rate_hz
         if events > MAX_SLICES_PER_S:
-            raise ScenarioError(f"field '{prefix}.slices_per_revolution': {self.slices_per_revolution} slices x "
-                                f"{spec.rotation_rate_hz:g} Hz = {events:.3g} slice events per second, beyond "
-                                f"{MAX_SLICES_PER_S:g}")
+            raise ScenarioError(
+                f"field '{prefix}.slices_per_revolution': {self.slices_per_revolution} slices x "
+                f"{spec.rotation_rate_hz:g} Hz = {events:.3g} slice events per second, beyond "
+                f"{MAX_SLICES_PER_S:g}"
+            )
 
     def resolved(self) -> LidarPreset:
         """The preset with this config's overrides applied."""
         if self.preset == "custom":
-            base = LidarPreset(name="custom", elevations_deg=(), azimuth_step_deg=1.0, rotation_rate_hz=10.0,
-                               horizontal_fov_deg=360.0, min_range_m=0.1, max_range_m=100.0,
-                               range_sigma_m=0.02, laser_firing_dt_s=0.0)
+            base = LidarPreset(
+                name="custom",
+                elevations_deg=(),
+                azimuth_step_deg=1.0,
+                rotation_rate_hz=10.0,
+                horizontal_fov_deg=360.0,
+                min_range_m=0.1,
+                max_range_m=100.0,
+                range_sigma_m=0.02,
+                laser_firing_dt_s=0.0,
+            )
         else:
             base = PRESETS[self.preset]
         over = {}
@@ -172,10 +197,10 @@ class LidarConfig:
 class BeamPattern:
     """Every ray of one revolution in firing order."""
 
-    directions_S: np.ndarray   # (N, 3) unit vectors in the sensor frame
-    time: np.ndarray           # (N,) firing time since scan start (s)
-    ring: np.ndarray           # (N,) beam rank by elevation, 0 lowest
-    slice_start: np.ndarray    # (slices + 1,) index of the first ray of each slice
+    directions_S: np.ndarray  # (N, 3) unit vectors in the sensor frame
+    time: np.ndarray  # (N,) firing time since scan start (s)
+    ring: np.ndarray  # (N,) beam rank by elevation, 0 lowest
+    slice_start: np.ndarray  # (slices + 1,) index of the first ray of each slice
     period_s: float
     slices: int
 
@@ -192,7 +217,7 @@ def beam_pattern(spec: LidarPreset, config: LidarConfig) -> BeamPattern:
         start = math.radians(config.scan_start_azimuth_deg)
         t_col = np.arange(n_cols) * col_dt
         t = (t_col[:, None] + np.arange(n_beams)[None, :] * spec.laser_firing_dt_s).ravel()
-        az = start - 2 * math.pi * t / period                    # clockwise
+        az = start - 2 * math.pi * t / period  # clockwise
         fov = math.radians(spec.horizontal_fov_deg)
         centre = math.radians(config.fov_center_deg)
         # Whole columns in or out of the sector [centre - fov/2, centre + fov/2).
@@ -206,7 +231,7 @@ def beam_pattern(spec: LidarPreset, config: LidarConfig) -> BeamPattern:
         n_cols = int(round(fov / step)) + 1
         col_dt = period / n_cols
         t = (np.arange(n_cols)[:, None] * col_dt + np.zeros(n_beams)[None, :]).ravel()
-        az = (math.radians(config.fov_center_deg) + fov / 2 - np.arange(n_cols) * step)
+        az = math.radians(config.fov_center_deg) + fov / 2 - np.arange(n_cols) * step
         az = np.repeat(az, n_beams)
         keep = np.ones(len(t), bool)
     el = np.tile(elev, n_cols)
@@ -216,15 +241,21 @@ def beam_pattern(spec: LidarPreset, config: LidarConfig) -> BeamPattern:
     slices = config.slices_per_revolution
     edges = np.searchsorted(t, np.arange(slices + 1) * period / slices - 1e-12)
     edges[-1] = len(t)
-    return BeamPattern(directions_S=d, time=t.astype(np.float32), ring=rings.astype(np.uint16), slice_start=edges,
-                       period_s=period, slices=slices)
+    return BeamPattern(
+        directions_S=d,
+        time=t.astype(np.float32),
+        ring=rings.astype(np.uint16),
+        slice_start=edges,
+        period_s=period,
+        slices=slices,
+    )
 
 
 def reflectivity_table(geometries, patterns: dict, default: float) -> np.ndarray:
     """Per raycaster geometry, the reflectivity of the first matching glob in ``patterns``
     (matched against the scoped geometry name, then the frame name), else ``default``. The
     mapping's order is the precedence: the scenario loader puts the patterns a user wrote first."""
-    out = np.full(len(geometries) + 1, default, dtype=float)   # last entry: misses
+    out = np.full(len(geometries) + 1, default, dtype=float)  # last entry: misses
     for k, g in enumerate(geometries):
         for pat, rho in patterns.items():
             if fnmatch.fnmatch(g.name, pat) or fnmatch.fnmatch(g.frame_name, pat):
@@ -238,8 +269,16 @@ class Lidar(LeafSystem):
     (Drake PointCloud in the sensor frame, coloured by intensity or ring) and ``X_WS`` (true
     sensor pose at the end of the scan, to place the cloud)."""
 
-    def __init__(self, config: LidarConfig, raycaster, body_frame_id, seed: int, index: int = 0,
-                 reflectivity: dict | None = None, default_reflectivity: float = 0.5):
+    def __init__(
+        self,
+        config: LidarConfig,
+        raycaster,
+        body_frame_id,
+        seed: int,
+        index: int = 0,
+        reflectivity: dict | None = None,
+        default_reflectivity: float = 0.5,
+    ):
         super().__init__()
         self.set_name(config.name)
         self._config = config
@@ -252,7 +291,7 @@ class Lidar(LeafSystem):
         self._index = int(index)
         self._rho = reflectivity_table(raycaster.geometries, reflectivity or {}, default_reflectivity)
         spec = self._spec
-        self._log_p50 = math.log(spec.max_range_reflectivity / spec.max_range_m ** 2)
+        self._log_p50 = math.log(spec.max_range_reflectivity / spec.max_range_m**2)
         # Above this power (z > 9) the return probability exceeds 0.9998: kept without a draw.
         self._p_sure = math.exp(self._log_p50 + 9.0 * config.detection_softness)
         self._rho32 = self._rho.astype(np.float32)
@@ -263,7 +302,7 @@ class Lidar(LeafSystem):
         self._cone_axes = np.zeros((p.slices, 3))
         self._cone_half = np.zeros(p.slices)
         for k in range(p.slices):
-            d = p.directions_S[p.slice_start[k]:p.slice_start[k + 1]].astype(float)
+            d = p.directions_S[p.slice_start[k] : p.slice_start[k + 1]].astype(float)
             if len(d):
                 a = d.mean(axis=0)
                 a /= max(np.linalg.norm(a), 1e-9)
@@ -274,12 +313,24 @@ class Lidar(LeafSystem):
         self._partial = self.DeclareAbstractState(AbstractValue.Make(_Partial()))
         self._scan = self.DeclareAbstractState(AbstractValue.Make(LidarScan.empty(config.name)))
         self.DeclarePeriodicUnrestrictedUpdateEvent(self._slice_dt, 0.5 * self._slice_dt, self._on_slice)
-        self.DeclareAbstractOutputPort("scan", lambda: AbstractValue.Make(LidarScan.empty(config.name)),
-                                       self._calc_scan, prerequisites_of_calc={self.xa_ticket()})
-        self.DeclareAbstractOutputPort("point_cloud", lambda: AbstractValue.Make(PointCloud()),
-                                       self._calc_cloud, prerequisites_of_calc={self.xa_ticket()})
-        self.DeclareAbstractOutputPort("X_WS", lambda: AbstractValue.Make(RigidTransform()),
-                                       self._calc_pose, prerequisites_of_calc={self.xa_ticket()})
+        self.DeclareAbstractOutputPort(
+            "scan",
+            lambda: AbstractValue.Make(LidarScan.empty(config.name)),
+            self._calc_scan,
+            prerequisites_of_calc={self.xa_ticket()},
+        )
+        self.DeclareAbstractOutputPort(
+            "point_cloud",
+            lambda: AbstractValue.Make(PointCloud()),
+            self._calc_cloud,
+            prerequisites_of_calc={self.xa_ticket()},
+        )
+        self.DeclareAbstractOutputPort(
+            "X_WS",
+            lambda: AbstractValue.Make(RigidTransform()),
+            self._calc_pose,
+            prerequisites_of_calc={self.xa_ticket()},
+        )
 
     @property
     def spec(self) -> LidarPreset:
@@ -318,12 +369,18 @@ class Lidar(LeafSystem):
                 rays[lo:hi, 3:] = p.directions_S[lo:hi] @ R[k].T
         axes = np.einsum("kij,kj->ki", X_WS[:, :3, :3], self._cone_axes)
         hits = self._raycaster.cast_prepared(rays, p.slice_start, X_WF, segment_cones=(axes, self._cone_half))
-        return self._measure(hits, p.directions_S, rays[:, 3:], p.ring, p.time,
-                             np.random.default_rng([self._seed, self._index, scan_index]))
+        return self._measure(
+            hits,
+            p.directions_S,
+            rays[:, 3:],
+            p.ring,
+            p.time,
+            np.random.default_rng([self._seed, self._index, scan_index]),
+        )
 
     def _measure(self, hits, d_S, d_W, ring, t, rng):
         spec = self._spec
-        r = hits.t_hit                                   # inf where nothing was hit
+        r = hits.t_hit  # inf where nothing was hit
         ok = (r >= spec.min_range_m) & (r <= spec.max_range_m)
         nrm = hits.normal_W
         cos_inc = np.abs(nrm[:, 0] * d_W[:, 0] + nrm[:, 1] * d_W[:, 1] + nrm[:, 2] * d_W[:, 2])
@@ -340,8 +397,11 @@ class Lidar(LeafSystem):
             keep[weak] = u < 1.0 / (1.0 + np.exp(-np.clip(z, -50, 50)))
         idx = np.flatnonzero(keep)
         truth = r[idx]
-        r_meas = truth + rng.standard_normal(len(idx), dtype=np.float32) * np.float32(spec.range_sigma_m) \
-            if self._config.range_noise else truth
+        r_meas = (
+            truth + rng.standard_normal(len(idx), dtype=np.float32) * np.float32(spec.range_sigma_m)
+            if self._config.range_noise
+            else truth
+        )
         xyz = d_S[idx] * r_meas[:, None]
         return xyz, power[idx], ring[idx], t[idx], r_meas, truth
 
@@ -355,19 +415,23 @@ class Lidar(LeafSystem):
         partial = state.get_mutable_abstract_state(self._partial).get_value()
         if k == 0 and len(partial.poses) == p.slices:
             X_WS_all = np.array([X.GetAsMatrix4() for X in partial.poses])
-            X_WF_all = {f: np.array([d[f].GetAsMatrix4() for d in partial.dynamic])
-                        for f in self._raycaster.dynamic_frames}
+            X_WF_all = {
+                f: np.array([d[f].GetAsMatrix4() for d in partial.dynamic]) for f in self._raycaster.dynamic_frames
+            }
             part = self.cast_revolution(X_WS_all, X_WF_all, scan_index - 1)
             state.get_mutable_abstract_state(self._scan).set_value(
-                LidarScan.from_parts(self._config.name, partial.stamp, part, np.asarray(partial.times),
-                                     partial.poses, p.period_s))
+                LidarScan.from_parts(
+                    self._config.name, partial.stamp, part, np.asarray(partial.times), partial.poses, p.period_s
+                )
+            )
         if k == 0:
             partial = _Partial(stamp=t - 0.5 * self._slice_dt)
         query = self._query.Eval(context)
         X_WS = query.GetPoseInWorld(self._body_frame) @ self._X_BS
         poses = {f: query.GetPoseInWorld(f) for f in self._raycaster.dynamic_frames}
         state.get_mutable_abstract_state(self._partial).set_value(
-            _Partial(partial.stamp, partial.times + (t,), partial.poses + (X_WS,), partial.dynamic + (poses,)))
+            _Partial(partial.stamp, partial.times + (t,), partial.poses + (X_WS,), partial.dynamic + (poses,))
+        )
 
     # -- outputs ---------------------------------------------------------------------------------
 
@@ -388,15 +452,25 @@ class _Partial:
 
     stamp: float = 0.0
     times: tuple = ()
-    poses: tuple = ()      # X_WS per slice
-    dynamic: tuple = ()    # {frame: X_WF} per slice
+    poses: tuple = ()  # X_WS per slice
+    dynamic: tuple = ()  # {frame: X_WF} per slice
 
     def __deepcopy__(self, memo):
         return self
 
 
-def add_lidar(builder, plant, scene_graph, config: LidarConfig, body, seed: int = 0, index: int = 0,
-              reflectivity: dict | None = None, default_reflectivity: float = 0.5, raycaster=None) -> Lidar:
+def add_lidar(
+    builder,
+    plant,
+    scene_graph,
+    config: LidarConfig,
+    body,
+    seed: int = 0,
+    index: int = 0,
+    reflectivity: dict | None = None,
+    default_reflectivity: float = 0.5,
+    raycaster=None,
+) -> Lidar:
     """Adds a ``Lidar`` mounted on ``body`` (at ``config.mount``) to a diagram of one's own, in the
     spirit of Drake's ``ApplyCameraConfig``: Drake has no lidar, this is one.
 
@@ -410,10 +484,22 @@ def add_lidar(builder, plant, scene_graph, config: LidarConfig, body, seed: int 
     from lbdrake.geometry.scene_raycaster import SceneRaycaster
 
     if raycaster is None:
-        carrier = [plant.GetBodyFrameIdOrThrow(b.index()) for b in plant.GetBodiesWeldedTo(body)
-                   if b.index() != plant.world_body().index()]
+        carrier = [
+            plant.GetBodyFrameIdOrThrow(b.index())
+            for b in plant.GetBodiesWeldedTo(body)
+            if b.index() != plant.world_body().index()
+        ]
         raycaster = SceneRaycaster(scene_graph.model_inspector(), static_body_poses(plant), exclude_frames=carrier)
-    lidar = builder.AddSystem(Lidar(config, raycaster, plant.GetBodyFrameIdOrThrow(body.index()), seed=seed,
-                                    index=index, reflectivity=reflectivity, default_reflectivity=default_reflectivity))
+    lidar = builder.AddSystem(
+        Lidar(
+            config,
+            raycaster,
+            plant.GetBodyFrameIdOrThrow(body.index()),
+            seed=seed,
+            index=index,
+            reflectivity=reflectivity,
+            default_reflectivity=default_reflectivity,
+        )
+    )
     builder.Connect(scene_graph.get_query_output_port(), lidar.GetInputPort("query"))
     return lidar

@@ -21,15 +21,14 @@ import math
 import cv2
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.geometry import (ClippingRange, ColorRenderCamera, DepthRange, DepthRenderCamera,
-                              RenderCameraCore)
+from pydrake.geometry import ClippingRange, ColorRenderCamera, DepthRange, DepthRenderCamera, RenderCameraCore
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import LeafSystem
 from pydrake.systems.sensors import CameraInfo, ImageDepth32F, ImageRgba8U, RgbdSensor
 
+from lbdrake.errors import ScenarioError
 from lbdrake.messages import LidarScan
 from lbdrake.sensors.lidar import MountConfig
-from lbdrake.errors import ScenarioError
 
 RENDERER = "lbdrake_vtk"
 
@@ -50,20 +49,22 @@ class StereoCameraConfig:
     name: str = "stereo"
     preset: str = "D455"
     # Left camera on the body: the rig's optical centre; the right one is baseline_m to its right.
-    mount: MountConfig = dc.field(default_factory=lambda: MountConfig(xyz=[0.28, 0.0475, 0.40], rpy_deg=[0.0, 12.0, 0.0]))
+    mount: MountConfig = dc.field(
+        default_factory=lambda: MountConfig(xyz=[0.28, 0.0475, 0.40], rpy_deg=[0.0, 12.0, 0.0])
+    )
     baseline_m: float = 0.095
     width: int = 640
     height: int = 480
     hfov_deg: float = 87.0
     vfov_deg: float = 58.0
     rate_hz: float = 10.0
-    mode: str = "full"                    # "full" (render both, SGBM) or "fast" (depth + noise)
+    mode: str = "full"  # "full" (render both, SGBM) or "fast" (depth + noise)
     min_depth_m: float = 0.5
     max_depth_m: float = 8.0
     # SGBM
     # Multiple of 16. 64 reaches down to f B / 64 = 0.5 m (the D455 is specified from 0.6 m).
     num_disparities: int = 64
-    block_size: int = 5                   # odd
+    block_size: int = 5  # odd
     uniqueness_ratio: int = 10
     speckle_window: int = 100
     speckle_range: int = 2
@@ -87,16 +88,19 @@ class StereoCameraConfig:
             raise ScenarioError(f"field '{prefix}.baseline_m': must be > 0, got {self.baseline_m}")
         if self.width < 16 or self.height < 16:
             raise ScenarioError(f"field '{prefix}.width': resolution {self.width} x {self.height} is too small")
-        mib = self.width * self.height * BYTES_PER_PIXEL / 2 ** 20
+        mib = self.width * self.height * BYTES_PER_PIXEL / 2**20
         if mib > MAX_FRAME_MIB:
-            raise ScenarioError(f"field '{prefix}.width': {self.width} x {self.height} px would take ~{mib:.0f} MiB per "
-                                f"frame ({BYTES_PER_PIXEL} bytes per pixel), beyond {MAX_FRAME_MIB} MiB")
+            raise ScenarioError(
+                f"field '{prefix}.width': {self.width} x {self.height} px would take ~{mib:.0f} MiB per "
+                f"frame ({BYTES_PER_PIXEL} bytes per pixel), beyond {MAX_FRAME_MIB} MiB"
+            )
         for name in ("hfov_deg", "vfov_deg"):
             if not 0 < getattr(self, name) < 170:
                 raise ScenarioError(f"field '{prefix}.{name}': must be in (0, 170) deg")
         if self.num_disparities <= 0 or self.num_disparities % 16:
-            raise ScenarioError(f"field '{prefix}.num_disparities': must be a positive multiple of 16, "
-                                f"got {self.num_disparities}")
+            raise ScenarioError(
+                f"field '{prefix}.num_disparities': must be a positive multiple of 16, got {self.num_disparities}"
+            )
         if self.block_size < 1 or self.block_size % 2 == 0:
             raise ScenarioError(f"field '{prefix}.block_size': must be odd, got {self.block_size}")
         if self.mode not in ("full", "fast"):
@@ -132,7 +136,7 @@ class StereoCameraConfig:
         return CameraInfo(self.width, self.height, self.fx, self.fy, self.cx, self.cy)
 
     def X_BC_left(self) -> RigidTransform:
-        X_BR = self.mount.transform()          # the rig, x forward
+        X_BR = self.mount.transform()  # the rig, x forward
         return RigidTransform(X_BR.rotation() @ R_BC, X_BR.translation())
 
     def X_BC_right(self) -> RigidTransform:
@@ -148,11 +152,18 @@ def depth_from_disparity(d: np.ndarray, fx: float, baseline: float) -> np.ndarra
 
 def sgbm(config: StereoCameraConfig):
     bs = config.block_size
-    return cv2.StereoSGBM_create(minDisparity=0, numDisparities=config.num_disparities, blockSize=bs,
-                                 P1=8 * bs * bs, P2=32 * bs * bs, disp12MaxDiff=1,
-                                 uniquenessRatio=config.uniqueness_ratio,
-                                 speckleWindowSize=config.speckle_window, speckleRange=config.speckle_range,
-                                 mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)
+    return cv2.StereoSGBM_create(
+        minDisparity=0,
+        numDisparities=config.num_disparities,
+        blockSize=bs,
+        P1=8 * bs * bs,
+        P2=32 * bs * bs,
+        disp12MaxDiff=1,
+        uniquenessRatio=config.uniqueness_ratio,
+        speckleWindowSize=config.speckle_window,
+        speckleRange=config.speckle_range,
+        mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY,
+    )
 
 
 def grey(rgba: np.ndarray, noise_std: float = 0.0, rng=None) -> np.ndarray:
@@ -185,7 +196,7 @@ def disparity_fast(depth: np.ndarray, config: StereoCameraConfig, rng) -> np.nda
     d = np.round(d * 16.0) / 16.0
     if config.fast_dropout > 0:
         d[rng.random(d.shape) < config.fast_dropout] = 0.0
-    d[d >= config.num_disparities] = 0.0      # beyond SGBM's search range: no match either
+    d[d >= config.num_disparities] = 0.0  # beyond SGBM's search range: no match either
     return d.astype(np.float32)
 
 
@@ -194,8 +205,14 @@ class StereoDepth(LeafSystem):
     Outputs ``points`` (LidarScan layout, left camera frame, stamp = capture time) and
     ``disparity`` (float32 H x W, px, <= 0 invalid), held between frames."""
 
-    def __init__(self, config: StereoCameraConfig, seed: int, X_BC: RigidTransform, body_frame_id=None,
-                 name: str = "stereo_depth"):
+    def __init__(
+        self,
+        config: StereoCameraConfig,
+        seed: int,
+        X_BC: RigidTransform,
+        body_frame_id=None,
+        name: str = "stereo_depth",
+    ):
         super().__init__()
         self.set_name(name)
         self._config = config
@@ -211,17 +228,24 @@ class StereoDepth(LeafSystem):
         s = config.point_stride
         v, u = np.mgrid[0:h:s, 0:w:s]
         self._uv = (u.ravel(), v.ravel())
-        self._rays = np.stack([(u.ravel() - config.cx) / config.fx, (v.ravel() - config.cy) / config.fy,
-                               np.ones(u.size)], axis=1).astype(np.float32)
+        self._rays = np.stack(
+            [(u.ravel() - config.cx) / config.fx, (v.ravel() - config.cy) / config.fy, np.ones(u.size)], axis=1
+        ).astype(np.float32)
         self._state = self.DeclareAbstractState(AbstractValue.Make(_Frame()))
         self.DeclarePeriodicUnrestrictedUpdateEvent(1.0 / config.rate_hz, 0.0, self._update)
         self.DeclareForcedUnrestrictedUpdateEvent(self._update)
-        self.DeclareAbstractOutputPort("points", lambda: AbstractValue.Make(LidarScan.empty(config.name)),
-                                       lambda c, o: o.set_value(c.get_abstract_state(self._state).get_value().points),
-                                       prerequisites_of_calc={self.xa_ticket()})
-        self.DeclareAbstractOutputPort("disparity", lambda: AbstractValue.Make(np.zeros((h, w), np.float32)),
-                                       lambda c, o: o.set_value(c.get_abstract_state(self._state).get_value().disparity),
-                                       prerequisites_of_calc={self.xa_ticket()})
+        self.DeclareAbstractOutputPort(
+            "points",
+            lambda: AbstractValue.Make(LidarScan.empty(config.name)),
+            lambda c, o: o.set_value(c.get_abstract_state(self._state).get_value().points),
+            prerequisites_of_calc={self.xa_ticket()},
+        )
+        self.DeclareAbstractOutputPort(
+            "disparity",
+            lambda: AbstractValue.Make(np.zeros((h, w), np.float32)),
+            lambda c, o: o.set_value(c.get_abstract_state(self._state).get_value().disparity),
+            prerequisites_of_calc={self.xa_ticket()},
+        )
 
     @property
     def config(self) -> StereoCameraConfig:
@@ -250,18 +274,26 @@ class StereoDepth(LeafSystem):
         z = depth_from_disparity(d, cfg.fx, cfg.baseline_m)
         ok = (z >= cfg.min_depth_m) & (z <= cfg.max_depth_m)
         p = self._rays[ok] * z[ok, None].astype(np.float32)
-        return LidarScan(sensor=cfg.name, stamp=stamp, xyz=p.astype(np.float32),
-                         intensity=grey[v[ok], u[ok]].astype(np.float32) / 255.0,
-                         ring=(v[ok] // 16).astype(np.uint16), time=np.zeros(int(ok.sum()), np.float32),
-                         range=z[ok].astype(np.float32), slice_times=np.array([stamp]),
-                         slice_poses=(X_WC,), period_s=1.0 / cfg.rate_hz,
-                         truth_range=np.zeros(0, np.float32))
+        return LidarScan(
+            sensor=cfg.name,
+            stamp=stamp,
+            xyz=p.astype(np.float32),
+            intensity=grey[v[ok], u[ok]].astype(np.float32) / 255.0,
+            ring=(v[ok] // 16).astype(np.uint16),
+            time=np.zeros(int(ok.sum()), np.float32),
+            range=z[ok].astype(np.float32),
+            slice_times=np.array([stamp]),
+            slice_poses=(X_WC,),
+            period_s=1.0 / cfg.rate_hz,
+            truth_range=np.zeros(0, np.float32),
+        )
 
     def _update(self, context, state):
         disparity, grey = self.disparity(context)
         X_WB = RigidTransform()
         if self._pose.HasValue(context):
             from pydrake.common.eigen_geometry import Quaternion
+
             q = self._pose.Eval(context)
             X_WB = RigidTransform(Quaternion(q[3:7] / max(np.linalg.norm(q[3:7]), 1e-12)), q[:3])
         pts = self.points_from(disparity, grey, context.get_time(), X_WB @ self._X_BC)
@@ -285,16 +317,22 @@ def add_stereo_camera(builder, plant, scene_graph, config: StereoCameraConfig, b
 
     pose7 = builder.AddSystem(BodyPose7(int(body.index()), name=f"{config.name}_body_pose"))
     builder.Connect(plant.get_body_poses_output_port(), pose7.GetInputPort("body_poses"))
-    _, _, stereo = add_stereo_rig(builder, scene_graph, config, plant.GetBodyFrameIdOrThrow(body.index()), seed,
-                                  pose_port=pose7.GetOutputPort("pose"))
+    _, _, stereo = add_stereo_rig(
+        builder,
+        scene_graph,
+        config,
+        plant.GetBodyFrameIdOrThrow(body.index()),
+        seed,
+        pose_port=pose7.GetOutputPort("pose"),
+    )
     return stereo
 
 
-def add_stereo_rig(builder, scene_graph, config: StereoCameraConfig, body_frame_id, seed: int,
-                   pose_port=None):
+def add_stereo_rig(builder, scene_graph, config: StereoCameraConfig, body_frame_id, seed: int, pose_port=None):
     """Adds the left and right RgbdSensors (on the body frame) and the StereoDepth system;
     returns (left, right, stereo). Registers lbdrake's VTK renderer on first use."""
     from pydrake.geometry import MakeRenderEngineVtk, RenderEngineVtkParams
+
     if not scene_graph.HasRenderer(RENDERER):
         scene_graph.AddRenderer(RENDERER, MakeRenderEngineVtk(RenderEngineVtkParams()))
     core = RenderCameraCore(RENDERER, config.camera_info(), ClippingRange(0.05, 100.0), RigidTransform())

@@ -9,7 +9,6 @@ from pydrake.geometry import QueryObject
 from pydrake.multibody.math import SpatialVelocity
 from pydrake.systems.framework import LeafSystem
 
-
 # The ``contact`` output: in contact (0/1), which other (index into ``others``, -1 for none), and
 # the relative horizontal speed at contact (m/s).
 Contact = namedview("Contact", ["in_contact", "other", "relative_speed_mps"])
@@ -36,7 +35,8 @@ class CollisionMonitor(LeafSystem):
         self._ego_set = set(self._ego)
         self._query = self.DeclareAbstractInputPort("query", AbstractValue.Make(QueryObject()))
         self._velocities = self.DeclareAbstractInputPort(
-            "body_spatial_velocities", AbstractValue.Make([SpatialVelocity()]))
+            "body_spatial_velocities", AbstractValue.Make([SpatialVelocity()])
+        )
         self.DeclareVectorOutputPort("contact", len(Contact.get_fields()), self._calc_contact)
         self.DeclareVectorOutputPort("gaps", len(others), self._calc_gaps)
 
@@ -66,6 +66,8 @@ class CollisionMonitor(LeafSystem):
 
     def _calc_gaps(self, context, output):
         query = self._query.Eval(context)
-        gaps = [min(query.ComputeSignedDistancePairClosestPoints(e, g).distance
-                    for g in gids for e in self._ego) for _, gids, _, _ in self._others]
+        gaps = [
+            min(query.ComputeSignedDistancePairClosestPoints(e, g).distance for g in gids for e in self._ego)
+            for _, gids, _, _ in self._others
+        ]
         output.SetFromVector(gaps)

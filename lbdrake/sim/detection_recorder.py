@@ -35,17 +35,25 @@ class DetectionRecorder(LeafSystem):
     last ``history_s`` of update times; a report captured before the oldest of them cannot be
     placed and is not credited."""
 
-    def __init__(self, channels: list[str], agent_bodies: list[tuple[int, float]], ego_body: int,
-                 rate_hz: float, match_radius_m: float = 0.5, history_s: float = 5.0,
-                 name: str = "detection_recorder"):
+    def __init__(
+        self,
+        channels: list[str],
+        agent_bodies: list[tuple[int, float]],
+        ego_body: int,
+        rate_hz: float,
+        match_radius_m: float = 0.5,
+        history_s: float = 5.0,
+        name: str = "detection_recorder",
+    ):
         super().__init__()
         self.set_name(name)
         self._channels = list(channels)
-        self._agents = list(agent_bodies)        # (body index, footprint radius)
+        self._agents = list(agent_bodies)  # (body index, footprint radius)
         self._ego_body = ego_body
         self._match = match_radius_m
-        self._inputs = [self.DeclareAbstractInputPort(f"obstacles_{c}", AbstractValue.Make(ObstacleList()))
-                        for c in self._channels]
+        self._inputs = [
+            self.DeclareAbstractInputPort(f"obstacles_{c}", AbstractValue.Make(ObstacleList())) for c in self._channels
+        ]
         self._poses = self.DeclareAbstractInputPort("body_poses", AbstractValue.Make([RigidTransform()]))
         n = max(1, len(self._channels) * len(self._agents))
         self._xd = self.DeclareDiscreteState(np.full(n, np.inf))
@@ -66,7 +74,7 @@ class DetectionRecorder(LeafSystem):
         log = context.get_discrete_state(self._log).get_value().reshape(self._rows, self._width).copy()
         bodies = [self._ego_body] + [body for body, _ in self._agents]
         row = [t] + [c for b in bodies for c in poses[b].translation()[:2]]
-        times = np.where(np.isnan(log[:, 0]), -np.inf, log[:, 0])      # unused rows first to go
+        times = np.where(np.isnan(log[:, 0]), -np.inf, log[:, 0])  # unused rows first to go
         same = np.flatnonzero(times == t)
         log[same[0] if len(same) else int(np.argmin(times))] = row
         return log[np.argsort(np.where(np.isnan(log[:, 0]), np.inf, log[:, 0]))]
@@ -87,7 +95,7 @@ class DetectionRecorder(LeafSystem):
         for c, port in enumerate(self._inputs):
             for o in port.Eval(context):
                 if o.static:
-                    continue              # structure (walls) is never an agent
+                    continue  # structure (walls) is never an agent
                 at_stamp = self._positions_at(log, o.stamp)
                 if at_stamp is None:
                     continue

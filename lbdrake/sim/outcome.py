@@ -57,12 +57,12 @@ class Outcome:
     real_time_factor: float
     end_reason: str
     localization: str = "ground_truth"
-    localization_rmse_m: float | None = None       # horizontal, EKF vs truth
+    localization_rmse_m: float | None = None  # horizontal, EKF vs truth
     heading_rmse_deg: float | None = None
     scan_matches_accepted: int | None = None
-    scan_matches_rejected: int | None = None       # by the matcher's own gates
-    scan_matches_gated: int | None = None          # by the EKF's Mahalanobis gate
-    ekf_pose_resets: int | None = None             # re-initialised from the match after rejections in a row
+    scan_matches_rejected: int | None = None  # by the matcher's own gates
+    scan_matches_gated: int | None = None  # by the EKF's Mahalanobis gate
+    ekf_pose_resets: int | None = None  # re-initialised from the match after rejections in a row
     # When the rover's rear had passed every hidden approach's lane (0.5 m beyond its conflict
     # point; the last of them): the time to clear the junction.
     junction_clear_s: float | None = None
@@ -75,7 +75,7 @@ class Outcome:
     # (its footprint on the rover's path, ahead of the rover's front), with the rover's speed.
     onboard_found_s: float | None = None
     camera_found_s: float | None = None
-    pole_camera_found_s: float | None = None      # first tracked by the pole camera, before the link
+    pole_camera_found_s: float | None = None  # first tracked by the pole camera, before the link
     in_front_s: float | None = None
     ego_speed_at_found_mps: float | None = None
     ego_speed_at_in_front_mps: float | None = None
@@ -83,7 +83,7 @@ class Outcome:
     # "first report" (reaction - first report by any channel) or "stopping envelope" (brake
     # command - when braking became necessary by ground truth, for an obstacle at rest).
     response_basis: str | None = None
-    gap_at_brake_m: float | None = None            # true gap to the brake cause at brake onset
+    gap_at_brake_m: float | None = None  # true gap to the brake cause at brake onset
     # Per agent (every agent, not only the threat): name, first observable (oracle), first found
     # per channel, minimum gap, in front of the rover, whether the rover braked for it, collision.
     agents: list | None = None
@@ -100,6 +100,7 @@ class Outcome:
             if isinstance(v, float) and not math.isfinite(v):
                 return None
             return v
+
         return {k: clean(v) for k, v in dc.asdict(self).items()}
 
 
@@ -107,6 +108,7 @@ class Outcome:
 class RunLog:
     """The logged series of a run, read once: the rover's state and speed, the controller's
     status and command, the gaps to everything."""
+
     t: np.ndarray
     x: np.ndarray
     speed: np.ndarray
@@ -118,12 +120,13 @@ class RunLog:
     series: dict
 
     @staticmethod
-    def of(series: dict) -> "RunLog":
+    def of(series: dict) -> RunLog:
         t, x = series["ego_state"]
         ts, status = series["controller_status"]
         tg, gaps = series["gaps"]
-        return RunLog(t, x, np.hypot(x[3], x[4]), ts, ControllerStatus(status), series["controller_command"][1],
-                      tg, gaps, series)
+        return RunLog(
+            t, x, np.hypot(x[3], x[4]), ts, ControllerStatus(status), series["controller_command"][1], tg, gaps, series
+        )
 
     def speed_at(self, tq: float | None) -> float | None:
         return None if tq is None else float(self.speed[min(int(np.searchsorted(self.t, tq)), len(self.speed) - 1)])
@@ -133,12 +136,28 @@ class RunLog:
         return float(g[min(int(np.searchsorted(self.tg, tq)), len(g) - 1)])
 
 
-def compute_outcome(built, series: dict, end: dict, t_end: float, wall: float, name: str,
-                    first_observed: np.ndarray, found: dict | None = None) -> Outcome:
+def compute_outcome(
+    built,
+    series: dict,
+    end: dict,
+    t_end: float,
+    wall: float,
+    name: str,
+    first_observed: np.ndarray,
+    found: dict | None = None,
+) -> Outcome:
     s, log = built.scenario, RunLog.of(series)
-    fields = dict(scenario=name, policy=s.policy, perception_source=s.perception_source, seed=s.seed,
-                  localization=s.localization, end_reason=end["reason"], sim_time_s=float(t_end), wall_time_s=wall,
-                  real_time_factor=float(t_end) / max(wall, 1e-9))
+    fields = dict(
+        scenario=name,
+        policy=s.policy,
+        perception_source=s.perception_source,
+        seed=s.seed,
+        localization=s.localization,
+        end_reason=end["reason"],
+        sim_time_s=float(t_end),
+        wall_time_s=wall,
+        real_time_factor=float(t_end) / max(wall, 1e-9),
+    )
     fields.update(collision_fields(built, end))
     fields.update(threat_fields(built, first_observed))
     t_stop_limit = end["contact"][0] if fields["collision"] else t_end
@@ -181,10 +200,16 @@ def braking_fields(built, log: RunLog, collision: bool, t_stop_limit: float) -> 
     separately as slow onset); the braking distance and stop gap when the rover came to rest."""
     st = log.status
     slowing = np.flatnonzero(st.mode == Mode.SLOW)
-    out = dict(slow_onset_s=float(log.ts[slowing[0]]) if len(slowing) else None, brake_onset_s=None,
-               brake_cause=None, braking_distance_m=None, ego_speed_at_brake_mps=None, stopped=False, stop_gap_m=None)
-    braking = np.flatnonzero((st.mode >= Mode.STOP)
-                             & (log.cmd[0] <= -built.scenario.controller.brake_onset_decel_mps2))
+    out = dict(
+        slow_onset_s=float(log.ts[slowing[0]]) if len(slowing) else None,
+        brake_onset_s=None,
+        brake_cause=None,
+        braking_distance_m=None,
+        ego_speed_at_brake_mps=None,
+        stopped=False,
+        stop_gap_m=None,
+    )
+    braking = np.flatnonzero((st.mode >= Mode.STOP) & (log.cmd[0] <= -built.scenario.controller.brake_onset_decel_mps2))
     if not len(braking):
         return out
     i = braking[0]
@@ -195,7 +220,9 @@ def braking_fields(built, log: RunLog, collision: bool, t_stop_limit: float) -> 
     if len(after) and not collision:
         k1 = after[0]
         out["stopped"] = True
-        out["braking_distance_m"] = float(np.sum(np.hypot(np.diff(log.x[0, k0:k1 + 1]), np.diff(log.x[1, k0:k1 + 1]))))
+        out["braking_distance_m"] = float(
+            np.sum(np.hypot(np.diff(log.x[0, k0 : k1 + 1]), np.diff(log.x[1, k0 : k1 + 1])))
+        )
         others = built.monitor.other_names
         if out["brake_cause"] in others:
             out["stop_gap_m"] = log.gap_at(others.index(out["brake_cause"]), log.t[k1])
@@ -219,8 +246,11 @@ def detection_event_fields(built, log: RunLog, threat: str | None, found: dict) 
         return {}
     a = agent_names.index(threat)
     events = {}
-    for key, channel in (("onboard_found_s", "onboard"), ("camera_found_s", "v2i"),
-                         ("pole_camera_found_s", "pole_camera")):
+    for key, channel in (
+        ("onboard_found_s", "onboard"),
+        ("camera_found_s", "v2i"),
+        ("pole_camera_found_s", "pole_camera"),
+    ):
         tf = found.get(channel, [math.inf] * len(agent_names))[a]
         events[key] = tf if math.isfinite(tf) else None
     events["in_front_s"] = in_front_time(built, log, built.agents[a])
@@ -242,8 +272,9 @@ def response_fields(built, log: RunLog, fields: dict, t_react: float | None) -> 
         reported = [fields.get(k) for k in ("onboard_found_s", "pole_camera_found_s") if fields.get(k) is not None]
         t_known = min(reported) if reported else None
     response = t_react - t_known if t_react is not None and t_known is not None else None
-    out = dict(response_time_s=response, response_basis="first report" if response is not None else None,
-               gap_at_brake_m=None)
+    out = dict(
+        response_time_s=response, response_basis="first report" if response is not None else None, gap_at_brake_m=None
+    )
     others, cause, onset = built.monitor.other_names, fields["brake_cause"], fields["brake_onset_s"]
     if onset is None or cause not in others:
         return out
@@ -270,10 +301,14 @@ def localization_fields(series: dict) -> dict:
     _, _, _, e = errors(series)
     inn = EkfInnovation(series["ekf_innovation"][1][:, -1])
     diag = MatcherDiagnostics(series["scan_match_diagnostics"][1][:, -1])
-    return dict(localization_rmse_m=float(np.sqrt(np.mean(e[:, 0] ** 2 + e[:, 1] ** 2))),
-                heading_rmse_deg=float(np.sqrt(np.mean(e[:, 3] ** 2))),
-                scan_matches_accepted=int(inn.scan_accepted), scan_matches_rejected=int(diag.rejected_count),
-                scan_matches_gated=int(inn.scan_gated), ekf_pose_resets=int(inn.scan_resets))
+    return dict(
+        localization_rmse_m=float(np.sqrt(np.mean(e[:, 0] ** 2 + e[:, 1] ** 2))),
+        heading_rmse_deg=float(np.sqrt(np.mean(e[:, 3] ** 2))),
+        scan_matches_accepted=int(inn.scan_accepted),
+        scan_matches_rejected=int(diag.rejected_count),
+        scan_matches_gated=int(inn.scan_gated),
+        ekf_pose_resets=int(inn.scan_resets),
+    )
 
 
 def junction_fields(built, log: RunLog, collision: bool) -> dict:
@@ -303,14 +338,21 @@ def per_agent_records(built, log: RunLog, first_observed: np.ndarray, found: dic
         k = names.index(agent.name) if agent.name in names else None
         channel = {c: found.get(c, [math.inf] * len(built.agents))[a] for c in ("onboard", "v2i", "pole_camera")}
         gap = log.gaps[slots[agent.name]] if agent.name in slots else np.zeros(0)
-        records.append(dict(
-            name=agent.name,
-            first_observable_s=float(first_observed[k]) if k is not None and math.isfinite(first_observed[k]) else None,
-            onboard_found_s=_finite(channel["onboard"]), camera_found_s=_finite(channel["v2i"]),
-            pole_camera_found_s=_finite(channel["pole_camera"]),
-            min_gap_m=0.0 if fields["collision_with"] == agent.name else (float(gap.min()) if gap.size else None),
-            in_front_s=in_front_time(built, log, agent) if f"{agent.name}_state" in log.series else None,
-            braked_for=fields["brake_cause"] == agent.name, collision=fields["collision_with"] == agent.name))
+        records.append(
+            dict(
+                name=agent.name,
+                first_observable_s=float(first_observed[k])
+                if k is not None and math.isfinite(first_observed[k])
+                else None,
+                onboard_found_s=_finite(channel["onboard"]),
+                camera_found_s=_finite(channel["v2i"]),
+                pole_camera_found_s=_finite(channel["pole_camera"]),
+                min_gap_m=0.0 if fields["collision_with"] == agent.name else (float(gap.min()) if gap.size else None),
+                in_front_s=in_front_time(built, log, agent) if f"{agent.name}_state" in log.series else None,
+                braked_for=fields["brake_cause"] == agent.name,
+                collision=fields["collision_with"] == agent.name,
+            )
+        )
     return records
 
 
@@ -322,8 +364,12 @@ def v2i_fields(series: dict) -> dict:
     if "v2i_stats" not in series:
         return {}
     last = V2iStats(series["v2i_stats"][1][:, -1])
-    return dict(v2i_sent=int(last.sent), v2i_delivered=int(last.delivered), v2i_lost=int(last.lost),
-                v2i_stale=int(last.stale_arrivals))
+    return dict(
+        v2i_sent=int(last.sent),
+        v2i_delivered=int(last.delivered),
+        v2i_lost=int(last.lost),
+        v2i_stale=int(last.stale_arrivals),
+    )
 
 
 def fault_records(built, log: RunLog) -> list:
@@ -336,11 +382,21 @@ def fault_records(built, log: RunLog) -> list:
         reacted = None
         watched = f.target in WATCHED_TARGETS or _occlusion_silent_since(log, f) is not None
         if detected is not None and watched:
-            after = np.flatnonzero((log.ts >= detected) & ((log.status.mode >= Mode.SLOW)
-                                                          | (log.status.threat_id == ThreatMarker.CAUTION)))
+            after = np.flatnonzero(
+                (log.ts >= detected) & ((log.status.mode >= Mode.SLOW) | (log.status.threat_id == ThreatMarker.CAUTION))
+            )
             reacted = float(log.ts[after[0]]) if len(after) else None
-        out.append(dict(target=f.target, kind=f.kind, start_s=f.start_s, end_s=_finite(min(f.end_s, log.t[-1])),
-                        detected_s=detected, detection=how, reacted_s=reacted))
+        out.append(
+            dict(
+                target=f.target,
+                kind=f.kind,
+                start_s=f.start_s,
+                end_s=_finite(min(f.end_s, log.t[-1])),
+                detected_s=detected,
+                detection=how,
+                reacted_s=reacted,
+            )
+        )
     return out
 
 
@@ -358,8 +414,10 @@ def fault_detection(built, log: RunLog, f) -> tuple[float | None, str]:
     s = built.scenario
     if f.target in WATCHED_TARGETS:
         limit = "v2i_fresh_s" if s.policy == "connected_cautious" else "v2i_lost_s"
-        return (link_silent_since(built, log, f.start_s),
-                f"the controller's link watch: V2I data older than controller.{limit}")
+        return (
+            link_silent_since(built, log, f.start_s),
+            f"the controller's link watch: V2I data older than controller.{limit}",
+        )
     series = log.series.get(f"fault_{f.target}")
     if series is None:
         return None, "not logged"
@@ -367,26 +425,34 @@ def fault_detection(built, log: RunLog, f) -> tuple[float | None, str]:
         tv, fix = series
         stamp, valid = fix[LOGGED_STAMP_ROW["gnss"]], fix[GNSS_VALID]
         hit = np.flatnonzero((tv >= f.start_s) & (tv < f.end_s) & (stamp >= f.start_s) & (valid < 0.5))
-        return (float(tv[hit[0]]) if len(hit) else None,
-                "the first fix without a position in the window (the EKF skips it)")
+        return (
+            float(tv[hit[0]]) if len(hit) else None,
+            "the first fix without a position in the window (the EKF skips it)",
+        )
     if f.target == "imu" and f.kind != "blackout":
-        return (ekf_gated_since(log, f.start_s, f.end_s),
-                "the EKF's scan-match gate: the first scan update rejected (NIS above its 0.999 "
-                "quantile) in the window; a bias the filter absorbs into its bias states shows nowhere")
+        return (
+            ekf_gated_since(log, f.start_s, f.end_s),
+            "the EKF's scan-match gate: the first scan update rejected (NIS above its 0.999 "
+            "quantile) in the window; a bias the filter absorbs into its bias states shows nowhere",
+        )
     ekf = _ekf_silent_since(built, log, f)
     if ekf is not None:
         return ekf
     silent = _occlusion_silent_since(log, f)
     if silent is not None:
-        return silent, (f"the occlusion monitor: no new {f.target} data for {SILENT_AFTER_PERIODS:g} periods, "
-                        f"the {f.target} vouches for nothing (caution slows to what the other sensors vouch for)")
+        return silent, (
+            f"the occlusion monitor: no new {f.target} data for {SILENT_AFTER_PERIODS:g} periods, "
+            f"the {f.target} vouches for nothing (caution slows to what the other sensors vouch for)"
+        )
     period = 1.0 / _producer_rate_hz(built, f.target)
     tv, data = series
     gap = SILENCE_PERIODS * period
     detected = silent_since(tv, data[LOGGED_STAMP_ROW[f.target]], f.start_s, f.end_s + gap, gap)
     unchecked = {"stereo": "; the lidar-stereo fusion fuses none older than fusion max_age_periods"}.get(f.target, "")
-    return detected, (f"the {f.target} data its readers get stopped advancing: no new capture stamp for "
-                      f"{SILENCE_PERIODS:g} periods ({gap:.3f} s; from the logs, no block flags it){unchecked}")
+    return detected, (
+        f"the {f.target} data its readers get stopped advancing: no new capture stamp for "
+        f"{SILENCE_PERIODS:g} periods ({gap:.3f} s; from the logs, no block flags it){unchecked}"
+    )
 
 
 def _ekf_silent_since(built, log: RunLog, f) -> tuple[float | None, str] | None:
@@ -403,12 +469,16 @@ def _ekf_silent_since(built, log: RunLog, f) -> tuple[float | None, str] | None:
     inn = EkfInnovation(data)
     if f.target == "imu":
         limit, age = IMU_SILENT_PERIODS / built.scenario.ego.imu.rate_hz, inn.imu_age_s
-        how = (f"the EKF: its newest IMU sample older than {IMU_SILENT_PERIODS:g} sample periods "
-               f"({limit:.3f} s); it coasts on the held sample, its process noise a vehicle's (ekf.silent_imu_*)")
+        how = (
+            f"the EKF: its newest IMU sample older than {IMU_SILENT_PERIODS:g} sample periods "
+            f"({limit:.3f} s); it coasts on the held sample, its process noise a vehicle's (ekf.silent_imu_*)"
+        )
     else:
         limit, age = SILENCE_PERIODS / _producer_rate_hz(built, f.target), inn.scan_age_s
-        how = (f"the EKF: no new scan-pose measurement for {SILENCE_PERIODS:g} scan periods ({limit:.3f} s); "
-               f"it coasts on the IMU, its covariance growing")
+        how = (
+            f"the EKF: no new scan-pose measurement for {SILENCE_PERIODS:g} scan periods ({limit:.3f} s); "
+            f"it coasts on the IMU, its covariance growing"
+        )
     hit = np.flatnonzero((tv >= f.start_s) & (tv < f.end_s + 1.0) & (np.asarray(age) > limit))
     return (float(tv[hit[0]]) if len(hit) else None), how
 

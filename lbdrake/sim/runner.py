@@ -17,15 +17,21 @@ from lbdrake.builder import BuiltScenario, build
 from lbdrake.control.collision_aware_controller import ControllerStatus, Mode, ThreatMarker
 from lbdrake.scenario import Scenario, dump_scenario
 from lbdrake.sim.collision_monitor import Contact
-from lbdrake.sim.outcome import (JUNCTION_CLEAR_M, STANDSTILL_SPEED, TIMING_FIELDS, Outcome,  # noqa: F401
-                                 compute_outcome)
+from lbdrake.sim.outcome import (  # noqa: F401  (JUNCTION_CLEAR_M, STANDSTILL_SPEED: re-exported)
+    JUNCTION_CLEAR_M,
+    STANDSTILL_SPEED,
+    TIMING_FIELDS,
+    Outcome,
+    compute_outcome,
+)
 from lbdrake.versions import versions
 from lbdrake.viz.run_plots import write_run_plots
+
 
 @dc.dataclass
 class RunResult:
     outcome: Outcome
-    series: dict          # name -> (times, data rows)
+    series: dict  # name -> (times, data rows)
     built: BuiltScenario
 
 
@@ -43,22 +49,29 @@ class EndRules:
         s = built.scenario
         self._built = built
         self.reason, self.contact = "duration", None
-        self._since = {}                     # rule -> when its condition began to hold
+        self._since = {}  # rule -> when its condition began to hold
         self._contact = (built.monitor.GetOutputPort("contact"), built.monitor.GetMyContextFromRoot(root_context))
-        self._state = (built.plant.get_state_output_port(built.ego.instance), built.plant.GetMyContextFromRoot(root_context))
+        self._state = (
+            built.plant.get_state_output_port(built.ego.instance),
+            built.plant.GetMyContextFromRoot(root_context),
+        )
         self._status = (built.controller.GetOutputPort("status"), built.controller.GetMyContextFromRoot(root_context))
-        self._holds = (("stopped", s.simulation.end_after_standstill_s),
-                       ("held by caution", s.simulation.end_after_caution_standstill_s))
+        self._holds = (
+            ("stopped", s.simulation.end_after_standstill_s),
+            ("held by caution", s.simulation.end_after_caution_standstill_s),
+        )
         self._s_junction = None
         if s.simulation.end_when_junction_cleared and s.occlusion_approaches:
             # Cleared once the rover's rear is past every approach's conflict point.
-            self._s_junction = max(built.ego.path.project(a.lane[0])[0] for a in s.occlusion_approaches) + JUNCTION_CLEAR_M
+            self._s_junction = (
+                max(built.ego.path.project(a.lane[0])[0] for a in s.occlusion_approaches) + JUNCTION_CLEAR_M
+            )
         self._plant_dt, self._rules_dt = s.simulation.plant_time_step_s, 1.0 / s.controller.rate_hz
         self._checked_step, self._next_rules = -1, 0.0
 
     def __call__(self, root_context):
         t = root_context.get_time()
-        step = int(t / self._plant_dt + 1e-6)          # the plant step whose state this is
+        step = int(t / self._plant_dt + 1e-6)  # the plant step whose state this is
         if step == self._checked_step:
             return EventStatus.Succeeded()
         self._checked_step = step
@@ -75,8 +88,10 @@ class EndRules:
             return self._end("junction cleared")
         status = ControllerStatus(self._status[0].Eval(self._status[1]))
         still = math.hypot(x[3], x[4]) < STANDSTILL_SPEED
-        holding = {"stopped": still and status.mode >= Mode.STOP and status.threat_stays > 0.5,
-                   "held by caution": still and int(status.threat_id) == ThreatMarker.CAUTION}
+        holding = {
+            "stopped": still and status.mode >= Mode.STOP and status.threat_stays > 0.5,
+            "held by caution": still and int(status.threat_id) == ThreatMarker.CAUTION,
+        }
         for reason, duration in self._holds:
             if not (holding[reason] and duration > 0):
                 self._since.pop(reason, None)
@@ -95,8 +110,15 @@ class ProgressBar:
 
     def __init__(self, duration_s: float, every_s: float = 0.2, file=None):
         from tqdm import tqdm
-        self._bar = tqdm(total=round(duration_s, 3), leave=False, dynamic_ncols=True, file=file, desc="simulating",
-                         bar_format="{desc} {n:.2f}/{total:.2f} s simulated |{bar}| {elapsed} wall{postfix}")
+
+        self._bar = tqdm(
+            total=round(duration_s, 3),
+            leave=False,
+            dynamic_ncols=True,
+            file=file,
+            desc="simulating",
+            bar_format="{desc} {n:.2f}/{total:.2f} s simulated |{bar}| {elapsed} wall{postfix}",
+        )
         self._every, self._wall0, self._next = every_s, time.perf_counter(), 0.0
 
     def watching(self, monitor):
@@ -108,14 +130,22 @@ class ProgressBar:
                 self._bar.n = round(min(t, self._bar.total), 3)
                 self._bar.set_postfix_str(f"{t / max(wall, 1e-9):.2f}x real time", refresh=True)
             return monitor(root_context)
+
         return watched
 
     def close(self) -> None:
         self._bar.close()
 
 
-def simulate(scenario: Scenario, name: str = "scenario", meshcat=None, record: bool = False,
-             realtime_rate: float = 0.0, bag=None, progress: bool = False) -> RunResult:
+def simulate(
+    scenario: Scenario,
+    name: str = "scenario",
+    meshcat=None,
+    record: bool = False,
+    realtime_rate: float = 0.0,
+    bag=None,
+    progress: bool = False,
+) -> RunResult:
     """``bag``: a BagConfig (lbdrake/io/bag_recorder.py) to record a ROS 2 bag of the run.
     ``progress``: a progress bar on stderr (simulated time, real-time factor)."""
     built = build(scenario, meshcat=meshcat, bag=bag)
@@ -135,18 +165,24 @@ def simulate(scenario: Scenario, name: str = "scenario", meshcat=None, record: b
         wall = time.perf_counter() - wall0
     finally:
         if built.bag is not None:
-            built.bag.close()          # however the run ends (early, or failing): a readable bag
+            built.bag.close()  # however the run ends (early, or failing): a readable bag
         if bar is not None:
             bar.close()
     if record and built.visualizer is not None:
         built.visualizer.StopRecording()
         built.visualizer.PublishRecording()
-    series = {k: (log.FindLog(context).sample_times().copy(), log.FindLog(context).data().copy())
-              for k, log in built.loggers.items()}
-    first_observed = built.perception.GetOutputPort("first_observed_s").Eval(
-        built.perception.GetMyContextFromRoot(context)).copy()
-    found = (built.detections.first_found(built.detections.GetMyContextFromRoot(context))
-             if built.detections is not None else {})
+    series = {
+        k: (log.FindLog(context).sample_times().copy(), log.FindLog(context).data().copy())
+        for k, log in built.loggers.items()
+    }
+    first_observed = (
+        built.perception.GetOutputPort("first_observed_s").Eval(built.perception.GetMyContextFromRoot(context)).copy()
+    )
+    found = (
+        built.detections.first_found(built.detections.GetMyContextFromRoot(context))
+        if built.detections is not None
+        else {}
+    )
     end = {"reason": rules.reason, "contact": rules.contact}
     outcome = compute_outcome(built, series, end, context.get_time(), wall, name, first_observed, found)
     return RunResult(outcome, series, built)
@@ -157,9 +193,13 @@ def write_outputs(result: RunResult, out_dir: Path) -> dict:
     ``lbdrake run scenario.yaml --scenario NAME`` to run the same again) with ``versions.json``,
     plots.png (lbdrake/viz/run_plots.py) and replay.html when recorded; returns the paths."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    paths = {"summary": out_dir / "summary.json", "timing": out_dir / "timing.json",
-             "timeseries": out_dir / "timeseries.npz", "scenario": out_dir / "scenario.yaml",
-             "versions": out_dir / "versions.json"}
+    paths = {
+        "summary": out_dir / "summary.json",
+        "timing": out_dir / "timing.json",
+        "timeseries": out_dir / "timeseries.npz",
+        "scenario": out_dir / "scenario.yaml",
+        "versions": out_dir / "versions.json",
+    }
     summary = result.outcome.to_json()
     # Wall-clock time differs from run to run: apart, so that the same scenario and seed give the
     # same summary.json byte for byte.
@@ -184,8 +224,14 @@ def write_outputs(result: RunResult, out_dir: Path) -> dict:
 def format_outcome(o: Outcome) -> str:
     def f(v, unit="", fmt="{:.2f}"):
         return "n/a" if v is None else fmt.format(v) + unit
-    verdict = (f"COLLISION with {o.collision_with} at {f(o.collision_speed_mps, ' m/s')}" if o.collision
-               else "STOPPED without collision" if o.stopped else "no collision, did not stop")
+
+    verdict = (
+        f"COLLISION with {o.collision_with} at {f(o.collision_speed_mps, ' m/s')}"
+        if o.collision
+        else "STOPPED without collision"
+        if o.stopped
+        else "no collision, did not stop"
+    )
     lines = [
         f"scenario {o.scenario}  policy {o.policy}  perception {o.perception_source}"
         f"{' (reference)' if o.perception_source == 'oracle' else ''}  seed {o.seed}",
@@ -196,22 +242,44 @@ def format_outcome(o: Outcome) -> str:
         f"  response time     {f(o.response_time_s, ' s')}{f' (from {o.response_basis})' if o.response_basis else ''}",
         f"  braking distance  {f(o.braking_distance_m, ' m')} from a gap of {f(o.gap_at_brake_m, ' m')}",
         f"  min gap to agent  {f(o.min_gap_m, ' m')}   stop gap {f(o.stop_gap_m, ' m')}",
-        *([f"  localization      {o.localization}: EKF vs truth {f(o.localization_rmse_m, ' m', '{:.3f}')} "
-           f"horizontal RMSE, heading {f(o.heading_rmse_deg, ' deg', '{:.3f}')}; scan matches "
-           f"{o.scan_matches_accepted} used, {o.scan_matches_rejected} rejected by the matcher, "
-           f"{o.scan_matches_gated} gated by the EKF, {o.ekf_pose_resets} pose resets after rejections in a row"] if o.localization_rmse_m is not None else []),
-        *([f"  found by sensors  onboard {f(o.onboard_found_s, ' s')} (rover at {f(o.ego_speed_at_found_mps, ' m/s')}), "
-           f"pole camera {f(o.pole_camera_found_s, ' s')} (at the rover {f(o.camera_found_s, ' s')}); in front of the rover {f(o.in_front_s, ' s')}"]
-          if o.perception_source == "sensors" else []),
+        *(
+            [
+                f"  localization      {o.localization}: EKF vs truth {f(o.localization_rmse_m, ' m', '{:.3f}')} "
+                f"horizontal RMSE, heading {f(o.heading_rmse_deg, ' deg', '{:.3f}')}; scan matches "
+                f"{o.scan_matches_accepted} used, {o.scan_matches_rejected} rejected by the matcher, "
+                f"{o.scan_matches_gated} gated by the EKF, {o.ekf_pose_resets} pose resets after rejections in a row"
+            ]
+            if o.localization_rmse_m is not None
+            else []
+        ),
+        *(
+            [
+                f"  found by sensors  onboard {f(o.onboard_found_s, ' s')} (rover at {f(o.ego_speed_at_found_mps, ' m/s')}), "
+                f"pole camera {f(o.pole_camera_found_s, ' s')} (at the rover {f(o.camera_found_s, ' s')}); in front of the rover {f(o.in_front_s, ' s')}"
+            ]
+            if o.perception_source == "sensors"
+            else []
+        ),
         *([f"  junction cleared  {f(o.junction_clear_s, ' s')}"] if o.junction_clear_s is not None else []),
-        *([f"  V2I messages      {o.v2i_sent} sent, {o.v2i_delivered} delivered, {o.v2i_lost} lost, "
-           f"{o.v2i_stale} arrived out of date"] if o.v2i_sent is not None else []),
-        *[f"  fault             {x['target']} {x['kind']} {x['start_s']:.2f}-"
-          f"{'end' if x['end_s'] is None else format(x['end_s'], '.2f')} s: "
-          + ("not detected" if x["detected_s"] is None else
-             f"detected at {x['detected_s']:.2f} s by {x['detection'].split(':')[0]}")
-          + ("" if x.get("reacted_s") is None else f", reacted at {x['reacted_s']:.2f} s")
-          for x in (o.faults or [])],
+        *(
+            [
+                f"  V2I messages      {o.v2i_sent} sent, {o.v2i_delivered} delivered, {o.v2i_lost} lost, "
+                f"{o.v2i_stale} arrived out of date"
+            ]
+            if o.v2i_sent is not None
+            else []
+        ),
+        *[
+            f"  fault             {x['target']} {x['kind']} {x['start_s']:.2f}-"
+            f"{'end' if x['end_s'] is None else format(x['end_s'], '.2f')} s: "
+            + (
+                "not detected"
+                if x["detected_s"] is None
+                else f"detected at {x['detected_s']:.2f} s by {x['detection'].split(':')[0]}"
+            )
+            + ("" if x.get("reacted_s") is None else f", reacted at {x['reacted_s']:.2f} s")
+            for x in (o.faults or [])
+        ],
         f"  simulated         {o.sim_time_s:.2f} s in {o.wall_time_s:.2f} s wall "
         f"({o.real_time_factor:.1f}x real time), ended by {o.end_reason}",
     ]

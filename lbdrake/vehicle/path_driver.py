@@ -6,14 +6,12 @@ speed whatever happens there. Profiles: ``constant`` (at speed from the start), 
 (standing at the start, accelerating at the vehicle's limit to speed), ``stop_and_go`` (at
 speed, stopping at ``stop_at_s_m`` along its path for ``stop_duration_s``, then on)."""
 
-
 import dataclasses as dc
 import math
 
 from pydrake.systems.framework import LeafSystem
 
 from lbdrake.control.path import Path, pure_pursuit_steer
-
 
 PROFILES = ("constant", "from_rest", "stop_and_go")
 
@@ -27,9 +25,11 @@ class SpeedProfile:
 
     def validate(self, prefix: str) -> None:
         from lbdrake.errors import ScenarioError
+
         if self.kind not in PROFILES:
-            raise ScenarioError(f"field '{prefix}.kind': unknown speed profile '{self.kind}' "
-                                f"(one of {', '.join(PROFILES)})")
+            raise ScenarioError(
+                f"field '{prefix}.kind': unknown speed profile '{self.kind}' (one of {', '.join(PROFILES)})"
+            )
         if not (math.isfinite(self.stop_duration_s) and self.stop_duration_s >= 0):
             raise ScenarioError(f"field '{prefix}.stop_duration_s': must be >= 0, got {self.stop_duration_s!r}")
         if not math.isfinite(self.stop_at_s_m):
@@ -53,8 +53,9 @@ class PathDriver(LeafSystem):
     """Input ``state`` [x, y, yaw, vx, vy, yaw_rate]; output ``command`` [accel, steer], held
     between updates at ``rate_hz``."""
 
-    def __init__(self, path: Path, config: PathDriverConfig, wheelbase_m: float,
-                 max_accel_mps2: float, name: str = "agent"):
+    def __init__(
+        self, path: Path, config: PathDriverConfig, wheelbase_m: float, max_accel_mps2: float, name: str = "agent"
+    ):
         super().__init__()
         self.set_name(f"{name}_driver")
         self._path = path
@@ -66,8 +67,12 @@ class PathDriver(LeafSystem):
         self._command = self.DeclareDiscreteState([0.0, 0.0, -math.inf])
         self.DeclarePeriodicDiscreteUpdateEvent(1.0 / config.rate_hz, 0.0, self._update)
         self.DeclareForcedDiscreteUpdateEvent(self._update)
-        self.DeclareVectorOutputPort("command", 2, lambda c, o: o.SetFromVector(
-            c.get_discrete_state(self._command).get_value()[:2]), prerequisites_of_calc={self.xd_ticket()})
+        self.DeclareVectorOutputPort(
+            "command",
+            2,
+            lambda c, o: o.SetFromVector(c.get_discrete_state(self._command).get_value()[:2]),
+            prerequisites_of_calc={self.xd_ticket()},
+        )
 
     def target_speed(self, t: float, s: float, u: float, stop_began: float) -> tuple[float, float]:
         """(target speed, when the stop began) for the profile, at time t, arc length s, speed u."""

@@ -47,8 +47,11 @@ def check_placements(world_file: str, vehicles, static_objects) -> None:
     for prefix, name, model, pose in static_objects:
         (instance,) = parser.AddModels(str(resolve_model_uri(model)))
         body = plant.GetBodyByName("body", instance)
-        plant.WeldFrames(plant.world_frame(), body.body_frame(),
-                         RigidTransform(RotationMatrix.MakeZRotation(math.radians(pose[2])), [pose[0], pose[1], 0.0]))
+        plant.WeldFrames(
+            plant.world_frame(),
+            body.body_frame(),
+            RigidTransform(RotationMatrix.MakeZRotation(math.radians(pose[2])), [pose[0], pose[1], 0.0]),
+        )
         owners[instance] = (f"{prefix}.pose", f"static object '{name}'")
     plant.Finalize()
     _check_paths_in_world(plant, scene_graph, world, loaded)
@@ -68,8 +71,10 @@ def _check_paths_in_world(plant, scene_graph: SceneGraph, world, loaded) -> None
     for prefix, name, _, _, path, _ in loaded:
         for p in path.points:
             if np.any(p < lo[:2] - PATH_MARGIN_M) or np.any(p > hi[:2] + PATH_MARGIN_M):
-                raise ScenarioError(f"field '{prefix}.path': point [{p[0]:g}, {p[1]:g}] of {name}'s path leaves the world "
-                                    f"(its geometry spans x {lo[0]:.1f}..{hi[0]:.1f}, y {lo[1]:.1f}..{hi[1]:.1f} m)")
+                raise ScenarioError(
+                    f"field '{prefix}.path': point [{p[0]:g}, {p[1]:g}] of {name}'s path leaves the world "
+                    f"(its geometry spans x {lo[0]:.1f}..{hi[0]:.1f}, y {lo[1]:.1f}..{hi[1]:.1f} m)"
+                )
 
 
 def _world_extent(plant, scene_graph, world) -> tuple[np.ndarray, np.ndarray]:
@@ -85,6 +90,7 @@ def _world_extent(plant, scene_graph, world) -> tuple[np.ndarray, np.ndarray]:
             continue
         for gid in inspector.GetGeometries(fid):
             from lbdrake.geometry.scene_raycaster import shape_to_open3d
+
             try:
                 v = np.asarray(shape_to_open3d(inspector.GetShape(gid)).vertices)
             except ValueError:
@@ -107,7 +113,7 @@ def _report_overlaps(plant, scene_graph, context, owners: dict, world) -> None:
 
     for pair in query.ComputePointPairPenetration():
         if pair.depth < TOUCH_M:
-            continue                        # resting on or touching: not inside
+            continue  # resting on or touching: not inside
         a, b = owner(pair.id_A), owner(pair.id_B)
         movers = [m for m in (a, b) if m in owners and owners[m][0].endswith("start_s_m")]
         if not movers or a == b:
@@ -116,7 +122,11 @@ def _report_overlaps(plant, scene_graph, context, owners: dict, world) -> None:
         movers.sort(key=lambda m: owners[m][0].startswith("ego."))
         field, what = owners[movers[0]]
         other = b if movers[0] == a else a
-        other_name = ("the world's " + inspector.GetName(inspector.GetFrameId(pair.id_B if other == b else pair.id_A))
-                      if other == world else owners.get(other, ("", plant.GetModelInstanceName(other)))[1])
-        raise ScenarioError(f"field '{field}': {what} starts inside {other_name} "
-                            f"({pair.depth * 100:.0f} cm deep); move its start")
+        other_name = (
+            "the world's " + inspector.GetName(inspector.GetFrameId(pair.id_B if other == b else pair.id_A))
+            if other == world
+            else owners.get(other, ("", plant.GetModelInstanceName(other)))[1]
+        )
+        raise ScenarioError(
+            f"field '{field}': {what} starts inside {other_name} ({pair.depth * 100:.0f} cm deep); move its start"
+        )

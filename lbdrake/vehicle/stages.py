@@ -38,15 +38,16 @@ class Vehicle:
     half_length: float
     half_width: float
     height: float = 0.5
-    rear_length: float = 0.0       # body origin to the rear
+    rear_length: float = 0.0  # body origin to the rear
 
     def set_initial_conditions(self, plant, root_context) -> None:
         """At its start pose and speed, its actuators in steady state."""
         plant_context = plant.GetMyMutableContextFromRoot(root_context)
         x, y, yaw = self.start_xy_yaw
         self.joint.set_pose(plant_context, [x, y], yaw)
-        self.joint.set_translational_velocity(plant_context, [self.start_speed * math.cos(yaw),
-                                                              self.start_speed * math.sin(yaw)])
+        self.joint.set_translational_velocity(
+            plant_context, [self.start_speed * math.cos(yaw), self.start_speed * math.sin(yaw)]
+        )
         self.joint.set_angular_velocity(plant_context, 0.0)
         self.forces.set_initial_actuator(self.forces.GetMyMutableContextFromRoot(root_context))
 
@@ -54,12 +55,13 @@ class Vehicle:
 @dc.dataclass
 class World:
     """What the later stages wire to: the plant and scene graph, the rover and the agents."""
+
     plant: MultibodyPlant
     scene_graph: object
     world_instance: object
     ego: Vehicle
     agents: list[Vehicle]
-    static_poses: dict              # FrameId -> X_WF of every body welded to the world
+    static_poses: dict  # FrameId -> X_WF of every body welded to the world
     _raycasters: dict = dc.field(default_factory=dict)
 
     @property
@@ -78,8 +80,11 @@ class World:
         """The scene mirrored for ray casting: ``onboard`` leaves out the rover's own bodies (what
         its sensors see); otherwise everything static (what a fixed sensor sees). Built once."""
         if onboard not in self._raycasters:
-            exclude = ([self.plant.GetBodyFrameIdOrThrow(b.index()) for b in self.plant.GetBodiesWeldedTo(self.ego.body)]
-                       if onboard else [])
+            exclude = (
+                [self.plant.GetBodyFrameIdOrThrow(b.index()) for b in self.plant.GetBodiesWeldedTo(self.ego.body)]
+                if onboard
+                else []
+            )
             self._raycasters[onboard] = SceneRaycaster(self.inspector, self.static_poses, exclude_frames=exclude)
         return self._raycasters[onboard]
 
@@ -87,18 +92,27 @@ class World:
 @dc.dataclass(frozen=True)
 class VehicleSpec:
     """One vehicle as the world stage loads it (the rover or an agent)."""
+
     name: str
     model: str
     path: list
-    start_s_m: float               # arc length of its front along the path
+    start_s_m: float  # arc length of its front along the path
     speed_mps: float
-    dynamics: object               # VehicleDynamicsConfig
+    dynamics: object  # VehicleDynamicsConfig
     foam_block: bool = False
-    profile: SpeedProfile = dc.field(default_factory=SpeedProfile)   # agents only
+    profile: SpeedProfile = dc.field(default_factory=SpeedProfile)  # agents only
 
 
-def add_world_and_vehicles(builder, world_uri: str, ego: VehicleSpec, agents: list[VehicleSpec], static_objects,
-                           friction_mu: float, plant_time_step_s: float, junction=None) -> World:
+def add_world_and_vehicles(
+    builder,
+    world_uri: str,
+    ego: VehicleSpec,
+    agents: list[VehicleSpec],
+    static_objects,
+    friction_mu: float,
+    plant_time_step_s: float,
+    junction=None,
+) -> World:
     """``world_uri`` "junction": the world generated from ``junction`` (a JunctionConfig)."""
     plant, scene_graph = AddMultibodyPlantSceneGraph(builder, time_step=plant_time_step_s)
     plant.set_name("plant")
@@ -122,11 +136,16 @@ def add_world_and_vehicles(builder, world_uri: str, ego: VehicleSpec, agents: li
     for obj in static_objects:
         body = plant.GetBodyByName("body", load(obj.model, obj.name))
         x, y, yaw_deg = obj.pose
-        plant.WeldFrames(plant.world_frame(), body.body_frame(),
-                         RigidTransform(RotationMatrix.MakeZRotation(math.radians(yaw_deg)), [x, y, 0.0]))
+        plant.WeldFrames(
+            plant.world_frame(),
+            body.body_frame(),
+            RigidTransform(RotationMatrix.MakeZRotation(math.radians(yaw_deg)), [x, y, 0.0]),
+        )
     plant.Finalize()
-    vehicles = [_add_dynamics(builder, plant, scene_graph, spec, parts, friction_mu, plant_time_step_s)
-                for spec, parts in zip([ego] + list(agents), loaded)]
+    vehicles = [
+        _add_dynamics(builder, plant, scene_graph, spec, parts, friction_mu, plant_time_step_s)
+        for spec, parts in zip([ego] + list(agents), loaded)
+    ]
     _connect_forces(builder, plant, vehicles)
     for spec, v in zip(agents, vehicles[1:]):
         _add_driver(builder, plant, spec, v)
@@ -144,17 +163,30 @@ def _load_vehicle(plant, load, spec: VehicleSpec):
 def _add_dynamics(builder, plant, scene_graph, spec: VehicleSpec, parts, friction_mu, plant_time_step_s) -> Vehicle:
     instance, body, joint = parts
     mass = sum(b.default_mass() for b in plant.GetBodiesWeldedTo(body) if not is_world(plant, b))
-    forces = builder.AddSystem(VehicleForces(spec.dynamics, mass, friction_mu, name=spec.name,
-                                             plant_time_step_s=plant_time_step_s))
+    forces = builder.AddSystem(
+        VehicleForces(spec.dynamics, mass, friction_mu, name=spec.name, plant_time_step_s=plant_time_step_s)
+    )
     builder.Connect(plant.get_state_output_port(instance), forces.GetInputPort("state"))
     samples = body_samples(plant, scene_graph, body, 0.05)
     centre, half = footprint(samples)
-    half_length = float(half[0] + centre[0])   # body origin to front
+    half_length = float(half[0] + centre[0])  # body origin to front
     path = Path(spec.path)
     start = start_pose(path, spec.start_s_m, half_length)
     start_speed = 0.0 if spec.profile.starts_at_rest else spec.speed_mps
-    return Vehicle(spec.name, instance, body, joint, path, forces, start, start_speed, half_length,
-                   float(half[1]), float(samples[:, 2].max()), float(half[0] - centre[0]))
+    return Vehicle(
+        spec.name,
+        instance,
+        body,
+        joint,
+        path,
+        forces,
+        start,
+        start_speed,
+        half_length,
+        float(half[1]),
+        float(samples[:, 2].max()),
+        float(half[0] - centre[0]),
+    )
 
 
 def start_pose(path: Path, start_s_front_m: float, front_m: float) -> tuple[float, float, float]:
@@ -169,7 +201,7 @@ def _connect_forces(builder, plant, vehicles: list[Vehicle]) -> None:
     """Generalized forces of all vehicles -> the plant, in the plant's velocity order."""
     P = np.zeros((plant.num_velocities(), 3 * len(vehicles)))
     for k, v in enumerate(vehicles):
-        P[v.joint.velocity_start():v.joint.velocity_start() + 3, 3 * k:3 * k + 3] = np.eye(3)
+        P[v.joint.velocity_start() : v.joint.velocity_start() + 3, 3 * k : 3 * k + 3] = np.eye(3)
     mux = builder.AddSystem(Multiplexer([3] * len(vehicles)))
     mux.set_name("vehicle_forces_mux")
     to_plant = builder.AddSystem(MatrixGain(P))
@@ -182,7 +214,14 @@ def _connect_forces(builder, plant, vehicles: list[Vehicle]) -> None:
 
 def _add_driver(builder, plant, spec: VehicleSpec, v: Vehicle) -> None:
     """Agents drive their own paths, unaware of the rover."""
-    driver = builder.AddSystem(PathDriver(v.path, PathDriverConfig(speed_mps=spec.speed_mps, profile=spec.profile),
-                                          spec.dynamics.wheelbase_m, spec.dynamics.max_accel_mps2, name=v.name))
+    driver = builder.AddSystem(
+        PathDriver(
+            v.path,
+            PathDriverConfig(speed_mps=spec.speed_mps, profile=spec.profile),
+            spec.dynamics.wheelbase_m,
+            spec.dynamics.max_accel_mps2,
+            name=v.name,
+        )
+    )
     builder.Connect(plant.get_state_output_port(v.instance), driver.GetInputPort("state"))
     builder.Connect(driver.GetOutputPort("command"), v.forces.GetInputPort("command"))

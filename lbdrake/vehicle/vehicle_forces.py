@@ -13,7 +13,6 @@ With dead time t_d, lag tau and deceleration a = min(mu*g, a_max), braking from 
 v*t_d + v*tau - a*tau^2/2 + v^2/(2a) (exact when the stop takes much longer than tau).
 """
 
-
 import dataclasses as dc
 import math
 
@@ -52,7 +51,7 @@ def stopping_distance(v: float, config: VehicleDynamicsConfig, mu: float) -> flo
     """Travel from a full-brake command at speed v to standstill (see module docstring)."""
     a = braking_decel(config, mu)
     tau = config.lag_time_constant_s
-    return v * config.dead_time_s + v * tau - 0.5 * a * tau ** 2 + v ** 2 / (2 * a)
+    return v * config.dead_time_s + v * tau - 0.5 * a * tau**2 + v**2 / (2 * a)
 
 
 class VehicleForces(LeafSystem):
@@ -67,8 +66,14 @@ class VehicleForces(LeafSystem):
     # instead of reversing it.
     _BRAKE_HOLD_SPEED = 0.02
 
-    def __init__(self, config: VehicleDynamicsConfig, mass_kg: float, mu: float, name: str = "vehicle",
-                 plant_time_step_s: float = 0.001):
+    def __init__(
+        self,
+        config: VehicleDynamicsConfig,
+        mass_kg: float,
+        mu: float,
+        name: str = "vehicle",
+        plant_time_step_s: float = 0.001,
+    ):
         super().__init__()
         self.set_name(f"{name}_forces")
         self._config = config
@@ -81,8 +86,7 @@ class VehicleForces(LeafSystem):
         self._n_delay = int(round(config.dead_time_s / dt))
         self._alpha = 1.0 - math.exp(-dt / config.lag_time_constant_s)
         self._beta = 1.0 - math.exp(-dt / config.steer_time_constant_s)
-        self._accel_limits = (-min(config.max_decel_mps2, mu * GRAVITY),
-                              min(config.max_accel_mps2, mu * GRAVITY))
+        self._accel_limits = (-min(config.max_decel_mps2, mu * GRAVITY), min(config.max_accel_mps2, mu * GRAVITY))
         self._max_steer = math.radians(config.max_steer_deg)
         self._cornering = self._mass / (2.0 * config.lateral_slip_time_constant_s)
         g = GRAVITY
@@ -95,10 +99,13 @@ class VehicleForces(LeafSystem):
         self._xd = self.DeclareDiscreteState(self._n_delay + 2)
         self.DeclarePeriodicDiscreteUpdateEvent(dt, 0.0, self._update)
         self.DeclareForcedDiscreteUpdateEvent(self._update)
-        self.DeclareVectorOutputPort("generalized_force", 3, self._calc_force,
-                                     prerequisites_of_calc={self.xd_ticket(), self.input_port_ticket(self._state.get_index())})
-        self.DeclareVectorOutputPort("actuator", 2, self._calc_actuator,
-                                     prerequisites_of_calc={self.xd_ticket()})
+        self.DeclareVectorOutputPort(
+            "generalized_force",
+            3,
+            self._calc_force,
+            prerequisites_of_calc={self.xd_ticket(), self.input_port_ticket(self._state.get_index())},
+        )
+        self.DeclareVectorOutputPort("actuator", 2, self._calc_actuator, prerequisites_of_calc={self.xd_ticket()})
 
     @property
     def config(self) -> VehicleDynamicsConfig:
@@ -124,7 +131,7 @@ class VehicleForces(LeafSystem):
         out = x.copy()
         if n > 0:
             delayed = x[0]
-            out[:n - 1] = x[1:n]
+            out[: n - 1] = x[1:n]
             out[n - 1] = target
         else:
             delayed = target
@@ -142,15 +149,15 @@ class VehicleForces(LeafSystem):
         accel, steer = x[-2], x[-1]
         _, _, yaw, vx, vy, wz = self._state.Eval(context)
         c, s = math.cos(yaw), math.sin(yaw)
-        u = c * vx + s * vy          # forward speed
-        v_lat = -s * vx + c * vy     # lateral speed of the body origin
+        u = c * vx + s * vy  # forward speed
+        v_lat = -s * vx + c * vy  # lateral speed of the body origin
         m = self._mass
         if accel >= 0.0:
             f_long = m * accel
         else:
             f_long = m * accel * min(max(u / self._BRAKE_HOLD_SPEED, -1.0), 1.0)
         cd, sd = math.cos(steer), math.sin(steer)
-        v_front = -u * sd + (v_lat + self._l_f * wz) * cd   # lateral slip of the front wheel
+        v_front = -u * sd + (v_lat + self._l_f * wz) * cd  # lateral slip of the front wheel
         v_rear = v_lat - self._l_r * wz
         lim_f, lim_r = self._axle_force_limit
         f_front = min(max(-self._cornering * v_front, -lim_f), lim_f)

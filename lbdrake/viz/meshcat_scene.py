@@ -5,14 +5,13 @@ from __future__ import annotations
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.geometry import Box, Meshcat, Rgba
-from pydrake.perception import BaseField, Fields, PointCloud
 from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.perception import BaseField, Fields, PointCloud
 from pydrake.systems.framework import LeafSystem
 
 from lbdrake.control.collision_aware_controller import ControllerStatus, Mode
 from lbdrake.faults.timeline import active
-from lbdrake.messages import ObstacleList
-from lbdrake.messages import LidarScan, colour_points
+from lbdrake.messages import LidarScan, ObstacleList, colour_points
 
 _SOURCE_COLOURS = {"lidar": Rgba(1.0, 0.1, 0.1, 0.45), "camera": Rgba(0.1, 0.8, 1.0, 0.45)}
 _SLOTS = 8
@@ -57,12 +56,18 @@ class PerceptionVisualizer(LeafSystem):
                 o = moving[k]
                 X = RigidTransform(RotationMatrix.MakeZRotation(o.yaw), [o.p_W[0], o.p_W[1], 0.35])
                 self._meshcat.SetTransform(path, X, time_in_recording=t)
-                self._meshcat.SetProperty(path, "scale", [2 * o.half_extents[0] + 0.05,
-                                                          2 * o.half_extents[1] + 0.05, 0.7],
-                                          time_in_recording=t)
-                self._meshcat.SetProperty(path, "color",
-                                          list(_SOURCE_COLOURS.get(o.source, _SOURCE_COLOURS["lidar"]).rgba),
-                                          time_in_recording=t)
+                self._meshcat.SetProperty(
+                    path,
+                    "scale",
+                    [2 * o.half_extents[0] + 0.05, 2 * o.half_extents[1] + 0.05, 0.7],
+                    time_in_recording=t,
+                )
+                self._meshcat.SetProperty(
+                    path,
+                    "color",
+                    list(_SOURCE_COLOURS.get(o.source, _SOURCE_COLOURS["lidar"]).rgba),
+                    time_in_recording=t,
+                )
             self._meshcat.SetProperty(path, "visible", k < len(moving), time_in_recording=t)
 
 
@@ -71,8 +76,16 @@ class LidarCloudRecorder(LeafSystem):
     it was cast from), and records it into the replay: every ``every``-th scan becomes its own
     cloud object, visible from its scan's end until the next recorded one."""
 
-    def __init__(self, meshcat: Meshcat, sensor: str, period_s: float, every: int = 2,
-                 voxel_m: float = 0.1, colour_by: str = "intensity", point_size: float = 0.04):
+    def __init__(
+        self,
+        meshcat: Meshcat,
+        sensor: str,
+        period_s: float,
+        every: int = 2,
+        voxel_m: float = 0.1,
+        colour_by: str = "intensity",
+        point_size: float = 0.04,
+    ):
         super().__init__()
         self.set_name(f"{sensor}_cloud_recorder")
         self._meshcat = meshcat
@@ -87,7 +100,7 @@ class LidarCloudRecorder(LeafSystem):
 
     def _publish(self, context):
         scan = self._scan.Eval(context)
-        seen = self._seen      # publish-side bookkeeping only; outputs never depend on it
+        seen = self._seen  # publish-side bookkeeping only; outputs never depend on it
         if len(scan) == 0 or scan.stamp == seen["last_stamp"]:
             return
         seen["last_stamp"] = scan.stamp
@@ -140,8 +153,9 @@ def draw_junction(meshcat: Meshcat, approaches, camera=None) -> None:
         for k, c in enumerate(corners):
             starts += [p_W, c]
             ends += [c, corners[(k + 1) % 4]]
-        meshcat.SetLineSegments("/infrastructure/camera_frustum", np.array(starts).T, np.array(ends).T,
-                                1.5, Rgba(0.1, 0.8, 1.0, 0.8))
+        meshcat.SetLineSegments(
+            "/infrastructure/camera_frustum", np.array(starts).T, np.array(ends).T, 1.5, Rgba(0.1, 0.8, 1.0, 0.8)
+        )
 
 
 class ControllerVisualizer(LeafSystem):
@@ -150,8 +164,7 @@ class ControllerVisualizer(LeafSystem):
     horizon (a bar from where it is to where it will be), and, under caution, the phantom agent
     at the edge of what the rover sees of each hidden approach."""
 
-    def __init__(self, meshcat: Meshcat, period_s: float, horizon_s: float, approaches=(),
-                 prefix: str = "/controller"):
+    def __init__(self, meshcat: Meshcat, period_s: float, horizon_s: float, approaches=(), prefix: str = "/controller"):
         super().__init__()
         self.set_name("controller_visualizer")
         self._meshcat = meshcat
@@ -179,8 +192,7 @@ class ControllerVisualizer(LeafSystem):
         mode = Mode(int(status.mode))
         m.SetTransform(f"{self._prefix}/mode", RigidTransform([x[0], x[1], 0.9]), time_in_recording=t)
         m.SetProperty(f"{self._prefix}/mode", "color", list(_MODE_COLOURS[mode].rgba), time_in_recording=t)
-        moving = [o for o in self._obstacles.Eval(context)
-                  if not o.static and np.hypot(*o.v_W) > 0.1][:_SLOTS]
+        moving = [o for o in self._obstacles.Eval(context) if not o.static and np.hypot(*o.v_W) > 0.1][:_SLOTS]
         for k in range(_SLOTS):
             path = f"{self._prefix}/prediction/{k}"
             if k < len(moving):
@@ -201,16 +213,26 @@ class ControllerVisualizer(LeafSystem):
                 u = (lane[-1] - lane[0]) / np.linalg.norm(lane[-1] - lane[0])
                 p = lane[0] + u * min(float(s_seen), float(np.linalg.norm(lane[-1] - lane[0])))
                 path = f"{self._prefix}/phantom/{a.name}"
-                m.SetTransform(path, RigidTransform(RotationMatrix.MakeZRotation(float(np.arctan2(u[1], u[0]))),
-                                                    [p[0], p[1], a.height_m / 2]), time_in_recording=t)
+                m.SetTransform(
+                    path,
+                    RigidTransform(
+                        RotationMatrix.MakeZRotation(float(np.arctan2(u[1], u[0]))), [p[0], p[1], a.height_m / 2]
+                    ),
+                    time_in_recording=t,
+                )
                 m.SetProperty(path, "visible", True, time_in_recording=t)
 
 
 # One colour per fault target, for the fault markers.
-_FAULT_COLOURS = {"lidar": Rgba(1.0, 0.15, 0.15, 0.9), "stereo": Rgba(1.0, 0.55, 0.0, 0.9),
-                  "pole_camera": Rgba(0.1, 0.6, 1.0, 0.9), "v2i": Rgba(0.2, 0.3, 1.0, 0.9),
-                  "imu": Rgba(0.8, 0.2, 0.9, 0.9), "gnss": Rgba(0.3, 0.8, 0.3, 0.9),
-                  "scan_matcher": Rgba(0.9, 0.9, 0.1, 0.9)}
+_FAULT_COLOURS = {
+    "lidar": Rgba(1.0, 0.15, 0.15, 0.9),
+    "stereo": Rgba(1.0, 0.55, 0.0, 0.9),
+    "pole_camera": Rgba(0.1, 0.6, 1.0, 0.9),
+    "v2i": Rgba(0.2, 0.3, 1.0, 0.9),
+    "imu": Rgba(0.8, 0.2, 0.9, 0.9),
+    "gnss": Rgba(0.3, 0.8, 0.3, 0.9),
+    "scan_matcher": Rgba(0.9, 0.9, 0.1, 0.9),
+}
 # Markers of the rover's own producers stack above its mode lamp (at 0.9 m), one per fault.
 _FAULT_BASE_Z_M, _FAULT_STEP_Z_M = 1.1, 0.18
 

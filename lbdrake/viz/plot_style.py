@@ -23,7 +23,9 @@ STYLE = {
 def pyplot():
     """matplotlib.pyplot on the Agg backend (files only, no display needed) with STYLE."""
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
     plt.rcParams.update(STYLE)
     return plt

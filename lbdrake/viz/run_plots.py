@@ -34,8 +34,12 @@ def run_events(outcome: Outcome, series: dict) -> list[tuple[float, str]]:
         for field, channel in _CHANNELS:
             if a.get(field) is not None:
                 events.append((a[field], f"{a['name']} first reported ({channel})"))
-    for t, label in ((outcome.slow_onset_s, "slow onset"), (outcome.brake_onset_s, "brake onset"),
-                     (_stop_time(outcome, series), "stop"), (outcome.junction_clear_s, "junction cleared")):
+    for t, label in (
+        (outcome.slow_onset_s, "slow onset"),
+        (outcome.brake_onset_s, "brake onset"),
+        (_stop_time(outcome, series), "stop"),
+        (outcome.junction_clear_s, "junction cleared"),
+    ):
         if t is not None:
             events.append((t, label))
     if outcome.collision:
@@ -66,8 +70,11 @@ def write_run_plots(built, outcome: Outcome, series: dict, path: Path) -> list[t
         panel(ax, built, log)
     events = run_events(outcome, series)
     _mark(fig, axes, events)
-    axes[0].set_title(f"{outcome.scenario}: policy {outcome.policy}, perception {outcome.perception_source}, "
-                      f"seed {outcome.seed} — {_verdict(outcome)}", pad=16)
+    axes[0].set_title(
+        f"{outcome.scenario}: policy {outcome.policy}, perception {outcome.perception_source}, "
+        f"seed {outcome.seed} — {_verdict(outcome)}",
+        pad=16,
+    )
     axes[-1].set_xlabel("simulated time (s)")
     axes[-1].set_xlim(0.0, max(outcome.sim_time_s, 1e-3))
     fig.savefig(path)
@@ -86,8 +93,9 @@ def _speed(ax, built, log: RunLog) -> None:
         ax.plot(te, np.hypot(xe[3], xe[4]), "--", label="rover (EKF)")
     cruise = built.scenario.ego.cruise_speed_mps
     target = {Mode.CRUISE: cruise, Mode.SLOW: cruise * built.scenario.controller.slow_speed_fraction, Mode.STOP: 0.0}
-    ax.step(log.ts, [target[Mode(int(m))] for m in log.status.mode], where="post", color="0.5",
-            label="mode's speed target")
+    ax.step(
+        log.ts, [target[Mode(int(m))] for m in log.status.mode], where="post", color="0.5", label="mode's speed target"
+    )
     ax.set_ylabel("speed (m/s)")
     ax.legend(loc="upper right")
 
@@ -143,6 +151,7 @@ def _v2i_age(ax, built, log: RunLog) -> None:
 
 def _localization_error(ax, built, log: RunLog) -> None:
     from lbdrake.estimation.accuracy import errors
+
     t, _, _, e = errors(log.series)
     ax.plot(t, 100.0 * np.hypot(e[:, 0], e[:, 1]), color="C4", label="horizontal")
     ax.set_ylabel("EKF error (cm)")
@@ -155,10 +164,28 @@ def _mark(fig, axes, events: list[tuple[float, str]]) -> None:
     for k, (t, _) in enumerate(events, 1):
         for ax in axes:
             ax.axvline(t, color="C7", lw=0.8, ls="--")
-        axes[0].annotate(str(k), (t, 1.0), xycoords=("data", "axes fraction"), xytext=(0, 2 + 8 * (k % 2)),
-                         textcoords="offset points", fontsize=7, ha="center", va="bottom", color="0.3")
+        axes[0].annotate(
+            str(k),
+            (t, 1.0),
+            xycoords=("data", "axes fraction"),
+            xytext=(0, 2 + 8 * (k % 2)),
+            textcoords="offset points",
+            fontsize=7,
+            ha="center",
+            va="bottom",
+            color="0.3",
+        )
     lines = [f"{k}  {t:5.2f} s  {label}" for k, (t, label) in enumerate(events, 1)]
     half = (len(lines) + 1) // 2
     for column, chunk in enumerate((lines[:half], lines[half:])):
-        axes[-1].annotate("\n".join(chunk), (0.5 * column, 0.0), xycoords="axes fraction", xytext=(0, -32),
-                          textcoords="offset points", va="top", ha="left", fontsize=8, family="monospace")
+        axes[-1].annotate(
+            "\n".join(chunk),
+            (0.5 * column, 0.0),
+            xycoords="axes fraction",
+            xytext=(0, -32),
+            textcoords="offset points",
+            va="top",
+            ha="left",
+            fontsize=8,
+            family="monospace",
+        )

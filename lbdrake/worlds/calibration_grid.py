@@ -51,10 +51,24 @@ def grid_link(grid: CalibrationGrid) -> Link:
     z = GRID_LINE_THICKNESS_M / 2
     geoms = []
     for i in range(grid.points):
-        geoms.append(Geometry("visual", f"grid_line_x_{i}", ("box", GRID_LINE_WIDTH_M, grid.size_m, GRID_LINE_THICKNESS_M),
-                              (ox + step * i, oy + grid.size_m / 2, z), colour=GRID_COLOUR))
-        geoms.append(Geometry("visual", f"grid_line_y_{i}", ("box", grid.size_m, GRID_LINE_WIDTH_M, GRID_LINE_THICKNESS_M),
-                              (ox + grid.size_m / 2, oy + step * i, z), colour=GRID_COLOUR))
+        geoms.append(
+            Geometry(
+                "visual",
+                f"grid_line_x_{i}",
+                ("box", GRID_LINE_WIDTH_M, grid.size_m, GRID_LINE_THICKNESS_M),
+                (ox + step * i, oy + grid.size_m / 2, z),
+                colour=GRID_COLOUR,
+            )
+        )
+        geoms.append(
+            Geometry(
+                "visual",
+                f"grid_line_y_{i}",
+                ("box", grid.size_m, GRID_LINE_WIDTH_M, GRID_LINE_THICKNESS_M),
+                (ox + grid.size_m / 2, oy + step * i, z),
+                colour=GRID_COLOUR,
+            )
+        )
     return Link(GRID_LINK, (0.0, 0.0, 0.0), tuple(geoms), has_pose=False)
 
 
@@ -86,7 +100,9 @@ def read_calibration_grid(sdf: str | Path) -> CalibrationGrid | None:
     if len(xs) < 2 or len(xs) != len(ys):
         raise ScenarioError(f"{where}: calibration_grid has {len(xs)} x lines and {len(ys)} y lines")
     size = xs[-1] - xs[0]
-    even = np.allclose(np.diff(xs), size / (len(xs) - 1), atol=1e-9) and np.allclose(np.diff(ys), size / (len(ys) - 1), atol=1e-9)
+    even = np.allclose(np.diff(xs), size / (len(xs) - 1), atol=1e-9) and np.allclose(
+        np.diff(ys), size / (len(ys) - 1), atol=1e-9
+    )
     if not (even and math.isclose(ys[-1] - ys[0], size, abs_tol=1e-9)):
         raise ScenarioError(f"{where}: calibration_grid's lines are not a square grid of even spacing")
     return CalibrationGrid(origin=(xs[0], ys[0]), size_m=size, points=len(xs))

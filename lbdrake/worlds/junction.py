@@ -45,8 +45,17 @@ from pathlib import Path
 
 from lbdrake.errors import ScenarioError
 from lbdrake.worlds.calibration_grid import CalibrationGrid, grid_link
-from lbdrake.worlds.sdf_links import (CAR_COLOUR, POLE_COLOUR, Geometry, Link, box_link, cylinder_link,
-                                      ground_links, model_sdf, GROUND_TILE_M)
+from lbdrake.worlds.sdf_links import (
+    CAR_COLOUR,
+    GROUND_TILE_M,
+    POLE_COLOUR,
+    Geometry,
+    Link,
+    box_link,
+    cylinder_link,
+    ground_links,
+    model_sdf,
+)
 
 # Part of the cache key: bump it whenever the generated text changes for the same config.
 GENERATOR_VERSION = "junction-1"
@@ -54,16 +63,18 @@ GENERATOR_VERSION = "junction-1"
 GENERATED_WORLD = "junction"
 KINDS = ("L", "T", "X")
 SIDES = ("left", "right")
-CORNERS = {"L": ("inside", "outside"), "T": ("inside", "outside"),
-           "X": ("inside", "outside", "far_inside", "far_outside")}
+CORNERS = {
+    "L": ("inside", "outside"),
+    "T": ("inside", "outside"),
+    "X": ("inside", "outside", "far_inside", "far_outside"),
+}
 ARMS = {"L": ("hidden",), "T": ("hidden", "opposite"), "X": ("hidden", "opposite")}
 APPROACH_NAMES = {"hidden": "cross_road", "opposite": "cross_road_opposite"}
 POLE_RADIUS_M = 0.05
 # The rover's default path ends this short of the far wall (or of the X's road end).
 PATH_END_CLEARANCE_M = 0.5
 # models/parked_car.sdf's two boxes: (name, centre in the body frame, size).
-PARKED_CAR_BOXES = (("lower_body", (0.0, 0.0, 0.5), (4.4, 1.8, 0.8)),
-                    ("cabin", (-0.2, 0.0, 1.175), (2.4, 1.6, 0.55)))
+PARKED_CAR_BOXES = (("lower_body", (0.0, 0.0, 0.5), (4.4, 1.8, 0.8)), ("cabin", (-0.2, 0.0, 1.175), (2.4, 1.6, 0.55)))
 
 
 # (No ``from __future__ import annotations`` in this module: Drake's YAML loader reads the field
@@ -72,8 +83,8 @@ PARKED_CAR_BOXES = (("lower_body", (0.0, 0.0, 0.5), (4.4, 1.8, 0.8)),
 class JunctionConfig:
     """A blind-corner junction (frame and names: the module's docstring). Defaults: seed 003."""
 
-    kind: str = "T"                       # L, T or X
-    hidden_side: str = "left"             # the hidden arm is on the rover's left (+y) or right (-y)
+    kind: str = "T"  # L, T or X
+    hidden_side: str = "left"  # the hidden arm is on the rover's left (+y) or right (-y)
     rover_road_width_m: float = 6.0
     cross_road_width_m: float = 6.0
     # From the rover's path to its road's inside edge, the face of the inside-corner wall.
@@ -81,22 +92,22 @@ class JunctionConfig:
     occluded_corners: list[str] = dc.field(default_factory=lambda: ["inside", "outside"])
     wall_height_m: float = 2.0
     wall_thickness_m: float = 0.3
-    approach_length_m: float = 15.0       # the rover road's walls start at x = -approach_length_m
-    arm_length_m: float = 15.1            # the cross arms' side walls end at |y| = arm_length_m
-    far_wall: bool = True                 # T and L only
+    approach_length_m: float = 15.0  # the rover road's walls start at x = -approach_length_m
+    arm_length_m: float = 15.1  # the cross arms' side walls end at |y| = arm_length_m
+    far_wall: bool = True  # T and L only
     far_wall_half_length_m: float = 15.0
-    lane_offset_m: float = 1.75           # the agents' lane, from the blind-corner line
-    lane_length_m: float = 12.0           # approaches and agent paths reach |y| = lane_length_m
+    lane_offset_m: float = 1.75  # the agents' lane, from the blind-corner line
+    lane_length_m: float = 12.0  # approaches and agent paths reach |y| = lane_length_m
     approach_arms: list[str] = dc.field(default_factory=lambda: ["hidden"])
-    approach_height_m: float = 0.15       # the phantom agent of the occlusion monitor (RC car)
-    parked_cars: list[list[float]] = dc.field(default_factory=list)   # [x, y, yaw_deg] each
-    camera_height_m: float = 2.5          # the pole's height, and the camera's
+    approach_height_m: float = 0.15  # the phantom agent of the occlusion monitor (RC car)
+    parked_cars: list[list[float]] = dc.field(default_factory=list)  # [x, y, yaw_deg] each
+    camera_height_m: float = 2.5  # the pole's height, and the camera's
     # The pole from the junction's outer corner (cross_road_width_m, setback_m - rover_road_width_m).
     camera_pole_offset_m: list[float] = dc.field(default_factory=lambda: [-0.4, 0.45])
     camera_bracket_m: list[float] = dc.field(default_factory=lambda: [-0.15, 0.15])  # camera from pole axis
     # Where the camera looks (on the ground), from the inside corner's vertex (0, setback_m).
     camera_look_at_offset_m: list[float] = dc.field(default_factory=lambda: [0.8, 1.25])
-    grid_origin_m: list[float] = dc.field(default_factory=lambda: [0.0, -1.5])   # smallest x, y
+    grid_origin_m: list[float] = dc.field(default_factory=lambda: [0.0, -1.5])  # smallest x, y
     grid_size_m: float = 3.0
     grid_points: int = 7
 
@@ -113,7 +124,7 @@ class Approach:
     """A hidden approach: the fields of perception's ApproachConfig (``ApproachConfig(**asdict(a))``)."""
 
     name: str
-    lane: list[list[float]]               # from the conflict point on the rover's path outwards
+    lane: list[list[float]]  # from the conflict point on the rover's path outwards
     height_m: float
 
 
@@ -130,17 +141,21 @@ class GeneratedJunction:
     config: JunctionConfig
     sdf: str
     rover_path: list[list[float]]
-    approaches: list[Approach]            # the arms listed in config.approach_arms
-    agent_paths: dict[str, list[list[float]]]   # every cross arm: "hidden", "opposite"
+    approaches: list[Approach]  # the arms listed in config.approach_arms
+    agent_paths: dict[str, list[list[float]]]  # every cross arm: "hidden", "opposite"
     camera: CameraPose
     grid: CalibrationGrid
     links: list[Link]
 
     def pole_camera_fields(self) -> dict:
         """PoleCameraConfig fields: dc.replace(camera_config, **pole_camera_fields())."""
-        return {"position": list(self.camera.position), "look_at": list(self.camera.look_at),
-                "grid_origin": list(self.grid.origin), "grid_size_m": self.grid.size_m,
-                "grid_points": self.grid.points}
+        return {
+            "position": list(self.camera.position),
+            "look_at": list(self.camera.look_at),
+            "grid_origin": list(self.grid.origin),
+            "grid_size_m": self.grid.size_m,
+            "grid_points": self.grid.points,
+        }
 
 
 # --------------------------------------------------------------------------------------------
@@ -156,8 +171,10 @@ def _check_choices(c: JunctionConfig, prefix: str) -> None:
         _fail(prefix, "kind", f"unknown junction kind {c.kind!r}; one of {', '.join(KINDS)}")
     if c.hidden_side not in SIDES:
         _fail(prefix, "hidden_side", f"unknown side {c.hidden_side!r}; one of {', '.join(SIDES)}")
-    for field, allowed, what in (("occluded_corners", CORNERS[c.kind], "corner"),
-                                 ("approach_arms", ARMS[c.kind], "arm")):
+    for field, allowed, what in (
+        ("occluded_corners", CORNERS[c.kind], "corner"),
+        ("approach_arms", ARMS[c.kind], "arm"),
+    ):
         names = getattr(c, field)
         for n in names:
             if n not in allowed:
@@ -176,15 +193,37 @@ def _finite_positive(c: JunctionConfig, prefix: str, fields) -> None:
 
 
 def _check_sizes(c: JunctionConfig, prefix: str) -> None:
-    _finite_positive(c, prefix, ("rover_road_width_m", "cross_road_width_m", "wall_height_m", "wall_thickness_m",
-                                 "approach_length_m", "arm_length_m", "far_wall_half_length_m", "lane_length_m",
-                                 "approach_height_m", "camera_height_m", "grid_size_m"))
+    _finite_positive(
+        c,
+        prefix,
+        (
+            "rover_road_width_m",
+            "cross_road_width_m",
+            "wall_height_m",
+            "wall_thickness_m",
+            "approach_length_m",
+            "arm_length_m",
+            "far_wall_half_length_m",
+            "lane_length_m",
+            "approach_height_m",
+            "camera_height_m",
+            "grid_size_m",
+        ),
+    )
     if not 0 < c.setback_m < c.rover_road_width_m:
-        _fail(prefix, "setback_m", f"the rover's path must lie inside its road: 0 < setback_m < "
-                                   f"rover_road_width_m ({c.rover_road_width_m}), got {c.setback_m!r}")
+        _fail(
+            prefix,
+            "setback_m",
+            f"the rover's path must lie inside its road: 0 < setback_m < "
+            f"rover_road_width_m ({c.rover_road_width_m}), got {c.setback_m!r}",
+        )
     if not 0 < c.lane_offset_m < c.cross_road_width_m:
-        _fail(prefix, "lane_offset_m", f"the lane must lie inside the cross road: 0 < lane_offset_m < "
-                                       f"cross_road_width_m ({c.cross_road_width_m}), got {c.lane_offset_m!r}")
+        _fail(
+            prefix,
+            "lane_offset_m",
+            f"the lane must lie inside the cross road: 0 < lane_offset_m < "
+            f"cross_road_width_m ({c.cross_road_width_m}), got {c.lane_offset_m!r}",
+        )
     if isinstance(c.grid_points, bool) or not isinstance(c.grid_points, int) or c.grid_points < 3:
         _fail(prefix, "grid_points", f"at least 3 per side for a homography, got {c.grid_points!r}")
 
@@ -197,17 +236,32 @@ def _reach(c: JunctionConfig) -> float:
 def _check_lengths(c: JunctionConfig, prefix: str) -> None:
     reach = _reach(c)
     if c.arm_length_m <= reach + c.wall_thickness_m:
-        _fail(prefix, "arm_length_m", f"the cross arms must reach beyond the junction and its walls "
-                                      f"(> {reach + c.wall_thickness_m:g} m), got {c.arm_length_m}")
+        _fail(
+            prefix,
+            "arm_length_m",
+            f"the cross arms must reach beyond the junction and its walls "
+            f"(> {reach + c.wall_thickness_m:g} m), got {c.arm_length_m}",
+        )
     if not reach < c.lane_length_m <= c.arm_length_m:
-        _fail(prefix, "lane_length_m", f"the lanes must leave the junction and stay in the arms: "
-                                       f"{reach:g} < lane_length_m <= arm_length_m ({c.arm_length_m}), got {c.lane_length_m}")
+        _fail(
+            prefix,
+            "lane_length_m",
+            f"the lanes must leave the junction and stay in the arms: "
+            f"{reach:g} < lane_length_m <= arm_length_m ({c.arm_length_m}), got {c.lane_length_m}",
+        )
     if c.kind == "L" and c.lane_length_m > c.approach_length_m:
-        _fail(prefix, "lane_length_m", f"an L's agent path turns into the rover's road: at most "
-                                       f"approach_length_m ({c.approach_length_m}), got {c.lane_length_m}")
+        _fail(
+            prefix,
+            "lane_length_m",
+            f"an L's agent path turns into the rover's road: at most "
+            f"approach_length_m ({c.approach_length_m}), got {c.lane_length_m}",
+        )
     if c.far_wall and c.far_wall_half_length_m < reach:
-        _fail(prefix, "far_wall_half_length_m", f"the far wall must close the junction (>= {reach:g} m), "
-                                                f"got {c.far_wall_half_length_m}")
+        _fail(
+            prefix,
+            "far_wall_half_length_m",
+            f"the far wall must close the junction (>= {reach:g} m), got {c.far_wall_half_length_m}",
+        )
 
 
 def _check_xy(prefix: str, field: str, v, n: int = 2) -> None:
@@ -223,8 +277,12 @@ def _check_placements(c: JunctionConfig, prefix: str) -> None:
     ox, oy = c.grid_origin_m
     y_low = c.setback_m - c.rover_road_width_m if c.kind == "L" else -c.arm_length_m
     if ox < 0 or ox + c.grid_size_m > c.cross_road_width_m or oy < y_low or oy + c.grid_size_m > c.arm_length_m:
-        _fail(prefix, "grid_origin_m", f"the {c.grid_size_m} m grid at {c.grid_origin_m} leaves the cross road "
-                                       f"(x in [0, {c.cross_road_width_m}], y in [{y_low:g}, {c.arm_length_m}])")
+        _fail(
+            prefix,
+            "grid_origin_m",
+            f"the {c.grid_size_m} m grid at {c.grid_origin_m} leaves the cross road "
+            f"(x in [0, {c.cross_road_width_m}], y in [{y_low:g}, {c.arm_length_m}])",
+        )
 
 
 # --------------------------------------------------------------------------------------------
@@ -286,16 +344,19 @@ def _r(v: float) -> float:
 
 
 def _pole_xy(c: JunctionConfig) -> tuple[float, float]:
-    return (_r(c.cross_road_width_m + c.camera_pole_offset_m[0]),
-            _r(c.setback_m - c.rover_road_width_m + c.camera_pole_offset_m[1]))
+    return (
+        _r(c.cross_road_width_m + c.camera_pole_offset_m[0]),
+        _r(c.setback_m - c.rover_road_width_m + c.camera_pole_offset_m[1]),
+    )
 
 
 def _camera(c: JunctionConfig) -> CameraPose:
     px, py = _pole_xy(c)
     bx, by = c.camera_bracket_m
     lx, ly = c.camera_look_at_offset_m
-    return CameraPose(position=[_r(px + bx), _r(py + by), float(c.camera_height_m)],
-                      look_at=[float(lx), _r(c.setback_m + ly), 0.0])
+    return CameraPose(
+        position=[_r(px + bx), _r(py + by), float(c.camera_height_m)], look_at=[float(lx), _r(c.setback_m + ly), 0.0]
+    )
 
 
 def _agent_paths(c: JunctionConfig) -> dict[str, list[list[float]]]:
@@ -308,8 +369,14 @@ def _agent_paths(c: JunctionConfig) -> dict[str, list[list[float]]]:
 
 def _approaches(c: JunctionConfig) -> list[Approach]:
     sign = {"hidden": 1.0, "opposite": -1.0}
-    return [Approach(APPROACH_NAMES[arm], [[c.lane_offset_m, 0.0], [c.lane_offset_m, sign[arm] * c.lane_length_m]],
-                     float(c.approach_height_m)) for arm in c.approach_arms]
+    return [
+        Approach(
+            APPROACH_NAMES[arm],
+            [[c.lane_offset_m, 0.0], [c.lane_offset_m, sign[arm] * c.lane_length_m]],
+            float(c.approach_height_m),
+        )
+        for arm in c.approach_arms
+    ]
 
 
 def _rover_path(c: JunctionConfig) -> list[list[float]]:
@@ -331,11 +398,13 @@ def _mirror(points: list[list[float]]) -> list[list[float]]:
 
 
 def _comment(c: JunctionConfig) -> str:
-    return (f"Generated by lbdrake.worlds.junction ({GENERATOR_VERSION}); do not edit.\n"
-            f"     {c.kind} junction, hidden arm {c.hidden_side}; rover road {float(c.rover_road_width_m)} m wide, cross road "
-            f"{float(c.cross_road_width_m)} m; inside wall face {float(c.setback_m)} m from the rover's path.\n"
-            "     World frame: origin where the rover's path (y = 0, driving +x) meets the blind-corner line\n"
-            "     x = 0 (the cross road's near edge); z up.")
+    return (
+        f"Generated by lbdrake.worlds.junction ({GENERATOR_VERSION}); do not edit.\n"
+        f"     {c.kind} junction, hidden arm {c.hidden_side}; rover road {float(c.rover_road_width_m)} m wide, cross road "
+        f"{float(c.cross_road_width_m)} m; inside wall face {float(c.setback_m)} m from the rover's path.\n"
+        "     World frame: origin where the rover's path (y = 0, driving +x) meets the blind-corner line\n"
+        "     x = 0 (the cross road's near edge); z up."
+    )
 
 
 def generate(config: JunctionConfig) -> GeneratedJunction:
@@ -344,7 +413,9 @@ def generate(config: JunctionConfig) -> GeneratedJunction:
     c = config
     links = _near_corner_walls(c) + _far_side_walls(c) + [_parked_car(k, p) for k, p in enumerate(c.parked_cars)]
     px, py = _pole_xy(c)
-    links.append(cylinder_link("camera_pole", (px, py, c.camera_height_m / 2), POLE_RADIUS_M, c.camera_height_m, POLE_COLOUR))
+    links.append(
+        cylinder_link("camera_pole", (px, py, c.camera_height_m / 2), POLE_RADIUS_M, c.camera_height_m, POLE_COLOUR)
+    )
     grid = CalibrationGrid((float(c.grid_origin_m[0]), float(c.grid_origin_m[1])), float(c.grid_size_m), c.grid_points)
     links.append(grid_link(grid))
     links = ground_links(_ground_half_extent(c, links)) + links
@@ -356,8 +427,16 @@ def generate(config: JunctionConfig) -> GeneratedJunction:
         rover_path = _mirror(rover_path)
         approaches = [dc.replace(a, lane=_mirror(a.lane)) for a in approaches]
         agent_paths = {arm: _mirror(p) for arm, p in agent_paths.items()}
-    return GeneratedJunction(config=c, sdf=model_sdf("junction", _comment(c), links), rover_path=rover_path,
-                             approaches=approaches, agent_paths=agent_paths, camera=camera, grid=grid, links=links)
+    return GeneratedJunction(
+        config=c,
+        sdf=model_sdf("junction", _comment(c), links),
+        rover_path=rover_path,
+        approaches=approaches,
+        agent_paths=agent_paths,
+        camera=camera,
+        grid=grid,
+        links=links,
+    )
 
 
 def sight_line_reach_m(config: JunctionConfig, sensor_xy, lane_x: float) -> float:
@@ -396,8 +475,10 @@ def world_file(config: JunctionConfig) -> Path:
                 return path
         except (OSError, UnicodeDecodeError):
             pass
-        print(f"warning: generated world cache {path}: its text is not what the generator writes; rewriting it",
-              file=sys.stderr)
+        print(
+            f"warning: generated world cache {path}: its text is not what the generator writes; rewriting it",
+            file=sys.stderr,
+        )
     path.parent.mkdir(parents=True, exist_ok=True)
     # A name of this process's own: two workers writing the same world must not share it.
     tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp")

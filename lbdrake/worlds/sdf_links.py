@@ -21,12 +21,12 @@ GROUND_TILE_THICKNESS_M = 0.1
 
 @dc.dataclass(frozen=True)
 class Geometry:
-    role: str                       # "collision" or "visual"
+    role: str  # "collision" or "visual"
     name: str
-    shape: tuple                    # ("box", size_x, size_y, size_z) or ("cylinder", radius, length)
-    xyz: tuple = (0.0, 0.0, 0.0)    # offset in the link frame
-    colour: str | None = None       # visual only
-    texture: str | None = None      # visual only: models/textures/<texture>.png
+    shape: tuple  # ("box", size_x, size_y, size_z) or ("cylinder", radius, length)
+    xyz: tuple = (0.0, 0.0, 0.0)  # offset in the link frame
+    colour: str | None = None  # visual only
+    texture: str | None = None  # visual only: models/textures/<texture>.png
 
     def mirrored(self) -> "Geometry":
         x, y, z = self.xyz
@@ -39,12 +39,13 @@ class Link:
     xyz: tuple
     geometries: tuple
     yaw: float = 0.0
-    has_pose: bool = True           # False: no <pose> element (the link sits at the model origin)
+    has_pose: bool = True  # False: no <pose> element (the link sits at the model origin)
 
     def mirrored(self) -> "Link":
         x, y, z = self.xyz
-        return dc.replace(self, xyz=(x, _negate(y), z), yaw=_negate(self.yaw),
-                          geometries=tuple(g.mirrored() for g in self.geometries))
+        return dc.replace(
+            self, xyz=(x, _negate(y), z), yaw=_negate(self.yaw), geometries=tuple(g.mirrored() for g in self.geometries)
+        )
 
     def footprint_corners(self) -> list[tuple[float, float]]:
         """World-frame (x, y) corners of the boxes and of the squares around the cylinders."""
@@ -60,22 +61,33 @@ class Link:
 
 
 def _negate(v: float) -> float:
-    return -v + 0.0                 # + 0.0: a mirrored 0 is written "0.0", not "-0.0"
+    return -v + 0.0  # + 0.0: a mirrored 0 is written "0.0", not "-0.0"
 
 
-def box_link(name: str, centre, size, colour: str = WALL_COLOUR, texture: str | None = "concrete",
-             collision: bool = True, yaw: float = 0.0) -> Link:
+def box_link(
+    name: str,
+    centre,
+    size,
+    colour: str = WALL_COLOUR,
+    texture: str | None = "concrete",
+    collision: bool = True,
+    yaw: float = 0.0,
+) -> Link:
     """A link holding one box (a wall, a ground tile), centred on the link origin."""
     shape = ("box", *map(float, size))
     geoms = ((Geometry("collision", "collision", shape),) if collision else ()) + (
-        Geometry("visual", "visual", shape, colour=colour, texture=texture),)
+        Geometry("visual", "visual", shape, colour=colour, texture=texture),
+    )
     return Link(name, tuple(map(float, centre)), geoms, yaw=yaw)
 
 
 def cylinder_link(name: str, centre, radius: float, length: float, colour: str) -> Link:
     shape = ("cylinder", float(radius), float(length))
-    return Link(name, tuple(map(float, centre)),
-                (Geometry("collision", "collision", shape), Geometry("visual", "visual", shape, colour=colour)))
+    return Link(
+        name,
+        tuple(map(float, centre)),
+        (Geometry("collision", "collision", shape), Geometry("visual", "visual", shape, colour=colour)),
+    )
 
 
 def ground_links(half_extent_m: float) -> list[Link]:
@@ -87,9 +99,16 @@ def ground_links(half_extent_m: float) -> list[Link]:
         for j in range(n):
             x = -half_extent_m + GROUND_TILE_M * (i + 0.5)
             y = -half_extent_m + GROUND_TILE_M * (j + 0.5)
-            links.append(box_link(f"ground_{len(links)}", (x, y, -GROUND_TILE_THICKNESS_M / 2),
-                                  (GROUND_TILE_M, GROUND_TILE_M, GROUND_TILE_THICKNESS_M),
-                                  GROUND_COLOUR, "asphalt", collision=False))
+            links.append(
+                box_link(
+                    f"ground_{len(links)}",
+                    (x, y, -GROUND_TILE_THICKNESS_M / 2),
+                    (GROUND_TILE_M, GROUND_TILE_M, GROUND_TILE_THICKNESS_M),
+                    GROUND_COLOUR,
+                    "asphalt",
+                    collision=False,
+                )
+            )
     return links
 
 
@@ -114,14 +133,14 @@ def _geometry_sdf(g: Geometry) -> str:
 
 
 def link_sdf(link: Link) -> str:
-    pose = (f"<pose>{' '.join(map(_number, link.xyz))} 0 0 {_number(link.yaw)}</pose>"
-            if link.has_pose else "")
-    return (f'    <link name="{link.name}">{pose}\n' + "".join(map(_geometry_sdf, link.geometries))
-            + "    </link>\n")
+    pose = f"<pose>{' '.join(map(_number, link.xyz))} 0 0 {_number(link.yaw)}</pose>" if link.has_pose else ""
+    return f'    <link name="{link.name}">{pose}\n' + "".join(map(_geometry_sdf, link.geometries)) + "    </link>\n"
 
 
 def model_sdf(name: str, comment: str, links: list[Link]) -> str:
     """One static model holding ``links``; ``comment`` goes in an XML comment on top."""
     safe = comment.replace("--", "- -")
-    return (f'<?xml version="1.0"?>\n<!-- {safe} -->\n<sdf version="1.9">\n  <model name="{name}">\n'
-            f"    <static>true</static>\n" + "".join(map(link_sdf, links)) + "  </model>\n</sdf>\n")
+    return (
+        f'<?xml version="1.0"?>\n<!-- {safe} -->\n<sdf version="1.9">\n  <model name="{name}">\n'
+        f"    <static>true</static>\n" + "".join(map(link_sdf, links)) + "  </model>\n</sdf>\n"
+    )

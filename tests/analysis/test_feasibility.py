@@ -10,8 +10,16 @@ import numpy as np
 import pytest
 
 from conftest import SCENARIOS
-from lbdrake.analysis.feasibility import (Latency, case_of, channel_latencies, expect, expect_case,
-                                          first_observation, lidar_channel, stereo_channel)
+from lbdrake.analysis.feasibility import (
+    Latency,
+    case_of,
+    channel_latencies,
+    expect,
+    expect_case,
+    first_observation,
+    lidar_channel,
+    stereo_channel,
+)
 from lbdrake.analysis.model_boxes import BodyExtent, model_boxes, read_boxes
 from lbdrake.analysis.motion import AgentMotion, RoverMotion
 from lbdrake.analysis.visibility import Occluders
@@ -73,9 +81,14 @@ def test_the_lidar_channel_counts_the_rings_of_the_closed_form():
     pandar = lidar_channel(cfg, cut, 3, NO_LATENCY)
     rover, open_road = _rover_with_body_at(0.0), Occluders.of([])
     for d, hand in ((4.55, 3), (4.70, 2), (5.17, 3), (5.30, 2)):
-        on_it = [e for e in cfg.resolved().elevations_deg if e < 0
-                 and (h - car.top_m) / math.tan(math.radians(-e)) - 2 * car.half_width_m <= d
-                 <= (h - cut) / math.tan(math.radians(-e))]
+        on_it = [
+            e
+            for e in cfg.resolved().elevations_deg
+            if e < 0
+            and (h - car.top_m) / math.tan(math.radians(-e)) - 2 * car.half_width_m
+            <= d
+            <= (h - cut) / math.tan(math.radians(-e))
+        ]
         assert len(on_it) == hand
         crossing = _standing("package://lbdrake/rc_car.sdf", d + car.half_width_m, 0.0, -math.pi / 2)
         view = pandar.view(rover, crossing, open_road, [0.0])
@@ -87,9 +100,13 @@ def test_the_stereo_camera_sees_within_its_frustum_and_depth():
     stereo = stereo_channel(cfg, 0.1, NO_LATENCY)
     rover, open_road = _rover_with_body_at(0.0), Occluders.of([])
     cam_x = cfg.mount.xyz[0]
-    inside = cfg.hfov_deg / 2 - 10.0            # bearings from the camera, inside and outside
-    for bearing, depth, seen in ((0.0, 5.0, True), (0.0, cfg.max_depth_m + 1.0, False),
-                                 (inside, 4.0, True), (cfg.hfov_deg / 2 + 10.0, 4.0, False)):
+    inside = cfg.hfov_deg / 2 - 10.0  # bearings from the camera, inside and outside
+    for bearing, depth, seen in (
+        (0.0, 5.0, True),
+        (0.0, cfg.max_depth_m + 1.0, False),
+        (inside, 4.0, True),
+        (cfg.hfov_deg / 2 + 10.0, 4.0, False),
+    ):
         b = math.radians(bearing)
         agent = _standing(PEDESTRIAN, cam_x + depth, depth * math.tan(b) + cfg.mount.xyz[1], 0.0)
         assert bool(stereo.view(rover, agent, open_road, [0.0]).observed[0]) == seen, (bearing, depth)
@@ -117,7 +134,7 @@ def test_the_first_sight_of_a_walker_is_where_its_far_corner_crosses_the_sight_l
 def test_channel_latencies_add_up_the_configured_pipeline():
     s = Scenario(perception_source="sensors", policy="connected")
     lat = channel_latencies(s)
-    scan = 1.0 / s.ego.lidars[0].resolved().rotation_rate_hz           # VLP-16: 10 Hz
+    scan = 1.0 / s.ego.lidars[0].resolved().rotation_rate_hz  # VLP-16: 10 Hz
     trk = s.obstacle_detector.tracker
     confirm = (trk.confirm_hits - 1 + trk.velocity_checks) * scan
     control = 1.0 / s.controller.rate_hz
@@ -127,11 +144,16 @@ def test_channel_latencies_add_up_the_configured_pipeline():
     cam = s.infrastructure_camera
     cam_processing = getattr(cam.detector, "processing_latency_s", 0.0)
     assert lat["pole_camera"].total_s == pytest.approx(
-        (1.0 + cam.detector.tracker.confirm_hits - 1) / cam.rate_hz + cam_processing + 1.0 / s.v2i.rate_hz
-        + s.v2i.latency_s + control)
+        (1.0 + cam.detector.tracker.confirm_hits - 1) / cam.rate_hz
+        + cam_processing
+        + 1.0 / s.v2i.rate_hz
+        + s.v2i.latency_s
+        + control
+    )
     # A faster lidar shortens its channel; the V2I latency lengthens only the camera's.
-    faster = dc.replace(s, ego=dc.replace(s.ego, lidars=[LidarConfig(preset="Pandar40")]),
-                        v2i=dc.replace(s.v2i, latency_s=0.3))
+    faster = dc.replace(
+        s, ego=dc.replace(s.ego, lidars=[LidarConfig(preset="Pandar40")]), v2i=dc.replace(s.v2i, latency_s=0.3)
+    )
     lat2 = channel_latencies(faster)
     assert lat2["lidar"].total_s == pytest.approx(lat["lidar"].total_s - 3 * (scan - 1.0 / 20.0))
     assert lat2["pole_camera"].total_s == pytest.approx(lat["pole_camera"].total_s + 0.3 - s.v2i.latency_s)
@@ -140,9 +162,11 @@ def test_channel_latencies_add_up_the_configured_pipeline():
     # then the detector's processing and the tracker's confirmation -- the lidar channel's total.
     assert oracle["lidar"].total_s == pytest.approx(lat["lidar"].total_s)
     assert channel_latencies(dc.replace(faster, perception_source="oracle"))["lidar"].total_s == pytest.approx(
-        lat2["lidar"].total_s)
-    fixed = dc.replace(s, perception_source="oracle",
-                       oracle=dc.replace(s.oracle, onboard_rate_hz=5.0, onboard_latency_s=0.5))
+        lat2["lidar"].total_s
+    )
+    fixed = dc.replace(
+        s, perception_source="oracle", oracle=dc.replace(s.oracle, onboard_rate_hz=5.0, onboard_latency_s=0.5)
+    )
     assert channel_latencies(fixed)["lidar"].total_s == pytest.approx(0.2 + 0.5 + control)
     # The oracle's stereo rule reaches the controller as its lidar rule does.
     assert oracle["stereo"].total_s == pytest.approx(oracle["lidar"].total_s)
@@ -156,10 +180,14 @@ def test_the_policy_and_perception_source_set_the_channels_and_their_rules():
 
     assert names(policy="onboard", perception_source="sensors") == ["lidar", "stereo"]
     assert names(policy="connected_cautious", perception_source="sensors") == ["lidar", "stereo", "pole_camera"]
-    assert names(policy="onboard_cautious", perception_source="oracle") == ["lidar"]   # the lidar rule alone
+    assert names(policy="onboard_cautious", perception_source="oracle") == ["lidar"]  # the lidar rule alone
     assert names(policy="connected", perception_source="oracle") == ["lidar", "pole_camera"]
     with_stereo = dc.replace(Scenario().oracle, model_stereo=True)
-    assert names(policy="connected", perception_source="oracle", oracle=with_stereo) == ["lidar", "stereo", "pole_camera"]
+    assert names(policy="connected", perception_source="oracle", oracle=with_stereo) == [
+        "lidar",
+        "stereo",
+        "pole_camera",
+    ]
     no_stereo = dc.replace(Scenario().ego, stereo=StereoCameraConfig(enabled=False))
     assert names(policy="onboard", perception_source="sensors", ego=no_stereo) == ["lidar"]
     # The detector's ground cut and ring count, or the oracle's own.
@@ -180,12 +208,27 @@ WALKER_SPEED = 1.4
 
 
 def _open_scenario(lane_x: float, walker_front_y: float, stop_margin_m: float | None = None) -> Scenario:
-    ego = EgoConfig(path=[[0.0, 0.0], [20.0, 0.0]], start_s_m=0.0, cruise_speed_mps=ROVER_SPEED,
-                    stereo=StereoCameraConfig(enabled=False))
-    walker = AgentConfig(name="walker", model=PEDESTRIAN, path=[[lane_x, 12.0], [lane_x, -12.0]],
-                         start_s_m=12.0 - walker_front_y, speed_mps=WALKER_SPEED)
-    s = Scenario(world="junction", junction=JunctionConfig(occluded_corners=[], far_wall=False),
-                 perception_source="sensors", policy="onboard", ego=ego, agents=[walker])
+    ego = EgoConfig(
+        path=[[0.0, 0.0], [20.0, 0.0]],
+        start_s_m=0.0,
+        cruise_speed_mps=ROVER_SPEED,
+        stereo=StereoCameraConfig(enabled=False),
+    )
+    walker = AgentConfig(
+        name="walker",
+        model=PEDESTRIAN,
+        path=[[lane_x, 12.0], [lane_x, -12.0]],
+        start_s_m=12.0 - walker_front_y,
+        speed_mps=WALKER_SPEED,
+    )
+    s = Scenario(
+        world="junction",
+        junction=JunctionConfig(occluded_corners=[], far_wall=False),
+        perception_source="sensors",
+        policy="onboard",
+        ego=ego,
+        agents=[walker],
+    )
     if stop_margin_m is not None:
         s = dc.replace(s, controller=dc.replace(s.controller, stop_margin_m=stop_margin_m))
     return s
@@ -195,20 +238,23 @@ def _hand_stop_need(s: Scenario, v: float) -> float:
     d = s.ego.dynamics
     a = min(s.friction_mu * GRAVITY, d.max_decel_mps2)
     tau = d.lag_time_constant_s
-    return v * d.dead_time_s + v * tau - a * tau ** 2 / 2 + v ** 2 / (2 * a) + s.controller.stop_margin_m
+    return v * d.dead_time_s + v * tau - a * tau**2 / 2 + v**2 / (2 * a) + s.controller.stop_margin_m
 
 
 def _hand_lidar_latency(s: Scenario) -> float:
     scan = 1.0 / s.ego.lidars[0].resolved().rotation_rate_hz
     trk = s.obstacle_detector.tracker
-    return (scan * (1 + trk.confirm_hits - 1 + trk.velocity_checks) + s.obstacle_detector.processing_latency_s
-            + 1.0 / s.controller.rate_hz)
+    return (
+        scan * (1 + trk.confirm_hits - 1 + trk.velocity_checks)
+        + s.obstacle_detector.processing_latency_s
+        + 1.0 / s.controller.rate_hz
+    )
 
 
 @pytest.mark.parametrize("margin", [None, 0.0])
 @pytest.mark.parametrize("excess", [0.01, -0.01])
 def test_stopping_short_is_feasible_exactly_when_the_room_covers_the_need(excess, margin):
-    walker_y = 2.0               # close enough that the rover cannot clear ahead of it
+    walker_y = 2.0  # close enough that the rover cannot clear ahead of it
     base = _open_scenario(3.0, walker_y, margin)
     need = _hand_stop_need(base, ROVER_SPEED)
     front_known = ROVER_SPEED * _hand_lidar_latency(base)
@@ -249,7 +295,7 @@ def test_going_through_is_feasible_exactly_when_the_rear_clears_before_the_agent
     (e,) = expect_case(_open_scenario(lane_x, y0)).agents
     assert e.conflict.rover_clears_s == pytest.approx(clears)
     assert e.clear_slack_s == pytest.approx(slack, abs=1e-9)
-    assert e.room_m < 0 and not e.stop_feasible                   # too close to stop short
+    assert e.room_m < 0 and not e.stop_feasible  # too close to stop short
     assert e.clear_feasible == (slack > 0) == e.avoidable
     if slack > 0:
         assert e.expected_class == "goes through"
@@ -277,8 +323,9 @@ def test_seed003_condition_3_is_unavoidable_onboard_and_stoppable_connected():
     case = case_of(s)
     if math.isfinite(lidar.first_observed_s):
         assert float(case.rover.body_x(lidar.first_observed_s)) + mount_x >= near_edge - reach - 1e-6
-    front_known = (near_edge - reach - mount_x + case.rover.extent.front_m
-                   + s.ego.cruise_speed_mps * _hand_lidar_latency(s))
+    front_known = (
+        near_edge - reach - mount_x + case.rover.extent.front_m + s.ego.cruise_speed_mps * _hand_lidar_latency(s)
+    )
     room_bound = near_edge - s.controller.safety_distance_m - front_known
     need = _hand_stop_need(s, s.ego.cruise_speed_mps)
     assert e.stop_need_m == pytest.approx(need)
@@ -295,7 +342,9 @@ def test_seed003_condition_3_is_unavoidable_onboard_and_stoppable_connected():
     assert 0 <= uv[0] < cam.width and 0 <= uv[1] < cam.height
     camera = next(c for c in ec.channels if c.channel == "pole_camera")
     assert camera.first_observed_s == 0.0
-    assert ec.known_by == "pole_camera" and ec.known_s == pytest.approx(channel_latencies(connected)["pole_camera"].total_s)
+    assert ec.known_by == "pole_camera" and ec.known_s == pytest.approx(
+        channel_latencies(connected)["pole_camera"].total_s
+    )
     start_front = s.ego.path[0][0] + s.ego.start_s_m
     room = near_edge - s.controller.safety_distance_m - (start_front + s.ego.cruise_speed_mps * ec.known_s)
     assert ec.room_m == pytest.approx(room)
@@ -307,9 +356,13 @@ def test_the_mirrored_junction_gives_the_same_lidar_expectation():
     def case(side: str):
         g = generate(JunctionConfig(hidden_side=side))
         agent = AgentConfig(path=g.agent_paths["hidden"], start_s_m=-4.5)
-        s = Scenario(world="junction", junction=g.config, perception_source="sensors",
-                     ego=EgoConfig(path=g.rover_path, start_s_m=-0.5, stereo=StereoCameraConfig(enabled=False)),
-                     agents=[agent])
+        s = Scenario(
+            world="junction",
+            junction=g.config,
+            perception_source="sensors",
+            ego=EgoConfig(path=g.rover_path, start_s_m=-0.5, stereo=StereoCameraConfig(enabled=False)),
+            agents=[agent],
+        )
         return expect_case(s).agents[0]
 
     left, right = case("left"), case("right")

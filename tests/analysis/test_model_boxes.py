@@ -10,7 +10,9 @@ from lbdrake.worlds.junction import JunctionConfig, generate
 
 
 def _key(boxes):
-    return sorted((b.name, np.round(b.centre, 9).tolist(), np.round(b.half, 9).tolist(), round(b.yaw, 9)) for b in boxes)
+    return sorted(
+        (b.name, np.round(b.centre, 9).tolist(), np.round(b.half, 9).tolist(), round(b.yaw, 9)) for b in boxes
+    )
 
 
 def test_the_generated_seed003_junction_has_the_hand_written_worlds_walls():
@@ -20,8 +22,11 @@ def test_the_generated_seed003_junction_has_the_hand_written_worlds_walls():
 
 def test_a_parked_car_turned_90_degrees_spans_its_length_along_y():
     # models/parked_car.sdf's lower body: 4.4 x 1.8 m about the body origin; at [0.95, 3.3, 90].
-    boxes = [b for b in read_boxes(generate(JunctionConfig(parked_cars=[[0.95, 3.3, 90.0]])).sdf)
-             if b.name.startswith("parked_car_0/lower_body")]
+    boxes = [
+        b
+        for b in read_boxes(generate(JunctionConfig(parked_cars=[[0.95, 3.3, 90.0]])).sdf)
+        if b.name.startswith("parked_car_0/lower_body")
+    ]
     (lower,) = boxes
     xy = lower.corners_xy()
     assert xy.min(axis=0) == pytest.approx([0.95 - 0.9, 3.3 - 2.2])
@@ -38,9 +43,12 @@ def test_a_rolled_cylinder_becomes_its_bounding_box_and_meshes_are_refused():
       </link></model></sdf>"""
     (wheel,) = read_boxes(sdf)
     assert wheel.centre == pytest.approx((1.0, 2.0, 0.3))
-    assert wheel.half == pytest.approx((0.3, 0.1, 0.3))        # its axis along y after the roll
+    assert wheel.half == pytest.approx((0.3, 0.1, 0.3))  # its axis along y after the roll
     extent = BodyExtent.of([wheel])
     assert (extent.bottom_m, extent.top_m) == pytest.approx((0.0, 0.6))
     with pytest.raises(ValueError, match="mesh"):
-        read_boxes(sdf.replace("<cylinder><radius>0.3</radius><length>0.2</length></cylinder>",
-                               "<mesh><uri>x.obj</uri></mesh>"))
+        read_boxes(
+            sdf.replace(
+                "<cylinder><radius>0.3</radius><length>0.2</length></cylinder>", "<mesh><uri>x.obj</uri></mesh>"
+            )
+        )

@@ -7,16 +7,21 @@ import numpy as np
 import pytest
 
 from lbdrake.analysis.model_boxes import BodyExtent, model_boxes, read_boxes
-from lbdrake.analysis.visibility import (Occluders, distances_with_rings, lane_sight_reach, ring_count,
-                                         ring_distance_intervals)
+from lbdrake.analysis.visibility import (
+    Occluders,
+    distances_with_rings,
+    lane_sight_reach,
+    ring_count,
+    ring_distance_intervals,
+)
 from lbdrake.perception.obstacle_detector import ObstacleDetectorConfig
 from lbdrake.sensors.lidar import LidarConfig
 from lbdrake.sensors.lidar_presets import PRESETS
 from lbdrake.worlds.junction import JunctionConfig, generate, sight_line_reach_m
 
-MOUNT_H = LidarConfig().mount.xyz[2]                       # 0.586 m, seed 003's top mount
-CUT = ObstacleDetectorConfig().ground_clearance_m          # 0.1 m
-MIN_RINGS = ObstacleDetectorConfig().min_rings             # 3
+MOUNT_H = LidarConfig().mount.xyz[2]  # 0.586 m, seed 003's top mount
+CUT = ObstacleDetectorConfig().ground_clearance_m  # 0.1 m
+MIN_RINGS = ObstacleDetectorConfig().min_rings  # 3
 
 
 def _beams(preset: str) -> np.ndarray:
@@ -51,7 +56,7 @@ def test_per_beam_intervals_follow_z_equals_h_plus_d_tan_e():
             if e < 0:
                 assert (a, b) == pytest.approx(_hand_interval(e, top, 0.2))
             else:
-                assert a > b            # level or rising beams pass over a 0.15 m car: empty
+                assert a > b  # level or rising beams pass over a 0.15 m car: empty
 
 
 def test_a_vlp16_never_puts_three_rings_on_the_rc_car_face_at_any_range():
@@ -61,9 +66,11 @@ def test_a_vlp16_never_puts_three_rings_on_the_rc_car_face_at_any_range():
     top = _rc_car().top_m
     lows = [e for e in np.degrees(_beams("VLP-16")) if e + 4 < 0]
     depth_needed = min(_hand_interval(e + 4, top, 0.0)[0] - _hand_interval(e, top, 0.0)[1] for e in lows)
-    assert depth_needed == pytest.approx((MOUNT_H - top) / math.tan(math.radians(11)) - (MOUNT_H - CUT) / math.tan(math.radians(15)))
+    assert depth_needed == pytest.approx(
+        (MOUNT_H - top) / math.tan(math.radians(11)) - (MOUNT_H - CUT) / math.tan(math.radians(15))
+    )
     assert depth_needed > 0.4
-    for depth in (0.0, 2 * _rc_car().half_width_m):          # its face; its width along the sight line
+    for depth in (0.0, 2 * _rc_car().half_width_m):  # its face; its width along the sight line
         intervals = ring_distance_intervals(_beams("VLP-16"), MOUNT_H, CUT, top, depth)
         assert distances_with_rings(intervals, MIN_RINGS) == []
         assert ring_count(intervals, np.linspace(0.05, 100.0, 20001)).max() <= 2
@@ -96,16 +103,20 @@ def test_pandar40_puts_three_rings_on_the_rc_car_only_in_three_windows_beyond_3_
     depth = 2 * car.half_width_m
     intervals = ring_distance_intervals(_beams("Pandar40"), MOUNT_H, CUT, car.top_m, depth)
     far = [iv for iv in distances_with_rings(intervals, MIN_RINGS) if iv[0] > 3.0]
-    triples = [(-6.0, -5.33), (-5.67, -5.0), (-5.33, -4.67)]          # (lowest, highest) of each
+    triples = [(-6.0, -5.33), (-5.67, -5.0), (-5.33, -4.67)]  # (lowest, highest) of each
     hand = [(_hand_interval(hi, car.top_m, depth)[0], _hand_interval(lo, car.top_m, depth)[1]) for lo, hi in triples]
     assert far == [pytest.approx(iv) for iv in hand]
     assert hand[0][0] < 4.6 < hand[0][1]
-    assert hand[-1][1] == pytest.approx(0.486 / math.tan(math.radians(5.33)))      # 5.21 m: the farthest
+    assert hand[-1][1] == pytest.approx(0.486 / math.tan(math.radians(5.33)))  # 5.21 m: the farthest
     assert ring_count(intervals, [4.6, 4.7]).tolist() == [3, 2]
     # Seen obliquely (its 0.45 m length along the sight line) four land at 4.6 m: -6 to -5 deg.
     oblique = ring_distance_intervals(_beams("Pandar40"), MOUNT_H, CUT, car.top_m, car.length_m)
-    on_it = [e for e in PRESETS["Pandar40"].elevations_deg
-             if e < 0 and _hand_interval(e, car.top_m, car.length_m)[0] <= 4.6 <= _hand_interval(e, car.top_m, car.length_m)[1]]
+    on_it = [
+        e
+        for e in PRESETS["Pandar40"].elevations_deg
+        if e < 0
+        and _hand_interval(e, car.top_m, car.length_m)[0] <= 4.6 <= _hand_interval(e, car.top_m, car.length_m)[1]
+    ]
     assert sorted(on_it) == [-6.0, -5.67, -5.33, -5.0]
     assert ring_count(oblique, [4.6]).tolist() == [4]
 

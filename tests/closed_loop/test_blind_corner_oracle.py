@@ -9,7 +9,7 @@ import re
 import subprocess
 import sys
 
-import msgpack          # Meshcat's message format (installed with dask[distributed])
+import msgpack  # Meshcat's message format (installed with dask[distributed])
 import numpy as np
 import pytest
 
@@ -39,14 +39,14 @@ def test_onboard_condition_3_collides_with_the_hidden_rc_car():
     s, result = _simulate("condition_3", "policy: onboard")
     o = result.outcome
     assert o.collision and o.collision_with == "rc_car"
-    assert o.collision_speed_mps > 2.0                   # side impact by the 3 m/s RC car
+    assert o.collision_speed_mps > 2.0  # side impact by the 3 m/s RC car
     # Perpendicular paths: |v_rc - v_rover| = sqrt(v_rc^2 + v_rover^2), the RC car at its set
     # speed and the rover as fast as it was at impact (never braked: it never saw the car).
     t, x = result.series["ego_state"]
-    v_rover = math.hypot(x[3, -1], x[4, -1])             # the last sample, <= one log period before
+    v_rover = math.hypot(x[3, -1], x[4, -1])  # the last sample, <= one log period before
     assert o.brake_onset_s is None and v_rover == pytest.approx(s.ego.cruise_speed_mps, abs=0.01)
     assert o.collision_speed_mps == pytest.approx(math.hypot(s.agents[0].speed_mps, v_rover), abs=0.01)
-    assert o.threat_first_observable_s is None           # the lidar never saw it (seed 003 §3.1.2)
+    assert o.threat_first_observable_s is None  # the lidar never saw it (seed 003 §3.1.2)
 
 
 def _constant_velocity_min_gap(s, built) -> float:
@@ -70,7 +70,7 @@ def test_onboard_conditions_1_2_pass_at_the_constant_velocity_gap_then_stop_at_t
     o = result.outcome
     assert not o.collision and o.stopped
     assert o.brake_cause == "far_wall"
-    assert o.stop_gap_m == pytest.approx(s.controller.stop_margin_m, abs=0.05)   # the controller's stop margin
+    assert o.stop_gap_m == pytest.approx(s.controller.stop_margin_m, abs=0.05)  # the controller's stop margin
     assert o.min_gap_m < 1.0
     # Blind to the RC car, the rover cruises through the encounter (brakes only for the far
     # wall, later): the gap is the constant-velocity closest approach. 3 cm: its path following
@@ -96,13 +96,19 @@ def test_connected_condition_3_brakes_for_the_rc_car_within_a_few_tenths():
     s = load_scenario(FILE, "condition_3", [ORACLE, "policy: connected"])
     assert o.brake_cause == "rc_car"
     # Camera frame + processing + the link's message period + V2I latency + one control period, at most.
-    bound = (1 / s.infrastructure_camera.rate_hz + s.oracle.camera_processing_s + 1 / s.v2i.rate_hz
-             + s.v2i.latency_s + 1 / s.controller.rate_hz + 1e-6)
+    bound = (
+        1 / s.infrastructure_camera.rate_hz
+        + s.oracle.camera_processing_s
+        + 1 / s.v2i.rate_hz
+        + s.v2i.latency_s
+        + 1 / s.controller.rate_hz
+        + 1e-6
+    )
     assert 0 < o.response_time_s <= bound
     # It was already slowing when it braked, so it stops within the full-brake distance.
     a = min(s.ego.dynamics.max_decel_mps2, GRAVITY * s.friction_mu)
     v = o.ego_speed_at_brake_mps
-    assert v ** 2 / (2 * a) < o.braking_distance_m <= stopping_distance(v, s.ego.dynamics, s.friction_mu)
+    assert v**2 / (2 * a) < o.braking_distance_m <= stopping_distance(v, s.ego.dynamics, s.friction_mu)
 
 
 @pytest.mark.parametrize("policy", ["onboard", "connected"])
@@ -110,8 +116,7 @@ def test_fast_dynamics_keep_the_outcome(policy):
     # make sweep runs the plant and the actuators at 4 ms: the outcome, the gap and the impact
     # speed must be those of the 1 ms default.
     ref = _run("condition_3", f"policy: {policy}", "localization: ground_truth")
-    fast = _run("condition_3", f"policy: {policy}", "localization: ground_truth",
-                "simulation.plant_time_step_s: 0.004")
+    fast = _run("condition_3", f"policy: {policy}", "localization: ground_truth", "simulation.plant_time_step_s: 0.004")
     assert (fast.collision, fast.stopped, fast.end_reason) == (ref.collision, ref.stopped, ref.end_reason)
     assert fast.min_gap_m == pytest.approx(ref.min_gap_m, abs=0.02)
     if ref.collision:
@@ -122,9 +127,10 @@ def test_fast_dynamics_keep_the_outcome(policy):
 
 def test_oracle_reference_on_ground_truth_simulates_no_lidar():
     s = load_scenario(FILE, "condition_3", [ORACLE, "localization: ground_truth"])
-    assert build(s).lidars == []                     # nothing reads it: not simulated
-    s = load_scenario(FILE, "condition_3", [ORACLE, "localization: ground_truth",
-                                             "simulation.always_simulate_lidar: true"])
+    assert build(s).lidars == []  # nothing reads it: not simulated
+    s = load_scenario(
+        FILE, "condition_3", [ORACLE, "localization: ground_truth", "simulation.always_simulate_lidar: true"]
+    )
     assert len(build(s).lidars) == len(s.ego.lidars)
 
 
@@ -152,14 +158,40 @@ def _replay_animation(html: str) -> dict:
 
 def test_cli_run_writes_summary_series_and_replay(tmp_path):
     overrides = ["policy: onboard", ORACLE]
-    proc = subprocess.run([sys.executable, "-m", "lbdrake.cli", "run", str(FILE), "--scenario", "condition_3",
-                           "--set", overrides[0], "--set", overrides[1], "--out", str(tmp_path)],
-                          capture_output=True, text=True, cwd=REPO, timeout=300)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "lbdrake.cli",
+            "run",
+            str(FILE),
+            "--scenario",
+            "condition_3",
+            "--set",
+            overrides[0],
+            "--set",
+            overrides[1],
+            "--out",
+            str(tmp_path),
+        ],
+        capture_output=True,
+        text=True,
+        cwd=REPO,
+        timeout=300,
+    )
     assert proc.returncode == 0, proc.stderr
     assert "COLLISION with rc_car" in proc.stdout
     summary = json.loads((tmp_path / "summary.json").read_text())
-    for key in ("collision", "collision_speed_mps", "stopped", "min_gap_m", "response_time_s",
-                "braking_distance_m", "sim_time_s", "seed"):
+    for key in (
+        "collision",
+        "collision_speed_mps",
+        "stopped",
+        "min_gap_m",
+        "response_time_s",
+        "braking_distance_m",
+        "sim_time_s",
+        "seed",
+    ):
         assert key in summary
     # Wall-clock timing is written apart (timing.json), so that summary.json is reproducible.
     timing = json.loads((tmp_path / "timing.json").read_text())

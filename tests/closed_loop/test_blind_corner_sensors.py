@@ -15,8 +15,11 @@ FILE = SCENARIOS / "blind_corner.yaml"
 @pytest.mark.parametrize("stereo", ["false", "true"])
 def test_sensor_loop_condition_3_onboard_collides(stereo):
     # Lidar alone and lidar + stereo: neither sees around the corner in time.
-    o = simulate(load_scenario(FILE, "condition_3", ["perception_source: sensors", "policy: onboard",
-                                                     f"ego.stereo.enabled: {stereo}"])).outcome
+    o = simulate(
+        load_scenario(
+            FILE, "condition_3", ["perception_source: sensors", "policy: onboard", f"ego.stereo.enabled: {stereo}"]
+        )
+    ).outcome
     assert o.collision and o.collision_with == "rc_car"
 
 
@@ -34,9 +37,9 @@ def test_sensor_loop_condition_1_lidar_only_stops_at_the_far_wall():
     dyn = s.ego.dynamics
     a = min(s.friction_mu * GRAVITY, dyn.max_decel_mps2)
     v = o.ego_speed_at_brake_mps
-    assert v == pytest.approx(s.ego.cruise_speed_mps, rel=0.02)            # braking from cruise
+    assert v == pytest.approx(s.ego.cruise_speed_mps, rel=0.02)  # braking from cruise
     tau = dyn.lag_time_constant_s
-    analytic = v * dyn.dead_time_s + v * tau - 0.5 * a * tau ** 2 + v * v / (2 * a)
+    analytic = v * dyn.dead_time_s + v * tau - 0.5 * a * tau**2 + v * v / (2 * a)
     one_period = v / s.controller.rate_hz
     assert analytic - one_period - 0.005 <= o.braking_distance_m <= analytic + 0.005
     # The stop gap: the controller brakes once the free distance to the perceived wall is its

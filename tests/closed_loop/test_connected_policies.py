@@ -13,12 +13,13 @@ from lbdrake.sim.runner import simulate
 
 FILE = SCENARIOS / "blind_corner.yaml"
 FAST = ["ego.stereo.mode: fast"]
-AT_REST_MPS = 0.02          # below this the rover counts as standing
+AT_REST_MPS = 0.02  # below this the rover counts as standing
 
 
 def _simulate(policy, duration=3.0, *extra):
-    s = load_scenario(FILE, "condition_3", [f"policy: {policy}", f"simulation.duration_s: {duration}"]
-                      + FAST + list(extra))
+    s = load_scenario(
+        FILE, "condition_3", [f"policy: {policy}", f"simulation.duration_s: {duration}"] + FAST + list(extra)
+    )
     return s, simulate(s, name="condition_3")
 
 
@@ -96,6 +97,12 @@ def test_policy_connected_cautious_survives_a_lossy_link():
 def test_policy_connected_cautious_gets_through_on_half_second_old_v2i():
     # Every message is older than v2i_fresh_s: the camera's stretch of the lane, less what a phantom
     # could have covered since, still lets the rover through (it used to wait for ever).
-    o = _run("connected_cautious", 8.0, "v2i.latency_s: 0.45", "simulation.end_when_junction_cleared: true",
-             "perception_source: oracle", "localization: ground_truth")
+    o = _run(
+        "connected_cautious",
+        8.0,
+        "v2i.latency_s: 0.45",
+        "simulation.end_when_junction_cleared: true",
+        "perception_source: oracle",
+        "localization: ground_truth",
+    )
     assert not o.collision and o.end_reason == "junction cleared"

@@ -22,9 +22,15 @@ FILE = SCENARIOS / "blind_corner.yaml"
 # where the beams are 1 degree apart, and never gets three rings). Lidar alone (no stereo), so
 # that what finds the car is the lidar pipeline.
 MOUNT_XYZ = [0.32, 0.0, 0.3]
-OVERRIDES = ["policy: onboard", "perception_source: sensors", "localization: ekf",
-             "ego.lidars[0].preset: Pandar40", f"ego.lidars[0].mount.xyz: {MOUNT_XYZ}",
-             "ego.stereo.enabled: false", "simulation.duration_s: 2.0"]
+OVERRIDES = [
+    "policy: onboard",
+    "perception_source: sensors",
+    "localization: ekf",
+    "ego.lidars[0].preset: Pandar40",
+    f"ego.lidars[0].mount.xyz: {MOUNT_XYZ}",
+    "ego.stereo.enabled: false",
+    "simulation.duration_s: 2.0",
+]
 
 
 @pytest.fixture(scope="module")
@@ -66,7 +72,7 @@ def test_pandar40_ring_range_on_the_rc_car_from_the_beam_table(scenario, car_top
     spec = scenario.ego.lidars[0].resolved()
     e = np.radians(np.asarray(spec.elevations_deg, float))
     cut, need = scenario.obstacle_detector.ground_clearance_m, scenario.obstacle_detector.min_rings
-    assert car_top == pytest.approx(0.15, abs=0.005)       # rc_car.sdf: 0.45 x 0.2 x 0.15 m (sampled)
+    assert car_top == pytest.approx(0.15, abs=0.005)  # rc_car.sdf: 0.45 x 0.2 x 0.15 m (sampled)
     r_in, r_out = ring_window(e, MOUNT_XYZ[2], cut, car_top, need)
     # Three 1/3 degree steps fit into the 5 cm band out to 0.05 / (3 * 1/3 deg) = 2.9 m; closer
     # than (0.3 - 0.1) / tan(5.67 deg) = 2.0 m the band drops below the fine fan.
@@ -78,7 +84,7 @@ def _car_in_view(built, series):
     """Per logged time: (t, lidar position, the RC car's footprint corners, which of them are in
     line of sight of the lidar past the inside corner: the corner of the wall along the rover's
     road nearest its path; nothing else stands in the way in condition 3)."""
-    (_, c, _, half), = [f for f in built.static_footprints if f[0].endswith("inside_corner_wall_along_rover_road")]
+    ((_, c, _, half),) = [f for f in built.static_footprints if f[0].endswith("inside_corner_wall_along_rover_road")]
     corner = np.array([c[0] + half[0], c[1] - half[1]])
     car = next(t for t in built.perception.targets if t.name == "rc_car")
     t_ego, ego = series["ego_state"]
@@ -88,8 +94,11 @@ def _car_in_view(built, series):
         p_L = np.array([x, y]) + MOUNT_XYZ[0] * np.array([math.cos(yaw), math.sin(yaw)])
         cx, cy, cyaw = car_state[:3, k]
         u, w = np.array([math.cos(cyaw), math.sin(cyaw)]), np.array([-math.sin(cyaw), math.cos(cyaw)])
-        corners = [np.array([cx, cy]) + a * car.half_extents[0] * u + b * car.half_extents[1] * w
-                   for a in (1, -1) for b in (-1, 1)]               # the front two first
+        corners = [
+            np.array([cx, cy]) + a * car.half_extents[0] * u + b * car.half_extents[1] * w
+            for a in (1, -1)
+            for b in (-1, 1)
+        ]  # the front two first
         ray = corner - p_L
         seen = [ray[0] * (q - p_L)[1] - ray[1] * (q - p_L)[0] <= 0 for q in corners]
         yield float(t), p_L, corners, seen
@@ -113,7 +122,7 @@ def test_condition_3_pandar40_every_scan_comes_through_and_the_car_is_found_in_t
     spec = s.ego.lidars[0].resolved()
     period = 1.0 / spec.rotation_rate_hz
     latency = s.obstacle_detector.processing_latency_s
-    assert latency > period                 # the case a single pending result never delivers
+    assert latency > period  # the case a single pending result never delivers
     # The detector's output through the first second, sampled every scan period once the first
     # scan can be out (captured at one period, released after the latency or the next tick):
     # every sample shows a newer scan than the one before.
@@ -137,8 +146,9 @@ def test_condition_3_pandar40_every_scan_comes_through_and_the_car_is_found_in_t
     r = simulate(s, name="pandar40")
     o = r.outcome
     e = np.radians(np.asarray(spec.elevations_deg, float))
-    window = ring_window(e, MOUNT_XYZ[2], s.obstacle_detector.ground_clearance_m, car_top,
-                         s.obstacle_detector.min_rings)
+    window = ring_window(
+        e, MOUNT_XYZ[2], s.obstacle_detector.ground_clearance_m, car_top, s.obstacle_detector.min_rings
+    )
     t_in_view = _first_visible_within(r.built, r.series, window)
     assert o.onboard_found_s is not None
     assert o.onboard_found_s <= t_in_view + 3 * period + latency + 1.0 / s.controller.rate_hz

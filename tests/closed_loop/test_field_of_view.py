@@ -62,8 +62,11 @@ def _first_in_view(s, built, fov_center_deg: float) -> tuple[float, float]:
 
 @pytest.mark.parametrize("fov_center_deg", [0.0, -10.0])
 def test_a_forward_lidar_first_observes_the_agent_when_it_enters_the_sector(fov_center_deg):
-    s = load_scenario(FILE, "condition_3", ["perception_source: oracle", "localization: ground_truth",
-                                            "policy: onboard", "simulation.duration_s: 1.6"])
+    s = load_scenario(
+        FILE,
+        "condition_3",
+        ["perception_source: oracle", "localization: ground_truth", "policy: onboard", "simulation.duration_s: 1.6"],
+    )
     s.ego.lidars[0] = LidarConfig(preset="Livox-HAP", fov_center_deg=fov_center_deg)
     s.agents[0].name, s.agents[0].model = "cart", CART
     validate_scenario(s)

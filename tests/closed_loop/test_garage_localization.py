@@ -18,13 +18,13 @@ GOAL_HEADING_RMSE_DEG = 0.3
 # The path's first corner: the aisle ends at x = 34 m and the rover turns round.
 AISLE_END_X_M = 34.0
 TURNING_DEG_S = 5.0
-START_S_M, DURATION_S = 20.0, 20.0      # from 2 m before the entrance (x = 0), 40 m at 2 m/s
+START_S_M, DURATION_S = 20.0, 20.0  # from 2 m before the entrance (x = 0), 40 m at 2 m/s
 
 
 @pytest.fixture(scope="module")
 def garage_run():
     s = load_scenario(GARAGE, "garage_drive", [f"ego.start_s_m: {START_S_M}", f"simulation.duration_s: {DURATION_S}"])
-    assert s.localization == "ekf" and s.scan_matcher.method == "ndt_icp"     # what the goals are for
+    assert s.localization == "ekf" and s.scan_matcher.method == "ndt_icp"  # what the goals are for
     return s, simulate(s, name="garage_drive")
 
 
@@ -36,7 +36,7 @@ def test_garage_drive_on_the_ekf_meets_the_readme_accuracy_goals(garage_run):
     inside = outage_mask(truth, s.gnss.zones)
     # The drive is in the car park (GNSS outage) after its first 2 m at 2 m/s: most of the samples.
     assert inside.mean() > 1 - 2.0 / DURATION_S
-    assert truth[0].max() > AISLE_END_X_M                     # it reached the turn at the aisle's end
+    assert truth[0].max() > AISLE_END_X_M  # it reached the turn at the aisle's end
     for label, mask in (("whole drive", None), ("GNSS outage", inside)):
         st = stats(label, e, mask)
         assert st.horizontal_rmse_m <= GOAL_HORIZONTAL_RMSE_M, f"{label}: {st.horizontal_rmse_m:.3f} m"
@@ -59,7 +59,7 @@ def test_garage_drive_uses_nearly_every_scan_match(garage_run):
     # The map is the world's own surfaces and the guess the EKF's prediction: a gross failure
     # (a jump beyond the gates, fitness below min_fitness) would be a defect, not noise.
     assert diag.rejected_count == 0
-    assert accepted + gated == diag.accepted_count            # the EKF saw every accepted match
+    assert accepted + gated == diag.accepted_count  # the EKF saw every accepted match
     # On the straight the EKF's 0.999 Mahalanobis gate should reject about 1 in 1000 consistent
     # matches (~0.2 here): at most one. Only the turn at the aisle's end may lose more: "turning"
     # is a yaw rate above 5 deg/s (a 23 m radius at 2 m/s; the path's only curves are its corners).
@@ -72,4 +72,8 @@ def test_garage_drive_uses_nearly_every_scan_match(garage_run):
     assert accepted >= (1 - turning.mean()) * matched - 1, f"{accepted:.0f} of {matched:.0f} matches used"
     # The run's summary reports the same counts.
     o = result.outcome
-    assert (o.scan_matches_accepted, o.scan_matches_gated, o.scan_matches_rejected) == (accepted, gated, diag.rejected_count)
+    assert (o.scan_matches_accepted, o.scan_matches_gated, o.scan_matches_rejected) == (
+        accepted,
+        gated,
+        diag.rejected_count,
+    )

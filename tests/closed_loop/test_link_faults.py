@@ -13,9 +13,17 @@ FILE = SCENARIOS / "blind_corner.yaml"
 
 
 def _run(policy, *faults, duration=3.5):
-    s = load_scenario(FILE, "condition_3", [f"policy: {policy}", f"simulation.duration_s: {duration}",
-                                             "perception_source: oracle", "localization: ground_truth",
-                                             "faults: [" + ", ".join(faults) + "]"])
+    s = load_scenario(
+        FILE,
+        "condition_3",
+        [
+            f"policy: {policy}",
+            f"simulation.duration_s: {duration}",
+            "perception_source: oracle",
+            "localization: ground_truth",
+            "faults: [" + ", ".join(faults) + "]",
+        ],
+    )
     return s, simulate(s, name="condition_3").outcome
 
 

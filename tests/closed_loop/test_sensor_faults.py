@@ -22,13 +22,22 @@ from lbdrake.sim.runner import simulate
 
 FILE = SCENARIOS / "blind_corner.yaml"
 START, END = 1.0, 2.0
-LOG_DT = 0.02                       # the scenarios' log rate, 50 Hz
+LOG_DT = 0.02  # the scenarios' log rate, 50 Hz
 
 
 def _scenario(name, policy, faults, *extra, duration=3.0, perception="oracle", localization="ekf"):
-    return load_scenario(FILE, name, [f"policy: {policy}", f"simulation.duration_s: {duration}",
-                                      f"perception_source: {perception}", f"localization: {localization}",
-                                      "faults: [" + ", ".join(faults) + "]", *extra])
+    return load_scenario(
+        FILE,
+        name,
+        [
+            f"policy: {policy}",
+            f"simulation.duration_s: {duration}",
+            f"perception_source: {perception}",
+            f"localization: {localization}",
+            "faults: [" + ", ".join(faults) + "]",
+            *extra,
+        ],
+    )
 
 
 def _drive(*faults, extra=()):
@@ -120,9 +129,9 @@ def test_a_gnss_blackout_gives_the_ekf_no_fix_in_the_window():
     tv, inn = r.series["ekf_innovation"]
     fixes = EkfInnovation(inn).gnss_accepted
     at = lambda t: fixes[min(int(np.searchsorted(tv, t)), len(tv) - 1)]
-    assert at(START) >= 4                      # 5 Hz before
-    assert at(END - LOG_DT) == at(START)       # none in the window
-    assert at(2.95) - at(END) >= 3             # and back after it
+    assert at(START) >= 4  # 5 Hz before
+    assert at(END - LOG_DT) == at(START)  # none in the window
+    assert at(2.95) - at(END) >= 3  # and back after it
     (f,) = r.outcome.faults
     # The first fix taken in the window reports no position.
     assert START <= f["detected_s"] <= START + 1 / s.gnss.rate_hz + LOG_DT
@@ -138,7 +147,7 @@ def test_an_imu_bias_step_makes_the_ekf_drift_and_its_scan_gate_shows_it(no_faul
     # 0.05 rad/s of gyro bias: the heading drifts by degrees (vs hundredths without the fault),
     # faster than the filter's bias states follow, and its gate then rejects the scan matches.
     assert yaw > 20 * yaw0 and pos > 3 * pos0
-    assert _errors_in(r, 0.0, START) == _errors_in(no_fault[1], 0.0, START)     # nothing before
+    assert _errors_in(r, 0.0, START) == _errors_in(no_fault[1], 0.0, START)  # nothing before
     (f,) = r.outcome.faults
     assert f["detected_s"] is not None and START <= f["detected_s"] < 2.5
     assert r.outcome.scan_matches_gated > no_fault[1].outcome.scan_matches_gated
@@ -160,7 +169,7 @@ def test_an_imu_blackout_repeats_the_last_sample_which_the_ekf_flags_and_coasts_
     stamp = sample[6]
     inside = (tv >= START + LOG_DT) & (tv < END)
     assert np.all(stamp[inside] == stamp[np.searchsorted(tv, START)]) and stamp[inside][0] < START
-    assert np.all(np.diff(stamp[tv < START]) > 0)       # new samples at every log sample before
+    assert np.all(np.diff(stamp[tv < START]) > 0)  # new samples at every log sample before
     (f,) = r.outcome.faults
     # The EKF: its newest sample IMU_SILENT_PERIODS sample periods old, seen at the next log sample.
     assert START <= f["detected_s"] <= START + IMU_SILENT_PERIODS / s.ego.imu.rate_hz + LOG_DT + 1e-9
@@ -176,8 +185,15 @@ def test_an_imu_blackout_repeats_the_last_sample_which_the_ekf_flags_and_coasts_
 def _stereo_run(kind):
     """Condition 2 on the sensor stack (fast stereo), stepped by hand: the stereo points the
     fusion hands the detector at a few times, and the outcome's reading of the fault."""
-    s = _scenario("condition_2", "onboard", [f"{{target: stereo, kind: {kind}, start_s: 0.5, end_s: 1.0}}"],
-                  "ego: {stereo: {mode: fast}}", duration=1.3, perception="sensors", localization="ground_truth")
+    s = _scenario(
+        "condition_2",
+        "onboard",
+        [f"{{target: stereo, kind: {kind}, start_s: 0.5, end_s: 1.0}}"],
+        "ego: {stereo: {mode: fast}}",
+        duration=1.3,
+        perception="sensors",
+        localization="ground_truth",
+    )
     built = build(s)
     sim = Simulator(built.diagram)
     ctx = sim.get_mutable_context()
@@ -188,8 +204,9 @@ def _stereo_run(kind):
         sim.AdvanceTo(t)
         fused = built.detector.GetInputPort("scan").Eval(built.detector.GetMyContextFromRoot(ctx))
         counts[t] = int(np.sum(fused.ring >= STEREO_RING_OFFSET))
-    series = {k: (log.FindLog(ctx).sample_times().copy(), log.FindLog(ctx).data().copy())
-              for k, log in built.loggers.items()}
+    series = {
+        k: (log.FindLog(ctx).sample_times().copy(), log.FindLog(ctx).data().copy()) for k, log in built.loggers.items()
+    }
     return s, built, series, counts
 
 
@@ -219,8 +236,13 @@ def test_a_stereo_blackout_empties_and_a_freeze_repeats_the_points_the_fusion_ge
 
 @pytest.mark.parametrize("kind", ["blackout", "freeze"])
 def test_a_pole_camera_blackout_ages_the_v2i_data_until_the_connected_rover_counts_the_link_lost(kind):
-    s = _scenario("condition_3", "connected", [f"{{target: pole_camera, kind: {kind}, start_s: 0.5}}"],
-                  duration=2.5, localization="ground_truth")
+    s = _scenario(
+        "condition_3",
+        "connected",
+        [f"{{target: pole_camera, kind: {kind}, start_s: 0.5}}"],
+        duration=2.5,
+        localization="ground_truth",
+    )
     r = simulate(s, name="condition_3")
     o = r.outcome
     # Every message is delivered (the link is fine), but what it carries stops at 0.5 s.
@@ -241,8 +263,12 @@ def test_a_pole_camera_blackout_ages_the_v2i_data_until_the_connected_rover_coun
 def test_a_fault_on_a_producer_the_scenario_lacks_is_refused_naming_the_field():
     # Refused when the scenario is loaded (naming the file and scenario), before anything is built.
     with pytest.raises(ScenarioError) as e:
-        _scenario("condition_2", "onboard", ["{target: imu, kind: bias_step, bias: [0, 0, 0, 0, 0, 0.1]}",
-                                             "{target: gnss, kind: blackout}"], duration=0.1)
+        _scenario(
+            "condition_2",
+            "onboard",
+            ["{target: imu, kind: bias_step, bias: [0, 0, 0, 0, 0, 0.1]}", "{target: gnss, kind: blackout}"],
+            duration=0.1,
+        )
     assert "field 'faults[1].target'" in str(e.value) and "gnss.enabled" in str(e.value)
     assert "blind_corner.yaml: scenario 'condition_2'" in str(e.value)
     assert "\n" not in str(e.value)
@@ -259,7 +285,7 @@ def test_after_a_gyro_bias_step_the_ekf_resets_from_the_scan_matches_and_recover
     pos, yaw = _errors_in(r, 2.8, 3.5)
     pos_never, yaw_never = _errors_in(never, 2.8, 3.5)
     assert r.outcome.ekf_pose_resets >= 1 and never.outcome.ekf_pose_resets == 0
-    assert pos < 0.05 and yaw < 0.2                        # m, deg: the no-fault run's order
+    assert pos < 0.05 and yaw < 0.2  # m, deg: the no-fault run's order
     assert pos_never > 5 * pos and yaw_never > 5 * yaw
 
 
@@ -271,9 +297,17 @@ def test_a_lidar_blackout_takes_the_lidar_out_of_what_caution_trusts_while_it_la
     # silent once its newest scan is SILENT_AFTER_PERIODS periods old, its coverage then drops out
     # (the stereo camera's remains), and it counts again with the first scan after the window.
     from lbdrake.perception.occlusion_monitor import SILENT_AFTER_PERIODS
+
     a, b = 0.3, 0.8
-    s = _scenario("condition_3", "onboard_cautious", [f"{{target: lidar, kind: blackout, start_s: {a}, end_s: {b}}}"],
-                  "ego: {stereo: {mode: fast}}", duration=1.2, perception="sensors", localization="ground_truth")
+    s = _scenario(
+        "condition_3",
+        "onboard_cautious",
+        [f"{{target: lidar, kind: blackout, start_s: {a}, end_s: {b}}}"],
+        "ego: {stereo: {mode: fast}}",
+        duration=1.2,
+        perception="sensors",
+        localization="ground_truth",
+    )
     r = simulate(s, name="condition_3")
     tv, silent = r.series["occlusion_silent"]
     period = 1.0 / r.built.lidars[0].spec.rotation_rate_hz
@@ -283,8 +317,8 @@ def test_a_lidar_blackout_takes_the_lidar_out_of_what_caution_trusts_while_it_la
     onset = tv[np.flatnonzero(silent[0] > 0.5)[0]]
     assert a - 2 * period + limit - 1e-9 <= onset <= a - period + limit + 0.1 + LOG_DT + 1e-9
     back = tv[(tv > onset) & (silent[0] < 0.5)][0]
-    assert b - 1e-9 <= back <= b + period + 0.1 + LOG_DT + 1e-9     # the first scan completing at or after b
-    assert np.all(silent[1] < 0.5)                                             # the stereo kept speaking
+    assert b - 1e-9 <= back <= b + period + 0.1 + LOG_DT + 1e-9  # the first scan completing at or after b
+    assert np.all(silent[1] < 0.5)  # the stereo kept speaking
     (f,) = r.outcome.faults
     assert f["detected_s"] == pytest.approx(onset) and "occlusion monitor" in f["detection"]
 

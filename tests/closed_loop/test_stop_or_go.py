@@ -19,9 +19,18 @@ CRUISE_MPS = 3.0
 
 @pytest.fixture(scope="module")
 def run():
-    s = load_scenario(FILE, "condition_1", [
-        "policy: connected", "perception_source: sensors", f"ego.cruise_speed_mps: {CRUISE_MPS}",
-        "ego.stereo.mode: fast", "simulation.duration_s: 2.5", "simulation.end_when_junction_cleared: true"])
+    s = load_scenario(
+        FILE,
+        "condition_1",
+        [
+            "policy: connected",
+            "perception_source: sensors",
+            f"ego.cruise_speed_mps: {CRUISE_MPS}",
+            "ego.stereo.mode: fast",
+            "simulation.duration_s: 2.5",
+            "simulation.end_when_junction_cleared: true",
+        ],
+    )
     return s, simulate(s, name="condition_1")
 
 
@@ -51,7 +60,7 @@ def test_the_physics_says_go_through(run):
     y_car_front = car.path.points[0][1] - s.agents[0].start_s_m
     t_car = (y_car_front - ego.half_width) / s.agents[0].speed_mps
     assert t_clear + cfg.go_margin_s + cfg.safety_distance_m / s.agents[0].speed_mps < t_car
-    assert t_car - t_clear == pytest.approx(0.54, abs=0.01)         # the 0.54 s
+    assert t_car - t_clear == pytest.approx(0.54, abs=0.01)  # the 0.54 s
 
 
 def test_the_rover_goes_through_ahead_of_the_rc_car(run):

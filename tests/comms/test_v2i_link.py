@@ -29,9 +29,17 @@ class _Tracks(LeafSystem):
 
     def _calc(self, context, output):
         t = context.get_time()
-        output.set_value(ObstacleList(tuple(
-            Obstacle(id=k, name="", source="camera", stamp=t - age, p_W=(0, 0), yaw=0.0, half_extents=(0.2, 0.1))
-            for k, age in enumerate(self._ages)), stamp=None if self._list_age is None else t - self._list_age))
+        output.set_value(
+            ObstacleList(
+                tuple(
+                    Obstacle(
+                        id=k, name="", source="camera", stamp=t - age, p_W=(0, 0), yaw=0.0, half_extents=(0.2, 0.1)
+                    )
+                    for k, age in enumerate(self._ages)
+                ),
+                stamp=None if self._list_age is None else t - self._list_age,
+            )
+        )
 
 
 def _link(config, t_end, seed=0, ages=(0.0,), list_age=None, **faults):
@@ -47,6 +55,7 @@ def _link(config, t_end, seed=0, ages=(0.0,), list_age=None, **faults):
     def watch(root):
         rows.append((root.get_time(), *link.GetOutputPort("stats").Eval(link.GetMyContextFromRoot(root))))
         return EventStatus.Succeeded()
+
     sim.set_monitor(watch)
     sim.AdvanceTo(t_end)
     rows = np.array(rows)
@@ -59,7 +68,7 @@ def test_link_delays_messages_by_its_latency():
     age = stats.data_age_s
     settled = t > 0.5
     assert age[settled].min() >= 0.3 - 1e-6 and age[settled].max() <= 0.3 + 0.1 + 0.006
-    assert np.isinf(age[t < 0.29]).all()            # nothing has arrived yet
+    assert np.isinf(age[t < 0.29]).all()  # nothing has arrived yet
 
 
 def test_data_age_counts_from_the_tracks_capture_not_from_the_send():
@@ -74,7 +83,7 @@ def test_data_age_counts_from_the_tracks_capture_not_from_the_send():
     # such messages arrive.
     t, stats = _link(V2iConfig(rate_hz=1 / period, latency_s=latency), 2.0, ages=())
     assert np.isinf(stats.data_age_s).all() and stats.delivered[-1] > 10
-    assert stats.stale_arrivals[-1] == 0             # no data is not old data
+    assert stats.stale_arrivals[-1] == 0  # no data is not old data
     # An empty list stamped with its frame's capture time (the camera detector's, the oracle's)
     # carries that age: a camera frozen on an empty frame shows as old data, not fresh.
     t, stats = _link(V2iConfig(rate_hz=1 / period, latency_s=latency), 2.0, ages=(), list_age=0.4)
@@ -99,7 +108,7 @@ def test_link_loses_the_configured_fraction_independent_and_in_bursts():
 def _loss_pattern(seed):
     """Which of the messages sent in 10 s at 50 Hz with 30 % loss were lost, in order."""
     _, stats = _link(V2iConfig(rate_hz=50, latency_s=0.0, loss=0.3), 10.0, seed=seed)
-    sent = np.concatenate([[0], stats.sent.astype(int)])          # from before the first send
+    sent = np.concatenate([[0], stats.sent.astype(int)])  # from before the first send
     lost = np.concatenate([[0], stats.lost.astype(int)])
     # At each send, whether the lost count went up with it.
     pattern = np.zeros(sent[-1], bool)
@@ -113,7 +122,7 @@ def test_the_loss_pattern_is_a_function_of_the_seed():
     assert len(a) == len(b) == len(other) >= 500
     np.testing.assert_array_equal(a, b)
     # Another seed: another pattern (two independent 30 % patterns agree on 58 % of messages).
-    assert np.mean(a == other) == pytest.approx(0.3 ** 2 + 0.7 ** 2, abs=0.08)
+    assert np.mean(a == other) == pytest.approx(0.3**2 + 0.7**2, abs=0.08)
 
 
 def _stale_fraction(period, jitter):
@@ -130,7 +139,7 @@ def test_jitter_reorders_messages_and_old_ones_are_ignored():
     rate, jitter, t_end = 20, 0.2, 10.0
     t, stats = _link(V2iConfig(rate_hz=rate, latency_s=0.05, jitter_s=jitter), t_end)
     stale = stats.stale_arrivals[-1]
-    assert stale > 10                                # overtaken messages arrived and were dropped
+    assert stale > 10  # overtaken messages arrived and were dropped
     # As many as the jitter model gives (binomial spread, 4 sigma).
     n = stats.delivered[-1]
     p = _stale_fraction(1 / rate, jitter)
@@ -138,12 +147,17 @@ def test_jitter_reorders_messages_and_old_ones_are_ignored():
     assert stats.lost[-1] == 0
     age = stats.data_age_s
     capture = (t - age)[np.isfinite(age)]
-    assert np.all(np.diff(capture) >= -1e-9)         # the received data never goes back in time
+    assert np.all(np.diff(capture) >= -1e-9)  # the received data never goes back in time
 
 
-@pytest.mark.parametrize("override,field", [
-    ("v2i.latency_s: -0.1", "v2i.latency_s"), ("v2i.loss: 1.5", "v2i.loss"),
-    ("v2i.burst_enter: -0.2", "v2i.burst_enter")])
+@pytest.mark.parametrize(
+    "override,field",
+    [
+        ("v2i.latency_s: -0.1", "v2i.latency_s"),
+        ("v2i.loss: 1.5", "v2i.loss"),
+        ("v2i.burst_enter: -0.2", "v2i.burst_enter"),
+    ],
+)
 def test_bad_link_values_name_the_field(override, field):
     with pytest.raises(ScenarioError, match=f"blind_corner.yaml: scenario 'condition_3'.*{field}"):
         load_scenario(FILE, "condition_3", [override])
@@ -165,4 +179,4 @@ def test_an_outage_or_a_freeze_lets_the_data_age_grow_for_its_window(kind):
     last_before = 0.9 if kind == "outages" else 0.8
     assert at(1.95) == pytest.approx(1.95 - last_before, abs=0.01)
     lost = stats.lost[-1]
-    assert lost == (10 if kind == "outages" else 0)                    # the messages sent at 1.0 .. 1.9 s
+    assert lost == (10 if kind == "outages" else 0)  # the messages sent at 1.0 .. 1.9 s

@@ -8,8 +8,15 @@ import pytest
 from pydrake.common.value import AbstractValue
 
 from lbdrake.comms.v2i_link import V2iStats
-from lbdrake.control.collision_aware_controller import (CollisionAwareController, ControllerConfig,
-                                                        ControllerStatus, Decision, EgoGeometry, Mode, ThreatMarker)
+from lbdrake.control.collision_aware_controller import (
+    CollisionAwareController,
+    ControllerConfig,
+    ControllerStatus,
+    Decision,
+    EgoGeometry,
+    Mode,
+    ThreatMarker,
+)
 from lbdrake.control.path import Path
 from lbdrake.messages import Obstacle, ObstacleList
 from lbdrake.sensors.lidar import MountConfig
@@ -17,14 +24,22 @@ from lbdrake.vehicle.vehicle_forces import VehicleDynamicsConfig, stopping_dista
 
 DYN = VehicleDynamicsConfig()
 MU = 0.85
-EGO = EgoGeometry(0.3, 0.225, DYN.wheelbase_m)          # the rover: 0.6 x 0.45 m, 0.65 m tall
-PATH = Path([[-10, 0], [10, 0]])                         # 20 m; x = 0 is arc length 10
+EGO = EgoGeometry(0.3, 0.225, DYN.wheelbase_m)  # the rover: 0.6 x 0.45 m, 0.65 m tall
+PATH = Path([[-10, 0], [10, 0]])  # 20 m; x = 0 is arc length 10
 
 
 def _controller(camera_position=None, camera_point_height_frac=0.5, **cfg):
-    c = CollisionAwareController(ControllerConfig(**cfg), PATH, 1.2, EGO, max_decel_mps2=2.5,
-                                 max_accel_mps2=1.5, stopping_distance=lambda v: stopping_distance(v, DYN, MU),
-                                 camera_position=camera_position, camera_point_height_frac=camera_point_height_frac)
+    c = CollisionAwareController(
+        ControllerConfig(**cfg),
+        PATH,
+        1.2,
+        EGO,
+        max_decel_mps2=2.5,
+        max_accel_mps2=1.5,
+        stopping_distance=lambda v: stopping_distance(v, DYN, MU),
+        camera_position=camera_position,
+        camera_point_height_frac=camera_point_height_frac,
+    )
     return c, c.CreateDefaultContext()
 
 
@@ -37,8 +52,17 @@ def _step(c, ctx, ego, obstacles=(), t=0.0):
 
 
 def _wall(x, id=7, z_range=(0.0, math.inf)):
-    return Obstacle(id=id, name="wall", source="lidar", stamp=0.0, p_W=(x, 0.0), yaw=0.0,
-                    half_extents=(0.15, 3.0), static=True, z_range=z_range)
+    return Obstacle(
+        id=id,
+        name="wall",
+        source="lidar",
+        stamp=0.0,
+        p_W=(x, 0.0),
+        yaw=0.0,
+        half_extents=(0.15, 3.0),
+        static=True,
+        z_range=z_range,
+    )
 
 
 def _need(v=1.2, cfg=ControllerConfig()):
@@ -50,7 +74,7 @@ def test_clear_path_cruises_and_tracks_speed():
     c, ctx = _controller()
     cmd, status = _step(c, ctx, [0, 0, 0, 0.5, 0, 0])
     accel, _ = cmd
-    assert status.mode == Mode.CRUISE and accel > 0               # below cruise speed: accelerate
+    assert status.mode == Mode.CRUISE and accel > 0  # below cruise speed: accelerate
     cmd, status = _step(c, ctx, [0, 0, 0, 1.2, 0, 0])
     accel, steer = cmd
     assert accel == pytest.approx(0.0, abs=1e-9) and steer == pytest.approx(0.0, abs=1e-9)
@@ -105,7 +129,7 @@ def test_the_path_end_is_a_goal_to_stop_at():
     c, ctx = _controller()
     cmd, status = _step(c, ctx, [s_brake - 10.0 + 0.05, 0, 0, 1.2, 0, 0])
     assert status.mode == Mode.STOP and status.threat_id == ThreatMarker.GOAL and cmd[0] == -2.5
-    assert status.threat_at_rest == 1.0 and status.threat_stays == 1.0      # a goal stays: the run may end
+    assert status.threat_at_rest == 1.0 and status.threat_stays == 1.0  # a goal stays: the run may end
     # Without stop_at_path_end the rover drives on past it (no obstacle: free distance capped at 1 km).
     c, ctx = _controller(stop_at_path_end=False)
     _, status = _step(c, ctx, [s_brake - 10.0 + 0.05, 0, 0, 1.2, 0, 0])
@@ -115,22 +139,46 @@ def test_the_path_end_is_a_goal_to_stop_at():
 def test_crossing_target_stops_and_distant_conflict_slows():
     c, ctx = _controller()
     # An RC car 1.2 m to the left of the path at x = 0.8, coming at 3 m/s: conflict in ~0.3 s.
-    rc = Obstacle(id=3, name="rc", source="camera", stamp=0.0, p_W=(0.8, 1.2), yaw=-math.pi / 2,
-                  half_extents=(0.225, 0.1), v_W=(0.0, -3.0))
+    rc = Obstacle(
+        id=3,
+        name="rc",
+        source="camera",
+        stamp=0.0,
+        p_W=(0.8, 1.2),
+        yaw=-math.pi / 2,
+        half_extents=(0.225, 0.1),
+        v_W=(0.0, -3.0),
+    )
     cmd, status = _step(c, ctx, [0, 0, 0, 1.2, 0, 0], [rc])
     assert status.mode == Mode.STOP and status.threat_id == 3 and cmd[0] == -2.5
     # The same car 7 m away at 3 m/s: conflict in about 2 s, more than the stop needs.
     c, ctx = _controller()
-    far = Obstacle(id=3, name="rc", source="camera", stamp=0.0, p_W=(2.5, 7.0), yaw=-math.pi / 2,
-                   half_extents=(0.225, 0.1), v_W=(0.0, -3.0))
+    far = Obstacle(
+        id=3,
+        name="rc",
+        source="camera",
+        stamp=0.0,
+        p_W=(2.5, 7.0),
+        yaw=-math.pi / 2,
+        half_extents=(0.225, 0.1),
+        v_W=(0.0, -3.0),
+    )
     cmd, status = _step(c, ctx, [0, 0, 0, 1.2, 0, 0], [far])
     assert status.mode == Mode.SLOW and cmd[0] < 0
 
 
 def test_target_that_passes_behind_is_no_risk():
     c, ctx = _controller()
-    gone = Obstacle(id=3, name="rc", source="lidar", stamp=0.0, p_W=(1.5, -2.0), yaw=-math.pi / 2,
-                    half_extents=(0.225, 0.1), v_W=(0.0, -3.0))
+    gone = Obstacle(
+        id=3,
+        name="rc",
+        source="lidar",
+        stamp=0.0,
+        p_W=(1.5, -2.0),
+        yaw=-math.pi / 2,
+        half_extents=(0.225, 0.1),
+        v_W=(0.0, -3.0),
+    )
     _, status = _step(c, ctx, [0, 0, 0, 1.2, 0, 0], [gone])
     assert status.mode == Mode.CRUISE
 
@@ -138,8 +186,16 @@ def test_target_that_passes_behind_is_no_risk():
 def _alongside(age, lateral, t_now=2.0):
     """A track driving beside the rover at its speed (1.2 m/s, +x), `lateral` m to its left,
     last measured `age` s ago: its constant-velocity prediction is level with the rover."""
-    return Obstacle(id=4, name="", source="lidar", stamp=t_now - age, p_W=(-1.2 * age, lateral), yaw=0.0,
-                    half_extents=(0.25, 0.12), v_W=(1.2, 0.0))
+    return Obstacle(
+        id=4,
+        name="",
+        source="lidar",
+        stamp=t_now - age,
+        p_W=(-1.2 * age, lateral),
+        yaw=0.0,
+        half_extents=(0.25, 0.12),
+        v_W=(1.2, 0.0),
+    )
 
 
 def test_older_information_predicts_a_smaller_gap():
@@ -167,8 +223,16 @@ def test_older_information_predicts_a_smaller_gap():
 
 def test_hysteresis_holds_stop_until_clear_long_enough():
     c, ctx = _controller(resume_clear_s=1.0, obstacle_memory_s=0.0)
-    rc = Obstacle(id=3, name="rc", source="lidar", stamp=0.0, p_W=(0.8, 1.2), yaw=-math.pi / 2,
-                  half_extents=(0.225, 0.1), v_W=(0.0, -3.0))
+    rc = Obstacle(
+        id=3,
+        name="rc",
+        source="lidar",
+        stamp=0.0,
+        p_W=(0.8, 1.2),
+        yaw=-math.pi / 2,
+        half_extents=(0.225, 0.1),
+        v_W=(0.0, -3.0),
+    )
     _, status = _step(c, ctx, [0, 0, 0, 1.2, 0, 0], [rc], t=0.0)
     assert status.mode == Mode.STOP
     _, status = _step(c, ctx, [0, 0, 0, 0.0, 0, 0], [], t=0.5)
@@ -194,11 +258,12 @@ def test_obstacle_at_rest_is_remembered_when_it_drops_out_of_view():
     # Seen at one place in static_min_observations inputs over static_min_span_s: proven static.
     cfg = ControllerConfig()
     c, ctx = _controller()
-    parked = Obstacle(id=5, name="rc", source="lidar", stamp=0.0, p_W=(1.2, 0.0), yaw=-math.pi / 2,
-                      half_extents=(0.225, 0.1))
+    parked = Obstacle(
+        id=5, name="rc", source="lidar", stamp=0.0, p_W=(1.2, 0.0), yaw=-math.pi / 2, half_extents=(0.225, 0.1)
+    )
     status = _seen(c, ctx, parked, _observation_times(cfg.static_min_observations, cfg.static_min_span_s))
     assert status.mode == Mode.STOP and status.threat_at_rest == 1.0
-    _, status = _step(c, ctx, [0.4, 0, 0, 0.0, 0, 0], [], t=5.0)     # out of view, long after
+    _, status = _step(c, ctx, [0.4, 0, 0, 0.0, 0, 0], [], t=5.0)  # out of view, long after
     assert status.mode == Mode.STOP and status.threat_id == 5
 
 
@@ -207,16 +272,29 @@ def test_a_track_at_rest_only_within_its_uncertainty_is_treated_as_static_but_fo
     # rover stops short of it; but not known to stand still either: once it has been out of the
     # input for longer than the memory, it no longer holds the rover.
     c, ctx = _controller(resume_clear_s=0.0)
-    ghost = Obstacle(id=7, name="", source="camera", stamp=0.0, p_W=(1.2, 0.0), yaw=0.0,
-                     half_extents=(0.25, 0.12), v_W=(0.0, -0.3), velocity_sigma=0.5)
+    ghost = Obstacle(
+        id=7,
+        name="",
+        source="camera",
+        stamp=0.0,
+        p_W=(1.2, 0.0),
+        yaw=0.0,
+        half_extents=(0.25, 0.12),
+        v_W=(0.0, -0.3),
+        velocity_sigma=0.5,
+    )
     _, status = _step(c, ctx, [0, 0, 0, 1.2, 0, 0], [ghost], t=0.0)
     # Treated as at rest, but not reported as staying (a lasting stop for it must not end a run).
-    assert (status.mode == Mode.STOP and status.threat_id == 7 and status.threat_at_rest == 1.0
-            and status.threat_stays == 0.0)
+    assert (
+        status.mode == Mode.STOP
+        and status.threat_id == 7
+        and status.threat_at_rest == 1.0
+        and status.threat_stays == 0.0
+    )
     c2, ctx2 = _controller()
     _, status = _step(c2, ctx2, [0, 0, 0, 1.2, 0, 0], [_wall(1.2)], t=0.0)
     assert status.mode == Mode.STOP and status.threat_at_rest == 1.0 and status.threat_stays == 1.0  # a wall stays
-    _, status = _step(c, ctx, [0.4, 0, 0, 0.0, 0, 0], [], t=1.0)     # within the 2 s memory
+    _, status = _step(c, ctx, [0.4, 0, 0, 0.0, 0, 0], [], t=1.0)  # within the 2 s memory
     assert status.mode == Mode.STOP
     _, status = _step(c, ctx, [0.4, 0, 0, 0.0, 0, 0], [], t=5.0)
     assert status.mode == Mode.CRUISE
@@ -224,12 +302,22 @@ def test_a_track_at_rest_only_within_its_uncertainty_is_treated_as_static_but_fo
 
 # -- occlusion-aware caution (Autoware occlusion_spot style) ------------------------------------
 
+
 def _cautious(caution, v2i_coverage_m=(), **cfg):
     # A hidden lane crosses the path at x = 2.0.
-    c = CollisionAwareController(ControllerConfig(**cfg), PATH, 1.2, EGO, max_decel_mps2=2.5,
-                                 max_accel_mps2=1.5, stopping_distance=lambda v: stopping_distance(v, DYN, MU),
-                                 caution=caution, conflict_points=[[2.0, 0.0]], response_time_s=0.15,
-                                 v2i_coverage_m=v2i_coverage_m)
+    c = CollisionAwareController(
+        ControllerConfig(**cfg),
+        PATH,
+        1.2,
+        EGO,
+        max_decel_mps2=2.5,
+        max_accel_mps2=1.5,
+        stopping_distance=lambda v: stopping_distance(v, DYN, MU),
+        caution=caution,
+        conflict_points=[[2.0, 0.0]],
+        response_time_s=0.15,
+        v2i_coverage_m=v2i_coverage_m,
+    )
     return c, c.CreateDefaultContext()
 
 
@@ -264,9 +352,9 @@ def _fix(c, ctx, visible):
 
 def test_caution_slows_when_the_hidden_lane_is_not_seen_far_enough():
     c, ctx = _cautious("always")
-    cmd, status = _cautious_step(c, ctx, 1.0, visible=0.5)      # phantom 0.5 m away: no time
+    cmd, status = _cautious_step(c, ctx, 1.0, visible=0.5)  # phantom 0.5 m away: no time
     assert status.mode == Mode.SLOW and status.threat_id == ThreatMarker.CAUTION  # the phantom is the threat
-    assert cmd[0] == pytest.approx(-2.5)                          # above the limit: full braking
+    assert cmd[0] == pytest.approx(-2.5)  # above the limit: full braking
     # Seeing far down the lane, the rover clears the junction before a phantom could arrive.
     c, ctx = _cautious("always")
     cmd, status = _cautious_step(c, ctx, 1.0, visible=12.0)
@@ -276,13 +364,13 @@ def test_caution_slows_when_the_hidden_lane_is_not_seen_far_enough():
 def test_stale_v2i_turns_caution_on_and_fresh_v2i_off():
     c, ctx = _cautious("when_v2i_stale")
     _, status = _cautious_step(c, ctx, 1.0, visible=0.5, v2i_age=0.1)
-    assert status.mode == Mode.CRUISE                             # fresh V2I covers the lane
+    assert status.mode == Mode.CRUISE  # fresh V2I covers the lane
     c, ctx = _cautious("when_v2i_stale")
     _, status = _cautious_step(c, ctx, 1.0, visible=0.5, v2i_age=2.0, t=5.0)
     assert status.mode == Mode.SLOW and status.threat_id == ThreatMarker.CAUTION  # stale: caution as fallback
     c, ctx = _cautious("when_v2i_stale")
     _, status = _cautious_step(c, ctx, 1.0, visible=0.5, v2i_age=math.inf, t=5.0)
-    assert status.mode == Mode.SLOW                               # nothing ever received
+    assert status.mode == Mode.SLOW  # nothing ever received
     # Before any data the link has v2i_fresh_s from the start to deliver its first.
     fresh = ControllerConfig().v2i_fresh_s
     for t, mode in ((fresh - 0.05, Mode.CRUISE), (fresh + 0.05, Mode.SLOW)):
@@ -302,7 +390,7 @@ def test_connected_falls_back_to_caution_only_once_the_link_is_lost():
     assert status.mode == Mode.CRUISE
     c, ctx = _cautious("when_v2i_stale")
     _, status = _cautious_step(c, ctx, 1.0, visible=0.5, v2i_age=between, t=5.0)
-    assert status.mode == Mode.SLOW                               # connected_cautious is stricter
+    assert status.mode == Mode.SLOW  # connected_cautious is stricter
     for age in (cfg.v2i_lost_s + 0.1, math.inf):
         c, ctx = _cautious("when_v2i_lost")
         _, status = _cautious_step(c, ctx, 1.0, visible=0.5, v2i_age=age, t=5.0)
@@ -325,29 +413,29 @@ def test_stale_v2i_still_vouches_for_the_cameras_stretch_less_what_a_phantom_cov
 
 
 def test_time_to_drive_is_response_then_comfort_acceleration_to_cruise():
-    c, _ = _cautious("always")                     # response 0.15 s, comfort 1.0 m/s^2, cruise 1.2 m/s
+    c, _ = _cautious("always")  # response 0.15 s, comfort 1.0 m/s^2, cruise 1.2 m/s
     assert c._time_to_drive(0.5, 0.0) == pytest.approx(0.15 + math.sqrt(2 * 0.5 / 1.0))
     assert c._time_to_drive(2.0, 0.0) == pytest.approx(0.15 + 1.2 + (2.0 - 0.72) / 1.2)
-    assert c._time_to_drive(2.4, 1.2) == pytest.approx(2.0)          # at cruise: d / v
+    assert c._time_to_drive(2.4, 1.2) == pytest.approx(2.0)  # at cruise: d / v
 
 
 def test_from_standstill_the_rover_goes_only_when_it_gets_through_before_a_phantom():
     cfg = ControllerConfig()
-    x_stop = 2.0 - cfg.phantom_half_width_m - cfg.caution_margin_m - 0.3     # front at the stop point
+    x_stop = 2.0 - cfg.phantom_half_width_m - cfg.caution_margin_m - 0.3  # front at the stop point
     c, ctx = _cautious("always")
     cmd, status = _cautious_step(c, ctx, x_stop, visible=0.5, speed=0.0)
-    assert status.mode == Mode.SLOW and status.threat_id == ThreatMarker.CAUTION and cmd[0] <= 0.0   # held
+    assert status.mode == Mode.SLOW and status.threat_id == ThreatMarker.CAUTION and cmd[0] <= 0.0  # held
     c, ctx = _cautious("always")
     cmd, status = _cautious_step(c, ctx, x_stop, visible=12.0, speed=0.0)
-    assert status.mode == Mode.CRUISE and cmd[0] > 0.0                       # 4 s of phantom: goes
+    assert status.mode == Mode.CRUISE and cmd[0] > 0.0  # 4 s of phantom: goes
 
 
 def test_past_its_stop_point_a_moving_rover_is_committed():
     cfg = ControllerConfig()
-    x_past = 2.0 - cfg.phantom_half_width_m - 0.1 - 0.3    # front 0.1 m from the lane, inside the margin
+    x_past = 2.0 - cfg.phantom_half_width_m - 0.1 - 0.3  # front 0.1 m from the lane, inside the margin
     c, ctx = _cautious("always")
     _, status = _cautious_step(c, ctx, x_past, visible=0.0, speed=1.0)
-    assert status.mode == Mode.CRUISE                     # braking now would stop it in the lane
+    assert status.mode == Mode.CRUISE  # braking now would stop it in the lane
 
 
 def test_caution_is_off_for_plain_policies_and_past_the_lane():
@@ -355,20 +443,37 @@ def test_caution_is_off_for_plain_policies_and_past_the_lane():
     _, status = _cautious_step(c, ctx, 1.0, visible=0.0)
     assert status.mode == Mode.CRUISE
     c, ctx = _cautious("always")
-    _, status = _cautious_step(c, ctx, 3.0, visible=0.0)           # rear beyond the lane
+    _, status = _cautious_step(c, ctx, 3.0, visible=0.0)  # rear beyond the lane
     assert status.mode == Mode.CRUISE
 
 
 # -- the pole camera sees the rover too (self-detection) ------------------------------------------
 
+
 def test_camera_track_on_the_rover_is_not_an_obstacle():
     c, ctx = _controller()
-    me = Obstacle(id=500000, name="", source="camera", stamp=0.0, p_W=(-0.4, 0.5), yaw=0.0,
-                  half_extents=(0.25, 0.12), v_W=(1.2, 0.0))
+    me = Obstacle(
+        id=500000,
+        name="",
+        source="camera",
+        stamp=0.0,
+        p_W=(-0.4, 0.5),
+        yaw=0.0,
+        half_extents=(0.25, 0.12),
+        v_W=(1.2, 0.0),
+    )
     _, status = _step(c, ctx, [0, 0, 0, 1.2, 0, 0], [me])
     assert status.mode == Mode.CRUISE
-    other = Obstacle(id=500001, name="", source="camera", stamp=0.0, p_W=(1.2, 0.0), yaw=0.0,
-                     half_extents=(0.25, 0.12), v_W=(0.0, 0.0))
+    other = Obstacle(
+        id=500001,
+        name="",
+        source="camera",
+        stamp=0.0,
+        p_W=(1.2, 0.0),
+        yaw=0.0,
+        half_extents=(0.25, 0.12),
+        v_W=(0.0, 0.0),
+    )
     _, status = _step(c, ctx, [0, 0, 0, 1.2, 0, 0], [other])
     assert status.mode == Mode.STOP
 
@@ -381,8 +486,9 @@ PARALLAX_END_X = CAMERA[0] + 8.0 * CAMERA[2] / (CAMERA[2] - EGO.height_m / 2)
 
 
 def _camera_track(x, v_x=0.0, id=500002):
-    return Obstacle(id=id, name="", source="camera", stamp=0.0, p_W=(x, 0.0), yaw=0.0,
-                    half_extents=(0.25, 0.12), v_W=(v_x, 0.0))
+    return Obstacle(
+        id=id, name="", source="camera", stamp=0.0, p_W=(x, 0.0), yaw=0.0, half_extents=(0.25, 0.12), v_W=(v_x, 0.0)
+    )
 
 
 def _corridor_free_distance(x_track):
@@ -425,11 +531,11 @@ def test_camera_tracks_beyond_the_self_detection_margins_are_obstacles():
     # Between one and two margins beyond the segment: the rover only if it moves with it.
     x = PARALLAX_END_X + r + 1.5 * m
     c, ctx = _controller(camera_position=CAMERA)
-    _, status = _step(c, ctx, [0, 0, 0, 1.2, 0, 0], [_camera_track(x)])             # standing
+    _, status = _step(c, ctx, [0, 0, 0, 1.2, 0, 0], [_camera_track(x)])  # standing
     assert status.free_distance_m == pytest.approx(_corridor_free_distance(x), abs=0.021)
     c, ctx = _controller(camera_position=CAMERA)
-    _, status = _step(c, ctx, [0, 0, 0, 1.2, 0, 0], [_camera_track(x, v_x=1.2)])    # moving with it
-    assert status.min_predicted_gap_m == 1e3                                         # no moving obstacle
+    _, status = _step(c, ctx, [0, 0, 0, 1.2, 0, 0], [_camera_track(x, v_x=1.2)])  # moving with it
+    assert status.min_predicted_gap_m == 1e3  # no moving obstacle
     # Just inside two margins, moving with the rover: still the rover; just beyond: an obstacle,
     # predicted alongside at constant distance (gap less the sigma grown over the horizon).
     c, ctx = _controller(camera_position=CAMERA)
@@ -438,8 +544,7 @@ def test_camera_tracks_beyond_the_self_detection_margins_are_obstacles():
     x = PARALLAX_END_X + r + 2 * m + 0.05
     c, ctx = _controller(camera_position=CAMERA)
     _, status = _step(c, ctx, [0, 0, 0, 1.2, 0, 0], [_camera_track(x, v_x=1.2)])
-    expected = (x - r - math.hypot(0.25, 0.12)
-                - cfg.prediction_sigmas * cfg.prediction_sigma_rate_mps * cfg.horizon_s)
+    expected = x - r - math.hypot(0.25, 0.12) - cfg.prediction_sigmas * cfg.prediction_sigma_rate_mps * cfg.horizon_s
     assert status.min_predicted_gap_m == pytest.approx(expected, abs=1e-6)
 
 
@@ -451,8 +556,16 @@ V_EGO = 1.2
 
 
 def _crossing_car(x_lane, y0, v=CAR_SPEED, t=0.0):
-    return Obstacle(id=9, name="car", source="camera", stamp=t, p_W=(x_lane, y0), yaw=-math.pi / 2,
-                    half_extents=(CAR_HALF_LENGTH, CAR_HALF_WIDTH), v_W=(0.0, -v))
+    return Obstacle(
+        id=9,
+        name="car",
+        source="camera",
+        stamp=t,
+        p_W=(x_lane, y0),
+        yaw=-math.pi / 2,
+        half_extents=(CAR_HALF_LENGTH, CAR_HALF_WIDTH),
+        v_W=(0.0, -v),
+    )
 
 
 def _stop_room(x_lane, cfg=ControllerConfig()):
@@ -495,7 +608,7 @@ def test_goes_through_when_stopping_short_fails_by_5_cm_and_it_clears_ahead_of_t
     x_lane = _need(V_EGO) + CAR_HALF_WIDTH + cfg.safety_distance_m + EGO.half_length_m - 0.05
     assert _stop_room(x_lane) - _need(V_EGO) == pytest.approx(-0.05)
     cmd, status = _stop_or_go(x_lane, _clearing_time(x_lane) + cfg.go_margin_s + 0.05)
-    assert status.mode == Mode.CRUISE and cmd[0] >= 0.0                      # no braking
+    assert status.mode == Mode.CRUISE and cmd[0] >= 0.0  # no braking
     assert status.decision == Decision.GO_THROUGH and status.threat_id == 9
 
 
@@ -503,7 +616,7 @@ def test_brakes_when_it_can_neither_stop_short_nor_clear_ahead_of_the_car():
     cfg = ControllerConfig()
     x_lane = _need(V_EGO) + CAR_HALF_WIDTH + cfg.safety_distance_m + EGO.half_length_m - 0.05
     cmd, status = _stop_or_go(x_lane, _clearing_time(x_lane) + cfg.go_margin_s - 0.05)
-    assert status.mode == Mode.STOP and cmd[0] == -2.5                        # the lowest impact speed
+    assert status.mode == Mode.STOP and cmd[0] == -2.5  # the lowest impact speed
     assert status.decision == Decision.NEITHER and status.threat_id == 9
 
 
@@ -535,30 +648,55 @@ def test_a_track_moving_along_the_path_gets_no_stop_or_go_decision():
 
 
 # -- memory: static on evidence, forgotten when seen through ---------------------------------------
-LIDAR_B = tuple(MountConfig().xyz)                 # the VLP-16 on the rover's top mount
+LIDAR_B = tuple(MountConfig().xyz)  # the VLP-16 on the rover's top mount
 
 
 def _memory_controller(**cfg):
-    c = CollisionAwareController(ControllerConfig(**cfg), PATH, 1.2, EGO, max_decel_mps2=2.5,
-                                 max_accel_mps2=1.5, stopping_distance=lambda v: stopping_distance(v, DYN, MU),
-                                 sensor_positions_B={"lidar": LIDAR_B})
+    c = CollisionAwareController(
+        ControllerConfig(**cfg),
+        PATH,
+        1.2,
+        EGO,
+        max_decel_mps2=2.5,
+        max_accel_mps2=1.5,
+        stopping_distance=lambda v: stopping_distance(v, DYN, MU),
+        sensor_positions_B={"lidar": LIDAR_B},
+    )
     return c, c.CreateDefaultContext()
 
 
 def _cell(x, z_top, id=11, half=(0.1, 0.3)):
     """A static lidar obstacle on the path at x (body at 0: within the stopping need)."""
-    return Obstacle(id=id, name="", source="lidar", stamp=0.0, p_W=(x, 0.0), yaw=0.0, half_extents=half,
-                    static=True, z_range=(0.0, z_top))
+    return Obstacle(
+        id=id,
+        name="",
+        source="lidar",
+        stamp=0.0,
+        p_W=(x, 0.0),
+        yaw=0.0,
+        half_extents=half,
+        static=True,
+        z_range=(0.0, z_top),
+    )
 
 
 def _far_wall(t, z_bottom, x=4.0, y=0.0):
     """A piece of the far wall (straight ahead by default), seen by the lidar down to z_bottom."""
-    return Obstacle(id=12, name="", source="lidar", stamp=t, p_W=(x, y), yaw=0.0, half_extents=(0.15, 0.5),
-                    static=True, z_range=(z_bottom, 2.0))
+    return Obstacle(
+        id=12,
+        name="",
+        source="lidar",
+        stamp=t,
+        p_W=(x, y),
+        yaw=0.0,
+        half_extents=(0.15, 0.5),
+        static=True,
+        z_range=(z_bottom, 2.0),
+    )
 
 
 STANDING = [0, 0, 0, 0, 0, 0]
-X_OBJECT = 0.3 + 0.1 + 0.4                          # its near face 0.4 m in front of the rover
+X_OBJECT = 0.3 + 0.1 + 0.4  # its near face 0.4 m in front of the rover
 
 
 def test_a_static_obstacle_seen_once_is_forgotten_after_the_memory_time():
@@ -572,10 +710,14 @@ def test_a_static_obstacle_seen_once_is_forgotten_after_the_memory_time():
     assert status.mode == Mode.CRUISE
 
 
-@pytest.mark.parametrize("observations, span_s, kept", [
-    (ControllerConfig().static_min_observations, ControllerConfig().static_min_span_s, True),
-    (ControllerConfig().static_min_observations - 1, ControllerConfig().static_min_span_s, False),
-    (ControllerConfig().static_min_observations, ControllerConfig().static_min_span_s - 0.05, False)])
+@pytest.mark.parametrize(
+    "observations, span_s, kept",
+    [
+        (ControllerConfig().static_min_observations, ControllerConfig().static_min_span_s, True),
+        (ControllerConfig().static_min_observations - 1, ControllerConfig().static_min_span_s, False),
+        (ControllerConfig().static_min_observations, ControllerConfig().static_min_span_s - 0.05, False),
+    ],
+)
 def test_only_an_obstacle_seen_often_and_long_enough_at_one_place_is_kept_for_good(observations, span_s, kept):
     c, ctx = _memory_controller(resume_clear_s=0.0)
     _seen(c, ctx, _cell(X_OBJECT, 1.7), _observation_times(observations, span_s), ego=STANDING)
@@ -587,10 +729,10 @@ def test_one_that_moves_between_observations_is_not_kept_for_good():
     cfg = ControllerConfig()
     c, ctx = _memory_controller(resume_clear_s=0.0)
     times = _observation_times(cfg.static_min_observations, cfg.static_min_span_s)
-    for k, t in enumerate(times):        # each input a little more than the tolerance further across
+    for k, t in enumerate(times):  # each input a little more than the tolerance further across
         step = (cfg.static_place_tolerance_m + 0.01) * k
         _, status = _step(c, ctx, STANDING, [dc.replace(_cell(X_OBJECT, 1.7), stamp=t, p_W=(X_OBJECT, step))], t=t)
-        assert status.mode == Mode.STOP and status.threat_id == 11      # still across the rover's corridor
+        assert status.mode == Mode.STOP and status.threat_id == 11  # still across the rover's corridor
     _, status = _step(c, ctx, STANDING, [], t=10.0)
     assert status.mode == Mode.CRUISE
 
@@ -627,7 +769,7 @@ def test_a_remembered_obstacle_the_lidar_sees_through_is_forgotten():
     assert status.mode == Mode.CRUISE
     # A wall off to the side (its sight line passes beside the cart) proves nothing: kept.
     y_wall = 3.0
-    assert y_wall * (X_OBJECT - 0.1) / x_wall > 0.3                 # beside the cart's 0.3 m half width
+    assert y_wall * (X_OBJECT - 0.1) / x_wall > 0.3  # beside the cart's 0.3 m half width
     c, ctx = _memory_controller(resume_clear_s=0.0)
     _seen(c, ctx, _cell(X_OBJECT, z_top), times, ego=STANDING)
     _, status = _step(c, ctx, STANDING, [_far_wall(t, wall_bottom, x_wall, y_wall)], t=t)

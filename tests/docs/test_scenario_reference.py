@@ -7,7 +7,6 @@ import typing
 import pytest
 
 from conftest import REPO
-
 from lbdrake.scenario import EgoConfig, Scenario
 
 
@@ -34,16 +33,27 @@ def test_every_field_of_every_config_has_a_row(rendered, reference):
         assert f"| `{f.name}` |" in rendered
     paths = [row.path for section in reference.walk(Scenario, Scenario()) for row in section.rows]
     assert len(paths) == len(set(paths)) > 250
-    for path in ("ego.lidars[].mount.xyz", "agents[].dynamics.dead_time_s", "junction.setback_m",
-                 "gnss.zones[].mode", "faults[].target", "infrastructure_camera.detector.tracker.gate_m"):
+    for path in (
+        "ego.lidars[].mount.xyz",
+        "agents[].dynamics.dead_time_s",
+        "junction.setback_m",
+        "gnss.zones[].mode",
+        "faults[].target",
+        "infrastructure_camera.detector.tracker.gate_m",
+    ):
         assert f"| `{path}` |" in rendered
 
 
 def test_comments_units_seeds_and_refusals_come_from_the_code(reference, rendered):
     docs = reference.field_comments(EgoConfig)
     assert docs["lidars"].startswith("The rover's lidars") and "seed 003" in reference.seeds_cited(docs["lidars"])
-    assert [reference.unit_of(n) for n in ("speed_mps", "max_decel_mps2", "rate_hz", "setback_m", "hfov_deg")] == \
-        ["m/s", "m/s²", "Hz", "m", "deg"]
+    assert [reference.unit_of(n) for n in ("speed_mps", "max_decel_mps2", "rate_hz", "setback_m", "hfov_deg")] == [
+        "m/s",
+        "m/s²",
+        "Hz",
+        "m",
+        "deg",
+    ]
     assert reference.type_name(typing.get_type_hints(Scenario)["agents"]) == "list[AgentConfig]"
     row = next(line for line in rendered.splitlines() if line.startswith("| `agents[].speed_mps` |"))
     assert "| m/s |" in row and "must be in [0, 30] m/s" in row and "seed 003" in row

@@ -14,8 +14,6 @@ import sys
 import time
 from pathlib import Path
 
-import pytest
-
 from conftest import REPO
 
 TUTORIAL = REPO / "docs" / "tutorial.md"
@@ -118,8 +116,15 @@ def test_the_tutorial_commands_run_and_print_what_it_says(tmp_path, monkeypatch)
         if full and not RUN_FULL:
             check_arguments(command, tmp_path, monkeypatch)
             continue
-        done = subprocess.run(local(command), shell=True, cwd=tmp_path, capture_output=True, text=True,
-                              executable="/bin/bash", timeout=600)
+        done = subprocess.run(
+            local(command),
+            shell=True,
+            cwd=tmp_path,
+            capture_output=True,
+            text=True,
+            executable="/bin/bash",
+            timeout=600,
+        )
         assert done.returncode == 0, f"{command}\n{done.stdout}\n{done.stderr}"
         assert missing_lines(expected, done.stdout) == [], f"{command}\n{done.stdout}"
     if not RUN_FULL:

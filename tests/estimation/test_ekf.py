@@ -10,11 +10,11 @@ from conftest import SCENARIOS
 from lbdrake.errors import ScenarioError
 from lbdrake.estimation.ekf import CHI2_025, CHI2_975, Ekf, EkfConfig, EkfInnovation, so3_exp, so3_log
 from lbdrake.scenario import load_scenario
-from lbdrake.sensors.imu import G, IMU_GRADES
+from lbdrake.sensors.imu import IMU_GRADES, G
 
 GARAGE = SCENARIOS / "parking_garage.yaml"
-NO_FIX = [0, 0, 0, 0, 1, 1, -1.0]            # gnss port: never a valid fix
-NO_SCAN = [-1.0, 0, 0, 0, 0, 0, 0, 0]        # scan_pose port: stamp -1, no match yet
+NO_FIX = [0, 0, 0, 0, 1, 1, -1.0]  # gnss port: never a valid fix
+NO_SCAN = [-1.0, 0, 0, 0, 0, 0, 0, 0]  # scan_pose port: stamp -1, no match yet
 
 
 class _CircleDrive:
@@ -37,15 +37,23 @@ class _CircleDrive:
 def _nees(ekf, ctx, drive, t):
     x = ekf.GetOutputPort("state").Eval(ctx)
     P = ekf.GetOutputPort("covariance").Eval(ctx).reshape(15, 15)
-    p, v, R = drive.truth(t)               # the update at t brings the estimate to t
+    p, v, R = drive.truth(t)  # the update at t brings the estimate to t
     # Estimate minus truth throughout (the attitude as Log(R_true^T R_est)), so that the
     # cross-covariances apply with the right signs.
     e = np.concatenate([x[0:3] - p, x[3:6] - v, so3_log(R.T @ Ekf.rotation(x))])
     return float(e @ np.linalg.solve(P[:9, :9], e))
 
 
-def _run_ekf(seconds, grade="tactical", p0_error=(0.0, 0.0), pose_sigma=(0.02, 0.002), outlier_at=None,
-             seed=0, nhc=False, rate=200.0):
+def _run_ekf(
+    seconds,
+    grade="tactical",
+    p0_error=(0.0, 0.0),
+    pose_sigma=(0.02, 0.002),
+    outlier_at=None,
+    seed=0,
+    nhc=False,
+    rate=200.0,
+):
     """Returns (NEES samples, [(scan NIS, dof)] of accepted scans, the final EkfInnovation,
     final position error)."""
     drive = _CircleDrive()
@@ -101,19 +109,19 @@ def test_ekf_converges_from_a_wrong_start_with_ideal_measurements():
     # 99 scans at 10 Hz after t = 0; a 0.999 gate may reject one in a thousand.
     assert inn.scan_accepted > 90 and inn.scan_gated <= 2
     assert inn.scan_accepted + inn.scan_gated == 99
-    assert inn.scan_dof == 6                                 # scan_update "pose": position + attitude
+    assert inn.scan_dof == 6  # scan_update "pose": position + attitude
 
 
 def test_ekf_gates_a_2_m_outlier_and_keeps_going():
     _, _, inn, err = _run_ekf(6.0, outlier_at=3.0)
-    assert inn.scan_gated == 1                     # exactly the outlier was rejected
-    assert inn.scan_accepted == 6.0 * 10 - 1 - 1   # every other scan (10 Hz, after t = 0) was used
+    assert inn.scan_gated == 1  # exactly the outlier was rejected
+    assert inn.scan_accepted == 6.0 * 10 - 1 - 1  # every other scan (10 Hz, after t = 0) was used
     assert np.linalg.norm(err) < 0.05
 
 
 def test_ekf_is_consistent_nees_and_nis_within_95_percent_bounds():
     nees, nis, _, _ = _run_ekf(60.0, seed=3)
-    lo, hi = CHI2_025[8], CHI2_975[8]               # 9 dof: position, velocity, attitude
+    lo, hi = CHI2_025[8], CHI2_975[8]  # 9 dof: position, velocity, attitude
     inside = np.mean((nees > lo) & (nees < hi))
     assert inside >= 0.90, f"NEES inside the 95 % bounds in {inside:.0%} of steps"
     assert all(d == 6 for _, d in nis)
@@ -139,7 +147,7 @@ def test_without_scan_or_gnss_updates_the_position_covariance_grows_as_an_ins_do
     traces = []
     for k in range(1, int(seconds * rate) + 1):
         ctx.SetTime(k * dt)
-        ekf.GetInputPort("imu").FixValue(ctx, [0.0, 0.0, G, 0.0, 0.0, 0.0, (k - 1) * dt])   # at rest
+        ekf.GetInputPort("imu").FixValue(ctx, [0.0, 0.0, G, 0.0, 0.0, 0.0, (k - 1) * dt])  # at rest
         ekf.ExecuteForcedEvents(ctx)
         P = ekf.GetOutputPort("covariance").Eval(ctx).reshape(15, 15)
         traces.append(np.trace(P[:3, :3]))
@@ -149,8 +157,11 @@ def test_without_scan_or_gnss_updates_the_position_covariance_grows_as_an_ins_do
     # The discrete strapdown (p += v dt) sums the tilt-induced velocity, k g theta dt, over the
     # steps: g theta dt^2 N (N - 1) / 2 = g theta T (T - dt) / 2.
     tilt = math.radians(cfg.initial_tilt_sigma_deg)
-    expected = (cfg.initial_position_sigma_m ** 2 + (cfg.initial_velocity_sigma_mps * seconds) ** 2
-                + (G * tilt * seconds * (seconds - dt) / 2) ** 2)
+    expected = (
+        cfg.initial_position_sigma_m**2
+        + (cfg.initial_velocity_sigma_mps * seconds) ** 2
+        + (G * tilt * seconds * (seconds - dt) / 2) ** 2
+    )
     # The tactical grade's biases and white noise add a few 1e-4 m^2 to these ~19 m^2 (gyro
     # ARW: g^2 N_g^2 T^5 / 20 = 1.5e-4 m^2, the largest): well inside 0.1 %.
     assert P[0, 0] == pytest.approx(expected, rel=1e-3)

@@ -23,8 +23,16 @@ OFFSET = RigidTransform(RollPitchYaw(0, 0, math.radians(3.0)), [0.3 / math.sqrt(
 @pytest.fixture(scope="module")
 def garage_scan():
     """The rover at rest in the car park, its first full lidar scan, its true pose."""
-    s = load_scenario(GARAGE, "garage_drive", ["ego.cruise_speed_mps: 0.0", "localization: ekf_passive",
-                                               "ego.path: [[12.0, -2.0], [36.0, -2.0]]", "ego.start_s_m: 0.3"])
+    s = load_scenario(
+        GARAGE,
+        "garage_drive",
+        [
+            "ego.cruise_speed_mps: 0.0",
+            "localization: ekf_passive",
+            "ego.path: [[12.0, -2.0], [36.0, -2.0]]",
+            "ego.start_s_m: 0.3",
+        ],
+    )
     built = build(s)
     sim = Simulator(built.diagram)
     ctx = sim.get_mutable_context()
@@ -58,11 +66,11 @@ def test_scan_matcher_block_outputs_the_match_its_covariance_and_counts(garage_s
     s, built, lidar, scan, X_WB = garage_scan
     matcher = built.localization.matcher
     ctx = _matcher_context(matcher, scan, X_WB @ OFFSET)
-    assert matcher.GetOutputPort("measurement").Eval(ctx)[0] == -1.0     # nothing matched yet
+    assert matcher.GetOutputPort("measurement").Eval(ctx)[0] == -1.0  # nothing matched yet
     matcher.ExecuteForcedEvents(ctx)
     m = matcher.GetOutputPort("measurement").Eval(ctx)
     diag = MatcherDiagnostics(matcher.GetOutputPort("diagnostics").Eval(ctx))
-    assert m[0] == pytest.approx(scan.stamp + scan.period_s)            # the pose at the scan's end
+    assert m[0] == pytest.approx(scan.stamp + scan.period_s)  # the pose at the scan's end
     assert m[1] == 1.0
     X_match = RigidTransform(RollPitchYaw(m[5:8]), m[2:5])
     assert np.linalg.norm((X_WB.inverse() @ X_match).translation()) < 0.01
@@ -89,8 +97,12 @@ def test_a_match_that_jumps_beyond_the_gate_is_rejected_and_counted(garage_scan)
     assert matcher.GetOutputPort("measurement").Eval(ctx)[1] == 0.0
     diag = MatcherDiagnostics(matcher.GetOutputPort("diagnostics").Eval(ctx))
     assert (diag.accepted_count, diag.rejected_count) == (0, 1)
-    direct = register(scan.xyz.astype(float) @ lidar.X_BS.rotation().matrix().T + lidar.X_BS.translation(),
-                      matcher.map_index, X_WB @ OFFSET, cfg)
+    direct = register(
+        scan.xyz.astype(float) @ lidar.X_BS.rotation().matrix().T + lidar.X_BS.translation(),
+        matcher.map_index,
+        X_WB @ OFFSET,
+        cfg,
+    )
     assert direct.rejected and direct.reason.startswith("jump")
 
 
@@ -103,8 +115,9 @@ def test_after_an_accepted_match_the_next_scan_is_tracked_without_ndt(garage_sca
     # Tracking (KISS-ICP, Autoware): the scan after an accepted one starts at the tight ICP pass
     # from the EKF's guess; the first scan, and a scan after a rejection, run NDT first. The
     # tracked match is as accurate as the coarse-to-fine one.
-    from lbdrake.estimation import scan_matcher as sm
     import dataclasses as dc
+
+    from lbdrake.estimation import scan_matcher as sm
 
     s, built, lidar, scan, X_WB = garage_scan
     ndt_calls = []
@@ -113,7 +126,7 @@ def test_after_an_accepted_match_the_next_scan_is_tracked_without_ndt(garage_sca
     matcher = ScanMatcher(s.scan_matcher, built.localization.prior_map, lidar.X_BS, period_s=0.1, offset_s=0.0)
     near = RigidTransform(RollPitchYaw(0, 0, 1e-3), [0.004, -0.003, 0.0])
     ctx = _matcher_context(matcher, scan, X_WB @ near)
-    matcher.ExecuteForcedEvents(ctx)                                  # first scan: coarse to fine
+    matcher.ExecuteForcedEvents(ctx)  # first scan: coarse to fine
     assert len(ndt_calls) == len(s.scan_matcher.ndt_resolutions_m)
     first = matcher.GetOutputPort("measurement").Eval(ctx).copy()
     assert first[1] == 1.0
@@ -121,7 +134,7 @@ def test_after_an_accepted_match_the_next_scan_is_tracked_without_ndt(garage_sca
     nxt = dc.replace(scan, stamp=scan.stamp + scan.period_s)
     matcher.GetInputPort("scan").FixValue(ctx, AbstractValue.Make(nxt))
     matcher.ExecuteForcedEvents(ctx)
-    assert len(ndt_calls) == len(s.scan_matcher.ndt_resolutions_m)   # tracked: no NDT
+    assert len(ndt_calls) == len(s.scan_matcher.ndt_resolutions_m)  # tracked: no NDT
     m = matcher.GetOutputPort("measurement").Eval(ctx)
     assert m[1] == 1.0
     X_first, X_tracked = (RigidTransform(RollPitchYaw(v[5:8]), v[2:5]) for v in (first, m))
@@ -138,8 +151,10 @@ def test_the_kept_tree_correspondences_are_open3ds():
     # Correspondences searched on the k-d tree kept per map crop: the same pairs as Open3D's
     # evaluate_registration (nearest map point within the distance).
     import open3d as o3d
+
     from lbdrake.estimation.scan_matcher import MapIndex
     from lbdrake.mapping.prior_map import PriorMap
+
     rng = np.random.default_rng(0)
     pts = rng.uniform(-10, 10, (5000, 3))
     m = MapIndex(PriorMap(points=pts, normals=np.tile([0.0, 0.0, 1.0], (5000, 1)), key="test"))
@@ -157,6 +172,7 @@ def test_kept_tree_point_to_plane_icp_is_open3ds(garage_scan, max_distance):
     # stop) on the crop's kept k-d tree: the same transformation, fitness and inlier RMSE on a
     # real scan from a guess 5 cm and 1 deg off.
     import open3d as o3d
+
     s, built, lidar, scan, X_WB = garage_scan
     cfg, m = s.scan_matcher, built.localization.matcher.map_index
     pts = scan.xyz.astype(float) @ lidar.X_BS.rotation().matrix().T + lidar.X_BS.translation()
@@ -164,8 +180,14 @@ def test_kept_tree_point_to_plane_icp_is_open3ds(garage_scan, max_distance):
     init = (X_WB @ RigidTransform(RollPitchYaw(0, 0, math.radians(1.0)), [0.04, -0.03, 0.0])).GetAsMatrix4()
     tgt = m.crop(init[:2, 3], cfg.crop_radius_m)
     reg = o3d.pipelines.registration
-    theirs = reg.registration_icp(src, tgt, max_distance, init, reg.TransformationEstimationPointToPlane(),
-                                  reg.ICPConvergenceCriteria(max_iteration=cfg.max_iterations))
+    theirs = reg.registration_icp(
+        src,
+        tgt,
+        max_distance,
+        init,
+        reg.TransformationEstimationPointToPlane(),
+        reg.ICPConvergenceCriteria(max_iteration=cfg.max_iterations),
+    )
     T, fitness, rmse, corr = m.point_to_plane_icp(tgt, np.asarray(src.points), init, max_distance, cfg.max_iterations)
     assert np.allclose(T, theirs.transformation, atol=1e-9)
     assert fitness == pytest.approx(theirs.fitness, abs=1e-12) and rmse == pytest.approx(theirs.inlier_rmse, rel=1e-9)
@@ -178,6 +200,7 @@ def test_a_map_too_sparse_to_register_against_is_a_rejected_match_not_a_crash():
     # to register against, and it raises: the matcher rejects the scan with the reason.
     from lbdrake.estimation.scan_matcher import MapIndex
     from lbdrake.mapping.prior_map import PriorMap
+
     rng = np.random.default_rng(1)
     grid = np.stack(np.meshgrid(np.arange(-20, 21, 5.0), np.arange(-20, 21, 5.0), [0.0]), -1).reshape(-1, 3)
     m = MapIndex(PriorMap(points=grid, normals=np.tile([0.0, 0.0, 1.0], (len(grid), 1)), key="sparse"))

@@ -38,16 +38,21 @@ def test_a_sweep_on_a_scheduler_and_two_workers_started_by_hand_equals_a_local_r
 
     info = tmp_path / "scheduler.json"
     log = open(tmp_path / "cluster.log", "w")
-    procs = [_start(["scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard",
-                     "--scheduler-file", str(info)], log)]
+    procs = [
+        _start(
+            ["scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard", "--scheduler-file", str(info)], log
+        )
+    ]
     try:
         _wait_for(info, "dask scheduler", procs)
         address = json.loads(info.read_text())["address"]
         assert address.startswith("tcp://127.0.0.1:")
         # Two single-threaded workers (one trial at a time each), as README starts them.
-        procs += [_start(["worker", address, "--nthreads", "1", "--no-dashboard", "--name", f"w{k}"], log)
-                  for k in range(2)]
+        procs += [
+            _start(["worker", address, "--nthreads", "1", "--no-dashboard", "--name", f"w{k}"], log) for k in range(2)
+        ]
         from distributed import Client
+
         with Client(address, timeout="10s") as client:
             client.wait_for_workers(2, timeout=60)
             workers = client.scheduler_info()["workers"]

@@ -21,7 +21,7 @@ GARAGE = SCENARIOS / "parking_garage.yaml"
 # samples and GNSS-outage samples.
 OVERRIDES = ["ego.start_s_m: 20.0", "simulation.duration_s: 4.0"]
 MATCHER = "ndt_icp"
-TOL_M = 1e-6        # the TUM files hold positions to 1 um
+TOL_M = 1e-6  # the TUM files hold positions to 1 um
 # The plane that leaves out each axis: the axis's RMSE^2 is the 3-D one minus that plane's.
 WITHOUT = {"east": Plane.YZ, "north": Plane.XZ, "up": Plane.XY}
 
@@ -37,14 +37,13 @@ def evaluated(tmp_path_factory):
 
 
 def _evo_rmse(ref, est, plane=None) -> float:
-    result = main_ape.ape(copy.deepcopy(ref), copy.deepcopy(est), PoseRelation.translation_part,
-                          project_to_plane=plane)
+    result = main_ape.ape(copy.deepcopy(ref), copy.deepcopy(est), PoseRelation.translation_part, project_to_plane=plane)
     return result.stats["rmse"]
 
 
 def test_evo_associates_the_same_pairs(evaluated):
     rows, _, ref, est = evaluated
-    ref_s, est_s = sync.associate_trajectories(ref, est)        # evo_ape's default: nearest, 10 ms
+    ref_s, est_s = sync.associate_trajectories(ref, est)  # evo_ape's default: nearest, 10 ms
     assert ref_s.num_poses == est_s.num_poses == ref.num_poses == rows["all"].samples
     np.testing.assert_array_equal(ref_s.timestamps, ref.timestamps)
     np.testing.assert_array_equal(est_s.timestamps, ref.timestamps)
@@ -64,6 +63,5 @@ def test_evo_ape_rmse_is_the_tables(evaluated, part):
     assert full == pytest.approx(np.sqrt(sum(row.axes[a].RMSE ** 2 for a in AXES)), abs=TOL_M)
     assert _evo_rmse(ref, est, Plane.XY) == pytest.approx(row.horizontal_rmse_m, abs=TOL_M)
     for a in AXES:
-        axis = np.sqrt(full ** 2 - _evo_rmse(ref, est, WITHOUT[a]) ** 2)
+        axis = np.sqrt(full**2 - _evo_rmse(ref, est, WITHOUT[a]) ** 2)
         assert axis == pytest.approx(row.axes[a].RMSE, abs=TOL_M), a
-

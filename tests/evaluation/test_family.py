@@ -29,7 +29,9 @@ def test_the_family_spans_every_variation_the_issue_lists():
     assert any(c.parked_car for c in cases) and any(not c.parked_car for c in cases)
 
 
-@pytest.mark.parametrize("name", ["seed003_onboard", "rover_3p0_connected", "two_agents_connected", "l_junction_connected"])
+@pytest.mark.parametrize(
+    "name", ["seed003_onboard", "rover_3p0_connected", "two_agents_connected", "l_junction_connected"]
+)
 def test_each_agent_reaches_the_rovers_path_its_lead_before_the_rover_reaches_its_lane(name):
     s = load_scenario(DIAGRAMS / family.FAMILY_FILE, name)
     rover = Path(s.ego.path)
@@ -39,7 +41,9 @@ def test_each_agent_reaches_the_rovers_path_its_lead_before_the_rover_reaches_it
         s_rover, s_agent = rover.crossing(agent)
         # The rover's centre reaches the crossing: (crossing - (front start - half length)) / v.
         t_rover_centre = (s_rover - (s.ego.start_s_m - family.ROVER_HALF_LENGTH_M)) / s.ego.cruise_speed_mps
-        half = family.AGENT_KINDS[next(kind for kind in family.AGENT_KINDS if a.model == family.AGENT_KINDS[kind]["model"])]["half_length_m"]
+        half = family.AGENT_KINDS[
+            next(kind for kind in family.AGENT_KINDS if a.model == family.AGENT_KINDS[kind]["model"])
+        ]["half_length_m"]
         t_agent_centre = (s_agent - (a.start_s_m - half)) / a.speed_mps
         assert t_agent_centre == pytest.approx(t_rover_centre - family.LEAD_S + family.FOLLOW_S * k, abs=2e-3)
     assert t_rover_centre is not None and math.isfinite(t_rover_centre)
@@ -56,28 +60,42 @@ def test_a_short_family_subset_in_closed_loop(tmp_path):
     cases = [c for c in family.CASES if c.name in ("seed003_onboard", "seed003_connected_cautious")]
     records = {(r["stack"], r["case"]): r for r in family.run_family(tmp_path, cases, jobs=1, progress=lambda m: None)}
     onboard, cautious = records[("sensors", "seed003_onboard")], records[("sensors", "seed003_connected_cautious")]
-    assert family.outcome_class(onboard) == "collision"           # seed 003 table 2, condition 3
+    assert family.outcome_class(onboard) == "collision"  # seed 003 table 2, condition 3
     assert family.outcome_class(cautious) == "cleared" and cautious["ghost_reactions"] == 0
     assert cautious["junction_clear_s"] <= cautious["last_agent_exit_s"] + family.CLEAR_AFTER_S
     for case in cases:
-        assert family.outcome_class(records[("oracle", case.name)]) == family.outcome_class(records[("sensors", case.name)])
+        assert family.outcome_class(records[("oracle", case.name)]) == family.outcome_class(
+            records[("sensors", case.name)]
+        )
     # Resumes: nothing runs again.
     again = family.run_family(tmp_path, cases, jobs=1, progress=lambda m: None)
     assert sorted(r["wall_time_s"] for r in again) == sorted(r["wall_time_s"] for r in records.values())
     # The checks use the run's own controller settings, recorded with it.
-    assert cautious["safety_distance_m"] == load_scenario(DIAGRAMS / family.FAMILY_FILE,
-                                                          "seed003_connected_cautious").controller.safety_distance_m
+    assert (
+        cautious["safety_distance_m"]
+        == load_scenario(DIAGRAMS / family.FAMILY_FILE, "seed003_connected_cautious").controller.safety_distance_m
+    )
 
 
 def test_the_checks_read_the_runs_own_safety_distance_and_resume_hysteresis():
     case = next(c for c in family.CASES if c.name == "seed003_connected")
 
-    class Exp:            # stopping short was feasible
+    class Exp:  # stopping short was feasible
         agents = (type("E", (), {"stop_feasible": True})(),)
         avoidable = True
 
-    rec = dict(status="ok", collision=False, junction_clear_s=9.0, last_agent_exit_s=4.0, end_reason="junction cleared",
-               ghost_reactions=0, min_gap_m=0.2, drive_to_clear_s=3.5, safety_distance_m=0.1, resume_clear_s=2.0)
+    rec = dict(
+        status="ok",
+        collision=False,
+        junction_clear_s=9.0,
+        last_agent_exit_s=4.0,
+        end_reason="junction cleared",
+        ghost_reactions=0,
+        min_gap_m=0.2,
+        drive_to_clear_s=3.5,
+        safety_distance_m=0.1,
+        resume_clear_s=2.0,
+    )
     # Gap 0.2 m above its own 0.1 m safety distance; cleared 5 s after, allowed 3.5 + 2.0 s.
     assert family.check_case(case, rec, Exp()) == []
     stricter = dict(rec, safety_distance_m=0.3, resume_clear_s=1.0)

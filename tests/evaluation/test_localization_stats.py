@@ -20,7 +20,7 @@ def test_axis_stats_of_a_hand_worked_error_sequence():
     assert s.SD == pytest.approx(math.sqrt(1.25))
     assert s.RMSE == pytest.approx(math.sqrt(1.5))
     assert s.max_abs == pytest.approx(2.0)
-    assert s.RMSE ** 2 == pytest.approx(s.ME ** 2 + s.SD ** 2)      # MSE = bias^2 + variance
+    assert s.RMSE**2 == pytest.approx(s.ME**2 + s.SD**2)  # MSE = bias^2 + variance
 
 
 def test_axis_stats_of_nothing_are_nan():
@@ -30,10 +30,7 @@ def test_axis_stats_of_nothing_are_nan():
 
 def test_stats_per_axis_horizontal_rmse_heading_and_mask():
     # Columns east, north, up (m), heading (deg).
-    e = np.array([[3.0, 4.0, 1.0, 2.0],
-                  [0.0, 0.0, -1.0, -2.0],
-                  [-3.0, 0.0, 0.0, 1.0],
-                  [1.0, 1.0, 2.0, 0.0]])
+    e = np.array([[3.0, 4.0, 1.0, 2.0], [0.0, 0.0, -1.0, -2.0], [-3.0, 0.0, 0.0, 1.0], [1.0, 1.0, 2.0, 0.0]])
     st = stats("run", e)
     assert st.label == "run" and st.samples == 4
     assert st.axes["east"].ME == pytest.approx((3 + 0 - 3 + 1) / 4)
@@ -60,7 +57,10 @@ def test_errors_align_the_series_and_wrap_the_heading():
     est[0] += [0.1, -0.2, 0.3]
     est[5] = [math.radians(179.0), math.radians(1.0), math.radians(90.0)]
     # The truth series is one sample longer: errors keep the common length.
-    series = {"ekf_pose": (t, est), "truth_pose": (np.append(t, 0.3), np.concatenate([truth, np.zeros((6, 1))], axis=1))}
+    series = {
+        "ekf_pose": (t, est),
+        "truth_pose": (np.append(t, 0.3), np.concatenate([truth, np.zeros((6, 1))], axis=1)),
+    }
     tt, e_est, e_truth, e = errors(series)
     assert len(tt) == 3 and e_est.shape == e_truth.shape == (6, 3)
     np.testing.assert_allclose(e[:, 0], [0.1, -0.2, 0.3])
@@ -76,17 +76,21 @@ def test_tum_rows_are_time_position_and_the_quaternion_of_the_yaw(tmp_path):
     path = tmp_path / "estimate.tum"
     write_tum(path, t, pose)
     rows = [list(map(float, line.split())) for line in path.read_text().splitlines()]
-    assert len(rows) == 2 and all(len(r) == 8 for r in rows)       # t x y z qx qy qz qw
+    assert len(rows) == 2 and all(len(r) == 8 for r in rows)  # t x y z qx qy qz qw
     # A rotation by yaw about z: q = (0, 0, sin(yaw / 2), cos(yaw / 2)).
-    np.testing.assert_allclose(rows[0], [0.5, 1.0, 2.0, 0.25, 0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)], atol=1e-6)
+    np.testing.assert_allclose(
+        rows[0], [0.5, 1.0, 2.0, 0.25, 0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)], atol=1e-6
+    )
     np.testing.assert_allclose(rows[1], [1.25, -2.0, 3.5, 0.0, 0.0, 0.0, -math.sqrt(0.5), math.sqrt(0.5)], atol=1e-6)
 
 
 def test_outage_mask_marks_the_samples_inside_outage_zones_only():
-    zones = [GnssZone(name="car_park", box=[0.0, -1.0, 10.0, 1.0], mode="outage"),
-             GnssZone(name="street", box=[-10.0, -1.0, -1.0, 1.0], mode="multipath")]
+    zones = [
+        GnssZone(name="car_park", box=[0.0, -1.0, 10.0, 1.0], mode="outage"),
+        GnssZone(name="street", box=[-10.0, -1.0, -1.0, 1.0], mode="multipath"),
+    ]
     truth = np.zeros((6, 4))
-    truth[0] = [5.0, -5.0, 10.0, 11.0]           # inside, multipath, on the edge, outside
+    truth[0] = [5.0, -5.0, 10.0, 11.0]  # inside, multipath, on the edge, outside
     np.testing.assert_array_equal(outage_mask(truth, zones), [True, False, True, False])
 
 

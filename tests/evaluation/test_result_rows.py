@@ -7,13 +7,13 @@ import json
 import shutil
 
 import pytest
+from test_trials import _fake_run_trial, _trial
 
 from conftest import SCENARIOS
 from lbdrake.evaluation import trials
 from lbdrake.evaluation.report import write_report
 from lbdrake.evaluation.sweep import SweepPlan, checked_results, parse_vary, sweep
 from lbdrake.evaluation.trials import Done, InProcess, JsonFolder, run_into_folder
-from test_trials import _fake_run_trial, _trial
 
 FILE = str(SCENARIOS / "blind_corner.yaml")
 # Cheap real trials (about 0.4 s each): the oracle reference, ground-truth localization, 0.3 s.
@@ -42,6 +42,7 @@ def _copy(whole, tmp_path):
 
 def _edit_cell(column, old, new):
     """Replaces cell ``column`` of trial 1 (line 3), checking it held ``old`` (None: any)."""
+
     def edit(lines):
         cols = lines[0].split(",")
         cells = lines[2].split(",")
@@ -49,23 +50,32 @@ def _edit_cell(column, old, new):
         assert old is None or cells[k] == old
         cells[k] = new(cells[k])
         lines[2] = ",".join(cells)
+
     return edit
 
 
 def _cut_last_row(lines):
-    lines[-1] = lines[-1][: len(lines[-1]) // 2]      # torn, then closed by a line end
+    lines[-1] = lines[-1][: len(lines[-1]) // 2]  # torn, then closed by a line end
 
 
 # (how results.csv is damaged, the line of the bad row, its trial, what the report says of it)
 DAMAGE = {
     "garbled last row, newline-terminated": (_cut_last_row, N + 1, None, "cells"),
     "garbled trial index": (_edit_cell("trial", "1", lambda c: "1x"), 3, None, "trial '1x' is not a trial"),
-    "garbled number": (_edit_cell("min_gap_m", None, lambda c: c.replace(".", "o", 1)), 3, "1",
-                       "field 'min_gap_m'"),
+    "garbled number": (_edit_cell("min_gap_m", None, lambda c: c.replace(".", "o", 1)), 3, "1", "field 'min_gap_m'"),
     "garbled flag": (_edit_cell("collision", "false", lambda c: "fals"), 3, "1", "field 'collision'"),
-    "wrong seed for its index": (_edit_cell("seed", "1", lambda c: "7"), 3, "1", "field 'seed' is '7', trial 1's is '1'"),
-    "sampled value not the plan's": (_edit_cell("vary:friction_mu", None, lambda c: c[:-1] + str((int(c[-1]) + 1) % 10)),
-                                     3, "1", "field 'vary:friction_mu'"),
+    "wrong seed for its index": (
+        _edit_cell("seed", "1", lambda c: "7"),
+        3,
+        "1",
+        "field 'seed' is '7', trial 1's is '1'",
+    ),
+    "sampled value not the plan's": (
+        _edit_cell("vary:friction_mu", None, lambda c: c[:-1] + str((int(c[-1]) + 1) % 10)),
+        3,
+        "1",
+        "field 'vary:friction_mu'",
+    ),
     "empty flag of an ok trial": (_edit_cell("stopped", None, lambda c: ""), 3, "1", "field 'stopped' is empty"),
     "status without its error": (_edit_cell("status", "ok", lambda c: "error"), 3, "1", "with no error"),
 }
@@ -85,6 +95,7 @@ def _ran(monkeypatch):
     def spy(trial):
         calls.append(trial.key)
         return real(trial)
+
     monkeypatch.setattr(trials, "run_trial", spy)
     return calls
 
@@ -132,7 +143,7 @@ def _report(folder):
 @pytest.mark.parametrize("case", [*DAMAGE, "torn last line"])
 def test_the_report_never_counts_a_bad_row_and_leaves_results_csv_as_it_is(whole, tmp_path, case):
     out = _copy(whole, tmp_path)
-    if case == "torn last line":       # a killed sweep: no line end after the last row
+    if case == "torn last line":  # a killed sweep: no line end after the last row
         data = (out / "results.csv").read_bytes()
         (out / "results.csv").write_bytes(data[:-20])
         line, bad_trial = N + 1, N - 1
@@ -166,15 +177,18 @@ def test_the_report_of_a_whole_sweep_counts_every_row(whole, tmp_path):
 # The JSON folder
 
 
-@pytest.mark.parametrize("content, reason", [
-    ('{"key": "part/t1", "status": "o', "not a JSON record (JSONDecodeError"),         # truncated
-    (b'{"key": "part/t1", "status": "ok", "collision": \xff}', "not a JSON record"),   # not UTF-8
-    ('{"key": "part/t9", "status": "ok"}', "field 'key' is 'part/t9', the trial's is 'part/t1'"),
-    ('{"key": "part/t1", "status": "okay"}', "status 'okay' is neither"),
-    ('{"key": "part/t1", "status": "ok", "collision": "fals"}', "field 'collision': 'fals' is not a bool"),
-    ('{"key": "part/t1", "status": "ok", "min_gap_m": NaN}', "field 'min_gap_m': nan is not a float"),
-    ("[1, 2]\n", "a JSON list, not a record"),
-])
+@pytest.mark.parametrize(
+    "content, reason",
+    [
+        ('{"key": "part/t1", "status": "o', "not a JSON record (JSONDecodeError"),  # truncated
+        (b'{"key": "part/t1", "status": "ok", "collision": \xff}', "not a JSON record"),  # not UTF-8
+        ('{"key": "part/t9", "status": "ok"}', "field 'key' is 'part/t9', the trial's is 'part/t1'"),
+        ('{"key": "part/t1", "status": "okay"}', "status 'okay' is neither"),
+        ('{"key": "part/t1", "status": "ok", "collision": "fals"}', "field 'collision': 'fals' is not a bool"),
+        ('{"key": "part/t1", "status": "ok", "min_gap_m": NaN}', "field 'min_gap_m': nan is not a float"),
+        ("[1, 2]\n", "a JSON list, not a record"),
+    ],
+)
 def test_a_bad_json_trial_file_is_reported_and_runs_again(tmp_path, monkeypatch, content, reason):
     ts = [_trial(f"part/t{i}") for i in range(3)]
     store = JsonFolder(tmp_path)

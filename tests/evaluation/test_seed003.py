@@ -32,36 +32,51 @@ def test_table2_plan_is_ten_seeded_trials_per_condition_and_policy():
     specs = seed003.table2_specs(10)
     assert len(specs) == 3 * 2 * 10
     assert len({s.key for s in specs}) == len(specs)
-    speeds = [s.meta["rc_speed_mps"] for s in specs if s.meta["condition"] == "condition_3"
-              and s.meta["policy"] == "onboard"]
+    speeds = [
+        s.meta["rc_speed_mps"] for s in specs if s.meta["condition"] == "condition_3" and s.meta["policy"] == "onboard"
+    ]
     # The same draw for both policies (common random numbers) and on every call.
-    assert speeds == [s.meta["rc_speed_mps"] for s in specs if s.meta["condition"] == "condition_3"
-                      and s.meta["policy"] == "connected"]
-    assert speeds == [s.meta["rc_speed_mps"] for s in seed003.table2_specs(10)
-                      if s.meta["condition"] == "condition_3" and s.meta["policy"] == "onboard"]
+    assert speeds == [
+        s.meta["rc_speed_mps"]
+        for s in specs
+        if s.meta["condition"] == "condition_3" and s.meta["policy"] == "connected"
+    ]
+    assert speeds == [
+        s.meta["rc_speed_mps"]
+        for s in seed003.table2_specs(10)
+        if s.meta["condition"] == "condition_3" and s.meta["policy"] == "onboard"
+    ]
     lo, hi = seed003.RC_SPEED_RANGE
     assert all(lo <= v <= hi for v in speeds)
     # Every trial's overrides load: bad plans fail here, not an hour into a run.
-    for s in specs[:: 10]:
+    for s in specs[::10]:
         sc = load_scenario(s.file, s.scenario, s.overrides)
         assert sc.perception_source == "sensors" and sc.localization == "ekf"
         assert sc.agents[0].speed_mps == pytest.approx(s.meta["rc_speed_mps"], abs=1e-4)
     # --rc-speeds table1: trial k runs at table 1's trial-k mean.
-    t1 = [s for s in seed003.table2_specs(10, "table1") if s.meta["condition"] == "condition_1"
-          and s.meta["policy"] == "onboard"]
+    t1 = [
+        s
+        for s in seed003.table2_specs(10, "table1")
+        if s.meta["condition"] == "condition_1" and s.meta["policy"] == "onboard"
+    ]
     assert tuple(s.meta["rc_speed_mps"] for s in t1) == PAPER_TABLE1_TRIAL_MEANS
 
 
 def _clipped_normal_moments(mu, sd, lo, hi):
     """Mean and SD of clip(X, lo, hi) for X ~ N(mu, sd), and the probability of each bound."""
-    Phi = lambda z: 0.5 * (1 + math.erf(z / math.sqrt(2)))           # noqa: E731
-    phi = lambda z: math.exp(-z * z / 2) / math.sqrt(2 * math.pi)      # noqa: E731
+    Phi = lambda z: 0.5 * (1 + math.erf(z / math.sqrt(2)))  # noqa: E731
+    phi = lambda z: math.exp(-z * z / 2) / math.sqrt(2 * math.pi)  # noqa: E731
     a, b = (lo - mu) / sd, (hi - mu) / sd
     p_lo, p_hi, inside = Phi(a), 1 - Phi(b), Phi(b) - Phi(a)
     m1 = lo * p_lo + hi * p_hi + mu * inside + sd * (phi(a) - phi(b))
-    m2 = (lo ** 2 * p_lo + hi ** 2 * p_hi + (mu ** 2 + sd ** 2) * inside + 2 * mu * sd * (phi(a) - phi(b))
-          + sd ** 2 * (a * phi(a) - b * phi(b)))
-    return m1, math.sqrt(m2 - m1 ** 2), p_lo, p_hi
+    m2 = (
+        lo**2 * p_lo
+        + hi**2 * p_hi
+        + (mu**2 + sd**2) * inside
+        + 2 * mu * sd * (phi(a) - phi(b))
+        + sd**2 * (a * phi(a) - b * phi(b))
+    )
+    return m1, math.sqrt(m2 - m1**2), p_lo, p_hi
 
 
 def test_rc_speeds_follow_the_paper_distribution():
@@ -120,8 +135,16 @@ def test_run_specs_resumes_and_records_errors(tmp_path, monkeypatch):
 
 
 def test_outcome_classification():
-    base = dict(status="ok", collision=False, threat="rc_car", min_gap_m=2.0, stopped=True,
-                brake_cause="rc_car", brake_onset_s=1.0, slow_onset_s=None)
+    base = dict(
+        status="ok",
+        collision=False,
+        threat="rc_car",
+        min_gap_m=2.0,
+        stopped=True,
+        brake_cause="rc_car",
+        brake_onset_s=1.0,
+        slow_onset_s=None,
+    )
     assert seed003.outcome_label(base) == "stopped for RC car"
     assert seed003.outcome_label({**base, "min_gap_m": 0.2}) == "near miss"
     assert seed003.outcome_label({**base, "collision": True, "collision_speed_mps": 3.2}).startswith("collision")
@@ -165,6 +188,7 @@ def test_low_light_gain_restores_the_exposure_and_amplifies_the_noise():
     assert dark.std() == pytest.approx(bright.std() / 0.35, rel=0.15)
     # Past the gain limit the image stays dark.
     from lbdrake.perception.camera_detector import MAX_GAIN
+
     assert expose(img, 0.02, noise).mean() == pytest.approx(120 * 0.02 * MAX_GAIN, abs=3.0)
 
 
@@ -187,11 +211,17 @@ def test_meshcat_shows_what_the_policy_uses(policy):
 
 def test_meshcat_extras_on_sensor_perception():
     meshcat = Meshcat()
-    scenario = load_scenario(SCENARIOS / "blind_corner.yaml", "condition_3",
-                             ["policy: connected_cautious", "ego.stereo.mode: fast"])
+    scenario = load_scenario(
+        SCENARIOS / "blind_corner.yaml", "condition_3", ["policy: connected_cautious", "ego.stereo.mode: fast"]
+    )
     build(scenario, meshcat=meshcat)
-    for path in ("/controller/mode", "/controller/prediction/0", "/controller/phantom/cross_road",
-                 "/junction/conflict_zone/cross_road", "/infrastructure/camera_frustum"):
+    for path in (
+        "/controller/mode",
+        "/controller/prediction/0",
+        "/controller/phantom/cross_road",
+        "/junction/conflict_zone/cross_road",
+        "/infrastructure/camera_frustum",
+    ):
         assert meshcat.HasPath(path), path
 
 
@@ -217,10 +247,17 @@ def test_policies_build_on_the_oracle_reference(policy):
 def test_a_rover_held_by_caution_alone_ends_the_run():
     from lbdrake.sim.outcome import STANDSTILL_SPEED
     from lbdrake.sim.runner import simulate
+
     hold_s = 2.0
-    scenario = load_scenario(SCENARIOS / "blind_corner.yaml", "condition_3", [
-        "policy: onboard_cautious", *ORACLE,
-        f"simulation: {{duration_s: 10.0, end_when_junction_cleared: true, end_after_caution_standstill_s: {hold_s}}}"])
+    scenario = load_scenario(
+        SCENARIOS / "blind_corner.yaml",
+        "condition_3",
+        [
+            "policy: onboard_cautious",
+            *ORACLE,
+            f"simulation: {{duration_s: 10.0, end_when_junction_cleared: true, end_after_caution_standstill_s: {hold_s}}}",
+        ],
+    )
     result = simulate(scenario, name="condition_3")
     o = result.outcome
     # Nothing on the rover can vouch for the lane at RC-car height: it waits short of it.
@@ -229,11 +266,15 @@ def test_a_rover_held_by_caution_alone_ends_the_run():
     # the controller's rate, the logs at theirs), well before the 10 s duration.
     t, x = result.series["ego_state"]
     ts, status = result.series["controller_status"]
-    k = np.clip(np.searchsorted(ts, t, side="right") - 1, 0, len(ts) - 1)     # the status at each t
+    k = np.clip(np.searchsorted(ts, t, side="right") - 1, 0, len(ts) - 1)  # the status at each t
     held = (np.hypot(x[3], x[4]) < STANDSTILL_SPEED) & (ControllerStatus(status).threat_id[k] == ThreatMarker.CAUTION)
     assert held[-1]
     last_not_held = np.flatnonzero(~held)
     since = t[last_not_held[-1] + 1] if len(last_not_held) else t[0]
-    tol = 1.0 / scenario.controller.rate_hz + 1.0 / scenario.simulation.log_rate_hz + scenario.simulation.plant_time_step_s
+    tol = (
+        1.0 / scenario.controller.rate_hz
+        + 1.0 / scenario.simulation.log_rate_hz
+        + scenario.simulation.plant_time_step_s
+    )
     assert o.sim_time_s == pytest.approx(since + hold_s, abs=tol)
     assert o.sim_time_s < scenario.simulation.duration_s

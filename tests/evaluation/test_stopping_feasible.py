@@ -14,18 +14,20 @@ from lbdrake.vehicle.vehicle_forces import VehicleDynamicsConfig, stopping_dista
 @pytest.mark.parametrize("heading", ["x", "y"])
 def test_room_is_measured_to_where_the_agent_path_crosses_the_rover_path(heading):
     v, half_len, agent_half = 1.2, 0.3, 0.225
-    if heading == "x":      # rover drives +x at y = 0, agent comes down x = 5
+    if heading == "x":  # rover drives +x at y = 0, agent comes down x = 5
         rover, agent = Path([[0.0, 0.0], [10.0, 0.0]]), Path([[5.0, 4.0], [5.0, -8.0]])
         ego_state = [0.0, 0.0, 0.0, v, 0.0, 0.0]
-    else:                   # the same junction turned by 90 deg: rover drives +y, agent along y = 5
+    else:  # the same junction turned by 90 deg: rover drives +y, agent along y = 5
         rover, agent = Path([[0.0, 0.0], [0.0, 10.0]]), Path([[-4.0, 5.0], [8.0, 5.0]])
         ego_state = [0.0, 0.0, np.pi / 2, 0.0, v, 0.0]
     dyn = VehicleDynamicsConfig()
     built = SimpleNamespace(
-        scenario=SimpleNamespace(v2i=SimpleNamespace(latency_s=0.1), ego=SimpleNamespace(dynamics=dyn),
-                                 friction_mu=0.85),
+        scenario=SimpleNamespace(
+            v2i=SimpleNamespace(latency_s=0.1), ego=SimpleNamespace(dynamics=dyn), friction_mu=0.85
+        ),
         ego=SimpleNamespace(path=rover, half_length=half_len),
-        agents=[SimpleNamespace(path=agent, half_length=agent_half, half_width=0.1)])
+        agents=[SimpleNamespace(path=agent, half_length=agent_half, half_width=0.1)],
+    )
     t = np.array([0.0, 1.0])
     series = {"ego_state": (t, np.column_stack([ego_state, ego_state]))}
     result = SimpleNamespace(built=built, outcome=SimpleNamespace(pole_camera_found_s=0.0), series=series)

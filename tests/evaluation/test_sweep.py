@@ -25,8 +25,22 @@ def _plan(trials, seed=0, sets=CHEAP, vary=VARY):
 
 
 def _cli(out, trials, *extra):
-    cmd = [sys.executable, "-m", "lbdrake.cli", "sweep", FILE, "--scenario", "condition_3", "--trials", str(trials),
-           "--workers", "1", "--out", str(out), "--no-progress"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "lbdrake.cli",
+        "sweep",
+        FILE,
+        "--scenario",
+        "condition_3",
+        "--trials",
+        str(trials),
+        "--workers",
+        "1",
+        "--out",
+        str(out),
+        "--no-progress",
+    ]
     for s in CHEAP:
         cmd += ["--set", s]
     for v in VARY:
@@ -42,8 +56,9 @@ def test_sweep_killed_midway_and_resumed_gives_the_uninterrupted_file(tmp_path):
     assert all(r["status"] == "ok" for r in rows)
     assert {r["vary:policy"] for r in rows} <= {"onboard", "connected"}
 
-    proc = subprocess.Popen(_cli(killed, 5), cwd=REPO, start_new_session=True,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        _cli(killed, 5), cwd=REPO, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    )
     try:
         deadline = time.time() + 240
         while time.time() < deadline:
@@ -61,8 +76,8 @@ def test_sweep_killed_midway_and_resumed_gives_the_uninterrupted_file(tmp_path):
     assert resumed.returncode == 0, resumed.stderr
     assert f"{len(partial)} on disk, {5 - len(partial)} to run" in resumed.stdout
     assert (killed / "results.csv").read_bytes() == (whole / "results.csv").read_bytes()
-    runs = json.loads((killed / "sweep.json").read_text())["runs"]      # one record per invocation
-    assert len(runs) == 2 and "finished" not in runs[0]                 # the killed one never finished
+    runs = json.loads((killed / "sweep.json").read_text())["runs"]  # one record per invocation
+    assert len(runs) == 2 and "finished" not in runs[0]  # the killed one never finished
     assert runs[1]["trials_on_disk"] == len(partial) and runs[1]["trials_run"] == 5 - len(partial)
 
 
@@ -71,10 +86,18 @@ def test_a_failing_trial_is_recorded_and_the_sweep_goes_on(tmp_path):
     # trials of the same sweep run. Pick a sweep seed whose first three trials mix both.
     vary = ["perception_source=choice(oracle, sensors)"]
     duration_s = 1.0
-    sets = ("policy: connected", "localization: ground_truth", "infrastructure_camera.detector.diff_threshold: 255",
-            f"simulation.duration_s: {duration_s}", "ego.stereo.mode: fast")
-    seed = next(s for s in range(50) if len({_plan(3, s, sets, vary).trial_overrides(i)[1]["perception_source"]
-                                             for i in range(3)}) == 2)
+    sets = (
+        "policy: connected",
+        "localization: ground_truth",
+        "infrastructure_camera.detector.diff_threshold: 255",
+        f"simulation.duration_s: {duration_s}",
+        "ego.stereo.mode: fast",
+    )
+    seed = next(
+        s
+        for s in range(50)
+        if len({_plan(3, s, sets, vary).trial_overrides(i)[1]["perception_source"] for i in range(3)}) == 2
+    )
     plan = _plan(3, seed, sets, vary)
     sweep(plan, tmp_path, workers=2, progress=False, log=lambda m: None)
     _, rows = read_rows(tmp_path / "results.csv")
@@ -94,6 +117,7 @@ def test_a_failing_trial_is_recorded_and_the_sweep_goes_on(tmp_path):
     errors = [r["trial"] for r in rows if r["status"] == "error"]
 
     from lbdrake.evaluation.report import write_report
+
     paths = write_report(tmp_path)
     assert (tmp_path / "report.html").exists() and (tmp_path / "outcome_map.png").stat().st_size > 1000
     page = (tmp_path / "report.html").read_text()
@@ -116,15 +140,18 @@ def test_a_varied_seed_is_the_trials_seed():
         assert t.header["seed"] == 40 + i and load_scenario(t.file, t.scenario, t.overrides).seed == 40 + i
 
 
-@pytest.mark.parametrize("vary, trials, message", [
-    (["agents[0].sped_mps=uniform(1, 2)"], 3, "unknown field 'agents[0].sped_mps'"),
-    (["friction_mu=uniform(0.9, 0.1)"], 3, "uniform(a, b) needs two numbers a < b"),
-    (["friction_mu=gauss(1, 2)"], 3, "unknown distribution"),
-    (["friction_mu=uniform(-1, 0.5)"], 3, "friction_mu"),
-    (["policy=choice(onboard, teleport)"], 3, "policy"),
-    (["friction_mu"], 3, "expected 'key=distribution'"),
-    ([], 0, "--trials: must be > 0"),
-])
+@pytest.mark.parametrize(
+    "vary, trials, message",
+    [
+        (["agents[0].sped_mps=uniform(1, 2)"], 3, "unknown field 'agents[0].sped_mps'"),
+        (["friction_mu=uniform(0.9, 0.1)"], 3, "uniform(a, b) needs two numbers a < b"),
+        (["friction_mu=gauss(1, 2)"], 3, "unknown distribution"),
+        (["friction_mu=uniform(-1, 0.5)"], 3, "friction_mu"),
+        (["policy=choice(onboard, teleport)"], 3, "policy"),
+        (["friction_mu"], 3, "expected 'key=distribution'"),
+        ([], 0, "--trials: must be > 0"),
+    ],
+)
 def test_bad_sweep_input_fails_before_any_trial(tmp_path, vary, trials, message):
     with pytest.raises(ScenarioError) as e:
         sweep(_plan(trials, vary=vary), tmp_path, progress=False, log=lambda m: None)
@@ -134,7 +161,8 @@ def test_bad_sweep_input_fails_before_any_trial(tmp_path, vary, trials, message)
 
 def test_unreachable_scheduler_is_a_clear_error(tmp_path, monkeypatch):
     from lbdrake.evaluation import trials
-    monkeypatch.setattr(trials, "SCHEDULER_CONNECT_TIMEOUT", "1s")      # the same error, sooner
+
+    monkeypatch.setattr(trials, "SCHEDULER_CONNECT_TIMEOUT", "1s")  # the same error, sooner
     with pytest.raises(ScenarioError, match="cannot reach the Dask scheduler"):
         sweep(_plan(2), tmp_path, scheduler="tcp://127.0.0.1:9", progress=False, log=lambda m: None)
     assert not (tmp_path / "results.csv").exists()
@@ -143,14 +171,25 @@ def test_unreachable_scheduler_is_a_clear_error(tmp_path, monkeypatch):
 def _synthetic_sweep(folder, n=200):
     """A sweep folder whose rover clears the junction exactly when the V2I latency is < 0.25 s."""
     from lbdrake.evaluation.sweep import RESULTS, TIMING, outcome_fields
+
     rng = np.random.default_rng(3)
     cols = ["trial", "status", "error", "seed", "vary:policy", "vary:v2i.latency_s", "vary:v2i.loss", *outcome_fields()]
     lines = [",".join(cols)]
     for i in range(n):
         lat, loss = rng.uniform(0, 0.5), rng.uniform(0, 0.5)
-        row = dict(trial=i, status="ok", seed=i, **{"vary:policy": "connected_cautious", "vary:v2i.latency_s": lat,
-                   "vary:v2i.loss": loss, "collision": "false", "stopped": "true",
-                   "junction_clear_s": 5.0 if lat < 0.25 else ""})
+        row = dict(
+            trial=i,
+            status="ok",
+            seed=i,
+            **{
+                "vary:policy": "connected_cautious",
+                "vary:v2i.latency_s": lat,
+                "vary:v2i.loss": loss,
+                "collision": "false",
+                "stopped": "true",
+                "junction_clear_s": 5.0 if lat < 0.25 else "",
+            },
+        )
         lines.append(",".join(str(row.get(c, "")) for c in cols))
     folder.mkdir(parents=True, exist_ok=True)
     (folder / RESULTS).write_text("\n".join(lines) + "\n")
@@ -160,13 +199,15 @@ def _synthetic_sweep(folder, n=200):
 
 def test_report_maps_the_requested_rate_over_the_requested_keys(tmp_path):
     from lbdrake.evaluation.report import map_rates, parse_map, write_report
+
     folder = _synthetic_sweep(tmp_path / "s")
     _, rows = read_rows(folder / "results.csv")
     bx, by, rate = map_rates(rows, "v2i.latency_s", "v2i.loss", "cleared", bins=2)
-    assert bx[1] == pytest.approx(0.25, abs=0.01)           # two latency bins, split near 0.25 s
+    assert bx[1] == pytest.approx(0.25, abs=0.01)  # two latency bins, split near 0.25 s
     assert np.allclose(rate[0], 1.0, atol=0.05) and np.allclose(rate[1], 0.0, atol=0.05)
-    paths = write_report(folder, [parse_map("v2i.latency_s,v2i.loss,collision"),
-                                  parse_map("v2i.latency_s,v2i.loss,cleared")])
+    paths = write_report(
+        folder, [parse_map("v2i.latency_s,v2i.loss,collision"), parse_map("v2i.latency_s,v2i.loss,cleared")]
+    )
     assert {"outcome_map.png", "outcome_map_2.png", "report.html"} <= {p.name for p in paths}
     with pytest.raises(ScenarioError, match="'v2i.latency' is not a numeric --vary key"):
         write_report(folder, [parse_map("v2i.latency,v2i.loss")])
@@ -175,8 +216,13 @@ def test_report_maps_the_requested_rate_over_the_requested_keys(tmp_path):
 
 
 def test_sweep_with_a_bad_map_fails_before_any_trial(tmp_path):
-    r = subprocess.run(_cli(tmp_path / "s", 2, "--report", "--map", "friction_mu,v2i.loss"), cwd=REPO,
-                       capture_output=True, text=True, timeout=120)
+    r = subprocess.run(
+        _cli(tmp_path / "s", 2, "--report", "--map", "friction_mu,v2i.loss"),
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode == 2 and "--map: 'friction_mu' is not a --vary key of this sweep" in r.stderr
     assert not (tmp_path / "s" / "results.csv").exists()
 
@@ -194,10 +240,12 @@ def test_histogram_bins_of_coinciding_values_are_drawable():
     # A small sweep's metric can take one value up to a few ulps: 30 bins over that range are
     # refused by matplotlib; the report's shared edges give them a width of the value's scale.
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     from lbdrake.evaluation.report import _bin_edges
+
     values = [0.4412, 0.4412 + 1e-16, 0.4412 - 1e-16]
     edges = _bin_edges(values)
     assert len(edges) == 31 and np.all(np.diff(edges) > 0) and edges[0] < min(values) and max(values) < edges[-1]

@@ -26,18 +26,31 @@ def _fake_run_trial(calls, error_keys=()):
         calls.append(trial.key)
         if trial.key in error_keys:
             return dict(trial.header, status="error", error="RuntimeError: boom\nsecond line")
-        return dict(trial.header, status="ok", collision=False, stopped=True, threat="rc_car",
-                    brake_cause="rc_car", min_gap_m=1.0, wall_time_s=0.5, real_time_factor=2.0)
+        return dict(
+            trial.header,
+            status="ok",
+            collision=False,
+            stopped=True,
+            threat="rc_car",
+            brake_cause="rc_car",
+            min_gap_m=1.0,
+            wall_time_s=0.5,
+            real_time_factor=2.0,
+        )
+
     return fake
 
 
 def measure_worker(result) -> dict:
     """A trial measure that reports the worker's settings (module level: it pickles)."""
     from lbdrake.geometry import scene_raycaster
-    return dict(worker_raycast_env=os.environ.get("LBDRAKE_RAYCAST_THREADS"),
-                worker_omp_env=os.environ.get("OMP_NUM_THREADS"),
-                worker_raycast_threads=scene_raycaster.RAYCAST_THREADS,
-                sim_time=result.outcome.sim_time_s)
+
+    return dict(
+        worker_raycast_env=os.environ.get("LBDRAKE_RAYCAST_THREADS"),
+        worker_omp_env=os.environ.get("OMP_NUM_THREADS"),
+        worker_raycast_threads=scene_raycaster.RAYCAST_THREADS,
+        sim_time=result.outcome.sim_time_s,
+    )
 
 
 def test_one_run_trial_in_the_package():
@@ -53,8 +66,7 @@ def test_one_run_trial_in_the_package():
 def test_reproduce_and_sweep_run_every_trial_through_run_trial(tmp_path, monkeypatch):
     calls = []
     monkeypatch.setattr(trials, "run_trial", _fake_run_trial(calls))
-    report = seed003.reproduce(tmp_path / "seed003", parts=("table8",), table_trials=1, jobs=1,
-                               progress=lambda m: None)
+    report = seed003.reproduce(tmp_path / "seed003", parts=("table8",), table_trials=1, jobs=1, progress=lambda m: None)
     specs = seed003.table8_specs(1)
     assert calls == [f"table8/{s.key}" for s in specs] and "Seed 003 table 8" in report
     calls.clear()
@@ -84,8 +96,8 @@ def test_json_store_reruns_errors_and_garbled_files_and_keeps_ok_ones(tmp_path, 
     for t in ts[:2]:
         store.put(Done(t, dict(t.header, status="ok", collision=False)))
     store.put(Done(ts[2], dict(ts[2].header, status="error", error="RuntimeError: boom")))
-    store.path(ts[3]).write_text('{"key": "part/t3", "status": "o')        # torn by a killed run
-    store.path(ts[4]).write_text("[1, 2]\n")                                # garbled
+    store.path(ts[3]).write_text('{"key": "part/t3", "status": "o')  # torn by a killed run
+    store.path(ts[4]).write_text("[1, 2]\n")  # garbled
     kept = {t.key: store.path(t).read_bytes() for t in ts[:2]}
     recorded = store.recorded(ts)
     assert sorted(recorded) == ["part/t0", "part/t1"]
@@ -114,8 +126,8 @@ def test_csv_store_reruns_torn_and_garbled_rows_and_keeps_recorded_ones(tmp_path
     recorded = store.recorded(ts)
     # Every complete row counts, the one recorded with its error too.
     assert sorted(recorded) == ["0", "1", "2"] and recorded["1"]["status"] == "error"
-    assert recorded["1"]["error"] == "RuntimeError: boom second line"        # one line in a cell
-    assert results.read_text() == good + "3,ok\n"                           # the torn line is cut
+    assert recorded["1"]["error"] == "RuntimeError: boom second line"  # one line in a cell
+    assert results.read_text() == good + "3,ok\n"  # the torn line is cut
     calls.clear()
     with InProcess() as ex:
         run_pending([t for t in ts if t.key not in recorded], store, ex)
@@ -151,6 +163,7 @@ _DIAGRAMS = []
 
 def _keep_weak_diagram(result) -> dict:
     import weakref
+
     _DIAGRAMS.append(weakref.ref(result.built.diagram))
     return {}
 
@@ -160,10 +173,16 @@ def test_a_finished_trials_diagram_is_freed():
     # running hundreds of sensor-stack trials grew by ~50 MB a trial until the machine ran out
     # of memory. run_trial releases each trial's diagram once its record is made.
     import gc
+
     _DIAGRAMS.clear()
     for k in range(2):
-        rec = trials.run_trial(_trial(f"t{k}", overrides=("policy: connected", "ego.stereo.mode: fast",
-                                                            "simulation.duration_s: 0.2"), measure=_keep_weak_diagram))
+        rec = trials.run_trial(
+            _trial(
+                f"t{k}",
+                overrides=("policy: connected", "ego.stereo.mode: fast", "simulation.duration_s: 0.2"),
+                measure=_keep_weak_diagram,
+            )
+        )
         assert rec["status"] == "ok"
     gc.collect()
     assert len(_DIAGRAMS) == 2 and all(ref() is None for ref in _DIAGRAMS)
@@ -174,12 +193,14 @@ def _hog_once(marker: str, mib: int) -> str:
     worker and Dask run this again), returns at once the second time."""
     import pathlib
     import time
+
     import numpy as np
+
     m = pathlib.Path(marker)
     if m.exists():
         return "rerun on a fresh worker"
     m.write_text("1")
-    block = np.ones(mib * 2 ** 20 // 8)          # touched: resident
+    block = np.ones(mib * 2**20 // 8)  # touched: resident
     time.sleep(30)
     return f"not restarted ({block.size})"
 
@@ -193,7 +214,8 @@ def test_a_local_worker_past_its_memory_limit_is_restarted_and_its_trial_run_aga
     # Each sensor-stack trial leaves some native memory behind in its worker; the local cluster
     # gives every worker a memory limit, never pauses it, and restarts it past the limit.
     import psutil
-    share = 1500 * 2 ** 20 / psutil.virtual_memory().total          # a 1.5 GiB limit
+
+    share = 1500 * 2**20 / psutil.virtual_memory().total  # a 1.5 GiB limit
     monkeypatch.setattr(trials, "WORKER_MEMORY_SHARE", share)
     with trials.DaskCluster(workers=1) as cluster:
         info = cluster.client.scheduler_info()["workers"]

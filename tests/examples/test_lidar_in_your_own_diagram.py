@@ -29,15 +29,17 @@ def test_example_lidar_downward_beams_all_return_in_a_closed_room():
     diagram, plant, carrier, lidar = ex.build_room_with_lidar()
     from pydrake.math import RigidTransform
     from pydrake.systems.analysis import Simulator
+
     sim = Simulator(diagram)
     ctx = sim.get_mutable_context()
-    plant.SetFreeBodyPose(plant.GetMyMutableContextFromRoot(ctx), carrier,
-                          RigidTransform([*ex.CARRIER_AT, ex.LIDAR_HEIGHT - 0.3]))
+    plant.SetFreeBodyPose(
+        plant.GetMyMutableContextFromRoot(ctx), carrier, RigidTransform([*ex.CARRIER_AT, ex.LIDAR_HEIGHT - 0.3])
+    )
     sim.AdvanceTo(1.05 / lidar.spec.rotation_rate_hz)
     scan = lidar.GetOutputPort("scan").Eval(lidar.GetMyContextFromRoot(ctx))
     columns = lidar.spec.columns
     elevations = np.sort(np.asarray(lidar.spec.elevations_deg))
-    downward = int(np.sum(elevations < 0))           # VLP-16: -15..-1 deg, 8 beams
+    downward = int(np.sum(elevations < 0))  # VLP-16: -15..-1 deg, 8 beams
     # Every beam pointing down meets the floor or a wall within range (4-7 m), strongly enough to
     # return for sure: exactly one point per downward beam per column; the carrier never
     # appears (its own box is left out of the lidar's scene).

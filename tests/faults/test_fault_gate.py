@@ -16,8 +16,15 @@ PERIOD = 0.1
 
 def _scan(stamp: float) -> LidarScan:
     one = np.ones(1, np.float32)
-    return LidarScan(sensor="ticker", stamp=stamp, xyz=np.ones((1, 3), np.float32), intensity=one,
-                     ring=np.zeros(1, np.uint16), time=0 * one, range=one)
+    return LidarScan(
+        sensor="ticker",
+        stamp=stamp,
+        xyz=np.ones((1, 3), np.float32),
+        intensity=one,
+        ring=np.zeros(1, np.uint16),
+        time=0 * one,
+        range=one,
+    )
 
 
 class _Ticker(LeafSystem):
@@ -28,8 +35,11 @@ class _Ticker(LeafSystem):
         self._s = self.DeclareAbstractState(AbstractValue.Make(_scan(-1.0)))
         self._x = self.DeclareDiscreteState(np.array([-1.0, 0.0]))
         self.DeclarePeriodicUnrestrictedUpdateEvent(PERIOD, 0.0, self._publish)
-        self.DeclareAbstractOutputPort("scan", lambda: AbstractValue.Make(_scan(-1.0)),
-                                       lambda c, o: o.set_value(c.get_abstract_state(self._s).get_value()))
+        self.DeclareAbstractOutputPort(
+            "scan",
+            lambda: AbstractValue.Make(_scan(-1.0)),
+            lambda c, o: o.set_value(c.get_abstract_state(self._s).get_value()),
+        )
         self.DeclareVectorOutputPort("sample", 2, lambda c, o: o.SetFromVector(c.get_discrete_state(self._x).value()))
 
     def _publish(self, context, state):

@@ -14,8 +14,16 @@ FILE = SCENARIOS / "blind_corner.yaml"
 
 
 def _gates(*faults, localization="ekf"):
-    s = load_scenario(FILE, "condition_2", ["perception_source: oracle", f"localization: {localization}",
-                                            "gnss: {enabled: true}", "faults: [" + ", ".join(faults) + "]"])
+    s = load_scenario(
+        FILE,
+        "condition_2",
+        [
+            "perception_source: oracle",
+            f"localization: {localization}",
+            "gnss: {enabled: true}",
+            "faults: [" + ", ".join(faults) + "]",
+        ],
+    )
     built = build(s)
     return built, sorted(x.get_name() for x in built.diagram.GetSystems() if isinstance(x, FaultGate))
 
@@ -26,10 +34,18 @@ def test_a_fault_free_diagram_has_no_gate_and_logs_no_fault_series():
 
 
 def test_one_gate_per_fault_in_the_order_given_and_the_last_one_logged():
-    built, gates = _gates("{target: lidar, kind: freeze, start_s: 1}", "{target: lidar, kind: blackout, start_s: 2}",
-                          "{target: gnss, kind: blackout}", "{target: scan_matcher, kind: blackout}")
-    assert gates == ["fault_gnss_0_blackout", "fault_lidar_0_freeze", "fault_lidar_1_blackout",
-                     "fault_scan_matcher_0_blackout"]
+    built, gates = _gates(
+        "{target: lidar, kind: freeze, start_s: 1}",
+        "{target: lidar, kind: blackout, start_s: 2}",
+        "{target: gnss, kind: blackout}",
+        "{target: scan_matcher, kind: blackout}",
+    )
+    assert gates == [
+        "fault_gnss_0_blackout",
+        "fault_lidar_0_freeze",
+        "fault_lidar_1_blackout",
+        "fault_scan_matcher_0_blackout",
+    ]
     assert {k for k in built.loggers if k.startswith("fault_")} == {"fault_lidar", "fault_gnss", "fault_scan_matcher"}
     # The lidar's readers get the chain's end: lidar -> freeze -> blackout -> deskew.
     assert _source(built, built.localization.deskew, "scan") == ("fault_lidar_1_blackout", "out")
@@ -52,22 +68,29 @@ def _source(built, system, port: str) -> tuple[str, str]:
 # -- the load-time check and the build agree on what a fault can act on -------------------------
 
 
-@pytest.mark.parametrize("combo", [
-    dict(policy="onboard", perception_source="oracle", localization="ground_truth"),
-    dict(policy="connected", perception_source="oracle", localization="ground_truth"),
-    dict(policy="connected_cautious", perception_source="oracle", localization="ekf", gnss=True),
-    dict(policy="onboard", perception_source="sensors", localization="ground_truth", stereo=False),
-    dict(policy="onboard_cautious", perception_source="oracle", localization="ekf_passive"),
-])
+@pytest.mark.parametrize(
+    "combo",
+    [
+        dict(policy="onboard", perception_source="oracle", localization="ground_truth"),
+        dict(policy="connected", perception_source="oracle", localization="ground_truth"),
+        dict(policy="connected_cautious", perception_source="oracle", localization="ekf", gnss=True),
+        dict(policy="onboard", perception_source="sensors", localization="ground_truth", stereo=False),
+        dict(policy="onboard_cautious", perception_source="oracle", localization="ekf_passive"),
+    ],
+)
 def test_the_scenario_check_names_exactly_the_producers_the_build_places_gates_on(combo, monkeypatch):
     # scenario._fault_targets (load time, so that a bad fault is refused before anything runs)
     # and the build's FaultInjector (which places the gates) must agree for every target.
     combo = dict(combo)
-    extra = [f"gnss: {{enabled: {str(combo.pop('gnss', False)).lower()}}}",
-             f"ego: {{stereo: {{enabled: {str(combo.pop('stereo', True)).lower()}}}}}"]
+    extra = [
+        f"gnss: {{enabled: {str(combo.pop('gnss', False)).lower()}}}",
+        f"ego: {{stereo: {{enabled: {str(combo.pop('stereo', True)).lower()}}}}}",
+    ]
     s = load_scenario(SCENARIOS / "blind_corner.yaml", "condition_3", [f"{k}: {v}" for k, v in combo.items()] + extra)
-    s.faults = [FaultConfig(target=t, kind="blackout" if "blackout" in kinds else kinds[0], start_s=1.0)
-                for t, kinds in KINDS.items()]
+    s.faults = [
+        FaultConfig(target=t, kind="blackout" if "blackout" in kinds else kinds[0], start_s=1.0)
+        for t, kinds in KINDS.items()
+    ]
     placed = []
     monkeypatch.setattr(FaultInjector, "check_all_placed", lambda self: placed.append(set(self.placed)))
     build(s)

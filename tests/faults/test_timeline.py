@@ -21,14 +21,14 @@ BAD = [
     ("{target: lidar, kind: blackout, start_s: -1}", "faults[0].start_s"),
     ("{target: lidar, kind: blackout, start_s: 2, end_s: 1}", "faults[0].end_s"),
     ("{target: lidar, kind: blackout, end_s: .nan}", "faults[0].end_s"),
-    ("{target: lidar, kind: degraded_rate}", "faults[0].factor"),               # the default 1 passes all
+    ("{target: lidar, kind: degraded_rate}", "faults[0].factor"),  # the default 1 passes all
     ("{target: lidar, kind: degraded_rate, factor: 2.5}", "faults[0].factor"),
     ("{target: lidar, kind: degraded_rate, factor: 1000}", "faults[0].factor"),
     ("{target: imu, kind: noise_burst, factor: 0.5}", "faults[0].factor"),
     ("{target: imu, kind: noise_burst, factor: .nan}", "faults[0].factor"),
     ("{target: imu, kind: noise_burst, factor: .inf}", "faults[0].factor"),
     ("{target: lidar, kind: freeze, factor: 3}", "faults[0].factor"),
-    ("{target: imu, kind: bias_step}", "faults[0].bias"),                        # zero changes nothing
+    ("{target: imu, kind: bias_step}", "faults[0].bias"),  # zero changes nothing
     ("{target: imu, kind: bias_step, bias: [0.1, 0, 0]}", "faults[0].bias"),
     ("{target: imu, kind: bias_step, bias: [50, 0, 0, 0, 0, 0]}", "faults[0].bias"),
     ("{target: imu, kind: bias_step, bias: [0, 0, 0, 0, 0, 5]}", "faults[0].bias"),
@@ -51,9 +51,11 @@ def test_the_second_fault_is_named_by_its_index():
 
 
 def test_good_faults_load_with_their_fields():
-    s = _load("{target: lidar, kind: degraded_rate, factor: 3, start_s: 1.0, end_s: 2.0}",
-              "{target: imu, kind: bias_step, start_s: 0.5, bias: [0.2, 0, 0, 0, 0, -0.01]}",
-              "{target: imu, kind: noise_burst, factor: 10}")
+    s = _load(
+        "{target: lidar, kind: degraded_rate, factor: 3, start_s: 1.0, end_s: 2.0}",
+        "{target: imu, kind: bias_step, start_s: 0.5, bias: [0.2, 0, 0, 0, 0, -0.01]}",
+        "{target: imu, kind: noise_burst, factor: 10}",
+    )
     lidar, bias, noise = s.faults
     assert (lidar.factor, lidar.start_s, lidar.end_s) == (3.0, 1.0, 2.0)
     assert bias.bias == [0.2, 0, 0, 0, 0, -0.01] and bias.end_s == UNTIL_THE_END_S

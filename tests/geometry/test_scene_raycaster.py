@@ -4,8 +4,17 @@ import math
 
 import numpy as np
 import pytest
-from pydrake.geometry import (Box, Capsule, Cylinder, GeometryFrame, GeometryInstance, HalfSpace,
-                              PerceptionProperties, SceneGraph, Sphere)
+from pydrake.geometry import (
+    Box,
+    Capsule,
+    Cylinder,
+    GeometryFrame,
+    GeometryInstance,
+    HalfSpace,
+    PerceptionProperties,
+    SceneGraph,
+    Sphere,
+)
 from pydrake.math import RigidTransform, RotationMatrix
 
 from lbdrake.geometry.scene_raycaster import SceneRaycaster
@@ -21,8 +30,8 @@ def _scene():
         sg.AssignRole(src, gid, PerceptionProperties())
         return gid
 
-    add(Box(1.0, 2.0, 3.0), RigidTransform([5.0, 0.0, 0.0]), "box")                 # near face x = 4.5
-    add(Cylinder(0.5, 2.0), RigidTransform([0.0, 6.0, 0.0]), "cylinder")            # axis z
+    add(Box(1.0, 2.0, 3.0), RigidTransform([5.0, 0.0, 0.0]), "box")  # near face x = 4.5
+    add(Cylinder(0.5, 2.0), RigidTransform([0.0, 6.0, 0.0]), "cylinder")  # axis z
     add(Sphere(0.25), RigidTransform([-3.0, 0.0, 0.0]), "sphere")
     add(Capsule(0.2, 1.0), RigidTransform(RotationMatrix.MakeXRotation(math.pi / 2), [0.0, -4.0, 0.0]), "capsule")
     add(HalfSpace(), RigidTransform([0.0, 0.0, -1.0]), "ground")
@@ -36,8 +45,9 @@ def test_analytic_ranges_to_box_cylinder_sphere_capsule_and_ground():
     inspector = sg.model_inspector()
     rc = SceneRaycaster(inspector, static_poses={})
     X_moving = RigidTransform(RotationMatrix.MakeZRotation(0.3), [0.0, 0.0, 5.0])
-    dirs = np.array([[1, 0, 0], [0, 1, 0], [-1, 0, 0], [0, -1, 0], [0, 0, -1], [0, 0, 1],
-                     [math.cos(0.1), math.sin(0.1), 0.0]])
+    dirs = np.array(
+        [[1, 0, 0], [0, 1, 0], [-1, 0, 0], [0, -1, 0], [0, 0, -1], [0, 0, 1], [math.cos(0.1), math.sin(0.1), 0.0]]
+    )
     hits = rc.cast(np.zeros((1, 3)), dirs, {moving: X_moving})
     expected = [4.5, 5.5, 2.75, 4.0 - 0.2 - 0.5, 1.0, 4.8, None]
     for t, e in zip(hits.t_hit[:6], expected[:6]):

@@ -25,8 +25,7 @@ from lbdrake.sim.runner import simulate
 
 FILE = SCENARIOS / "blind_corner.yaml"
 DURATION_S = 1.0
-SETS = ["policy: connected", "perception_source: sensors", f"simulation.duration_s: {DURATION_S}",
-        "gnss.enabled: true"]
+SETS = ["policy: connected", "perception_source: sensors", f"simulation.duration_s: {DURATION_S}", "gnss.enabled: true"]
 PointField = rm.PointField
 
 
@@ -67,38 +66,58 @@ def expected_counts(s, built) -> dict:
     lidar = s.ego.lidars[0].resolved()
     slice_dt = 1.0 / lidar.rotation_rate_hz / s.ego.lidars[0].slices_per_revolution
     control = n(s.controller.rate_hz) + 1
-    return {f"/lidar/{s.ego.lidars[0].name}/points": math.floor((DURATION_S - 1.5 * slice_dt) * lidar.rotation_rate_hz),
-            "/imu/data": n(s.ego.imu.rate_hz), "/gnss/fix": n(s.gnss.rate_hz),
-            "/pole_camera/image_raw": n(s.infrastructure_camera.rate_hz) + 1,
-            "/pole_camera/camera_info": n(s.infrastructure_camera.rate_hz) + 1,
-            **{f"/{s.ego.stereo.name}_{side}/{kind}": n(s.ego.stereo.rate_hz) + 1
-               for side in ("left", "right") for kind in ("image_raw", "camera_info")},
-            "/ground_truth/odom": control, "/localization/odom": control, "/tf": control,
-            "/perception/obstacles": control, "/v2i/tracks": control, "/controller/mode": control,
-            "/tf_static": 1, "/planning/conflict_zones": 1}
+    return {
+        f"/lidar/{s.ego.lidars[0].name}/points": math.floor((DURATION_S - 1.5 * slice_dt) * lidar.rotation_rate_hz),
+        "/imu/data": n(s.ego.imu.rate_hz),
+        "/gnss/fix": n(s.gnss.rate_hz),
+        "/pole_camera/image_raw": n(s.infrastructure_camera.rate_hz) + 1,
+        "/pole_camera/camera_info": n(s.infrastructure_camera.rate_hz) + 1,
+        **{
+            f"/{s.ego.stereo.name}_{side}/{kind}": n(s.ego.stereo.rate_hz) + 1
+            for side in ("left", "right")
+            for kind in ("image_raw", "camera_info")
+        },
+        "/ground_truth/odom": control,
+        "/localization/odom": control,
+        "/tf": control,
+        "/perception/obstacles": control,
+        "/v2i/tracks": control,
+        "/controller/mode": control,
+        "/tf_static": 1,
+        "/planning/conflict_zones": 1,
+    }
 
 
 def test_every_topic_is_there_with_its_type_and_count(run):
     s, built, _, (types, msgs, custom) = run
     expected = expected_counts(s, built)
-    kinds = {"points": "sensor_msgs/msg/PointCloud2", "/imu/data": "sensor_msgs/msg/Imu",
-             "/gnss/fix": "sensor_msgs/msg/NavSatFix", "image_raw": "sensor_msgs/msg/Image",
-             "camera_info": "sensor_msgs/msg/CameraInfo", "odom": "nav_msgs/msg/Odometry",
-             "/tf": "tf2_msgs/msg/TFMessage", "/tf_static": "tf2_msgs/msg/TFMessage"}
+    kinds = {
+        "points": "sensor_msgs/msg/PointCloud2",
+        "/imu/data": "sensor_msgs/msg/Imu",
+        "/gnss/fix": "sensor_msgs/msg/NavSatFix",
+        "image_raw": "sensor_msgs/msg/Image",
+        "camera_info": "sensor_msgs/msg/CameraInfo",
+        "odom": "nav_msgs/msg/Odometry",
+        "/tf": "tf2_msgs/msg/TFMessage",
+        "/tf_static": "tf2_msgs/msg/TFMessage",
+    }
     assert set(types) == set(expected)
     for topic, msgtype in types.items():
-        want = next((v for k, v in kinds.items() if topic == k or topic.endswith("/" + k.strip("/"))),
-                    "visualization_msgs/msg/MarkerArray")
+        want = next(
+            (v for k, v in kinds.items() if topic == k or topic.endswith("/" + k.strip("/"))),
+            "visualization_msgs/msg/MarkerArray",
+        )
         assert msgtype == want, topic
         assert len(msgs.get(topic, [])) == expected[topic], topic
-    assert custom[ORIGIN_KEY].split() == [repr(v) for v in (BagConfig().origin.lat_deg, BagConfig().origin.lon_deg,
-                                                            BagConfig().origin.alt_m)]
+    assert custom[ORIGIN_KEY].split() == [
+        repr(v) for v in (BagConfig().origin.lat_deg, BagConfig().origin.lon_deg, BagConfig().origin.alt_m)
+    ]
 
 
 def _header_stamp(msg) -> float:
     if hasattr(msg, "header"):
         return rm.stamp_s(msg.header.stamp)
-    items = getattr(msg, "transforms", None) or getattr(msg, "markers")
+    items = getattr(msg, "transforms", None) or msg.markers
     return rm.stamp_s(items[0].header.stamp)
 
 
@@ -119,12 +138,16 @@ def test_pointcloud2_has_the_velodyne_fields_and_round_trips_the_scan(run):
     period = 1.0 / lidar.spec.rotation_rate_hz
     for k, c in enumerate(clouds):
         assert [(f.name, f.offset, f.datatype, f.count) for f in c.fields] == [
-            ("x", 0, PointField.FLOAT32, 1), ("y", 4, PointField.FLOAT32, 1), ("z", 8, PointField.FLOAT32, 1),
-            ("intensity", 12, PointField.FLOAT32, 1), ("ring", 16, PointField.UINT16, 1),
-            ("time", 18, PointField.FLOAT32, 1)]
+            ("x", 0, PointField.FLOAT32, 1),
+            ("y", 4, PointField.FLOAT32, 1),
+            ("z", 8, PointField.FLOAT32, 1),
+            ("intensity", 12, PointField.FLOAT32, 1),
+            ("ring", 16, PointField.UINT16, 1),
+            ("time", 18, PointField.FLOAT32, 1),
+        ]
         assert (c.point_step, c.height, c.row_step, c.is_bigendian) == (22, 1, 22 * c.width, False)
         assert c.header.frame_id == lidar.get_name()
-        assert rm.stamp_s(c.header.stamp) == pytest.approx(k * period, abs=1e-9)       # the scan start
+        assert rm.stamp_s(c.header.stamp) == pytest.approx(k * period, abs=1e-9)  # the scan start
     # The last recorded cloud is the scan the lidar holds at the end.
     scan = lidar.GetOutputPort("scan").Eval(lidar.GetMyContextFromRoot(ctx))
     assert rm.stamp_s(clouds[-1].header.stamp) == pytest.approx(scan.stamp, abs=1e-9) and len(scan) > 1000
@@ -153,6 +176,7 @@ def test_tf_tree_connects_map_to_every_sensor_frame(run):
         while seen[-1] in parent:
             seen.append(parent[seen[-1]])
         return seen
+
     for f in frames:
         assert root(f)[-1] == "map", (f, root(f))
     assert root("top_lidar") == ["top_lidar", "base_link", "odom", "map"]
@@ -167,7 +191,7 @@ def test_images_camera_info_navsatfix_and_odometry_carry_the_scenario(run):
     cam = s.infrastructure_camera
     img = msgs["/pole_camera/image_raw"][5][1]
     assert (img.width, img.height, img.encoding, img.step) == (cam.width, cam.height, "rgb8", 3 * cam.width)
-    assert img.data.reshape(cam.height, cam.width, 3).std() > 5          # a rendered scene, not blank
+    assert img.data.reshape(cam.height, cam.width, 3).std() > 5  # a rendered scene, not blank
     info = msgs["/stereo_right/camera_info"][0][1]
     st = s.ego.stereo
     np.testing.assert_allclose(info.k.reshape(3, 3), [[st.fx, 0, st.cx], [0, st.fy, st.cy], [0, 0, 1]])
@@ -182,8 +206,13 @@ def test_images_camera_info_navsatfix_and_odometry_carry_the_scenario(run):
     ekf = [m for _, m in msgs["/localization/odom"]]
     assert ekf[-1].header.frame_id == "map" and ekf[-1].child_frame_id == "base_link"
     assert ekf[-1].pose.covariance[0] > 0
-    assert math.hypot(ekf[-1].pose.pose.position.x - truth[round(rm.stamp_s(ekf[-1].header.stamp), 6)].x,
-                      ekf[-1].pose.pose.position.y - truth[round(rm.stamp_s(ekf[-1].header.stamp), 6)].y) < 0.2
+    assert (
+        math.hypot(
+            ekf[-1].pose.pose.position.x - truth[round(rm.stamp_s(ekf[-1].header.stamp), 6)].x,
+            ekf[-1].pose.pose.position.y - truth[round(rm.stamp_s(ekf[-1].header.stamp), 6)].y,
+        )
+        < 0.2
+    )
     mode = msgs["/controller/mode"][-1][1].markers[0]
     assert mode.type == rm.Marker.TEXT_VIEW_FACING and mode.text.split()[0] in ("CRUISE", "SLOW", "STOP")
 
@@ -208,9 +237,15 @@ def test_garage_drive_records_ekf_odometry_and_the_prior_map(tmp_path):
 def test_pointcloud2_round_trip_through_cdr():
     rng = np.random.default_rng(0)
     n = 500
-    scan = LidarScan("top_lidar", 1.25, rng.normal(size=(n, 3)).astype(np.float32),
-                     rng.random(n).astype(np.float32), rng.integers(0, 16, n).astype(np.uint16),
-                     np.sort(rng.random(n)).astype(np.float32) * 0.1, np.zeros(n, np.float32))
+    scan = LidarScan(
+        "top_lidar",
+        1.25,
+        rng.normal(size=(n, 3)).astype(np.float32),
+        rng.random(n).astype(np.float32),
+        rng.integers(0, 16, n).astype(np.uint16),
+        np.sort(rng.random(n)).astype(np.float32) * 0.1,
+        np.zeros(n, np.float32),
+    )
     msg = rm.deserialize(rm.serialize(rm.scan_to_pointcloud2(scan, "top_lidar")), "sensor_msgs/msg/PointCloud2")
     back = rm.pointcloud2_to_scan(msg)
     assert back.sensor == "top_lidar" and back.stamp == 1.25
@@ -242,8 +277,32 @@ def test_bag_path_that_exists_or_cannot_be_written_is_one_line_before_the_run(tm
     (tmp_path / "old_bag").mkdir()
     (tmp_path / "a_file").write_text("")
     for bag, why in ((tmp_path / "old_bag", "exists already"), (tmp_path / "a_file" / "bag", "is a file")):
-        assert main(["run", str(FILE), "--scenario", "condition_3", "--out", str(tmp_path / "out"),
-                     "--bag", str(bag)]) == 2
+        assert (
+            main(["run", str(FILE), "--scenario", "condition_3", "--out", str(tmp_path / "out"), "--bag", str(bag)])
+            == 2
+        )
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and "--bag" in err[0] and why in err[0]
     assert not (tmp_path / "out").exists()
+
+
+def test_export_records_the_bag_of_a_finished_run_and_checks_it_is_that_run(tmp_path, capsys):
+    # lbdrake export re-runs the run folder's resolved scenario with the recorder: same scenario
+    # and seed, same run (its outcome equals summary.json), now with a bag.
+    out = tmp_path / "run"
+    sets = ["policy: onboard", "perception_source: oracle", "localization: ground_truth", "simulation.duration_s: 0.5"]
+    assert (
+        main(["run", str(FILE), "--scenario", "condition_3", *sum((["--set", x] for x in sets), []), "--out", str(out)])
+        == 0
+    )
+    assert main(["export", str(out)]) == 0
+    topics, msgs, _ = read_bag(out / "bag")
+    assert "/ground_truth/odom" in topics and len(msgs["/ground_truth/odom"]) > 0
+    assert "warning" not in capsys.readouterr().err
+    # An edited summary is a run this scenario does not give: said, exit 1.
+    summary = out / "summary.json"
+    summary.write_text(summary.read_text().replace('"seed": 3', '"seed": 4'))
+    assert main(["export", str(out), "--bag", str(tmp_path / "bag2")]) == 1
+    err = capsys.readouterr().err
+    assert "differs from" in err and "in seed" in err
+    assert main(["export", str(tmp_path)]) == 2  # not a run folder

@@ -5,15 +5,16 @@ import math
 
 import numpy as np
 import pytest
+from map_scenes import WALL_CENTRE, WALL_SIZE, wall_and_tile_inspector
 
 from conftest import SCENARIOS
-from map_scenes import WALL_CENTRE, WALL_SIZE, wall_and_tile_inspector
 from lbdrake.builder import build
 from lbdrake.errors import ScenarioError
 from lbdrake.mapping.prior_map import PriorMapConfig, build_prior_map
 from lbdrake.scenario import load_scenario
 
 GARAGE = SCENARIOS / "parking_garage.yaml"
+
 
 def _split(prior):
     """(ground points, normals, structure points, normals): the ground faces up at z = 0 (the
@@ -30,9 +31,9 @@ def test_structure_points_lie_on_its_surfaces_and_the_ground_only_around_it():
     # be further from the surface than half that cell's diagonal (at an edge, where two faces mix).
     tol = 0.7 * cfg.resolution_m * math.sqrt(3) / 2
     half = WALL_SIZE / 2
-    d_out = np.abs(w_pts - WALL_CENTRE) - half          # per axis: > 0 outside, < 0 inside
-    assert np.all(d_out.max(axis=1) <= 1e-9)            # nothing outside the wall's box
-    assert np.all(d_out.max(axis=1) >= -tol)            # nothing deeper inside than the tolerance
+    d_out = np.abs(w_pts - WALL_CENTRE) - half  # per axis: > 0 outside, < 0 inside
+    assert np.all(d_out.max(axis=1) <= 1e-9)  # nothing outside the wall's box
+    assert np.all(d_out.max(axis=1) >= -tol)  # nothing deeper inside than the tolerance
     # Each of the six faces is sampled.
     for axis in range(3):
         for sign in (-1, 1):
@@ -47,7 +48,7 @@ def test_structure_points_lie_on_its_surfaces_and_the_ground_only_around_it():
     np.testing.assert_allclose(g_nrm, np.tile([0.0, 0.0, 1.0], (len(g_nrm), 1)), atol=1e-6)
     lo, hi = WALL_CENTRE[:2] - half[:2] - cfg.ground_margin_m, WALL_CENTRE[:2] + half[:2] + cfg.ground_margin_m
     assert np.all(g_pts[:, :2] >= lo - 1e-9) and np.all(g_pts[:, :2] <= hi + 1e-9)
-    assert g_pts[:, 0].min() < lo[0] + 0.5 and g_pts[:, 0].max() > hi[0] - 0.5     # ... but all of that
+    assert g_pts[:, 0].min() < lo[0] + 0.5 and g_pts[:, 0].max() > hi[0] - 0.5  # ... but all of that
 
 
 def test_ground_resolution_sets_the_ground_density():
@@ -55,13 +56,19 @@ def test_ground_resolution_sets_the_ground_density():
     leaves a quarter of the ground points (the filter merges the same fraction at both)."""
     # A 6 m margin maps 16 x 12.2 m of ground: ~2200 and ~540 points, whose Poisson scatter
     # puts a relative SD of sqrt(1/2200 + 1/540) = 5 % on the ratio; 15 % is 3 of those.
-    fine = _split(build_prior_map(wall_and_tile_inspector(), {}, PriorMapConfig(ground_resolution_m=0.3, ground_margin_m=6.0,
-                                                                         use_cache=False)))
-    coarse = _split(build_prior_map(wall_and_tile_inspector(), {}, PriorMapConfig(ground_resolution_m=0.6, ground_margin_m=6.0,
-                                                                           use_cache=False)))
+    fine = _split(
+        build_prior_map(
+            wall_and_tile_inspector(), {}, PriorMapConfig(ground_resolution_m=0.3, ground_margin_m=6.0, use_cache=False)
+        )
+    )
+    coarse = _split(
+        build_prior_map(
+            wall_and_tile_inspector(), {}, PriorMapConfig(ground_resolution_m=0.6, ground_margin_m=6.0, use_cache=False)
+        )
+    )
     ratio = len(fine[0]) / len(coarse[0])
     assert ratio == pytest.approx(4.0, rel=0.15)
-    assert len(fine[2]) == len(coarse[2])                 # the structure does not depend on it
+    assert len(fine[2]) == len(coarse[2])  # the structure does not depend on it
 
 
 def test_map_is_cached_by_geometry_and_settings(tmp_path, monkeypatch):

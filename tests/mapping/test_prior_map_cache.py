@@ -6,8 +6,8 @@ import dataclasses as dc
 
 import numpy as np
 import pytest
-
 from map_scenes import wall_and_tile_inspector
+
 from lbdrake.mapping import prior_map
 from lbdrake.mapping.prior_map import PriorMapConfig, build_prior_map, prior_map_key
 
@@ -23,8 +23,10 @@ def cache(tmp_path, monkeypatch):
 
 def _no_sampling(monkeypatch):
     """From here on a map can only come from the cache."""
+
     def fail(*_):
         raise AssertionError("the map was sampled again")
+
     monkeypatch.setattr(prior_map, "_sample_map", fail)
 
 
@@ -55,11 +57,14 @@ def _flip_bytes(path):
     path.write_bytes(bytes(data))
 
 
-@pytest.mark.parametrize("tamper, reason", [
-    (lambda p: _shift_points(p, 0.3), "checksum does not match"),
-    (_flip_bytes, "unreadable"),
-    (lambda p: p.write_bytes(p.read_bytes()[:100]), "unreadable"),
-])
+@pytest.mark.parametrize(
+    "tamper, reason",
+    [
+        (lambda p: _shift_points(p, 0.3), "checksum does not match"),
+        (_flip_bytes, "unreadable"),
+        (lambda p: p.write_bytes(p.read_bytes()[:100]), "unreadable"),
+    ],
+)
 def test_a_tampered_cache_file_is_detected_and_rebuilt(cache, capsys, tamper, reason):
     fresh = build_prior_map(wall_and_tile_inspector(), {}, PriorMapConfig(use_cache=False))
     first = build_prior_map(wall_and_tile_inspector(), {}, PriorMapConfig())
@@ -85,7 +90,7 @@ def test_a_cache_file_under_another_key_is_not_used(cache, capsys):
     coarse = build_prior_map(wall_and_tile_inspector(), {}, PriorMapConfig(resolution_m=0.2))
     err = capsys.readouterr().err
     assert f"written for key '{first.key}'" in err
-    assert len(coarse.points) < len(first.points)      # sampled at its own resolution
+    assert len(coarse.points) < len(first.points)  # sampled at its own resolution
 
 
 def test_the_key_follows_the_mesh_files_content_and_every_setting(tmp_path):

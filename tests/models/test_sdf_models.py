@@ -31,7 +31,7 @@ def _runs():
     policy = {c.name: c.policy for c in CASES}
     groups = {}
     for f, n in SCENARIOS:
-        key = (f, n[:-len(policy[n]) - 1]) if f.name == FAMILY_FILE and n in policy else (f, n)
+        key = (f, n[: -len(policy[n]) - 1]) if f.name == FAMILY_FILE and n in policy else (f, n)
         groups.setdefault(key, []).append((f, n))
     return [min(g, key=lambda fn: policy.get(fn[1], "").startswith("connected")) for g in groups.values()]
 
@@ -90,9 +90,18 @@ def test_sdf_parses(sdf):
 
 # Single-box bodies whose hand-written inertia must be the solid box's, m (b^2 + c^2) / 12 about
 # each axis, to the digits the file prints.
-BOX_BODIES = [("rover.sdf", "body"), ("rc_car.sdf", "body"), ("rc_car_foam_block.sdf", "foam"),
-              pytest.param("moving_obstacle.sdf", "body", marks=pytest.mark.xfail(
-                  strict=True, reason="inertia written for a 1.0 m tall box; its collision box is 0.96 m"))]
+BOX_BODIES = [
+    ("rover.sdf", "body"),
+    ("rc_car.sdf", "body"),
+    ("rc_car_foam_block.sdf", "foam"),
+    pytest.param(
+        "moving_obstacle.sdf",
+        "body",
+        marks=pytest.mark.xfail(
+            strict=True, reason="inertia written for a 1.0 m tall box; its collision box is 0.96 m"
+        ),
+    ),
+]
 
 
 @pytest.mark.parametrize("file,link_name", BOX_BODIES)
@@ -100,14 +109,14 @@ def test_inertia_of_a_box_body_is_the_solid_box_s(file, link_name):
     link = _link(MODELS / file, link_name)
     centre, size = _box(link)
     inertial_pose = _floats(link.find("inertial/pose").text)[:3]
-    np.testing.assert_allclose(inertial_pose, centre)           # the centre of mass is the box's
+    np.testing.assert_allclose(inertial_pose, centre)  # the centre of mass is the box's
     m = float(link.find("inertial/mass").text)
-    w2 = size ** 2
+    w2 = size**2
     solid = m / 12 * np.array([w2[1] + w2[2], w2[0] + w2[2], w2[0] + w2[1]])
     for axis, expected in zip(("ixx", "iyy", "izz"), solid):
         text = link.find(f"inertial/inertia/{axis}").text.strip()
         decimals = len(text.split(".")[1]) if "." in text else 0
-        assert float(text) == pytest.approx(expected, abs=0.5 * 10 ** -decimals + 1e-12), axis
+        assert float(text) == pytest.approx(expected, abs=0.5 * 10**-decimals + 1e-12), axis
 
 
 def test_package_uri_resolves():
@@ -158,7 +167,8 @@ def run_short(file, name):
 
 # The family's runs are in test_family_scenarios_run.py: a file of their own, so that the two
 # test workers (which take whole files) share them.
-@pytest.mark.parametrize("file,name", [fn for fn in _runs() if fn[0].name != "scenario_family.yaml"],
-                         ids=lambda x: getattr(x, "stem", x))
+@pytest.mark.parametrize(
+    "file,name", [fn for fn in _runs() if fn[0].name != "scenario_family.yaml"], ids=lambda x: getattr(x, "stem", x)
+)
 def test_scenario_builds_and_runs_short(file, name):
     run_short(file, name)

@@ -28,9 +28,11 @@ def test_rendered_calibration_reduces_the_rc_car_position_error(connected_build)
 def test_one_calibration_locates_a_walker_and_an_rc_car_alike():
     # A generated T junction with a 1.7 m pedestrian and the 0.15 m RC car, the pole camera
     # 2.5 m up close to the walker's lane: the pooled correction must fit both.
-    from lbdrake.paths import DIAGRAMS_DIR
     import math
+
     import numpy as np
+
+    from lbdrake.paths import DIAGRAMS_DIR
 
     b = build(load_scenario(DIAGRAMS_DIR / "scenario_family.yaml", "two_agents_connected", FAST))
     det, cam = b.diagram.GetSubsystemByName("camera_detector"), b.diagram.GetSubsystemByName("pole_camera")
@@ -48,7 +50,7 @@ def test_one_calibration_locates_a_walker_and_an_rc_car_alike():
             agent.joint.set_pose(pc, [250.0, 250.0], 0.0)
             if len(xy):
                 found += 1
-                assert len(xy) == 1, (agent.name, p, xy)             # one object, not its parts
+                assert len(xy) == 1, (agent.name, p, xy)  # one object, not its parts
                 assert np.linalg.norm(xy[0] - p) < 0.3, (agent.name, p, xy)
         assert found >= 3, agent.name
         assert math.isfinite(found)
@@ -58,6 +60,7 @@ def test_a_calibration_from_kept_renders_equals_a_fresh_one(connected_build, mon
     # A sweep's worker calibrates every trial's site from the renders it kept: the result must be
     # the one fresh renders give, for another seed (the read noise) and another agent start too.
     import numpy as np
+
     from lbdrake.comms.stages import calibrate_pole_camera
     from lbdrake.perception import camera_calibration
 
@@ -78,7 +81,7 @@ def test_a_calibration_from_kept_renders_equals_a_fresh_one(connected_build, mon
 
     kept, n_kept = calibration(-4.3, 7, fresh=False)
     fresh, n_fresh = calibration(-4.3, 7, fresh=True)
-    assert n_kept == 1 < n_fresh                       # only the empty scene rendered again
+    assert n_kept == 1 < n_fresh  # only the empty scene rendered again
     for field in ("H", "mlr", "background"):
         np.testing.assert_array_equal(getattr(kept, field), getattr(fresh, field))
     assert kept.samples == fresh.samples and kept.corrected_error_m == fresh.corrected_error_m

@@ -31,7 +31,9 @@ def _drawn_grid_lines(sdf):
         X_WG = plant.EvalBodyPoseInWorld(plant.CreateDefaultContext(), body) @ X
         assert isinstance(shape, Box)
         p = X_WG.translation()
-        (xs if shape.depth() > shape.width() else ys).append(round(float(p[0] if shape.depth() > shape.width() else p[1]), 9))
+        (xs if shape.depth() > shape.width() else ys).append(
+            round(float(p[0] if shape.depth() > shape.width() else p[1]), 9)
+        )
     return sorted(xs), sorted(ys)
 
 
@@ -44,8 +46,10 @@ def test_the_default_grid_is_the_one_blind_corner_sdf_draws():
 
 def test_the_mlr_fit_does_not_depend_on_which_agent_is_listed_first():
     base = ["policy: connected", "perception_source: sensors", "localization: ground_truth"]
-    second = ("{name: rc_car_2, model: 'package://lbdrake/rc_car.sdf', path: [[2.6, 0.75], [2.6, -12.0]], "
-              "start_s_m: -6.0, speed_mps: 2.0}")
+    second = (
+        "{name: rc_car_2, model: 'package://lbdrake/rc_car.sdf', path: [[2.6, 0.75], [2.6, -12.0]], "
+        "start_s_m: -6.0, speed_mps: 2.0}"
+    )
     first = "{name: rc_car, start_s_m: -4.5}"
     fits = []
     for agents in (f"agents: [{first}, {second}]", f"agents: [{second}, {first}]"):
@@ -55,4 +59,4 @@ def test_the_mlr_fit_does_not_depend_on_which_agent_is_listed_first():
     a, b = fits
     np.testing.assert_array_equal(a.mlr, b.mlr)
     np.testing.assert_array_equal(a.H, b.H)
-    assert a.samples == b.samples > 12                 # both agents' placements are in it
+    assert a.samples == b.samples > 12  # both agents' placements are in it

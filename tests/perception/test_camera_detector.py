@@ -12,9 +12,18 @@ from conftest import SCENARIOS
 from lbdrake.builder import build
 from lbdrake.errors import ScenarioError
 from lbdrake.geometry.camera import project
-from lbdrake.perception.camera_detector import (CameraCalibration, CameraDetector, CameraDetectorConfig, apply_mlr,
-                                               fit_mlr, grid_homography, grounded, group_boxes, image_points,
-                                               to_ground)
+from lbdrake.perception.camera_detector import (
+    CameraCalibration,
+    CameraDetector,
+    CameraDetectorConfig,
+    apply_mlr,
+    fit_mlr,
+    grid_homography,
+    grounded,
+    group_boxes,
+    image_points,
+    to_ground,
+)
 from lbdrake.perception.latency_queue import QueueStats
 from lbdrake.scenario import InfrastructureCameraConfig, load_scenario
 from lbdrake.sensors.infrastructure_camera import GRID_ORIGIN, GRID_POINTS, GRID_SIZE_M, camera_pose, intrinsics
@@ -27,8 +36,7 @@ def test_homography_maps_the_7x7_calibration_grid_back_within_1_cm():
     cam = InfrastructureCameraConfig()
     X_WC = camera_pose(cam)
     # Grid corners found to 0.1 px (sub-pixel corner refinement), seed 003's 3 x 3 m grid.
-    H, rms = grid_homography(X_WC, *intrinsics(cam), GRID_ORIGIN, GRID_SIZE_M, GRID_POINTS,
-                             pixel_noise_px=0.1, seed=3)
+    H, rms = grid_homography(X_WC, *intrinsics(cam), GRID_ORIGIN, GRID_SIZE_M, GRID_POINTS, pixel_noise_px=0.1, seed=3)
     assert rms < 0.01
     # And off the grid, on the approach lane 6 m out, the plane mapping still holds.
     p = np.array([[1.75, 6.0, 0.0]])
@@ -56,14 +64,14 @@ def test_the_bottom_centre_maps_an_object_to_the_ground_whatever_its_height():
         # The same ground point to within the footprint's half width (a taller box is wider in
         # the image, which moves its centre column sideways).
         assert np.linalg.norm(low - tall) < 0.15
-        assert np.linalg.norm(low - foot) < 0.15 * math.sqrt(2) + 0.01     # within the footprint
+        assert np.linalg.norm(low - foot) < 0.15 * math.sqrt(2) + 0.01  # within the footprint
         low_c, tall_c = to_ground(H, image_points(boxes, "box_centre"))
         # The camera is 2.5 m up: the tall one's centre lands at least a metre off.
         assert np.linalg.norm(tall_c - foot) > 1.0 > np.linalg.norm(low_c - foot)
 
 
 def test_blobs_of_one_object_are_grouped_and_separate_objects_are_not():
-    torso, feet = (100, 100, 40, 60), (110, 180, 20, 8)      # 20 px below: within 0.5 x 60 px
+    torso, feet = (100, 100, 40, 60), (110, 180, 20, 8)  # 20 px below: within 0.5 x 60 px
     far_car = (300, 120, 30, 15)
     assert group_boxes([torso, feet, far_car], 0.5) == [(100, 100, 40, 88), far_car]
     assert group_boxes([torso, feet, far_car], 0.0) == sorted([torso, feet, far_car])
@@ -82,8 +90,11 @@ def test_mlr_removes_a_synthetic_systematic_error():
     rng = np.random.default_rng(0)
     truth = rng.uniform([0.5, -2.0], [3.0, 6.0], (60, 2))
     # A box-centre bias that grows with distance from the camera, plus noise.
-    raw = truth + np.column_stack([0.04 + 0.03 * truth[:, 1], -0.1 + 0.05 * truth[:, 0]]) \
+    raw = (
+        truth
+        + np.column_stack([0.04 + 0.03 * truth[:, 1], -0.1 + 0.05 * truth[:, 0]])
         + rng.normal(0, 0.005, truth.shape)
+    )
     A = fit_mlr(raw[::2], truth[::2])
     before = np.linalg.norm(raw[1::2] - truth[1::2], axis=1).mean()
     after = np.linalg.norm(apply_mlr(A, raw[1::2]) - truth[1::2], axis=1).mean()
@@ -116,8 +127,14 @@ def _synthetic_camera(latency_s, rate_hz):
     """A camera detector on 64 x 64 images of grey ground, calibrated so that pixel (u, v) is the
     ground point 0.05 (u, v) (homography diag(0.05, 0.05, 1), identity MLR)."""
     background = np.full((64, 64, 3), 90, np.uint8)
-    cal = CameraCalibration(H=np.diag([0.05, 0.05, 1.0]), mlr=np.array([[0.0, 1, 0], [0, 0, 1]]),
-                            grid_residual_m=0.0, raw_error_m=0.0, corrected_error_m=0.0, background=background)
+    cal = CameraCalibration(
+        H=np.diag([0.05, 0.05, 1.0]),
+        mlr=np.array([[0.0, 1, 0], [0, 0, 1]]),
+        grid_residual_m=0.0,
+        raw_error_m=0.0,
+        corrected_error_m=0.0,
+        background=background,
+    )
     config = CameraDetectorConfig(processing_latency_s=latency_s)
     return CameraDetector(config, rate_hz, calibration=cal), config
 
@@ -126,7 +143,7 @@ def _frame(k):
     """Frame k: a red 6 x 6 px car at u = 10 + 3 k (0.15 m per frame), v = 30."""
     rgba = np.full((64, 64, 4), 255, np.uint8)
     rgba[..., :3] = 90
-    rgba[30:36, 10 + 3 * k:16 + 3 * k, :3] = (220, 20, 20)
+    rgba[30:36, 10 + 3 * k : 16 + 3 * k, :3] = (220, 20, 20)
     image = ImageRgba8U(64, 64)
     image.mutable_data[:] = rgba
     return image
@@ -146,18 +163,20 @@ def test_camera_tracks_of_each_frame_are_released_at_its_capture_time_plus_the_l
     ctx = sim.get_mutable_context()
     det.GetInputPort("image").FixValue(ctx, _frame(0))
     sim.Initialize()
-    eps = 1e-6                   # an update at t takes effect as the simulator steps past t
+    eps = 1e-6  # an update at t takes effect as the simulator steps past t
     release = [k * period + latency + eps for k in range(n)]
-    events = sorted([((k - 1) * period + 2 * eps, 0, k) for k in range(1, n)]       # frame k on the input
-                    + [(t, 1, k) for k, t in enumerate(release)]                   # at its release
-                    + [(t - 2 * eps, 2, k) for k, t in enumerate(release) if k])  # just before it
+    events = sorted(
+        [((k - 1) * period + 2 * eps, 0, k) for k in range(1, n)]  # frame k on the input
+        + [(t, 1, k) for k, t in enumerate(release)]  # at its release
+        + [(t - 2 * eps, 2, k) for k, t in enumerate(release) if k]
+    )  # just before it
     for t, kind, k in events:
         sim.AdvanceTo(max(t, 0.0))
         if kind == 0:
             det.GetInputPort("image").FixValue(ctx, _frame(k))
             continue
         tracks = list(det.GetOutputPort("tracks").Eval(ctx))
-        frame = k if kind == 1 else k - 1          # at its release, or just before it
+        frame = k if kind == 1 else k - 1  # at its release, or just before it
         if frame < config.tracker.confirm_hits - 1:
             assert tracks == [], f"frame {frame} reported at {t:.3f} s"
             continue
@@ -170,4 +189,6 @@ def test_camera_tracks_of_each_frame_are_released_at_its_capture_time_plus_the_l
 
 def test_a_negative_camera_processing_latency_is_refused_naming_its_field():
     with pytest.raises(ScenarioError, match=r"infrastructure_camera.detector"):
-        load_scenario(FILE, "condition_3", ["policy: connected", "infrastructure_camera.detector.processing_latency_s: -0.1"])
+        load_scenario(
+            FILE, "condition_3", ["policy: connected", "infrastructure_camera.detector.processing_latency_s: -0.1"]
+        )

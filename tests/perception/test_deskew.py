@@ -6,11 +6,11 @@ import math
 
 import numpy as np
 import pytest
+from lidar_scenes import first_scan, lidar_rig
 from pydrake.common.value import AbstractValue
 from pydrake.geometry import Box
 from pydrake.math import RigidTransform
 
-from lidar_scenes import first_scan, lidar_rig
 from lbdrake.messages import LidarScan
 from lbdrake.perception.deskew import Deskew, deskew, sensor_twist
 from lbdrake.sensors.lidar import LidarConfig, MountConfig
@@ -24,7 +24,7 @@ def _cfg(**kw):
 def test_motion_distortion_is_v_over_f_and_deskew_removes_it():
     v = 10.0
     cfg = _cfg(range_noise=False, scan_start_azimuth_deg=0.0, slices_per_revolution=72)
-    wall = [("wall", Box(0.2, 60.0, 20.0), RigidTransform([20.1, 0, 0]))]       # face x = 20
+    wall = [("wall", Box(0.2, 60.0, 20.0), RigidTransform([20.1, 0, 0]))]  # face x = 20
     sim, lidar, mover = lidar_rig(cfg, wall, v=(v, 0.0, 0.0))
     scan = first_scan(sim, lidar)
     f = lidar.spec.rotation_rate_hz
@@ -44,9 +44,16 @@ def test_motion_distortion_is_v_over_f_and_deskew_removes_it():
 def test_deskew_system_through_its_ports_with_rotation():
     # Yawing in place: a point fired a quarter period before the end moves by -yaw_rate * T/4.
     T, wz = 0.1, 2.0
-    scan = LidarScan(sensor="s", stamp=0.0, xyz=np.array([[5.0, 0.0, 0.0]], np.float32),
-                     intensity=np.ones(1, np.float32), ring=np.zeros(1, np.uint16),
-                     time=np.array([0.75 * T], np.float32), range=np.array([5.0], np.float32), period_s=T)
+    scan = LidarScan(
+        sensor="s",
+        stamp=0.0,
+        xyz=np.array([[5.0, 0.0, 0.0]], np.float32),
+        intensity=np.ones(1, np.float32),
+        ring=np.zeros(1, np.uint16),
+        time=np.array([0.75 * T], np.float32),
+        range=np.array([5.0], np.float32),
+        period_s=T,
+    )
     sys = Deskew(RigidTransform())
     ctx = sys.CreateDefaultContext()
     sys.GetInputPort("scan").FixValue(ctx, AbstractValue.Make(scan))

@@ -40,7 +40,7 @@ def test_a_wall_and_a_box_a_gap_apart():
 def test_edge_cases():
     assert cluster_labels(np.zeros((0, 3)), 0.3).shape == (0,)
     assert list(cluster_labels(np.zeros((1, 3)), 0.3)) == [-1]
-    assert list(cluster_labels(np.zeros((2, 3)), 0.3)) == [0, 0]                 # duplicates
+    assert list(cluster_labels(np.zeros((2, 3)), 0.3)) == [0, 0]  # duplicates
     assert list(cluster_labels(np.array([[0, 0, 0], [0.31, 0, 0]]), 0.3)) == [-1, -1]
     # Negative and large coordinates, a chain that links cells across the grid.
     chain = np.array([[-50.0 + 0.25 * k, 80.0, -3.0] for k in range(40)])

@@ -19,8 +19,8 @@ def _fed(period, latency, n, max_length=0, advance=True):
     return q
 
 
-@pytest.mark.parametrize("period", [0.2, 0.1, 0.05])          # 5, 10, 20 Hz
-@pytest.mark.parametrize("latency_periods", [0.5, 2.5])       # latency below and above the period
+@pytest.mark.parametrize("period", [0.2, 0.1, 0.05])  # 5, 10, 20 Hz
+@pytest.mark.parametrize("latency_periods", [0.5, 2.5])  # latency below and above the period
 def test_every_input_is_released_at_its_capture_time_plus_the_latency_in_order(period, latency_periods):
     latency, n = latency_periods * period, 8
     # At each release time exactly that input becomes the newest; a moment before, the one before.

@@ -37,18 +37,32 @@ def test_fusion_rejects_injected_outliers_and_keeps_inliers():
     z_meas = z + rng.normal(0, 0.01, u.size)
     z_meas[bad] += 1.0
     xyz = np.stack([(u - cam.cx) / cam.fx * z_meas, (v - cam.cy) / cam.fy * z_meas, z_meas], axis=1)
-    stereo = LidarScan(sensor="stereo", stamp=0.0, xyz=xyz.astype(np.float32), intensity=np.zeros(u.size, np.float32),
-                       ring=(v // 16).astype(np.uint16), time=np.zeros(u.size, np.float32), range=z_meas.astype(np.float32))
+    stereo = LidarScan(
+        sensor="stereo",
+        stamp=0.0,
+        xyz=xyz.astype(np.float32),
+        intensity=np.zeros(u.size, np.float32),
+        ring=(v // 16).astype(np.uint16),
+        time=np.zeros(u.size, np.float32),
+        range=z_meas.astype(np.float32),
+    )
     # Lidar: the same plane, sparse (every 3rd stereo pixel), in a lidar frame S = camera frame.
     sel = np.arange(0, u.size, 3)
     lz = z[sel]
     lxyz = np.stack([(u[sel] - cam.cx) / cam.fx * lz, (v[sel] - cam.cy) / cam.fy * lz, lz], axis=1)
-    lidar = LidarScan(sensor="lidar", stamp=0.0, xyz=lxyz.astype(np.float32), intensity=np.zeros(sel.size, np.float32),
-                      ring=np.zeros(sel.size, np.uint16), time=np.zeros(sel.size, np.float32), range=lz.astype(np.float32))
+    lidar = LidarScan(
+        sensor="lidar",
+        stamp=0.0,
+        xyz=lxyz.astype(np.float32),
+        intensity=np.zeros(sel.size, np.float32),
+        ring=np.zeros(sel.size, np.uint16),
+        time=np.zeros(sel.size, np.float32),
+        range=lz.astype(np.float32),
+    )
     fused, keep = fuse(lidar, stereo, RigidTransform(), cam, FusionConfig())
-    assert not keep[bad].any()                                  # every outlier rejected
+    assert not keep[bad].any()  # every outlier rejected
     good = np.setdiff1d(np.arange(u.size), bad)
-    assert keep[good].mean() > 0.99                             # inliers kept
+    assert keep[good].mean() > 0.99  # inliers kept
     assert len(fused) == len(lidar) + keep.sum()
     # The same points captured more than max_age_periods frame periods from the scan (a frozen
     # camera): none fused, either way in time; at the limit still all of them.
@@ -77,9 +91,17 @@ def test_low_rc_car_one_metre_ahead_is_missed_by_the_lidar_and_found_by_stereo(f
     # the lowest beam's 1.63 m blind distance: the lidar alone finds nothing, the fused lidar +
     # stereo points do. With its foam block (seed 003 §2.1.2) the lowest beams land on the block:
     # the lidar alone finds it, with the rings counted here by hand.
-    s = load_scenario(SCENARIOS / "blind_corner.yaml", "condition_1", [
-        "ego.cruise_speed_mps: 0.0", "agents[0].speed_mps: 0.0", "perception_source: sensors",
-        "localization: ground_truth", f"agents[0].foam_block: {str(foam).lower()}"])
+    s = load_scenario(
+        SCENARIOS / "blind_corner.yaml",
+        "condition_1",
+        [
+            "ego.cruise_speed_mps: 0.0",
+            "agents[0].speed_mps: 0.0",
+            "perception_source: sensors",
+            "localization: ground_truth",
+            f"agents[0].foam_block: {str(foam).lower()}",
+        ],
+    )
     built = build(s)
     sim = Simulator(built.diagram)
     ctx = sim.get_mutable_context()
@@ -87,7 +109,7 @@ def test_low_rc_car_one_metre_ahead_is_missed_by_the_lidar_and_found_by_stereo(f
     pc = built.plant.GetMyMutableContextFromRoot(ctx)
     x_car = -3.0 + built.ego.half_length + 1.0 + RC_CAR_HALF_WIDTH_M
     built.ego.joint.set_pose(pc, [-3.0, 0.0], 0.0)
-    built.agents[0].joint.set_pose(pc, [x_car, 0.0], -math.pi / 2)    # 1 m ahead of the bumper
+    built.agents[0].joint.set_pose(pc, [x_car, 0.0], -math.pi / 2)  # 1 m ahead of the bumper
     sim.AdvanceTo(0.21)
     cfg = s.obstacle_detector
     lidar = built.lidars[0]
@@ -97,7 +119,7 @@ def test_low_rc_car_one_metre_ahead_is_missed_by_the_lidar_and_found_by_stereo(f
     near = lambda clusters: [c for c in clusters if math.dist(c.p_W, (x_car, 0.0)) < 0.4]
     lidar_alone = near(segment(pts_B, scan.ring, X_WB, cfg))
     if not foam:
-        assert not lidar_alone                                                  # lidar alone: nothing
+        assert not lidar_alone  # lidar alone: nothing
     else:
         x_lidar = -3.0 + lidar.X_BS.translation()[0]
         d_near, d_far = x_car - FOAM_HALF_WIDTH_M - x_lidar, x_car + FOAM_HALF_WIDTH_M - x_lidar
@@ -105,7 +127,7 @@ def test_low_rc_car_one_metre_ahead_is_missed_by_the_lidar_and_found_by_stereo(f
         bottom = max(FOAM_BOTTOM_M, cfg.ground_clearance_m)
         sure = _rings_on_block(z, d_near, d_far, lidar.spec.elevations_deg, bottom, FOAM_TOP_M, 0.01)
         possible = _rings_on_block(z, d_near, d_far, lidar.spec.elevations_deg, bottom, FOAM_TOP_M, -0.01)
-        assert len(sure) >= cfg.min_rings                                       # the geometry says: found
+        assert len(sure) >= cfg.min_rings  # the geometry says: found
         (cluster,) = lidar_alone
         assert len(sure) <= cluster.rings <= len(possible), (sure, possible, cluster.rings)
     obstacles = built.detector.GetOutputPort("obstacles").Eval(built.detector.GetMyContextFromRoot(ctx))

@@ -10,12 +10,12 @@ import math
 
 import numpy as np
 import pytest
+from lidar_scenes import first_scan, lidar_detector_rig, lidar_rig
 from pydrake.common.value import AbstractValue
 from pydrake.geometry import Box, SceneGraph
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.analysis import Simulator
 
-from lidar_scenes import first_scan, lidar_detector_rig, lidar_rig
 from lbdrake.control.collision_aware_controller import ControllerConfig
 from lbdrake.mapping.prior_map import PriorMapConfig, build_prior_map
 from lbdrake.messages import STEREO_RING_OFFSET, LidarScan
@@ -103,8 +103,9 @@ def test_in_a_diagram_a_scan_is_released_at_capture_plus_latency_or_at_the_tick_
     # next one, half a slice period later; the detector, ticking at the lidar's rate from t = 0,
     # takes it up at its next tick. Its result is released processing_latency_s after the capture,
     # or at that tick if the scan waited longer for it: 0.05 s (the tick), 0.15 s (the latency).
-    sim, lidar, detector = lidar_detector_rig(LidarConfig(mount=MOUNT), BOX,
-                                              ObstacleDetectorConfig(processing_latency_s=latency))
+    sim, lidar, detector = lidar_detector_rig(
+        LidarConfig(mount=MOUNT), BOX, ObstacleDetectorConfig(processing_latency_s=latency)
+    )
     period = 1.0 / lidar.spec.rotation_rate_hz
     published = period + 0.5 * period / lidar.pattern.slices
     tick = math.ceil(published / period - 1e-9) * period
@@ -117,7 +118,7 @@ def test_in_a_diagram_a_scan_is_released_at_capture_plus_latency_or_at_the_tick_
     # (A periodic update at t takes effect as the simulator steps past t.)
     sim.AdvanceTo(release + 1e-6)
     (ob,) = out()
-    assert ob.stamp == pytest.approx(period)                   # the capture time: the scan's end
+    assert ob.stamp == pytest.approx(period)  # the capture time: the scan's end
     assert math.dist(ob.p_W, (4.0, 1.0)) < 0.05
 
 
@@ -142,7 +143,7 @@ def test_a_wall_is_split_into_static_cells_no_longer_than_the_cell_size():
         # Each footprint lies in its own cell (the 0.05 m half extent floor aside) ...
         assert np.all(lo >= k * cell - 1e-6) and np.all(hi <= (k + 1) * cell + 1e-6)
         assert max(o.half_extents) <= cell / 2 + 1e-6
-        assert o.p_W[0] == pytest.approx(3.5, abs=0.05 + 1e-6)   # on the face (0.05: the extent floor)
+        assert o.p_W[0] == pytest.approx(3.5, abs=0.05 + 1e-6)  # on the face (0.05: the extent floor)
         assert o.id == structure_id(o.p_W, cell) and o.yaw == 0.0
     # ... and the cells cover the face from end to end.
     y_lo = min(o.p_W[1] - o.half_extents[1] for o in obstacles)
@@ -156,8 +157,9 @@ def test_a_track_gets_its_velocity_only_once_confirmed():
     # scans every 0.1 s: reported from the first scan under one id, but with velocity unknown (and
     # zero) until it has confirm_hits associated detections; then it converges on v.
     confirm, v, dt = 3, 1.0, 0.1
-    config = ObstacleDetectorConfig(processing_latency_s=0.0, tracker=dc.replace(
-        ObstacleDetectorConfig().tracker, confirm_hits=confirm))
+    config = ObstacleDetectorConfig(
+        processing_latency_s=0.0, tracker=dc.replace(ObstacleDetectorConfig().tracker, confirm_hits=confirm)
+    )
     scan0, X_BS = _scan_of(BOX)
     detector = ctx = None
     ids = set()
@@ -203,7 +205,7 @@ def test_l_shape_yaw_of_a_rotated_box_is_its_rotation(yaw_deg):
     scan, X_BS = _scan_of(box)
     (ob,), _, _ = _detect(ObstacleDetectorConfig(processing_latency_s=0.0), scan, X_BS)
     err = (ob.yaw - yaw + math.pi / 2) % math.pi - math.pi / 2
-    assert abs(math.degrees(err)) < 1.0         # the fit searches yaw on a 0.5 deg grid
+    assert abs(math.degrees(err)) < 1.0  # the fit searches yaw on a 0.5 deg grid
     assert ob.half_extents == pytest.approx((0.6, 0.3), abs=0.05)
     assert math.dist(ob.p_W, centre) < 0.05
 
@@ -222,7 +224,8 @@ def _tick_run(config, rate_hz, n_scans, checks):
     ctx = sim.get_mutable_context()
     detector.GetInputPort("ego_state").FixValue(ctx, np.zeros(6))
     fix_scan = lambda k: detector.GetInputPort("scan").FixValue(
-        ctx, AbstractValue.Make(dc.replace(scan0, stamp=k * period - scan0.period_s)))
+        ctx, AbstractValue.Make(dc.replace(scan0, stamp=k * period - scan0.period_s))
+    )
     fix_scan(0)
     sim.Initialize()
     events = sorted([((k - 1) * period + 1e-7, 0, k) for k in range(1, n_scans)] + [(t, 1, t) for t in checks])
@@ -238,7 +241,7 @@ def _tick_run(config, rate_hz, n_scans, checks):
 
 
 @pytest.mark.parametrize("rate_hz", [5.0, 10.0, 20.0])
-@pytest.mark.parametrize("latency_periods", [0.5, 2.5])        # latency below and above the period
+@pytest.mark.parametrize("latency_periods", [0.5, 2.5])  # latency below and above the period
 def test_every_scan_is_released_at_its_capture_time_plus_the_latency(rate_hz, latency_periods):
     # Scan k is captured (ends) at tick k and taken up at that tick; its obstacles must be on the
     # output from capture + latency on, and the scan before's until a moment earlier. At 20 Hz a
@@ -298,7 +301,7 @@ def test_a_wall_is_placed_where_it_is_while_the_rover_drives_at_speed():
     t_tick = scan.stamp + scan.period_s + period
     state = np.array([v * t_tick, 0.0, 0.0, v, 0.0, 0.0])
     scan = deskew(scan, *sensor_twist(state, lidar.X_BS))
-    assert v * period > 2 * config.voxel_size_m            # the error the test must see
+    assert v * period > 2 * config.voxel_size_m  # the error the test must see
     obstacles, _, _ = _detect(config, scan, lidar.X_BS, t=t_tick, state=state)
     cells = [o for o in obstacles if o.static]
     assert len(cells) >= 5
@@ -324,7 +327,7 @@ def test_body_pose_at_follows_a_circular_arc_back_in_time():
 
 # --- Static vs moving: walls seen at a grazing angle, a crossing box -------------------------
 
-DRIVE_MOUNT = MountConfig(xyz=[0.0, 0.0, 0.586], rpy_deg=[0, 0, 0])     # the rover's lidar mount
+DRIVE_MOUNT = MountConfig(xyz=[0.0, 0.0, 0.586], rpy_deg=[0, 0, 0])  # the rover's lidar mount
 AT_REST = ControllerConfig().at_rest_speed_mps
 
 
@@ -340,8 +343,9 @@ def _drive_past(shapes, v, seconds, config, with_prior):
     capture time with the true state. Returns [(t, obstacles)] per scan."""
     sim, lidar, _ = lidar_rig(LidarConfig(mount=DRIVE_MOUNT), shapes, v=(v, 0, 0), ground=True)
     rate = lidar.spec.rotation_rate_hz
-    detector = ObstacleDetector(config, lidar.X_BS, rate_hz=rate,
-                                prior_structure=_prior_points(sim) if with_prior else None)
+    detector = ObstacleDetector(
+        config, lidar.X_BS, rate_hz=rate, prior_structure=_prior_points(sim) if with_prior else None
+    )
     ctx = detector.CreateDefaultContext()
     lctx = lidar.GetMyContextFromRoot(sim.get_context())
     out = []
@@ -350,8 +354,15 @@ def _drive_past(shapes, v, seconds, config, with_prior):
         scan = lidar.GetOutputPort("scan").Eval(lctx)
         t = scan.stamp + scan.period_s
         state = np.array([v * t, 0.0, 0.0, v, 0.0, 0.0])
-        obstacles, _, _ = _detect(config, deskew(scan, *sensor_twist(state, lidar.X_BS)), lidar.X_BS,
-                                  t=t, detector=detector, ctx=ctx, state=state)
+        obstacles, _, _ = _detect(
+            config,
+            deskew(scan, *sensor_twist(state, lidar.X_BS)),
+            lidar.X_BS,
+            t=t,
+            detector=detector,
+            ctx=ctx,
+            state=state,
+        )
         out.append((t, obstacles))
     return out
 
@@ -361,8 +372,9 @@ def _moving(obstacles):
 
 
 def _describe(obstacles) -> str:
-    return ", ".join(f"track at ({o.p_W[0]:.2f}, {o.p_W[1]:.2f}) moving at {math.hypot(*o.v_W):.2f} m/s"
-                     for o in obstacles)
+    return ", ".join(
+        f"track at ({o.p_W[0]:.2f}, {o.p_W[1]:.2f}) moving at {math.hypot(*o.v_W):.2f} m/s" for o in obstacles
+    )
 
 
 # The rover 0.36 m beside a wall face (where it stopped at the parked-car corner), at 1.2 m/s.
@@ -380,7 +392,7 @@ def test_a_wall_seen_at_a_grazing_angle_beside_its_near_cells_makes_no_moving_tr
     wall = [("wall", Box(20.0, 0.3, 2.0), RigidTransform([9.0, GRAZING_D + 0.15, 1.0]))]
     runs = _drive_past(wall, GRAZING_V, 3.0, config, with_prior=False)
     fragments = [o for _, obs in runs for o in obs if not o.static and abs(o.p_W[1] - GRAZING_D) < 0.1]
-    assert len(fragments) >= 10                     # the sliding columns are there, as objects
+    assert len(fragments) >= 10  # the sliding columns are there, as objects
     assert any(o.static for _, obs in runs for o in obs)
     for t, obs in runs:
         assert _moving(obs) == [], f"t = {t:.2f} s: {_describe(_moving(obs))}"
@@ -432,16 +444,27 @@ def _stereo_points(p_S: np.ndarray) -> LidarScan:
     """Stereo points in the lidar frame as LidarStereoFusion hands them on (ring >= offset)."""
     n = len(p_S)
     f32 = lambda a: np.asarray(a, np.float32)
-    return LidarScan(sensor="stereo", stamp=0.0, xyz=f32(p_S), intensity=f32(np.ones(n)),
-                     ring=(STEREO_RING_OFFSET + np.arange(n) % 8).astype(np.uint16),
-                     time=f32(np.full(n, 0.1)), range=f32(np.linalg.norm(p_S, axis=1)))
+    return LidarScan(
+        sensor="stereo",
+        stamp=0.0,
+        xyz=f32(p_S),
+        intensity=f32(np.ones(n)),
+        ring=(STEREO_RING_OFFSET + np.arange(n) % 8).astype(np.uint16),
+        time=f32(np.full(n, 0.1)),
+        range=f32(np.linalg.norm(p_S, axis=1)),
+    )
 
 
 def _fused(lidar: LidarScan, stereo: LidarScan) -> LidarScan:
     cat = lambda a, b: np.concatenate([a, b])
-    return dc.replace(lidar, xyz=cat(lidar.xyz, stereo.xyz), intensity=cat(lidar.intensity, stereo.intensity),
-                      ring=cat(lidar.ring.astype(np.uint16), stereo.ring), time=cat(lidar.time, stereo.time),
-                      range=cat(lidar.range, stereo.range))
+    return dc.replace(
+        lidar,
+        xyz=cat(lidar.xyz, stereo.xyz),
+        intensity=cat(lidar.intensity, stereo.intensity),
+        ring=cat(lidar.ring.astype(np.uint16), stereo.ring),
+        time=cat(lidar.time, stereo.time),
+        range=cat(lidar.range, stereo.range),
+    )
 
 
 def _front_face_and_streak(x_face, half_width, height, mount_z, streak_m):
@@ -486,7 +509,7 @@ def test_a_tall_object_with_stereo_outliers_stays_one_object_and_a_wall_still_ma
     cart = [("cart", Box(0.5, 0.3, 1.7), RigidTransform([1.25, 0.0, 0.85]))]
     lidar_scan, X_BS = _scan_of(cart)
     stereo, streak = _front_face_and_streak(1.0, 0.15, 1.7, MOUNT.xyz[2], config.max_cluster_extent_m + 0.6)
-    assert streak <= 0.05 * (len(lidar_scan) + len(stereo))          # "a few" outliers
+    assert streak <= 0.05 * (len(lidar_scan) + len(stereo))  # "a few" outliers
     assert math.dist(stereo[-1][:2], (1.25, 0.0)) > config.max_cluster_extent_m
     obstacles, _, _ = _detect(config, _fused(lidar_scan, _stereo_points(stereo)), X_BS)
     assert len(obstacles) == 1, f"{len(obstacles)} obstacles, {sum(o.static for o in obstacles)} of them static"
@@ -495,7 +518,7 @@ def test_a_tall_object_with_stereo_outliers_stays_one_object_and_a_wall_still_ma
     u = np.array([math.cos(ob.yaw), math.sin(ob.yaw)])
     w = np.array([-u[1], u[0]])
     for a in (-1, 1):
-        for b in (-1, 1):          # every corner inside the cart's footprint, give or take a voxel
+        for b in (-1, 1):  # every corner inside the cart's footprint, give or take a voxel
             x, y = np.asarray(ob.p_W) + a * ob.half_extents[0] * u + b * ob.half_extents[1] * w
             assert 1.0 - config.voxel_size_m <= x <= 1.5 + config.voxel_size_m
             assert abs(y) <= 0.15 + config.voxel_size_m

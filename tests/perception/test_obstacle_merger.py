@@ -20,7 +20,7 @@ def test_channels_are_merged_in_order_and_ids_and_sources_kept_apart():
     merger.GetInputPort("obstacles_onboard").FixValue(ctx, AbstractValue.Make(onboard))
     merger.GetInputPort("obstacles_v2i").FixValue(ctx, AbstractValue.Make(v2i))
     merged = list(merger.GetOutputPort("obstacles").Eval(ctx))
-    assert merged == [*onboard, *v2i]                      # unchanged, onboard first
+    assert merged == [*onboard, *v2i]  # unchanged, onboard first
     assert [(o.source, o.id) for o in merged] == [("lidar", 7), ("lidar", 1_000_003), ("camera", 7)]
 
 

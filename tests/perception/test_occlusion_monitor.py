@@ -15,14 +15,20 @@ from pydrake.systems.primitives import ConstantValueSource
 
 from lbdrake.geometry.scene_raycaster import SceneRaycaster
 from lbdrake.messages import LidarScan
-from lbdrake.perception.occlusion_monitor import (SILENT_AFTER_PERIODS, ApproachConfig, CameraCoverage, LidarCoverage,
-                                                  OcclusionMonitor, SensorHeartbeat)
+from lbdrake.perception.occlusion_monitor import (
+    SILENT_AFTER_PERIODS,
+    ApproachConfig,
+    CameraCoverage,
+    LidarCoverage,
+    OcclusionMonitor,
+    SensorHeartbeat,
+)
 from lbdrake.sensors.lidar_presets import PRESETS
 
-SPACING = 0.05                 # lane sample spacing (m): every expectation below is good to one sample
+SPACING = 0.05  # lane sample spacing (m): every expectation below is good to one sample
 VLP16_DEG = np.asarray(PRESETS["VLP-16"].elevations_deg, float)
-MOUNT_Z = 0.586                # the rover's lidar mount height (models/rover.sdf)
-GROUND_CUT = 0.1               # ObstacleDetectorConfig.ground_clearance_m
+MOUNT_Z = 0.586  # the rover's lidar mount height (models/rover.sdf)
+GROUND_CUT = 0.1  # ObstacleDetectorConfig.ground_clearance_m
 FAR = RigidTransform([0.0, 0.0, -1e3])
 # A box far behind the sensor, so that the static scene is never empty.
 ANCHOR = ("anchor", Box(0.1, 0.1, 0.1), RigidTransform([-80.0, 0.0, 0.0]))
@@ -51,8 +57,9 @@ def _monitor(coverages, approaches, static_shapes=(), moving_shapes=(), heartbea
     builder.Connect(pose_source.get_output_port(), sg.get_source_pose_port(src))
     raycaster = SceneRaycaster(sg.model_inspector(), static_poses={}, exclude_frames=[ego])
     assert len(raycaster.dynamic_frames) == len(moving_shapes)
-    monitor = builder.AddSystem(OcclusionMonitor(approaches, raycaster, ego, coverages, spacing_m=SPACING,
-                                                 heartbeats=heartbeats))
+    monitor = builder.AddSystem(
+        OcclusionMonitor(approaches, raycaster, ego, coverages, spacing_m=SPACING, heartbeats=heartbeats)
+    )
     builder.Connect(sg.get_query_output_port(), monitor.GetInputPort("query"))
     diagram = builder.Build()
     ctx = diagram.CreateDefaultContext()
@@ -65,13 +72,29 @@ def _monitor(coverages, approaches, static_shapes=(), moving_shapes=(), heartbea
     return np.asarray(monitor.GetOutputPort("visible_length").Eval(mctx))
 
 
-def _lidar(elevations_deg, min_rings, z=MOUNT_Z, max_range=100.0, hfov_deg=360.0, fov_center_deg=0.0, mount_yaw_deg=0.0,
-           mount_pitch_deg=0.0, min_range=0.0):
+def _lidar(
+    elevations_deg,
+    min_rings,
+    z=MOUNT_Z,
+    max_range=100.0,
+    hfov_deg=360.0,
+    fov_center_deg=0.0,
+    mount_yaw_deg=0.0,
+    mount_pitch_deg=0.0,
+    min_range=0.0,
+):
     R_BS = RotationMatrix(RollPitchYaw(0.0, math.radians(mount_pitch_deg), math.radians(mount_yaw_deg)))
     X_BS = RigidTransform(R_BS, [0.0, 0.0, z])
-    return LidarCoverage(X_BS, np.radians(elevations_deg), GROUND_CUT, min_rings, max_range,
-                         horizontal_fov_rad=math.radians(hfov_deg), fov_center_rad=math.radians(fov_center_deg),
-                         min_range_m=min_range)
+    return LidarCoverage(
+        X_BS,
+        np.radians(elevations_deg),
+        GROUND_CUT,
+        min_rings,
+        max_range,
+        horizontal_fov_rad=math.radians(hfov_deg),
+        fov_center_rad=math.radians(fov_center_deg),
+        min_range_m=min_range,
+    )
 
 
 def _radial(x0, x1=20.0, height=0.15):
@@ -84,9 +107,9 @@ def _rings_crossing(d, top, z=MOUNT_Z, elevations_deg=VLP16_DEG):
     crosses a phantom of height ``top`` when that lies between the ground cut and the top."""
     count = 0
     for e in np.radians(elevations_deg):
-        if e < 0:       # falling beam: above the top until (z - top)/tan|e|, below the cut after (z - cut)/tan|e|
+        if e < 0:  # falling beam: above the top until (z - top)/tan|e|, below the cut after (z - cut)/tan|e|
             lo, hi = (z - top) / math.tan(-e), (z - GROUND_CUT) / math.tan(-e)
-        elif e > 0:     # rising beam: above the cut from the start, above the top after (top - z)/tan e
+        elif e > 0:  # rising beam: above the cut from the start, above the top after (top - z)/tan e
             lo, hi = (GROUND_CUT - z) / math.tan(e), (top - z) / math.tan(e)
         else:
             lo, hi = (-math.inf, math.inf) if GROUND_CUT <= z <= top else (math.inf, -math.inf)
@@ -102,7 +125,7 @@ def test_a_vlp16_never_puts_three_rings_on_the_rc_car():
     d = np.arange(0.5, 30.0, 0.01)
     assert max(_rings_crossing(x, 0.15) for x in d) == 1
     lo_15, hi_15 = (MOUNT_Z - 0.15) / math.tan(math.radians(15)), (MOUNT_Z - GROUND_CUT) / math.tan(math.radians(15))
-    start = 0.5 * (lo_15 + hi_15)           # mid-interval of the lowest beam
+    start = 0.5 * (lo_15 + hi_15)  # mid-interval of the lowest beam
     none, one = _monitor([_lidar(VLP16_DEG, 3)], [_radial(start)]), _monitor([_lidar(VLP16_DEG, 1)], [_radial(start)])
     assert none[0] == 0.0
     # The first sample past hi_15 is the first the lidar cannot vouch for.
@@ -132,8 +155,9 @@ def test_the_lidar_vouches_only_within_its_range():
     assert 7.0 - 1.0 - 1e-9 <= visible[0] <= 7.0 - 1.0 + SPACING + 1e-9
     # Nor inside its minimum range: with 2 m of it, the lane from 1 m out is not vouched for at
     # all, the lane from 2.5 m out to the end of the range.
-    near = _monitor([_lidar([0.0], 1, z=0.5, max_range=7.0, min_range=2.0)], [_radial(1.0, height=1.0),
-                                                                              _radial(2.5, height=1.0)])
+    near = _monitor(
+        [_lidar([0.0], 1, z=0.5, max_range=7.0, min_range=2.0)], [_radial(1.0, height=1.0), _radial(2.5, height=1.0)]
+    )
     assert near[0] == 0.0
     assert 7.0 - 2.5 - 1e-9 <= near[1] <= 7.0 - 2.5 + SPACING + 1e-9
 
@@ -154,7 +178,7 @@ def test_a_pitched_lidar_counts_its_beams_in_its_own_frame():
 LANE_X, CORNER = 3.0, (2.0, 1.12)
 CROSSING = ApproachConfig(name="crossing", lane=[[LANE_X, 0.0], [LANE_X, 8.0]], height_m=1.0)
 WALL = ("wall", Box(7.0, 0.3, 2.0), RigidTransform([-1.5, 1.27, 1.0]))
-SEES_EVERYWHERE = [_lidar([0.0], 1, z=0.5)]    # a level beam at 0.5 m crosses the 1 m phantom anywhere
+SEES_EVERYWHERE = [_lidar([0.0], 1, z=0.5)]  # a level beam at 0.5 m crosses the 1 m phantom anywhere
 
 
 def test_open_lane_is_visible_to_its_end():
@@ -208,7 +232,7 @@ def test_the_lidar_vouches_only_inside_its_horizontal_field_of_view():
     s_left = 3.0 - 3.0 / math.tan(left)
     s_right = 1.0 - 3.0 * math.tan(right)
     assert s_left < visible[0] <= s_left + SPACING
-    assert s_right < visible[1] <= s_right + SPACING + 1e-9      # the 4 m sample lies on the edge
+    assert s_right < visible[1] <= s_right + SPACING + 1e-9  # the 4 m sample lies on the edge
     # Just inside / just outside the left edge, 1 degree either side: a short radial lane from
     # 3 to 3.5 m out along that azimuth is seen whole, or not at all.
     for angle, seen in ((left - math.radians(1.0), 0.5), (left + math.radians(1.0), 0.0)):

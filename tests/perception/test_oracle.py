@@ -11,8 +11,16 @@ from lbdrake.sensors.lidar import LidarConfig, MountConfig
 from lbdrake.sensors.lidar_presets import PRESETS
 
 
-def _perceive(policy="onboard", ego_xy=(-3.0, 0.0), rc_xy=(1.75, 4.0), rc_yaw=-math.pi / 2, foam=True,
-              ego_yaw=0.0, lidar=None, stereo=False):
+def _perceive(
+    policy="onboard",
+    ego_xy=(-3.0, 0.0),
+    rc_xy=(1.75, 4.0),
+    rc_yaw=-math.pi / 2,
+    foam=True,
+    ego_yaw=0.0,
+    lidar=None,
+    stereo=False,
+):
     s = Scenario(policy=policy)
     s.oracle.model_stereo = stereo
     s.agents[0].foam_block = foam
@@ -25,7 +33,7 @@ def _perceive(policy="onboard", ego_xy=(-3.0, 0.0), rc_xy=(1.75, 4.0), rc_yaw=-m
     built.agents[0].joint.set_pose(pc, list(rc_xy), rc_yaw)
     oracle = built.perception
     octx = oracle.GetMyMutableContextFromRoot(ctx)
-    oracle.ExecuteForcedEvents(octx)              # one capture on every channel, now
+    oracle.ExecuteForcedEvents(octx)  # one capture on every channel, now
     # Deliver it: evaluate after the largest latency.
     ctx.SetTime(ctx.get_time() + 1.0)
     # The onboard channel and the camera channel (which the V2I link carries on).
@@ -87,10 +95,12 @@ def test_the_stereo_camera_sees_the_low_car_inside_its_frustum_and_depth_range()
 # rover heading 30 deg: in the world the sector spans 30 + 20 + 10 -+ 60 = 0 .. 120 deg.
 HAP_MOUNT_YAW_DEG, HAP_CENTER_DEG, EGO_YAW_DEG = 20.0, 10.0, 30.0
 HAP_HALF_DEG = PRESETS["Livox-HAP"].horizontal_fov_deg / 2
-HAP_EDGES_DEG = {"left": EGO_YAW_DEG + HAP_MOUNT_YAW_DEG + HAP_CENTER_DEG + HAP_HALF_DEG,
-                 "right": EGO_YAW_DEG + HAP_MOUNT_YAW_DEG + HAP_CENTER_DEG - HAP_HALF_DEG}
-EGO_XY, MOUNT_Z = (2.0, -3.0), 0.586     # the open junction; the lidar sits above the rover's origin
-RC_HALF_LENGTH, RC_HALF_WIDTH = 0.225, 0.1    # models/rc_car.sdf chassis (the foam block is narrower)
+HAP_EDGES_DEG = {
+    "left": EGO_YAW_DEG + HAP_MOUNT_YAW_DEG + HAP_CENTER_DEG + HAP_HALF_DEG,
+    "right": EGO_YAW_DEG + HAP_MOUNT_YAW_DEG + HAP_CENTER_DEG - HAP_HALF_DEG,
+}
+EGO_XY, MOUNT_Z = (2.0, -3.0), 0.586  # the open junction; the lidar sits above the rover's origin
+RC_HALF_LENGTH, RC_HALF_WIDTH = 0.225, 0.1  # models/rc_car.sdf chassis (the foam block is narrower)
 
 
 @pytest.mark.parametrize("edge", ["left", "right"])
@@ -105,10 +115,14 @@ def test_lidar_sees_only_inside_its_horizontal_field_of_view(edge, inside):
     toward_inside = -1.0 if edge == "left" else 1.0
     alpha = math.radians(HAP_EDGES_DEG[edge]) + toward_inside * (spread + margin) * (1.0 if inside else -1.0)
     rc_xy = (EGO_XY[0] + r * math.cos(alpha), EGO_XY[1] + r * math.sin(alpha))
-    lidar = LidarConfig(preset="Livox-HAP", fov_center_deg=HAP_CENTER_DEG,
-                        mount=MountConfig(xyz=[0.0, 0.0, MOUNT_Z], rpy_deg=[0.0, 0.0, HAP_MOUNT_YAW_DEG]))
-    seen, observable = _perceive(ego_xy=EGO_XY, ego_yaw=math.radians(EGO_YAW_DEG), rc_xy=rc_xy, rc_yaw=alpha,
-                                 lidar=lidar)
+    lidar = LidarConfig(
+        preset="Livox-HAP",
+        fov_center_deg=HAP_CENTER_DEG,
+        mount=MountConfig(xyz=[0.0, 0.0, MOUNT_Z], rpy_deg=[0.0, 0.0, HAP_MOUNT_YAW_DEG]),
+    )
+    seen, observable = _perceive(
+        ego_xy=EGO_XY, ego_yaw=math.radians(EGO_YAW_DEG), rc_xy=rc_xy, rc_yaw=alpha, lidar=lidar
+    )
     assert (("rc_car", "lidar") in seen) == inside
     assert observable[0] == (1.0 if inside else 0.0)
 

@@ -18,7 +18,7 @@ def test_tracker_keeps_one_identity_through_a_half_second_gap():
     state = tracking.TrackerState()
     rng = np.random.default_rng(1)
     ids = set()
-    for k in range(90):                          # 3 s at 30 Hz, 3 m/s down the lane
+    for k in range(90):  # 3 s at 30 Hz, 3 m/s down the lane
         t = k / 30
         gap = 1.0 <= t < 1.5
         dets = [] if gap else [_Det((1.75 + rng.normal(0, 0.03), 6.0 - 3.0 * t + rng.normal(0, 0.03)))]
@@ -71,13 +71,13 @@ def test_a_detection_off_the_predicted_path_withdraws_the_trust_in_the_velocity(
         F = np.eye(4)
         F[0, 2] = F[1, 3] = dt
         G = np.array([[dt * dt / 2, 0], [0, dt * dt / 2], [dt, 0], [0, dt]])
-        S_yy = (F @ tr.P @ F.T + cfg.accel_noise ** 2 * G @ G.T)[1, 1] + cfg.measurement_sigma_m ** 2
+        S_yy = (F @ tr.P @ F.T + cfg.accel_noise**2 * G @ G.T)[1, 1] + cfg.measurement_sigma_m**2
         nis = 0.5 * (cfg.consistency_chi2 + cfg.gate_chi2)
         offset = math.sqrt(nis * S_yy)
         assert offset <= cfg.gate_m
         state = tracking.TrackerState(tuple(tracks[-1:]), 1)
         (after,) = tracking.step(state, [_Det((1.0, offset))], 10 * dt, cfg).tracks
-        assert after.hits == tr.hits + 1                     # associated
+        assert after.hits == tr.hits + 1  # associated
         assert tracking.velocity_trusted(after, cfg) is trusted_after
 
 
@@ -100,7 +100,10 @@ def test_an_object_crossing_a_wall_line_keeps_its_velocity_across_it():
     # An RC car driving at 3 m/s across the line of a wall (along -y, the wall along x), each
     # detection flagged as on that line: the velocity across the surface is kept and trusted.
     cfg = tracking.TrackerConfig(measurement_sigma_m=0.15, velocity_checks=1)
-    tracks = _track([_Det((1.75, 3.0 - 0.3 * k)) for k in range(6)]
-                    + [_OnSurface((1.75, 3.0 - 0.3 * k), (1.0, 0.0)) for k in range(6, 9)], cfg)
+    tracks = _track(
+        [_Det((1.75, 3.0 - 0.3 * k)) for k in range(6)]
+        + [_OnSurface((1.75, 3.0 - 0.3 * k), (1.0, 0.0)) for k in range(6, 9)],
+        cfg,
+    )
     assert all(tracking.velocity_trusted(tr, cfg) for tr in tracks[6:])
     assert tracks[-1].x[3] == pytest.approx(-3.0, abs=0.3)

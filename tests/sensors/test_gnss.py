@@ -18,16 +18,18 @@ GARAGE = SCENARIOS / "parking_garage.yaml"
 
 SIGMA_H, SIGMA_V = 0.3, 0.5
 OUTAGE = GnssZone(name="car_park", box=[0.0, -12.0, 40.0, 12.0], mode="outage")
-MULTIPATH = GnssZone(name="street", box=[-25.0, -8.0, -5.0, 8.0], mode="multipath",
-                     bias_m=[0.8, -0.5, 0.3], sigma_scale=3.0)
-OPEN_SKY = np.array([-40.0, 3.0, 0.2])        # outside both zones
+MULTIPATH = GnssZone(
+    name="street", box=[-25.0, -8.0, -5.0, 8.0], mode="multipath", bias_m=[0.8, -0.5, 0.3], sigma_scale=3.0
+)
+OPEN_SKY = np.array([-40.0, 3.0, 0.2])  # outside both zones
 IN_CAR_PARK = np.array([10.0, -2.0, 0.2])
 IN_STREET = np.array([-15.0, 1.0, 0.2])
 
 
 def _receiver(p_W, seed: int = 7, rate_hz: float = 5.0):
-    cfg = GnssConfig(enabled=True, rate_hz=rate_hz, sigma_horizontal_m=SIGMA_H, sigma_vertical_m=SIGMA_V,
-                     zones=[OUTAGE, MULTIPATH])
+    cfg = GnssConfig(
+        enabled=True, rate_hz=rate_hz, sigma_horizontal_m=SIGMA_H, sigma_vertical_m=SIGMA_V, zones=[OUTAGE, MULTIPATH]
+    )
     gnss = Gnss(cfg, body_index=0, seed=seed)
     ctx = gnss.CreateDefaultContext()
     gnss.GetInputPort("body_poses").FixValue(ctx, AbstractValue.Make([RigidTransform(p_W)]))
@@ -60,7 +62,7 @@ def test_fixes_come_at_the_configured_rate_stamped_with_their_time():
     sim = Simulator(gnss)
     ctx = sim.get_mutable_context()
     gnss.GetInputPort("body_poses").FixValue(ctx, AbstractValue.Make([RigidTransform(OPEN_SKY)]))
-    assert gnss.GetOutputPort("fix").Eval(ctx)[6] == -1.0         # no fix before the first
+    assert gnss.GetOutputPort("fix").Eval(ctx)[6] == -1.0  # no fix before the first
     stamps, positions = [], []
 
     def record(root_context):
@@ -71,8 +73,8 @@ def test_fixes_come_at_the_configured_rate_stamped_with_their_time():
 
     sim.set_monitor(record)
     sim.AdvanceTo(2.0 + 0.5 / rate)
-    np.testing.assert_allclose(stamps, np.arange(11) / rate, atol=1e-12)    # 0, 0.2, ..., 2.0 s
-    assert len({tuple(p) for p in positions}) == len(positions)              # a fresh draw each
+    np.testing.assert_allclose(stamps, np.arange(11) / rate, atol=1e-12)  # 0, 0.2, ..., 2.0 s
+    assert len({tuple(p) for p in positions}) == len(positions)  # a fresh draw each
 
 
 def test_outage_zone_gives_an_invalid_fix_and_open_sky_a_valid_one():
@@ -106,8 +108,17 @@ def test_same_seed_gives_the_same_fixes_and_another_seed_other_ones():
 
 
 def _at_rest(*extra, x0=10.0):
-    s = load_scenario(GARAGE, "garage_drive", ["ego.cruise_speed_mps: 0.0", "localization: ekf_passive",
-                                               f"ego.path: [[{x0}, -2.0], [36.0, -2.0]]", "ego.start_s_m: 0.3", *extra])
+    s = load_scenario(
+        GARAGE,
+        "garage_drive",
+        [
+            "ego.cruise_speed_mps: 0.0",
+            "localization: ekf_passive",
+            f"ego.path: [[{x0}, -2.0], [36.0, -2.0]]",
+            "ego.start_s_m: 0.3",
+            *extra,
+        ],
+    )
     built = build(s)
     ctx = built.diagram.CreateDefaultContext()
     built.set_initial_conditions(ctx)
@@ -120,7 +131,7 @@ def test_gnss_zones_outage_and_multipath():
     gnss = built.localization.gnss
     gctx = gnss.GetMyMutableContextFromRoot(ctx)
     gnss.ExecuteForcedEvents(gctx)
-    assert gnss.GetOutputPort("fix").Eval(gctx)[3] == 0.0                  # inside the car park
+    assert gnss.GetOutputPort("fix").Eval(gctx)[3] == 0.0  # inside the car park
     s, built, ctx = _at_rest("gnss.sigma_horizontal_m: 0.01", x0=-15.0)
     gnss = built.localization.gnss
     gctx = gnss.GetMyMutableContextFromRoot(ctx)
@@ -129,7 +140,7 @@ def test_gnss_zones_outage_and_multipath():
     X = built.plant.EvalBodyPoseInWorld(built.plant.GetMyContextFromRoot(ctx), built.ego.body)
     zone = next(z for z in s.gnss.zones if z.mode == "multipath")
     assert fix[3] == 1.0
-    assert fix[:2] - X.translation()[:2] == pytest.approx([0.8, -0.5], abs=0.15)    # multipath bias
+    assert fix[:2] - X.translation()[:2] == pytest.approx([0.8, -0.5], abs=0.15)  # multipath bias
     # The scenario's own bias, within 5 sigma of the zone's inflated noise (0.01 m x sigma_scale).
     assert fix[:2] - X.translation()[:2] == pytest.approx(zone.bias_m[:2], abs=5 * 0.01 * zone.sigma_scale)
 

@@ -14,11 +14,11 @@ from pydrake.systems.framework import DiagramBuilder
 from conftest import SCENARIOS
 from lbdrake.errors import ScenarioError
 from lbdrake.scenario import load_scenario
-from lbdrake.sensors.imu import G, IMU_GRADES, Imu, ImuConfig, add_imu
+from lbdrake.sensors.imu import IMU_GRADES, G, Imu, ImuConfig, add_imu
 from lbdrake.sensors.lidar import MountConfig
 
 GARAGE = SCENARIOS / "parking_garage.yaml"
-SEED = 11                       # the garage scenario's seed
+SEED = 11  # the garage scenario's seed
 
 
 def _imu_at_rest(config: ImuConfig, seed: int = SEED, index: int = 0):
@@ -45,10 +45,12 @@ def test_stationary_imu_reads_minus_g_and_its_noise_matches_the_density():
     cfg = ImuConfig(grade="tactical", rate_hz=200, turn_on_bias=False, bias_random_walk=False)
     spec = IMU_GRADES["tactical"]
     seconds = 300
-    m = _samples(*_imu_at_rest(cfg), 200 * seconds)[:, :6]          # 300 s at 200 Hz
+    m = _samples(*_imu_at_rest(cfg), 200 * seconds)[:, :6]  # 300 s at 200 Hz
     # f = -g, z up; the mean of white noise over T seconds scatters with density / sqrt(T):
     # 5 of those standard errors.
-    np.testing.assert_allclose(m[:, :3].mean(axis=0), [0.0, 0.0, G], atol=5 * spec.accel_noise_density / math.sqrt(seconds))
+    np.testing.assert_allclose(
+        m[:, :3].mean(axis=0), [0.0, 0.0, G], atol=5 * spec.accel_noise_density / math.sqrt(seconds)
+    )
     assert np.abs(m[:, 3:].mean(axis=0)).max() < 5 * spec.gyro_noise_density / math.sqrt(seconds)
     # 1-s averages scatter with sigma = noise density / sqrt(1 s). The SD of 300 of them has a
     # relative standard error of 1 / sqrt(2 * 299) = 4.1 %: 10 % is about 2.4 of those.
@@ -66,7 +68,7 @@ def test_imu_presets_follow_seed_002():
     assert tac.accel_bias_sigma == pytest.approx(12e-6 * G)
     assert tac.accel_noise_density == pytest.approx(0.025 / 60)
     assert nav.gyro_bias_sigma == pytest.approx(0.002 * deg_h) and nav.accel_noise_density == pytest.approx(0.0004 / 60)
-    assert IMU_GRADES["consumer"].gyro_bias_sigma == pytest.approx(2.0 * deg_h)      # seed 000 N300
+    assert IMU_GRADES["consumer"].gyro_bias_sigma == pytest.approx(2.0 * deg_h)  # seed 000 N300
 
 
 def test_same_seed_gives_the_same_noise_and_another_seed_or_imu_index_another():
@@ -92,10 +94,10 @@ def test_stamps_and_sample_period_follow_the_rate():
     cfg = ImuConfig(rate_hz=400.0)
     imu, ctx = _imu_at_rest(cfg)
     assert imu.period_s == pytest.approx(1 / 400.0)
-    assert imu.GetOutputPort("measurement").Eval(ctx)[6] == -1.0          # no sample yet
+    assert imu.GetOutputPort("measurement").Eval(ctx)[6] == -1.0  # no sample yet
     ctx.SetTime(0.0125)
     imu.ExecuteForcedEvents(ctx)
-    assert imu.GetOutputPort("measurement").Eval(ctx)[6] == 0.0125        # stamped with its time
+    assert imu.GetOutputPort("measurement").Eval(ctx)[6] == 0.0125  # stamped with its time
 
 
 def test_ideal_imu_on_a_spinning_body_in_free_fall_reads_the_centripetal_force_and_the_rate():
@@ -118,7 +120,7 @@ def test_ideal_imu_on_a_spinning_body_in_free_fall_reads_the_centripetal_force_a
     R_WB = RotationMatrix.MakeXRotation(0.3) @ RotationMatrix.MakeZRotation(-0.7)
     plant.SetFreeBodyPose(pctx, body, RigidTransform(R_WB, [1.0, 2.0, 3.0]))
     w_W = np.array([0.5, -1.0, 2.0])
-    plant.SetFreeBodySpatialVelocity(pctx, body, SpatialVelocity(w_W, [0.3, 0.0, -1.0]))   # parent: world
+    plant.SetFreeBodySpatialVelocity(pctx, body, SpatialVelocity(w_W, [0.3, 0.0, -1.0]))  # parent: world
     ictx = imu.GetMyMutableContextFromRoot(ctx)
     imu.ExecuteForcedEvents(ictx)
     meas = imu.GetOutputPort("measurement").Eval(ictx)

@@ -17,9 +17,9 @@ def test_camera_pose_looks_at_its_target_upright():
     cam = InfrastructureCameraConfig()
     R = camera_pose(cam).rotation().matrix()
     axis = np.subtract(cam.look_at, cam.position)
-    np.testing.assert_allclose(R[:, 2], axis / np.linalg.norm(axis), atol=1e-12)    # z forward
-    assert R[2, 0] == pytest.approx(0.0, abs=1e-12)                                  # x right: level
-    assert R[2, 1] < 0                                                               # y down
+    np.testing.assert_allclose(R[:, 2], axis / np.linalg.norm(axis), atol=1e-12)  # z forward
+    assert R[2, 0] == pytest.approx(0.0, abs=1e-12)  # x right: level
+    assert R[2, 1] < 0  # y down
     np.testing.assert_allclose(camera_pose(cam).translation(), cam.position)
 
 
@@ -27,8 +27,11 @@ def test_camera_that_does_not_see_the_junction_is_an_error_naming_the_field():
     with pytest.raises(ScenarioError, match="infrastructure_camera.*does not see the junction"):
         check_sees_junction(InfrastructureCameraConfig(look_at=[20.0, -20.0, 0.0]))
     with pytest.raises(ScenarioError, match="blind_corner.yaml: scenario 'condition_3'.*does not see the junction"):
-        build(load_scenario(FILE, "condition_3", ["policy: connected",
-                                                  "infrastructure_camera.look_at: [20.0, -20.0, 0.0]"]))
+        build(
+            load_scenario(
+                FILE, "condition_3", ["policy: connected", "infrastructure_camera.look_at: [20.0, -20.0, 0.0]"]
+            )
+        )
 
 
 def _depth_cut(cam, lane, range_m, spacing_m=0.25):
@@ -40,20 +43,21 @@ def _depth_cut(cam, lane, range_m, spacing_m=0.25):
     c = np.asarray(cam.position, float)
     a = np.subtract(cam.look_at, cam.position) / np.linalg.norm(np.subtract(cam.look_at, cam.position))
     depth_at_start = (x0 - c[0]) * a[0] + (y0 - c[1]) * a[1] + (lane.height_m / 2 - c[2]) * a[2]
-    s_cut = (range_m - depth_at_start) / a[1]          # depth grows by a_y per metre along the lane
+    s_cut = (range_m - depth_at_start) / a[1]  # depth grows by a_y per metre along the lane
     return max(0.0, np.floor(s_cut / spacing_m + 1.0) * spacing_m)
 
 
 def test_pole_camera_lane_coverage_is_cut_by_its_depth_range():
     # Written against the public names (they replace the private builder._pole_camera_lane_coverage
     # and built.perception._rc_camera).
-    s = load_scenario(FILE, "condition_3", ["policy: connected_cautious", "perception_source: oracle",
-                                            "localization: ground_truth"])
+    s = load_scenario(
+        FILE, "condition_3", ["policy: connected_cautious", "perception_source: oracle", "localization: ground_truth"]
+    )
     built = build(s)
     raycaster = built.camera_raycaster
     lane = s.occlusion_approaches[0]
     coverage = pole_camera_lane_coverage(s.infrastructure_camera, s.occlusion_approaches, raycaster)
-    assert list(coverage) == [pytest.approx(12.0)]       # sees the whole mapped lane
+    assert list(coverage) == [pytest.approx(12.0)]  # sees the whole mapped lane
     # With an 8 m (10 m) depth range: the first lane sample whose depth along the optical axis
     # exceeds it. (8 m: depth = (54.19 + 6.65 y) / 8.49 m passes 8 m at y = 2.07 m: the 2.25 m sample.)
     for range_m in (8.0, 10.0):
@@ -66,8 +70,13 @@ def test_pole_camera_lane_coverage_is_cut_by_its_depth_range():
 
 @pytest.fixture(scope="module")
 def changed_region_build():
-    b = build(load_scenario(FILE, "condition_3", ["policy: connected", "ego.stereo.mode: fast",
-                                                  "infrastructure_camera.render: changed_region"]))
+    b = build(
+        load_scenario(
+            FILE,
+            "condition_3",
+            ["policy: connected", "ego.stereo.mode: fast", "infrastructure_camera.render: changed_region"],
+        )
+    )
     ctx = b.diagram.CreateDefaultContext()
     b.set_initial_conditions(ctx)
     return b, ctx
@@ -101,7 +110,7 @@ def test_changed_region_renders_cover_every_changed_pixel_and_detect_what_whole_
         outside = changed.copy()
         outside[v0:v1, u0:u1] = False
         assert not outside.any(), (s, np.argwhere(outside)[:3])
-        crops += (u1 - u0) * (v1 - v0) < 0.6 * changed.size        # a crop, not the frame
+        crops += (u1 - u0) * (v1 - v0) < 0.6 * changed.size  # a crop, not the frame
         # Seams: a crop is rasterised on its own, so a few edge pixels differ a little.
         assert (np.abs(fast.astype(int) - whole.astype(int)).max(axis=2) > 10).mean() < 1e-3
         xy_fast, xy_whole = det.locate(fast, frame=k), det.locate(whole, frame=k)
@@ -137,6 +146,7 @@ def test_every_drawn_body_not_welded_to_the_world_is_a_mover():
     from pydrake.multibody.plant import MultibodyPlant
     from pydrake.multibody.tree import RevoluteJoint, SpatialInertia
     from pydrake.systems.framework import DiagramBuilder
+
     from lbdrake.sensors.infrastructure_camera import mover_boxes
 
     builder = DiagramBuilder()
@@ -154,4 +164,4 @@ def test_every_drawn_body_not_welded_to_the_world_is_a_mover():
     frames = {plant.GetBodyFrameIdOrThrow(b.index()): b.name() for b in (car, wheel)}
     assert set(boxes) == set(frames)
     hi = boxes[plant.GetBodyFrameIdOrThrow(car.index())].max(axis=0)
-    assert np.all(hi >= [0.2, 0.1, 0.05]) and np.all(hi <= [0.2 + 0.011, 0.1 + 0.011, 0.05 + 0.011])   # padded
+    assert np.all(hi >= [0.2, 0.1, 0.05]) and np.all(hi <= [0.2 + 0.011, 0.1 + 0.011, 0.05 + 0.011])  # padded

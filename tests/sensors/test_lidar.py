@@ -5,13 +5,12 @@ import math
 
 import numpy as np
 import pytest
+from lidar_scenes import first_scan, lidar_rig, room
 from pydrake.geometry import Box, Cylinder
 from pydrake.math import RigidTransform
-
 from pydrake.systems.analysis import Simulator
 
 from conftest import SCENARIOS
-from lidar_scenes import first_scan, lidar_rig, room
 from lbdrake.builder import build
 from lbdrake.errors import ScenarioError
 from lbdrake.scenario import load_scenario
@@ -30,8 +29,8 @@ def _cfg(**kw):
 
 def test_noiseless_ranges_to_plane_box_and_cylinder_are_analytic():
     shapes = [
-        ("plane_ahead", Box(0.2, 40.0, 40.0), RigidTransform([6.1, 0, 0])),          # face x = 6
-        ("box_left", Box(1.0, 1.0, 1.0), RigidTransform([0.0, 3.5, 0.0])),           # face y = 3
+        ("plane_ahead", Box(0.2, 40.0, 40.0), RigidTransform([6.1, 0, 0])),  # face x = 6
+        ("box_left", Box(1.0, 1.0, 1.0), RigidTransform([0.0, 3.5, 0.0])),  # face y = 3
         ("cylinder_behind", Cylinder(0.5, 4.0), RigidTransform([-4.0, 0.0, 0.0])),
     ]
     sim, lidar, _ = lidar_rig(_cfg(range_noise=False), shapes)
@@ -56,12 +55,13 @@ def test_noiseless_ranges_to_plane_box_and_cylinder_are_analytic():
 @pytest.mark.parametrize("preset", list(PRESETS))
 def test_preset_rings_and_point_count_match_the_table(preset):
     spec = PRESETS[preset]
-    sim, lidar, _ = lidar_rig(_cfg(preset=preset, range_noise=False, slices_per_revolution=10),
-                              room(half=8.0, height=5.0))   # close enough that no return is weak
+    sim, lidar, _ = lidar_rig(
+        _cfg(preset=preset, range_noise=False, slices_per_revolution=10), room(half=8.0, height=5.0)
+    )  # close enough that no return is weak
     scan = first_scan(sim, lidar)
     cols = int(round((360.0 if spec.spinning else spec.horizontal_fov_deg) / spec.azimuth_step_deg))
     cols += 0 if spec.spinning else 1
-    assert len(scan) == cols * spec.channels                      # every ray returns in a closed room
+    assert len(scan) == cols * spec.channels  # every ray returns in a closed room
     el = np.degrees(np.arcsin(scan.xyz[:, 2] / np.linalg.norm(scan.xyz, axis=1)))
     table = np.sort(spec.elevations_deg)
     for ring in range(spec.channels):
@@ -70,7 +70,7 @@ def test_preset_rings_and_point_count_match_the_table(preset):
 
 
 def test_seed_tables():
-    assert PRESETS["VLP-16"].elevations_deg[:4] == (-15.0, 1.0, -13.0, 3.0)      # laser order
+    assert PRESETS["VLP-16"].elevations_deg[:4] == (-15.0, 1.0, -13.0, 3.0)  # laser order
     assert sorted(PRESETS["VLP-16"].elevations_deg) == [float(e) for e in range(-15, 16, 2)]
     assert len(PRESETS["VLP-16"].elevations_deg) * PRESETS["VLP-16"].columns == 28_800
     p40, p20 = PRESETS["Pandar40"], PRESETS["Pandar20B"]
@@ -119,15 +119,17 @@ def test_same_seed_same_scan_and_other_seed_differs():
 
 def test_open_sky_min_range_and_intensity_falloff():
     # Only a wall ahead at 5 m and a post inside the blind zone: everything else is sky.
-    shapes = [("wall", Box(0.2, 4.0, 4.0), RigidTransform([5.1, 0, 0])),
-              ("post", Box(0.05, 0.05, 4.0), RigidTransform([0.0, 0.3, 0.0]))]
+    shapes = [
+        ("wall", Box(0.2, 4.0, 4.0), RigidTransform([5.1, 0, 0])),
+        ("post", Box(0.05, 0.05, 4.0), RigidTransform([0.0, 0.3, 0.0])),
+    ]
     sim, lidar, _ = lidar_rig(_cfg(range_noise=False), shapes)
     scan = first_scan(sim, lidar)
     assert len(scan) > 0 and scan.range.min() >= lidar.spec.min_range_m
-    assert np.all(scan.xyz[:, 0] > 4.9)                             # no sky, no blind-zone post
+    assert np.all(scan.xyz[:, 0] > 4.9)  # no sky, no blind-zone post
     # P = rho cos(theta) / R^2 with the default reflectivity 0.5 on a plane x = 5.
     cos_theta = 5.0 / scan.range
-    np.testing.assert_allclose(scan.intensity, 0.5 * cos_theta / scan.range ** 2, rtol=1e-4)
+    np.testing.assert_allclose(scan.intensity, 0.5 * cos_theta / scan.range**2, rtol=1e-4)
 
 
 @pytest.mark.parametrize("scale,expected", [(1.0, 0.5), (0.25, 0.0), (4.0, 1.0)])
@@ -136,8 +138,7 @@ def test_return_probability_falls_with_power(scale, expected):
     # power almost never returns, four times it almost always does.
     R = 95.0
     shapes = [("far_wall", Box(0.2, 400.0, 400.0), RigidTransform([R + 0.1, 0, 0]))]
-    sim, lidar, _ = lidar_rig(_cfg(range_noise=False, horizontal_fov_deg=10.0,
-                                   detection_softness=0.2), shapes)
+    sim, lidar, _ = lidar_rig(_cfg(range_noise=False, horizontal_fov_deg=10.0, detection_softness=0.2), shapes)
     rho = scale * 0.1 * (R / 100.0) ** 2
     lidar._rho[:] = rho
     lidar._rho32[:] = rho
@@ -162,8 +163,11 @@ def test_horizontal_fov_sector():
 def _points_on_rc_car(foam: bool, gap_m: float):
     """Lidar returns on the RC car parked across the rover's path, its near side gap_m ahead of
     the lidar (horizontally); returns (points, geometric limit)."""
-    s = load_scenario(SCENARIOS / "blind_corner.yaml", "condition_1", [
-        "ego.cruise_speed_mps: 0.0", "agents[0].speed_mps: 0.0", f"agents[0].foam_block: {str(foam).lower()}"])
+    s = load_scenario(
+        SCENARIOS / "blind_corner.yaml",
+        "condition_1",
+        ["ego.cruise_speed_mps: 0.0", "agents[0].speed_mps: 0.0", f"agents[0].foam_block: {str(foam).lower()}"],
+    )
     built = build(s)
     sim = Simulator(built.diagram)
     ctx = sim.get_mutable_context()
@@ -171,7 +175,7 @@ def _points_on_rc_car(foam: bool, gap_m: float):
     pc = built.plant.GetMyMutableContextFromRoot(ctx)
     built.ego.joint.set_pose(pc, [-3.0, 0.0], 0.0)
     x_lidar = -3.0 + s.ego.lidars[0].mount.xyz[0]
-    built.agents[0].joint.set_pose(pc, [x_lidar + gap_m + 0.1, 0.0], -math.pi / 2)   # 0.2 m wide
+    built.agents[0].joint.set_pose(pc, [x_lidar + gap_m + 0.1, 0.0], -math.pi / 2)  # 0.2 m wide
     sim.AdvanceTo(0.11)
     lidar = built.lidars[0]
     scan = lidar.GetOutputPort("scan").Eval(lidar.GetMyContextFromRoot(ctx))
@@ -188,21 +192,24 @@ def test_low_rc_car_vanishes_under_the_lowest_beam_closer_than_the_geometric_lim
     pts_far, limit = _points_on_rc_car(foam=False, gap_m=2.5)
     assert limit == pytest.approx((0.586 - 0.15) / math.tan(math.radians(15.0)), abs=1e-6)
     assert len(pts_far) > 10
-    pts_near, _ = _points_on_rc_car(foam=False, gap_m=limit - 0.25)     # far side inside the limit
+    pts_near, _ = _points_on_rc_car(foam=False, gap_m=limit - 0.25)  # far side inside the limit
     assert len(pts_near) == 0
     # With the foam block (top 0.35 m) the same spot is seen.
     pts_foam, limit_foam = _points_on_rc_car(foam=True, gap_m=limit - 0.25)
     assert limit_foam < limit - 0.25 and len(pts_foam) > 10
 
 
-@pytest.mark.parametrize("override,field", [
-    ("ego.lidars[0].preset: VLP-99", "ego.lidars[0].preset"),
-    ("ego.lidars[0]: {preset: custom}", "ego.lidars[0].beam_elevations_deg"),
-    ("ego.lidars[0].horizontal_fov_deg: -90", "ego.lidars[0].horizontal_fov_deg"),
-    ("ego.lidars[0].rotation_rate_hz: -10", "ego.lidars[0].rotation_rate_hz"),
-    ("ego.lidars[0].mount: {xyz: [0, 0]}", "ego.lidars[0].mount"),
-    ("ego.lidars[0].slices_per_revolution: 0", "ego.lidars[0].slices_per_revolution"),
-])
+@pytest.mark.parametrize(
+    "override,field",
+    [
+        ("ego.lidars[0].preset: VLP-99", "ego.lidars[0].preset"),
+        ("ego.lidars[0]: {preset: custom}", "ego.lidars[0].beam_elevations_deg"),
+        ("ego.lidars[0].horizontal_fov_deg: -90", "ego.lidars[0].horizontal_fov_deg"),
+        ("ego.lidars[0].rotation_rate_hz: -10", "ego.lidars[0].rotation_rate_hz"),
+        ("ego.lidars[0].mount: {xyz: [0, 0]}", "ego.lidars[0].mount"),
+        ("ego.lidars[0].slices_per_revolution: 0", "ego.lidars[0].slices_per_revolution"),
+    ],
+)
 def test_bad_lidar_config_names_the_field(override, field):
     with pytest.raises(ScenarioError, match=field.replace("[", r"\[").replace("]", r"\]")):
         load_scenario(SCENARIOS / "blind_corner.yaml", "condition_1", [override])

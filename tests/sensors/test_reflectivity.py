@@ -6,21 +6,21 @@ import fnmatch
 
 import numpy as np
 import pytest
+from lidar_scenes import MovingFrame, first_scan
+from pydrake.geometry import GeometryFrame
 from pydrake.math import RigidTransform
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
-from pydrake.geometry import GeometryFrame
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
 from conftest import SCENARIOS
-from lidar_scenes import MovingFrame, first_scan
 from lbdrake.geometry.scene_raycaster import SceneRaycaster
 from lbdrake.paths import add_lbdrake_package, resolve_model_uri
 from lbdrake.scenario import Scenario, load_scenario
 from lbdrake.sensors.lidar import Lidar, LidarConfig, reflectivity_table
 
-DEFAULTS = Scenario().surface_reflectivity          # {"*rc_car*": 0.8, "*far_wall*": 0.6, ...}
+DEFAULTS = Scenario().surface_reflectivity  # {"*rc_car*": 0.8, "*far_wall*": 0.6, ...}
 USER_RHO = 0.2
 # The RC car (models/rc_car.sdf): a 0.45 x 0.2 x 0.13 m box, centred 0.085 m above its body
 # origin. Welded with its body at CAR_X on the x axis, its rear face is the plane x = REAR_X.
@@ -64,13 +64,19 @@ def test_user_pattern_sets_the_reflectivity_of_the_real_rc_car(tmp_path, how, pa
     """'*rc_car*' replaces a default's value; 'rc_car::*' is a new pattern that matches the same
     geometry as the default '*rc_car*' (0.8) and must still win."""
     s = scenario_with(tmp_path, how, f'{{"{pattern}": {USER_RHO}}}')
-    plant, scene_graph, _ = add_models(DiagramBuilder(), ("package://lbdrake/blind_corner.sdf", None),
-                                       ("package://lbdrake/rc_car.sdf", RigidTransform([CAR_X, 0.0, 0.0])))
+    plant, scene_graph, _ = add_models(
+        DiagramBuilder(),
+        ("package://lbdrake/blind_corner.sdf", None),
+        ("package://lbdrake/rc_car.sdf", RigidTransform([CAR_X, 0.0, 0.0])),
+    )
     geometries = SceneRaycaster(scene_graph.model_inspector(), static_poses={}).geometries
     rho = reflectivity_table(geometries, s.surface_reflectivity, s.default_reflectivity)
 
-    by_frame = {"rc_car::body": USER_RHO, "blind_corner::far_wall": DEFAULTS["*far_wall*"],
-                "blind_corner::camera_pole": DEFAULTS["*camera_pole*"]}
+    by_frame = {
+        "rc_car::body": USER_RHO,
+        "blind_corner::far_wall": DEFAULTS["*far_wall*"],
+        "blind_corner::camera_pole": DEFAULTS["*camera_pole*"],
+    }
     for frame, expected in by_frame.items():
         k = [i for i, g in enumerate(geometries) if g.frame_name == frame]
         assert k, f"no geometry on {frame}"
@@ -89,15 +95,23 @@ def rear_face_scan(s: Scenario):
     at x = CAR_X; the lidar takes its reflectivity from scenario ``s``."""
     builder = DiagramBuilder()
     plant, scene_graph, static_poses = add_models(
-        builder, ("package://lbdrake/rc_car.sdf", RigidTransform([CAR_X, 0.0, 0.0])))
+        builder, ("package://lbdrake/rc_car.sdf", RigidTransform([CAR_X, 0.0, 0.0]))
+    )
     src = scene_graph.RegisterSource("rig")
     sensor = scene_graph.RegisterFrame(src, GeometryFrame("sensor_body"))
     mover = builder.AddSystem(MovingFrame(src, sensor, (0.0, 0.0, SENSOR_Z), (0.0, 0.0, 0.0)))
     builder.Connect(mover.get_output_port(), scene_graph.get_source_pose_port(src))
     raycaster = SceneRaycaster(scene_graph.model_inspector(), static_poses, exclude_frames=[sensor])
-    lidar = builder.AddSystem(Lidar(LidarConfig(range_noise=False), raycaster, sensor, seed=s.seed,
-                                    reflectivity=s.surface_reflectivity,
-                                    default_reflectivity=s.default_reflectivity))
+    lidar = builder.AddSystem(
+        Lidar(
+            LidarConfig(range_noise=False),
+            raycaster,
+            sensor,
+            seed=s.seed,
+            reflectivity=s.surface_reflectivity,
+            default_reflectivity=s.default_reflectivity,
+        )
+    )
     builder.Connect(scene_graph.get_query_output_port(), lidar.GetInputPort("query"))
     return first_scan(Simulator(builder.Build()), lidar)
 
@@ -110,7 +124,7 @@ def test_return_intensity_from_the_rc_car_scales_as_the_users_rho(tmp_path):
     assert len(user.xyz) >= 20
     np.testing.assert_allclose(user.xyz[:, 0], REAR_X, atol=1e-4)
     R = np.linalg.norm(user.xyz.astype(float), axis=1)
-    np.testing.assert_allclose(user.intensity, USER_RHO * (user.xyz[:, 0] / R) / R ** 2, rtol=1e-5)
+    np.testing.assert_allclose(user.intensity, USER_RHO * (user.xyz[:, 0] / R) / R**2, rtol=1e-5)
     # Same rays, same geometry: intensities differ by the ratio of the reflectivities only.
     assert np.array_equal(user.ring, default.ring) and np.array_equal(user.time, default.time)
     np.testing.assert_allclose(user.intensity / default.intensity, USER_RHO / DEFAULTS["*rc_car*"], rtol=1e-5)

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from pydrake.geometry import Box
 from pydrake.math import RigidTransform
+from stereo_scenes import depth_errors, stereo_rig
 
 from conftest import SCENARIOS
-from stereo_scenes import depth_errors, stereo_rig
 from lbdrake.errors import ScenarioError
 from lbdrake.scenario import load_scenario
 from lbdrake.sensors.lidar import MountConfig
@@ -34,7 +34,7 @@ def test_depth_error_against_a_plane_follows_z_squared(mode):
     for Z in (1.0, 2.0, 4.0, 6.0, 8.0):
         err, z_true, pts, _ = depth_errors(cfg, Z)
         assert len(err) > 5000
-        predicted = z_true ** 2 * cfg.disparity_sigma_px / (cfg.fx * cfg.baseline_m)
+        predicted = z_true**2 * cfg.disparity_sigma_px / (cfg.fx * cfg.baseline_m)
         gross = np.abs(err) > 6 * predicted
         assert gross.mean() < 0.02, f"{gross.mean():.1%} gross errors at {Z} m"
         ratio = math.sqrt(np.mean((err[~gross] / predicted[~gross]) ** 2))
@@ -44,7 +44,7 @@ def test_depth_error_against_a_plane_follows_z_squared(mode):
 
 def test_disparity_units_sign_and_pixel():
     # A textured box face at a known point: it lands at the predicted pixel with d = f B / Z.
-    Z, X, Y = 3.0, 0.4, -0.2                       # camera frame: right, down, forward
+    Z, X, Y = 3.0, 0.4, -0.2  # camera frame: right, down, forward
     X_BC = RIG.X_BC_left()
     p_B = X_BC @ np.array([X, Y, Z])
     shapes = [("target", Box(0.02, 0.8, 0.8), RigidTransform(p_B + [0.01, 0, 0]), "speckle")]
@@ -54,8 +54,8 @@ def test_disparity_units_sign_and_pixel():
     d = stereo.GetOutputPort("disparity").Eval(sctx)
     u = RIG.fx * X / Z + RIG.cx
     v = RIG.fy * Y / Z + RIG.cy
-    patch = d[int(v) - 3:int(v) + 4, int(u) - 3:int(u) + 4]
-    assert np.all(patch > 0)                                     # positive, in pixels (not x16)
+    patch = d[int(v) - 3 : int(v) + 4, int(u) - 3 : int(u) + 4]
+    assert np.all(patch > 0)  # positive, in pixels (not x16)
     # A fronto-parallel face: SGBM's sub-pixel estimate locks by up to ~0.3 px.
     assert np.median(patch) == pytest.approx(RIG.fx * RIG.baseline_m / Z, abs=0.4)
     pts = stereo.GetOutputPort("points").Eval(sctx)
@@ -74,13 +74,16 @@ def test_opencv_fixed_point_is_undone():
     assert np.median(d[20:100, 60:180]) == pytest.approx(shift, abs=0.1)
 
 
-@pytest.mark.parametrize("override,field", [
-    ("ego.stereo.baseline_m: 0", "ego.stereo.baseline_m"),
-    ("ego.stereo.width: 8", "ego.stereo.width"),
-    ("ego.stereo.hfov_deg: 200", "ego.stereo.hfov_deg"),
-    ("ego.stereo.num_disparities: 100", "ego.stereo.num_disparities"),
-    ("ego.stereo.block_size: 6", "ego.stereo.block_size"),
-])
+@pytest.mark.parametrize(
+    "override,field",
+    [
+        ("ego.stereo.baseline_m: 0", "ego.stereo.baseline_m"),
+        ("ego.stereo.width: 8", "ego.stereo.width"),
+        ("ego.stereo.hfov_deg: 200", "ego.stereo.hfov_deg"),
+        ("ego.stereo.num_disparities: 100", "ego.stereo.num_disparities"),
+        ("ego.stereo.block_size: 6", "ego.stereo.block_size"),
+    ],
+)
 def test_bad_stereo_config_names_the_field(override, field):
     with pytest.raises(ScenarioError, match=field.replace(".", r"\.")):
         load_scenario(SCENARIOS / "blind_corner.yaml", "condition_1", [override])

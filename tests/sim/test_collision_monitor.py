@@ -16,9 +16,9 @@ from lbdrake.builder import build
 from lbdrake.scenario import Scenario
 from lbdrake.sim.collision_monitor import CollisionMonitor, Contact
 
-EGO_HALF = np.array([0.3, 0.225, 0.15])      # the rover's box
-CAR_HALF = np.array([0.25, 0.12, 0.15])      # the RC car's box
-WALL_HALF = np.array([0.1, 2.0, 0.5])        # welded to the world at WALL_X
+EGO_HALF = np.array([0.3, 0.225, 0.15])  # the rover's box
+CAR_HALF = np.array([0.25, 0.12, 0.15])  # the RC car's box
+WALL_HALF = np.array([0.1, 2.0, 0.5])  # welded to the world at WALL_X
 WALL_X = 3.0
 
 
@@ -33,8 +33,9 @@ def _box_world():
         ids[name] = [plant.RegisterCollisionGeometry(body, RigidTransform(), Box(*(2 * half)), name, friction)]
         bodies[name] = body
     X_WWall = RigidTransform([WALL_X, 0.0, WALL_HALF[2]])
-    ids["wall"] = [plant.RegisterCollisionGeometry(plant.world_body(), X_WWall, Box(*(2 * WALL_HALF)),
-                                                   "wall", friction)]
+    ids["wall"] = [
+        plant.RegisterCollisionGeometry(plant.world_body(), X_WWall, Box(*(2 * WALL_HALF)), "wall", friction)
+    ]
     plant.Finalize()
     others = [("car", ids["car"], int(bodies["car"].index()), True), ("wall", ids["wall"], None, False)]
     monitor = builder.AddSystem(CollisionMonitor(ids["ego"], int(bodies["ego"].index()), others))
@@ -53,8 +54,7 @@ def _place(ego_xy_yaw, car_xy_yaw, v_ego=(0.0, 0.0), v_car=(0.0, 0.0)):
         plant.SetFreeBodyPose(pc, bodies[name], RigidTransform(RollPitchYaw(0, 0, yaw), [x, y, half[2]]))
         plant.SetFreeBodySpatialVelocity(pc, bodies[name], SpatialVelocity(np.zeros(3), [v[0], v[1], 0.0]))
     mctx = monitor.GetMyContextFromRoot(ctx)
-    return (monitor, Contact(monitor.GetOutputPort("contact").Eval(mctx)),
-            monitor.GetOutputPort("gaps").Eval(mctx))
+    return (monitor, Contact(monitor.GetOutputPort("contact").Eval(mctx)), monitor.GetOutputPort("gaps").Eval(mctx))
 
 
 def _aligned_box_distance(c_a, half_a, c_b, half_b):
@@ -94,6 +94,7 @@ def test_contact_names_the_other_and_its_relative_speed():
 
 # -- as the builder wires it into the blind corner -----------------------------------------------
 
+
 def _monitor_at(ego_xy, rc_xy):
     built = build(Scenario())
     ctx = built.diagram.CreateDefaultContext()
@@ -103,8 +104,11 @@ def _monitor_at(ego_xy, rc_xy):
     built.agents[0].joint.set_pose(pc, list(rc_xy), -math.pi / 2)
     built.agents[0].joint.set_translational_velocity(pc, [0.0, -3.0])
     mctx = built.monitor.GetMyContextFromRoot(ctx)
-    return (built, Contact(built.monitor.GetOutputPort("contact").Eval(mctx)),
-            built.monitor.GetOutputPort("gaps").Eval(mctx))
+    return (
+        built,
+        Contact(built.monitor.GetOutputPort("contact").Eval(mctx)),
+        built.monitor.GetOutputPort("gaps").Eval(mctx),
+    )
 
 
 def test_monitor_reports_gap_and_contact_with_relative_speed():

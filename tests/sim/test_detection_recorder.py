@@ -11,15 +11,16 @@ from pydrake.math import RigidTransform
 from lbdrake.messages import Obstacle, ObstacleList
 from lbdrake.sim.detection_recorder import POSITION_SIGMAS, DetectionRecorder
 
-EGO, CAR_A, CAR_B = 0, 1, 2          # body indices into body_poses
-RADIUS = math.hypot(0.25, 0.12)      # the agents' footprint radius
+EGO, CAR_A, CAR_B = 0, 1, 2  # body indices into body_poses
+RADIUS = math.hypot(0.25, 0.12)  # the agents' footprint radius
 MATCH = 0.5
 POSES = [RigidTransform([0.0, 0.0, 0.0]), RigidTransform([2.0, 3.0, 0.0]), RigidTransform([-4.0, 1.0, 0.0])]
 
 
 def _recorder(**kw):
-    rec = DetectionRecorder(["lidar", "v2i"], [(CAR_A, RADIUS), (CAR_B, RADIUS)], EGO, rate_hz=50.0,
-                            match_radius_m=MATCH, **kw)
+    rec = DetectionRecorder(
+        ["lidar", "v2i"], [(CAR_A, RADIUS), (CAR_B, RADIUS)], EGO, rate_hz=50.0, match_radius_m=MATCH, **kw
+    )
     ctx = rec.CreateDefaultContext()
     rec.GetInputPort("body_poses").FixValue(ctx, AbstractValue.Make(POSES))
     return rec, ctx
@@ -36,8 +37,9 @@ def _report(rec, ctx, t, lidar=(), v2i=(), poses=None):
 
 
 def _at(xy, stamp=0.0, v=(0.0, 0.0), **kw):
-    return Obstacle(id=1, name="", source="lidar", stamp=stamp, p_W=tuple(xy), yaw=0.0,
-                    half_extents=(0.25, 0.12), v_W=v, **kw)
+    return Obstacle(
+        id=1, name="", source="lidar", stamp=stamp, p_W=tuple(xy), yaw=0.0, half_extents=(0.25, 0.12), v_W=v, **kw
+    )
 
 
 def test_first_report_per_channel_and_agent_is_kept():
@@ -48,7 +50,7 @@ def test_first_report_per_channel_and_agent_is_kept():
     found = _report(rec, ctx, 0.2, lidar=[_at((2.7, 3.0), stamp=0.2)])
     assert found == {"lidar": [0.2, math.inf], "v2i": [math.inf, math.inf]}
     found = _report(rec, ctx, 0.5, lidar=[_at((2.0, 3.0), stamp=0.5)], v2i=[_at((-4.0, 1.2), stamp=0.5)])
-    assert found == {"lidar": [0.2, math.inf], "v2i": [math.inf, 0.5]}          # the first time stays
+    assert found == {"lidar": [0.2, math.inf], "v2i": [math.inf, 0.5]}  # the first time stays
     found = _report(rec, ctx, 0.7, v2i=[_at((2.0, 3.1), stamp=0.7)])
     assert found == {"lidar": [0.2, math.inf], "v2i": [0.7, 0.5]}
     # The output port: channel-major [channel][agent].
@@ -57,19 +59,20 @@ def test_first_report_per_channel_and_agent_is_kept():
 
 def test_reports_that_do_not_lie_on_the_agent_are_not_credited():
     rec, ctx = _recorder()
-    far = _at((2.0 + RADIUS + MATCH + 0.02, 3.0), stamp=0.1)              # just beyond the match
-    wall = _at((2.0, 3.0), stamp=0.1, static=True)                         # static structure
+    far = _at((2.0 + RADIUS + MATCH + 0.02, 3.0), stamp=0.1)  # just beyond the match
+    wall = _at((2.0, 3.0), stamp=0.1, static=True)  # static structure
     found = _report(rec, ctx, 0.1, lidar=[far, wall])
     assert found["lidar"] == [math.inf, math.inf]
     # Within the match radius of an agent but nearer the rover: the rover seeing itself.
     rec = DetectionRecorder(["lidar"], [(CAR_A, 1.0)], EGO, rate_hz=50.0, match_radius_m=MATCH)
     ctx = rec.CreateDefaultContext()
-    rec.GetInputPort("body_poses").FixValue(ctx, AbstractValue.Make(
-        [RigidTransform([0.0, 0.0, 0.0]), RigidTransform([1.2, 0.0, 0.0])]))
+    rec.GetInputPort("body_poses").FixValue(
+        ctx, AbstractValue.Make([RigidTransform([0.0, 0.0, 0.0]), RigidTransform([1.2, 0.0, 0.0])])
+    )
     ctx.SetTime(0.1)
     rec.GetInputPort("obstacles_lidar").FixValue(ctx, AbstractValue.Make(ObstacleList((_at((0.5, 0.0), stamp=0.1),))))
     rec.ExecuteForcedEvents(ctx)
-    assert rec.first_found(ctx)["lidar"] == [math.inf]       # 0.7 m from the car, 0.5 m from the rover
+    assert rec.first_found(ctx)["lidar"] == [math.inf]  # 0.7 m from the car, 0.5 m from the rover
 
 
 def test_a_wall_fragment_beside_the_agent_is_not_credited():
@@ -78,7 +81,7 @@ def test_a_wall_fragment_beside_the_agent_is_not_credited():
     # its age is no reason to look further (the old rule added 4.5 m/s x age = 1.35 m of slack).
     rec, ctx = _recorder()
     _report(rec, ctx, 0.0)
-    fragment = _at((2.0 + 1.64, 3.0), stamp=0.0, velocity_known=False)   # further still from the rover
+    fragment = _at((2.0 + 1.64, 3.0), stamp=0.0, velocity_known=False)  # further still from the rover
     assert np.linalg.norm(np.subtract(fragment.p_W, (2.0, 3.0))) > RADIUS + MATCH
     assert _report(rec, ctx, 0.3, lidar=[fragment])["lidar"][0] == math.inf
     # Its own uncertainty widens the match by POSITION_SIGMAS sigma, no more: a report whose

@@ -14,10 +14,10 @@ from lbdrake.control.path import Path
 from lbdrake.perception.occlusion_monitor import ApproachConfig
 from lbdrake.sim.outcome import JUNCTION_CLEAR_M, compute_outcome
 
-DT = 0.02                     # log period (s)
-V0, A = 2.0, 2.0              # cruise speed (m/s), braking deceleration (m/s^2)
-T_BRAKE = 1.0                 # brake command at 1 s
-WALL_X = 3.8                  # a static wall across the path, close enough to need the brakes at 0.95 s
+DT = 0.02  # log period (s)
+V0, A = 2.0, 2.0  # cruise speed (m/s), braking deceleration (m/s^2)
+T_BRAKE = 1.0  # brake command at 1 s
+WALL_X = 3.8  # a static wall across the path, close enough to need the brakes at 0.95 s
 
 
 def _series(n=200, brake=True, threat_id=0, at_rest=1.0, with_agent=False):
@@ -35,31 +35,48 @@ def _series(n=200, brake=True, threat_id=0, at_rest=1.0, with_agent=False):
         on = t >= T_BRAKE
         status.mode[on], status.threat_id[on], status.threat_at_rest[on] = Mode.STOP, threat_id, at_rest
         cmd[0, on] = -A
-    gaps = np.vstack([WALL_X - (x + 0.3)])          # rover front 0.3 m ahead of its origin
-    series = {"ego_state": (t, ego), "controller_status": (t, status[:]), "controller_command": (t, cmd),
-              "gaps": (t, gaps)}
+    gaps = np.vstack([WALL_X - (x + 0.3)])  # rover front 0.3 m ahead of its origin
+    series = {
+        "ego_state": (t, ego),
+        "controller_status": (t, status[:]),
+        "controller_command": (t, cmd),
+        "gaps": (t, gaps),
+    }
     if with_agent:
         agent = np.zeros((6, n))
-        agent[0], agent[1] = 3.0, 5.0 - 2.0 * t       # crossing the path at x = 3 from y = 5
+        agent[0], agent[1] = 3.0, 5.0 - 2.0 * t  # crossing the path at x = 3 from y = 5
         series["rc_car_state"] = (t, agent)
     return series
 
 
 def _built(policy="onboard", source="oracle", approaches=(), agents=()):
     cfg = ControllerConfig()
-    scenario = SimpleNamespace(policy=policy, perception_source=source, seed=7, localization="ground_truth", faults=[],
-                               controller=cfg, occlusion_approaches=list(approaches))
+    scenario = SimpleNamespace(
+        policy=policy,
+        perception_source=source,
+        seed=7,
+        localization="ground_truth",
+        faults=[],
+        controller=cfg,
+        occlusion_approaches=list(approaches),
+    )
     ego = SimpleNamespace(path=Path([[0.0, 0.0], [20.0, 0.0]]), rear_length=0.3, half_length=0.3, half_width=0.25)
-    controller = SimpleNamespace(stopping_need=lambda v: v ** 2 / (2 * A) + cfg.stop_margin_m)
-    return SimpleNamespace(scenario=scenario, ego=ego, agents=list(agents), controller=controller,
-                           perception=SimpleNamespace(target_names=["far_wall"], dynamic_target_names=[]),
-                           monitor=SimpleNamespace(other_names=["far_wall"], agent_slots=[]),
-                           static_footprints=[("far_wall", (WALL_X + 0.1, 0.0), 0.0, (0.1, 2.0))])
+    controller = SimpleNamespace(stopping_need=lambda v: v**2 / (2 * A) + cfg.stop_margin_m)
+    return SimpleNamespace(
+        scenario=scenario,
+        ego=ego,
+        agents=list(agents),
+        controller=controller,
+        perception=SimpleNamespace(target_names=["far_wall"], dynamic_target_names=[]),
+        monitor=SimpleNamespace(other_names=["far_wall"], agent_slots=[]),
+        static_footprints=[("far_wall", (WALL_X + 0.1, 0.0), 0.0, (0.1, 2.0))],
+    )
 
 
 def _outcome(built, series, end=None, t_end=4.0):
-    return compute_outcome(built, series, end or {"reason": "stopped", "contact": None}, t_end, 1.0, "synthetic",
-                           np.zeros(0))
+    return compute_outcome(
+        built, series, end or {"reason": "stopped", "contact": None}, t_end, 1.0, "synthetic", np.zeros(0)
+    )
 
 
 def test_braking_distance_is_the_travel_from_brake_onset_to_standstill():
@@ -68,12 +85,12 @@ def test_braking_distance_is_the_travel_from_brake_onset_to_standstill():
     assert o.ego_speed_at_brake_mps == pytest.approx(V0)
     assert o.stopped
     # v^2 / 2a for a constant deceleration, up to one log step of the discretised travel.
-    assert o.braking_distance_m == pytest.approx(V0 ** 2 / (2 * A), abs=V0 * DT)
+    assert o.braking_distance_m == pytest.approx(V0**2 / (2 * A), abs=V0 * DT)
     # Stop gap: the wall minus the front at rest.
-    x_rest = V0 * T_BRAKE + V0 ** 2 / (2 * A)
+    x_rest = V0 * T_BRAKE + V0**2 / (2 * A)
     assert o.stop_gap_m == pytest.approx(WALL_X - (x_rest + 0.3), abs=V0 * DT)
     assert o.gap_at_brake_m == pytest.approx(WALL_X - (V0 * T_BRAKE + 0.3), abs=V0 * DT)
-    assert not o.collision and o.min_gap_m is None            # no agent in this scene
+    assert not o.collision and o.min_gap_m is None  # no agent in this scene
 
 
 def test_response_from_the_stopping_envelope_for_an_obstacle_at_rest():
@@ -82,7 +99,7 @@ def test_response_from_the_stopping_envelope_for_an_obstacle_at_rest():
     built = _built()
     built.perception.dynamic_target_names = ["far_wall"]
     o = compute_outcome(built, _series(), {"reason": "stopped", "contact": None}, 4.0, 1.0, "s", np.array([0.0]))
-    need = V0 ** 2 / (2 * A) + ControllerConfig().stop_margin_m
+    need = V0**2 / (2 * A) + ControllerConfig().stop_margin_m
     t_necessary = (WALL_X - 0.3 - need) / V0
     assert o.response_basis == "stopping envelope"
     assert o.response_time_s == pytest.approx(T_BRAKE - t_necessary, abs=DT)
@@ -118,11 +135,11 @@ def test_v2i_fields_are_the_last_stats_sample():
 
 
 def test_a_sensor_obstacle_is_named_after_the_nearest_true_body_within_a_metre():
-    series = _series(threat_id=123456)                 # a detector's obstacle id, not the oracle's
+    series = _series(threat_id=123456)  # a detector's obstacle id, not the oracle's
     status = ControllerStatus(series["controller_status"][1])
     status.threat_x[:], status.threat_y[:] = WALL_X - 0.5, 0.0  # 0.4 m in front of the wall's face
     assert _outcome(_built(), series).brake_cause == "far_wall"
-    status.threat_x[:] = WALL_X - 1.5                    # 1.4 m away: nothing it could be
+    status.threat_x[:] = WALL_X - 1.5  # 1.4 m away: nothing it could be
     assert _outcome(_built(), series).brake_cause is None
 
 
@@ -137,13 +154,17 @@ def test_slow_onset_is_reported_apart_from_brake_onset():
 
 def test_the_junction_is_cleared_when_the_rear_is_past_every_approach():
     near, far = 2.0, 4.5
-    built = _built(approaches=[ApproachConfig(name="far", lane=[[far, 0.5], [far, 12.0]]),
-                               ApproachConfig(name="near", lane=[[near, 0.5], [near, -12.0]])])
+    built = _built(
+        approaches=[
+            ApproachConfig(name="far", lane=[[far, 0.5], [far, 12.0]]),
+            ApproachConfig(name="near", lane=[[near, 0.5], [near, -12.0]]),
+        ]
+    )
     o = _outcome(built, _series(brake=False), {"reason": "duration", "contact": None})
     t_of = {a["name"]: a["clear_s"] for a in o.approaches}
     assert t_of["near"] == pytest.approx((near + JUNCTION_CLEAR_M + 0.3) / V0, abs=DT)
     assert t_of["far"] == pytest.approx((far + JUNCTION_CLEAR_M + 0.3) / V0, abs=DT)
-    assert o.junction_clear_s == t_of["far"]          # the last approach decides, whatever the order
+    assert o.junction_clear_s == t_of["far"]  # the last approach decides, whatever the order
 
 
 def test_a_threat_is_named_by_the_body_there_now_or_where_it_was_when_captured():
@@ -153,7 +174,7 @@ def test_a_threat_is_named_by_the_body_there_now_or_where_it_was_when_captured()
     from lbdrake.sim.outcome import RunLog, name_threat
 
     built = _built(agents=[SimpleNamespace(name="rc_car", half_length=0.2, half_width=0.1)])
-    built.static_footprints = []               # no wall near the track
+    built.static_footprints = []  # no wall near the track
     series = _series(with_agent=True)
     status = ControllerStatus(series["controller_status"][1])
     i = int(round(3.5 / DT))

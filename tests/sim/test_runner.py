@@ -13,8 +13,13 @@ from lbdrake.scenario import load_scenario
 from lbdrake.sim.outcome import STANDSTILL_SPEED
 from lbdrake.sim.runner import simulate
 
-SHORT = ["perception_source: oracle", "localization: ground_truth", "policy: connected",
-         "simulation.duration_s: 2.0", "seed: 11"]
+SHORT = [
+    "perception_source: oracle",
+    "localization: ground_truth",
+    "policy: connected",
+    "simulation.duration_s: 2.0",
+    "seed: 11",
+]
 
 
 def test_the_resolved_scenario_of_a_run_reproduces_its_summary_exactly(tmp_path):
@@ -41,9 +46,11 @@ def test_a_run_ends_on_a_lasting_stop_for_a_wall_and_not_before():
     # Condition 1 on the oracle: the rover stops for the far wall and stands; the run ends
     # end_after_standstill_s after the hold began (the rover at rest, stopping for something that
     # stays), checked at the controller's rate.
-    s = load_scenario(SCENARIOS / "blind_corner.yaml", "condition_1",
-                      ["policy: onboard", "perception_source: oracle", "localization: ground_truth",
-                       "simulation.duration_s: 12.0"])
+    s = load_scenario(
+        SCENARIOS / "blind_corner.yaml",
+        "condition_1",
+        ["policy: onboard", "perception_source: oracle", "localization: ground_truth", "simulation.duration_s: 12.0"],
+    )
     result = simulate(s, name="condition_1")
     o = result.outcome
     assert o.end_reason == "stopped" and o.brake_cause == "far_wall"
@@ -73,7 +80,7 @@ def test_the_progress_bar_shows_simulated_time_and_the_real_time_factor():
     bar = ProgressBar(2.0, every_s=0.0, file=out)
     seen = []
     watched = bar.watching(lambda c: seen.append(c.t) or "status")
-    assert [watched(Context(t)) for t in (0.5, 1.25)] == ["status", "status"]   # the monitor's answer passes
+    assert [watched(Context(t)) for t in (0.5, 1.25)] == ["status", "status"]  # the monitor's answer passes
     bar.close()
     assert seen == [0.5, 1.25]
     assert "1.25/2.00 s simulated" in out.getvalue() and "x real time" in out.getvalue()
@@ -83,10 +90,27 @@ def test_a_run_without_a_terminal_prints_the_outcome_and_nothing_on_stderr(tmp_p
     # Quiet by default: no progress bar when stderr is not a terminal, no warning, no Meshcat line.
     import subprocess
     import sys
-    r = subprocess.run([sys.executable, "-m", "lbdrake.cli", "run", str(SCENARIOS / "blind_corner.yaml"),
-                        "--scenario", "condition_3", "--set", "policy: connected",
-                        "--set", "simulation.duration_s: 0.3", "--out", str(tmp_path)],
-                       capture_output=True, text=True, timeout=300)
+
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "lbdrake.cli",
+            "run",
+            str(SCENARIOS / "blind_corner.yaml"),
+            "--scenario",
+            "condition_3",
+            "--set",
+            "policy: connected",
+            "--set",
+            "simulation.duration_s: 0.3",
+            "--out",
+            str(tmp_path),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert r.returncode == 0 and r.stderr == "", r.stderr
     assert r.stdout.startswith("scenario condition_3  policy connected")
     assert "simulating" not in r.stdout and "Meshcat" not in r.stdout and "plots.png" in r.stdout

@@ -44,15 +44,15 @@ def test_straight_driving_has_no_lateral_force_and_drive_force_is_m_a():
 def test_dead_time_then_first_order_lag():
     cfg = VehicleDynamicsConfig(dead_time_s=0.05, lag_time_constant_s=0.04, max_decel_mps2=3.0)
     sys, ctx = _forces(cfg)
-    sys.GetInputPort("command").FixValue(ctx, [-10.0, 0.0])   # clipped to -3
+    sys.GetInputPort("command").FixValue(ctx, [-10.0, 0.0])  # clipped to -3
     sys.GetInputPort("state").FixValue(ctx, [0, 0, 0, 1.0, 0, 0])
     n_dead = round(cfg.dead_time_s / sys.period_s)
     _step(sys, ctx, n_dead)
-    assert sys.GetOutputPort("actuator").Eval(ctx)[0] == 0.0          # nothing during dead time
+    assert sys.GetOutputPort("actuator").Eval(ctx)[0] == 0.0  # nothing during dead time
     n_tau = round(cfg.lag_time_constant_s / sys.period_s)
     _step(sys, ctx, n_tau)
     a = sys.GetOutputPort("actuator").Eval(ctx)[0]
-    assert a == pytest.approx(-3.0 * (1 - math.exp(-1)), rel=1e-6)   # 63 % after one tau
+    assert a == pytest.approx(-3.0 * (1 - math.exp(-1)), rel=1e-6)  # 63 % after one tau
     f = sys.GetOutputPort("generalized_force").Eval(ctx)
     assert f[0] == pytest.approx(MASS * a)
 
@@ -62,19 +62,19 @@ def test_friction_caps_traction_and_braking():
     sys, ctx = _forces(cfg, mu=0.5)
     sys.GetInputPort("command").FixValue(ctx, [15.0, 0.0])
     sys.GetInputPort("state").FixValue(ctx, [0, 0, 0, 1.0, 0, 0])
-    _step(sys, ctx, 1000)           # 20 lag time constants
+    _step(sys, ctx, 1000)  # 20 lag time constants
     assert sys.GetOutputPort("actuator").Eval(ctx)[0] == pytest.approx(0.5 * GRAVITY, rel=1e-6)
 
 
 def test_lateral_slip_is_opposed_and_saturates():
     sys, ctx = _forces(mu=0.85)
     sys.GetInputPort("command").FixValue(ctx, [0.0, 0.0])
-    sys.GetInputPort("state").FixValue(ctx, [0, 0, 0, 0.0, 0.01, 0])     # slow sideways slip
+    sys.GetInputPort("state").FixValue(ctx, [0, 0, 0, 0.0, 0.01, 0])  # slow sideways slip
     f = sys.GetOutputPort("generalized_force").Eval(ctx)
     assert f[1] < 0 and f[0] == pytest.approx(0.0, abs=1e-9)
-    sys.GetInputPort("state").FixValue(ctx, [0, 0, 0, 0.0, 5.0, 0])      # a skid
+    sys.GetInputPort("state").FixValue(ctx, [0, 0, 0, 0.0, 5.0, 0])  # a skid
     f = sys.GetOutputPort("generalized_force").Eval(ctx)
-    assert f[1] == pytest.approx(-0.85 * MASS * GRAVITY, rel=1e-6)       # both axles at mu*N
+    assert f[1] == pytest.approx(-0.85 * MASS * GRAVITY, rel=1e-6)  # both axles at mu*N
 
 
 def _braking_run(v0, mu, cfg, time_step=1e-3):
@@ -86,9 +86,8 @@ def _braking_run(v0, mu, cfg, time_step=1e-3):
     body = plant.GetBodyByName("body", rover)
     joint = plant.AddJoint(PlanarJoint("planar", plant.world_frame(), body.body_frame()))
     plant.Finalize()
-    forces = builder.AddSystem(VehicleForces(cfg, body.default_mass(), mu, name="rover",
-                                             plant_time_step_s=time_step))
-    brake = builder.AddSystem(ConstantVectorSource([-100.0, 0.0]))   # full brake from t = 0
+    forces = builder.AddSystem(VehicleForces(cfg, body.default_mass(), mu, name="rover", plant_time_step_s=time_step))
+    brake = builder.AddSystem(ConstantVectorSource([-100.0, 0.0]))  # full brake from t = 0
     builder.Connect(brake.get_output_port(), forces.GetInputPort("command"))
     builder.Connect(plant.get_state_output_port(rover), forces.GetInputPort("state"))
     builder.Connect(forces.GetOutputPort("generalized_force"), plant.get_applied_generalized_force_input_port())
@@ -112,7 +111,7 @@ def test_stopping_distance_matches_formula(mu, v0, time_step):
     distance, v_end = _braking_run(v0, mu, cfg, time_step)
     a = min(mu * GRAVITY, cfg.max_decel_mps2)
     tau, td = cfg.lag_time_constant_s, cfg.dead_time_s
-    expected = v0 * td + v0 * tau - a * tau ** 2 / 2 + v0 ** 2 / (2 * a)
+    expected = v0 * td + v0 * tau - a * tau**2 / 2 + v0**2 / (2 * a)
     assert expected == pytest.approx(stopping_distance(v0, cfg, mu))
     assert distance == pytest.approx(expected, rel=0.02)
-    assert np.linalg.norm(v_end) < 1e-3          # held at rest, not reversed
+    assert np.linalg.norm(v_end) < 1e-3  # held at rest, not reversed

@@ -20,11 +20,21 @@ def _file(tmp_path, scenario: dict):
 
 def test_two_agents_of_the_same_model_each_get_their_own_body(tmp_path):
     # Used to fail with Drake's "already contains a model instance named 'rc_car'".
-    second = dict(name="rc_car_2", model="package://lbdrake/rc_car.sdf", path=[[2.5, 0.75], [2.5, -12.0]],
-                  start_s_m=-7.0, speed_mps=2.0)
-    p = _file(tmp_path, dict(simulation={"duration_s": 1.0}, agents=[dict(name="rc_car"), second],
-                             static_objects=[dict(name="car_a", pose=[-3.0, -1.5, 0.0]),
-                                             dict(name="car_b", pose=[-3.0, -3.5, 0.0])]))
+    second = dict(
+        name="rc_car_2",
+        model="package://lbdrake/rc_car.sdf",
+        path=[[2.5, 0.75], [2.5, -12.0]],
+        start_s_m=-7.0,
+        speed_mps=2.0,
+    )
+    p = _file(
+        tmp_path,
+        dict(
+            simulation={"duration_s": 1.0},
+            agents=[dict(name="rc_car"), second],
+            static_objects=[dict(name="car_a", pose=[-3.0, -1.5, 0.0]), dict(name="car_b", pose=[-3.0, -3.5, 0.0])],
+        ),
+    )
     result = simulate(load_scenario(p, "s", ORACLE), name="s")
     built = result.built
     assert [v.name for v in built.agents] == ["rc_car", "rc_car_2"]
@@ -43,18 +53,20 @@ def test_two_agents_of_the_same_model_each_get_their_own_body(tmp_path):
         assert records[name]["collision"] is False
 
 
-@pytest.mark.parametrize("field, model, message", [
-    ("agents[0].model", "package://lbdrake/blind_corner.sdf", 'no link named "body"'),
-    ("static_objects[0].model", "package://lbdrake/parking_garage.sdf", 'no link named "body"'),
-    ("agents[0].model", "TRUNCATED", "not a loadable"),
-    ("world", "NOT_SDF", "not a loadable"),
-])
-def test_a_model_that_is_not_a_vehicle_or_does_not_parse_is_named_before_the_build(tmp_path, field, model,
-                                                                                    message):
+@pytest.mark.parametrize(
+    "field, model, message",
+    [
+        ("agents[0].model", "package://lbdrake/blind_corner.sdf", 'no link named "body"'),
+        ("static_objects[0].model", "package://lbdrake/parking_garage.sdf", 'no link named "body"'),
+        ("agents[0].model", "TRUNCATED", "not a loadable"),
+        ("world", "NOT_SDF", "not a loadable"),
+    ],
+)
+def test_a_model_that_is_not_a_vehicle_or_does_not_parse_is_named_before_the_build(tmp_path, field, model, message):
     if model == "TRUNCATED":
         text = (MODELS / "rc_car.sdf").read_text()
         (tmp_path / "broken.sdf").write_text(text[: len(text) // 2])
-        model = "broken.sdf"                       # relative to the scenario file
+        model = "broken.sdf"  # relative to the scenario file
     elif model == "NOT_SDF":
         (tmp_path / "notes.sdf").write_text("just some notes, not a model\n")
         model = "notes.sdf"
@@ -77,8 +89,9 @@ def test_a_reserved_or_clashing_instance_name_is_rejected(tmp_path):
     p = _file(tmp_path, dict(agents=[dict(name="world_scene")]))
     with pytest.raises(ScenarioError, match=r"field 'agents\[0\].name': duplicate or reserved name 'world_scene'"):
         load_scenario(p, "s")
-    p = _file(tmp_path, dict(agents=[dict(name="rc_car", foam_block=True)],
-                             static_objects=[dict(name="rc_car_foam_block")]))
+    p = _file(
+        tmp_path, dict(agents=[dict(name="rc_car", foam_block=True)], static_objects=[dict(name="rc_car_foam_block")])
+    )
     with pytest.raises(ScenarioError, match=r"static_objects\[0\].name"):
         load_scenario(p, "s")
 
@@ -87,20 +100,27 @@ def test_plain_model_paths_resolve_relative_to_the_scenario_file(tmp_path, monke
     (tmp_path / "models").mkdir()
     (tmp_path / "models" / "my_car.sdf").write_text((MODELS / "parked_car.sdf").read_text())
     p = _file(tmp_path, dict(static_objects=[dict(name="mine", model="models/my_car.sdf")]))
-    monkeypatch.chdir(SCENARIOS)                    # anywhere but the scenario's folder
+    monkeypatch.chdir(SCENARIOS)  # anywhere but the scenario's folder
     s = load_scenario(p, "s")
     assert s.static_objects[0].model == str(tmp_path / "models" / "my_car.sdf")
 
 
-@pytest.mark.parametrize("overrides, field, inside", [
-    # The RC car's front 1.2 m past the corner on a path 0.5 m from it: its body covers the
-    # rover's front (the rover's front is 0.5 m before the corner line, x -0.5).
-    (["agents[0].path: [[-0.6, 0.75], [-0.6, -12.0]]", "agents[0].start_s_m: 1.0"], "agents[0].start_s_m", "'rover'"),
-    # The rover's front 6.3 m along its path: through the far wall (its face at x 6).
-    (["ego.start_s_m: 6.3"], "ego.start_s_m", "far_wall"),
-    # A parked car placed on the rover.
-    (["static_objects: [{name: parked, pose: [-0.8, 0.0, 0.0]}]"], "ego.start_s_m", "static object 'parked'"),
-])
+@pytest.mark.parametrize(
+    "overrides, field, inside",
+    [
+        # The RC car's front 1.2 m past the corner on a path 0.5 m from it: its body covers the
+        # rover's front (the rover's front is 0.5 m before the corner line, x -0.5).
+        (
+            ["agents[0].path: [[-0.6, 0.75], [-0.6, -12.0]]", "agents[0].start_s_m: 1.0"],
+            "agents[0].start_s_m",
+            "'rover'",
+        ),
+        # The rover's front 6.3 m along its path: through the far wall (its face at x 6).
+        (["ego.start_s_m: 6.3"], "ego.start_s_m", "far_wall"),
+        # A parked car placed on the rover.
+        (["static_objects: [{name: parked, pose: [-0.8, 0.0, 0.0]}]"], "ego.start_s_m", "static object 'parked'"),
+    ],
+)
 def test_a_start_inside_something_is_rejected_naming_the_field(overrides, field, inside):
     with pytest.raises(ScenarioError) as e:
         load_scenario(SCENARIOS / "blind_corner.yaml", "condition_3", ORACLE + overrides)
@@ -109,5 +129,9 @@ def test_a_start_inside_something_is_rejected_naming_the_field(overrides, field,
 
 
 def test_a_path_that_leaves_the_world_is_rejected():
-    with pytest.raises(ScenarioError, match=r"field 'agents\[0\].path': point \[1.75, -80\] of rc_car's path leaves the world"):
-        load_scenario(SCENARIOS / "blind_corner.yaml", "condition_3", ORACLE + ["agents[0].path: [[1.75, 0.75], [1.75, -80.0]]"])
+    with pytest.raises(
+        ScenarioError, match=r"field 'agents\[0\].path': point \[1.75, -80\] of rc_car's path leaves the world"
+    ):
+        load_scenario(
+            SCENARIOS / "blind_corner.yaml", "condition_3", ORACLE + ["agents[0].path: [[1.75, 0.75], [1.75, -80.0]]"]
+        )

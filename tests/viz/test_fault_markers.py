@@ -24,8 +24,10 @@ def _position(meshcat, path) -> np.ndarray:
 
 def test_each_fault_has_a_named_marker_shown_only_inside_its_window():
     meshcat = Meshcat(MeshcatParams(host="localhost"))
-    faults = [FaultConfig(target="lidar", kind="blackout", start_s=1.0, end_s=2.0),
-              FaultConfig(target="v2i", kind="outage", start_s=1.5)]
+    faults = [
+        FaultConfig(target="lidar", kind="blackout", start_s=1.0, end_s=2.0),
+        FaultConfig(target="v2i", kind="outage", start_s=1.5),
+    ]
     viz = FaultVisualizer(meshcat, 0.1, faults, camera_position=POLE)
     ctx = viz.CreateDefaultContext()
     viz.GetInputPort("ego_state").FixValue(ctx, [4.0, -2.0, 0.0, 1.0, 0.0, 0.0])
@@ -36,8 +38,7 @@ def test_each_fault_has_a_named_marker_shown_only_inside_its_window():
         viz.ForcedPublish(ctx)
         seen[t] = (_visible(meshcat, lidar), _visible(meshcat, link))
     # [start, end): the lidar's from 1.0 up to 2.0; the link's from 1.5 to the end of the run.
-    assert seen == {0.5: (False, False), 1.0: (True, False), 1.7: (True, True), 2.0: (False, True),
-                    5.0: (False, True)}
+    assert seen == {0.5: (False, False), 1.0: (True, False), 1.7: (True, True), 2.0: (False, True), 5.0: (False, True)}
     # Over the rover (x, y from its state), the second fault one step higher and on the pole.
     assert np.allclose(_position(meshcat, lidar), [4.0, -2.0, 1.1])
     assert np.allclose(_position(meshcat, link), np.add(POLE, [0.0, 0.0, 0.25 + 0.18]))

@@ -21,11 +21,28 @@ def _listening(pid: int) -> list[str]:
 
 
 def _addresses_while_running(args, tmp_path) -> set[str]:
-    proc = subprocess.Popen([sys.executable, "-m", "lbdrake.cli", "run", str(SCENARIOS / "blind_corner.yaml"),
-                             "--scenario", "condition_1", "--set", "simulation.duration_s: 1.0",
-                             "--out", str(tmp_path / "run"), *args],
-                            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, stdin=subprocess.PIPE, text=True)
-    proc.stdin.write("\n")            # answers --meshcat's "press Enter to exit" in advance
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "lbdrake.cli",
+            "run",
+            str(SCENARIOS / "blind_corner.yaml"),
+            "--scenario",
+            "condition_1",
+            "--set",
+            "simulation.duration_s: 1.0",
+            "--out",
+            str(tmp_path / "run"),
+            *args,
+        ],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        stdin=subprocess.PIPE,
+        text=True,
+    )
+    proc.stdin.write("\n")  # answers --meshcat's "press Enter to exit" in advance
     proc.stdin.flush()
     seen: set[str] = set()
     try:
@@ -59,23 +76,24 @@ def test_the_private_network_holds_the_threads_it_starts_and_gives_the_caller_ba
     def make():
         def record():
             seen["thread"] = os.readlink("/proc/thread-self/ns/net")
+
         worker = threading.Thread(target=record)
         worker.start()
         worker.join()
         return "made"
 
     result = _in_private_network(make)
-    assert os.readlink("/proc/thread-self/ns/net") == own          # the caller is back
+    assert os.readlink("/proc/thread-self/ns/net") == own  # the caller is back
     if _may_create_network_namespaces():
-        assert result == "made" and seen["thread"] != own          # its thread stayed out
+        assert result == "made" and seen["thread"] != own  # its thread stayed out
     else:
-        assert result is None and not seen                          # refused: make never ran
+        assert result is None and not seen  # refused: make never ran
 
 
 def test_run_without_meshcat_shows_no_listening_socket(tmp_path):
     seen = _addresses_while_running([], tmp_path)
     if _may_create_network_namespaces():
-        assert seen == set(), seen          # the recorder's server lives in a namespace of its own
+        assert seen == set(), seen  # the recorder's server lives in a namespace of its own
     else:
         assert all(a.startswith("127.0.0.1:") or a.startswith("[::1]:") for a in seen), seen
     assert (tmp_path / "run" / "replay.html").stat().st_size > 10_000

@@ -22,6 +22,7 @@ def connected_run():
 
 def test_every_run_writes_plots_png(connected_run, tmp_path):
     import matplotlib.image
+
     paths = write_outputs(connected_run, tmp_path)
     assert paths["plots"] == tmp_path / "plots.png"
     image = matplotlib.image.imread(paths["plots"])

@@ -72,7 +72,13 @@ def test_agent_inertia_is_its_boxes_at_one_density(file, mass, lo, hi):
     inertial = ET.fromstring(text).find("model/link/inertial")
     np.testing.assert_allclose([float(v) for v in inertial.findtext("pose").split()[:3]], com, atol=5e-6)
     written = {k: float(inertial.findtext(f"inertia/{k}")) for k in ("ixx", "iyy", "izz", "ixy", "ixz", "iyz")}
-    expected = {"ixx": inertia[0, 0], "iyy": inertia[1, 1], "izz": inertia[2, 2],
-                "ixy": inertia[0, 1], "ixz": inertia[0, 2], "iyz": inertia[1, 2]}
+    expected = {
+        "ixx": inertia[0, 0],
+        "iyy": inertia[1, 1],
+        "izz": inertia[2, 2],
+        "ixy": inertia[0, 1],
+        "ixz": inertia[0, 2],
+        "iyz": inertia[1, 2],
+    }
     # Written to 5 decimals; SDF's ixy is the inertia tensor's off-diagonal element.
     assert written == pytest.approx(expected, abs=5e-6)

@@ -40,6 +40,6 @@ def test_a_world_without_a_grid_has_none_and_a_broken_grid_is_named():
     assert read_calibration_grid(MODELS / "parking_garage.sdf") is None
     text = model_sdf("g", "test", [grid_link(CalibrationGrid((0.0, 0.0), 3.0, 7))])
     start = text.index('<visual name="grid_line_y_6"')
-    broken = text[:start] + text[text.index("</visual>", start) + len("</visual>"):]
+    broken = text[:start] + text[text.index("</visual>", start) + len("</visual>") :]
     with pytest.raises(ScenarioError, match="calibration_grid has 7 x lines and 6 y lines"):
         read_calibration_grid(broken)

@@ -28,7 +28,7 @@ from lbdrake.worlds.calibration_grid import CalibrationGrid, read_calibration_gr
 from lbdrake.worlds.junction import JunctionConfig, generate, sight_line_reach_m, world_file
 
 TOL = 1e-9
-M = np.diag([1.0, -1.0, 1.0])          # the reflection y -> -y
+M = np.diag([1.0, -1.0, 1.0])  # the reflection y -> -y
 
 
 def _parse(sdf):
@@ -62,7 +62,10 @@ def _geometries(sdf, role=Role.kProximity) -> dict:
     for gid in inspector.GetGeometryIds(GeometrySet(inspector.GetAllGeometryIds()), role):
         body = plant.GetBodyFromFrameId(inspector.GetFrameId(gid))
         X_WG = plant.EvalBodyPoseInWorld(ctx, body) @ inspector.GetPoseInFrame(gid)
-        out[(body.name(), inspector.GetName(gid).split("::")[-1])] = (*_shape(inspector.GetShape(gid)), X_WG.GetAsMatrix4())
+        out[(body.name(), inspector.GetName(gid).split("::")[-1])] = (
+            *_shape(inspector.GetShape(gid)),
+            X_WG.GetAsMatrix4(),
+        )
     return out
 
 
@@ -118,13 +121,22 @@ def test_default_junction_data_are_seed_003_scenario_s():
 
 
 def test_config_loads_from_yaml_typed():
-    text = ("kind: X\nhidden_side: right\nsetback_m: 1.5\nfar_wall: false\n"
-            "occluded_corners: [inside, far_outside]\napproach_arms: [hidden, opposite]\n"
-            "parked_cars: [[2.0, 4.0, 90.0]]\ngrid_points: 5\n")
+    text = (
+        "kind: X\nhidden_side: right\nsetback_m: 1.5\nfar_wall: false\n"
+        "occluded_corners: [inside, far_outside]\napproach_arms: [hidden, opposite]\n"
+        "parked_cars: [[2.0, 4.0, 90.0]]\ngrid_points: 5\n"
+    )
     loaded = yaml_load_typed(schema=JunctionConfig, data=text)
-    assert loaded == JunctionConfig(kind="X", hidden_side="right", setback_m=1.5, far_wall=False,
-                                    occluded_corners=["inside", "far_outside"], approach_arms=["hidden", "opposite"],
-                                    parked_cars=[[2.0, 4.0, 90.0]], grid_points=5)
+    assert loaded == JunctionConfig(
+        kind="X",
+        hidden_side="right",
+        setback_m=1.5,
+        far_wall=False,
+        occluded_corners=["inside", "far_outside"],
+        approach_arms=["hidden", "opposite"],
+        parked_cars=[[2.0, 4.0, 90.0]],
+        grid_points=5,
+    )
     assert yaml_load_typed(schema=JunctionConfig, data=yaml_dump_typed(loaded)) == loaded
 
 
@@ -133,9 +145,15 @@ def test_config_loads_from_yaml_typed():
 
 
 def test_mirroring_maps_every_geometry_and_datum_y_to_minus_y():
-    left = JunctionConfig(kind="X", far_wall=False, setback_m=1.2, approach_arms=["hidden", "opposite"],
-                          occluded_corners=["inside", "outside", "far_inside", "far_outside"],
-                          parked_cars=[[3.0, 5.0, 30.0]], grid_origin_m=[0.5, -1.0])
+    left = JunctionConfig(
+        kind="X",
+        far_wall=False,
+        setback_m=1.2,
+        approach_arms=["hidden", "opposite"],
+        occluded_corners=["inside", "outside", "far_inside", "far_outside"],
+        parked_cars=[[3.0, 5.0, 30.0]],
+        grid_origin_m=[0.5, -1.0],
+    )
     right = dc.replace(left, hidden_side="right")
     gl, gr = generate(left), generate(right)
     for role in (Role.kProximity, Role.kIllustration):
@@ -163,8 +181,11 @@ def test_mirroring_maps_every_geometry_and_datum_y_to_minus_y():
 
 
 def test_the_kinds_have_their_arms_and_walls():
-    near = {"inside_corner_wall_along_rover_road", "inside_corner_wall_along_cross_road",
-            "outside_wall_along_rover_road"}
+    near = {
+        "inside_corner_wall_along_rover_road",
+        "inside_corner_wall_along_cross_road",
+        "outside_wall_along_rover_road",
+    }
     t = generate(JunctionConfig())
     assert _walls(t) == near | {"outside_wall_along_cross_road", "far_wall"}
     assert set(t.agent_paths) == {"hidden", "opposite"}
@@ -174,13 +195,29 @@ def test_the_kinds_have_their_arms_and_walls():
     assert _walls(l_junction) == near | {"closed_arm_wall", "far_wall"}
     assert set(l_junction.agent_paths) == {"hidden"}
     c = l_junction.config
-    assert l_junction.agent_paths["hidden"] == [[1.75, 0.75], [1.75, c.setback_m - c.rover_road_width_m + 1.75],
-                                                [-c.lane_length_m, c.setback_m - c.rover_road_width_m + 1.75]]
+    assert l_junction.agent_paths["hidden"] == [
+        [1.75, 0.75],
+        [1.75, c.setback_m - c.rover_road_width_m + 1.75],
+        [-c.lane_length_m, c.setback_m - c.rover_road_width_m + 1.75],
+    ]
     # An X with all four corners walled: eight walls, no far wall; the rover's road goes on.
-    x = generate(JunctionConfig(kind="X", far_wall=False, approach_arms=["hidden", "opposite"],
-                                occluded_corners=["inside", "outside", "far_inside", "far_outside"]))
-    far = {f"far_{n}" for n in ("inside_corner_wall_along_rover_road", "inside_corner_wall_along_cross_road",
-                                "outside_wall_along_rover_road", "outside_wall_along_cross_road")}
+    x = generate(
+        JunctionConfig(
+            kind="X",
+            far_wall=False,
+            approach_arms=["hidden", "opposite"],
+            occluded_corners=["inside", "outside", "far_inside", "far_outside"],
+        )
+    )
+    far = {
+        f"far_{n}"
+        for n in (
+            "inside_corner_wall_along_rover_road",
+            "inside_corner_wall_along_cross_road",
+            "outside_wall_along_rover_road",
+            "outside_wall_along_cross_road",
+        )
+    }
     assert _walls(x) == near | {"outside_wall_along_cross_road"} | far
     assert set(x.agent_paths) == {"hidden", "opposite"} and len(x.approaches) == 2
     assert x.rover_path[-1][0] == pytest.approx(6.0 + 15.0 - junction.PATH_END_CLEARANCE_M)
@@ -193,12 +230,15 @@ def _raycaster(g):
     return SceneRaycaster(scene_graph.model_inspector(), static_body_poses(plant), role=Role.kProximity)
 
 
-@pytest.mark.parametrize("kind,origin,direction,expected", [
-    ("T", (0.0, 0.0), (1.0, 0.0), 6.0),            # the far wall's face at x = cross_road_width_m
-    ("L", (3.0, 0.0), (0.0, -1.0), 5.25),          # the closed arm at rover_road_width_m - setback_m
-    ("X", (0.0, 0.0), (1.0, 0.0), math.inf),       # the rover's road goes on through the junction
-    ("X", (-2.0, 0.0), (0.0, 1.0), 0.75),          # the inside wall's face at y = setback_m
-])
+@pytest.mark.parametrize(
+    "kind,origin,direction,expected",
+    [
+        ("T", (0.0, 0.0), (1.0, 0.0), 6.0),  # the far wall's face at x = cross_road_width_m
+        ("L", (3.0, 0.0), (0.0, -1.0), 5.25),  # the closed arm at rover_road_width_m - setback_m
+        ("X", (0.0, 0.0), (1.0, 0.0), math.inf),  # the rover's road goes on through the junction
+        ("X", (-2.0, 0.0), (0.0, 1.0), 0.75),  # the inside wall's face at y = setback_m
+    ],
+)
 def test_the_far_side_closes_or_opens_by_kind(kind, origin, direction, expected):
     cfg = JunctionConfig(kind=kind, far_wall=kind != "X", occluded_corners=["inside", "outside"])
     hits = _raycaster(generate(cfg)).cast(np.array([[*origin, 0.5]]), np.array([[*direction, 0.0]]))
@@ -210,7 +250,7 @@ def test_the_far_side_closes_or_opens_by_kind(kind, origin, direction, expected)
 def test_setback_puts_the_inside_wall_face_at_y_setback(setback, side):
     g = generate(JunctionConfig(setback_m=setback, hidden_side=side))
     _, size, X = _geometries(g.sdf)[("inside_corner_wall_along_rover_road", "collision")]
-    near_face = abs(X[1, 3]) - size[1] / 2           # the face toward the rover's path
+    near_face = abs(X[1, 3]) - size[1] / 2  # the face toward the rover's path
     assert near_face == pytest.approx(setback, rel=0, abs=TOL)
     assert np.sign(X[1, 3]) == (1.0 if side == "left" else -1.0)
     # The cross road's wall keeps its face on the blind-corner line x = 0.
@@ -218,8 +258,9 @@ def test_setback_puts_the_inside_wall_face_at_y_setback(setback, side):
     assert X_c[0, 3] + size_c[0] / 2 == pytest.approx(0.0, rel=0, abs=TOL)
 
 
-@pytest.mark.parametrize("setback,side,sensor_x", [(0.75, "left", -1.0), (0.75, "right", -2.5),
-                                                   (1.5, "left", -0.6), (2.0, "right", -1.8)])
+@pytest.mark.parametrize(
+    "setback,side,sensor_x", [(0.75, "left", -1.0), (0.75, "right", -2.5), (1.5, "left", -0.6), (2.0, "right", -1.8)]
+)
 def test_sight_line_past_the_corner_matches_a_ray_cast(setback, side, sensor_x):
     cfg = JunctionConfig(setback_m=setback, hidden_side=side)
     lane_x = cfg.lane_offset_m
@@ -243,10 +284,17 @@ def test_sight_line_is_open_without_an_inside_wall_or_past_the_corner():
     assert sight_line_reach_m(JunctionConfig(), (0.2, 0.0), 1.75) == math.inf
 
 
-@pytest.mark.parametrize("cfg", [JunctionConfig(), JunctionConfig(setback_m=2.0), JunctionConfig(hidden_side="right"),
-                                 JunctionConfig(kind="X", far_wall=False, rover_road_width_m=8.0),
-                                 JunctionConfig(kind="L", cross_road_width_m=4.0)],
-                         ids=["seed003", "setback2", "right", "x_wide", "l_narrow"])
+@pytest.mark.parametrize(
+    "cfg",
+    [
+        JunctionConfig(),
+        JunctionConfig(setback_m=2.0),
+        JunctionConfig(hidden_side="right"),
+        JunctionConfig(kind="X", far_wall=False, rover_road_width_m=8.0),
+        JunctionConfig(kind="L", cross_road_width_m=4.0),
+    ],
+    ids=["seed003", "setback2", "right", "x_wide", "l_narrow"],
+)
 def test_pole_camera_sees_the_grid_it_is_calibrated_on(cfg):
     from lbdrake.sensors.infrastructure_camera import PoleCameraConfig
 
@@ -263,7 +311,9 @@ def test_pole_camera_sees_the_grid_it_is_calibrated_on(cfg):
     _, size, X = _geometries(g.sdf)[("camera_pole", "collision")]
     sign = 1.0 if cfg.hidden_side == "left" else -1.0
     outer = np.array([cfg.cross_road_width_m, sign * (cfg.setback_m - cfg.rover_road_width_m)])
-    np.testing.assert_allclose(X[:2, 3], outer + [cfg.camera_pole_offset_m[0], sign * cfg.camera_pole_offset_m[1]], rtol=0, atol=TOL)
+    np.testing.assert_allclose(
+        X[:2, 3], outer + [cfg.camera_pole_offset_m[0], sign * cfg.camera_pole_offset_m[1]], rtol=0, atol=TOL
+    )
     assert size[1] == cfg.camera_height_m == g.camera.position[2]
 
 
@@ -294,8 +344,11 @@ def test_world_file_is_cached_by_content(tmp_path, monkeypatch):
     os.utime(path, ns=(1_600_000_000_000_000_000, 1_600_000_000_000_000_000))
     # Another object with the same content (6 and 6.0 alike), and the same config from YAML:
     # the same file, not written again.
-    same = [JunctionConfig(), JunctionConfig(rover_road_width_m=6, cross_road_width_m=6),
-            yaml_load_typed(schema=JunctionConfig, data=yaml_dump_typed(cfg))]
+    same = [
+        JunctionConfig(),
+        JunctionConfig(rover_road_width_m=6, cross_road_width_m=6),
+        yaml_load_typed(schema=JunctionConfig, data=yaml_dump_typed(cfg)),
+    ]
     for other in same:
         assert world_file(other) == path
     assert path.stat().st_mtime_ns == 1_600_000_000_000_000_000
@@ -315,13 +368,13 @@ def test_a_tampered_cached_world_is_rewritten_and_said(tmp_path, monkeypatch, ca
     cfg = JunctionConfig()
     path = world_file(cfg)
     text = path.read_text()
-    path.write_text(text.replace("<size>", "<size>1", 1))          # an edited wall size
+    path.write_text(text.replace("<size>", "<size>1", 1))  # an edited wall size
     assert world_file(cfg) == path and path.read_text() == text
     assert "rewriting it" in capsys.readouterr().err
-    path.write_text(text[: len(text) // 2])                          # truncated
+    path.write_text(text[: len(text) // 2])  # truncated
     assert world_file(cfg) == path and path.read_text() == text
     world_file(cfg)
-    assert capsys.readouterr().err.count("rewriting") == 1            # once per damage, then silent
+    assert capsys.readouterr().err.count("rewriting") == 1  # once per damage, then silent
 
 
 def test_cached_world_parses_from_its_path(tmp_path, monkeypatch):
@@ -343,21 +396,21 @@ BAD = [
     ({"wall_thickness_m": float("nan")}, "wall_thickness_m"),
     ({"setback_m": 0.0}, "setback_m"),
     ({"setback_m": -0.5}, "setback_m"),
-    ({"setback_m": 6.0}, "setback_m"),                          # on the outside edge
-    ({"setback_m": 7.5}, "setback_m"),                          # beyond the road
+    ({"setback_m": 6.0}, "setback_m"),  # on the outside edge
+    ({"setback_m": 7.5}, "setback_m"),  # beyond the road
     ({"lane_offset_m": 6.5}, "lane_offset_m"),
-    ({"occluded_corners": ["far_inside"]}, "occluded_corners"),   # a T has no far corners
+    ({"occluded_corners": ["far_inside"]}, "occluded_corners"),  # a T has no far corners
     ({"occluded_corners": ["inside", "inside"]}, "occluded_corners"),
     ({"occluded_corners": ["behind"]}, "occluded_corners"),
     ({"kind": "L", "approach_arms": ["opposite"]}, "approach_arms"),
     ({"approach_arms": ["sideways"]}, "approach_arms"),
-    ({"kind": "X"}, "far_wall"),                                # an X has no far side
-    ({"arm_length_m": 5.0}, "arm_length_m"),                    # inside the junction (5.25 m)
-    ({"lane_length_m": 20.0}, "lane_length_m"),                 # beyond the arms (15.1 m)
-    ({"lane_length_m": 3.0}, "lane_length_m"),                  # does not leave the junction
+    ({"kind": "X"}, "far_wall"),  # an X has no far side
+    ({"arm_length_m": 5.0}, "arm_length_m"),  # inside the junction (5.25 m)
+    ({"lane_length_m": 20.0}, "lane_length_m"),  # beyond the arms (15.1 m)
+    ({"lane_length_m": 3.0}, "lane_length_m"),  # does not leave the junction
     ({"kind": "L", "approach_length_m": 10.0}, "lane_length_m"),
     ({"far_wall_half_length_m": 4.0}, "far_wall_half_length_m"),  # open beside the junction
-    ({"grid_origin_m": [4.0, -1.5]}, "grid_origin_m"),          # x 4..7, the road ends at 6
+    ({"grid_origin_m": [4.0, -1.5]}, "grid_origin_m"),  # x 4..7, the road ends at 6
     ({"grid_origin_m": [0.0]}, "grid_origin_m"),
     ({"grid_points": 2}, "grid_points"),
     ({"grid_size_m": -3.0}, "grid_size_m"),
@@ -384,7 +437,13 @@ def test_every_good_corner_of_the_family_validates():
     for kind in junction.KINDS:
         for side in junction.SIDES:
             for setback in (0.5, 2.0):
-                cfg = JunctionConfig(kind=kind, hidden_side=side, setback_m=setback, far_wall=kind != "X",
-                                     occluded_corners=list(junction.CORNERS[kind]), approach_arms=list(junction.ARMS[kind]))
+                cfg = JunctionConfig(
+                    kind=kind,
+                    hidden_side=side,
+                    setback_m=setback,
+                    far_wall=kind != "X",
+                    occluded_corners=list(junction.CORNERS[kind]),
+                    approach_arms=list(junction.ARMS[kind]),
+                )
                 cfg.validate()
                 assert len(_geometries(generate(cfg).sdf)) > 0
