@@ -6,6 +6,8 @@ applied in order) [--package-path NAME=DIR ...]; FILE is a path or a package URI
                      time series, the resolved scenario.yaml, versions.json, plots.png and
                      replay.html to --out (default out/SCENARIO); --meshcat serves it live; --bag [DIR] records a ROS 2
                      bag (MCAP) of it (default OUT/bag)
+  safe-speed         v*(s): the highest speed at which the rover can always stop or clear, along its
+                     path, for each policy's sensors and each agent class; the site's safe cruise speed
   export             a ROS 2 bag of a finished run (its scenario.yaml run again; checked against summary.json)
   diagram            write the Graphviz picture of the built diagram (.svg, .png or .dot)
   scan               write one scan of every rover lidar (sensor frame, .npz) started at --at
@@ -230,6 +232,20 @@ def _bag_config(text: str | None, out: Path):
     bag = BagConfig(path=str(Path(text) if text else out / "bag"))
     bag.validate("--bag")
     return bag
+
+
+def _safe_speed(args) -> int:
+    from lbdrake.evaluation.safe_speed_study import run_safe_speed
+
+    _finite("--step", args.step, 0.01, 5.0, " m")
+    load_scenario(args.file, args.scenario, args.overrides)  # bad input fails here, first
+    out = Path(args.out or Path("out") / "safe_speed" / args.scenario)
+    _writable_folder("--out", out)
+    lines, paths = run_safe_speed(args.file, args.scenario, args.overrides, out, args.step)
+    print("\n".join(lines))
+    for p in paths:
+        print(f"  wrote {p}")
+    return 0
 
 
 def _export(args) -> int:
@@ -617,6 +633,13 @@ def _add_scenario_commands(sub) -> None:
         "must not exist), with prior_map.pcd when localization runs",
     )
     run.set_defaults(func=_run)
+    ss = sub.add_parser(
+        "safe-speed", help="the highest speed at which the rover can always stop or clear, along its path, per policy"
+    )
+    _add_scenario_args(ss)
+    ss.add_argument("--out", help="output folder (default out/safe_speed/SCENARIO)")
+    ss.add_argument("--step", type=float, default=0.1, help="spacing of the positions along the path (m, default 0.1)")
+    ss.set_defaults(func=_safe_speed)
     exp = sub.add_parser("export", help="record a ROS 2 bag of a finished run: its resolved scenario.yaml run again")
     exp.add_argument("dir", help="the run's --out folder (holds scenario.yaml and summary.json)")
     exp.add_argument("--bag", default=None, metavar="DIR", help="bag folder (default DIR/bag; must not exist)")

@@ -46,6 +46,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem, ValueProducer
 
 from lbdrake.comms.v2i_link import V2iStats
+from lbdrake.control.caution import Phantom, RoverLimits, caution_limit, time_to_drive
 from lbdrake.control.path import Path, pure_pursuit_steer
 from lbdrake.errors import ScenarioError
 from lbdrake.messages import Obstacle, ObstacleList
@@ -448,41 +449,51 @@ class CollisionAwareController(LeafSystem):
             if not v2i_distrusted(self._caution, v2i_age, context.get_time(), cfg):
                 return math.inf
         visible = self._visible.Eval(context) if self._visible.HasValue(context) else np.zeros(len(self._conflict_s))
-        a = self._max_decel
         limit = math.inf
         s_front = s_body + self._ego.half_length_m
         for k, (s_c, seen) in enumerate(zip(self._conflict_s, visible)):
-            D = s_c - s_front - cfg.phantom_half_width_m  # to where the phantom's lane begins
-            clear = D + 2 * self._ego.half_length_m + 2 * cfg.phantom_half_width_m + 0.2
-            if clear < 0:
-                continue  # the rover's rear is past the lane
-            if D < cfg.caution_margin_m and speed > 0.05:
-                continue  # committed: braking now stops in the lane
             if k < len(self._v2i_coverage) and math.isfinite(v2i_age):
                 seen = max(seen, self._v2i_coverage[k] - cfg.phantom_speed_mps * v2i_age)
-            # Until the phantom, from the edge of what is observed, reaches the rover's side.
-            t_phantom = max(seen - self._ego.half_width_m, 0.0) / max(cfg.phantom_speed_mps, 1e-6)
-            if self._time_to_drive(clear, speed) < t_phantom:
-                continue  # through before a phantom could come
-            room = max(D - cfg.caution_margin_m, 0.0)
-            # v t_r + v^2 / (2a) <= room
-            tr = self._response
-            v = -a * tr + math.sqrt((a * tr) ** 2 + 2 * a * room)
-            limit = min(limit, v)
+            limit = min(
+                limit,
+                caution_limit(
+                    s_c - s_front, seen, speed, self.rover_limits, self.phantom, cfg.caution_margin_m
+                ).speed_mps,
+            )
         return limit
 
+    @property
+    def rover_limits(self) -> RoverLimits:
+        """The rover as the caution computation sees it (control/caution.py)."""
+        return RoverLimits(
+            self._response,
+            self._max_decel,
+            min(self._config.comfort_accel_mps2, self._max_accel),
+            self._cruise,
+            self._ego.half_length_m,
+            self._ego.half_width_m,
+        )
+
+    @property
+    def conflict_s(self) -> list[float]:
+        """Arc length along the rover's path of each hidden approach's conflict point."""
+        return list(self._conflict_s)
+
+    @property
+    def v2i_coverage_m(self) -> list[float]:
+        """Per hidden approach: how far along its lane the pole camera sees (empty: no camera)."""
+        return list(self._v2i_coverage)
+
+    @property
+    def config(self) -> ControllerConfig:
+        return self._config
+
+    @property
+    def phantom(self) -> Phantom:
+        return Phantom(self._config.phantom_speed_mps, self._config.phantom_half_width_m)
+
     def _time_to_drive(self, d: float, v0: float) -> float:
-        """Time to cover d from speed v0: the response time at v0, then the comfort acceleration
-        up to cruise (what the rover does once caution lets it go)."""
-        a = min(self._config.comfort_accel_mps2, self._max_accel)
-        v_top = max(self._cruise, v0)
-        rest = d - v0 * self._response
-        if rest <= 0.0:
-            return d / max(v0, 1e-9)
-        d_acc = (v_top * v_top - v0 * v0) / (2 * a)
-        if rest <= d_acc:
-            return self._response + (math.sqrt(v0 * v0 + 2 * a * rest) - v0) / a
-        return self._response + (v_top - v0) / a + (rest - d_acc) / v_top
+        return time_to_drive(d, v0, self.rover_limits)
 
     # -- stop or go ------------------------------------------------------------------------------
 

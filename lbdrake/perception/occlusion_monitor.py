@@ -234,6 +234,21 @@ class OcclusionMonitor(LeafSystem):
         coverages = self._coverages if coverages is None else coverages
         return observed_points(self._rc, query.GetPoseInWorld(self._ego), coverages, xy, height_m)
 
+    def visible_lengths_from(self, X_WB: RigidTransform, height_m: float | None = None, coverages=None) -> np.ndarray:
+        """What ``visible_lengths`` gives with the rover at X_WB, for a phantom of ``height_m``
+        (default: each approach's own); ``coverages``: a subset of the rover's sensors (default
+        all). What lbdrake safe-speed draws along the path (analysis/safe_speed.py)."""
+        coverages = self._coverages if coverages is None else coverages
+        out = [
+            _visible_length(s, observed_points(self._rc, X_WB, coverages, xy, h if height_m is None else height_m))
+            for s, xy, h in self._samples
+        ]
+        return np.asarray(out if out else [0.0])
+
+    @property
+    def coverages(self) -> list:
+        return list(self._coverages)
+
     def visible_lengths(self, query, coverages=None) -> np.ndarray:
         out = [_visible_length(s, self.observed(query, xy, h, coverages)) for s, xy, h in self._samples]
         return np.asarray(out if out else [0.0])

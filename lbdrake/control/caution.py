@@ -1,0 +1,98 @@
+"""Occlusion-aware caution, as one computation: the speed limit a hidden approach sets.
+
+A phantom agent waits just beyond what the rover can vouch for of the approach's lane (``seen``,
+metres along the lane from the conflict point), moving at ``phantom.speed_mps``. The rover is
+safe when it either gets its rear through the conflict before the phantom could reach the
+rover's side, or can stop ``margin_m`` short of the phantom's lane: v t_r + v^2 / (2 a) <= room.
+The collision-aware controller applies the limit at run time (``caution_speed``) and
+``lbdrake safe-speed`` (analysis/safe_speed.py) draws it along a path: the same functions, so the
+two cannot disagree."""
+
+from __future__ import annotations
+
+import dataclasses as dc
+import math
+
+
+@dc.dataclass(frozen=True)
+class Phantom:
+    """The agent assumed at the edge of the observed lane."""
+
+    speed_mps: float
+    half_width_m: float
+
+
+@dc.dataclass(frozen=True)
+class RoverLimits:
+    """What the rover can do: its response time (dead time + lag + a control period), braking
+    deceleration, comfort acceleration, cruise speed, footprint half length and half width."""
+
+    response_s: float
+    decel_mps2: float
+    accel_mps2: float
+    cruise_mps: float
+    half_length_m: float
+    half_width_m: float
+
+
+# Extra length the rover's rear must be past the phantom's lane to count as through (m).
+CLEAR_EXTRA_M = 0.2
+# Below this speed the rover counts as standing (it may still go from a stop).
+MOVING_MPS = 0.05
+
+
+@dc.dataclass(frozen=True)
+class CautionLimit:
+    """The limit one approach sets at one state, and why: ``binding`` is "through" (it clears
+    before a phantom could come: no limit), "committed" (too close to stop short: it goes on),
+    "past" (its rear is past the lane), or "stop short" (``speed_mps`` is the fastest speed from
+    which it still stops ``margin_m`` short)."""
+
+    speed_mps: float
+    binding: str
+    room_m: float
+    phantom_arrival_s: float
+
+
+def time_to_drive(d: float, v0: float, rover: RoverLimits) -> float:
+    """Time to cover d from speed v0: the response time at v0, then the comfort acceleration up
+    to cruise (what the rover does once caution lets it go)."""
+    a = rover.accel_mps2
+    v_top = max(rover.cruise_mps, v0)
+    rest = d - v0 * rover.response_s
+    if rest <= 0.0:
+        return d / max(v0, 1e-9)
+    d_acc = (v_top * v_top - v0 * v0) / (2 * a)
+    if rest <= d_acc:
+        return rover.response_s + (math.sqrt(v0 * v0 + 2 * a * rest) - v0) / a
+    return rover.response_s + (v_top - v0) / a + (rest - d_acc) / v_top
+
+
+def stop_short_speed(room_m: float, rover: RoverLimits) -> float:
+    """The fastest speed v with v t_r + v^2 / (2 a) <= room."""
+    a, tr = rover.decel_mps2, rover.response_s
+    return -a * tr + math.sqrt((a * tr) ** 2 + 2 * a * max(room_m, 0.0))
+
+
+def caution_limit(
+    distance_to_conflict_m: float,
+    seen_m: float,
+    speed_mps: float,
+    rover: RoverLimits,
+    phantom: Phantom,
+    margin_m: float,
+) -> CautionLimit:
+    """The limit of one approach: ``distance_to_conflict_m`` from the rover's front to the
+    conflict point along its path, ``seen_m`` of the lane vouched for, at ``speed_mps``."""
+    D = distance_to_conflict_m - phantom.half_width_m  # to where the phantom's lane begins
+    clear = D + 2 * rover.half_length_m + 2 * phantom.half_width_m + CLEAR_EXTRA_M
+    # Until the phantom, from the edge of what is observed, reaches the rover's side.
+    t_phantom = max(seen_m - rover.half_width_m, 0.0) / max(phantom.speed_mps, 1e-6)
+    if clear < 0:
+        return CautionLimit(math.inf, "past", D, t_phantom)
+    if D < margin_m and speed_mps > MOVING_MPS:
+        return CautionLimit(math.inf, "committed", D, t_phantom)
+    if time_to_drive(clear, speed_mps, rover) < t_phantom:
+        return CautionLimit(math.inf, "through", D, t_phantom)
+    room = max(D - margin_m, 0.0)
+    return CautionLimit(stop_short_speed(room, rover), "stop short", room, t_phantom)

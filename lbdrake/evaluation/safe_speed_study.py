@@ -1,0 +1,348 @@
+"""lbdrake safe-speed: the site's safe speed per policy along the rover's path, from the configs.
+
+For the onboard sensors (lidar + stereo, as onboard_cautious sees the lanes) and for the
+connected ones (+ the pole camera over V2I, as connected_cautious), and every agent class of
+the scenario, v*(s) of analysis/safe_speed.py every ``step_m``; writes ``safe_speed.csv``,
+``safe_speed.png`` (v*(s) per policy, the conflict points marked) and ``safe_speed_map.png``
+(the path coloured by v* over the static scene), and returns the summary: per policy the safe
+cruise speed (the smallest v* over the approach) and what bounds it."""
+
+from __future__ import annotations
+
+import csv
+import math
+from pathlib import Path
+
+import numpy as np
+from pydrake.math import RigidTransform, RollPitchYaw
+
+from lbdrake.analysis.feasibility import world_boxes
+from lbdrake.analysis.safe_speed import MAX_SPEED_MPS, AgentClass, Coverage, Profile, lane_needed_to_go, profile
+from lbdrake.analysis.visibility import Occluders
+from lbdrake.builder import build
+from lbdrake.control.caution import Phantom
+from lbdrake.errors import ScenarioError
+from lbdrake.perception.occlusion_monitor import CameraCoverage, LidarCoverage
+from lbdrake.scenario import load_scenario
+from lbdrake.viz.plot_style import pyplot
+
+# Each policy's sensors, as the cautious variant of it sees the hidden lanes.
+POLICIES = {"onboard": "onboard_cautious", "connected": "connected_cautious"}
+# The analysis starts this far before the rover's start along its path (m).
+APPROACH_BEFORE_START_M = 3.0
+
+
+def agent_classes(scenario, built) -> list[AgentClass]:
+    """The scenario's agents as classes: model height and half width, design speed."""
+    out = {}
+    for cfg, vehicle in zip(scenario.agents, built.agents):
+        c = AgentClass(cfg.name, float(vehicle.height), float(cfg.speed_mps), float(vehicle.half_width))
+        out.setdefault((c.height_m, c.speed_mps, c.half_width_m), c)
+    if not out:
+        raise ScenarioError("safe-speed: field 'agents': the scenario has no agent to be safe from")
+    return list(out.values())
+
+
+def _camera_age(scenario, controller) -> float:
+    """How old the pole camera's data may get before connected_cautious stops trusting it: its
+    v2i_fresh_s; a link whose latency alone reaches that never delivers data fresh enough."""
+    fresh = controller.config.v2i_fresh_s
+    return fresh if scenario.v2i.latency_s < fresh else math.inf
+
+
+def policy_profiles(file, name: str, overrides, policy: str, step_m: float) -> tuple[list[Profile], dict]:
+    """Every agent class's profile for one policy, and the context its summary needs."""
+    s = load_scenario(file, name, [*overrides, f"policy: {POLICIES[policy]}", "perception_source: sensors"])
+    if not s.occlusion_approaches:
+        raise ScenarioError(f"{file}: scenario '{name}': field 'occlusion_approaches': no hidden approach to analyse")
+    built = build(s)
+    try:
+        monitor = built.diagram.GetSubsystemByName("occlusion_monitor")
+        c = built.controller
+        connected = policy == "connected"
+        coverage = Coverage(
+            monitor, tuple(c.v2i_coverage_m) if connected else (), _camera_age(s, c) if connected else math.inf
+        )
+        context = built.diagram.CreateDefaultContext()
+        built.set_initial_conditions(context)
+        z_WB = built.plant.EvalBodyPoseInWorld(built.plant.GetMyContextFromRoot(context), built.ego.body).translation()[
+            2
+        ]
+        classes = agent_classes(s, built)
+        # From a few metres before the rover's start (its body) to its rear past the last lane.
+        s0 = s.ego.start_s_m - c.rover_limits.half_length_m - APPROACH_BEFORE_START_M
+        s_range = (s0, max(c.conflict_s) + c.rover_limits.half_length_m)
+        profiles = [
+            profile(
+                policy,
+                a,
+                built.ego.path,
+                c.conflict_s,
+                z_WB,
+                coverage,
+                c.rover_limits,
+                c.config.caution_margin_m,
+                step_m,
+                s_range,
+            )
+            for a in classes
+        ]
+        info = dict(
+            scenario=s,
+            z_WB=z_WB,
+            monitor=monitor,
+            coverage=coverage,
+            conflict_s=c.conflict_s,
+            approaches=[a.name for a in s.occlusion_approaches],
+            half_length=c.rover_limits.half_length_m,
+            rover=c.rover_limits,
+        )
+        info["explain"] = [_explain(p, info) for p in profiles]
+        return profiles, info
+    finally:
+        built.release()
+
+
+def _rings_above_cut(cov: LidarCoverage, mount_z: float, height_m: float) -> int:
+    """The most beams of the table that land on an agent of ``height_m`` above the ground cut,
+    at any distance within range (a level lidar at mount_z: beam e meets z = h + d tan e)."""
+    d = np.linspace(max(cov.min_range_m, 0.3), cov.max_range_m, 400)
+    z = mount_z + d[:, None] * np.tan(np.asarray(cov.elevations_rad))[None, :]
+    return int(np.max(np.sum((z >= cov.ground_cut_m) & (z <= height_m), axis=1)))
+
+
+def _explain(p: Profile, info: dict) -> str:
+    """Why v* is what it is where it binds: each sensor's share of the lane there."""
+    v, k = p.cruise_limit()
+    if k < 0:
+        return "no position on the approach limits the speed"
+    yaw = float(np.arctan2(*np.diff(p.xy[max(k - 1, 0) : k + 2], axis=0)[0][::-1]))
+    X_WB = RigidTransform(RollPitchYaw(0.0, 0.0, yaw), [*p.xy[k], info["z_WB"]])
+    j = int(np.argmin(np.asarray(info["conflict_s"]) - p.s[k]))
+    parts = []
+    for cov in info["monitor"].coverages:
+        seen = float(info["monitor"].visible_lengths_from(X_WB, p.agent.height_m, [cov])[j])
+        if isinstance(cov, LidarCoverage):
+            mount_z = (X_WB @ cov.X_BS).translation()[2]
+            rings = _rings_above_cut(cov, mount_z, p.agent.height_m)
+            parts.append(
+                f"lidar {seen:.1f} m (at most {rings} of its {len(cov.elevations_rad)} rings land on "
+                f"{p.agent.height_m:.2f} m above the {cov.ground_cut_m:.2f} m ground cut, {cov.min_rings} needed)"
+            )
+        elif isinstance(cov, CameraCoverage):
+            parts.append(f"stereo {seen:.1f} m")
+    if info["coverage"].camera_coverage_m:
+        cam = info["coverage"].camera_coverage_m[j] - p.agent.speed_mps * info["coverage"].camera_age_s
+        parts.append(
+            f"pole camera {max(cam, 0.0):.1f} m (its {info['coverage'].camera_coverage_m[j]:.1f} m less "
+            f"{p.agent.speed_mps:.2f} m/s x {info['coverage'].camera_age_s:.2f} s of data age)"
+        )
+    ahead = info["conflict_s"][j] - p.s[k] - info["half_length"]
+    return (
+        f"for {p.agent.name} ({p.agent.height_m:.2f} m tall, {p.agent.speed_mps:.2f} m/s), {ahead:.2f} m before "
+        f"'{info['approaches'][j]}' the lane is vouched for by: " + ", ".join(parts)
+    )
+
+
+def _verdict(v: float, p: Profile, info: dict) -> str:
+    if v >= MAX_SPEED_MPS - 1e-9:
+        return f"no limit up to {MAX_SPEED_MPS:.2f} m/s (it gets through before a phantom could come, everywhere)"
+    if v < 0.005:
+        k = p.cruise_limit()[1]
+        j = int(np.argmin(np.asarray(info["conflict_s"]) - p.s[k]))
+        D = info["conflict_s"][j] - p.s[k] - info["half_length"]
+        need = lane_needed_to_go(D, info["rover"], Phantom(p.agent.speed_mps, p.agent.half_width_m))
+        return (
+            f"no safe speed into the junction: it must stop {D:.2f} m before '{info['approaches'][j]}' and can "
+            f"go only once {need:.1f} m of the lane are vouched for ({p.seen_m[k, j]:.1f} m are)"
+        )
+    return f"safe cruise speed {v:.2f} m/s"
+
+
+def write_csv(path: Path, profiles: list[Profile]) -> None:
+    with path.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(
+            [
+                "policy",
+                "agent",
+                "height_m",
+                "agent_speed_mps",
+                "s_m",
+                "x_m",
+                "y_m",
+                "v_star_mps",
+                "through_from_mps",
+                "binding",
+                "seen_m",
+                "room_m",
+            ]
+        )
+        for p in profiles:
+            for k in range(len(p.s)):
+                w.writerow(
+                    [
+                        p.policy,
+                        p.agent.name,
+                        p.agent.height_m,
+                        p.agent.speed_mps,
+                        f"{p.s[k]:.3f}",
+                        f"{p.xy[k, 0]:.3f}",
+                        f"{p.xy[k, 1]:.3f}",
+                        _num(p.v_star[k]),
+                        _num(p.through_from[k]),
+                        p.binding[k],
+                        " ".join(f"{v:.2f}" for v in p.seen_m[k]),
+                        " ".join(f"{v:.2f}" for v in p.room_m[k]),
+                    ]
+                )
+
+
+def _num(v: float) -> str:
+    return "" if not math.isfinite(v) else f"{v:.3f}"
+
+
+def write_plots(out: Path, profiles: list[Profile], infos: dict) -> list[Path]:
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(9, 4))
+    for p in profiles:
+        ax.plot(p.s, p.v_star, label=f"{p.policy}: {p.agent.name}")
+    for info in list(infos.values())[:1]:  # the same path and lanes for every policy
+        for s_c, name in zip(info["conflict_s"], info["approaches"]):
+            ax.axvline(s_c - info["half_length"], color="0.4", ls="--", lw=0.8)
+            ax.annotate(
+                f"front at '{name}'",
+                (s_c - info["half_length"], 1.0),
+                xycoords=("data", "axes fraction"),
+                rotation=90,
+                va="top",
+                ha="right",
+                fontsize=7,
+            )
+        break
+    ax.set_xlabel("rover body position along its path (m)")
+    ax.set_ylabel("v* (m/s)")
+    ax.legend(loc="upper right")
+    paths = [out / "safe_speed.png"]
+    fig.savefig(paths[0])
+    plt.close(fig)
+    paths.append(_write_map(out / "safe_speed_map.png", profiles, infos, plt))
+    return paths
+
+
+def _write_map(path: Path, profiles: list[Profile], infos: dict, plt) -> Path:
+    """Top view per policy: the static scene, the lanes, the path coloured by v* (min over classes)."""
+    from matplotlib.patches import Rectangle
+
+    policies = list(infos)
+    fig, axes = plt.subplots(1, len(policies), figsize=(6 * len(policies), 5), squeeze=False)
+    vmax = max(float(np.nanmax(p.v_star)) if np.any(np.isfinite(p.v_star)) else 1.0 for p in profiles)
+    for ax, policy in zip(axes[0], policies):
+        info = infos[policy]
+        occ = Occluders.of(world_boxes(info["scenario"]))
+        for c, h, co, si in zip(occ.centre, occ.half, occ.cos, occ.sin):
+            corner = c + np.array([-h[0] * co + h[1] * si, -h[0] * si - h[1] * co])  # c + R (-hx, -hy)
+            ax.add_patch(
+                Rectangle(
+                    corner, 2 * h[0], 2 * h[1], angle=float(np.degrees(np.arctan2(si, co))), color="0.75", zorder=0
+                )
+            )
+        for a in info["scenario"].occlusion_approaches:
+            lane = np.asarray(a.lane)
+            ax.plot(lane[:, 0], lane[:, 1], color="C3", lw=1.0, ls=":")
+        mine = [p for p in profiles if p.policy == policy]
+        stack = np.stack([p.v_star for p in mine])
+        v = np.where(
+            np.all(np.isnan(stack), axis=0), np.nan, np.nanmin(np.where(np.isnan(stack), np.inf, stack), axis=0)
+        )
+        sc = ax.scatter(mine[0].xy[:, 0], mine[0].xy[:, 1], c=v, cmap="viridis", vmin=0.0, vmax=vmax, s=9, zorder=2)
+        ax.set_title(f"{policy}: v* along the path (m/s)")
+        ax.set_aspect("equal")
+        ax.set_xlim(mine[0].xy[:, 0].min() - 3, mine[0].xy[:, 0].max() + 6)
+        ax.set_ylim(-7, 10)
+        fig.colorbar(sc, ax=ax, shrink=0.8)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def run_safe_speed(file, name: str, overrides, out: Path, step_m: float = 0.1) -> tuple[list[str], list[Path]]:
+    """Computes every policy's profiles, writes the files; returns the summary lines and paths."""
+    out.mkdir(parents=True, exist_ok=True)
+    profiles, infos = [], {}
+    for policy in POLICIES:
+        p, info = policy_profiles(file, name, overrides, policy, step_m)
+        profiles += p
+        infos[policy] = info
+    write_csv(out / "safe_speed.csv", profiles)
+    paths = [out / "safe_speed.csv", *write_plots(out, profiles, infos)]
+    lines = []
+    for policy, info in infos.items():
+        mine = [p for p in profiles if p.policy == policy]
+        limits = [(p.cruise_limit()[0], why, p) for p, why in zip(mine, info["explain"])]
+        v, why, p = min(limits, key=lambda x: x[0])
+        lines.append(f"{policy:<10} {_verdict(v, p, info)}: {why}")
+    return lines, paths
+
+
+# Sensitivity: each parameter as --set overrides over a range of values (the scenario's own
+# value among them where it has one), and the site's safe speed per policy at each.
+SETBACKS_M = (0.5, 0.75, 1.0, 1.5, 2.0, 3.0)
+MOUNT_HEIGHTS_M = (0.2, 0.4, 0.6, 0.8, 1.0, 1.5)
+LATENCIES_S = (0.0, 0.1, 0.2, 0.3, 0.45, 0.6)
+FRICTIONS = (0.3, 0.5, 0.7, 0.85, 1.0)
+
+
+def sensitivity_parameters(scenario) -> list[tuple[str, str, list]]:
+    """(label, unit, [(value, override)]) for the wall setback (a generated junction only), the
+    first lidar's mount height and preset, the V2I latency and the tyre-road friction."""
+    from lbdrake.sensors.lidar_presets import PRESETS
+    from lbdrake.worlds.junction import GENERATED_WORLD
+
+    x, y, _ = scenario.ego.lidars[0].mount.xyz
+    out = []
+    if scenario.world == GENERATED_WORLD:
+        out.append(("wall setback", "m", [(v, f"junction.setback_m: {v}") for v in SETBACKS_M]))
+    out += [
+        ("lidar mount height", "m", [(v, f"ego.lidars[0].mount.xyz: [{x}, {y}, {v}]") for v in MOUNT_HEIGHTS_M]),
+        ("lidar preset", "", [(p, f"ego.lidars[0].preset: {p}") for p in PRESETS]),
+        ("V2I latency", "s", [(v, f"v2i.latency_s: {v}") for v in LATENCIES_S]),
+        ("friction mu", "", [(v, f"friction_mu: {v}") for v in FRICTIONS]),
+    ]
+    return out
+
+
+def run_sensitivity(file, name: str, overrides, out: Path, step_m: float = 0.25, log=print) -> list[Path]:
+    """sensitivity.csv and one sensitivity_<parameter>.png: the site's safe speed per policy over
+    each parameter's values (a value the scenario refuses is recorded with the reason)."""
+    plt = pyplot()
+    rows, paths = [], []
+    for label, unit, values in sensitivity_parameters(load_scenario(file, name, overrides)):
+        speeds = {policy: [] for policy in POLICIES}
+        for value, override in values:
+            for policy in POLICIES:
+                try:
+                    profiles, _ = policy_profiles(file, name, [*overrides, override], policy, step_m)
+                    v, why = min(p.cruise_limit()[0] for p in profiles), ""
+                except ScenarioError as e:
+                    v, why = math.nan, str(e)
+                speeds[policy].append(v)
+                rows.append([label, value, policy, _num(v), why])
+            log(f"  {label} {value}: " + ", ".join(f"{p} {speeds[p][-1]:.2f} m/s" for p in POLICIES))
+        fig, ax = plt.subplots(figsize=(6, 3.5))
+        ticks = [str(v) for v, _ in values]
+        for policy, v in speeds.items():
+            ax.plot(range(len(ticks)), v, "o-", label=policy)
+        ax.set_xticks(range(len(ticks)), ticks, rotation=30 if label == "lidar preset" else 0)
+        ax.set_xlabel(f"{label} ({unit})" if unit else label)
+        ax.set_ylabel("site's safe speed (m/s)")
+        ax.set_ylim(-0.1, MAX_SPEED_MPS + 0.2)
+        ax.legend()
+        paths.append(out / f"sensitivity_{label.replace(' ', '_')}.png")
+        fig.savefig(paths[-1])
+        plt.close(fig)
+    with (out / "sensitivity.csv").open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["parameter", "value", "policy", "safe_speed_mps", "refused"])
+        w.writerows(rows)
+    return [out / "sensitivity.csv", *paths]

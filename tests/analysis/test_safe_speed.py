@@ -1,0 +1,164 @@
+"""lbdrake safe-speed (lbdrake/analysis/safe_speed.py, evaluation/safe_speed_study.py): v*(s) by
+hand on generated junctions — a wall at a known setback (the sight line past its corner), an
+open corner (the whole lane seen) — the controller's caution and the analysis as one
+computation, and the command on seed 003's junction."""
+
+import numpy as np
+import pytest
+import yaml
+from pydrake.math import RigidTransform, RollPitchYaw
+
+from conftest import SCENARIOS
+from lbdrake.analysis.safe_speed import AgentClass, Coverage, lane_needed_to_go, limits_at, profile
+from lbdrake.builder import build
+from lbdrake.control.caution import Phantom, stop_short_speed
+from lbdrake.evaluation.safe_speed_study import run_safe_speed
+from lbdrake.perception.occlusion_monitor import LidarCoverage
+from lbdrake.scenario import load_scenario
+
+WALKER = {
+    "name": "walker",
+    "model": "package://lbdrake/pedestrian.sdf",
+    "arm": "hidden",
+    "start_s_m": -3.0,
+    "speed_mps": 1.4,
+    "dynamics": {"wheelbase_m": 0.3, "cg_to_front_axle_m": 0.15},
+}
+SETBACK = 1.5
+
+
+def _built(tmp_path, junction: dict):
+    f = tmp_path / "j.yaml"
+    f.write_text(
+        yaml.safe_dump(
+            {
+                "j": {
+                    "world": "junction",
+                    "junction": {"approach_height_m": 1.7, **junction},
+                    "agents": [WALKER],
+                    "policy": "onboard_cautious",
+                    "perception_source": "sensors",
+                }
+            }
+        )
+    )
+    s = load_scenario(f, "j")
+    built = build(s)
+    return s, built, built.diagram.GetSubsystemByName("occlusion_monitor")
+
+
+def _pose(built, s_body: float) -> RigidTransform:
+    ctx = built.diagram.CreateDefaultContext()
+    built.set_initial_conditions(ctx)
+    z = built.plant.EvalBodyPoseInWorld(built.plant.GetMyContextFromRoot(ctx), built.ego.body).translation()[2]
+    xy, yaw = built.ego.path.point_at(s_body), built.ego.path.heading_at(s_body)
+    return RigidTransform(RollPitchYaw(0, 0, yaw), [xy[0], xy[1], z])
+
+
+def test_behind_a_wall_the_lane_seen_is_the_sight_line_past_its_corner(tmp_path):
+    # Rover path y = 0, +x; the inside corner's vertex at (0, SETBACK); the lane at x = 1.75.
+    # From a sensor at x_s < 0 the sight line past the vertex reaches the lane at
+    # y = SETBACK (1.75 - x_s) / (-x_s): that much of the lane a 1.7 m phantom cannot hide on.
+    s, built, monitor = _built(tmp_path, {"setback_m": SETBACK})
+    lane_x = s.occlusion_approaches[0].lane[0][0]
+    (lidar,) = [cov for cov in monitor.coverages if isinstance(cov, LidarCoverage)]
+    for s_body in (-4.0, -2.5, -1.5):
+        X_WB = _pose(built, s_body)
+        x_s = (X_WB @ lidar.X_BS).translation()[0]
+        expected = SETBACK * (lane_x - x_s) / (-x_s)
+        seen = monitor.visible_lengths_from(X_WB, coverages=[lidar])[0]
+        assert seen == pytest.approx(min(expected, 12.0), abs=0.26), (s_body, x_s)  # lane sampled every 0.25 m
+    built.release()
+
+
+def test_v_star_behind_the_wall_is_the_stop_short_speed_by_hand(tmp_path):
+    s, built, monitor = _built(tmp_path, {"setback_m": SETBACK})
+    c = built.controller
+    # A tall agent (every sensor sees it where a sight line reaches) as fast as the RC car.
+    agent = AgentClass("runner", 1.7, 3.0, 0.25)
+    p = profile(
+        "onboard",
+        agent,
+        built.ego.path,
+        c.conflict_s,
+        _pose(built, 0.0).translation()[2],
+        Coverage(monitor),
+        c.rover_limits,
+        c.config.caution_margin_m,
+        0.1,
+        (-4.0, c.conflict_s[0]),
+    )
+    phantom, rover, margin = Phantom(3.0, 0.25), c.rover_limits, c.config.caution_margin_m
+    checked = 0
+    for k, s_body in enumerate(p.s):
+        D = c.conflict_s[0] - s_body - rover.half_length_m
+        if D - phantom.half_width_m < margin + 0.05:
+            continue
+        if p.seen_m[k, 0] >= lane_needed_to_go(D, rover, phantom) + 0.3:
+            assert p.v_star[k] == pytest.approx(5.0)  # it may go at any speed: through first
+            continue
+        # Not through at the speeds that matter: the fastest speed that stops margin short.
+        v = stop_short_speed(D - phantom.half_width_m - margin, rover)
+        if p.through_from[k] > v + 0.05 and v < 5.0:  # (5 m/s: the fastest speed searched)
+            assert p.v_star[k] == pytest.approx(v, abs=0.011)
+            checked += 1
+    assert checked >= 3
+    built.release()
+
+
+def test_an_open_corner_shows_the_whole_lane_and_sets_no_limit(tmp_path):
+    # No walls at the corner: the 12 m lane is in sight and reach; a walker needs less than that
+    # to be outrun into the junction (lane_needed_to_go, by hand from the rover's limits).
+    s, built, monitor = _built(tmp_path, {"occluded_corners": []})
+    c = built.controller
+    seen = monitor.visible_lengths_from(_pose(built, -1.0))[0]
+    assert seen == pytest.approx(12.0, abs=0.26)
+    D = c.conflict_s[0] + 1.0 - c.rover_limits.half_length_m
+    assert lane_needed_to_go(D, c.rover_limits, Phantom(1.4, 0.25)) < seen
+    p = profile(
+        "onboard",
+        AgentClass("walker", 1.7, 1.4, 0.25),
+        built.ego.path,
+        c.conflict_s,
+        _pose(built, 0.0).translation()[2],
+        Coverage(monitor),
+        c.rover_limits,
+        c.config.caution_margin_m,
+        0.5,
+        (-3.0, c.conflict_s[0]),
+    )
+    assert np.nanmin(p.v_star) == pytest.approx(5.0)
+    built.release()
+
+
+def test_the_controllers_caution_and_the_analysis_give_the_same_speed(tmp_path):
+    # One computation: at the same state (position, speed, lane seen) the cautious controller's
+    # limit is the analysis's.
+    s, built, monitor = _built(tmp_path, {"setback_m": SETBACK})
+    c = built.controller
+    ctx = c.CreateDefaultContext()
+    for s_body, speed, seen in [(-3.0, 1.2, 0.5), (-2.0, 0.8, 2.0), (-1.2, 0.3, 6.0), (-4.0, 2.0, 0.0)]:
+        c.GetInputPort("visible_length").FixValue(ctx, [seen])
+        D = np.asarray(c.conflict_s) - (s_body + c.rover_limits.half_length_m)
+        mine = min(
+            lim.speed_mps
+            for lim in limits_at(D, np.array([seen]), speed, c.rover_limits, c.phantom, c.config.caution_margin_m)
+        )
+        assert c.caution_speed(ctx, s_body, speed) == mine
+    built.release()
+
+
+def test_seed003_onboard_has_no_safe_speed_for_the_rc_car_and_connected_no_limit(tmp_path):
+    # Seed 003's junction: the 0.15 m RC car lies under the VLP-16's beams above the ground cut
+    # (the lidar vouches for none of the lane), the stereo camera sees under a metre of it — far
+    # less than the car would need to be outrun — so onboard sensing has no safe speed into the
+    # junction (consistent with table 2: at 1.2 m/s it is hit in condition 3); the pole camera's
+    # view of the lane lets the connected rover through at any speed.
+    lines, paths = run_safe_speed(SCENARIOS / "blind_corner.yaml", "condition_3", [], tmp_path, step_m=0.25)
+    onboard, connected = lines
+    assert onboard.startswith("onboard    no safe speed into the junction")
+    assert "lidar 0.0 m" in onboard and "rings land on 0.15 m above the 0.10 m ground cut" in onboard
+    assert connected.startswith("connected  no limit up to 5.00 m/s") and "pole camera" in connected
+    assert [p.name for p in paths] == ["safe_speed.csv", "safe_speed.png", "safe_speed_map.png"]
+    rows = (tmp_path / "safe_speed.csv").read_text().splitlines()
+    assert rows[0].startswith("policy,agent,height_m") and len(rows) > 20

@@ -1,0 +1,51 @@
+"""The caution computation (lbdrake/control/caution.py), by hand: stopping short, getting
+through before a phantom, committed and past; and the controller applying exactly it."""
+
+import math
+
+import pytest
+
+from lbdrake.control.caution import (
+    CLEAR_EXTRA_M,
+    Phantom,
+    RoverLimits,
+    caution_limit,
+    stop_short_speed,
+    time_to_drive,
+)
+
+ROVER = RoverLimits(response_s=0.2, decel_mps2=4.0, accel_mps2=1.0, cruise_mps=1.2, half_length_m=0.3, half_width_m=0.2)
+RC_CAR = Phantom(speed_mps=3.0, half_width_m=0.15)
+
+
+@pytest.mark.parametrize("room", [0.0, 0.3, 1.0, 4.0])
+def test_stop_short_speed_stops_in_exactly_the_room(room):
+    v = stop_short_speed(room, ROVER)
+    assert v * ROVER.response_s + v * v / (2 * ROVER.decel_mps2) == pytest.approx(room, abs=1e-12)
+
+
+def test_time_to_drive_is_response_then_comfort_acceleration_then_cruise():
+    # From rest: nothing during the response, then s = a t^2 / 2 up to cruise (0.72 m), then cruise.
+    assert time_to_drive(0.5, 0.0, ROVER) == pytest.approx(0.2 + math.sqrt(2 * 0.5 / 1.0))
+    assert time_to_drive(2.0, 0.0, ROVER) == pytest.approx(0.2 + 1.2 / 1.0 + (2.0 - 0.72) / 1.2)
+    assert time_to_drive(0.1, 1.0, ROVER) == pytest.approx(0.1)  # inside the response distance
+
+
+def test_a_short_view_limits_to_stopping_short_a_long_one_lets_it_through():
+    D = 2.0  # front to the conflict point
+    lim = caution_limit(D, 0.5, 1.0, ROVER, RC_CAR, margin_m=0.3)
+    room = D - RC_CAR.half_width_m - 0.3
+    assert lim.binding == "stop short" and lim.room_m == pytest.approx(room)
+    assert lim.speed_mps == pytest.approx(stop_short_speed(room, ROVER))
+    # Seeing enough lane for the phantom to need longer than the rover takes to get its rear through.
+    clear = D - RC_CAR.half_width_m + 2 * 0.3 + 2 * 0.15 + CLEAR_EXTRA_M
+    need = RC_CAR.speed_mps * time_to_drive(clear, 1.0, ROVER) + ROVER.half_width_m
+    assert caution_limit(D, need + 0.01, 1.0, ROVER, RC_CAR, 0.3).binding == "through"
+    assert caution_limit(D, need - 0.01, 1.0, ROVER, RC_CAR, 0.3).binding == "stop short"
+
+
+def test_too_close_to_stop_it_is_committed_and_past_the_lane_there_is_no_limit():
+    assert caution_limit(0.3, 0.0, 1.0, ROVER, RC_CAR, 0.3).binding == "committed"  # D = 0.15 < margin
+    assert caution_limit(0.3, 0.0, 0.0, ROVER, RC_CAR, 0.3).binding == "stop short"  # standing: it may wait
+    assert caution_limit(-2.0, 0.0, 1.0, ROVER, RC_CAR, 0.3).binding == "past"
+    assert math.isinf(caution_limit(-2.0, 0.0, 1.0, ROVER, RC_CAR, 0.3).speed_mps)
