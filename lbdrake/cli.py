@@ -243,6 +243,10 @@ def _safe_speed(args) -> int:
     _writable_folder("--out", out)
     lines, paths = run_safe_speed(args.file, args.scenario, args.overrides, out, args.step)
     print("\n".join(lines))
+    if args.sensitivity:
+        from lbdrake.evaluation.safe_speed_study import run_sensitivity
+
+        paths += run_sensitivity(args.file, args.scenario, args.overrides, out, max(args.step, 0.25))
     for p in paths:
         print(f"  wrote {p}")
     return 0
@@ -639,6 +643,12 @@ def _add_scenario_commands(sub) -> None:
     _add_scenario_args(ss)
     ss.add_argument("--out", help="output folder (default out/safe_speed/SCENARIO)")
     ss.add_argument("--step", type=float, default=0.1, help="spacing of the positions along the path (m, default 0.1)")
+    ss.add_argument(
+        "--sensitivity",
+        action="store_true",
+        help="also the site's safe speed over the wall setback, lidar mount height and preset, "
+        "V2I latency and friction (sensitivity.csv, one plot each)",
+    )
     ss.set_defaults(func=_safe_speed)
     exp = sub.add_parser("export", help="record a ROS 2 bag of a finished run: its resolved scenario.yaml run again")
     exp.add_argument("dir", help="the run's --out folder (holds scenario.yaml and summary.json)")

@@ -33,6 +33,7 @@ from pydrake.common.yaml import yaml_dump_typed, yaml_load_typed
 
 from lbdrake.comms.v2i_link import V2iConfig
 from lbdrake.control.collision_aware_controller import ControllerConfig
+from lbdrake.control.path import Path as Path_  # the rover path (Path is pathlib's here)
 from lbdrake.control.policy import Policy
 from lbdrake.errors import ScenarioError  # noqa: F401  (re-exported: lbdrake.scenario.ScenarioError)
 from lbdrake.estimation.ekf import EkfConfig
@@ -668,10 +669,21 @@ def _check_infrastructure(s: Scenario) -> None:
         check_sees_junction(s.infrastructure_camera)
 
 
+# How far off the rover's path an approach lane's first point (its conflict point) may lie (m).
+APPROACH_OFF_PATH_M = 0.5
+
+
 def _check_approaches(s: Scenario) -> None:
+    path = Path_(s.ego.path) if len(s.ego.path) >= 2 else None
     for i, a in enumerate(s.occlusion_approaches):
         if len(a.lane) < 2 or any(len(p) != 2 for p in a.lane):
             raise ScenarioError(f"field 'occlusion_approaches[{i}].lane': needs two or more [x, y] points")
+        off = abs(path.project(a.lane[0])[1]) if path is not None else 0.0
+        if off > APPROACH_OFF_PATH_M:
+            raise ScenarioError(
+                f"field 'occlusion_approaches[{i}].lane': its first point {list(a.lane[0])} is {off:.2f} m off the "
+                f"rover's path; an approach starts where it meets the path (its conflict point)"
+            )
 
 
 def _check_perception_and_control(s: Scenario) -> None:

@@ -35,7 +35,13 @@ APPROACH_BEFORE_START_M = 3.0
 def agent_classes(scenario, built) -> list[AgentClass]:
     """The scenario's agents as classes: model height and half width, design speed."""
     out = {}
-    for cfg, vehicle in zip(scenario.agents, built.agents):
+    for i, (cfg, vehicle) in enumerate(zip(scenario.agents, built.agents)):
+        if not (cfg.speed_mps > 0 and vehicle.height > 0):
+            what = "speed_mps" if not cfg.speed_mps > 0 else "model"
+            raise ScenarioError(
+                f"safe-speed: field 'agents[{i}].{what}': an agent class needs a design speed > 0 "
+                f"and a height (got {cfg.speed_mps} m/s, {vehicle.height} m)"
+            )
         c = AgentClass(cfg.name, float(vehicle.height), float(cfg.speed_mps), float(vehicle.half_width))
         out.setdefault((c.height_m, c.speed_mps, c.half_width_m), c)
     if not out:
@@ -312,6 +318,18 @@ def sensitivity_parameters(scenario) -> list[tuple[str, str, list]]:
     return out
 
 
+def _lane_at_stop_point(p: Profile, info: dict) -> tuple[float, float]:
+    """At the last position from which the rover can still stop short (nearest the lane): the
+    lane vouched for, and the lane it would need seen to go from a stop there."""
+    ok = np.flatnonzero(np.isfinite(p.v_star))
+    if not len(ok):
+        return math.nan, math.nan
+    k = ok[-1]
+    j = int(np.argmin(np.abs(np.asarray(info["conflict_s"]) - p.s[k])))
+    D = info["conflict_s"][j] - p.s[k] - info["half_length"]
+    return float(p.seen_m[k, j]), lane_needed_to_go(D, info["rover"], Phantom(p.agent.speed_mps, p.agent.half_width_m))
+
+
 def run_sensitivity(file, name: str, overrides, out: Path, step_m: float = 0.25, log=print) -> list[Path]:
     """sensitivity.csv and one sensitivity_<parameter>.png: the site's safe speed per policy over
     each parameter's values (a value the scenario refuses is recorded with the reason)."""
@@ -319,30 +337,38 @@ def run_sensitivity(file, name: str, overrides, out: Path, step_m: float = 0.25,
     rows, paths = [], []
     for label, unit, values in sensitivity_parameters(load_scenario(file, name, overrides)):
         speeds = {policy: [] for policy in POLICIES}
+        lanes = {policy: [] for policy in POLICIES}
         for value, override in values:
             for policy in POLICIES:
                 try:
-                    profiles, _ = policy_profiles(file, name, [*overrides, override], policy, step_m)
+                    profiles, info = policy_profiles(file, name, [*overrides, override], policy, step_m)
                     v, why = min(p.cruise_limit()[0] for p in profiles), ""
+                    seen, need = _lane_at_stop_point(min(profiles, key=lambda p: p.cruise_limit()[0]), info)
                 except ScenarioError as e:
-                    v, why = math.nan, str(e)
+                    v, why, seen, need = math.nan, str(e), math.nan, math.nan
                 speeds[policy].append(v)
-                rows.append([label, value, policy, _num(v), why])
+                lanes[policy].append((seen, need))
+                rows.append([label, value, policy, _num(v), _num(seen), _num(need), why])
             log(f"  {label} {value}: " + ", ".join(f"{p} {speeds[p][-1]:.2f} m/s" for p in POLICIES))
-        fig, ax = plt.subplots(figsize=(6, 3.5))
+        fig, (ax, ax2) = plt.subplots(1, 2, figsize=(11, 3.6))
         ticks = [str(v) for v, _ in values]
-        for policy, v in speeds.items():
-            ax.plot(range(len(ticks)), v, "o-", label=policy)
-        ax.set_xticks(range(len(ticks)), ticks, rotation=30 if label == "lidar preset" else 0)
-        ax.set_xlabel(f"{label} ({unit})" if unit else label)
+        for k, policy in enumerate(POLICIES):
+            ax.plot(range(len(ticks)), speeds[policy], "o-", label=policy)
+            seen, need = zip(*lanes[policy])
+            ax2.plot(range(len(ticks)), seen, "o-", color=f"C{k}", label=f"{policy}: vouched for")
+            ax2.plot(range(len(ticks)), need, "--", color=f"C{k}", label=f"{policy}: needed to go")
+        for a in (ax, ax2):
+            a.set_xticks(range(len(ticks)), ticks, rotation=30 if label == "lidar preset" else 0)
+            a.set_xlabel(f"{label} ({unit})" if unit else label)
+            a.legend()
         ax.set_ylabel("site's safe speed (m/s)")
         ax.set_ylim(-0.1, MAX_SPEED_MPS + 0.2)
-        ax.legend()
+        ax2.set_ylabel("lane at the last stop point (m)")
         paths.append(out / f"sensitivity_{label.replace(' ', '_')}.png")
         fig.savefig(paths[-1])
         plt.close(fig)
     with (out / "sensitivity.csv").open("w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["parameter", "value", "policy", "safe_speed_mps", "refused"])
+        w.writerow(["parameter", "value", "policy", "safe_speed_mps", "lane_seen_m", "lane_needed_m", "refused"])
         w.writerows(rows)
     return [out / "sensitivity.csv", *paths]

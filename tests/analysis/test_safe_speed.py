@@ -162,3 +162,50 @@ def test_seed003_onboard_has_no_safe_speed_for_the_rc_car_and_connected_no_limit
     assert [p.name for p in paths] == ["safe_speed.csv", "safe_speed.png", "safe_speed_map.png"]
     rows = (tmp_path / "safe_speed.csv").read_text().splitlines()
     assert rows[0].startswith("policy,agent,height_m") and len(rows) > 20
+
+
+def test_bad_input_is_one_line_naming_the_field_before_anything_runs(tmp_path):
+    import subprocess
+    import sys
+
+    def run(*sets):
+        args = [
+            sys.executable,
+            "-m",
+            "lbdrake.cli",
+            "safe-speed",
+            str(SCENARIOS / "blind_corner.yaml"),
+            "--scenario",
+            "condition_3",
+            "--out",
+            str(tmp_path / "o"),
+            *sum((["--set", x] for x in sets), []),
+        ]
+        return subprocess.run(args, capture_output=True, text=True, timeout=300)
+
+    r = run("occlusion_approaches: [{name: far, lane: [[1.75, 3.0], [1.75, 12.0]]}]")
+    assert (
+        r.returncode == 2
+        and "field 'occlusion_approaches[0].lane': its first point [1.75, 3.0] is 3.00 m off" in r.stderr
+    )
+    r = run("occlusion_approaches: []")
+    assert r.returncode == 2 and "field 'occlusion_approaches': no hidden approach to analyse" in r.stderr
+    r = run("agents[0].speed_mps: 0.0")
+    assert r.returncode == 2 and "field 'agents[0].speed_mps'" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and not (tmp_path / "o" / "safe_speed.csv").exists()
+
+
+def test_sensitivity_varies_the_setback_only_on_a_generated_junction(tmp_path):
+    from lbdrake.evaluation.safe_speed_study import SETBACKS_M, sensitivity_parameters
+    from lbdrake.paths import DIAGRAMS_DIR
+
+    generated = load_scenario(DIAGRAMS_DIR / "scenario_family.yaml", "seed003_onboard")
+    world_file = load_scenario(DIAGRAMS_DIR / "blind_corner.yaml", "condition_3")
+    labels = lambda s: [label for label, _, _ in sensitivity_parameters(s)]
+    assert labels(generated)[0] == "wall setback" and "wall setback" not in labels(world_file)
+    (setback,) = [v for label, _, v in sensitivity_parameters(generated) if label == "wall setback"]
+    assert [value for value, _ in setback] == list(SETBACKS_M)
+    # Every override is one the scenario takes (values the junction refuses are recorded as such).
+    for _, _, values in sensitivity_parameters(world_file):
+        for _, override in values:
+            load_scenario(DIAGRAMS_DIR / "blind_corner.yaml", "condition_3", [override])
