@@ -241,7 +241,8 @@ def _safe_speed(args) -> int:
     load_scenario(args.file, args.scenario, args.overrides)  # bad input fails here, first
     out = Path(args.out or Path("out") / "safe_speed" / args.scenario)
     _writable_folder("--out", out)
-    lines, paths = run_safe_speed(args.file, args.scenario, args.overrides, out, args.step)
+    meshcat = private_meshcat(live=False)  # only for safe_speed.html
+    lines, paths = run_safe_speed(args.file, args.scenario, args.overrides, out, args.step, meshcat=meshcat)
     print("\n".join(lines))
     if args.sensitivity:
         from lbdrake.evaluation.safe_speed_study import run_sensitivity

@@ -272,8 +272,11 @@ def _write_map(path: Path, profiles: list[Profile], infos: dict, plt) -> Path:
     return path
 
 
-def run_safe_speed(file, name: str, overrides, out: Path, step_m: float = 0.1) -> tuple[list[str], list[Path]]:
-    """Computes every policy's profiles, writes the files; returns the summary lines and paths."""
+def run_safe_speed(
+    file, name: str, overrides, out: Path, step_m: float = 0.1, meshcat=None
+) -> tuple[list[str], list[Path]]:
+    """Computes every policy's profiles, writes the files (safe_speed.html too with a ``meshcat``);
+    returns the summary lines and paths."""
     out.mkdir(parents=True, exist_ok=True)
     profiles, infos = [], {}
     for policy in POLICIES:
@@ -282,6 +285,8 @@ def run_safe_speed(file, name: str, overrides, out: Path, step_m: float = 0.1) -
         infos[policy] = info
     write_csv(out / "safe_speed.csv", profiles)
     paths = [out / "safe_speed.csv", *write_plots(out, profiles, infos)]
+    if meshcat is not None:
+        paths.append(write_meshcat(out / "safe_speed.html", file, name, overrides, profiles, meshcat))
     lines = []
     for policy, info in infos.items():
         mine = [p for p in profiles if p.policy == policy]
@@ -372,3 +377,36 @@ def run_sensitivity(file, name: str, overrides, out: Path, step_m: float = 0.25,
         w.writerow(["parameter", "value", "policy", "safe_speed_mps", "lane_seen_m", "lane_needed_m", "refused"])
         w.writerows(rows)
     return [out / "sensitivity.csv", *paths]
+
+
+def write_meshcat(path: Path, file, name: str, overrides, profiles: list[Profile], meshcat) -> Path:
+    """safe_speed.html: the scene in Meshcat (offline, as a run's replay.html) with the rover's
+    path coloured by v* per policy (the smallest over agent classes; onboard just above the
+    ground, connected above it) under /safe_speed/<policy>."""
+    from matplotlib import colormaps
+    from pydrake.perception import BaseField, Fields
+    from pydrake.perception import PointCloud as DrakePointCloud
+
+    s = load_scenario(file, name, [*overrides, "simulation.always_simulate_lidar: false"])
+    built = build(s, meshcat=meshcat)
+    try:
+        context = built.diagram.CreateDefaultContext()
+        built.set_initial_conditions(context)
+        built.diagram.ForcedPublish(context)
+        cmap = colormaps["viridis"]
+        for level, policy in enumerate(POLICIES):
+            mine = [p for p in profiles if p.policy == policy]
+            if not mine:
+                continue
+            v = np.min(np.stack([np.where(np.isnan(p.v_star), np.inf, p.v_star) for p in mine]), axis=0)
+            keep = np.isfinite(v)
+            xyz = np.column_stack([mine[0].xy[keep], np.full(keep.sum(), 0.03 + 0.05 * level)])
+            rgb = (np.asarray(cmap(np.clip(v[keep] / MAX_SPEED_MPS, 0, 1)))[:, :3] * 255).astype(np.uint8)
+            cloud = DrakePointCloud(len(xyz), Fields(BaseField.kXYZs | BaseField.kRGBs))
+            cloud.mutable_xyzs()[:] = xyz.T
+            cloud.mutable_rgbs()[:] = rgb.T
+            meshcat.SetObject(f"/safe_speed/{policy}", cloud, 0.06)
+        path.write_text(meshcat.StaticHtml())
+        return path
+    finally:
+        built.release()

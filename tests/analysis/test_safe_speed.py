@@ -154,12 +154,24 @@ def test_seed003_onboard_has_no_safe_speed_for_the_rc_car_and_connected_no_limit
     # less than the car would need to be outrun — so onboard sensing has no safe speed into the
     # junction (consistent with table 2: at 1.2 m/s it is hit in condition 3); the pole camera's
     # view of the lane lets the connected rover through at any speed.
-    lines, paths = run_safe_speed(SCENARIOS / "blind_corner.yaml", "condition_3", [], tmp_path, step_m=0.25)
+    from lbdrake.cli import private_meshcat
+
+    meshcat = private_meshcat(live=False)
+    lines, paths = run_safe_speed(SCENARIOS / "blind_corner.yaml", "condition_3", [], tmp_path, 0.25, meshcat)
     onboard, connected = lines
     assert onboard.startswith("onboard    no safe speed into the junction")
     assert "lidar 0.0 m" in onboard and "rings land on 0.15 m above the 0.10 m ground cut" in onboard
     assert connected.startswith("connected  no limit up to 5.00 m/s") and "pole camera" in connected
-    assert [p.name for p in paths] == ["safe_speed.csv", "safe_speed.png", "safe_speed_map.png"]
+    assert [p.name for p in paths] == ["safe_speed.csv", "safe_speed.png", "safe_speed_map.png", "safe_speed.html"]
+    # The Meshcat page holds the path coloured per policy (its messages: msgpack in base64).
+    import base64
+    import re
+
+    import msgpack
+
+    blobs = re.findall(r"data:application/octet-binary;base64,([A-Za-z0-9+/=]+)", paths[-1].read_text())
+    objects = {m.get("path") for m in (msgpack.unpackb(base64.b64decode(b)) for b in blobs) if isinstance(m, dict)}
+    assert {"/safe_speed/onboard", "/safe_speed/connected"} <= objects
     rows = (tmp_path / "safe_speed.csv").read_text().splitlines()
     assert rows[0].startswith("policy,agent,height_m") and len(rows) > 20
 
