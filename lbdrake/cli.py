@@ -449,11 +449,17 @@ def _localize(args) -> int:
     if "table" in summary:
         print(summary["table"])
     print(
-        f"  {summary['scans']} scans ({summary['scan_accepted']:.0f} matches used, "
+        f"  {summary['scans']} scans, {summary['scans_registered']:.0f} registered ({summary['scan_accepted']:.0f} matches used, "
         f"{summary['scan_gated_by_ekf']:.0f} gated, {summary['matcher_rejected']:.0f} rejected), "
         f"{summary['imu_samples']} IMU samples, {summary['gnss_fixes']} GNSS fixes; wrote {out}/estimate.tum"
         + (", truth.tum, path.png, error.png, stats.json, table.txt" if "table" in summary else ", stats.json")
     )
+    if summary["scans_registered"] < summary["scans"]:
+        print(
+            f"lbdrake: warning: {summary['scans'] - summary['scans_registered']:.0f} of the bag's scans were not "
+            f"registered (the recording ended before their turn?)",
+            file=sys.stderr,
+        )
     return 0
 
 

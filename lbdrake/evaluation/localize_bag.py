@@ -152,12 +152,10 @@ def build_offline(rec: Recording, prior, cfg: OfflineConfig, X_WB0: RigidTransfo
         builder.Connect(scan, deskew.GetInputPort("scan"))
         builder.Connect(ekf.GetOutputPort("ego_state"), deskew.GetInputPort("ego_state"))
         scan = deskew.GetOutputPort("scan")
-    first_end = rec.scans[0].stamp + rec.scan_period_s
-    matcher = builder.AddSystem(
-        ScanMatcher(
-            cfg.scan_matcher, prior, cfg.X_BS, rec.scan_period_s, offset_s=max(first_end, 0.0) + cfg.match_delay_s
-        )
-    )
+    # The matcher looks at every source tick and registers each new scan once (it skips a stamp
+    # it has matched): a recording's scans come when they come, not on a fixed grid (a grid at
+    # the median period drops scans of a lidar whose spin rate or stamps wander).
+    matcher = builder.AddSystem(ScanMatcher(cfg.scan_matcher, prior, cfg.X_BS, tick, offset_s=cfg.match_delay_s % tick))
     builder.Connect(scan, matcher.GetInputPort("scan"))
     builder.Connect(ekf.GetOutputPort("pose"), matcher.GetInputPort("guess"))
     builder.Connect(matcher.GetOutputPort("measurement"), ekf.GetInputPort("scan_pose"))
@@ -249,6 +247,8 @@ def write_results(result: OfflineResult, cfg: OfflineConfig, out: Path) -> dict:
         "scan_accepted": float(inn.scan_accepted),
         "scan_gated_by_ekf": float(inn.scan_gated),
         "matcher_rejected": float(diag.rejected_count[-1]),
+        # Every scan of the bag registered once (accepted or rejected by the matcher's gates).
+        "scans_registered": float(diag.accepted_count[-1] + diag.rejected_count[-1]),
         "matcher_median_ms": float(np.median(ms[ms > 0])) if np.any(ms > 0) else None,
         "gnss_accepted": float(inn.gnss_accepted),
         "gnss_gated": float(inn.gnss_gated),

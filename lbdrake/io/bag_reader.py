@@ -26,6 +26,7 @@ import math
 from pathlib import Path
 
 import numpy as np
+import yaml
 from pydrake.common.eigen_geometry import Quaternion
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 
@@ -87,6 +88,30 @@ class Topics:
     truth: str | None = None
 
 
+# Per-point times beyond this from the stamp (s) are not a revolution's (a lidar spins at >= 1 Hz).
+MAX_POINT_TIME_SPAN_S = 1.0
+
+
+def _check_layout(path, topic: str, msg, used) -> None:
+    """The fields fit in a point, the points in a row, the rows in the data: one line otherwise."""
+    for f in used:
+        if int(f.offset) + np.dtype(_POINT_TYPES[f.datatype]).itemsize > int(msg.point_step):
+            raise ScenarioError(
+                f"{path}: topic '{topic}': PointCloud2 field '{f.name}' at offset {f.offset} does not fit its "
+                f"point_step {msg.point_step}"
+            )
+    if int(msg.height) > 1 and int(msg.row_step) < int(msg.width) * int(msg.point_step):
+        raise ScenarioError(
+            f"{path}: topic '{topic}': PointCloud2 row_step {msg.row_step} is shorter than width x point_step "
+            f"({msg.width} x {msg.point_step})"
+        )
+    if len(msg.data) < int(msg.height) * int(msg.row_step):
+        raise ScenarioError(
+            f"{path}: topic '{topic}': PointCloud2 holds {len(msg.data)} bytes, height x row_step needs "
+            f"{int(msg.height) * int(msg.row_step)}"
+        )
+
+
 def _stamp_ns(msg) -> int:
     return int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
 
@@ -131,6 +156,7 @@ def cloud_to_scan(msg, topic: str, path: Path, sensor: str = "lidar") -> tuple[i
             )
     end = ">" if msg.is_bigendian else "<"
     used = [f for f in fields.values() if f.name in ("x", "y", "z", "intensity", "ring", "time", "t", "timestamp")]
+    _check_layout(path, topic, msg, used)
     dtype = np.dtype(
         {
             "names": [f.name for f in used],
@@ -161,6 +187,13 @@ def cloud_to_scan(msg, topic: str, path: Path, sensor: str = "lidar") -> tuple[i
         t, has_time = np.zeros(n), False
     ok = np.all(np.isfinite(xyz), axis=1) & np.isfinite(t) & (np.linalg.norm(xyz, axis=1) > 0)
     xyz, t = xyz[ok], t[ok]
+    if has_time and len(t) and not (np.ptp(t) <= MAX_POINT_TIME_SPAN_S and np.max(np.abs(t)) <= MAX_POINT_TIME_SPAN_S):
+        # Deskew reads seconds relative to the stamp, within one revolution: anything else
+        # (nanoseconds, absolute times) would move every point by nonsense.
+        raise ScenarioError(
+            f"{path}: topic '{topic}': PointCloud2 per-point times span {np.ptp(t):.3g} s, up to {np.max(np.abs(t)):.3g} s "
+            f"from the stamp: not seconds within one revolution of it"
+        )
     if has_time and len(t) and t.min() < 0:  # times relative to the scan's end: the start is earlier
         stamp += int(round(t.min() * 1e9))
         t = t - t.min()
@@ -233,7 +266,8 @@ def read_recording(
     path, topics: Topics = Topics(), origin: LocalOrigin | None = None, gnss_sigma=(1.0, 2.0)
 ) -> Recording:
     """Every message of the chosen topics, converted and checked (ScenarioError on bad input).
-    ``origin``: the map frame's geodetic origin (default: the bag's, else ``LocalOrigin()``)."""
+    ``origin``: the map frame's geodetic origin (default: the bag's; a bag with NavSatFix and no
+    origin of its own needs one)."""
     path = Path(path)
     reader = _open(path)
     try:
@@ -248,6 +282,14 @@ def read_recording(
             ),
         }
         origin = origin or _bag_origin(reader, path)
+        if origin is None and chosen["gnss"] is not None:
+            # Fixes become map coordinates only through the map frame's geodetic origin: a
+            # guessed one would put them anywhere on Earth.
+            raise ScenarioError(
+                f"{path}: topic '{chosen['gnss']}': NavSatFix fixes need the map frame's geodetic origin, which "
+                f"this bag does not carry (lbdrake's exporter writes it to metadata.yaml): give --origin 'lat lon alt'"
+            )
+        origin = origin or LocalOrigin()
         tf = TF_STATIC if reader.topics.get(TF_STATIC) and reader.topics[TF_STATIC].msgtype == TF_MESSAGE else None
         rows = _read_messages(reader, {**chosen, "tf": tf}, path, origin, gnss_sigma)
     finally:
@@ -262,19 +304,26 @@ def read_recording(
     return rec
 
 
-def _bag_origin(reader, path: Path) -> LocalOrigin:
-    """The origin lbdrake's exporter wrote into metadata.yaml, else the default."""
-    for r in reader.readers:
-        custom = getattr(getattr(r, "metadata", None), "custom", None) or {}
-        if ORIGIN_KEY in custom:
-            try:
-                lat, lon, alt = (float(v) for v in str(custom[ORIGIN_KEY]).split())
-            except ValueError:
-                raise ScenarioError(
-                    f"{path}: metadata custom_data '{ORIGIN_KEY}': expected 'lat lon alt', got '{custom[ORIGIN_KEY]}'"
-                ) from None
-            return LocalOrigin(lat, lon, alt)
-    return LocalOrigin()
+def _bag_origin(reader, path: Path) -> LocalOrigin | None:
+    """The origin lbdrake's exporter wrote into the bag's metadata.yaml (custom_data; rosbags'
+    Reader does not expose it, so the file is read), else None."""
+    meta = path / "metadata.yaml" if path.is_dir() else None
+    if meta is None or not meta.is_file():
+        return None
+    try:
+        info = yaml.safe_load(meta.read_text()).get("rosbag2_bagfile_information", {})
+    except (yaml.YAMLError, AttributeError):
+        return None
+    text = (info.get("custom_data") or {}).get(ORIGIN_KEY)
+    if text is None:
+        return None
+    try:
+        lat, lon, alt = (float(v) for v in str(text).split())
+    except ValueError:
+        raise ScenarioError(
+            f"{path}: metadata custom_data '{ORIGIN_KEY}': expected 'lat lon alt', got '{text}'"
+        ) from None
+    return LocalOrigin(lat, lon, alt)
 
 
 def _read_messages(reader, chosen: dict, path: Path, origin: LocalOrigin, gnss_sigma) -> dict:

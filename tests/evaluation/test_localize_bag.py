@@ -32,6 +32,10 @@ EPOCH_NS = 1_700_000_000 * 10**9  # the recording's clock: the simulation's + an
 TS = get_typestore(Stores.ROS2_HUMBLE)
 T = TS.types
 
+# The bags this file writes by hand carry no origin in their metadata: their fixes are about
+# LocalOrigin()'s, given as --origin.
+HAND_WRITTEN_ORIGIN = ["--origin", f"{LocalOrigin().lat_deg} {LocalOrigin().lon_deg} {LocalOrigin().alt_m}"]
+
 
 def _header(t_s: float, frame: str):
     ns = EPOCH_NS + int(round(t_s * 1e9))
@@ -209,6 +213,7 @@ def test_round_trip_offline_rmse_within_1cm_of_the_simulation(drive, tmp_path):
             str(d / "drive"),
             "--map",
             str(d / "prior_map.pcd"),
+            *HAND_WRITTEN_ORIGIN,
             "--config",
             str(GARAGE),
             "--scenario",
@@ -377,6 +382,39 @@ def test_a_cloud_without_z_is_named(capsys, tmp_path, good_map):
     assert str(bag) in err and "'/points'" in err and "no 'z' field" in err
 
 
+def test_per_point_times_not_in_seconds_of_one_revolution_are_named(capsys, tmp_path, good_map):
+    # Times in nanoseconds (or absolute) in the 'time' field would make deskew move every point
+    # by nonsense: one line naming the topic.
+    import dataclasses as dc
+
+    scan = _tiny_scan()
+    scan = dc.replace(scan, time=(scan.time * 1e9).astype(np.float32))
+    write_bag(
+        tmp_path / "bag",
+        {
+            "/points": ("sensor_msgs/msg/PointCloud2", [(0.0, cloud_msg(scan, 0.0, ("x", "y", "z", "time")))]),
+            "/imu": ("sensor_msgs/msg/Imu", [(0.005 * k, imu_msg([0, 0, 9.81, 0, 0, 0, 0.005 * k])) for k in range(4)]),
+        },
+    )
+    err = _localize_error(capsys, tmp_path, tmp_path / "bag", good_map)
+    assert "'/points'" in err and "not seconds within one revolution" in err
+
+
+def test_fixes_without_the_maps_origin_are_named(capsys, tmp_path, good_map):
+    # A bag not written by lbdrake carries no geodetic origin of the map: a guessed one would
+    # put the fixes anywhere on Earth.
+    write_bag(
+        tmp_path / "bag",
+        {
+            "/points": ("sensor_msgs/msg/PointCloud2", [(0.0, cloud_msg(_tiny_scan(), 0.0, ("x", "y", "z", "time")))]),
+            "/imu": ("sensor_msgs/msg/Imu", [(0.005 * k, imu_msg([0, 0, 9.81, 0, 0, 0, 0.005 * k])) for k in range(4)]),
+            "/fix": ("sensor_msgs/msg/NavSatFix", [(0.0, fix_msg([0.0, 0.0, 0.0, 0.5, 0.5, 1.0, 0.0]))]),
+        },
+    )
+    err = _localize_error(capsys, tmp_path, tmp_path / "bag", good_map)
+    assert "'/fix'" in err and "give --origin" in err
+
+
 def test_imu_stamps_going_back_are_named(capsys, tmp_path, good_map):
     bag = _tiny_bag(tmp_path / "bag", imu_times=(0.0, 0.005, 0.01, 0.008, 0.015))
     err = _localize_error(capsys, tmp_path, bag, good_map)
@@ -425,7 +463,9 @@ def test_the_reader_converts_the_velodyne_layout(tmp_path):
 )
 def test_bad_arguments_are_named(capsys, tmp_path, good_map, argv, needle):
     bag = _tiny_bag(tmp_path / "bag")
-    code = main(["localize", str(bag), "--map", str(good_map), "--out", str(tmp_path / "out"), *argv])
+    code = main(
+        ["localize", str(bag), "--map", str(good_map), "--out", str(tmp_path / "out"), *HAND_WRITTEN_ORIGIN, *argv]
+    )
     err = capsys.readouterr().err.strip()
     assert code == 2 and len(err.splitlines()) == 1 and needle in err, err
 
