@@ -235,14 +235,17 @@ def _bag_config(text: str | None, out: Path):
 
 
 def _safe_speed(args) -> int:
-    from lbdrake.evaluation.safe_speed_study import run_safe_speed
+    from lbdrake.evaluation.safe_speed_study import parse_agent_class, run_safe_speed
 
     _finite("--step", args.step, 0.01, 5.0, " m")
+    classes = tuple(parse_agent_class(t) for t in args.agent_classes)
     load_scenario(args.file, args.scenario, args.overrides)  # bad input fails here, first
     out = Path(args.out or Path("out") / "safe_speed" / args.scenario)
     _writable_folder("--out", out)
     meshcat = private_meshcat(live=False)  # only for safe_speed.html
-    lines, paths = run_safe_speed(args.file, args.scenario, args.overrides, out, args.step, meshcat=meshcat)
+    lines, paths = run_safe_speed(
+        args.file, args.scenario, args.overrides, out, args.step, meshcat=meshcat, extra_classes=classes
+    )
     print("\n".join(lines))
     if args.sensitivity:
         from lbdrake.evaluation.safe_speed_study import run_sensitivity
@@ -650,6 +653,14 @@ def _add_scenario_commands(sub) -> None:
     _add_scenario_args(ss)
     ss.add_argument("--out", help="output folder (default out/safe_speed/SCENARIO)")
     ss.add_argument("--step", type=float, default=0.1, help="spacing of the positions along the path (m, default 0.1)")
+    ss.add_argument(
+        "--agent-class",
+        dest="agent_classes",
+        action="append",
+        default=[],
+        metavar="NAME:HEIGHT_M:SPEED_MPS[:HALF_WIDTH_M]",
+        help="an agent class besides the scenario's agents, e.g. walker:1.7:1.5 (repeatable)",
+    )
     ss.add_argument(
         "--sensitivity",
         action="store_true",

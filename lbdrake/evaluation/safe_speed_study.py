@@ -56,7 +56,9 @@ def _camera_age(scenario, controller) -> float:
     return fresh if scenario.v2i.latency_s < fresh else math.inf
 
 
-def policy_profiles(file, name: str, overrides, policy: str, step_m: float) -> tuple[list[Profile], dict]:
+def policy_profiles(
+    file, name: str, overrides, policy: str, step_m: float, extra_classes: tuple = ()
+) -> tuple[list[Profile], dict]:
     """Every agent class's profile for one policy, and the context its summary needs."""
     s = load_scenario(file, name, [*overrides, f"policy: {POLICIES[policy]}", "perception_source: sensors"])
     if not s.occlusion_approaches:
@@ -74,7 +76,7 @@ def policy_profiles(file, name: str, overrides, policy: str, step_m: float) -> t
         z_WB = built.plant.EvalBodyPoseInWorld(built.plant.GetMyContextFromRoot(context), built.ego.body).translation()[
             2
         ]
-        classes = agent_classes(s, built)
+        classes = agent_classes(s, built) + list(extra_classes)
         # From a few metres before the rover's start (its body) to its rear past the last lane.
         s0 = s.ego.start_s_m - c.rover_limits.half_length_m - APPROACH_BEFORE_START_M
         s_range = (s0, max(c.conflict_s) + c.rover_limits.half_length_m)
@@ -272,15 +274,28 @@ def _write_map(path: Path, profiles: list[Profile], infos: dict, plt) -> Path:
     return path
 
 
+def parse_agent_class(text: str) -> AgentClass:
+    """``NAME:HEIGHT_M:SPEED_MPS[:HALF_WIDTH_M]`` (--agent-class), e.g. ``walker:1.7:1.5:0.3``."""
+    parts = text.split(":")
+    try:
+        name, height, speed, *rest = parts
+        values = [float(height), float(speed), float(rest[0]) if rest else 0.25]
+    except ValueError:
+        raise ScenarioError(f"--agent-class: expected NAME:HEIGHT_M:SPEED_MPS[:HALF_WIDTH_M], got '{text}'") from None
+    if len(parts) > 4 or not name or not all(math.isfinite(v) and v > 0 for v in values):
+        raise ScenarioError(f"--agent-class: expected NAME:HEIGHT_M:SPEED_MPS[:HALF_WIDTH_M] (all > 0), got '{text}'")
+    return AgentClass(name, *values)
+
+
 def run_safe_speed(
-    file, name: str, overrides, out: Path, step_m: float = 0.1, meshcat=None
+    file, name: str, overrides, out: Path, step_m: float = 0.1, meshcat=None, extra_classes: tuple = ()
 ) -> tuple[list[str], list[Path]]:
     """Computes every policy's profiles, writes the files (safe_speed.html too with a ``meshcat``);
     returns the summary lines and paths."""
     out.mkdir(parents=True, exist_ok=True)
     profiles, infos = [], {}
     for policy in POLICIES:
-        p, info = policy_profiles(file, name, overrides, policy, step_m)
+        p, info = policy_profiles(file, name, overrides, policy, step_m, extra_classes)
         profiles += p
         infos[policy] = info
     write_csv(out / "safe_speed.csv", profiles)
@@ -293,6 +308,12 @@ def run_safe_speed(
         limits = [(p.cruise_limit()[0], why, p) for p, why in zip(mine, info["explain"])]
         v, why, p = min(limits, key=lambda x: x[0])
         lines.append(f"{policy:<10} {_verdict(v, p, info)}: {why}")
+        if len(mine) > 1:  # each class's own, the binding one first
+            for lim, _, q in sorted(limits, key=lambda x: x[0]):
+                lines.append(
+                    f"{'':<10}   {q.agent.name} ({q.agent.height_m:.2f} m, {q.agent.speed_mps:.2f} m/s): "
+                    f"{_verdict(lim, q, info)}"
+                )
     return lines, paths
 
 
