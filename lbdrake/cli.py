@@ -621,6 +621,30 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _add_safe_speed_command(sub) -> None:
+    ss = sub.add_parser(
+        "safe-speed", help="the highest speed at which the rover can always stop or clear, along its path, per policy"
+    )
+    _add_scenario_args(ss)
+    ss.add_argument("--out", help="output folder (default out/safe_speed/SCENARIO)")
+    ss.add_argument("--step", type=float, default=0.1, help="spacing of the positions along the path (m, default 0.1)")
+    ss.add_argument(
+        "--agent-class",
+        dest="agent_classes",
+        action="append",
+        default=[],
+        metavar="NAME:HEIGHT_M:SPEED_MPS[:HALF_WIDTH_M]",
+        help="an agent class besides the scenario's agents, e.g. walker:1.7:1.5 (repeatable)",
+    )
+    ss.add_argument(
+        "--sensitivity",
+        action="store_true",
+        help="also the site's safe speed over the wall setback, lidar mount height and preset, "
+        "V2I latency and friction (sensitivity.csv, one plot each)",
+    )
+    ss.set_defaults(func=_safe_speed)
+
+
 def _add_scenario_commands(sub) -> None:
     run = sub.add_parser(
         "run", help="simulate a scenario, print the outcome, write summary, time series and replay.html"
@@ -647,27 +671,7 @@ def _add_scenario_commands(sub) -> None:
         "must not exist), with prior_map.pcd when localization runs",
     )
     run.set_defaults(func=_run)
-    ss = sub.add_parser(
-        "safe-speed", help="the highest speed at which the rover can always stop or clear, along its path, per policy"
-    )
-    _add_scenario_args(ss)
-    ss.add_argument("--out", help="output folder (default out/safe_speed/SCENARIO)")
-    ss.add_argument("--step", type=float, default=0.1, help="spacing of the positions along the path (m, default 0.1)")
-    ss.add_argument(
-        "--agent-class",
-        dest="agent_classes",
-        action="append",
-        default=[],
-        metavar="NAME:HEIGHT_M:SPEED_MPS[:HALF_WIDTH_M]",
-        help="an agent class besides the scenario's agents, e.g. walker:1.7:1.5 (repeatable)",
-    )
-    ss.add_argument(
-        "--sensitivity",
-        action="store_true",
-        help="also the site's safe speed over the wall setback, lidar mount height and preset, "
-        "V2I latency and friction (sensitivity.csv, one plot each)",
-    )
-    ss.set_defaults(func=_safe_speed)
+    _add_safe_speed_command(sub)
     exp = sub.add_parser("export", help="record a ROS 2 bag of a finished run: its resolved scenario.yaml run again")
     exp.add_argument("dir", help="the run's --out folder (holds scenario.yaml and summary.json)")
     exp.add_argument("--bag", default=None, metavar="DIR", help="bag folder (default DIR/bag; must not exist)")
