@@ -111,6 +111,15 @@ def policy_profiles(
         built.release()
 
 
+def binding_approach(p: Profile, k: int) -> int:
+    """The approach that limits v* at position k (several may share a conflict point, as an X
+    junction's two arms do): the one its binding names, else the one with the least lane seen."""
+    prefix = "stop short of approach "
+    if p.binding[k].startswith(prefix):
+        return int(p.binding[k][len(prefix) :])
+    return int(np.argmin(p.seen_m[k]))
+
+
 def _rings_above_cut(cov: LidarCoverage, mount_z: float, height_m: float) -> int:
     """The most beams of the table that land on an agent of ``height_m`` above the ground cut,
     at any distance within range (a level lidar at mount_z: beam e meets z = h + d tan e)."""
@@ -126,7 +135,7 @@ def _explain(p: Profile, info: dict) -> str:
         return "no position on the approach limits the speed"
     yaw = float(np.arctan2(*np.diff(p.xy[max(k - 1, 0) : k + 2], axis=0)[0][::-1]))
     X_WB = RigidTransform(RollPitchYaw(0.0, 0.0, yaw), [*p.xy[k], info["z_WB"]])
-    j = int(np.argmin(np.asarray(info["conflict_s"]) - p.s[k]))
+    j = binding_approach(p, k)
     parts = []
     for cov in info["monitor"].coverages:
         seen = float(info["monitor"].visible_lengths_from(X_WB, p.agent.height_m, [cov])[j])
@@ -157,7 +166,7 @@ def _verdict(v: float, p: Profile, info: dict) -> str:
         return f"no limit up to {MAX_SPEED_MPS:.2f} m/s (it gets through before a phantom could come, everywhere)"
     if v < 0.005:
         k = p.cruise_limit()[1]
-        j = int(np.argmin(np.asarray(info["conflict_s"]) - p.s[k]))
+        j = binding_approach(p, k)
         D = info["conflict_s"][j] - p.s[k] - info["half_length"]
         need = lane_needed_to_go(D, info["rover"], Phantom(p.agent.speed_mps, p.agent.half_width_m))
         return (
@@ -351,7 +360,7 @@ def _lane_at_stop_point(p: Profile, info: dict) -> tuple[float, float]:
     if not len(ok):
         return math.nan, math.nan
     k = ok[-1]
-    j = int(np.argmin(np.abs(np.asarray(info["conflict_s"]) - p.s[k])))
+    j = binding_approach(p, k)
     D = info["conflict_s"][j] - p.s[k] - info["half_length"]
     return float(p.seen_m[k, j]), lane_needed_to_go(D, info["rover"], Phantom(p.agent.speed_mps, p.agent.half_width_m))
 

@@ -232,3 +232,19 @@ def test_agent_classes_from_the_command_line():
     for bad in ("walker", "walker:1.7", "walker:0:1.5", "walker:1.7:-1", ":1.7:1.5", "w:1:2:3:4", "w:a:b"):
         with pytest.raises(ScenarioError, match=r"^--agent-class: expected NAME:HEIGHT_M:SPEED_MPS"):
             parse_agent_class(bad)
+
+
+def test_on_an_x_junction_the_arm_that_binds_is_named(tmp_path):
+    # Both arms cross the rover's path at one conflict point; the pole camera sees less of the
+    # opposite arm than of the hidden one: that arm binds the connected rover, and is the one named.
+    import re
+
+    from lbdrake.paths import DIAGRAMS_DIR
+
+    lines, _ = run_safe_speed(DIAGRAMS_DIR / "scenario_family.yaml", "x_junction_connected", [], tmp_path, 0.25)
+    connected = [line for line in lines if line.startswith("connected")][0]
+    assert "before 'cross_road_opposite'" in connected
+    need, seen = map(
+        float, re.search(r"only once ([\d.]+) m of the lane are vouched for \(([\d.]+) m are\)", connected).groups()
+    )
+    assert seen < need
