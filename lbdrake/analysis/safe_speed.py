@@ -94,6 +94,12 @@ def limits_at(
     return [caution_limit(float(d), float(v), speed, rover, phantom, margin_m) for d, v in zip(D, seen)]
 
 
+def body_pose(path, s_body: float, z_WB: float) -> RigidTransform:
+    """X_WB of the rover's body at arc length s_body of its path, level, at height z_WB."""
+    xy = path.point_at(float(s_body))
+    return RigidTransform(RollPitchYaw(0.0, 0.0, path.heading_at(float(s_body))), [xy[0], xy[1], z_WB])
+
+
 def lane_seen(coverage: Coverage, X_WB: RigidTransform, agent: AgentClass) -> np.ndarray:
     """Per approach: metres of lane the sensors vouch for with the rover at X_WB."""
     seen = coverage.monitor.visible_lengths_from(X_WB, agent.height_m)
@@ -122,7 +128,7 @@ def profile(
     # 0: where v* is least, exactly).
     edges = [c - rover.half_length_m - agent.half_width_m - margin_m - 1e-6 for c in conflict_s]
     s = np.unique(np.concatenate([np.arange(s0, s1 + 1e-9, step_m), [e for e in edges if s0 <= e <= s1]]))
-    xy, yaw = path.points_at(s), path.headings_at(s)
+    xy = path.points_at(s)
     phantom = Phantom(agent.speed_mps, agent.half_width_m)
     speeds = np.arange(0.0, MAX_SPEED_MPS + 1e-9, SPEED_STEP_MPS)
     n, m = len(s), len(conflict_s)
@@ -130,7 +136,7 @@ def profile(
         policy, agent, s, xy, np.full(n, np.nan), np.full(n, math.inf), [""] * n, np.zeros((n, m)), np.zeros((n, m))
     )
     for k in range(n):
-        X_WB = RigidTransform(RollPitchYaw(0.0, 0.0, float(yaw[k])), [xy[k, 0], xy[k, 1], z_WB])
+        X_WB = body_pose(path, s[k], z_WB)
         seen = lane_seen(coverage, X_WB, agent)[:m]
         D = np.asarray(conflict_s) - (s[k] + rover.half_length_m)
         out.seen_m[k] = seen

@@ -14,11 +14,18 @@ import math
 from pathlib import Path
 
 import numpy as np
-from pydrake.math import RigidTransform, RollPitchYaw
 
 from lbdrake.analysis.feasibility import world_boxes
-from lbdrake.analysis.safe_speed import MAX_SPEED_MPS, AgentClass, Coverage, Profile, lane_needed_to_go, profile
-from lbdrake.analysis.visibility import Occluders
+from lbdrake.analysis.safe_speed import (
+    MAX_SPEED_MPS,
+    AgentClass,
+    Coverage,
+    Profile,
+    body_pose,
+    lane_needed_to_go,
+    profile,
+)
+from lbdrake.analysis.visibility import Occluders, ring_count, ring_distance_intervals
 from lbdrake.builder import build
 from lbdrake.control.caution import Phantom
 from lbdrake.errors import ScenarioError
@@ -97,6 +104,7 @@ def policy_profiles(
         ]
         info = dict(
             scenario=s,
+            path=built.ego.path,
             z_WB=z_WB,
             monitor=monitor,
             coverage=coverage,
@@ -122,10 +130,12 @@ def binding_approach(p: Profile, k: int) -> int:
 
 def _rings_above_cut(cov: LidarCoverage, mount_z: float, height_m: float) -> int:
     """The most beams of the table that land on an agent of ``height_m`` above the ground cut,
-    at any distance within range (a level lidar at mount_z: beam e meets z = h + d tan e)."""
-    d = np.linspace(max(cov.min_range_m, 0.3), cov.max_range_m, 400)
-    z = mount_z + d[:, None] * np.tan(np.asarray(cov.elevations_rad))[None, :]
-    return int(np.max(np.sum((z >= cov.ground_cut_m) & (z <= height_m), axis=1)))
+    at any distance within range: visibility.py's closed-form ring intervals, counted where one
+    opens (the count is largest at an interval's start)."""
+    intervals = ring_distance_intervals(cov.elevations_rad, mount_z, cov.ground_cut_m, height_m)
+    starts = intervals[:, 0][(intervals[:, 0] >= cov.min_range_m) & (intervals[:, 0] <= cov.max_range_m)]
+    d = np.concatenate([starts, [max(cov.min_range_m, 0.0)]])
+    return int(ring_count(intervals, d).max())
 
 
 def _explain(p: Profile, info: dict) -> str:
@@ -133,8 +143,7 @@ def _explain(p: Profile, info: dict) -> str:
     v, k = p.cruise_limit()
     if k < 0:
         return "no position on the approach limits the speed"
-    yaw = float(np.arctan2(*np.diff(p.xy[max(k - 1, 0) : k + 2], axis=0)[0][::-1]))
-    X_WB = RigidTransform(RollPitchYaw(0.0, 0.0, yaw), [*p.xy[k], info["z_WB"]])
+    X_WB = body_pose(info["path"], p.s[k], info["z_WB"])
     j = binding_approach(p, k)
     parts = []
     for cov in info["monitor"].coverages:

@@ -128,6 +128,11 @@ class RunLog:
             t, x, np.hypot(x[3], x[4]), ts, ControllerStatus(status), series["controller_command"][1], tg, gaps, series
         )
 
+    def first_at_rest(self, t_from: float, t_to: float = math.inf) -> int | None:
+        """Index of the first logged sample in [t_from, t_to] with the rover at rest, or None."""
+        at_rest = np.flatnonzero((self.t >= t_from) & (self.speed < STANDSTILL_SPEED) & (self.t <= t_to))
+        return int(at_rest[0]) if len(at_rest) else None
+
     def speed_at(self, tq: float | None) -> float | None:
         return None if tq is None else float(self.speed[min(int(np.searchsorted(self.t, tq)), len(self.speed) - 1)])
 
@@ -216,9 +221,8 @@ def braking_fields(built, log: RunLog, collision: bool, t_stop_limit: float) -> 
     out.update(brake_onset_s=float(log.ts[i]), brake_cause=name_threat(built, log, i))
     k0 = int(np.searchsorted(log.t, out["brake_onset_s"]))
     out["ego_speed_at_brake_mps"] = float(log.speed[min(k0, len(log.speed) - 1)])
-    after = np.flatnonzero((log.t >= out["brake_onset_s"]) & (log.speed < STANDSTILL_SPEED) & (log.t <= t_stop_limit))
-    if len(after) and not collision:
-        k1 = after[0]
+    k1 = log.first_at_rest(out["brake_onset_s"], t_stop_limit)
+    if k1 is not None and not collision:
         out["stopped"] = True
         out["braking_distance_m"] = float(
             np.sum(np.hypot(np.diff(log.x[0, k0 : k1 + 1]), np.diff(log.x[1, k0 : k1 + 1])))

@@ -52,8 +52,8 @@ def _stop_time(outcome: Outcome, series: dict) -> float | None:
     if not outcome.stopped or outcome.brake_onset_s is None:
         return None
     log = RunLog.of(series)
-    at_rest = np.flatnonzero((log.t >= outcome.brake_onset_s) & (log.speed < STANDSTILL_SPEED))
-    return float(log.t[at_rest[0]]) if len(at_rest) else None
+    k = log.first_at_rest(outcome.brake_onset_s)
+    return float(log.t[k]) if k is not None else None
 
 
 def write_run_plots(built, outcome: Outcome, series: dict, path: Path) -> list[tuple[float, str]]:
