@@ -2,7 +2,7 @@
 VENV  := .venv
 STAMP := $(VENV)/.lbdrake-installed
 
-.PHONY: demo test setup reproduce family sweep sweep-sensors bench
+.PHONY: demo test setup reproduce family sweep sweep-sensors bench validate-safe-speed
 
 $(STAMP): pyproject.toml scripts/setup.sh
 	./scripts/setup.sh
@@ -54,6 +54,16 @@ sweep-sensors: $(STAMP)
 	  --vary 'friction_mu=uniform(0.5, 0.85)' --vary 'v2i.latency_s=uniform(0.0, 0.5)' \
 	  --vary 'v2i.loss=uniform(0.0, 0.5)' --trials 1000 --workers 2 --out out/sweep-sensors --resume --report \
 	  --map 'agents[0].speed_mps,agents[0].start_s_m,collision' --map 'v2i.latency_s,v2i.loss,cleared'
+
+# lbdrake safe-speed's closed-loop validation on three junctions (seed 003's setback 0.75 m and
+# generated 0.5 m and 1.25 m) with a pedestrian, and seed 003's RC car: sensor-level runs at 0.9
+# and 1.2 x the physical limit, 3 worst-case timings each (resumes; README "Safe speed").
+VALIDATE := $(VENV)/bin/lbdrake safe-speed diagrams/scenario_family.yaml --validate 3 --jobs 2
+validate-safe-speed: $(STAMP)
+	$(VALIDATE) --scenario pedestrian_onboard --out out/safe_speed_validation/pedestrian_setback_0p75
+	$(VALIDATE) --scenario pedestrian_onboard --set 'junction.setback_m: 0.5' --out out/safe_speed_validation/pedestrian_setback_0p5
+	$(VALIDATE) --scenario pedestrian_onboard --set 'junction.setback_m: 1.25' --out out/safe_speed_validation/pedestrian_setback_1p25
+	$(VALIDATE) --scenario seed003_onboard --out out/safe_speed_validation/rc_car_seed003
 
 bench: $(STAMP)
 	$(VENV)/bin/python bench/run_all.py

@@ -28,6 +28,7 @@ from lbdrake.mapping.prior_map import build_prior_map
 from lbdrake.messages import LidarScan
 from lbdrake.perception.occlusion_monitor import pole_camera_lane_coverage
 from lbdrake.perception.oracle import OraclePerception
+from lbdrake.perception.pipeline_latency import onboard_detection_s, pole_camera_confirmation_s
 from lbdrake.perception.stages import (
     OnboardPerception,
     add_occlusion_monitor,
@@ -368,6 +369,8 @@ def _make_controller(s: Scenario, policy: Policy, world: World, camera_raycaster
         v2i_coverage_m=coverage,
         sensor_positions_B={"lidar": list(s.ego.lidars[0].mount.xyz)},
         camera_point_height_frac=_camera_point_height_frac(s),
+        detection_latency_s=onboard_detection_s(s),
+        camera_confirmation_s=pole_camera_confirmation_s(s),
     )
 
 

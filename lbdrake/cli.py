@@ -239,12 +239,26 @@ def _safe_speed(args) -> int:
 
     _finite("--step", args.step, 0.01, 5.0, " m")
     classes = tuple(parse_agent_class(t) for t in args.agent_classes)
-    load_scenario(args.file, args.scenario, args.overrides)  # bad input fails here, first
+    scenario = load_scenario(args.file, args.scenario, args.overrides)  # bad input fails here, first
+    if args.validate:
+        from lbdrake.evaluation.safe_speed_validation import check_validation
+
+        _count("--validate", args.validate, 100, " worst-case timings per speed")
+        _count("--jobs", args.jobs, 64, " worker processes")
+        check_validation(scenario)
     out = Path(args.out or Path("out") / "safe_speed" / args.scenario)
     _writable_folder("--out", out)
     meshcat = private_meshcat(live=False)  # only for safe_speed.html
     lines, paths = run_safe_speed(
-        args.file, args.scenario, args.overrides, out, args.step, meshcat=meshcat, extra_classes=classes
+        args.file,
+        args.scenario,
+        args.overrides,
+        out,
+        args.step,
+        meshcat=meshcat,
+        extra_classes=classes,
+        validate=args.validate,
+        jobs=args.jobs,
     )
     print("\n".join(lines))
     if args.sensitivity:
@@ -642,6 +656,15 @@ def _add_safe_speed_command(sub) -> None:
         help="also the site's safe speed over the wall setback, lidar mount height and preset, "
         "V2I latency and friction (sensitivity.csv, one plot each)",
     )
+    ss.add_argument(
+        "--validate",
+        type=int,
+        default=0,
+        metavar="N",
+        help="also check the physical limit in closed loop: sensor-level runs of each policy at 0.9 and 1.2 x it, "
+        "the scenario's agent at N worst-case timings each (validation.csv; resumes)",
+    )
+    ss.add_argument("--jobs", type=int, default=2, help="worker processes for --validate (default 2)")
     ss.set_defaults(func=_safe_speed)
 
 

@@ -26,12 +26,7 @@ file's, plus the scenario's static objects).
 * ``expect_case(scenario)``: the same for every agent of a scenario (``case_of`` builds the
   ``Case``), each agent on its own (one stop short of the first conflict holds for all).
 
-The lidar latency counts one scan period for the scan to complete; the stereo camera's points
-reach the detector with the next lidar scan (lidar_stereo_fusion.py), so its latency adds a
-scan period and the detector's processing; both count the tracker's confirmation (a crossing
-agent needs a trusted velocity: ``confirm_hits`` - 1 + ``velocity_checks`` more scans), the
-pole camera its tracker's ``confirm_hits`` - 1 more frames. Every channel ends with one control
-period. When both stopping short and clearing are feasible the class says so ("stops short or
+Each channel's latency is perception/pipeline_latency.py's ``channel_latencies``. When both stopping short and clearing are feasible the class says so ("stops short or
 goes through"): which one the controller picks is its own rule, not physics. Caution (the
 cautious policies' speed limit) is not modelled: it only slows the rover.
 """
@@ -46,11 +41,11 @@ import numpy as np
 from lbdrake.analysis.model_boxes import BodyExtent, Box, model_boxes, read_boxes
 from lbdrake.analysis.motion import AgentMotion, RoverMotion, agent_arc_lengths, braking_travel
 from lbdrake.analysis.visibility import CameraRule, LidarRule, Occluders, View
-from lbdrake.builder import oracle_config
 from lbdrake.control.path import Path
 from lbdrake.control.policy import Policy
 from lbdrake.geometry.camera import camera_rotation
 from lbdrake.paths import resolve_model_uri
+from lbdrake.perception.pipeline_latency import Latency, channel_latencies  # noqa: F401
 from lbdrake.vehicle.stages import FOAM_BLOCK_MODEL
 from lbdrake.vehicle.vehicle_forces import VehicleDynamicsConfig, stopping_distance
 from lbdrake.worlds.junction import GENERATED_WORLD, generate
@@ -59,20 +54,6 @@ from lbdrake.worlds.junction import GENERATED_WORLD, generate
 SEARCH_STEP_S = 0.005
 _REFINE_S = 1e-6
 _CHUNK = 48
-
-
-@dc.dataclass(frozen=True)
-class Latency:
-    """A pipeline's latency as named terms (s), so that a table can say what it is made of."""
-
-    terms: tuple[tuple[str, float], ...]
-
-    @property
-    def total_s(self) -> float:
-        return float(sum(v for _, v in self.terms))
-
-    def describe(self) -> str:
-        return " + ".join(f"{name} {v:.3f}" for name, v in self.terms) + f" = {self.total_s:.3f} s"
 
 
 @dc.dataclass(frozen=True)
@@ -509,51 +490,6 @@ def expect_case(scenario) -> CaseExpectation:
 
 # ------------------------------------------------------------------------------------------------
 # From a scenario (duck-typed: this package does not import lbdrake.scenario)
-
-
-def channel_latencies(scenario) -> dict[str, Latency]:
-    """Per channel name, the pipeline latency of the scenario's perception source."""
-    s = scenario
-    control = ("control period", 1.0 / s.controller.rate_hz)
-    cam = s.infrastructure_camera
-    v2i = [("V2I message period", 1.0 / s.v2i.rate_hz), ("V2I latency", s.v2i.latency_s + s.v2i.jitter_s)]
-    if s.perception_source == "oracle":
-        oracle = oracle_config(s)
-        onboard = Latency(
-            (("capture period", 1.0 / oracle.onboard_rate_hz), ("onboard latency", oracle.onboard_latency_s), control)
-        )
-        return {
-            "lidar": onboard,
-            "stereo": onboard,
-            "pole_camera": Latency(
-                (
-                    ("camera frame", 1.0 / cam.rate_hz),
-                    ("camera processing", s.oracle.camera_processing_s),
-                    *v2i,
-                    control,
-                )
-            ),
-        }
-    scan = 1.0 / s.ego.lidars[0].resolved().rotation_rate_hz
-    det = s.obstacle_detector
-    confirm = ("track confirmation", det.tracker.detections_to_trust * scan)
-    processing = ("detector processing", det.processing_latency_s)
-    cam_det = cam.detector
-    return {
-        "lidar": Latency((("scan completes", scan), confirm, processing, control)),
-        "stereo": Latency(
-            (("stereo frame", 1.0 / s.ego.stereo.rate_hz), ("next lidar scan", scan), confirm, processing, control)
-        ),
-        "pole_camera": Latency(
-            (
-                ("camera frame", 1.0 / cam.rate_hz),
-                ("track confirmation", (cam_det.tracker.confirm_hits - 1) / cam.rate_hz),
-                ("camera processing", float(getattr(cam_det, "processing_latency_s", 0.0))),
-                *v2i,
-                control,
-            )
-        ),
-    }
 
 
 def policy_channels(scenario) -> tuple[SensorChannel, ...]:

@@ -8,12 +8,13 @@ above the ground cut within range and field of view; for a camera, its frustum a
 What the rover's sensors vouch for, plus for the connected policies the pole camera's coverage of
 the lane less what a phantom covers while its data may age before caution takes over
 (``v2i_fresh_s``; the link's latency counts in that age: a latency beyond it leaves the camera
-nothing to vouch for), is the lane a phantom cannot be on. The phantom waits just beyond it.
+nothing to vouch for) and while the camera confirms it, is the lane a phantom cannot be on. The phantom waits just beyond it.
 
 The speed limit is control/caution.py's ``caution_limit`` — the computation the cautious
 policies apply at run time — at the rover's own speed: v is safe when the rover gets through
-before the phantom could reach it, or can stop ``caution_margin_m`` short from v (response time =
-dead time + lag + a control period; the brake's deceleration). v*(s) is the highest speed with
+before the phantom could reach it, or can stop ``caution_margin_m`` short from v once it could
+know of the phantom (the onboard pipeline's detection latency, then the response time = dead
+time + lag + a control period; the brake's deceleration). v*(s) is the highest speed with
 every speed up to it safe (a speed band that is safe only because it is fast enough to get
 through is reported apart: ``through_from_mps``). Past the point where it can no longer stop
 short (``committed``) the rover goes on: v*(s) is not defined there."""
@@ -26,7 +27,15 @@ import math
 import numpy as np
 from pydrake.math import RigidTransform, RollPitchYaw
 
-from lbdrake.control.caution import CLEAR_EXTRA_M, CautionLimit, Phantom, RoverLimits, caution_limit, time_to_drive
+from lbdrake.control.caution import (
+    CLEAR_EXTRA_M,
+    CautionLimit,
+    Phantom,
+    RoverLimits,
+    camera_vouched_m,
+    caution_limit,
+    time_to_drive,
+)
 
 # Speeds searched for the fastest safe one (m/s): up to this, in steps of SPEED_STEP_MPS.
 MAX_SPEED_MPS = 5.0
@@ -51,6 +60,7 @@ class Coverage:
     monitor: object  # OcclusionMonitor
     camera_coverage_m: tuple[float, ...] = ()
     camera_age_s: float = math.inf
+    camera_confirmation_s: float = 0.0
 
 
 @dc.dataclass
@@ -104,7 +114,13 @@ def lane_seen(coverage: Coverage, X_WB: RigidTransform, agent: AgentClass) -> np
     """Per approach: metres of lane the sensors vouch for with the rover at X_WB."""
     seen = coverage.monitor.visible_lengths_from(X_WB, agent.height_m)
     if coverage.camera_coverage_m and math.isfinite(coverage.camera_age_s):
-        camera = np.asarray(coverage.camera_coverage_m) - agent.speed_mps * coverage.camera_age_s
+        phantom = Phantom(agent.speed_mps, agent.half_width_m)
+        camera = np.array(
+            [
+                camera_vouched_m(c, coverage.camera_age_s, coverage.camera_confirmation_s, phantom)
+                for c in coverage.camera_coverage_m
+            ]
+        )
         seen = np.maximum(seen, camera[: len(seen)])
     return seen
 
@@ -125,30 +141,47 @@ def profile(
     the last conflict point) for one agent class."""
     s0, s1 = s_range or (0.0, max(conflict_s) + rover.half_length_m)
     # The grid, and the last position from which each lane can still be stopped short of (room
-    # 0: where v* is least, exactly).
-    edges = [c - rover.half_length_m - agent.half_width_m - margin_m - 1e-6 for c in conflict_s]
+    # 0: where v* is least, exactly), with the margin and without (the physical limit).
+    edges = [c - rover.half_length_m - agent.half_width_m - g - 1e-6 for c in conflict_s for g in {margin_m, 0.0}]
     s = np.unique(np.concatenate([np.arange(s0, s1 + 1e-9, step_m), [e for e in edges if s0 <= e <= s1]]))
     xy = path.points_at(s)
     phantom = Phantom(agent.speed_mps, agent.half_width_m)
-    speeds = np.arange(0.0, MAX_SPEED_MPS + 1e-9, SPEED_STEP_MPS)
     n, m = len(s), len(conflict_s)
     out = Profile(
         policy, agent, s, xy, np.full(n, np.nan), np.full(n, math.inf), [""] * n, np.zeros((n, m)), np.zeros((n, m))
     )
     for k in range(n):
-        X_WB = body_pose(path, s[k], z_WB)
-        seen = lane_seen(coverage, X_WB, agent)[:m]
+        out.seen_m[k] = lane_seen(coverage, body_pose(path, s[k], z_WB), agent)[:m]
+    out.v_star, out.through_from, out.binding, out.room_m = _limits_along(
+        s, out.seen_m, conflict_s, rover, phantom, margin_m
+    )
+    return out
+
+
+def speed_limits(s, seen_m, conflict_s, rover: RoverLimits, phantom: Phantom, margin_m: float):
+    """(v*, slowest speed that gets through) at body positions ``s`` given the lane seen there
+    (``seen_m``: (N, approaches)), with a stop-short ``margin_m``: the profile's limits without
+    casting a ray again (e.g. with another margin)."""
+    v_star, through, _, _ = _limits_along(np.asarray(s), np.asarray(seen_m), conflict_s, rover, phantom, margin_m)
+    return v_star, through
+
+
+def _limits_along(s, seen_m, conflict_s, rover, phantom, margin_m):
+    n = len(s)
+    speeds = np.arange(0.0, MAX_SPEED_MPS + 1e-9, SPEED_STEP_MPS)
+    v_star, through, binding, room = np.full(n, np.nan), np.full(n, math.inf), [""] * n, np.zeros(seen_m.shape)
+    for k in range(n):
         D = np.asarray(conflict_s) - (s[k] + rover.half_length_m)
-        out.seen_m[k] = seen
+        seen = seen_m[k]
         moving = limits_at(D, seen, speeds[-1], rover, phantom, margin_m)
-        out.room_m[k] = [lim.room_m for lim in moving]
+        room[k] = [lim.room_m for lim in moving]
         if all(lim.binding in ("committed", "past") for lim in moving):
-            out.binding[k] = "past" if all(lim.binding == "past" for lim in moving) else "committed"
+            binding[k] = "past" if all(lim.binding == "past" for lim in moving) else "committed"
             continue
         rows = [limits_at(D, seen, float(v), rover, phantom, margin_m) for v in speeds]
-        out.v_star[k], out.through_from[k] = speed_limit(rows, speeds)
-        out.binding[k] = _binding(rows[min(int(round(out.v_star[k] / SPEED_STEP_MPS)) + 1, len(rows) - 1)])
-    return out
+        v_star[k], through[k] = speed_limit(rows, speeds)
+        binding[k] = _binding(rows[min(int(round(v_star[k] / SPEED_STEP_MPS)) + 1, len(rows) - 1)])
+    return v_star, through, binding, room
 
 
 def lane_needed_to_go(D: float, rover: RoverLimits, phantom: Phantom) -> float:

@@ -3,7 +3,9 @@
 A phantom agent waits just beyond what the rover can vouch for of the approach's lane (``seen``,
 metres along the lane from the conflict point), moving at ``phantom.speed_mps``. The rover is
 safe when it either gets its rear through the conflict before the phantom could reach the
-rover's side, or can stop ``margin_m`` short of the phantom's lane: v t_r + v^2 / (2 a) <= room.
+rover's side, or can stop ``margin_m`` short of the phantom's lane once it could know of it:
+v (t_d + t_r) + v^2 / (2 a) <= room, with t_d the perception pipeline's latency from the phantom
+coming into view to its track reaching the controller, t_r the response time.
 The collision-aware controller applies the limit at run time (``caution_speed``) and
 ``lbdrake safe-speed`` (analysis/safe_speed.py) draws it along a path: the same functions, so the
 two cannot disagree."""
@@ -25,7 +27,9 @@ class Phantom:
 @dc.dataclass(frozen=True)
 class RoverLimits:
     """What the rover can do: its response time (dead time + lag + a control period), braking
-    deceleration, comfort acceleration, cruise speed, footprint half length and half width."""
+    deceleration, comfort acceleration, cruise speed, footprint half length and half width; and
+    how late it learns of an agent that comes into its sensors' view (``detection_s``:
+    perception/pipeline_latency.py's ``onboard_detection_s``)."""
 
     response_s: float
     decel_mps2: float
@@ -33,6 +37,7 @@ class RoverLimits:
     cruise_mps: float
     half_length_m: float
     half_width_m: float
+    detection_s: float = 0.0
 
 
 # Extra length the rover's rear must be past the phantom's lane to count as through (m).
@@ -69,8 +74,9 @@ def time_to_drive(d: float, v0: float, rover: RoverLimits) -> float:
 
 
 def stop_short_speed(room_m: float, rover: RoverLimits) -> float:
-    """The fastest speed v with v t_r + v^2 / (2 a) <= room."""
-    a, tr = rover.decel_mps2, rover.response_s
+    """The fastest speed v with v (t_d + t_r) + v^2 / (2 a) <= room: the phantom is seen as it
+    comes into view, known t_d later, and braked for t_r after that."""
+    a, tr = rover.decel_mps2, rover.detection_s + rover.response_s
     return -a * tr + math.sqrt((a * tr) ** 2 + 2 * a * max(room_m, 0.0))
 
 
@@ -96,3 +102,10 @@ def caution_limit(
         return CautionLimit(math.inf, "through", D, t_phantom)
     room = max(D - margin_m, 0.0)
     return CautionLimit(stop_short_speed(room, rover), "stop short", room, t_phantom)
+
+
+def camera_vouched_m(coverage_m: float, data_age_s: float, confirmation_s: float, phantom: Phantom) -> float:
+    """Lane (m) the pole camera's data still vouches for: its coverage less how far a phantom
+    could have come since the newest data's capture (``data_age_s``) and while the camera would
+    still be confirming it (``confirmation_s``: perception/pipeline_latency.py)."""
+    return coverage_m - phantom.speed_mps * (data_age_s + confirmation_s)

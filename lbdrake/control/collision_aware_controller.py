@@ -46,7 +46,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem, ValueProducer
 
 from lbdrake.comms.v2i_link import V2iStats
-from lbdrake.control.caution import Phantom, RoverLimits, caution_limit, time_to_drive
+from lbdrake.control.caution import Phantom, RoverLimits, camera_vouched_m, caution_limit, time_to_drive
 from lbdrake.control.path import Path, pure_pursuit_steer
 from lbdrake.errors import ScenarioError
 from lbdrake.messages import Obstacle, ObstacleList
@@ -302,6 +302,8 @@ class CollisionAwareController(LeafSystem):
         caution: str = "off",
         conflict_points=(),
         response_time_s: float = 0.15,
+        detection_latency_s: float = 0.0,
+        camera_confirmation_s: float = 0.0,
         camera_position=None,
         v2i_coverage_m=(),
         sensor_positions_B=None,
@@ -322,6 +324,10 @@ class CollisionAwareController(LeafSystem):
         self._caution = caution
         self._conflict_s = [path.project(p)[0] for p in conflict_points]
         self._response = response_time_s  # dead time + lag + a control period
+        # From an agent coming into the onboard sensors' view to its trusted track here, and how
+        # long one must be in the pole camera's view before V2I carries it (pipeline_latency.py).
+        self._detection = detection_latency_s
+        self._camera_confirmation = camera_confirmation_s
         # Per approach: how far along the hidden lane the pole camera sees (its V2I data vouches
         # for that stretch as of the message's capture time).
         self._v2i_coverage = [float(c) for c in v2i_coverage_m]
@@ -453,7 +459,9 @@ class CollisionAwareController(LeafSystem):
         s_front = s_body + self._ego.half_length_m
         for k, (s_c, seen) in enumerate(zip(self._conflict_s, visible)):
             if k < len(self._v2i_coverage) and math.isfinite(v2i_age):
-                seen = max(seen, self._v2i_coverage[k] - cfg.phantom_speed_mps * v2i_age)
+                seen = max(
+                    seen, camera_vouched_m(self._v2i_coverage[k], v2i_age, self._camera_confirmation, self.phantom)
+                )
             limit = min(
                 limit,
                 caution_limit(
@@ -472,7 +480,13 @@ class CollisionAwareController(LeafSystem):
             self._cruise,
             self._ego.half_length_m,
             self._ego.half_width_m,
+            self._detection,
         )
+
+    @property
+    def camera_confirmation_s(self) -> float:
+        """How long an agent must be in the pole camera's view before V2I carries it."""
+        return self._camera_confirmation
 
     @property
     def conflict_s(self) -> list[float]:

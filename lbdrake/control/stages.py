@@ -39,11 +39,15 @@ def make_controller(
     v2i_coverage_m=(),
     sensor_positions_B=None,
     camera_point_height_frac: float = 0.5,
+    detection_latency_s: float = 0.0,
+    camera_confirmation_s: float = 0.0,
 ) -> CollisionAwareController:
     """The controller block for the rover (no wiring): usable on its own in unit tests.
     ``sensor_positions_B``: per obstacle source, its sensor's position on the rover (body frame,
     e.g. ``{"lidar": lidar.mount.xyz}``): remembered obstacles that sensor sees through are
-    forgotten (none given: only the memory's time and static-evidence rules apply)."""
+    forgotten (none given: only the memory's time and static-evidence rules apply).
+    ``detection_latency_s``, ``camera_confirmation_s``: the perception pipeline's latencies the
+    caution counts (perception/pipeline_latency.py; 0: none)."""
     return CollisionAwareController(
         config,
         ego.path,
@@ -56,6 +60,8 @@ def make_controller(
         # Caution watches the hidden approaches' conflict points; without caution there are none.
         conflict_points=[a.lane[0] for a in approaches] if policy.caution is not Caution.OFF else (),
         response_time_s=response_time_s(dynamics, config),
+        detection_latency_s=detection_latency_s,
+        camera_confirmation_s=camera_confirmation_s,
         camera_position=camera_position if policy.connected else None,
         v2i_coverage_m=v2i_coverage_m if policy.caution.uses_v2i else (),
         sensor_positions_B=sensor_positions_B,

@@ -27,7 +27,7 @@ from lbdrake.analysis.safe_speed import (
 )
 from lbdrake.analysis.visibility import Occluders, ring_count, ring_distance_intervals
 from lbdrake.builder import build
-from lbdrake.control.caution import Phantom
+from lbdrake.control.caution import Phantom, camera_vouched_m
 from lbdrake.errors import ScenarioError
 from lbdrake.perception.occlusion_monitor import CameraCoverage, LidarCoverage
 from lbdrake.scenario import load_scenario
@@ -76,7 +76,10 @@ def policy_profiles(
         c = built.controller
         connected = policy == "connected"
         coverage = Coverage(
-            monitor, tuple(c.v2i_coverage_m) if connected else (), _camera_age(s, c) if connected else math.inf
+            monitor,
+            tuple(c.v2i_coverage_m) if connected else (),
+            _camera_age(s, c) if connected else math.inf,
+            c.camera_confirmation_s,
         )
         context = built.diagram.CreateDefaultContext()
         built.set_initial_conditions(context)
@@ -158,10 +161,13 @@ def _explain(p: Profile, info: dict) -> str:
         elif isinstance(cov, CameraCoverage):
             parts.append(f"stereo {seen:.1f} m")
     if info["coverage"].camera_coverage_m:
-        cam = info["coverage"].camera_coverage_m[j] - p.agent.speed_mps * info["coverage"].camera_age_s
+        cov = info["coverage"]
+        phantom = Phantom(p.agent.speed_mps, p.agent.half_width_m)
+        cam = camera_vouched_m(cov.camera_coverage_m[j], cov.camera_age_s, cov.camera_confirmation_s, phantom)
         parts.append(
-            f"pole camera {max(cam, 0.0):.1f} m (its {info['coverage'].camera_coverage_m[j]:.1f} m less "
-            f"{p.agent.speed_mps:.2f} m/s x {info['coverage'].camera_age_s:.2f} s of data age)"
+            f"pole camera {max(cam, 0.0):.1f} m (its {cov.camera_coverage_m[j]:.1f} m less "
+            f"{p.agent.speed_mps:.2f} m/s x ({cov.camera_age_s:.2f} s of data age + "
+            f"{cov.camera_confirmation_s:.2f} s to confirm))"
         )
     ahead = info["conflict_s"][j] - p.s[k] - info["half_length"]
     return (
@@ -306,10 +312,19 @@ def parse_agent_class(text: str) -> AgentClass:
 
 
 def run_safe_speed(
-    file, name: str, overrides, out: Path, step_m: float = 0.1, meshcat=None, extra_classes: tuple = ()
+    file,
+    name: str,
+    overrides,
+    out: Path,
+    step_m: float = 0.1,
+    meshcat=None,
+    extra_classes: tuple = (),
+    validate: int = 0,
+    jobs: int = 2,
 ) -> tuple[list[str], list[Path]]:
     """Computes every policy's profiles, writes the files (safe_speed.html too with a ``meshcat``);
-    returns the summary lines and paths."""
+    with ``validate`` N, runs the closed-loop validation (safe_speed_validation.py) on ``jobs``
+    workers; returns the summary lines and paths."""
     out.mkdir(parents=True, exist_ok=True)
     profiles, infos = [], {}
     for policy in POLICIES:
@@ -332,6 +347,12 @@ def run_safe_speed(
                     f"{'':<10}   {q.agent.name} ({q.agent.height_m:.2f} m, {q.agent.speed_mps:.2f} m/s): "
                     f"{_verdict(lim, q, info)}"
                 )
+    if validate:
+        from lbdrake.evaluation.safe_speed_validation import run_validation
+
+        table, more = run_validation(file, name, overrides, profiles, infos, validate, out, jobs, progress=print)
+        lines += ["closed-loop validation (physical limit, caution margin 0):", *table]
+        paths += more
     return lines, paths
 
 

@@ -25,6 +25,7 @@ from lbdrake.analysis.motion import AgentMotion, RoverMotion
 from lbdrake.analysis.visibility import Occluders
 from lbdrake.control.path import Path
 from lbdrake.geometry.camera import project
+from lbdrake.perception.pipeline_latency import onboard_detection_s, pole_camera_confirmation_s
 from lbdrake.scenario import AgentConfig, EgoConfig, Scenario, load_scenario
 from lbdrake.sensors.infrastructure_camera import camera_pose, intrinsics
 from lbdrake.sensors.lidar import LidarConfig
@@ -383,3 +384,29 @@ def test_expect_reports_every_agent_and_the_case_is_avoidable_only_if_each_is():
     onboard = expect(case_of(dc.replace(two, policy="onboard")))
     assert not onboard.avoidable and onboard.deciding.agent == "rc_car"
     assert onboard.get("avoidable") is False and onboard.summary.startswith("rc_car: unavoidable")
+
+
+def test_the_caution_counts_the_slower_onboard_channel_and_the_cameras_confirmation():
+    s = Scenario(perception_source="sensors", policy="connected")
+    lat, control = channel_latencies(s), 1.0 / s.controller.rate_hz
+    # Stereo's frame and the next lidar scan make it the slower onboard channel; the controller's
+    # response time already counts the control period.
+    assert onboard_detection_s(s) == pytest.approx(lat["stereo"].total_s - control)
+    no_stereo = dc.replace(s, ego=dc.replace(s.ego, stereo=dc.replace(s.ego.stereo, enabled=False)))
+    assert onboard_detection_s(no_stereo) == pytest.approx(lat["lidar"].total_s - control)
+    cam = s.infrastructure_camera
+    assert pole_camera_confirmation_s(s) == pytest.approx(
+        cam.detector.tracker.confirm_hits / cam.rate_hz + getattr(cam.detector, "processing_latency_s", 0.0)
+    )
+    # The builder gives the controller exactly these.
+    from lbdrake.builder import build
+
+    cautious = load_scenario(
+        SCENARIOS / "blind_corner.yaml", "condition_3", ["policy: connected_cautious", "perception_source: sensors"]
+    )
+    built = build(cautious)
+    try:
+        assert built.controller.rover_limits.detection_s == pytest.approx(onboard_detection_s(cautious))
+        assert built.controller.camera_confirmation_s == pytest.approx(pole_camera_confirmation_s(cautious))
+    finally:
+        built.release()

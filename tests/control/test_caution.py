@@ -1,6 +1,7 @@
 """The caution computation (lbdrake/control/caution.py), by hand: stopping short, getting
 through before a phantom, committed and past; and the controller applying exactly it."""
 
+import dataclasses as dc
 import math
 
 import pytest
@@ -9,6 +10,7 @@ from lbdrake.control.caution import (
     CLEAR_EXTRA_M,
     Phantom,
     RoverLimits,
+    camera_vouched_m,
     caution_limit,
     stop_short_speed,
     time_to_drive,
@@ -49,3 +51,20 @@ def test_too_close_to_stop_it_is_committed_and_past_the_lane_there_is_no_limit()
     assert caution_limit(0.3, 0.0, 0.0, ROVER, RC_CAR, 0.3).binding == "stop short"  # standing: it may wait
     assert caution_limit(-2.0, 0.0, 1.0, ROVER, RC_CAR, 0.3).binding == "past"
     assert math.isinf(caution_limit(-2.0, 0.0, 1.0, ROVER, RC_CAR, 0.3).speed_mps)
+
+
+@pytest.mark.parametrize("room", [0.0, 0.5, 2.0])
+def test_stopping_short_counts_the_time_to_learn_of_the_phantom(room):
+    # Seen as it comes into view, known detection_s later, braked response_s after that:
+    # v (t_d + t_r) + v^2 / (2 a) = room exactly.
+    late = dc.replace(ROVER, detection_s=0.4)
+    v = stop_short_speed(room, late)
+    assert v * (0.4 + 0.2) + v * v / (2 * 4.0) == pytest.approx(room, abs=1e-12)
+    assert v <= stop_short_speed(room, ROVER)
+    # Getting through does not wait for a detection: the phantom's arrival sets it.
+    assert time_to_drive(2.0, 1.0, late) == time_to_drive(2.0, 1.0, ROVER)
+
+
+def test_the_pole_camera_vouches_for_its_coverage_less_what_a_phantom_covers_meanwhile():
+    # 12 m seen, data 0.5 s old, 0.1 s to confirm: an RC car at 3 m/s may be 1.8 m into it.
+    assert camera_vouched_m(12.0, 0.5, 0.1, RC_CAR) == pytest.approx(12.0 - 3.0 * 0.6)

@@ -1,0 +1,269 @@
+"""lbdrake safe-speed --validate N: the analysis' safe speed checked in closed loop.
+
+The claim under test is physical: from v*(s) with no caution margin (the rover stops short of
+the agent's lane itself, ``v_phys``; the cautious controller keeps its ``caution_margin_m`` on
+top), a rover cruising at 0.9 x its site minimum never collides, and one at 1.2 x collides
+wherever the analysis says it can neither stop short nor get through.
+
+Each policy's sensors are driven by its reactive variant (onboard, connected: they brake on what
+they detect and apply no speed limit of their own) at a constant cruise speed c. Worst-case
+timings come from the analysis: at N positions s_k along the approach the agent's front waits
+just beyond what the sensors vouch for of its lane (``seen``) at the moment the rover's body
+passes s_k, moving at its design speed. The positions are those where c is unsafe (neither
+stop short nor through, margin 0), spread over that stretch; where c is safe everywhere, those
+where it comes closest. Each run's prediction is the analysis' verdict there; the table counts
+collisions against predictions. Where the rover gets through wherever the agent could appear
+(the pole camera vouches for enough of the lane), the agent is timed on collision courses
+instead: its front reaches the rover's path within ``COURSE_SPREAD_S`` of the rover's centre.
+Where v_phys is 0 (no safe speed) the runs are at the
+scenario's cruise speed, and where it is the search's cap, at 0.9 and 1.2 x the cap.
+
+Runs are sensor-level trials (evaluation/trials.py), one JSON file each under
+``<out>/validation/``, so a stopped validation resumes."""
+
+from __future__ import annotations
+
+import csv
+import dataclasses as dc
+import math
+from pathlib import Path
+
+import numpy as np
+
+from lbdrake.analysis.safe_speed import MAX_SPEED_MPS, Profile, speed_limits
+from lbdrake.control.caution import Phantom, caution_limit
+from lbdrake.control.path import Path as PolylinePath
+from lbdrake.errors import ScenarioError
+from lbdrake.evaluation.trials import InProcess, ProcessPool, Trial, run_into_folder
+
+FACTORS = (0.9, 1.2)
+# The agent's front waits this far beyond the lane the sensors vouch for (m).
+HIDDEN_BY_M = 0.05
+# The rover cruises this long before the first timed position, so its sensors and tracks run.
+RUN_UP_S = 1.5
+# Simulated time after the rover's front would reach the conflict point at cruise (s).
+AFTER_CONFLICT_S = 4.0
+# Collision courses (where the rover gets through wherever the agent appears) spread the agent's
+# arrival at the rover's path over this much either side of the rover's centre's (s).
+COURSE_SPREAD_S = 0.25
+
+
+@dc.dataclass(frozen=True)
+class Timing:
+    """One validation run: the policy driven, its cruise speed and what it is (``label``), the
+    timed position and the analysis' verdict there."""
+
+    policy: str
+    agent: str
+    label: str
+    speed_mps: float
+    s_m: float
+    seen_m: float
+    predicted_collision: bool
+    ego_start_s_m: float
+    agent_start_s_m: float
+    duration_s: float
+    offset_s: float = math.nan  # a collision course's: the agent's arrival after the rover's
+
+
+def physical_profile(p: Profile, conflict_s, rover) -> tuple[np.ndarray, np.ndarray]:
+    """(v_phys, through_from) along the profile's positions: the limits without a margin, from the
+    lane the profile found seen."""
+    phantom = Phantom(p.agent.speed_mps, p.agent.half_width_m)
+    return speed_limits(p.s, p.seen_m, conflict_s, rover, phantom, 0.0)
+
+
+def _verdicts(p: Profile, conflict_s, rover, speed: float) -> np.ndarray:
+    """Per position: how much faster than safe ``speed`` is (> 0: neither stop short nor through,
+    margin 0), and a negative slack where it is safe (-inf: it gets through); NaN where the rover
+    is committed or past."""
+    phantom = Phantom(p.agent.speed_mps, p.agent.half_width_m)
+    rover = dc.replace(rover, cruise_mps=speed)  # it holds this speed: no faster to get through
+    out = np.full(len(p.s), np.nan)
+    for k in range(len(p.s)):
+        D = np.asarray(conflict_s) - (p.s[k] + rover.half_length_m)
+        lims = [caution_limit(float(d), float(v), speed, rover, phantom, 0.0) for d, v in zip(D, p.seen_m[k])]
+        stops = [lim.speed_mps for lim in lims if lim.binding == "stop short"]
+        if stops:
+            out[k] = speed - min(stops)
+        elif any(lim.binding == "through" for lim in lims):
+            out[k] = -math.inf
+    return out
+
+
+def _positions(excess: np.ndarray, n: int) -> list[int]:
+    """The n timed positions: spread over where the speed is unsafe, else where it comes closest."""
+    unsafe = np.flatnonzero(excess > 0)
+    if len(unsafe):
+        pick = np.unique(np.round(np.linspace(0, len(unsafe) - 1, min(n, len(unsafe)))).astype(int))
+        return [int(unsafe[i]) for i in pick]
+    ok = np.flatnonzero(~np.isnan(excess))  # -inf: it gets through there; the nearest the lane last
+    order = sorted(ok, key=lambda k: (-excess[k], -k))
+    return [int(k) for k in order[:n]]
+
+
+def _speeds(v_phys: float, cruise: float) -> list[tuple[str, float]]:
+    if v_phys < 0.005:
+        return [(f"no safe speed: at the scenario's {cruise:g} m/s", cruise)]
+    base = min(v_phys, MAX_SPEED_MPS)
+    name = "cap" if v_phys >= MAX_SPEED_MPS - 1e-9 else "v*"
+    return [(f"{f:g} {name}", round(f * base, 3)) for f in FACTORS]
+
+
+def _agent_crossing(scenario, conflict_points) -> tuple[int, float]:
+    """The approach the scenario's agent comes down (its path nearest a conflict point) and the
+    arc length along its path where it crosses the rover's."""
+    path = PolylinePath(scenario.agents[0].path)
+    proj = [path.project(p) for p in conflict_points]
+    j = int(np.argmin([abs(lat) for _, lat in proj]))
+    return j, float(proj[j][0])
+
+
+def timings(policy: str, p: Profile, info: dict, n: int) -> list[Timing]:
+    """The worst-case timings of one policy's profile for the scenario's agent."""
+    s, rover = info["scenario"], info["rover"]
+    conflicts = [a.lane[0] for a in s.occlusion_approaches]
+    j, s_cross = _agent_crossing(s, conflicts)
+    v_phys, _ = physical_profile(p, info["conflict_s"], rover)
+    ok = np.isfinite(v_phys)
+    site = float(np.min(v_phys[ok])) if np.any(ok) else math.inf
+    out = []
+    for label, c in _speeds(site, s.ego.cruise_speed_mps):
+        excess = _verdicts(p, info["conflict_s"], rover, c)
+        ks = _positions(excess, n)
+        front0 = min(s.ego.start_s_m, float(p.s[min(ks)]) + rover.half_length_m - c * RUN_UP_S)
+        t_conflict = (info["conflict_s"][j] - front0) / c
+        common = dict(policy=policy, agent=p.agent.name, label=label, speed_mps=c, ego_start_s_m=round(front0, 4))
+        common["duration_s"] = round(t_conflict + AFTER_CONFLICT_S, 2)
+        if np.all(np.isneginf(excess[ks])):
+            # It gets through wherever the agent appears: time it on collision courses instead, its
+            # front reaching the rover's path around when the rover's centre does.
+            t_meet = (info["conflict_s"][j] + rover.half_length_m - front0) / c
+            for dt in np.linspace(-COURSE_SPREAD_S, COURSE_SPREAD_S, n):
+                agent0 = s_cross - s.agents[0].speed_mps * (t_meet + dt)
+                out.append(
+                    Timing(
+                        **common,
+                        s_m=math.nan,
+                        seen_m=math.nan,
+                        predicted_collision=False,
+                        agent_start_s_m=round(agent0, 4),
+                        offset_s=round(float(dt), 3),
+                    )
+                )
+            continue
+        for k in ks:
+            t_k = (float(p.s[k]) + rover.half_length_m - front0) / c
+            seen = float(p.seen_m[k, j])
+            agent0 = s_cross - seen - HIDDEN_BY_M - s.agents[0].speed_mps * t_k
+            out.append(
+                Timing(
+                    **common,
+                    s_m=float(p.s[k]),
+                    seen_m=seen,
+                    predicted_collision=bool(excess[k] > 0),
+                    agent_start_s_m=round(agent0, 4),
+                )
+            )
+    return out
+
+
+def check_validation(scenario) -> None:
+    """Bad input for --validate, before anything runs: it times the scenario's one agent."""
+    if len(scenario.agents) != 1:
+        raise ScenarioError(
+            f"safe-speed --validate: field 'agents': the validation times one agent against the rover; "
+            f"the scenario has {len(scenario.agents)}"
+        )
+    if scenario.agents[0].profile.kind != "constant":
+        raise ScenarioError(
+            "safe-speed --validate: field 'agents[0].profile.kind': the worst case is timed for an agent "
+            f"at its design speed throughout (constant), got '{scenario.agents[0].profile.kind}'"
+        )
+
+
+def trial_of(t: Timing, file, name: str, overrides) -> Trial:
+    where = f"{t.s_m:+.3f}" if math.isfinite(t.s_m) else f"course{t.offset_s:+.3f}"
+    key = f"{t.policy}_{t.agent}_{t.speed_mps:.3f}_{where}".replace(".", "p")
+    sets = [
+        *overrides,
+        f"policy: {t.policy}",
+        "perception_source: sensors",
+        f"ego.cruise_speed_mps: {t.speed_mps}",
+        f"ego.start_s_m: {t.ego_start_s_m}",
+        f"agents[0].start_s_m: {t.agent_start_s_m}",
+        f"simulation.duration_s: {t.duration_s}",
+        "simulation.end_when_junction_cleared: true",
+    ]
+    return Trial(key, str(file), name, tuple(sets), dc.asdict(t))
+
+
+def run_validation(file, name: str, overrides, profiles, infos, n: int, out: Path, jobs: int, progress=print):
+    """Runs (or resumes) the validation; returns its summary lines and the paths written."""
+    check_validation(next(iter(infos.values()))["scenario"])
+    plan, limits = [], []
+    for p in profiles:
+        info = infos[p.policy]
+        if p.agent.name == info["scenario"].agents[0].name:
+            plan += timings(p.policy, p, info, n)
+            v_phys, _ = physical_profile(p, info["conflict_s"], info["rover"])
+            site = float(np.nanmin(v_phys)) if np.any(np.isfinite(v_phys)) else math.inf
+            margin = info["scenario"].controller.caution_margin_m
+            limits.append(
+                f"{p.policy:<10} {p.agent.name}: physical limit {site:.2f} m/s "
+                f"({p.cruise_limit()[0]:.2f} m/s with the {margin:g} m caution margin)"
+            )
+    trials = [trial_of(t, file, name, overrides) for t in plan]
+    executor = InProcess() if jobs <= 1 else ProcessPool(jobs)
+    records = run_into_folder(trials, out / "validation", executor, progress, _describe)
+    path = out / "validation.csv"
+    _write_csv(path, records)
+    return limits + format_table(records), [path]
+
+
+def _describe(done) -> str:
+    r = done.record
+    if r.get("status") != "ok":
+        return f"{done.trial.key}: {r.get('error')}"
+    said = "collision predicted" if r["predicted_collision"] else "no collision predicted"
+    return f"{done.trial.key}: {'collision' if r['collision'] else 'no collision'} ({said})"
+
+
+COLUMNS = (
+    "policy",
+    "agent",
+    "label",
+    "speed_mps",
+    "s_m",
+    "seen_m",
+    "offset_s",
+    "predicted_collision",
+    "status",
+    "collision",
+)
+
+
+def _write_csv(path: Path, records: list[dict]) -> None:
+    with path.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=[*COLUMNS, "min_gap_m", "error"], extrasaction="ignore")
+        w.writeheader()
+        w.writerows(records)
+
+
+def format_table(records: list[dict]) -> list[str]:
+    """Per policy, agent and speed: runs, collisions, and collisions the analysis predicted."""
+    groups: dict = {}
+    for r in records:
+        groups.setdefault((r["policy"], r["agent"], r["label"], r["speed_mps"]), []).append(r)
+    lines = [f"{'policy':<10} {'agent':<12} {'speed':<34} {'runs':>4} {'collided':>8} {'predicted':>9} agree"]
+    for (policy, agent, label, v), rs in groups.items():
+        ok = [r for r in rs if r.get("status") == "ok"]
+        hit = sum(bool(r["collision"]) for r in ok)
+        said = sum(bool(r["predicted_collision"]) for r in ok)
+        agree = sum(bool(r["collision"]) == bool(r["predicted_collision"]) for r in ok)
+        failed = f" ({len(rs) - len(ok)} failed)" if len(ok) < len(rs) else ""
+        lines.append(
+            f"{policy:<10} {agent:<12} {f'{label} = {v:.2f} m/s':<34} {len(ok):>4} {hit:>8} {said:>9} "
+            f"{agree}/{len(ok)}{failed}"
+        )
+    return lines

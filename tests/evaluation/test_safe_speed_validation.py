@@ -1,0 +1,102 @@
+"""safe-speed --validate (lbdrake/evaluation/safe_speed_validation.py): the worst-case timings are
+where the analysis puts them, their verdicts follow the stopping physics, and in closed loop a
+rover at 1.2 x the physical limit is hit where the analysis says so while one at 0.9 x is not."""
+
+import math
+
+import numpy as np
+import pytest
+
+from conftest import SCENARIOS
+from lbdrake.control.path import Path
+from lbdrake.errors import ScenarioError
+from lbdrake.evaluation.safe_speed_study import policy_profiles
+from lbdrake.evaluation.safe_speed_validation import (
+    HIDDEN_BY_M,
+    check_validation,
+    physical_profile,
+    timings,
+    trial_of,
+)
+from lbdrake.evaluation.trials import run_trial
+from lbdrake.scenario import load_scenario
+
+FILE = SCENARIOS / "blind_corner.yaml"
+# Seed 003's junction with a pedestrian down the hidden arm: tall enough for the lidar, so the
+# limit is interior (the RC car has none onboard: tests/analysis/test_safe_speed.py).
+PEDESTRIAN = (
+    "agents[0].name: pedestrian",
+    "agents[0].model: package://lbdrake/pedestrian.sdf",
+    "agents[0].speed_mps: 1.4",
+)
+
+
+@pytest.fixture(scope="module")
+def onboard():
+    profiles, info = policy_profiles(FILE, "condition_3", PEDESTRIAN, "onboard", 0.1)
+    return profiles[0], info
+
+
+def test_each_worst_case_puts_the_agent_just_beyond_the_seen_lane_as_the_rover_passes(onboard):
+    p, info = onboard
+    rover, s = info["rover"], info["scenario"]
+    agent_path = Path(s.agents[0].path)
+    s_cross = agent_path.project(s.occlusion_approaches[0].lane[0])[0]
+    plan = timings("onboard", p, info, 3)
+    assert {t.label for t in plan} == {"0.9 v*", "1.2 v*"}
+    for t in plan:
+        t_k = (t.s_m + rover.half_length_m - t.ego_start_s_m) / t.speed_mps  # the rover's body at s_k
+        assert t_k >= 1.5 - 1e-9  # after its run-up
+        front = t.agent_start_s_m + 1.4 * t_k
+        assert s_cross - front == pytest.approx(t.seen_m + HIDDEN_BY_M, abs=1e-3)
+        k = int(np.argmin(np.abs(p.s - t.s_m)))
+        assert t.seen_m == p.seen_m[k, 0]
+
+
+def test_the_verdicts_follow_the_stopping_distance_and_the_limit(onboard):
+    p, info = onboard
+    rover = info["rover"]
+    v_phys, _ = physical_profile(p, info["conflict_s"], rover)
+    site = float(np.nanmin(v_phys))
+    assert 0.0 < site < 5.0
+    # The margin only lowers the limit: the controller's v* is below the physical one.
+    assert p.cruise_limit()[0] <= site + 1e-9
+    plan = timings("onboard", p, info, 3)
+    slow = [t for t in plan if t.label == "0.9 v*"]
+    fast = [t for t in plan if t.label == "1.2 v*"]
+    assert all(t.speed_mps == pytest.approx(0.9 * site, abs=1e-3) for t in slow)
+    assert not any(t.predicted_collision for t in slow)
+    assert fast and all(t.predicted_collision for t in fast)
+    # By hand where 1.2 v* is timed: from the moment the agent can come into view it takes
+    # v (t_d + t_r) + v^2 / 2a to stop, more than the room to the agent's lane.
+    for t in fast:
+        D = info["conflict_s"][0] - (t.s_m + rover.half_length_m) - p.agent.half_width_m
+        v = t.speed_mps
+        assert v * (rover.detection_s + rover.response_s) + v * v / (2 * rover.decel_mps2) > D
+
+
+def test_in_closed_loop_1p2_times_the_limit_is_hit_and_0p9_times_is_not(onboard):
+    p, info = onboard
+    plan = timings("onboard", p, info, 1)
+    records = {t.label: run_trial(trial_of(t, FILE, "condition_3", PEDESTRIAN)) for t in plan}
+    assert all(r["status"] == "ok" for r in records.values()), records
+    assert records["1.2 v*"]["collision"] and records["1.2 v*"]["collision_with"] == "pedestrian"
+    assert not records["0.9 v*"]["collision"]
+    assert records["0.9 v*"]["stopped"] or records["0.9 v*"]["junction_clear_s"] is not None
+
+
+def test_the_connected_rover_is_timed_on_collision_courses_where_it_always_gets_through():
+    profiles, info = policy_profiles(FILE, "condition_3", PEDESTRIAN, "connected", 0.25)
+    plan = timings("connected", profiles[0], info, 3)
+    assert {t.label for t in plan} == {"0.9 cap", "1.2 cap"}
+    assert all(math.isnan(t.s_m) and not t.predicted_collision for t in plan)
+    assert sorted({t.offset_s for t in plan}) == [-0.25, 0.0, 0.25]
+
+
+def test_the_validation_times_one_constant_speed_agent():
+    two = load_scenario(FILE, "condition_3", ["agents: [{name: a}, {name: b, start_s_m: -8.0}]"])
+    with pytest.raises(ScenarioError, match=r"field 'agents'.*has 2"):
+        check_validation(two)
+    stop_go = load_scenario(FILE, "condition_3", ["agents[0].profile.kind: stop_and_go"])
+    with pytest.raises(ScenarioError, match=r"agents\[0\].profile.kind"):
+        check_validation(stop_go)
