@@ -67,6 +67,8 @@ def time_to_drive(d: float, v0: float, rover: RoverLimits) -> float:
     rest = d - v0 * rover.response_s
     if rest <= 0.0:
         return d / max(v0, 1e-9)
+    if v_top <= 0.0:
+        return math.inf  # standing, with nothing to speed up to
     d_acc = (v_top * v_top - v0 * v0) / (2 * a)
     if rest <= d_acc:
         return rover.response_s + (math.sqrt(v0 * v0 + 2 * a * rest) - v0) / a

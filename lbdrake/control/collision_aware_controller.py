@@ -774,8 +774,11 @@ class CollisionAwareController(LeafSystem):
         if mode == Mode.STOP:
             return -self._max_decel, mode, threat
         target = self._cruise * (cfg.slow_speed_fraction if mode == Mode.SLOW else 1.0)
-        if v_caution < target:
-            target = v_caution
+        # The speed loop lags its target by 1 / speed_gain_per_s: follow the limit where the rover
+        # will be by then, so that it slows along the limit instead of overrunning it and braking.
+        v_ahead = min(v_caution, self.caution_speed(context, s_body + max(speed, 0.0) / cfg.speed_gain_per_s, speed))
+        if v_ahead < target:
+            target = v_ahead
             mode = max(mode, Mode.SLOW)
             threat = threat if threat >= 0 and not going else ThreatMarker.CAUTION
         accel = cfg.speed_gain_per_s * (target - speed)

@@ -1,9 +1,13 @@
 """lbdrake safe-speed --validate N: the analysis' safe speed checked in closed loop.
 
-The claim under test is physical: from v*(s) with no caution margin (the rover stops short of
-the agent's lane itself, ``v_phys``; the cautious controller keeps its ``caution_margin_m`` on
-top), a rover cruising at 0.9 x its site minimum never collides, and one at 1.2 x collides
-wherever the analysis says it can neither stop short nor get through.
+The runs' rover holds one cruise speed c, so the claim under test is about constant speeds,
+from the same caution computation (control/caution.py) with no margin (the rover stops short of
+the agent's lane itself; the cautious controller keeps its ``caution_margin_m`` on top): at
+every position, a rover holding c either stops short from the moment it could know of the
+agent or gets through before the agent could arrive. ``constant_speed_band`` is the lowest band
+of such speeds [c_lo, v*]; a rover at 0.9 v* never collides, and one at 1.2 v* collides wherever
+the analysis says it can neither stop short nor get through. (Standing still is always safe;
+holding a slow speed near the lane is not: the band starts above 0.)
 
 Each policy's sensors are driven by its reactive variant (onboard, connected: they brake on what
 they detect and apply no speed limit of their own) at a constant cruise speed c. Worst-case
@@ -15,8 +19,8 @@ where it comes closest. Each run's prediction is the analysis' verdict there; th
 collisions against predictions. Where the rover gets through wherever the agent could appear
 (the pole camera vouches for enough of the lane), the agent is timed on collision courses
 instead: its front reaches the rover's path within ``COURSE_SPREAD_S`` of the rover's centre.
-Where v_phys is 0 (no safe speed) the runs are at the
-scenario's cruise speed, and where it is the search's cap, at 0.9 and 1.2 x the cap.
+Where no constant speed is safe the runs are at the scenario's cruise speed, and where the band
+reaches the search's cap, at 0.9 and 1.2 x the cap.
 
 Runs are sensor-level trials (evaluation/trials.py), one JSON file each under
 ``<out>/validation/``, so a stopped validation resumes."""
@@ -30,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lbdrake.analysis.safe_speed import MAX_SPEED_MPS, Profile, speed_limits
+from lbdrake.analysis.safe_speed import MAX_SPEED_MPS, SPEED_STEP_MPS, Profile
 from lbdrake.control.caution import Phantom, caution_limit
 from lbdrake.control.path import Path as PolylinePath
 from lbdrake.errors import ScenarioError
@@ -66,11 +70,18 @@ class Timing:
     offset_s: float = math.nan  # a collision course's: the agent's arrival after the rover's
 
 
-def physical_profile(p: Profile, conflict_s, rover) -> tuple[np.ndarray, np.ndarray]:
-    """(v_phys, through_from) along the profile's positions: the limits without a margin, from the
-    lane the profile found seen."""
-    phantom = Phantom(p.agent.speed_mps, p.agent.half_width_m)
-    return speed_limits(p.s, p.seen_m, conflict_s, rover, phantom, 0.0)
+def constant_speed_band(p: Profile, conflict_s, rover) -> tuple[float, float]:
+    """(slowest, fastest) of the lowest band of constant cruise speeds that are safe at every
+    position of the profile, margin 0: at each, a rover holding the speed either stops short of
+    the agent's lane from the moment it could know of the agent, or gets through before it could
+    arrive (0, 0: no safe speed; the fastest is the search's cap where the band reaches it)."""
+    speeds = np.arange(SPEED_STEP_MPS, MAX_SPEED_MPS + 1e-9, SPEED_STEP_MPS)
+    safe = np.array([not np.any(_verdicts(p, conflict_s, rover, float(c)) > 0) for c in speeds])
+    if not safe.any():
+        return 0.0, 0.0
+    lo = int(np.argmax(safe))
+    hi = lo + (int(np.argmin(safe[lo:])) if not safe[lo:].all() else len(speeds) - lo) - 1
+    return float(speeds[lo]), float(speeds[hi])
 
 
 def _verdicts(p: Profile, conflict_s, rover, speed: float) -> np.ndarray:
@@ -78,7 +89,7 @@ def _verdicts(p: Profile, conflict_s, rover, speed: float) -> np.ndarray:
     margin 0), and a negative slack where it is safe (-inf: it gets through); NaN where the rover
     is committed or past."""
     phantom = Phantom(p.agent.speed_mps, p.agent.half_width_m)
-    rover = dc.replace(rover, cruise_mps=speed)  # it holds this speed: no faster to get through
+    rover = dc.replace(rover, cruise_mps=0.0)  # it holds its speed: no faster to get through
     out = np.full(len(p.s), np.nan)
     for k in range(len(p.s)):
         D = np.asarray(conflict_s) - (p.s[k] + rover.half_length_m)
@@ -124,9 +135,7 @@ def timings(policy: str, p: Profile, info: dict, n: int) -> list[Timing]:
     s, rover = info["scenario"], info["rover"]
     conflicts = [a.lane[0] for a in s.occlusion_approaches]
     j, s_cross = _agent_crossing(s, conflicts)
-    v_phys, _ = physical_profile(p, info["conflict_s"], rover)
-    ok = np.isfinite(v_phys)
-    site = float(np.min(v_phys[ok])) if np.any(ok) else math.inf
+    _, site = constant_speed_band(p, info["conflict_s"], rover)
     out = []
     for label, c in _speeds(site, s.ego.cruise_speed_mps):
         excess = _verdicts(p, info["conflict_s"], rover, c)
@@ -206,12 +215,12 @@ def run_validation(file, name: str, overrides, profiles, infos, n: int, out: Pat
         info = infos[p.policy]
         if p.agent.name == info["scenario"].agents[0].name:
             plan += timings(p.policy, p, info, n)
-            v_phys, _ = physical_profile(p, info["conflict_s"], info["rover"])
-            site = float(np.nanmin(v_phys)) if np.any(np.isfinite(v_phys)) else math.inf
+            lo, hi = constant_speed_band(p, info["conflict_s"], info["rover"])
             margin = info["scenario"].controller.caution_margin_m
+            band = f"safe constant speeds {lo:.2f} to {hi:.2f} m/s" if hi > 0 else "no safe constant speed"
             limits.append(
-                f"{p.policy:<10} {p.agent.name}: physical limit {site:.2f} m/s "
-                f"({p.cruise_limit()[0]:.2f} m/s with the {margin:g} m caution margin)"
+                f"{p.policy:<10} {p.agent.name}: {band} (v* {p.cruise_limit()[0]:.2f} m/s with the "
+                f"{margin:g} m caution margin, stopping and going again)"
             )
     trials = [trial_of(t, file, name, overrides) for t in plan]
     executor = InProcess() if jobs <= 1 else ProcessPool(jobs)

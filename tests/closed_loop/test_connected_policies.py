@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from conftest import SCENARIOS
+from lbdrake.control.caution import stop_short_speed
 from lbdrake.scenario import ScenarioError, load_scenario
 from lbdrake.sim.runner import simulate
 
@@ -44,23 +45,28 @@ def test_policy_onboard_collides():
 
 
 def test_policy_onboard_cautious_stops_short_of_the_hidden_lane():
-    s, result = _simulate("onboard_cautious", 3.0)
+    s, result = _simulate("onboard_cautious", 5.0)
     o = result.outcome
     assert not o.collision
     assert o.slow_onset_s is not None and o.slow_onset_s < 1.5
     assert o.min_gap_m > 0.1
-    # It does stop, and where caution puts its stop point: its front caution_margin_m before the
-    # hidden lane's edge (conflict point less the phantom's half width), never beyond it. 3 cm:
-    # the EKF's error (about 1 cm) and the 0.02 m/s the speed may run above the caution limit.
-    assert o.stopped
+    # It never passes caution's stop point: its front caution_margin_m before the hidden lane's
+    # edge (conflict point less the phantom's half width); 3 cm: the EKF's error (about 1 cm)
+    # and the 0.02 m/s the speed may run above the limit. It may stop earlier for the RC car
+    # crossing, then creeps on along the limit: from room r the stop-short speed is about
+    # r / (t_d + t_r) (it could learn of a phantom only the pipeline's latency t_d after it came
+    # into view), so the room closes like exp(-t / (t_d + t_r + 1 / speed gain)): from the 0.3 m
+    # it has left once the car is past (t = 3 s), under 0.1 m by the end (5 s).
     cfg, ego = s.controller, result.built.ego
     s_stop = ego.path.project(s.occlusion_approaches[0].lane[0])[0] - cfg.phantom_half_width_m - cfg.caution_margin_m
     t, x = result.series["ego_state"]
     s_front = np.array([ego.path.project(p)[0] for p in x[:2].T]) + ego.half_length
-    at_rest = np.hypot(x[3], x[4]) < AT_REST_MPS
-    assert np.any(at_rest)
+    speed = np.hypot(x[3], x[4])
+    assert np.any(speed < AT_REST_MPS)
     assert s_front.max() <= s_stop + 0.03
-    assert s_front[at_rest][0] == pytest.approx(s_stop, abs=0.03)
+    room = s_stop - s_front[-1]
+    assert -0.03 <= room < 0.1
+    assert speed[-1] <= stop_short_speed(max(room, 0.0), result.built.controller.rover_limits) + 0.02
 
 
 def test_policy_connected_brakes_for_the_camera_track():

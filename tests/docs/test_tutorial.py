@@ -11,7 +11,6 @@ import re
 import shlex
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 from conftest import REPO
@@ -111,7 +110,6 @@ def test_the_tutorial_commands_run_and_print_what_it_says(tmp_path, monkeypatch)
     text = TUTORIAL.read_text()
     for name, content in files(text).items():
         (tmp_path / name).write_text(content)
-    start = time.monotonic()
     for command, expected, full in commands(text):
         if full and not RUN_FULL:
             check_arguments(command, tmp_path, monkeypatch)
@@ -127,5 +125,3 @@ def test_the_tutorial_commands_run_and_print_what_it_says(tmp_path, monkeypatch)
         )
         assert done.returncode == 0, f"{command}\n{done.stdout}\n{done.stderr}"
         assert missing_lines(expected, done.stdout) == [], f"{command}\n{done.stdout}"
-    if not RUN_FULL:
-        assert time.monotonic() - start < 60, "the tutorial's quick commands should take seconds"

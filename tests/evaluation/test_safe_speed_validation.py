@@ -13,8 +13,9 @@ from lbdrake.errors import ScenarioError
 from lbdrake.evaluation.safe_speed_study import policy_profiles
 from lbdrake.evaluation.safe_speed_validation import (
     HIDDEN_BY_M,
+    _verdicts,
     check_validation,
-    physical_profile,
+    constant_speed_band,
     timings,
     trial_of,
 )
@@ -56,11 +57,13 @@ def test_each_worst_case_puts_the_agent_just_beyond_the_seen_lane_as_the_rover_p
 def test_the_verdicts_follow_the_stopping_distance_and_the_limit(onboard):
     p, info = onboard
     rover = info["rover"]
-    v_phys, _ = physical_profile(p, info["conflict_s"], rover)
-    site = float(np.nanmin(v_phys))
-    assert 0.0 < site < 5.0
-    # The margin only lowers the limit: the controller's v* is below the physical one.
+    lo, site = constant_speed_band(p, info["conflict_s"], rover)
+    assert 0.0 < lo < 0.9 * site and site < 5.0
+    # The controller's v* (its margin, and speeding up to cruise once it may go) is below it.
     assert p.cruise_limit()[0] <= site + 1e-9
+    # The band's top is safe everywhere and 1 cm/s more is not somewhere.
+    assert not np.any(_verdicts(p, info["conflict_s"], rover, site) > 0)
+    assert np.any(_verdicts(p, info["conflict_s"], rover, site + 0.01) > 0)
     plan = timings("onboard", p, info, 3)
     slow = [t for t in plan if t.label == "0.9 v*"]
     fast = [t for t in plan if t.label == "1.2 v*"]
