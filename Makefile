@@ -56,12 +56,12 @@ sweep-sensors: $(STAMP)
 	  --map 'agents[0].speed_mps,agents[0].start_s_m,collision' --map 'v2i.latency_s,v2i.loss,cleared'
 
 # lbdrake safe-speed's closed-loop validation on three junctions (seed 003's setback 0.75 m and
-# generated 0.5 m and 1.25 m) with a pedestrian, and seed 003's RC car: sensor-level runs at 0.9
+# generated 1.0 m and 1.25 m) with a pedestrian, and seed 003's RC car: sensor-level runs at 0.9
 # and 1.2 x the physical limit, 3 worst-case timings each (resumes; README "Safe speed").
 VALIDATE := $(VENV)/bin/lbdrake safe-speed diagrams/scenario_family.yaml --validate 3 --jobs 2
 validate-safe-speed: $(STAMP)
 	$(VALIDATE) --scenario pedestrian_onboard --out out/safe_speed_validation/pedestrian_setback_0p75
-	$(VALIDATE) --scenario pedestrian_onboard --set 'junction.setback_m: 0.5' --out out/safe_speed_validation/pedestrian_setback_0p5
+	$(VALIDATE) --scenario pedestrian_onboard --set 'junction.setback_m: 1.0' --out out/safe_speed_validation/pedestrian_setback_1p0
 	$(VALIDATE) --scenario pedestrian_onboard --set 'junction.setback_m: 1.25' --out out/safe_speed_validation/pedestrian_setback_1p25
 	$(VALIDATE) --scenario seed003_onboard --out out/safe_speed_validation/rc_car_seed003
 

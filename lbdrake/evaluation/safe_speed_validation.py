@@ -17,8 +17,9 @@ passes s_k, moving at its design speed. The positions are those where c is unsaf
 stop short nor through, margin 0), spread over that stretch; where c is safe everywhere, those
 where it comes closest. Each run's prediction is the analysis' verdict there; the table counts
 collisions against predictions. Where the rover gets through wherever the agent could appear
-(the pole camera vouches for enough of the lane), the agent is timed on collision courses
-instead: its front reaches the rover's path within ``COURSE_SPREAD_S`` of the rover's centre.
+(the pole camera vouches for enough of the lane) the positions nearest the lane are timed: an
+agent already inside the vouched lane when the run starts is not the analysis' case (it would
+have been seen before).
 Where no constant speed is safe the runs are at the scenario's cruise speed, and where the band
 reaches the search's cap, at 0.9 and 1.2 x the cap.
 
@@ -47,9 +48,6 @@ HIDDEN_BY_M = 0.05
 RUN_UP_S = 1.5
 # Simulated time after the rover's front would reach the conflict point at cruise (s).
 AFTER_CONFLICT_S = 4.0
-# Collision courses (where the rover gets through wherever the agent appears) spread the agent's
-# arrival at the rover's path over this much either side of the rover's centre's (s).
-COURSE_SPREAD_S = 0.25
 
 
 @dc.dataclass(frozen=True)
@@ -67,7 +65,6 @@ class Timing:
     ego_start_s_m: float
     agent_start_s_m: float
     duration_s: float
-    offset_s: float = math.nan  # a collision course's: the agent's arrival after the rover's
 
 
 def constant_speed_band(p: Profile, conflict_s, rover) -> tuple[float, float]:
@@ -140,27 +137,12 @@ def timings(policy: str, p: Profile, info: dict, n: int) -> list[Timing]:
     for label, c in _speeds(site, s.ego.cruise_speed_mps):
         excess = _verdicts(p, info["conflict_s"], rover, c)
         ks = _positions(excess, n)
+        if not ks:  # committed or past everywhere: nothing to time
+            continue
         front0 = min(s.ego.start_s_m, float(p.s[min(ks)]) + rover.half_length_m - c * RUN_UP_S)
         t_conflict = (info["conflict_s"][j] - front0) / c
         common = dict(policy=policy, agent=p.agent.name, label=label, speed_mps=c, ego_start_s_m=round(front0, 4))
         common["duration_s"] = round(t_conflict + AFTER_CONFLICT_S, 2)
-        if np.all(np.isneginf(excess[ks])):
-            # It gets through wherever the agent appears: time it on collision courses instead, its
-            # front reaching the rover's path around when the rover's centre does.
-            t_meet = (info["conflict_s"][j] + rover.half_length_m - front0) / c
-            for dt in np.linspace(-COURSE_SPREAD_S, COURSE_SPREAD_S, n):
-                agent0 = s_cross - s.agents[0].speed_mps * (t_meet + dt)
-                out.append(
-                    Timing(
-                        **common,
-                        s_m=math.nan,
-                        seen_m=math.nan,
-                        predicted_collision=False,
-                        agent_start_s_m=round(agent0, 4),
-                        offset_s=round(float(dt), 3),
-                    )
-                )
-            continue
         for k in ks:
             t_k = (float(p.s[k]) + rover.half_length_m - front0) / c
             seen = float(p.seen_m[k, j])
@@ -192,8 +174,7 @@ def check_validation(scenario) -> None:
 
 
 def trial_of(t: Timing, file, name: str, overrides) -> Trial:
-    where = f"{t.s_m:+.3f}" if math.isfinite(t.s_m) else f"course{t.offset_s:+.3f}"
-    key = f"{t.policy}_{t.agent}_{t.speed_mps:.3f}_{where}".replace(".", "p")
+    key = f"{t.policy}_{t.agent}_{t.speed_mps:.3f}_{t.s_m:+.3f}".replace(".", "p")
     sets = [
         *overrides,
         f"policy: {t.policy}",
@@ -245,7 +226,6 @@ COLUMNS = (
     "speed_mps",
     "s_m",
     "seen_m",
-    "offset_s",
     "predicted_collision",
     "status",
     "collision",

@@ -2,8 +2,6 @@
 where the analysis puts them, their verdicts follow the stopping physics, and in closed loop a
 rover at 1.2 x the physical limit is hit where the analysis says so while one at 0.9 x is not."""
 
-import math
-
 import numpy as np
 import pytest
 
@@ -88,12 +86,19 @@ def test_in_closed_loop_1p2_times_the_limit_is_hit_and_0p9_times_is_not(onboard)
     assert records["0.9 v*"]["stopped"] or records["0.9 v*"]["junction_clear_s"] is not None
 
 
-def test_the_connected_rover_is_timed_on_collision_courses_where_it_always_gets_through():
+def test_where_the_camera_lets_it_through_anywhere_the_nearest_positions_are_timed():
     profiles, info = policy_profiles(FILE, "condition_3", PEDESTRIAN, "connected", 0.25)
-    plan = timings("connected", profiles[0], info, 3)
+    p = profiles[0]
+    plan = timings("connected", p, info, 3)
     assert {t.label for t in plan} == {"0.9 cap", "1.2 cap"}
-    assert all(math.isnan(t.s_m) and not t.predicted_collision for t in plan)
-    assert sorted({t.offset_s for t in plan}) == [-0.25, 0.0, 0.25]
+    assert not any(t.predicted_collision for t in plan)
+    # The last positions before the rover is committed (its front at the agent's lane: no margin),
+    # the agent beyond all it can see of the lane.
+    for speed in {t.speed_mps for t in plan}:
+        defined = p.s[~np.isnan(_verdicts(p, info["conflict_s"], info["rover"], speed))]
+        mine = sorted(round(t.s_m, 6) for t in plan if t.speed_mps == speed)
+        assert mine == sorted(round(float(v), 6) for v in defined[-3:])
+    assert all(t.seen_m == pytest.approx(float(np.max(p.seen_m[:, 0]))) for t in plan)
 
 
 def test_the_validation_times_one_constant_speed_agent():
