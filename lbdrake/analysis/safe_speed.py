@@ -50,6 +50,11 @@ class AgentClass:
     height_m: float
     speed_mps: float
     half_width_m: float
+    half_length_m: float = 0.0  # along its lane (0: it comes into view all at once)
+
+    @property
+    def phantom(self) -> Phantom:
+        return Phantom(self.speed_mps, self.half_width_m, self.half_length_m)
 
 
 @dc.dataclass(frozen=True)
@@ -114,7 +119,7 @@ def lane_seen(coverage: Coverage, X_WB: RigidTransform, agent: AgentClass) -> np
     """Per approach: metres of lane the sensors vouch for with the rover at X_WB."""
     seen = coverage.monitor.visible_lengths_from(X_WB, agent.height_m)
     if coverage.camera_coverage_m and math.isfinite(coverage.camera_age_s):
-        phantom = Phantom(agent.speed_mps, agent.half_width_m)
+        phantom = agent.phantom
         camera = np.array(
             [
                 camera_vouched_m(c, coverage.camera_age_s, coverage.camera_confirmation_s, phantom)
@@ -145,7 +150,7 @@ def profile(
     edges = [c - rover.half_length_m - agent.half_width_m - g - 1e-6 for c in conflict_s for g in {margin_m, 0.0}]
     s = np.unique(np.concatenate([np.arange(s0, s1 + 1e-9, step_m), [e for e in edges if s0 <= e <= s1]]))
     xy = path.points_at(s)
-    phantom = Phantom(agent.speed_mps, agent.half_width_m)
+    phantom = agent.phantom
     n, m = len(s), len(conflict_s)
     out = Profile(
         policy, agent, s, xy, np.full(n, np.nan), np.full(n, math.inf), [""] * n, np.zeros((n, m)), np.zeros((n, m))

@@ -4,8 +4,9 @@ A phantom agent waits just beyond what the rover can vouch for of the approach's
 metres along the lane from the conflict point), moving at ``phantom.speed_mps``. The rover is
 safe when it either gets its rear through the conflict before the phantom could reach the
 rover's side, or can stop ``margin_m`` short of the phantom's lane once it could know of it:
-v (t_d + t_r) + v^2 / (2 a) <= room, with t_d the perception pipeline's latency from the phantom
-coming into view to its track reaching the controller, t_r the response time.
+v (t_e + t_d + t_r) + v^2 / (2 a) <= room, with t_e the time the phantom takes to come wholly into
+view (its length at its speed), t_d the perception pipeline's latency from then to its trusted
+track at the controller, t_r the response time.
 The collision-aware controller applies the limit at run time (``caution_speed``) and
 ``lbdrake safe-speed`` (analysis/safe_speed.py) draws it along a path: the same functions, so the
 two cannot disagree."""
@@ -18,10 +19,17 @@ import math
 
 @dc.dataclass(frozen=True)
 class Phantom:
-    """The agent assumed at the edge of the observed lane."""
+    """The agent assumed at the edge of the observed lane; ``half_length_m``: along its lane."""
 
     speed_mps: float
     half_width_m: float
+    half_length_m: float = 0.0
+
+    @property
+    def emerging_s(self) -> float:
+        """How long it takes to come wholly into view once its front is: until then its visible
+        part's centroid runs ahead of its body, and a tracker cannot trust its velocity."""
+        return 2.0 * self.half_length_m / max(self.speed_mps, 1e-6)
 
 
 @dc.dataclass(frozen=True)
@@ -75,10 +83,10 @@ def time_to_drive(d: float, v0: float, rover: RoverLimits) -> float:
     return rover.response_s + (v_top - v0) / a + (rest - d_acc) / v_top
 
 
-def stop_short_speed(room_m: float, rover: RoverLimits) -> float:
-    """The fastest speed v with v (t_d + t_r) + v^2 / (2 a) <= room: the phantom is seen as it
-    comes into view, known t_d later, and braked for t_r after that."""
-    a, tr = rover.decel_mps2, rover.detection_s + rover.response_s
+def stop_short_speed(room_m: float, rover: RoverLimits, emerging_s: float = 0.0) -> float:
+    """The fastest speed v with v (t_e + t_d + t_r) + v^2 / (2 a) <= room: the phantom comes
+    wholly into view t_e after its front does, is known t_d later, and braked for t_r after that."""
+    a, tr = rover.decel_mps2, emerging_s + rover.detection_s + rover.response_s
     return -a * tr + math.sqrt((a * tr) ** 2 + 2 * a * max(room_m, 0.0))
 
 
@@ -103,7 +111,7 @@ def caution_limit(
     if time_to_drive(clear, speed_mps, rover) < t_phantom:
         return CautionLimit(math.inf, "through", D, t_phantom)
     room = max(D - margin_m, 0.0)
-    return CautionLimit(stop_short_speed(room, rover), "stop short", room, t_phantom)
+    return CautionLimit(stop_short_speed(room, rover, phantom.emerging_s), "stop short", room, t_phantom)
 
 
 def camera_vouched_m(coverage_m: float, data_age_s: float, confirmation_s: float, phantom: Phantom) -> float:

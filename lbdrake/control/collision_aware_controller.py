@@ -189,6 +189,9 @@ class ControllerConfig:
     # to cruise) before a phantom could arrive; once past its caution stop point it is committed.
     phantom_speed_mps: float = 3.0
     phantom_half_width_m: float = 0.15
+    # Along its lane (seed 003's RC car is 0.45 m long): it takes its length at its speed to come
+    # wholly into view, and only then can its velocity be trusted.
+    phantom_half_length_m: float = 0.225
     caution_margin_m: float = 0.3
     v2i_fresh_s: float = 0.5
     # ``connected``: the link counts as lost once the newest V2I data is older than this (a few
@@ -224,6 +227,7 @@ class ControllerConfig:
                 "prediction_sigma_rate_mps",
                 "prediction_sigmas",
                 "phantom_half_width_m",
+                "phantom_half_length_m",
                 "self_detection_margin_m",
                 "go_margin_s",
                 "static_min_span_s",
@@ -504,7 +508,8 @@ class CollisionAwareController(LeafSystem):
 
     @property
     def phantom(self) -> Phantom:
-        return Phantom(self._config.phantom_speed_mps, self._config.phantom_half_width_m)
+        cfg = self._config
+        return Phantom(cfg.phantom_speed_mps, cfg.phantom_half_width_m, cfg.phantom_half_length_m)
 
     def _time_to_drive(self, d: float, v0: float) -> float:
         return time_to_drive(d, v0, self.rover_limits)

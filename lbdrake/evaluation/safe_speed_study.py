@@ -27,7 +27,7 @@ from lbdrake.analysis.safe_speed import (
 )
 from lbdrake.analysis.visibility import Occluders, ring_count, ring_distance_intervals
 from lbdrake.builder import build
-from lbdrake.control.caution import Phantom, camera_vouched_m
+from lbdrake.control.caution import camera_vouched_m
 from lbdrake.errors import ScenarioError
 from lbdrake.perception.occlusion_monitor import CameraCoverage, LidarCoverage
 from lbdrake.scenario import load_scenario
@@ -49,8 +49,10 @@ def agent_classes(scenario, built) -> list[AgentClass]:
                 f"safe-speed: field 'agents[{i}].{what}': an agent class needs a design speed > 0 "
                 f"and a height (got {cfg.speed_mps} m/s, {vehicle.height} m)"
             )
-        c = AgentClass(cfg.name, float(vehicle.height), float(cfg.speed_mps), float(vehicle.half_width))
-        out.setdefault((c.height_m, c.speed_mps, c.half_width_m), c)
+        c = AgentClass(
+            cfg.name, float(vehicle.height), float(cfg.speed_mps), float(vehicle.half_width), float(vehicle.half_length)
+        )
+        out.setdefault((c.height_m, c.speed_mps, c.half_width_m, c.half_length_m), c)
     if not out:
         raise ScenarioError("safe-speed: field 'agents': the scenario has no agent to be safe from")
     return list(out.values())
@@ -162,7 +164,7 @@ def _explain(p: Profile, info: dict) -> str:
             parts.append(f"stereo {seen:.1f} m")
     if info["coverage"].camera_coverage_m:
         cov = info["coverage"]
-        phantom = Phantom(p.agent.speed_mps, p.agent.half_width_m)
+        phantom = p.agent.phantom
         cam = camera_vouched_m(cov.camera_coverage_m[j], cov.camera_age_s, cov.camera_confirmation_s, phantom)
         parts.append(
             f"pole camera {max(cam, 0.0):.1f} m (its {cov.camera_coverage_m[j]:.1f} m less "
@@ -183,7 +185,7 @@ def _verdict(v: float, p: Profile, info: dict) -> str:
         k = p.cruise_limit()[1]
         j = binding_approach(p, k)
         D = info["conflict_s"][j] - p.s[k] - info["half_length"]
-        need = lane_needed_to_go(D, info["rover"], Phantom(p.agent.speed_mps, p.agent.half_width_m))
+        need = lane_needed_to_go(D, info["rover"], p.agent.phantom)
         return (
             f"no safe speed into the junction: it must stop {D:.2f} m before '{info['approaches'][j]}' and can "
             f"go only once {need:.1f} m of the lane are vouched for ({p.seen_m[k, j]:.1f} m are)"
@@ -299,7 +301,8 @@ def _write_map(path: Path, profiles: list[Profile], infos: dict, plt) -> Path:
 
 
 def parse_agent_class(text: str) -> AgentClass:
-    """``NAME:HEIGHT_M:SPEED_MPS[:HALF_WIDTH_M]`` (--agent-class), e.g. ``walker:1.7:1.5:0.3``."""
+    """``NAME:HEIGHT_M:SPEED_MPS[:HALF_WIDTH_M]`` (--agent-class), e.g. ``walker:1.7:1.5:0.3``; its
+    half length along the lane is its half width."""
     parts = text.split(":")
     try:
         name, height, speed, *rest = parts
@@ -308,7 +311,7 @@ def parse_agent_class(text: str) -> AgentClass:
         raise ScenarioError(f"--agent-class: expected NAME:HEIGHT_M:SPEED_MPS[:HALF_WIDTH_M], got '{text}'") from None
     if len(parts) > 4 or not name or not all(math.isfinite(v) and v > 0 for v in values):
         raise ScenarioError(f"--agent-class: expected NAME:HEIGHT_M:SPEED_MPS[:HALF_WIDTH_M] (all > 0), got '{text}'")
-    return AgentClass(name, *values)
+    return AgentClass(name, *values, values[2])  # as long along its lane as it is wide
 
 
 def run_safe_speed(
@@ -392,7 +395,7 @@ def _lane_at_stop_point(p: Profile, info: dict) -> tuple[float, float]:
     k = ok[-1]
     j = binding_approach(p, k)
     D = info["conflict_s"][j] - p.s[k] - info["half_length"]
-    return float(p.seen_m[k, j]), lane_needed_to_go(D, info["rover"], Phantom(p.agent.speed_mps, p.agent.half_width_m))
+    return float(p.seen_m[k, j]), lane_needed_to_go(D, info["rover"], p.agent.phantom)
 
 
 def run_sensitivity(file, name: str, overrides, out: Path, step_m: float = 0.25, log=print) -> list[Path]:

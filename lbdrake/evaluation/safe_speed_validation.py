@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from lbdrake.analysis.safe_speed import MAX_SPEED_MPS, SPEED_STEP_MPS, Profile
-from lbdrake.control.caution import Phantom, caution_limit
+from lbdrake.control.caution import caution_limit
 from lbdrake.control.path import Path as PolylinePath
 from lbdrake.errors import ScenarioError
 from lbdrake.evaluation.trials import InProcess, ProcessPool, Trial, run_into_folder
@@ -85,7 +85,7 @@ def _verdicts(p: Profile, conflict_s, rover, speed: float) -> np.ndarray:
     """Per position: how much faster than safe ``speed`` is (> 0: neither stop short nor through,
     margin 0), and a negative slack where it is safe (-inf: it gets through); NaN where the rover
     is committed or past."""
-    phantom = Phantom(p.agent.speed_mps, p.agent.half_width_m)
+    phantom = p.agent.phantom
     rover = dc.replace(rover, cruise_mps=0.0)  # it holds its speed: no faster to get through
     out = np.full(len(p.s), np.nan)
     for k in range(len(p.s)):

@@ -227,8 +227,8 @@ def test_agent_classes_from_the_command_line():
     from lbdrake.errors import ScenarioError
     from lbdrake.evaluation.safe_speed_study import parse_agent_class
 
-    assert parse_agent_class("walker:1.7:1.5") == AgentClass("walker", 1.7, 1.5, 0.25)
-    assert parse_agent_class("cart:0.9:2.0:0.4") == AgentClass("cart", 0.9, 2.0, 0.4)
+    assert parse_agent_class("walker:1.7:1.5") == AgentClass("walker", 1.7, 1.5, 0.25, 0.25)
+    assert parse_agent_class("cart:0.9:2.0:0.4") == AgentClass("cart", 0.9, 2.0, 0.4, 0.4)
     for bad in ("walker", "walker:1.7", "walker:0:1.5", "walker:1.7:-1", ":1.7:1.5", "w:1:2:3:4", "w:a:b"):
         with pytest.raises(ScenarioError, match=r"^--agent-class: expected NAME:HEIGHT_M:SPEED_MPS"):
             parse_agent_class(bad)

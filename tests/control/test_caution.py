@@ -68,3 +68,13 @@ def test_stopping_short_counts_the_time_to_learn_of_the_phantom(room):
 def test_the_pole_camera_vouches_for_its_coverage_less_what_a_phantom_covers_meanwhile():
     # 12 m seen, data 0.5 s old, 0.1 s to confirm: an RC car at 3 m/s may be 1.8 m into it.
     assert camera_vouched_m(12.0, 0.5, 0.1, RC_CAR) == pytest.approx(12.0 - 3.0 * 0.6)
+
+
+def test_a_phantom_is_known_only_once_it_has_wholly_come_into_view():
+    # A 0.45 m RC car at 3 m/s shows all of itself 0.15 s after its front: until then its visible
+    # centroid outruns it and its velocity cannot be trusted.
+    long_car = Phantom(speed_mps=3.0, half_width_m=0.15, half_length_m=0.225)
+    assert long_car.emerging_s == pytest.approx(0.15)
+    lim = caution_limit(2.0, 0.5, 1.0, ROVER, long_car, 0.3)
+    v = lim.speed_mps
+    assert v * (0.15 + 0.2) + v * v / (2 * 4.0) == pytest.approx(lim.room_m, abs=1e-12)

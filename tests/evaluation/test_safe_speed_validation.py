@@ -68,12 +68,15 @@ def test_the_verdicts_follow_the_stopping_distance_and_the_limit(onboard):
     assert all(t.speed_mps == pytest.approx(0.9 * site, abs=1e-3) for t in slow)
     assert not any(t.predicted_collision for t in slow)
     assert fast and all(t.predicted_collision for t in fast)
-    # By hand where 1.2 v* is timed: from the moment the agent can come into view it takes
-    # v (t_d + t_r) + v^2 / 2a to stop, more than the room to the agent's lane.
+    # By hand where 1.2 v* is timed: from the moment the agent's front can come into view it
+    # takes v (t_e + t_d + t_r) + v^2 / 2a to stop (t_e: its length at its speed), more than the
+    # room to the agent's lane.
+    t_e = 2 * p.agent.half_length_m / p.agent.speed_mps
+    assert 0.1 < t_e < 0.5
     for t in fast:
         D = info["conflict_s"][0] - (t.s_m + rover.half_length_m) - p.agent.half_width_m
         v = t.speed_mps
-        assert v * (rover.detection_s + rover.response_s) + v * v / (2 * rover.decel_mps2) > D
+        assert v * (t_e + rover.detection_s + rover.response_s) + v * v / (2 * rover.decel_mps2) > D
 
 
 def test_in_closed_loop_1p2_times_the_limit_is_hit_and_0p9_times_is_not(onboard):
