@@ -110,12 +110,12 @@ def _positions(excess: np.ndarray, n: int) -> list[int]:
     return [int(k) for k in order[:n]]
 
 
-def _speeds(v_phys: float, cruise: float) -> list[tuple[str, float]]:
+def _speeds(v_phys: float, cruise: float, factors=FACTORS) -> list[tuple[str, float]]:
     if v_phys < 0.005:
         return [(f"no safe speed: at the scenario's {cruise:g} m/s", cruise)]
     base = min(v_phys, MAX_SPEED_MPS)
     name = "cap" if v_phys >= MAX_SPEED_MPS - 1e-9 else "v*"
-    return [(f"{f:g} {name}", round(f * base, 3)) for f in FACTORS]
+    return [(f"{f:g} {name}", round(f * base, 3)) for f in factors]
 
 
 def _agent_crossing(scenario, conflict_points) -> tuple[int, float]:
@@ -127,14 +127,15 @@ def _agent_crossing(scenario, conflict_points) -> tuple[int, float]:
     return j, float(proj[j][0])
 
 
-def timings(policy: str, p: Profile, info: dict, n: int) -> list[Timing]:
-    """The worst-case timings of one policy's profile for the scenario's agent."""
+def timings(policy: str, p: Profile, info: dict, n: int, factors=FACTORS) -> list[Timing]:
+    """The worst-case timings of one policy's profile for the scenario's agent, at ``factors`` x
+    its limit."""
     s, rover = info["scenario"], info["rover"]
     conflicts = [a.lane[0] for a in s.occlusion_approaches]
     j, s_cross = _agent_crossing(s, conflicts)
     _, site = constant_speed_band(p, info["conflict_s"], rover)
     out = []
-    for label, c in _speeds(site, s.ego.cruise_speed_mps):
+    for label, c in _speeds(site, s.ego.cruise_speed_mps, factors):
         excess = _verdicts(p, info["conflict_s"], rover, c)
         ks = _positions(excess, n)
         if not ks:  # committed or past everywhere: nothing to time

@@ -341,8 +341,10 @@ def test_caution_limit_lets_the_rover_stop_before_the_hidden_lane():
     # Body at x = 1.0 (arc length 11), front at 1.3, lane edge at 2.0 - 0.15: room = 0.55 - margin.
     v = c.caution_speed(_fix(c, ctx, 0.5), 11.0, 1.2)
     room = 2.0 - 1.3 - cfg.phantom_half_width_m - cfg.caution_margin_m
-    # v t_r + v^2 / (2 a) = room exactly.
-    assert v * 0.15 + v * v / (2 * 2.5) == pytest.approx(room, rel=1e-9)
+    # v (t_e + t_r) + v^2 / (2 a) = room exactly, t_e: the phantom's length at its speed (the
+    # block's own pipeline latency is 0: make_controller's default).
+    t_e = 2 * cfg.phantom_half_length_m / cfg.phantom_speed_mps
+    assert v * (t_e + 0.15) + v * v / (2 * 2.5) == pytest.approx(room, rel=1e-9)
 
 
 def _fix(c, ctx, visible):

@@ -79,14 +79,20 @@ def test_the_verdicts_follow_the_stopping_distance_and_the_limit(onboard):
         assert v * (t_e + rover.detection_s + rover.response_s) + v * v / (2 * rover.decel_mps2) > D
 
 
-def test_in_closed_loop_1p2_times_the_limit_is_hit_and_0p9_times_is_not(onboard):
+def test_in_closed_loop_0p9_times_the_limit_is_not_hit_and_1p5_times_is_next_to_the_lane(onboard):
+    # 0.9 v* at its worst timing stays clear. The limit is conservative (it counts the slower
+    # onboard channel's latency and the pedestrian's emergence in full: README "Safe speed"), yet
+    # not vacuous: at 1.5 v*, timed at the position nearest the lane, the pedestrian is hit.
     p, info = onboard
-    plan = timings("onboard", p, info, 1)
-    records = {t.label: run_trial(trial_of(t, FILE, "condition_3", PEDESTRIAN)) for t in plan}
+    slow = timings("onboard", p, info, 1, factors=(0.9,))
+    fast = timings("onboard", p, info, 2, factors=(1.5,))
+    nearest = max(fast, key=lambda t: t.s_m)
+    records = {t.label: run_trial(trial_of(t, FILE, "condition_3", PEDESTRIAN)) for t in (*slow, nearest)}
     assert all(r["status"] == "ok" for r in records.values()), records
-    assert records["1.2 v*"]["collision"] and records["1.2 v*"]["collision_with"] == "pedestrian"
     assert not records["0.9 v*"]["collision"]
     assert records["0.9 v*"]["stopped"] or records["0.9 v*"]["junction_clear_s"] is not None
+    assert nearest.predicted_collision
+    assert records["1.5 v*"]["collision"] and records["1.5 v*"]["collision_with"] == "pedestrian"
 
 
 def test_where_the_camera_lets_it_through_anywhere_the_nearest_positions_are_timed():
