@@ -788,15 +788,35 @@ def scenario_names(filename: str | Path) -> list[str]:
 
 
 def _read_file(path: Path) -> dict:
+    return _read_text(path)[1]
+
+
+# A scenario file is parsed twice per scenario loaded (the raw check, then Drake's typed load),
+# and a sweep, a family run or a test session loads many scenarios of one file: both parses
+# are kept per process, keyed by the file's text (so an edited file is parsed afresh), and
+# handed out as copies.
+@functools.lru_cache(maxsize=32)
+def _parsed(text: str):
+    return load_yaml(text)
+
+
+@functools.lru_cache(maxsize=256)
+def _typed(text: str, name: str) -> Scenario:
+    return yaml_load_typed(schema=Scenario, data=text, child_name=name, defaults=Scenario())
+
+
+def _read_text(path: Path) -> tuple[str, dict]:
+    """The file's text and its scenarios (raw YAML)."""
     if not path.is_file():
         raise ScenarioError(f"{path}: no such scenario file")
+    text = path.read_text()
     try:
-        data = load_yaml(path.read_text())
+        data = copy.deepcopy(_parsed(text))
     except yaml.YAMLError as e:
         raise ScenarioError(f"{path}: not valid YAML ({str(e).splitlines()[0]})") from None
     if not isinstance(data, dict) or not data:
         raise ScenarioError(f"{path}: expected a mapping of named scenarios at the root")
-    return data
+    return text, data
 
 
 def load_scenario(filename: str | Path, name: str, overrides: typing.Sequence[str] = ()) -> Scenario:
@@ -804,7 +824,7 @@ def load_scenario(filename: str | Path, name: str, overrides: typing.Sequence[st
 
     Raises ScenarioError with one line naming the file, the scenario and the field."""
     path = resolve_scenario_file(filename)
-    data = _read_file(path)
+    file_text, data = _read_text(path)
     where = f"{filename}: scenario '{name}'"
     if name not in data:
         close = difflib.get_close_matches(name, list(data), n=1)
@@ -813,7 +833,7 @@ def load_scenario(filename: str | Path, name: str, overrides: typing.Sequence[st
     raw = data[name] if data[name] is not None else {}
     try:
         _check_node(raw, Scenario, "")
-        scenario = yaml_load_typed(schema=Scenario, filename=str(path), child_name=name, defaults=Scenario())
+        scenario = copy.deepcopy(_typed(file_text, name))
         scenario = _written_patterns_first(scenario, raw)
     except ScenarioError as e:
         raise ScenarioError(f"{where}: {e}") from None

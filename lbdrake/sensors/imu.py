@@ -117,6 +117,15 @@ class ImuConfig:
         return IMU_GRADES[self.grade]
 
 
+def _cross(a, b) -> np.ndarray:
+    """``np.cross`` of two 3-vectors: the same products and differences in the same order (so
+    the same bits), without its general-shape handling, which costs more than the arithmetic
+    (three per sample, every sample of every run)."""
+    a0, a1, a2 = a
+    b0, b1, b2 = b
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+
+
 class Imu(LeafSystem):
     """Inputs ``body_poses``, ``body_spatial_velocities``, ``body_spatial_accelerations`` (the
     plant's). Output ``measurement`` [f_x, f_y, f_z, w_x, w_y, w_z, stamp] in the IMU frame,
@@ -181,7 +190,7 @@ class Imu(LeafSystem):
         R_WB = X_WB.rotation().matrix()
         p_BI_W = R_WB @ self._X_BI.translation()
         w, alpha = V.rotational(), A.rotational()
-        a_I = A.translational() + np.cross(alpha, p_BI_W) + np.cross(w, np.cross(w, p_BI_W))
+        a_I = A.translational() + _cross(alpha, p_BI_W) + _cross(w, _cross(w, p_BI_W))
         R_WI = R_WB @ self._X_BI.rotation().matrix()
         f = R_WI.T @ (a_I - np.array([0.0, 0.0, -G]))
         return np.concatenate([f, R_WI.T @ w])

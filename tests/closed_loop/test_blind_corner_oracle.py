@@ -3,6 +3,7 @@ filtered by what the sensors could see): seed 003's outcomes as the upper bound 
 The sensor-perception runs are in test_connected_policies.py and test_lidar_perception.py."""
 
 import base64
+import functools
 import json
 import math
 import re
@@ -31,12 +32,25 @@ def _simulate(name, *overrides):
     return s, simulate(s, name=name)
 
 
+@functools.cache
+def _shared(name, *overrides):
+    """``_simulate`` once per module run: the tests that only read the same scenario's result
+    (the same file, name and overrides: the same Scenario, seed included) share one simulation."""
+    return _simulate(name, *overrides)
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _forget_shared_runs():
+    yield
+    _shared.cache_clear()  # their diagrams are not kept for the rest of the session
+
+
 def _run(name, *overrides):
     return _simulate(name, *overrides)[1].outcome
 
 
 def test_onboard_condition_3_collides_with_the_hidden_rc_car():
-    s, result = _simulate("condition_3", "policy: onboard")
+    s, result = _shared("condition_3", "policy: onboard")
     o = result.outcome
     assert o.collision and o.collision_with == "rc_car"
     assert o.collision_speed_mps > 2.0  # side impact by the 3 m/s RC car
@@ -83,7 +97,7 @@ def test_onboard_conditions_1_2_pass_at_the_constant_velocity_gap_then_stop_at_t
 
 @pytest.mark.parametrize("name", ["condition_1", "condition_2", "condition_3"])
 def test_connected_stops_without_collision(name):
-    o = _run(name, "policy: connected")
+    o = _shared(name, "policy: connected")[1].outcome
     assert not o.collision and o.stopped
     # The pole camera sees the whole hidden lane (tests/sensors/test_infrastructure_camera.py)
     # and the RC car starts on it (1.75, 0.75 + 3.0..4.5 m): its first capture, at t = 0, sees it.
@@ -92,8 +106,8 @@ def test_connected_stops_without_collision(name):
 
 
 def test_connected_condition_3_brakes_for_the_rc_car_within_a_few_tenths():
-    o = _run("condition_3", "policy: connected")
-    s = load_scenario(FILE, "condition_3", [ORACLE, "policy: connected"])
+    s, result = _shared("condition_3", "policy: connected")
+    o = result.outcome
     assert o.brake_cause == "rc_car"
     # Camera frame + processing + the link's message period + V2I latency + one control period, at most.
     bound = (
@@ -139,7 +153,9 @@ def _without_timing(outcome_json: dict) -> dict:
 
 
 def test_same_scenario_and_seed_give_the_same_outcome():
-    a, b = _run("condition_1", "policy: connected"), _run("condition_1", "policy: connected")
+    # Two separate simulations of the same scenario: the shared one (built and run earlier in
+    # this process) and a fresh one.
+    a, b = _shared("condition_1", "policy: connected")[1].outcome, _run("condition_1", "policy: connected")
     assert _without_timing(a.to_json()) == _without_timing(b.to_json())
 
 
@@ -198,8 +214,9 @@ def test_cli_run_writes_summary_series_and_replay(tmp_path):
     assert timing["wall_time_s"] > 0
     assert summary["collision"] is True and summary["seed"] == 3
     # The same scenario simulated here gives the summary field for field (deterministic seed).
-    s = load_scenario(FILE, "condition_3", overrides)
-    result = simulate(s, name="condition_3")
+    # (The same Scenario as the subprocess's: the overrides set different fields, in any order.)
+    s, result = _shared("condition_3", "policy: onboard")
+    assert s == load_scenario(FILE, "condition_3", overrides)
     assert summary == _without_timing(result.outcome.to_json())
 
     # The time series: every logged signal, sampled at log_rate_hz from 0 to the end of the run.
