@@ -5,9 +5,10 @@ from the same caution computation (control/caution.py) with no margin (the rover
 the agent's lane itself; the cautious controller keeps its ``caution_margin_m`` on top): at
 every position, a rover holding c either stops short from the moment it could know of the
 agent or gets through before the agent could arrive. ``constant_speed_band`` is the lowest band
-of such speeds [c_lo, v*]; a rover at 0.9 v* never collides, and one at 1.2 v* collides wherever
-the analysis says it can neither stop short nor get through. (Standing still is always safe;
-holding a slow speed near the lane is not: the band starts above 0.)
+of such speeds [c_lo, v*]. The claim: a rover at 0.9 v* never collides; at 1.2 v* the analysis
+predicts a collision wherever it can neither stop short nor get through, and the table counts how
+often one happens (the analysis errs on the safe side: README "Safe speed"). (Standing still is
+always safe; holding a slow speed near the lane is not: the band starts above 0.)
 
 Each policy's sensors are driven by its reactive variant (onboard, connected: they brake on what
 they detect and apply no speed limit of their own) at a constant cruise speed c. Worst-case
@@ -19,8 +20,7 @@ where it comes closest. Each run's prediction is the analysis' verdict there; th
 collisions against predictions. Where the rover gets through wherever the agent could appear
 (the pole camera vouches for enough of the lane) the positions nearest the lane are timed: an
 agent already inside the vouched lane when the run starts is not the analysis' case (it would
-have been seen before).
-Where no constant speed is safe the runs are at the scenario's cruise speed, and where the band
+have been seen before). Where no constant speed is safe the runs are at the scenario's cruise speed, and where the band
 reaches the search's cap, at 0.9 and 1.2 x the cap.
 
 Runs are sensor-level trials (evaluation/trials.py), one JSON file each under
