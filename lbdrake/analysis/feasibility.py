@@ -45,7 +45,7 @@ from lbdrake.control.path import Path
 from lbdrake.control.policy import Policy
 from lbdrake.geometry.camera import camera_rotation
 from lbdrake.paths import resolve_model_uri
-from lbdrake.perception.pipeline_latency import Latency, channel_latencies  # noqa: F401
+from lbdrake.perception.pipeline_latency import Latency, channel_latencies, stereo_used  # noqa: F401
 from lbdrake.vehicle.stages import FOAM_BLOCK_MODEL
 from lbdrake.vehicle.vehicle_forces import VehicleDynamicsConfig, stopping_distance
 from lbdrake.worlds.junction import GENERATED_WORLD, generate
@@ -503,7 +503,7 @@ def policy_channels(scenario) -> tuple[SensorChannel, ...]:
     else:
         cut, rings = s.obstacle_detector.ground_clearance_m, s.obstacle_detector.min_rings
     out = [lidar_channel(s.ego.lidars[0], cut, rings, lat["lidar"])]
-    if s.ego.stereo.enabled and (s.perception_source != "oracle" or s.oracle.model_stereo):
+    if stereo_used(s):
         out.append(stereo_channel(s.ego.stereo, cut, lat["stereo"]))
     if Policy.of(s.policy).connected:
         out.append(pole_camera_channel(s.infrastructure_camera, lat["pole_camera"]))

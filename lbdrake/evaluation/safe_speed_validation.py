@@ -127,13 +127,13 @@ def _agent_crossing(scenario, conflict_points) -> tuple[int, float]:
     return j, float(proj[j][0])
 
 
-def timings(policy: str, p: Profile, info: dict, n: int, factors=FACTORS) -> list[Timing]:
+def timings(policy: str, p: Profile, info: dict, n: int, factors=FACTORS, band=None) -> list[Timing]:
     """The worst-case timings of one policy's profile for the scenario's agent, at ``factors`` x
-    its limit."""
+    its limit (the top of ``band``, constant_speed_band's, computed when not given)."""
     s, rover = info["scenario"], info["rover"]
     conflicts = [a.lane[0] for a in s.occlusion_approaches]
     j, s_cross = _agent_crossing(s, conflicts)
-    _, site = constant_speed_band(p, info["conflict_s"], rover)
+    _, site = band if band is not None else constant_speed_band(p, info["conflict_s"], rover)
     out = []
     for label, c in _speeds(site, s.ego.cruise_speed_mps, factors):
         excess = _verdicts(p, info["conflict_s"], rover, c)
@@ -196,8 +196,8 @@ def run_validation(file, name: str, overrides, profiles, infos, n: int, out: Pat
     for p in profiles:
         info = infos[p.policy]
         if p.agent.name == info["scenario"].agents[0].name:
-            plan += timings(p.policy, p, info, n)
             lo, hi = constant_speed_band(p, info["conflict_s"], info["rover"])
+            plan += timings(p.policy, p, info, n, band=(lo, hi))
             margin = info["scenario"].controller.caution_margin_m
             band = f"safe constant speeds {lo:.2f} to {hi:.2f} m/s" if hi > 0 else "no safe constant speed"
             limits.append(

@@ -73,15 +73,20 @@ def channel_latencies(scenario) -> dict[str, Latency]:
     }
 
 
+def stereo_used(scenario) -> bool:
+    """Whether the rover's obstacles come from its stereo camera too: on the sensor stack when it
+    is enabled, on the oracle reference when it models it."""
+    s = scenario
+    return s.ego.stereo.enabled and (s.perception_source != "oracle" or s.oracle.model_stereo)
+
+
 def onboard_detection_s(scenario) -> float:
     """From a hidden agent entering the onboard sensors' view to its trusted track reaching the
     controller, less the control period (the controller's response time counts that): the
     slower of the lidar and, when it is used, the stereo channel."""
     s = scenario
     lat = channel_latencies(s)
-    names = ["lidar"]
-    if s.ego.stereo.enabled and (s.perception_source != "oracle" or s.oracle.model_stereo):
-        names.append("stereo")
+    names = ["lidar", "stereo"] if stereo_used(s) else ["lidar"]
     return max(lat[n].total_s for n in names) - 1.0 / s.controller.rate_hz
 
 

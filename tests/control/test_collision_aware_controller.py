@@ -28,7 +28,9 @@ EGO = EgoGeometry(0.3, 0.225, DYN.wheelbase_m)  # the rover: 0.6 x 0.45 m, 0.65 
 PATH = Path([[-10, 0], [10, 0]])  # 20 m; x = 0 is arc length 10
 
 
-def _controller(camera_position=None, camera_point_height_frac=0.5, **cfg):
+def _rover_controller(cfg: dict, **blocks):
+    """The rover's controller on PATH at 1.2 m/s with ``cfg`` for its ControllerConfig and
+    ``blocks`` for the block's own arguments (caution, camera, sensor positions...)."""
     c = CollisionAwareController(
         ControllerConfig(**cfg),
         PATH,
@@ -37,10 +39,13 @@ def _controller(camera_position=None, camera_point_height_frac=0.5, **cfg):
         max_decel_mps2=2.5,
         max_accel_mps2=1.5,
         stopping_distance=lambda v: stopping_distance(v, DYN, MU),
-        camera_position=camera_position,
-        camera_point_height_frac=camera_point_height_frac,
+        **blocks,
     )
     return c, c.CreateDefaultContext()
+
+
+def _controller(camera_position=None, camera_point_height_frac=0.5, **cfg):
+    return _rover_controller(cfg, camera_position=camera_position, camera_point_height_frac=camera_point_height_frac)
 
 
 def _step(c, ctx, ego, obstacles=(), t=0.0):
@@ -305,20 +310,9 @@ def test_a_track_at_rest_only_within_its_uncertainty_is_treated_as_static_but_fo
 
 def _cautious(caution, v2i_coverage_m=(), **cfg):
     # A hidden lane crosses the path at x = 2.0.
-    c = CollisionAwareController(
-        ControllerConfig(**cfg),
-        PATH,
-        1.2,
-        EGO,
-        max_decel_mps2=2.5,
-        max_accel_mps2=1.5,
-        stopping_distance=lambda v: stopping_distance(v, DYN, MU),
-        caution=caution,
-        conflict_points=[[2.0, 0.0]],
-        response_time_s=0.15,
-        v2i_coverage_m=v2i_coverage_m,
+    return _rover_controller(
+        cfg, caution=caution, conflict_points=[[2.0, 0.0]], response_time_s=0.15, v2i_coverage_m=v2i_coverage_m
     )
-    return c, c.CreateDefaultContext()
 
 
 def _v2i_stats(data_age_s):
@@ -654,17 +648,7 @@ LIDAR_B = tuple(MountConfig().xyz)  # the VLP-16 on the rover's top mount
 
 
 def _memory_controller(**cfg):
-    c = CollisionAwareController(
-        ControllerConfig(**cfg),
-        PATH,
-        1.2,
-        EGO,
-        max_decel_mps2=2.5,
-        max_accel_mps2=1.5,
-        stopping_distance=lambda v: stopping_distance(v, DYN, MU),
-        sensor_positions_B={"lidar": LIDAR_B},
-    )
-    return c, c.CreateDefaultContext()
+    return _rover_controller(cfg, sensor_positions_B={"lidar": LIDAR_B})
 
 
 def _cell(x, z_top, id=11, half=(0.1, 0.3)):
