@@ -28,7 +28,7 @@ from lbdrake.mapping.prior_map import build_prior_map
 from lbdrake.messages import LidarScan
 from lbdrake.perception.occlusion_monitor import pole_camera_lane_coverage
 from lbdrake.perception.oracle import OraclePerception
-from lbdrake.perception.pipeline_latency import onboard_detection_s, pole_camera_confirmation_s
+from lbdrake.perception.pipeline_latency import channel_detection_s, onboard_detection_s, pole_camera_confirmation_s
 from lbdrake.perception.stages import (
     OnboardPerception,
     add_occlusion_monitor,
@@ -137,12 +137,13 @@ def _add_oracle(builder, world: World, s: Scenario, policy: Policy, camera_rayca
 def _add_controller(builder, world: World, s: Scenario, policy: Policy, camera_raycaster, w: _Wiring):
     return add_controller(
         builder,
-        _make_controller(s, policy, world, camera_raycaster),
+        _make_controller(s, policy, world, camera_raycaster, w.occlusion.channel_names if w.occlusion else ()),
         ControllerInputs(
             w.localization.ego_state,
             w.obstacles,
             w.occlusion.GetOutputPort("visible_length") if w.occlusion else None,
             w.infrastructure.v2i.GetOutputPort("stats") if w.infrastructure else None,
+            w.occlusion.GetOutputPort("channel_visible_length") if w.occlusion else None,
         ),
         world.ego,
     )
@@ -350,7 +351,10 @@ def _prior_map(world: World, s: Scenario, w: _Wiring):
     return build_prior_map(world.inspector, world.static_poses, s.prior_map)
 
 
-def _make_controller(s: Scenario, policy: Policy, world: World, camera_raycaster) -> CollisionAwareController:
+def _make_controller(
+    s: Scenario, policy: Policy, world: World, camera_raycaster, channels=()
+) -> CollisionAwareController:
+    """``channels``: the occlusion monitor's channel names, whose latencies the caution counts."""
     coverage = (
         pole_camera_lane_coverage(s.infrastructure_camera, s.occlusion_approaches, camera_raycaster)
         if policy.caution.uses_v2i
@@ -371,6 +375,7 @@ def _make_controller(s: Scenario, policy: Policy, world: World, camera_raycaster
         camera_point_height_frac=_camera_point_height_frac(s),
         detection_latency_s=onboard_detection_s(s),
         camera_confirmation_s=pole_camera_confirmation_s(s),
+        channel_detection_s=channel_detection_s(s, channels),
     )
 
 

@@ -13,8 +13,9 @@ nothing to vouch for) and while the camera confirms it, is the lane a phantom ca
 The speed limit is control/caution.py's ``caution_limit`` — the computation the cautious
 policies apply at run time — at the rover's own speed: v is safe when the rover gets through
 before the phantom could reach it, or can stop ``caution_margin_m`` short from v once it could
-know of the phantom (the onboard pipeline's detection latency, then the response time = dead
-time + lag + a control period; the brake's deceleration). v*(s) is the highest speed with
+know of the phantom (the detection latency of the onboard channel that would learn of it first,
+counted from when it comes into that channel's own view; then the response time = dead time +
+lag + a control period; the brake's deceleration). v*(s) is the highest speed with
 every speed up to it safe (a speed band that is safe only because it is fast enough to get
 through is reported apart: ``through_from_mps``). Past the point where it can no longer stop
 short (``committed``) the rover goes on: v*(s) is not defined there."""
@@ -34,6 +35,7 @@ from lbdrake.control.caution import (
     RoverLimits,
     camera_vouched_m,
     caution_limit,
+    detection_delay_s,
     time_to_drive,
 )
 
@@ -66,6 +68,9 @@ class Coverage:
     camera_coverage_m: tuple[float, ...] = ()
     camera_age_s: float = math.inf
     camera_confirmation_s: float = 0.0
+    # Per monitor coverage (its channel_names' order): the channel's detection latency
+    # (perception/pipeline_latency.py's channel_detection_s; empty: the rover's slowest for all).
+    channel_detection_s: tuple[float, ...] = ()
 
 
 @dc.dataclass
@@ -81,6 +86,8 @@ class Profile:
     binding: list[str]  # per s: "stop short (approach)", "through", "committed", "past"
     seen_m: np.ndarray  # (N, approaches) lane vouched for
     room_m: np.ndarray  # (N, approaches) room to stop short of the phantom's lane, margin taken
+    # (N, approaches) from a phantom's front at the edge of seen_m to its track (caution's t_d)
+    detection_s: np.ndarray | None = None
 
     def cruise_limit(self) -> tuple[float, int]:
         """The safe cruise speed over the approach (the smallest v*) and the index where it binds."""
@@ -103,10 +110,18 @@ def speed_limit(limits: list[CautionLimit | None], speeds: np.ndarray) -> tuple[
 
 
 def limits_at(
-    D: np.ndarray, seen: np.ndarray, speed: float, rover: RoverLimits, phantom: Phantom, margin_m: float
+    D: np.ndarray,
+    seen: np.ndarray,
+    speed: float,
+    rover: RoverLimits,
+    phantom: Phantom,
+    margin_m: float,
+    detection_s: np.ndarray | None = None,
 ) -> list[CautionLimit]:
-    """Every approach's caution limit at one state (distances to the conflict points ``D``)."""
-    return [caution_limit(float(d), float(v), speed, rover, phantom, margin_m) for d, v in zip(D, seen)]
+    """Every approach's caution limit at one state (distances to the conflict points ``D``;
+    ``detection_s``: each one's t_d, default the rover's)."""
+    t_d = [None] * len(D) if detection_s is None else [float(t) for t in detection_s]
+    return [caution_limit(float(d), float(v), speed, rover, phantom, margin_m, t) for d, v, t in zip(D, seen, t_d)]
 
 
 def body_pose(path, s_body: float, z_WB: float) -> RigidTransform:
@@ -115,9 +130,14 @@ def body_pose(path, s_body: float, z_WB: float) -> RigidTransform:
     return RigidTransform(RollPitchYaw(0.0, 0.0, path.heading_at(float(s_body))), [xy[0], xy[1], z_WB])
 
 
-def lane_seen(coverage: Coverage, X_WB: RigidTransform, agent: AgentClass) -> np.ndarray:
-    """Per approach: metres of lane the sensors vouch for with the rover at X_WB."""
-    seen = coverage.monitor.visible_lengths_from(X_WB, agent.height_m)
+def lane_seen(
+    coverage: Coverage, X_WB: RigidTransform, agent: AgentClass, fallback_s: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per approach: metres of lane the sensors vouch for with the rover at X_WB, and how long
+    from a phantom's front entering the onboard view to its track (caution's detection_delay_s;
+    ``fallback_s``: the rover's slowest channel's)."""
+    onboard, each = coverage.monitor.channel_visible_lengths_from(X_WB, agent.height_m)
+    seen = onboard
     if coverage.camera_coverage_m and math.isfinite(coverage.camera_age_s):
         phantom = agent.phantom
         camera = np.array(
@@ -127,7 +147,9 @@ def lane_seen(coverage: Coverage, X_WB: RigidTransform, agent: AgentClass) -> np
             ]
         )
         seen = np.maximum(seen, camera[: len(seen)])
-    return seen
+    ch = coverage.channel_detection_s
+    t_d = [detection_delay_s(float(v), each[j], ch, agent.phantom, fallback_s) for j, v in enumerate(onboard)]
+    return seen, np.asarray(t_d)
 
 
 def profile(
@@ -155,35 +177,42 @@ def profile(
     out = Profile(
         policy, agent, s, xy, np.full(n, np.nan), np.full(n, math.inf), [""] * n, np.zeros((n, m)), np.zeros((n, m))
     )
+    out.detection_s = np.full((n, m), rover.detection_s)
     for k in range(n):
-        out.seen_m[k] = lane_seen(coverage, body_pose(path, s[k], z_WB), agent)[:m]
+        seen, t_d = lane_seen(coverage, body_pose(path, s[k], z_WB), agent, rover.detection_s)
+        out.seen_m[k] = seen[:m]
+        if coverage.channel_detection_s:
+            out.detection_s[k] = t_d[:m]
     out.v_star, out.through_from, out.binding, out.room_m = _limits_along(
-        s, out.seen_m, conflict_s, rover, phantom, margin_m
+        s, out.seen_m, out.detection_s, conflict_s, rover, phantom, margin_m
     )
     return out
 
 
-def speed_limits(s, seen_m, conflict_s, rover: RoverLimits, phantom: Phantom, margin_m: float):
+def speed_limits(s, seen_m, detection_s, conflict_s, rover: RoverLimits, phantom: Phantom, margin_m: float):
     """(v*, slowest speed that gets through) at body positions ``s`` given the lane seen there
-    (``seen_m``: (N, approaches)), with a stop-short ``margin_m``: the profile's limits without
-    casting a ray again (e.g. with another margin)."""
-    v_star, through, _, _ = _limits_along(np.asarray(s), np.asarray(seen_m), conflict_s, rover, phantom, margin_m)
+    and the detection delay at its edge (``seen_m``, ``detection_s``: (N, approaches)), with a
+    stop-short ``margin_m``: the profile's limits without casting a ray again (e.g. with
+    another margin)."""
+    v_star, through, _, _ = _limits_along(
+        np.asarray(s), np.asarray(seen_m), np.asarray(detection_s), conflict_s, rover, phantom, margin_m
+    )
     return v_star, through
 
 
-def _limits_along(s, seen_m, conflict_s, rover, phantom, margin_m):
+def _limits_along(s, seen_m, detection_s, conflict_s, rover, phantom, margin_m):
     n = len(s)
     speeds = np.arange(0.0, MAX_SPEED_MPS + 1e-9, SPEED_STEP_MPS)
     v_star, through, binding, room = np.full(n, np.nan), np.full(n, math.inf), [""] * n, np.zeros(seen_m.shape)
     for k in range(n):
         D = np.asarray(conflict_s) - (s[k] + rover.half_length_m)
-        seen = seen_m[k]
-        moving = limits_at(D, seen, speeds[-1], rover, phantom, margin_m)
+        seen, t_d = seen_m[k], detection_s[k]
+        moving = limits_at(D, seen, speeds[-1], rover, phantom, margin_m, t_d)
         room[k] = [lim.room_m for lim in moving]
         if all(lim.binding in ("committed", "past") for lim in moving):
             binding[k] = "past" if all(lim.binding == "past" for lim in moving) else "committed"
             continue
-        rows = [limits_at(D, seen, float(v), rover, phantom, margin_m) for v in speeds]
+        rows = [limits_at(D, seen, float(v), rover, phantom, margin_m, t_d) for v in speeds]
         v_star[k], through[k] = speed_limit(rows, speeds)
         binding[k] = _binding(rows[min(int(round(v_star[k] / SPEED_STEP_MPS)) + 1, len(rows) - 1)])
     return v_star, through, binding, room

@@ -46,7 +46,14 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem, ValueProducer
 
 from lbdrake.comms.v2i_link import V2iStats
-from lbdrake.control.caution import Phantom, RoverLimits, camera_vouched_m, caution_limit, time_to_drive
+from lbdrake.control.caution import (
+    Phantom,
+    RoverLimits,
+    camera_vouched_m,
+    caution_limit,
+    detection_delay_s,
+    time_to_drive,
+)
 from lbdrake.control.path import Path, pure_pursuit_steer
 from lbdrake.errors import ScenarioError
 from lbdrake.messages import Obstacle, ObstacleList
@@ -286,6 +293,17 @@ class _Memory:
         return self  # immutable
 
 
+def _initial_state() -> ControllerState:
+    """Cruising, no threat, nothing yet in the way."""
+    x0 = ControllerState(np.zeros(len(ControllerState.get_fields())))
+    x0.mode, x0.threat_id = Mode.CRUISE, ThreatMarker.NONE
+    x0.free_distance_m = x0.min_gap_m = np.inf
+    x0.last_demanded_s = -np.inf
+    x0.threat_x = x0.threat_y = x0.threat_stamp_s = np.nan
+    x0.decision = Decision.NONE
+    return x0
+
+
 class CollisionAwareController(LeafSystem):
     """Inputs: ``ego_state`` [x, y, yaw, vx, vy, yaw_rate] (estimate), ``obstacles`` (ObstacleList).
     Outputs: ``command`` [accel, steer]; ``status`` (``ControllerStatus``).
@@ -308,6 +326,7 @@ class CollisionAwareController(LeafSystem):
         response_time_s: float = 0.15,
         detection_latency_s: float = 0.0,
         camera_confirmation_s: float = 0.0,
+        channel_detection_s=(),
         camera_position=None,
         v2i_coverage_m=(),
         sensor_positions_B=None,
@@ -332,6 +351,8 @@ class CollisionAwareController(LeafSystem):
         # long one must be in the pole camera's view before V2I carries it (pipeline_latency.py).
         self._detection = detection_latency_s
         self._camera_confirmation = camera_confirmation_s
+        # Per occlusion-monitor channel: that latency from a phantom in its own view (empty: none).
+        self._channel_detection = tuple(float(t) for t in channel_detection_s)
         # Per approach: how far along the hidden lane the pole camera sees (its V2I data vouches
         # for that stretch as of the message's capture time).
         self._v2i_coverage = [float(c) for c in v2i_coverage_m]
@@ -346,14 +367,10 @@ class CollisionAwareController(LeafSystem):
         self._obstacles = self.DeclareAbstractInputPort("obstacles", AbstractValue.Make(ObstacleList()))
         # Optional: visible length of each hidden approach, and the V2I link's stats.
         self._visible = self.DeclareVectorInputPort("visible_length", max(1, len(conflict_points)))
+        n_channel = max(1, len(conflict_points) * len(self._channel_detection))
+        self._channel_visible = self.DeclareVectorInputPort("channel_visible_length", n_channel)
         self._v2i = self.DeclareVectorInputPort("v2i_stats", len(V2iStats.get_fields()))
-        x0 = ControllerState(np.zeros(len(ControllerState.get_fields())))
-        x0.mode, x0.threat_id = Mode.CRUISE, ThreatMarker.NONE
-        x0.free_distance_m = x0.min_gap_m = np.inf
-        x0.last_demanded_s = -np.inf
-        x0.threat_x = x0.threat_y = x0.threat_stamp_s = np.nan
-        x0.decision = Decision.NONE
-        self._xd = self.DeclareDiscreteState(x0[:])
+        self._xd = self.DeclareDiscreteState(_initial_state()[:])
         # Obstacles remembered from earlier inputs, by (source, id), with their sighting record.
         self._memory = self.DeclareAbstractState(AbstractValue.Make(_Memory()))
         # The recalled obstacles, computed once per control period: the discrete update (the
@@ -459,20 +476,27 @@ class CollisionAwareController(LeafSystem):
             if not v2i_distrusted(self._caution, v2i_age, context.get_time(), cfg):
                 return math.inf
         visible = self._visible.Eval(context) if self._visible.HasValue(context) else np.zeros(len(self._conflict_s))
+        channels = self._channel_detection if self._channel_visible.HasValue(context) else ()
+        per_channel = (
+            self._channel_visible.Eval(context).reshape(len(self._conflict_s), len(channels)) if channels else None
+        )
         limit = math.inf
         s_front = s_body + self._ego.half_length_m
-        for k, (s_c, seen) in enumerate(zip(self._conflict_s, visible)):
+        rover, phantom = self.rover_limits, self.phantom
+        for k, (s_c, onboard) in enumerate(zip(self._conflict_s, visible)):
+            seen = onboard
             if k < len(self._v2i_coverage) and math.isfinite(v2i_age):
-                seen = max(
-                    seen, camera_vouched_m(self._v2i_coverage[k], v2i_age, self._camera_confirmation, self.phantom)
-                )
+                seen = max(seen, camera_vouched_m(self._v2i_coverage[k], v2i_age, self._camera_confirmation, phantom))
+            t_d = detection_delay_s(onboard, per_channel[k] if channels else (), channels, phantom, rover.detection_s)
             limit = min(
-                limit,
-                caution_limit(
-                    s_c - s_front, seen, speed, self.rover_limits, self.phantom, cfg.caution_margin_m
-                ).speed_mps,
+                limit, caution_limit(s_c - s_front, seen, speed, rover, phantom, cfg.caution_margin_m, t_d).speed_mps
             )
         return limit
+
+    @property
+    def channel_detection_s(self) -> tuple[float, ...]:
+        """Per onboard channel: its detection latency the caution counts (pipeline_latency.py)."""
+        return self._channel_detection
 
     @property
     def rover_limits(self) -> RoverLimits:

@@ -20,6 +20,7 @@ class ControllerInputs:
     obstacles: object
     visible_length: object | None = None
     v2i_stats: object | None = None
+    channel_visible_length: object | None = None
 
 
 def response_time_s(dynamics: VehicleDynamicsConfig, config: ControllerConfig) -> float:
@@ -41,13 +42,15 @@ def make_controller(
     camera_point_height_frac: float = 0.5,
     detection_latency_s: float = 0.0,
     camera_confirmation_s: float = 0.0,
+    channel_detection_s=(),
 ) -> CollisionAwareController:
     """The controller block for the rover (no wiring): usable on its own in unit tests.
     ``sensor_positions_B``: per obstacle source, its sensor's position on the rover (body frame,
     e.g. ``{"lidar": lidar.mount.xyz}``): remembered obstacles that sensor sees through are
     forgotten (none given: only the memory's time and static-evidence rules apply).
-    ``detection_latency_s``, ``camera_confirmation_s``: the perception pipeline's latencies the
-    caution counts (perception/pipeline_latency.py; 0: none)."""
+    ``detection_latency_s``, ``camera_confirmation_s``, ``channel_detection_s`` (per occlusion
+    monitor channel): the perception pipeline's latencies the caution counts
+    (perception/pipeline_latency.py; 0 or empty: none)."""
     return CollisionAwareController(
         config,
         ego.path,
@@ -62,6 +65,7 @@ def make_controller(
         response_time_s=response_time_s(dynamics, config),
         detection_latency_s=detection_latency_s,
         camera_confirmation_s=camera_confirmation_s,
+        channel_detection_s=channel_detection_s if policy.caution is not Caution.OFF else (),
         camera_position=camera_position if policy.connected else None,
         v2i_coverage_m=v2i_coverage_m if policy.caution.uses_v2i else (),
         sensor_positions_B=sensor_positions_B,
@@ -76,6 +80,8 @@ def add_controller(
     builder.Connect(inputs.ego_state, controller.GetInputPort("ego_state"))
     if inputs.visible_length is not None:
         builder.Connect(inputs.visible_length, controller.GetInputPort("visible_length"))
+    if inputs.channel_visible_length is not None and controller.channel_detection_s:
+        builder.Connect(inputs.channel_visible_length, controller.GetInputPort("channel_visible_length"))
     if inputs.v2i_stats is not None:
         builder.Connect(inputs.v2i_stats, controller.GetInputPort("v2i_stats"))
     builder.Connect(inputs.obstacles, controller.GetInputPort("obstacles"))

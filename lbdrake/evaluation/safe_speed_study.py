@@ -82,6 +82,7 @@ def policy_profiles(
             tuple(c.v2i_coverage_m) if connected else (),
             _camera_age(s, c) if connected else math.inf,
             c.camera_confirmation_s,
+            c.channel_detection_s,
         )
         context = built.diagram.CreateDefaultContext()
         built.set_initial_conditions(context)
@@ -210,6 +211,7 @@ def write_csv(path: Path, profiles: list[Profile]) -> None:
                 "binding",
                 "seen_m",
                 "room_m",
+                "detection_s",
             ]
         )
         for p in profiles:
@@ -228,6 +230,7 @@ def write_csv(path: Path, profiles: list[Profile]) -> None:
                         p.binding[k],
                         " ".join(f"{v:.2f}" for v in p.seen_m[k]),
                         " ".join(f"{v:.2f}" for v in p.room_m[k]),
+                        " ".join(f"{v:.3f}" for v in p.detection_s[k]) if p.detection_s is not None else "",
                     ]
                 )
 

@@ -90,7 +90,10 @@ def _verdicts(p: Profile, conflict_s, rover, speed: float) -> np.ndarray:
     out = np.full(len(p.s), np.nan)
     for k in range(len(p.s)):
         D = np.asarray(conflict_s) - (p.s[k] + rover.half_length_m)
-        lims = [caution_limit(float(d), float(v), speed, rover, phantom, 0.0) for d, v in zip(D, p.seen_m[k])]
+        t_d = p.detection_s[k] if p.detection_s is not None else [None] * len(D)
+        lims = [
+            caution_limit(float(d), float(v), speed, rover, phantom, 0.0, t) for d, v, t in zip(D, p.seen_m[k], t_d)
+        ]
         stops = [lim.speed_mps for lim in lims if lim.binding == "stop short"]
         if stops:
             out[k] = speed - min(stops)

@@ -133,19 +133,28 @@ def observed_points(raycaster, X_WB: RigidTransform, coverages, xy: np.ndarray, 
     and could detect a phantom at. Only the static scene hides a lane (a moving body would be
     seen itself), so the sight line is cast against the static scene alone: a wall behind a
     moving body still hides what is behind the wall."""
+    return observed_by_each(raycaster, X_WB, coverages, xy, height_m, each=False).any(axis=0)
+
+
+def observed_by_each(
+    raycaster, X_WB: RigidTransform, coverages, xy: np.ndarray, height_m: float, each: bool = True
+) -> np.ndarray:
+    """(coverages, N): which ground points each sensor sees and could detect a phantom at (with
+    ``each`` False a point one sensor sees is not cast again for the next: only their union is
+    exact)."""
     target = np.column_stack([xy, np.full(len(xy), 0.5 * height_m)])
     static_only = static_scene_poses(raycaster)
-    out = np.zeros(len(xy), bool)
-    for cov in coverages:
+    out = np.zeros((len(coverages), len(xy)), bool)
+    for i, cov in enumerate(coverages):
         X_WS = X_WB @ cov.X_BS
         o = X_WS.translation()
-        idx = np.flatnonzero(cov.detects(X_WS, xy, height_m) & ~out)
+        idx = np.flatnonzero(cov.detects(X_WS, xy, height_m) & (True if each else ~out.any(axis=0)))
         if len(idx) == 0:
             continue
         d = target[idx] - o
         dist = np.linalg.norm(d, axis=1)
         hits = raycaster.cast(o[None, :], d / dist[:, None], static_only)
-        out[idx[hits.t_hit >= dist - 0.05]] = True
+        out[i, idx[hits.t_hit >= dist - 0.05]] = True
     return out
 
 
@@ -187,12 +196,16 @@ class SensorHeartbeat:
 
 class OcclusionMonitor(LeafSystem):
     """Input ``query`` (and ``data_<name>`` per heartbeat). Outputs ``visible_length`` (m, one
-    per approach) and ``silent_sensors`` (1 per coverage whose sensor is silent, else 0).
+    per approach: what the sensors together vouch for), ``channel_visible_length`` (m, per
+    approach then per coverage, approach-major: what each sensor alone vouches for, 0 while it
+    is silent; the caution times a phantom's detection by the channel that sees it first) and
+    ``silent_sensors`` (1 per coverage whose sensor is silent, else 0).
 
     A coverage counts only while its sensor speaks: ``heartbeats`` (aligned with ``coverages``,
     None for a coverage taken on trust) name the data it stands on. A lidar blacked out or
     frozen then vouches for nothing, and the cautious policies slow to what the remaining
-    sensors can vouch for."""
+    sensors can vouch for. ``channel_names`` (aligned with ``coverages``; default "lidar" for a
+    LidarCoverage, "stereo" for a CameraCoverage) say whose latency each one's detections have."""
 
     def __init__(
         self,
@@ -203,6 +216,7 @@ class OcclusionMonitor(LeafSystem):
         rate_hz: float = 10.0,
         spacing_m: float = 0.25,
         heartbeats=None,
+        channel_names=None,
         name: str = "occlusion_monitor",
     ):
         super().__init__()
@@ -213,6 +227,13 @@ class OcclusionMonitor(LeafSystem):
         self._heartbeats = list(heartbeats) if heartbeats is not None else [None] * len(self._coverages)
         if len(self._heartbeats) != len(self._coverages):
             raise ValueError(f"{len(self._heartbeats)} heartbeats for {len(self._coverages)} coverages")
+        self._names = (
+            list(channel_names)
+            if channel_names is not None
+            else ["lidar" if isinstance(c, LidarCoverage) else "stereo" for c in self._coverages]
+        )
+        if len(self._names) != len(self._coverages):
+            raise ValueError(f"{len(self._names)} channel names for {len(self._coverages)} coverages")
         self._samples = [_lane_samples(a, spacing_m) for a in approaches]
         self._query = self.DeclareAbstractInputPort("query", AbstractValue.Make(QueryObject()))
         self._data = [
@@ -223,10 +244,12 @@ class OcclusionMonitor(LeafSystem):
         ]
         n = max(1, len(approaches))
         self._xd = self.DeclareDiscreteState(np.zeros(n))
+        self._per_channel = self.DeclareDiscreteState(np.zeros(n * max(1, len(self._coverages))))
         self._silent = self.DeclareDiscreteState(np.zeros(len(self._coverages)))
         self.DeclarePeriodicDiscreteUpdateEvent(1.0 / rate_hz, 0.0, self._update)
         self.DeclareForcedDiscreteUpdateEvent(self._update)
         self.DeclareStateOutputPort("visible_length", self._xd)
+        self.DeclareStateOutputPort("channel_visible_length", self._per_channel)
         self.DeclareStateOutputPort("silent_sensors", self._silent)
 
     def observed(self, query, xy: np.ndarray, height_m: float, coverages=None) -> np.ndarray:
@@ -238,16 +261,32 @@ class OcclusionMonitor(LeafSystem):
         """What ``visible_lengths`` gives with the rover at X_WB, for a phantom of ``height_m``
         (default: each approach's own); ``coverages``: a subset of the rover's sensors (default
         all). What lbdrake safe-speed draws along the path (analysis/safe_speed.py)."""
-        coverages = self._coverages if coverages is None else coverages
-        out = [
-            _visible_length(s, observed_points(self._rc, X_WB, coverages, xy, h if height_m is None else height_m))
-            for s, xy, h in self._samples
-        ]
-        return np.asarray(out if out else [0.0])
+        return self.channel_visible_lengths_from(X_WB, height_m, coverages)[0]
+
+    def channel_visible_lengths_from(
+        self, X_WB: RigidTransform, height_m: float | None = None, coverages=None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(per approach: the sensors' together, (approaches, coverages): each one's alone) with
+        the rover at X_WB, for a phantom of ``height_m`` (default: each approach's own)."""
+        coverages = self._coverages if coverages is None else list(coverages)
+        union, each = [], []
+        for s, xy, h in self._samples:
+            seen = observed_by_each(self._rc, X_WB, coverages, xy, h if height_m is None else height_m)
+            union.append(_visible_length(s, seen.any(axis=0)))
+            each.append([_visible_length(s, row) if row.any() else 0.0 for row in seen])
+        if not union:
+            return np.zeros(1), np.zeros((1, max(1, len(coverages))))
+        return np.asarray(union), np.asarray(each).reshape(len(union), len(coverages))
 
     @property
     def coverages(self) -> list:
         return list(self._coverages)
+
+    @property
+    def channel_names(self) -> list[str]:
+        """Per coverage (the order of ``channel_visible_length``'s entries): whose latency its
+        detections have (perception/pipeline_latency.py's channel names)."""
+        return list(self._names)
 
     def visible_lengths(self, query, coverages=None) -> np.ndarray:
         out = [_visible_length(s, self.observed(query, xy, h, coverages)) for s, xy, h in self._samples]
@@ -266,10 +305,13 @@ class OcclusionMonitor(LeafSystem):
 
     def _update(self, context, discrete_state):
         silent = self.silent(context)
+        X_WB = self._query.Eval(context).GetPoseInWorld(self._ego)
         speaking = [c for c, quiet in zip(self._coverages, silent) if not quiet]
-        discrete_state.get_mutable_vector(self._xd).SetFromVector(
-            self.visible_lengths(self._query.Eval(context), speaking)
-        )
+        union, each = self.channel_visible_lengths_from(X_WB, coverages=speaking)
+        per_channel = np.zeros((len(union), max(1, len(self._coverages))))
+        per_channel[:, np.flatnonzero(~silent)] = each[:, : int(np.sum(~silent))]
+        discrete_state.get_mutable_vector(self._xd).SetFromVector(union)
+        discrete_state.get_mutable_vector(self._per_channel).SetFromVector(per_channel.ravel())
         discrete_state.get_mutable_vector(self._silent).SetFromVector(silent.astype(float))
 
 

@@ -7,7 +7,8 @@ and a scan period; both count the tracker's confirmation (``detections_to_trust`
 detector's processing. The pole camera counts a frame, its tracker's ``confirm_hits`` - 1 more
 frames, its processing and the V2I link (message period, latency and jitter). Every channel ends
 with one control period. analysis/feasibility.py times first observations with these;
-control/caution.py's speed limit counts the onboard channels' (``onboard_detection_s``)."""
+control/caution.py's speed limit counts each onboard channel's (``channel_detection_s``) from
+when a phantom enters that channel's own view."""
 
 from __future__ import annotations
 
@@ -88,6 +89,15 @@ def onboard_detection_s(scenario) -> float:
     lat = channel_latencies(s)
     names = ["lidar", "stereo"] if stereo_used(s) else ["lidar"]
     return max(lat[n].total_s for n in names) - 1.0 / s.controller.rate_hz
+
+
+def channel_detection_s(scenario, names) -> tuple[float, ...]:
+    """Per onboard channel name (the occlusion monitor's ``channel_names``): from a hidden agent
+    wholly in that channel's view to its trusted track at the controller, less the control period
+    (the response time counts it). What control/caution.py's ``detection_delay_s`` takes."""
+    lat = channel_latencies(scenario)
+    control = 1.0 / scenario.controller.rate_hz
+    return tuple(lat[n].total_s - control for n in names)
 
 
 def pole_camera_confirmation_s(scenario) -> float:

@@ -11,7 +11,7 @@ from pydrake.math import RigidTransform, RollPitchYaw
 from conftest import SCENARIOS
 from lbdrake.analysis.safe_speed import AgentClass, Coverage, lane_needed_to_go, limits_at, profile
 from lbdrake.builder import build
-from lbdrake.control.caution import Phantom, stop_short_speed
+from lbdrake.control.caution import Phantom, detection_delay_s, stop_short_speed
 from lbdrake.evaluation.safe_speed_study import run_safe_speed
 from lbdrake.perception.occlusion_monitor import LidarCoverage
 from lbdrake.scenario import load_scenario
@@ -71,25 +71,32 @@ def test_behind_a_wall_the_lane_seen_is_the_sight_line_past_its_corner(tmp_path)
     built.release()
 
 
-def test_v_star_behind_the_wall_is_the_stop_short_speed_by_hand(tmp_path):
+@pytest.mark.parametrize("per_channel", [False, True])
+def test_v_star_behind_the_wall_is_the_stop_short_speed_by_hand(tmp_path, per_channel):
+    # per_channel: each sensor's own view and latency (the lidar's 0.4 s, the stereo camera's
+    # 0.5 s); else the slower latency from the edge of what they see together.
     s, built, monitor = _built(tmp_path, {"setback_m": SETBACK})
     c = built.controller
+    lidar_s, stereo_s = c.channel_detection_s
+    assert monitor.channel_names == ["lidar", "stereo"] and lidar_s < stereo_s == c.rover_limits.detection_s
     # A tall agent (every sensor sees it where a sight line reaches) as fast as the RC car.
     agent = AgentClass("runner", 1.7, 3.0, 0.25)
+    z = _pose(built, 0.0).translation()[2]
+    coverage = Coverage(monitor, channel_detection_s=c.channel_detection_s if per_channel else ())
     p = profile(
         "onboard",
         agent,
         built.ego.path,
         c.conflict_s,
-        _pose(built, 0.0).translation()[2],
-        Coverage(monitor),
+        z,
+        coverage,
         c.rover_limits,
         c.config.caution_margin_m,
         0.1,
         (-4.0, c.conflict_s[0]),
     )
     phantom, rover, margin = Phantom(3.0, 0.25), c.rover_limits, c.config.caution_margin_m
-    checked = 0
+    checked = set()
     for k, s_body in enumerate(p.s):
         D = c.conflict_s[0] - s_body - rover.half_length_m
         if D - phantom.half_width_m < margin + 0.05:
@@ -97,12 +104,18 @@ def test_v_star_behind_the_wall_is_the_stop_short_speed_by_hand(tmp_path):
         if p.seen_m[k, 0] >= lane_needed_to_go(D, rover, phantom) + 0.3:
             assert p.v_star[k] == pytest.approx(5.0)  # it may go at any speed: through first
             continue
+        t_d = stereo_s
+        if per_channel:  # by hand: the lidar at its own edge, or once the runner walks to it
+            lidar_m, stereo_m = (
+                monitor.visible_lengths_from(_pose(built, s_body), 1.7, [cov])[0] for cov in monitor.coverages
+            )
+            t_d = lidar_s if lidar_m >= stereo_m else min(stereo_s, (stereo_m - lidar_m) / 3.0 + lidar_s)
         # Not through at the speeds that matter: the fastest speed that stops margin short.
-        v = stop_short_speed(D - phantom.half_width_m - margin, rover)
+        v = stop_short_speed(D - phantom.half_width_m - margin, rover, detection_s=t_d)
         if p.through_from[k] > v + 0.05 and v < 5.0:  # (5 m/s: the fastest speed searched)
             assert p.v_star[k] == pytest.approx(v, abs=0.011)
-            checked += 1
-    assert checked >= 3
+            checked.add(t_d)
+    assert len(checked) >= (2 if per_channel else 1)  # both channels' latencies, with them
     built.release()
 
 
@@ -132,19 +145,24 @@ def test_an_open_corner_shows_the_whole_lane_and_sets_no_limit(tmp_path):
 
 
 def test_the_controllers_caution_and_the_analysis_give_the_same_speed(tmp_path):
-    # One computation: at the same state (position, speed, lane seen) the cautious controller's
-    # limit is the analysis's.
+    # One computation: at the same state (position, speed, lane seen together and by each
+    # sensor) the cautious controller's limit is the analysis's.
     s, built, monitor = _built(tmp_path, {"setback_m": SETBACK})
     c = built.controller
     ctx = c.CreateDefaultContext()
-    for s_body, speed, seen in [(-3.0, 1.2, 0.5), (-2.0, 0.8, 2.0), (-1.2, 0.3, 6.0), (-4.0, 2.0, 0.0)]:
+    rover, phantom = c.rover_limits, c.phantom
+    for s_body, speed, seen, each in [
+        (-3.0, 1.2, 0.5, (0.5, 0.3)),
+        (-2.0, 0.8, 2.0, (1.0, 2.0)),
+        (-1.2, 0.3, 6.0, (6.0, 0.0)),
+        (-4.0, 2.0, 0.0, (0.0, 0.0)),
+    ]:
         c.GetInputPort("visible_length").FixValue(ctx, [seen])
-        D = np.asarray(c.conflict_s) - (s_body + c.rover_limits.half_length_m)
-        mine = min(
-            lim.speed_mps
-            for lim in limits_at(D, np.array([seen]), speed, c.rover_limits, c.phantom, c.config.caution_margin_m)
-        )
-        assert c.caution_speed(ctx, s_body, speed) == mine
+        c.GetInputPort("channel_visible_length").FixValue(ctx, list(each))
+        D = np.asarray(c.conflict_s) - (s_body + rover.half_length_m)
+        t_d = detection_delay_s(seen, each, c.channel_detection_s, phantom, rover.detection_s)
+        lims = limits_at(D, np.array([seen]), speed, rover, phantom, c.config.caution_margin_m, np.array([t_d]))
+        assert c.caution_speed(ctx, s_body, speed) == min(lim.speed_mps for lim in lims)
     built.release()
 
 

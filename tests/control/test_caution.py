@@ -12,6 +12,7 @@ from lbdrake.control.caution import (
     RoverLimits,
     camera_vouched_m,
     caution_limit,
+    detection_delay_s,
     stop_short_speed,
     time_to_drive,
 )
@@ -78,3 +79,26 @@ def test_a_phantom_is_known_only_once_it_has_wholly_come_into_view():
     lim = caution_limit(2.0, 0.5, 1.0, ROVER, long_car, 0.3)
     v = lim.speed_mps
     assert v * (0.15 + 0.2) + v * v / (2 * 4.0) == pytest.approx(lim.room_m, abs=1e-12)
+
+
+def test_the_soonest_channel_to_learn_of_the_phantom_sets_the_detection_delay():
+    # A walker at 1.4 m/s; the lidar learns of a phantom 0.4 s after it is wholly in its view,
+    # the stereo camera 0.5 s after. Whichever sees to the onboard view's edge sees it first
+    # there; the other only once it has walked the lane between.
+    walker = Phantom(speed_mps=1.4, half_width_m=0.3, half_length_m=0.15)
+    lat = (0.4, 0.5)
+    assert detection_delay_s(3.0, (3.0, 2.0), lat, walker, 9.9) == pytest.approx(0.4)
+    # The stereo camera sees farther: 0.5 s, unless the lidar, 0.14 m short, sees it sooner.
+    assert detection_delay_s(3.0, (1.0, 3.0), lat, walker, 9.9) == pytest.approx(0.5)
+    assert detection_delay_s(3.0, (2.86, 3.0), lat, walker, 9.9) == pytest.approx(0.14 / 1.4 + 0.4)
+    # A channel that sees none of the lane never learns of it (the lidar, of an RC car).
+    assert detection_delay_s(1.8, (0.0, 1.8), lat, walker, 9.9) == pytest.approx(0.5)
+    # None sees any, or the lengths are unknown: the slowest channel's latency.
+    assert detection_delay_s(0.0, (0.0, 0.0), lat, walker, 0.5) == 0.5
+    assert detection_delay_s(3.0, (), (), walker, 0.5) == 0.5
+    # caution_limit stops short from the given delay: v (t_e + t_d + t_r) + v^2 / (2 a) = room.
+    lim = caution_limit(2.0, 3.0, 1.0, ROVER, walker, 0.3, detection_s=0.4)
+    v = lim.speed_mps
+    assert v * (walker.emerging_s + 0.4 + 0.2) + v * v / (2 * 4.0) == pytest.approx(lim.room_m, abs=1e-12)
+    # A phantom no channel can ever learn of is stopped short of from rest only.
+    assert stop_short_speed(2.0, ROVER, detection_s=math.inf) == 0.0

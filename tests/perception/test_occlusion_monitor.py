@@ -69,6 +69,7 @@ def _monitor(coverages, approaches, static_shapes=(), moving_shapes=(), heartbea
         monitor.GetInputPort(f"data_{name}").FixValue(mctx, scan)
     monitor.ExecuteForcedEvents(mctx)
     _monitor.silent = np.asarray(monitor.GetOutputPort("silent_sensors").Eval(mctx))
+    _monitor.per_channel = np.asarray(monitor.GetOutputPort("channel_visible_length").Eval(mctx))
     return np.asarray(monitor.GetOutputPort("visible_length").Eval(mctx))
 
 
@@ -299,3 +300,19 @@ def test_a_silent_sensor_vouches_for_nothing_until_it_speaks_again():
     both = _monitor([lidar, CAMERA], lane, heartbeats=[beat[0], None], data={"lidar": scan}, t=fresh_t + 2e-3)
     assert list(_monitor.silent) == [1.0, 0.0]
     assert both[0] == _monitor([CAMERA], lane)[0] > 0.0
+
+
+def test_each_sensor_vouches_for_its_own_length_and_a_silent_one_for_none():
+    # The crossing lane: the lidar sees it to its end (8 m), the camera to its field of view's
+    # edge; the union is the longer. Per approach then per coverage, in the coverages' order.
+    camera_alone = _monitor([CAMERA], [CROSSING])[0]
+    assert camera_alone == pytest.approx(LANE_X * math.tan(HFOV / 2), abs=SPACING)
+    visible = _monitor([CAMERA, *SEES_EVERYWHERE], [CROSSING])
+    assert list(_monitor.per_channel) == pytest.approx([camera_alone, 8.0]) and visible[0] == pytest.approx(8.0)
+    # A silent lidar vouches for nothing: its entry is 0, the camera's stays.
+    period = 0.1
+    lidar, lane = _lidar([0.0], 1, z=0.5, max_range=7.0), [_radial(1.0, height=1.0)]
+    scan = dataclasses.replace(LidarScan.empty("lidar"), stamp=2.0)
+    late = 2.0 + SILENT_AFTER_PERIODS * period + 1e-3
+    _monitor([lidar, CAMERA], lane, heartbeats=[SensorHeartbeat("lidar", period), None], data={"lidar": scan}, t=late)
+    assert _monitor.per_channel[0] == 0.0 and _monitor.per_channel[1] == _monitor([CAMERA], lane)[0] > 0.0
