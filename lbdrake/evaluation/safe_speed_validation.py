@@ -17,7 +17,10 @@ just beyond what the sensors vouch for of its lane (``seen``) at the moment the 
 passes s_k, moving at its design speed. The positions are those where c is unsafe (neither
 stop short nor through, margin 0), spread over that stretch; where c is safe everywhere, those
 where it comes closest. Each run's prediction is the analysis' verdict there; the table counts
-collisions against predictions. Where the rover gets through wherever the agent could appear
+collisions against predictions. For the connected policy the pole camera's output freezes so that its data is as old
+as caution allows (``v2i_fresh_s``) as the rover passes s_k and nothing newer comes: the data
+age the analysis counts (a live link's data is younger, and it would report the agent). Where
+the rover gets through wherever the agent could appear
 (the pole camera vouches for enough of the lane) the positions nearest the lane are timed: an
 agent already inside the vouched lane when the run starts is not the analysis' case (it would
 have been seen before). Where no constant speed is safe the runs are at the scenario's cruise speed, and where the band
@@ -65,6 +68,10 @@ class Timing:
     ego_start_s_m: float
     agent_start_s_m: float
     duration_s: float
+    # Connected: when the pole camera's output freezes (its data then ages from its last frame),
+    # so that it is as old as caution allows (v2i_fresh_s) as the rover passes s_m and nothing
+    # newer comes: the case the analysis counts. Negative: no freeze.
+    camera_frozen_from_s: float = -1.0
 
 
 def constant_speed_band(p: Profile, conflict_s, rover) -> tuple[float, float]:
@@ -147,9 +154,11 @@ def timings(policy: str, p: Profile, info: dict, n: int, factors=FACTORS, band=N
         t_conflict = (info["conflict_s"][j] - front0) / c
         common = dict(policy=policy, agent=p.agent.name, label=label, speed_mps=c, ego_start_s_m=round(front0, 4))
         common["duration_s"] = round(t_conflict + AFTER_CONFLICT_S, 2)
+        age = info["coverage"].camera_age_s if info["coverage"].camera_coverage_m else math.inf
         for k in ks:
             t_k = (float(p.s[k]) + rover.half_length_m - front0) / c
             seen = float(p.seen_m[k, j])
+            frozen = round(max(t_k - age, 0.0), 4) if math.isfinite(age) else -1.0
             agent0 = s_cross - seen - HIDDEN_BY_M - s.agents[0].speed_mps * t_k
             out.append(
                 Timing(
@@ -158,6 +167,7 @@ def timings(policy: str, p: Profile, info: dict, n: int, factors=FACTORS, band=N
                     seen_m=seen,
                     predicted_collision=bool(excess[k] > 0),
                     agent_start_s_m=round(agent0, 4),
+                    camera_frozen_from_s=frozen,
                 )
             )
     return out
@@ -175,10 +185,24 @@ def check_validation(scenario) -> None:
             "safe-speed --validate: field 'agents[0].profile.kind': the worst case is timed for an agent "
             f"at its design speed throughout (constant), got '{scenario.agents[0].profile.kind}'"
         )
+    if scenario.faults:
+        raise ScenarioError(
+            "safe-speed --validate: field 'faults': the validation times the pole camera's freeze itself "
+            f"(the worst data age); the scenario has {len(scenario.faults)} faults of its own"
+        )
 
 
 def trial_of(t: Timing, file, name: str, overrides) -> Trial:
     key = f"{t.policy}_{t.agent}_{t.speed_mps:.3f}_{t.s_m:+.3f}".replace(".", "p")
+    frozen = []
+    if t.camera_frozen_from_s >= 0:
+        key += "_frozen"
+        # The reactive variant stays reactive: its own caution would take over once the link is
+        # silent for v2i_lost_s; here nothing but its detections may slow it.
+        frozen = [
+            f"faults: [{{target: pole_camera, kind: freeze, start_s: {t.camera_frozen_from_s}}}]",
+            f"controller.v2i_lost_s: {t.duration_s + 1.0}",
+        ]
     sets = [
         *overrides,
         f"policy: {t.policy}",
@@ -188,6 +212,7 @@ def trial_of(t: Timing, file, name: str, overrides) -> Trial:
         f"agents[0].start_s_m: {t.agent_start_s_m}",
         f"simulation.duration_s: {t.duration_s}",
         "simulation.end_when_junction_cleared: true",
+        *frozen,
     ]
     return Trial(key, str(file), name, tuple(sets), dc.asdict(t))
 

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from conftest import SCENARIOS
+from lbdrake.analysis.safe_speed import body_pose
 from lbdrake.control.path import Path
 from lbdrake.errors import ScenarioError
 from lbdrake.evaluation.safe_speed_study import policy_profiles
@@ -69,14 +70,21 @@ def test_the_verdicts_follow_the_stopping_distance_and_the_limit(onboard):
     assert not any(t.predicted_collision for t in slow)
     assert fast and all(t.predicted_collision for t in fast)
     # By hand where 1.2 v* is timed: from the moment the agent's front can come into view it
-    # takes v (t_e + t_d + t_r) + v^2 / 2a to stop (t_e: its length at its speed), more than the
-    # room to the agent's lane.
+    # takes v (t_e + t_d + t_r) + v^2 / 2a to stop (t_e: its length at its speed; t_d the
+    # lidar's 0.4 s where it sees to the edge of the onboard view, else the stereo camera's
+    # 0.5 s or the lidar's once the agent has walked to its view), more than the room to the
+    # agent's lane.
     t_e = 2 * p.agent.half_length_m / p.agent.speed_mps
-    assert 0.1 < t_e < 0.5
+    lidar_s, stereo_s = info["coverage"].channel_detection_s
+    assert 0.1 < t_e < 0.5 and (lidar_s, stereo_s) == pytest.approx((0.4, 0.5))
     for t in fast:
+        X_WB = body_pose(info["path"], t.s_m, info["z_WB"])
+        lidar_m, stereo_m = (info["monitor"].visible_lengths_from(X_WB, 1.7, [c])[0] for c in info["monitor"].coverages)
+        edge = max(lidar_m, stereo_m)
+        t_d = lidar_s if lidar_m >= edge else min(stereo_s, (edge - lidar_m) / 1.4 + lidar_s)
         D = info["conflict_s"][0] - (t.s_m + rover.half_length_m) - p.agent.half_width_m
         v = t.speed_mps
-        assert v * (t_e + rover.detection_s + rover.response_s) + v * v / (2 * rover.decel_mps2) > D
+        assert v * (t_e + t_d + rover.response_s) + v * v / (2 * rover.decel_mps2) > D
 
 
 def test_in_closed_loop_0p9_times_the_limit_is_not_hit_and_1p5_times_is_next_to_the_lane(onboard):
@@ -95,7 +103,7 @@ def test_in_closed_loop_0p9_times_the_limit_is_not_hit_and_1p5_times_is_next_to_
     assert records["1.5 v*"]["collision"] and records["1.5 v*"]["collision_with"] == "pedestrian"
 
 
-def test_where_the_camera_lets_it_through_anywhere_the_nearest_positions_are_timed():
+def test_where_the_camera_lets_it_through_anywhere_the_nearest_positions_are_timed(onboard):
     profiles, info = policy_profiles(FILE, "condition_3", PEDESTRIAN, "connected", 0.25)
     p = profiles[0]
     plan = timings("connected", p, info, 3)
@@ -108,6 +116,19 @@ def test_where_the_camera_lets_it_through_anywhere_the_nearest_positions_are_tim
         mine = sorted(round(t.s_m, 6) for t in plan if t.speed_mps == speed)
         assert mine == sorted(round(float(v), 6) for v in defined[-3:])
     assert all(t.seen_m == pytest.approx(float(np.max(p.seen_m[:, 0]))) for t in plan)
+    # The pole camera freezes so that its data is v2i_fresh_s old as the rover passes s_k (the
+    # age the analysis counts), and the reactive rover's own caution stays off all run.
+    fresh = load_scenario(FILE, "condition_3").controller.v2i_fresh_s
+    rover = info["rover"]
+    for t in plan:
+        t_k = (t.s_m + rover.half_length_m - t.ego_start_s_m) / t.speed_mps
+        assert t.camera_frozen_from_s == pytest.approx(t_k - fresh, abs=1e-3)
+        trial = trial_of(t, FILE, "condition_3", PEDESTRIAN)
+        s = load_scenario(FILE, "condition_3", list(trial.overrides))
+        (fault,) = s.faults
+        assert (fault.target, fault.kind, fault.start_s) == ("pole_camera", "freeze", t.camera_frozen_from_s)
+        assert s.controller.v2i_lost_s > s.simulation.duration_s and trial.key.endswith("_frozen")
+    assert all(t.camera_frozen_from_s < 0 for t in timings("onboard", *onboard, 1))
 
 
 def test_the_validation_times_one_constant_speed_agent():
@@ -117,3 +138,6 @@ def test_the_validation_times_one_constant_speed_agent():
     stop_go = load_scenario(FILE, "condition_3", ["agents[0].profile.kind: stop_and_go"])
     with pytest.raises(ScenarioError, match=r"agents\[0\].profile.kind"):
         check_validation(stop_go)
+    faulty = load_scenario(FILE, "condition_3", ["faults: [{target: lidar, kind: blackout, start_s: 1.0}]"])
+    with pytest.raises(ScenarioError, match=r"field 'faults'.*1 faults"):
+        check_validation(faulty)
