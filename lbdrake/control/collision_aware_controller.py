@@ -305,7 +305,10 @@ def _initial_state() -> ControllerState:
 
 
 class CollisionAwareController(LeafSystem):
-    """Inputs: ``ego_state`` [x, y, yaw, vx, vy, yaw_rate] (estimate), ``obstacles`` (ObstacleList).
+    """Inputs: ``ego_state`` [x, y, yaw, vx, vy, yaw_rate] (estimate), ``obstacles`` (ObstacleList);
+    for caution, optionally ``visible_length`` and ``channel_visible_length`` (the occlusion
+    monitor's: per hidden approach, the lane vouched for, together and per onboard channel of
+    ``channel_detection_s``) and ``v2i_stats``.
     Outputs: ``command`` [accel, steer]; ``status`` (``ControllerStatus``).
 
     ``sensor_positions_B``: per obstacle source ("lidar", ...), where its sensor sits on the rover

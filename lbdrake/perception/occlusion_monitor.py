@@ -252,13 +252,8 @@ class OcclusionMonitor(LeafSystem):
         self.DeclareStateOutputPort("channel_visible_length", self._per_channel)
         self.DeclareStateOutputPort("silent_sensors", self._silent)
 
-    def observed(self, query, xy: np.ndarray, height_m: float, coverages=None) -> np.ndarray:
-        """Which ground points (N, 2) some rover sensor sees and could detect a phantom at."""
-        coverages = self._coverages if coverages is None else coverages
-        return observed_points(self._rc, query.GetPoseInWorld(self._ego), coverages, xy, height_m)
-
     def visible_lengths_from(self, X_WB: RigidTransform, height_m: float | None = None, coverages=None) -> np.ndarray:
-        """What ``visible_lengths`` gives with the rover at X_WB, for a phantom of ``height_m``
+        """What ``visible_length`` outputs with the rover at X_WB, for a phantom of ``height_m``
         (default: each approach's own); ``coverages``: a subset of the rover's sensors (default
         all). What lbdrake safe-speed draws along the path (analysis/safe_speed.py)."""
         return self.channel_visible_lengths_from(X_WB, height_m, coverages)[0]
@@ -287,10 +282,6 @@ class OcclusionMonitor(LeafSystem):
         """Per coverage (the order of ``channel_visible_length``'s entries): whose latency its
         detections have (perception/pipeline_latency.py's channel names)."""
         return list(self._names)
-
-    def visible_lengths(self, query, coverages=None) -> np.ndarray:
-        out = [_visible_length(s, self.observed(query, xy, h, coverages)) for s, xy, h in self._samples]
-        return np.asarray(out if out else [0.0])
 
     def silent(self, context) -> np.ndarray:
         """Per coverage: is its sensor silent now (its newest data too old)?"""
