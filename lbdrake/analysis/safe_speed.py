@@ -189,17 +189,6 @@ def profile(
     return out
 
 
-def speed_limits(s, seen_m, detection_s, conflict_s, rover: RoverLimits, phantom: Phantom, margin_m: float):
-    """(v*, slowest speed that gets through) at body positions ``s`` given the lane seen there
-    and the detection delay at its edge (``seen_m``, ``detection_s``: (N, approaches)), with a
-    stop-short ``margin_m``: the profile's limits without casting a ray again (e.g. with
-    another margin)."""
-    v_star, through, _, _ = _limits_along(
-        np.asarray(s), np.asarray(seen_m), np.asarray(detection_s), conflict_s, rover, phantom, margin_m
-    )
-    return v_star, through
-
-
 def _limits_along(s, seen_m, detection_s, conflict_s, rover, phantom, margin_m):
     n = len(s)
     speeds = np.arange(0.0, MAX_SPEED_MPS + 1e-9, SPEED_STEP_MPS)

@@ -173,9 +173,12 @@ def _explain(p: Profile, info: dict) -> str:
             f"{cov.camera_confirmation_s:.2f} s to confirm))"
         )
     ahead = info["conflict_s"][j] - p.s[k] - info["half_length"]
+    known = ""
+    if p.detection_s is not None and math.isfinite(p.detection_s[k, j]):
+        known = f"; a phantom entering the onboard view is known {p.detection_s[k, j]:.2f} s later (+ its emergence)"
     return (
         f"for {p.agent.name} ({p.agent.height_m:.2f} m tall, {p.agent.speed_mps:.2f} m/s), {ahead:.2f} m before "
-        f"'{info['approaches'][j]}' the lane is vouched for by: " + ", ".join(parts)
+        f"'{info['approaches'][j]}' the lane is vouched for by: " + ", ".join(parts) + known
     )
 
 
