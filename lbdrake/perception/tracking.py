@@ -36,8 +36,13 @@ class TrackerConfig:
     consistency_chi2: float = 9.21
     # On a static surface, the speed across it that shows real motion, in its own sigmas.
     surface_moving_sigmas: float = 2.0
-    # A track is deleted after this long without a detection.
+    # A confirmed track is deleted after this long without a detection.
     max_coast_s: float = 1.0
+    # A tentative one (fewer than confirm_hits detections) after this long: its velocity is
+    # unknown, so its gate widens fast, and one kept for as long as a confirmed track is caught
+    # by whatever detection comes within it, then confirmed with a velocity from two unrelated
+    # detections (a merged blob's and, a second later, the rover's own: a ghost moving at 1 m/s).
+    tentative_coast_s: float = 0.15
 
     @property
     def detections_to_trust(self) -> int:
@@ -190,7 +195,8 @@ def step(state: TrackerState, detections, t: float, config: TrackerConfig) -> Tr
         tr, x, P = predicted[i]
         out.append(_update(tr, x, P, detections[j], t, config))
     for i, (tr, x, P) in enumerate(predicted):
-        if i not in used_t and t - tr.last_update <= config.max_coast_s:
+        coast = config.max_coast_s if tr.hits >= config.confirm_hits else config.tentative_coast_s
+        if i not in used_t and t - tr.last_update <= coast:
             out.append(dc.replace(tr, stamp=t, x=x, P=P))
     next_id = state.next_id
     for j, d in enumerate(detections):

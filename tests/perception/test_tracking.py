@@ -107,3 +107,29 @@ def test_an_object_crossing_a_wall_line_keeps_its_velocity_across_it():
     )
     assert all(tracking.velocity_trusted(tr, cfg) for tr in tracks[6:])
     assert tracks[-1].x[3] == pytest.approx(-3.0, abs=0.3)
+
+
+def test_a_tentative_track_is_dropped_soon_and_cannot_be_confirmed_by_a_stranger_a_second_later():
+    # The family's setback_2p0_connected ghost, by hand at the camera's 30 Hz: one detection of
+    # two merged blobs at (1.48, -0.73) starts a track; the rover's own track goes on at
+    # (0.6, 0.0). A second later a second detection of the rover (its blob split) falls inside
+    # the one-detection track's widened gate. Kept for max_coast_s, that track would be confirmed
+    # with the velocity of two unrelated detections a second apart: (-0.88, 0.73) m/s.
+    cfg = tracking.TrackerConfig(measurement_sigma_m=0.05, gate_m=1.5, max_coast_s=1.0)
+    assert cfg.tentative_coast_s < 1.0 / 30 * 6  # a few frames
+    for keep_tentative, expected in [(True, {0, 1}), (False, {0})]:
+        c = tracking.TrackerConfig(**{**cfg.__dict__, "tentative_coast_s": 1.0 if keep_tentative else 0.15})
+        state = tracking.step(tracking.TrackerState(), [_Det((0.6, 0.0))], 0.0, c)
+        state = tracking.step(state, [_Det((0.6, 0.0)), _Det((1.48, -0.73))], 1 / 30, c)
+        for k in range(2, 31):  # the rover alone for a second
+            state = tracking.step(state, [_Det((0.6, 0.0))], k / 30, c)
+        state = tracking.step(state, [_Det((0.6, 0.0)), _Det((0.6, 0.0))], 31 / 30, c)
+        confirmed = {tr.id for tr in state.tracks if tr.hits >= c.confirm_hits}
+        assert confirmed == expected
+        if keep_tentative:
+            (ghost,) = [tr for tr in state.tracks if tr.id == 1]
+            assert ghost.x[2:] == pytest.approx(((0.6 - 1.48) / 1.0, 0.73 / 1.0), abs=0.05)
+    # A confirmed track still coasts through a half-second gap (the test above), a tentative one
+    # through a missed frame or four at 30 Hz.
+    state = tracking.step(tracking.TrackerState(), [_Det((0.0, 0.0))], 0.0, cfg)
+    assert tracking.step(state, [], 0.1, cfg).tracks and not tracking.step(state, [], 0.2, cfg).tracks
