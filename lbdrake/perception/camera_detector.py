@@ -317,7 +317,7 @@ class CameraDetector(LeafSystem):
         for tr in tracker.tracks:
             if tr.hits < cfg.tracker.confirm_hits:
                 continue
-            # The newest estimate, stamped with its time (coasting tracks keep their last update).
+            # The newest estimate, stamped with its time (a coasting track's: its prediction to now).
             v = (float(tr.x[2]), float(tr.x[3]))
             yaw = math.atan2(v[1], v[0]) if math.hypot(*v) > 0.2 else 0.0
             out.append(
