@@ -118,6 +118,12 @@ OUT_OF_RANGE = [
     # YAML 1.2 numbers are numbers, but an integer field still wants an integer.
     ("seed: 1e3", "seed", "expected an integer"),
     ("ego.stereo.width: 6.4e2", "ego.stereo.width", "expected an integer"),
+    (
+        "obstacle_detector.tracker.tentative_coast_s: 2.0",
+        "obstacle_detector.tracker.tentative_coast_s",
+        "at most as long as a confirmed one",
+    ),
+    ("infrastructure_camera.detector.tracker.gate_m: 0.0", "infrastructure_camera.detector.tracker.gate_m", "> 0"),
 ]
 
 MODELS_BAD = [

@@ -73,6 +73,7 @@ class InfrastructureCameraConfig(PoleCameraConfig):
                 f"field '{prefix}.detector': processing_latency_s and max_queue_length "
                 f"must be >= 0, got {d.processing_latency_s!r} and {d.max_queue_length!r}"
             )
+        d.tracker.validate(f"{prefix}.detector.tracker")
         if d.image_point not in IMAGE_POINTS:
             raise ScenarioError(
                 f"field '{prefix}.detector.image_point': expected one of {sorted(IMAGE_POINTS)}, got {d.image_point!r}"

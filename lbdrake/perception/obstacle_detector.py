@@ -110,6 +110,7 @@ class ObstacleDetectorConfig:
                 raise ScenarioError(f"field '{prefix}.{name}': must be >= 1")
         if not 0 <= self.extent_percentile < 50 or not 0 < self.surface_fraction <= 1:
             raise ScenarioError(f"field '{prefix}': extent_percentile in [0, 50), surface_fraction in (0, 1]")
+        self.tracker.validate(f"{prefix}.tracker")
         if (
             self.processing_latency_s < 0
             or self.ground_clearance_m < 0

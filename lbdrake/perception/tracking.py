@@ -15,6 +15,8 @@ import math
 
 import numpy as np
 
+from lbdrake.errors import ScenarioError
+
 # Prior velocity variance of a new track ((m/s)^2): unknown, a few m/s either way.
 _UNKNOWN_VELOCITY_VAR = 4.0
 
@@ -43,6 +45,18 @@ class TrackerConfig:
     # by whatever detection comes within it, then confirmed with a velocity from two unrelated
     # detections (a merged blob's and, a second later, the rover's own: a ghost moving at 1 m/s).
     tentative_coast_s: float = 0.15
+
+    def validate(self, prefix: str) -> None:
+        if self.confirm_hits < 1 or self.velocity_checks < 0:
+            raise ScenarioError(f"field '{prefix}': confirm_hits must be >= 1 and velocity_checks >= 0")
+        for name in ("measurement_sigma_m", "gate_chi2", "gate_m", "tentative_coast_s"):
+            if not getattr(self, name) > 0:
+                raise ScenarioError(f"field '{prefix}.{name}': must be > 0, got {getattr(self, name)!r}")
+        if not self.tentative_coast_s <= self.max_coast_s:
+            raise ScenarioError(
+                f"field '{prefix}.tentative_coast_s': a tentative track coasts at most as long as a confirmed one "
+                f"(max_coast_s {self.max_coast_s}), got {self.tentative_coast_s}"
+            )
 
     @property
     def detections_to_trust(self) -> int:
