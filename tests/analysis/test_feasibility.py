@@ -408,5 +408,12 @@ def test_the_caution_counts_the_slower_onboard_channel_and_the_cameras_confirmat
     try:
         assert built.controller.rover_limits.detection_s == pytest.approx(onboard_detection_s(cautious))
         assert built.controller.camera_confirmation_s == pytest.approx(pole_camera_confirmation_s(cautious))
+        # And per occlusion-monitor channel, in its order, each channel's own (lidar 0.4 s, stereo 0.5 s).
+        monitor = built.diagram.GetSubsystemByName("occlusion_monitor")
+        lat_c = channel_latencies(cautious)
+        assert monitor.channel_names == ["lidar", "stereo"]
+        assert built.controller.channel_detection_s == pytest.approx(
+            (lat_c["lidar"].total_s - control, lat_c["stereo"].total_s - control)
+        )
     finally:
         built.release()

@@ -88,9 +88,9 @@ def test_the_verdicts_follow_the_stopping_distance_and_the_limit(onboard):
 
 
 def test_in_closed_loop_0p9_times_the_limit_is_not_hit_and_1p5_times_is_next_to_the_lane(onboard):
-    # 0.9 v* at its worst timing stays clear. The limit is conservative (it counts the slower
-    # onboard channel's latency and the pedestrian's emergence in full: README "Safe speed"), yet
-    # not vacuous: at 1.5 v*, timed at the position nearest the lane, the pedestrian is hit.
+    # 0.9 v* at its worst timing stays clear. The limit is on the safe side (it counts the
+    # pedestrian's emergence in full: README "Safe speed"), yet not vacuous: at 1.5 v*, timed at
+    # the position nearest the lane, the pedestrian is hit.
     p, info = onboard
     slow = timings("onboard", p, info, 1, factors=(0.9,))
     fast = timings("onboard", p, info, 2, factors=(1.5,))
