@@ -33,9 +33,9 @@ from lbdrake.control.caution import (
     CautionLimit,
     Phantom,
     RoverLimits,
-    camera_vouched_m,
     caution_limit,
     detection_delay_s,
+    lane_vouched_m,
     time_to_drive,
 )
 
@@ -137,18 +137,21 @@ def lane_seen(
     from a phantom's front entering the onboard view to its track (caution's detection_delay_s;
     ``fallback_s``: the rover's slowest channel's)."""
     onboard, each = coverage.monitor.channel_visible_lengths_from(X_WB, agent.height_m)
-    seen = onboard
-    if coverage.camera_coverage_m and math.isfinite(coverage.camera_age_s):
-        phantom = agent.phantom
-        camera = np.array(
-            [
-                camera_vouched_m(c, coverage.camera_age_s, coverage.camera_confirmation_s, phantom)
-                for c in coverage.camera_coverage_m
-            ]
-        )
-        seen = np.maximum(seen, camera[: len(seen)])
+    phantom, cam = agent.phantom, coverage.camera_coverage_m
+    seen = np.array(
+        [
+            lane_vouched_m(
+                float(v),
+                cam[j] if j < len(cam) else None,
+                coverage.camera_age_s,
+                coverage.camera_confirmation_s,
+                phantom,
+            )
+            for j, v in enumerate(onboard)
+        ]
+    )
     ch = coverage.channel_detection_s
-    t_d = [detection_delay_s(float(v), each[j], ch, agent.phantom, fallback_s) for j, v in enumerate(onboard)]
+    t_d = [detection_delay_s(float(v), each[j], ch, phantom, fallback_s) for j, v in enumerate(onboard)]
     return seen, np.asarray(t_d)
 
 

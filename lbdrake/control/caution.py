@@ -154,3 +154,14 @@ def camera_vouched_m(coverage_m: float, data_age_s: float, confirmation_s: float
     could have come since the newest data's capture (``data_age_s``) and while the camera would
     still be confirming it (``confirmation_s``: perception/pipeline_latency.py)."""
     return coverage_m - phantom.speed_mps * (data_age_s + confirmation_s)
+
+
+def lane_vouched_m(
+    onboard_m: float, camera_coverage_m: float | None, camera_age_s: float, confirmation_s: float, phantom: Phantom
+) -> float:
+    """Lane (m) a phantom cannot be on: what the onboard sensors vouch for, or, where the pole
+    camera covers the lane (``camera_coverage_m``; None: it does not) and its data has an age
+    (finite), what that data still vouches for, whichever is longer."""
+    if camera_coverage_m is None or not math.isfinite(camera_age_s):
+        return onboard_m
+    return max(onboard_m, camera_vouched_m(camera_coverage_m, camera_age_s, confirmation_s, phantom))

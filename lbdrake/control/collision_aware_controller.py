@@ -49,9 +49,9 @@ from lbdrake.comms.v2i_link import V2iStats
 from lbdrake.control.caution import (
     Phantom,
     RoverLimits,
-    camera_vouched_m,
     caution_limit,
     detection_delay_s,
+    lane_vouched_m,
     time_to_drive,
 )
 from lbdrake.control.path import Path, pure_pursuit_steer
@@ -487,9 +487,8 @@ class CollisionAwareController(LeafSystem):
         s_front = s_body + self._ego.half_length_m
         rover, phantom = self.rover_limits, self.phantom
         for k, (s_c, onboard) in enumerate(zip(self._conflict_s, visible)):
-            seen = onboard
-            if k < len(self._v2i_coverage) and math.isfinite(v2i_age):
-                seen = max(seen, camera_vouched_m(self._v2i_coverage[k], v2i_age, self._camera_confirmation, phantom))
+            camera = self._v2i_coverage[k] if k < len(self._v2i_coverage) else None
+            seen = lane_vouched_m(onboard, camera, v2i_age, self._camera_confirmation, phantom)
             t_d = detection_delay_s(onboard, per_channel[k] if channels else (), channels, phantom, rover.detection_s)
             limit = min(
                 limit, caution_limit(s_c - s_front, seen, speed, rover, phantom, cfg.caution_margin_m, t_d).speed_mps

@@ -17,14 +17,14 @@ just beyond what the sensors vouch for of its lane (``seen``) at the moment the 
 passes s_k, moving at its design speed. The positions are those where c is unsafe (neither
 stop short nor through, margin 0), spread over that stretch; where c is safe everywhere, those
 where it comes closest. Each run's prediction is the analysis' verdict there; the table counts
-collisions against predictions. For the connected policy the pole camera's output freezes so that its data is as old
-as caution allows (``v2i_fresh_s``) as the rover passes s_k and nothing newer comes: the data
-age the analysis counts (a live link's data is younger, and it would report the agent). Where
-the rover gets through wherever the agent could appear
-(the pole camera vouches for enough of the lane) the positions nearest the lane are timed: an
-agent already inside the vouched lane when the run starts is not the analysis' case (it would
-have been seen before). Where no constant speed is safe the runs are at the scenario's cruise speed, and where the band
-reaches the search's cap, at 0.9 and 1.2 x the cap.
+collisions against predictions. For the connected policy the pole camera's output freezes so
+that its data is as old as caution allows (``v2i_fresh_s``) as the rover passes s_k and nothing
+newer comes: the data age the analysis counts (a live link's data is younger, and it would
+report the agent). Where the rover gets through wherever the agent could appear (the pole camera
+vouches for enough of the lane) the positions nearest the lane are timed: an agent already
+inside the vouched lane when the run starts is not the analysis' case (it would have been seen
+before). Where no constant speed is safe the runs are at the scenario's cruise speed, and where
+the band reaches the search's cap, at 0.9 and 1.2 x the cap.
 
 Runs are sensor-level trials (evaluation/trials.py), one JSON file each under
 ``<out>/validation/``, so a stopped validation resumes."""
@@ -38,8 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lbdrake.analysis.safe_speed import MAX_SPEED_MPS, SPEED_STEP_MPS, Profile
-from lbdrake.control.caution import caution_limit
+from lbdrake.analysis.safe_speed import MAX_SPEED_MPS, SPEED_STEP_MPS, Profile, limits_at
 from lbdrake.control.path import Path as PolylinePath
 from lbdrake.errors import ScenarioError
 from lbdrake.evaluation.trials import InProcess, ProcessPool, Trial, run_into_folder
@@ -97,10 +96,9 @@ def _verdicts(p: Profile, conflict_s, rover, speed: float) -> np.ndarray:
     out = np.full(len(p.s), np.nan)
     for k in range(len(p.s)):
         D = np.asarray(conflict_s) - (p.s[k] + rover.half_length_m)
-        t_d = p.detection_s[k] if p.detection_s is not None else [None] * len(D)
-        lims = [
-            caution_limit(float(d), float(v), speed, rover, phantom, 0.0, t) for d, v, t in zip(D, p.seen_m[k], t_d)
-        ]
+        lims = limits_at(
+            D, p.seen_m[k], speed, rover, phantom, 0.0, None if p.detection_s is None else p.detection_s[k]
+        )
         stops = [lim.speed_mps for lim in lims if lim.binding == "stop short"]
         if stops:
             out[k] = speed - min(stops)

@@ -13,6 +13,7 @@ from lbdrake.control.caution import (
     camera_vouched_m,
     caution_limit,
     detection_delay_s,
+    lane_vouched_m,
     stop_short_speed,
     time_to_drive,
 )
@@ -102,3 +103,12 @@ def test_the_soonest_channel_to_learn_of_the_phantom_sets_the_detection_delay():
     assert v * (walker.emerging_s + 0.4 + 0.2) + v * v / (2 * 4.0) == pytest.approx(lim.room_m, abs=1e-12)
     # A phantom no channel can ever learn of is stopped short of from rest only.
     assert stop_short_speed(2.0, ROVER, detection_s=math.inf) == 0.0
+
+
+def test_the_lane_vouched_for_is_the_longer_of_the_onboard_view_and_the_cameras_aging_data():
+    # The camera's 12 m, 0.5 s old, 0.1 s to confirm: 10.2 m for an RC car at 3 m/s.
+    assert lane_vouched_m(0.8, 12.0, 0.5, 0.1, RC_CAR) == pytest.approx(12.0 - 3.0 * 0.6)
+    assert lane_vouched_m(11.0, 12.0, 0.5, 0.1, RC_CAR) == 11.0
+    # No camera on this lane, or no data of an age (never any, or distrusted): onboard only.
+    assert lane_vouched_m(0.8, None, 0.5, 0.1, RC_CAR) == 0.8
+    assert lane_vouched_m(0.8, 12.0, math.inf, 0.1, RC_CAR) == 0.8
