@@ -34,6 +34,7 @@ import open3d as o3d
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import LeafSystem
+from scipy.spatial import cKDTree
 
 from lbdrake.errors import ScenarioError
 from lbdrake.geometry.open3d_threads import one_thread
@@ -146,17 +147,28 @@ class PriorStructure:
     def __init__(self, points_W: np.ndarray, ground_clearance_m: float):
         p = np.asarray(points_W, float).reshape(-1, 3)
         self.xy = p[p[:, 2] >= ground_clearance_m, :2]
+        # Asked about a few clusters every scan, of a map of ~10^4-10^5 points: the points sorted
+        # by x (a cluster's box is a slice of them) and a k-d tree (its points' nearest distances).
+        self._by_x = np.argsort(self.xy[:, 0], kind="stable")
+        self._x_sorted = self.xy[self._by_x, 0]
+        self._tree = cKDTree(self.xy) if len(self.xy) else None
 
     def direction_on(self, xy: np.ndarray, tolerance_m: float, fraction: float) -> tuple | None:
         """The principal direction of the prior surface under the points ``xy`` if at least
         ``fraction`` of them lie within ``tolerance_m`` of it, else None."""
         lo, hi = xy.min(axis=0) - tolerance_m, xy.max(axis=0) + tolerance_m
-        near = self.xy[np.all((self.xy >= lo) & (self.xy <= hi), axis=1)]
+        # The map's points in the box [lo, hi], in the map's order.
+        a, b = np.searchsorted(self._x_sorted, lo[0], "left"), np.searchsorted(self._x_sorted, hi[0], "right")
+        idx = self._by_x[a:b]
+        y = self.xy[idx, 1]
+        near = self.xy[np.sort(idx[(y >= lo[1]) & (y <= hi[1])])]
         if len(near) < 2:
             return None
         if len(xy) > 200:  # the fraction needs a sample, not every point
             xy = xy[np.linspace(0, len(xy) - 1, 200).astype(int)]
-        d = np.linalg.norm(xy[:, None, :] - near[None, :, :], axis=2).min(axis=1)
+        # A point within the tolerance of a map point is within it of one in the box: the
+        # whole map's nearest distances give the same test.
+        d, _ = self._tree.query(xy)
         if np.mean(d <= tolerance_m) < fraction:
             return None
         return _principal_axis(near)[0]
@@ -211,18 +223,32 @@ def segment(
     full_label = labels[inv.ravel()]
     R = X_WB.rotation().matrix()
     found = []
-    for lab in range(labels.max() + 1 if len(labels) else 0):
-        m = full_label == lab
-        r = rings[m]
-        lidar_rings = len(np.unique(r[r < STEREO_RING_OFFSET]))
-        stereo_points = int(np.count_nonzero(r >= STEREO_RING_OFFSET))
-        if int(m.sum()) < config.min_points or (
-            lidar_rings < config.min_rings and stereo_points < config.min_stereo_points
-        ):
-            continue
-        found.extend(_footprints(p[m] @ R.T + X_WB.translation(), r, lidar_rings, config, prior))
+    for idx, lidar_rings in _clusters_kept(full_label, rings, config):
+        found.extend(_footprints(p[idx] @ R.T + X_WB.translation(), rings[idx], lidar_rings, config, prior))
     cells = [c for c, _ in found if c.structure]
     return [c if c.structure else dc.replace(c, surface_dir=_surface_dir(xy, cells, prior, config)) for c, xy in found]
+
+
+def _clusters_kept(label: np.ndarray, rings: np.ndarray, config: ObstacleDetectorConfig):
+    """(point indices in ascending order, lidar rings) of each cluster (label >= 0; -1 is noise)
+    with enough points and enough lidar rings or stereo points, in label order. Counted for all
+    clusters at once: a scan has dozens of clusters, and a mask over every point per cluster
+    cost more than the clusters' own work."""
+    n_labels = int(label.max()) + 1 if len(label) else 0
+    if n_labels <= 0:
+        return
+    order = np.argsort(label, kind="stable")  # ascending indices within a label
+    bounds = np.searchsorted(label[order], np.arange(n_labels + 1))
+    clustered = label >= 0
+    lidar = clustered & (rings < STEREO_RING_OFFSET)
+    stereo_points = np.bincount(label[clustered & ~lidar], minlength=n_labels)
+    label_ring = np.unique(label[lidar].astype(np.int64) * STEREO_RING_OFFSET + rings[lidar])
+    lidar_rings = np.bincount(label_ring // STEREO_RING_OFFSET, minlength=n_labels)
+    keep = (np.diff(bounds) >= config.min_points) & (
+        (lidar_rings >= config.min_rings) | (stereo_points >= config.min_stereo_points)
+    )
+    for lab in np.flatnonzero(keep):
+        yield order[bounds[lab] : bounds[lab + 1]], int(lidar_rings[lab])
 
 
 def _surface_dir(
@@ -332,38 +358,53 @@ def _footprints(
     lidar = rings < STEREO_RING_OFFSET
     if not is_structure(pw[lidar, :2], config, prior):
         return [_object(pw, lidar_rings, config)]
-    # Structure: one static footprint per occupied grid cell with lidar returns in it.
+    return _structure_cells(pw, lidar, lidar_rings, config)
+
+
+def _structure_cells(pw: np.ndarray, lidar: np.ndarray, lidar_rings: int, config) -> list[tuple[Cluster, np.ndarray]]:
+    """A wall's static footprints: one per occupied grid cell with lidar returns in it (a cell of
+    stereo points alone is an object), each with its points' box, centroid, heights and the
+    principal direction of its ground points. The cells' sums in one pass (a wall has ~100 cells
+    a scan; per cell, numpy's fixed cost was most of the detector's time)."""
     keys = _cell_keys(pw[:, :2], config.structure_cell_m)
     order = np.argsort(keys, kind="stable")
-    bounds = np.flatnonzero(np.diff(keys[order])) + 1
+    q = pw[order]
+    starts = np.concatenate([[0], np.flatnonzero(np.diff(keys[order])) + 1])
+    n = np.diff(np.append(starts, len(q)))
+    has_lidar = np.logical_or.reduceat(lidar[order], starts)
+    lo, hi = np.minimum.reduceat(q, starts), np.maximum.reduceat(q, starts)
+    mean = np.add.reduceat(q, starts) / n[:, None]
+    d = q[:, :2] - np.repeat(mean[:, :2], n, axis=0)
+    sxx, sxy, syy = (
+        np.add.reduceat(a * b, starts) / n for a, b in ((d[:, 0], d[:, 0]), (d[:, 0], d[:, 1]), (d[:, 1], d[:, 1]))
+    )
+    w, V = np.linalg.eigh(np.stack([sxx, sxy, sxy, syy], axis=1).reshape(-1, 2, 2))
+    # Per cell as Python numbers, converted at once.
+    centre = (0.5 * (lo[:, :2] + hi[:, :2])).tolist()
+    half = np.maximum(0.5 * (hi[:, :2] - lo[:, :2]), 0.05).tolist()
+    line_dir = V[:, :, 1].tolist()  # the larger eigenvalue's eigenvector
+    rms = np.sqrt(np.maximum(w[:, 0], 0.0)).tolist()
+    top, bottom, centroid = hi[:, 2].tolist(), lo[:, 2].tolist(), mean.tolist()
     out = []
-    for group in np.split(order, bounds):
-        q = pw[group]
-        if not np.any(lidar[group]):
-            out.append(_object(q, lidar_rings, config))  # stereo alone makes no wall
+    for g, (a, m) in enumerate(zip(starts.tolist(), n.tolist(), strict=True)):
+        cell = q[a : a + m]
+        if not has_lidar[g]:
+            out.append(_object(cell, lidar_rings, config))  # stereo alone makes no wall
             continue
-        lo, hi = q[:, :2].min(axis=0), q[:, :2].max(axis=0)
-        c = 0.5 * (lo + hi)
-        half = np.maximum(0.5 * (hi - lo), 0.05)
-        u, rms = _principal_axis(q[:, :2])
-        out.append(
-            (
-                Cluster(
-                    (float(c[0]), float(c[1])),
-                    0.0,
-                    (float(half[0]), float(half[1])),
-                    tuple(q.mean(axis=0)),
-                    len(group),
-                    lidar_rings,
-                    float(q[:, 2].max()),
-                    structure=True,
-                    z_min=float(q[:, 2].min()),
-                    line_dir=u if len(group) >= config.min_points else None,
-                    line_rms_m=rms,
-                ),
-                q[:, :2],
-            )
+        cluster = Cluster(
+            tuple(centre[g]),
+            0.0,
+            tuple(half[g]),
+            tuple(centroid[g]),
+            m,
+            lidar_rings,
+            top[g],
+            structure=True,
+            z_min=bottom[g],
+            line_dir=tuple(line_dir[g]) if m >= config.min_points else None,
+            line_rms_m=rms[g],
         )
+        out.append((cluster, cell[:, :2]))
     return out
 
 

@@ -152,6 +152,107 @@ def test_a_wall_is_split_into_static_cells_no_longer_than_the_cell_size():
     assert len({o.id for o in obstacles}) == len(obstacles)
 
 
+def test_clusters_kept_are_those_with_enough_points_and_rings_or_stereo_points():
+    """Counted for every cluster at once, checked cluster by cluster: its points in index order,
+    its number of distinct lidar rings; kept with >= min_points and >= min_rings lidar rings or
+    >= min_stereo_points stereo points; noise (-1) never."""
+    from lbdrake.perception.obstacle_detector import _clusters_kept
+
+    config = ObstacleDetectorConfig()
+    rng = np.random.default_rng(11)
+    label = rng.integers(-1, 40, 5000)
+    # Some clusters of stereo points only, some of few rings, some tiny.
+    rings = np.where(label % 5 == 0, STEREO_RING_OFFSET + rng.integers(0, 3, 5000), rng.integers(0, 16, 5000))
+    rings = np.where(label % 7 == 1, rings % 2, rings).astype(np.uint16)
+    for tiny in (3, 4):  # three points each
+        label[np.flatnonzero(label == tiny)[3:]] = -1
+    got = {int(label[idx[0]]): (idx, n) for idx, n in _clusters_kept(label, rings, config)}
+    expected = {}
+    for lab in range(label.max() + 1):
+        idx = np.flatnonzero(label == lab)
+        r = rings[idx]
+        lidar_rings = len(np.unique(r[r < STEREO_RING_OFFSET]))
+        stereo = int(np.count_nonzero(r >= STEREO_RING_OFFSET))
+        if len(idx) >= config.min_points and (lidar_rings >= config.min_rings or stereo >= config.min_stereo_points):
+            expected[lab] = (idx, lidar_rings)
+    assert got.keys() == expected.keys()
+    assert {1, 3, 4, 5} - set(got) == {1, 3, 4}  # two rings; too few points; stereo alone is kept
+    for lab, (idx, n) in expected.items():
+        assert np.array_equal(got[lab][0], idx) and got[lab][1] == n
+
+
+def test_prior_structure_direction_on_is_the_brute_force_answer():
+    """On a map of two noisy walls, clusters on them, beside them and in the open: the answer is
+    that of the definition (the map's points in the cluster's box grown by the tolerance, each
+    sampled cluster point's distance to the nearest of them, the principal direction of them)."""
+    from lbdrake.perception.obstacle_detector import PriorStructure, _principal_axis
+
+    rng = np.random.default_rng(3)
+    wall_a = np.c_[rng.uniform(-10, 10, 4000), 0.02 * rng.standard_normal(4000), rng.uniform(0, 2, 4000)]
+    wall_b = np.c_[5.0 + 0.02 * rng.standard_normal(3000), rng.uniform(0, 12, 3000), rng.uniform(0, 2, 3000)]
+    prior = PriorStructure(np.concatenate([wall_a, wall_b]), 0.05)
+    tol, fraction = 0.15, 0.8
+    answers = set()
+    for _ in range(60):
+        c = rng.uniform([-9, -1], [9, 11])
+        if rng.random() < 0.5:  # onto a wall
+            c = (c[0], 0.0) if rng.random() < 0.5 else (5.0, c[1])
+        xy = np.asarray(c) + rng.normal(0, [0.3, 0.06], (int(rng.integers(5, 400)), 2))
+        lo, hi = xy.min(axis=0) - tol, xy.max(axis=0) + tol
+        near = prior.xy[np.all((prior.xy >= lo) & (prior.xy <= hi), axis=1)]
+        sample = xy[np.linspace(0, len(xy) - 1, 200).astype(int)] if len(xy) > 200 else xy
+        expected = None
+        if len(near) >= 2:
+            d = np.linalg.norm(sample[:, None, :] - near[None, :, :], axis=2).min(axis=1)
+            if np.mean(d <= tol) >= fraction:
+                expected = _principal_axis(near)[0]
+        got = prior.direction_on(xy, tol, fraction)
+        assert got == expected
+        answers.add(got is None)
+    assert answers == {True, False}  # both kinds of answer were asked for
+
+
+def test_each_structure_cell_is_its_own_points_box_centroid_and_principal_line():
+    """The cells of a wall, computed for all cells at once, against each cell's own points by hand:
+    the box, centroid, top and bottom, and the line through its ground points (direction of the
+    largest spread, RMS distance across it); a cell of stereo points alone is an object."""
+    from lbdrake.perception.obstacle_detector import _structure_cells
+
+    config = ObstacleDetectorConfig()
+    rng = np.random.default_rng(5)
+    # An L of two noisy wall faces 12 m and 6 m long, 0-1.5 m high, and a few stereo points.
+    a = np.c_[rng.uniform(-6, 6, 3000), 2.0 + 0.01 * rng.standard_normal(3000), rng.uniform(0, 1.5, 3000)]
+    b = np.c_[6.0 + 0.01 * rng.standard_normal(1500), rng.uniform(-4, 2, 1500), rng.uniform(0, 1.5, 1500)]
+    pw = np.concatenate([a, b, [[0.3, -3.2, 0.5], [0.4, -3.3, 0.6], [0.35, -3.25, 0.7]]])
+    lidar = np.r_[np.ones(4500, bool), np.zeros(3, bool)]
+    face = np.r_[np.zeros(3000), np.ones(1500), np.full(3, 2)]
+    cells = _structure_cells(pw, lidar, 16, config)
+    keys = {tuple(np.floor(xy[0] / config.structure_cell_m).astype(int)) for _, xy in cells}
+    assert len(keys) == len(cells) > 15
+    for cluster, xy in cells:
+        k = np.floor(xy[0] / config.structure_cell_m)
+        mine = np.all(np.floor(pw[:, :2] / config.structure_cell_m) == k, axis=1)
+        q = pw[mine]
+        assert np.array_equal(np.sort(xy, axis=0), np.sort(q[:, :2], axis=0))  # exactly its own points
+        if not lidar[mine].any():
+            assert not cluster.structure  # the stereo points: an object
+            continue
+        assert cluster.structure and cluster.points == len(q)
+        lo, hi = q[:, :2].min(axis=0), q[:, :2].max(axis=0)
+        assert cluster.p_W == pytest.approx(tuple((lo + hi) / 2), abs=1e-12)
+        assert cluster.half_extents == pytest.approx(tuple(np.maximum((hi - lo) / 2, 0.05)), abs=1e-12)
+        assert cluster.centroid_W == pytest.approx(tuple(q.mean(axis=0)), abs=1e-12)
+        assert (cluster.height_m, cluster.z_min) == pytest.approx((q[:, 2].max(), q[:, 2].min()), abs=1e-12)
+        d = q[:, :2] - q[:, :2].mean(axis=0)
+        w, V = np.linalg.eigh(d.T @ d / len(d))
+        assert abs(np.dot(cluster.line_dir, V[:, 1])) == pytest.approx(1.0, abs=1e-9)
+        assert cluster.line_rms_m == pytest.approx(math.sqrt(w[0]), rel=1e-9)
+        # A cell of one straight face: its line runs along the face, at the noise's RMS across it.
+        if len(q) > 50 and len(np.unique(face[mine])) == 1:
+            along = (1.0, 0.0) if face[mine][0] == 0 else (0.0, 1.0)
+            assert abs(np.dot(cluster.line_dir, along)) > 0.99 and cluster.line_rms_m < 0.02
+
+
 def test_a_track_gets_its_velocity_only_once_confirmed():
     # A box moving at v along x (the same scan translated by v t, a rigid move of every point),
     # scans every 0.1 s: reported from the first scan under one id, but with velocity unknown (and
