@@ -58,11 +58,10 @@ def fuse(
             w = config.window_px
             key = lambda iu, iv: (iu.astype(np.int64) << 20) + iv.astype(np.int64)
             cells, inv = np.unique(key(np.floor(ul / w), np.floor(vl / w)), return_inverse=True)
-            inv = inv.ravel()
-            zmin = np.full(len(cells), np.inf)
-            zmax = np.full(len(cells), -np.inf)
-            np.minimum.at(zmin, inv, zl)
-            np.maximum.at(zmax, inv, zl)
+            # Per cell the depths' min and max: sorted by cell, reduced per run (ufunc.at is slow).
+            order = np.argsort(inv.ravel(), kind="stable")
+            starts = np.searchsorted(inv.ravel()[order], np.arange(len(cells)))
+            zmin, zmax = np.minimum.reduceat(zl[order], starts), np.maximum.reduceat(zl[order], starts)
             iu, iv = np.floor(us / w), np.floor(vs / w)
             lo = np.full(len(zs), np.inf)
             hi = np.full(len(zs), -np.inf)

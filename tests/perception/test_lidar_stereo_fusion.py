@@ -72,6 +72,35 @@ def test_fusion_rejects_injected_outliers_and_keeps_inliers():
         assert kept.any() == fused_any and (not fused_any or np.array_equal(kept, keep))
 
 
+def _scan(sensor, xyz):
+    n = len(xyz)
+    return LidarScan(
+        sensor=sensor,
+        stamp=0.0,
+        xyz=np.asarray(xyz, np.float32),
+        intensity=np.zeros(n, np.float32),
+        ring=np.zeros(n, np.uint16),
+        time=np.zeros(n, np.float32),
+        range=np.linalg.norm(np.asarray(xyz, float), axis=1).astype(np.float32),
+    )
+
+
+def test_where_the_lidar_sees_an_edge_a_stereo_point_at_either_surface_or_between_is_kept():
+    """An image cell whose lidar returns are an edge at 2 m and the wall behind at 5 m: stereo
+    points at 2 m, 3.5 m and 5 m lie in that depth span and are kept; one well in front of the
+    edge or well behind the wall is not (by the gate, gate_sigma x the stereo depth sigma)."""
+    cam, config = RIG, FusionConfig()
+    u, v = cam.cx + 3.0, cam.cy + 3.0  # one pixel, inside one window_px cell
+    ray = np.array([(u - cam.cx) / cam.fx, (v - cam.cy) / cam.fy, 1.0])
+    lidar = _scan("lidar", [2.0 * ray, 5.0 * ray])
+    depths = np.array([1.0, 2.0, 3.5, 5.0, 8.0])
+    sigma = depths**2 * cam.disparity_sigma_px / (cam.fx * cam.baseline_m)
+    gate = np.maximum(config.gate_sigma * sigma, config.min_gate_m)
+    assert 1.0 + gate[0] < 2.0 and 8.0 - gate[4] > 5.0  # the two outside the span by more than their gates
+    _, keep = fuse(lidar, _scan("stereo", depths[:, None] * ray), RigidTransform(), cam, config)
+    assert keep.tolist() == [False, True, True, True, False]
+
+
 def _rings_on_block(z_sensor, d_near, d_far, elevations_deg, bottom, top, margin):
     """By hand: the falling beams that meet a block spanning horizontal distances [d_near, d_far]
     and heights [bottom, top] from a level lidar at z_sensor — a beam at height z + d tan(e) meets
