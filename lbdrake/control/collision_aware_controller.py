@@ -660,10 +660,12 @@ class CollisionAwareController(LeafSystem):
         by_source = {}
         for o in current:
             by_source.setdefault(o.source, []).append(o)
+        # As arrays once per source: every remembered obstacle is checked against them.
+        returns = {source: _Returns.of(found) for source, found in by_source.items()}
         obstacles = list(current)
         for s in memory.sightings:
             o = s.obstacle
-            if (o.source, o.id) in keys or self._forgotten(context, s, by_source.get(o.source, ())):
+            if (o.source, o.id) in keys or self._forgotten(context, s, returns.get(o.source)):
                 continue
             obstacles.append(o)
             sightings.append(s)
@@ -685,28 +687,28 @@ class CollisionAwareController(LeafSystem):
             and s.obstacle.stamp - s.since_s >= cfg.static_min_span_s - 1e-9
         )
 
-    def _forgotten(self, context, s: _Sighting, returns) -> bool:
+    def _forgotten(self, context, s: _Sighting, returns: "_Returns | None") -> bool:
         o = s.obstacle
-        if self._at_rest(o):
-            fresh = [q for q in returns if q.stamp > o.stamp]
-            origin = self._sensor_origin(context, o.source, fresh)
+        if self._at_rest(o) and returns is not None:
+            fresh = returns.newer_than(o.stamp)
+            origin = self._sensor_origin(context, o.source, fresh.latest_stamp)
             if origin is not None and _sight_lines_through(origin, fresh, o):
                 return True  # the sensor sees through it
         cfg = self._config
         memory = cfg.obstacle_memory_s if (o.static or o.velocity_known) else cfg.unconfirmed_memory_s
         return not self._proven_static(s) and context.get_time() - o.stamp > memory
 
-    def _sensor_origin(self, context, source: str, fresh) -> np.ndarray | None:
-        """Where the sensor of ``source`` was (x, y, z) when it captured ``fresh``: the pole
-        camera's position, or the mount on the rover, placed by the estimate run back at its
-        velocity to the capture time."""
+    def _sensor_origin(self, context, source: str, stamp: float | None) -> np.ndarray | None:
+        """Where the sensor of ``source`` was (x, y, z) when it captured returns stamped
+        ``stamp`` (None: there are none): the pole camera's position, or the mount on the rover,
+        placed by the estimate run back at its velocity to the capture time."""
         if source == "camera" and self._camera is not None:
             return self._camera
         p_B = self._sensors_B.get(source)
-        if p_B is None or not fresh:
+        if p_B is None or stamp is None:
             return None
         x, y, yaw, vx, vy, _ = self._ego_state.Eval(context)
-        dt = context.get_time() - max(q.stamp for q in fresh)
+        dt = context.get_time() - stamp
         c, s = math.cos(yaw), math.sin(yaw)
         return np.array([x - vx * dt + c * p_B[0] - s * p_B[1], y - vy * dt + s * p_B[0] + c * p_B[1], p_B[2]])
 
@@ -877,20 +879,54 @@ def _zone_edge(ds: np.ndarray, g: np.ndarray, k0: int, step: int) -> float:
     return float(ds[a] + (ds[b] - ds[a]) * (0.0 - g[a]) / (g[b] - g[a]))
 
 
+@dc.dataclass(frozen=True)
+class _Returns:
+    """One source's current obstacles as arrays, for the see-through test: every one's stamp,
+    and the centres, radii and height spans of those of known height (an infinite top proves
+    nothing)."""
+
+    stamp: np.ndarray  # (N,) every return's
+    known: np.ndarray  # (N,) bool: of finite height
+    p: np.ndarray  # (K, 2) the known ones'
+    radius: np.ndarray  # (K,)
+    z: np.ndarray  # (K, 2)
+
+    @staticmethod
+    def of(returns) -> "_Returns":
+        known = np.array([math.isfinite(q.z_range[1]) for q in returns], bool)
+        qs = [q for q, k in zip(returns, known, strict=True) if k]
+        return _Returns(
+            np.array([q.stamp for q in returns], float),
+            known,
+            np.array([q.p_W[:2] for q in qs], float).reshape(-1, 2),
+            np.array([q.radius for q in qs], float),
+            np.array([q.z_range for q in qs], float).reshape(-1, 2),
+        )
+
+    def newer_than(self, stamp: float) -> "_Returns":
+        m = self.stamp > stamp
+        k = m[self.known]
+        return _Returns(self.stamp[m], self.known[m], self.p[k], self.radius[k], self.z[k])
+
+    @property
+    def latest_stamp(self) -> float | None:
+        return float(self.stamp.max()) if len(self.stamp) else None
+
+
 def _sight_lines_through(origin, returns, r) -> bool:
     """Does a measured sight line from the sensor at ``origin`` (x, y, z) to any of the
-    ``returns`` pass through obstacle ``r``'s footprint, within its height span, before reaching
-    that return? The rays to a return end at its centre and at heights over its z range; returns
-    or obstacles of unknown height (an infinite top) prove nothing. Vectorised over the returns
-    (a scan brings dozens, checked against every remembered obstacle each control period)."""
+    ``returns`` (obstacles, or their ``_Returns``) pass through obstacle ``r``'s footprint,
+    within its height span, before reaching that return? The rays to a return end at its centre
+    and at heights over its z range; returns or obstacles of unknown height (an infinite top)
+    prove nothing. Vectorised over the returns (a scan brings dozens, checked against every
+    remembered obstacle each control period)."""
     if not math.isfinite(r.z_range[1]):
         return False
-    qs = [q for q in returns if math.isfinite(q.z_range[1])]
-    if not qs:
+    if not isinstance(returns, _Returns):
+        returns = _Returns.of(list(returns))
+    if not len(returns.radius):
         return False
-    p_q = np.array([q.p_W[:2] for q in qs], float)  # (N, 2)
-    rad = np.array([q.radius for q in qs])
-    zq = np.array([q.z_range for q in qs], float)  # (N, 2)
+    p_q, rad, zq = returns.p, returns.radius, returns.z
     o = np.asarray(origin[:2], float)
     d = p_q - o
     length = np.hypot(d[:, 0], d[:, 1])
@@ -899,7 +935,7 @@ def _sight_lines_through(origin, returns, r) -> bool:
     rot = np.array([[c, s], [-s, c]])
     a0, a1 = rot @ (o - np.asarray(r.p_W[:2], float)), d @ rot.T
     with np.errstate(divide="ignore", invalid="ignore"):
-        lo = np.zeros(len(qs))
+        lo = np.zeros(len(rad))
         hi = 1.0 - rad / np.maximum(length, 1e-12)
         ok = length > rad + 1e-9
         for k in range(2):

@@ -760,6 +760,12 @@ def test_a_remembered_obstacle_the_lidar_sees_through_is_forgotten():
     _seen(c, ctx, _cell(X_OBJECT, z_top), times, ego=STANDING)
     _, status = _step(c, ctx, STANDING, [_far_wall(t, wall_bottom, x_wall, y_wall)], t=t)
     assert status.mode == Mode.STOP and status.threat_id == 11
+    # The wall behind it captured in the same scan as the cart's last sighting proves nothing
+    # (that scan saw both): only a later capture can see through where the cart was.
+    c, ctx = _memory_controller(resume_clear_s=0.0)
+    _seen(c, ctx, _cell(X_OBJECT, z_top), times, ego=STANDING)
+    _, status = _step(c, ctx, STANDING, [_far_wall(times[-1], wall_bottom, x_wall)], t=t)
+    assert status.mode == Mode.STOP and status.threat_id == 11
 
 
 def test_a_passing_cart_reported_static_for_two_scans_does_not_hold_the_rover():
