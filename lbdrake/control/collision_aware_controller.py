@@ -913,17 +913,15 @@ class _Returns:
         return float(self.stamp.max()) if len(self.stamp) else None
 
 
-def _sight_lines_through(origin, returns, r) -> bool:
+def _sight_lines_through(origin, returns: _Returns, r) -> bool:
     """Does a measured sight line from the sensor at ``origin`` (x, y, z) to any of the
-    ``returns`` (obstacles, or their ``_Returns``) pass through obstacle ``r``'s footprint,
+    ``returns`` (a source's obstacles as ``_Returns``) pass through obstacle ``r``'s footprint,
     within its height span, before reaching that return? The rays to a return end at its centre
     and at heights over its z range; returns or obstacles of unknown height (an infinite top)
     prove nothing. Vectorised over the returns (a scan brings dozens, checked against every
     remembered obstacle each control period)."""
     if not math.isfinite(r.z_range[1]):
         return False
-    if not isinstance(returns, _Returns):
-        returns = _Returns.of(list(returns))
     if not len(returns.radius):
         return False
     p_q, rad, zq = returns.p, returns.radius, returns.z
