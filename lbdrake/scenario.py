@@ -714,7 +714,14 @@ def _check_placements(s: Scenario) -> None:
 @functools.lru_cache(maxsize=256)
 def _placements_checked(world: str, vehicles: tuple, objects: tuple, files: tuple) -> None:
     """check_placements, once per set of inputs (``files``: the model files and their versions)."""
-    from lbdrake.vehicle.placement import check_placements
+    _placement_checker(world, tuple(v[:4] for v in vehicles), objects, files).check([v[4] for v in vehicles])
+
+
+@functools.lru_cache(maxsize=8)
+def _placement_checker(world: str, vehicles: tuple, objects: tuple, files: tuple):
+    """The world and models loaded for the placement check, once per set of them (a sweep's
+    trials vary the starts): ``vehicles`` without their starts."""
+    from lbdrake.vehicle.placement import PlacementChecker
 
     # Validation is silent: Drake's warnings on the world's geometry (e.g. a texture it ignores
     # for illustration) would be a second line before a one-line error. Drake warns once per
@@ -723,7 +730,7 @@ def _placements_checked(world: str, vehicles: tuple, objects: tuple, files: tupl
     level = drake_log.level
     drake_log.setLevel(logging.ERROR)
     try:
-        check_placements(world, vehicles, objects)
+        return PlacementChecker(world, vehicles, objects)
     finally:
         drake_log.setLevel(level)
 

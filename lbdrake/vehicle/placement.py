@@ -5,6 +5,7 @@ validation (a mistake here would otherwise be reported as a collision at t = 0.0
 from __future__ import annotations
 
 import math
+import threading
 
 import numpy as np
 from pydrake.geometry import SceneGraph
@@ -31,44 +32,69 @@ def check_placements(world_file: str, vehicles, static_objects) -> None:
     ``static_objects``: (field prefix, name, model, pose [x, y, yaw_deg]). Raises ScenarioError
     naming the field of the first vehicle or object that overlaps something at its start, or of
     a path that leaves the world."""
-    builder = DiagramBuilder()
-    plant, scene_graph = AddMultibodyPlantSceneGraph(builder, time_step=0.0)
-    parser = Parser(plant)
-    parser.SetAutoRenaming(True)
-    add_lbdrake_package(parser.package_map())
-    (world,) = parser.AddModels(str(resolve_model_uri(world_file)))
-    loaded = []
-    for prefix, name, model, path, start_s in vehicles:
-        (instance,) = parser.AddModels(str(resolve_model_uri(model)))
-        body = plant.GetBodyByName("body", instance)
-        joint = plant.AddJoint(PlanarJoint(f"{name}_planar", plant.world_frame(), body.body_frame()))
-        loaded.append((prefix, name, body, joint, Path(path), start_s))
-    owners = {}
-    for prefix, name, model, pose in static_objects:
-        (instance,) = parser.AddModels(str(resolve_model_uri(model)))
-        body = plant.GetBodyByName("body", instance)
-        plant.WeldFrames(
-            plant.world_frame(),
-            body.body_frame(),
-            RigidTransform(RotationMatrix.MakeZRotation(math.radians(pose[2])), [pose[0], pose[1], 0.0]),
-        )
-        owners[instance] = (f"{prefix}.pose", f"static object '{name}'")
-    plant.Finalize()
-    _check_paths_in_world(plant, scene_graph, world, loaded)
-    diagram = builder.Build()
-    context = diagram.CreateDefaultContext()
-    plant_context = plant.GetMyMutableContextFromRoot(context)
-    for prefix, name, body, joint, path, start_s in loaded:
-        centre, half = footprint(body_samples(plant, scene_graph, body, 0.05))
-        x, y, yaw = start_pose(path, start_s, float(centre[0] + half[0]))
-        joint.set_pose(plant_context, [x, y], yaw)
-        owners[body.model_instance()] = (f"{prefix}.start_s_m", f"'{name}'")
-    _report_overlaps(plant, scene_graph, context, owners, world)
+    checker = PlacementChecker(world_file, [v[:4] for v in vehicles], static_objects)
+    checker.check([v[4] for v in vehicles])
+
+
+class PlacementChecker:
+    """The world, the vehicles on their paths and the static objects, loaded once (a sweep's
+    trials differ in where the vehicles start, not in what is loaded); ``check`` places the
+    vehicles at their starts. ``vehicles``: (field prefix, name, model, path). Raises
+    ScenarioError naming the path that leaves the world when built."""
+
+    def __init__(self, world_file: str, vehicles, static_objects):
+        builder = DiagramBuilder()
+        plant, scene_graph = AddMultibodyPlantSceneGraph(builder, time_step=0.0)
+        parser = Parser(plant)
+        parser.SetAutoRenaming(True)
+        add_lbdrake_package(parser.package_map())
+        (world,) = parser.AddModels(str(resolve_model_uri(world_file)))
+        loaded = []
+        for prefix, name, model, path in vehicles:
+            (instance,) = parser.AddModels(str(resolve_model_uri(model)))
+            body = plant.GetBodyByName("body", instance)
+            joint = plant.AddJoint(PlanarJoint(f"{name}_planar", plant.world_frame(), body.body_frame()))
+            loaded.append((prefix, name, body, joint, Path(path)))
+        self._owners = {}
+        for prefix, name, model, pose in static_objects:
+            (instance,) = parser.AddModels(str(resolve_model_uri(model)))
+            body = plant.GetBodyByName("body", instance)
+            plant.WeldFrames(
+                plant.world_frame(),
+                body.body_frame(),
+                RigidTransform(RotationMatrix.MakeZRotation(math.radians(pose[2])), [pose[0], pose[1], 0.0]),
+            )
+            self._owners[instance] = (f"{prefix}.pose", f"static object '{name}'")
+        plant.Finalize()
+        _check_paths_in_world(plant, scene_graph, world, loaded)
+        self._diagram = builder.Build()
+        self._context = self._diagram.CreateDefaultContext()
+        self._plant, self._scene_graph, self._world = plant, scene_graph, world
+        # Each vehicle's footprint (its front is where its start puts it on the path).
+        self._vehicles = [
+            (prefix, name, body, joint, path, footprint(body_samples(plant, scene_graph, body, 0.05)))
+            for prefix, name, body, joint, path in loaded
+        ]
+        self._lock = threading.Lock()  # one context: one check at a time
+
+    def check(self, starts_s_m) -> None:
+        """Raises ScenarioError naming the first vehicle or object that overlaps something when
+        the vehicles start at ``starts_s_m`` (one per vehicle, in order)."""
+        with self._lock:
+            plant_context = self._plant.GetMyMutableContextFromRoot(self._context)
+            owners = dict(self._owners)
+            for (prefix, name, body, joint, path, (centre, half)), start_s in zip(
+                self._vehicles, starts_s_m, strict=True
+            ):
+                x, y, yaw = start_pose(path, start_s, float(centre[0] + half[0]))
+                joint.set_pose(plant_context, [x, y], yaw)
+                owners[body.model_instance()] = (f"{prefix}.start_s_m", f"'{name}'")
+            _report_overlaps(self._plant, self._scene_graph, self._context, owners, self._world)
 
 
 def _check_paths_in_world(plant, scene_graph: SceneGraph, world, loaded) -> None:
     lo, hi = _world_extent(plant, scene_graph, world)
-    for prefix, name, _, _, path, _ in loaded:
+    for prefix, name, _, _, path in loaded:
         for p in path.points:
             if np.any(p < lo[:2] - PATH_MARGIN_M) or np.any(p > hi[:2] + PATH_MARGIN_M):
                 raise ScenarioError(

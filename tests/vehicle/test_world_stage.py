@@ -128,6 +128,29 @@ def test_a_start_inside_something_is_rejected_naming_the_field(overrides, field,
     assert f"field '{field}'" in text and "starts inside" in text and inside in text and "\n" not in text
 
 
+def test_one_loaded_checker_judges_each_set_of_starts_on_its_own():
+    # A sweep's trials share one loaded checker (the world and models parsed once): the rover's
+    # start through the far wall, then the scenario's clear starts, then the wall again: each
+    # verdict is that of its own starts, not of the poses the last check left.
+    from lbdrake.vehicle.placement import PlacementChecker
+
+    s = load_scenario(SCENARIOS / "blind_corner.yaml", "condition_3", ORACLE)
+    vehicles = [("ego", s.ego.name, s.ego.model, s.ego.path)]
+    vehicles += [(f"agents[{i}]", a.name, a.model, a.path) for i, a in enumerate(s.agents)]
+    checker = PlacementChecker(s.world, vehicles, [])
+    starts = [s.ego.start_s_m] + [a.start_s_m for a in s.agents]
+    checker.check(starts)
+    with pytest.raises(ScenarioError, match=r"field 'ego.start_s_m'.*far_wall"):
+        checker.check([6.3] + starts[1:])
+    checker.check(starts)
+    # The RC car on a path 0.5 m from the corner, its front 1.2 m past it: inside the rover.
+    near = vehicles[:1] + [("agents[0]", s.agents[0].name, s.agents[0].model, [[-0.6, 0.75], [-0.6, -12.0]])]
+    checker = PlacementChecker(s.world, near, [])
+    with pytest.raises(ScenarioError, match=r"field 'agents\[0\].start_s_m': 'rc_car' starts inside 'rover'"):
+        checker.check([s.ego.start_s_m, 1.0])
+    checker.check([s.ego.start_s_m, -6.0])
+
+
 def test_a_path_that_leaves_the_world_is_rejected():
     with pytest.raises(
         ScenarioError, match=r"field 'agents\[0\].path': point \[1.75, -80\] of rc_car's path leaves the world"
