@@ -969,16 +969,26 @@ def _heights_meet(z0: float, zq, zr, lo, hi) -> np.ndarray:
 def _rectangles_overlap(centres, headings, half, c_b, yaw_b, half_b) -> np.ndarray:
     """Separating-axis test of rectangles A (centres (N, 2), headings (N,), common half extents)
     against rectangles B (centres (M, 2), yaws (M,), half extents (M, 2)): (N, M), True where
-    they overlap."""
-    ua = np.stack([np.cos(headings), np.sin(headings)], axis=1)[:, None, :]  # (N, 1, 2)
-    va = np.stack([-ua[..., 1], ua[..., 0]], axis=-1)
-    ub = np.stack([np.cos(yaw_b), np.sin(yaw_b)], axis=1)[None, :, :]  # (1, M, 2)
-    vb = np.stack([-ub[..., 1], ub[..., 0]], axis=-1)
-    d = c_b[None, :, :] - centres[:, None, :]  # (N, M, 2)
+    they overlap. On each of the four axes (A's and B's length and width directions) the
+    centres' distance is compared with the sum of the projected half extents; the dot products
+    are written out (each as p0 q0 + p1 q1) instead of stacked (N, M, 2) arrays."""
+    ca, sa = np.cos(headings)[:, None], np.sin(headings)[:, None]  # A's length axis (N, 1)
+    cb, sb = np.cos(yaw_b)[None, :], np.sin(yaw_b)[None, :]  # B's (1, M)
+    dx, dy = c_b[None, :, 0] - centres[:, None, 0], c_b[None, :, 1] - centres[:, None, 1]
+    h0, h1 = half
     hb0, hb1 = half_b[None, :, 0], half_b[None, :, 1]
-    overlap = np.ones(d.shape[:2], dtype=bool)
-    for axis in (ua, va, ub, vb):
-        ra = half[0] * np.abs(np.sum(ua * axis, -1)) + half[1] * np.abs(np.sum(va * axis, -1))
-        rb = hb0 * np.abs(np.sum(ub * axis, -1)) + hb1 * np.abs(np.sum(vb * axis, -1))
-        overlap &= np.abs(np.sum(d * axis, -1)) <= ra + rb
+    # The dot products of A's axes (u, v) and B's (u, v) with each axis, then the test.
+    axes = (
+        # (A.u, A.v, B.u, B.v, d) . A.u
+        (ca * ca + sa * sa, -sa * ca + ca * sa, cb * ca + sb * sa, -sb * ca + cb * sa, dx * ca + dy * sa),
+        # . A.v
+        (ca * -sa + sa * ca, -sa * -sa + ca * ca, cb * -sa + sb * ca, -sb * -sa + cb * ca, dx * -sa + dy * ca),
+        # . B.u
+        (ca * cb + sa * sb, -sa * cb + ca * sb, cb * cb + sb * sb, -sb * cb + cb * sb, dx * cb + dy * sb),
+        # . B.v
+        (ca * -sb + sa * cb, -sa * -sb + ca * cb, cb * -sb + sb * cb, -sb * -sb + cb * cb, dx * -sb + dy * cb),
+    )
+    overlap = np.ones(dx.shape, dtype=bool)
+    for ua, va, ub, vb, d in axes:
+        overlap &= np.abs(d) <= (h0 * np.abs(ua) + h1 * np.abs(va)) + (hb0 * np.abs(ub) + hb1 * np.abs(vb))
     return overlap

@@ -16,6 +16,7 @@ from lbdrake.control.collision_aware_controller import (
     EgoGeometry,
     Mode,
     ThreatMarker,
+    _rectangles_overlap,
 )
 from lbdrake.control.path import Path
 from lbdrake.messages import Obstacle, ObstacleList
@@ -782,3 +783,39 @@ def test_a_passing_cart_reported_static_for_two_scans_does_not_hold_the_rover():
         for t in np.arange(0.2, t_free + 1e-9, 0.02):
             _, status = _step(c, ctx, STANDING, [_far_wall(round(t, 1), 0.1)] if behind else [], t=t)
         assert status.mode == Mode.CRUISE
+
+
+def _corners(c, yaw, half):
+    u, v = np.array([math.cos(yaw), math.sin(yaw)]), np.array([-math.sin(yaw), math.cos(yaw)])
+    return np.array([c + i * half[0] * u + j * half[1] * v for i in (-1, 1) for j in (-1, 1)])
+
+
+def _overlap_by_corners(ca, yaw_a, half_a, cb, yaw_b, half_b) -> bool:
+    """Two rectangles overlap unless the corners of one lie wholly beyond the other's side on
+    some edge normal (the separating-axis theorem, on the corners themselves)."""
+    pa, pb = _corners(ca, yaw_a, half_a), _corners(cb, yaw_b, half_b)
+    for yaw in (yaw_a, yaw_a + math.pi / 2, yaw_b, yaw_b + math.pi / 2):
+        n = np.array([math.cos(yaw), math.sin(yaw)])
+        if (pa @ n).max() < (pb @ n).min() or (pb @ n).max() < (pa @ n).min():
+            return False
+    return True
+
+
+def test_the_corridor_overlap_test_agrees_with_the_corners_of_each_pair():
+    rng = np.random.default_rng(3)
+    centres, headings = rng.uniform(-2.0, 2.0, (40, 2)), rng.uniform(-math.pi, math.pi, 40)
+    half = (0.35, 0.25)
+    c_b, yaw_b, half_b = (
+        rng.uniform(-2.0, 2.0, (7, 2)),
+        rng.uniform(-math.pi, math.pi, 7),
+        rng.uniform(0.05, 1.0, (7, 2)),
+    )
+    hit = _rectangles_overlap(centres, headings, half, c_b, yaw_b, half_b)
+    want = np.array(
+        [
+            [_overlap_by_corners(c, h, half, cb, yb, hb) for cb, yb, hb in zip(c_b, yaw_b, half_b)]
+            for c, h in zip(centres, headings)
+        ]
+    )
+    assert hit.shape == (40, 7) and 0.1 < want.mean() < 0.9  # both verdicts are tested
+    np.testing.assert_array_equal(hit, want)
