@@ -120,6 +120,7 @@ ControllerState = namedview(
         "threat_stays",
         "decision",
         "threat_stamp_s",
+        "creep_hold",
     ],
 )
 
@@ -200,6 +201,11 @@ class ControllerConfig:
     # wholly into view, and only then can its velocity be trusted.
     phantom_half_length_m: float = 0.225
     caution_margin_m: float = 0.3
+    # A caution limit below this is a stop: the rover stops and holds there instead of crawling
+    # on (near its stop point the limit falls as room / (t_e + t_d + t_r), so following it the
+    # rover would approach that point exponentially, never arriving), and drives again once the
+    # limit where it stands is twice this (no stop-and-go at the threshold). 0: no floor.
+    creep_floor_mps: float = 0.05
     v2i_fresh_s: float = 0.5
     # ``connected``: the link counts as lost once the newest V2I data is older than this (a few
     # message periods and their latency), or nothing has come for this long since the start;
@@ -239,6 +245,7 @@ class ControllerConfig:
                 "go_margin_s",
                 "static_min_span_s",
                 "unconfirmed_memory_s",
+                "creep_floor_mps",
             ):
                 ok = v >= 0
             elif f.name == "slow_speed_fraction":
@@ -780,7 +787,7 @@ class CollisionAwareController(LeafSystem):
         else:
             last_high = t
 
-        accel, mode, threat = self._command(context, s_body, speed, mode, threat, going)
+        accel, mode, threat, creep_hold = self._command(context, s_body, speed, mode, threat, going, x.creep_hold > 0.5)
         steer = pure_pursuit_steer(px, py, yaw, self._path, cfg.lookahead_m, self._ego.wheelbase_m)
         ob = next((o for o in obstacles if o.id == threat), None)
         at_rest = threat == ThreatMarker.GOAL or (ob is not None and self._at_rest(ob))
@@ -794,24 +801,27 @@ class CollisionAwareController(LeafSystem):
         x.accel, x.steer, x.mode, x.threat_id = accel, steer, int(mode), int(threat)
         x.free_distance_m, x.min_gap_m, x.last_demanded_s = free, min_gap, last_high
         x.threat_at_rest, x.threat_x, x.threat_y, x.threat_stays = float(at_rest), where[0], where[1], float(stays)
-        x.decision, x.threat_stamp_s = int(decision), stamp
+        x.decision, x.threat_stamp_s, x.creep_hold = int(decision), stamp, float(creep_hold)
         discrete_state.get_mutable_vector(self._xd).SetFromVector(x[:])
 
     def _command(
-        self, context, s_body: float, speed: float, mode: Mode, threat: int, going: bool
-    ) -> tuple[float, Mode, int]:
+        self, context, s_body: float, speed: float, mode: Mode, threat: int, going: bool, creep_hold: bool
+    ) -> tuple[float, Mode, int, bool]:
         """The acceleration for the mode (full braking to stop, the comfort acceleration towards
-        the mode's speed, and the caution limit), and the mode and threat caution may raise."""
+        the mode's speed, and the caution limit), the mode and threat caution may raise, and
+        whether the rover holds below the caution's creep floor."""
         cfg = self._config
         v_caution = self.caution_speed(context, s_body, max(speed, 0.0))
         if mode == Mode.STOP:
-            return -self._max_decel, mode, threat
+            return -self._max_decel, mode, threat, False
         target = self._cruise * (cfg.slow_speed_fraction if mode == Mode.SLOW else 1.0)
         # The speed loop lags its target by 1 / speed_gain_per_s: follow the limit where the rover
         # will be by then, so that it slows along the limit instead of overrunning it and braking.
         v_ahead = min(v_caution, self.caution_speed(context, s_body + max(speed, 0.0) / cfg.speed_gain_per_s, speed))
+        # Below the floor the limit is a stop, held until the limit where it stands is twice it.
+        creep_hold = v_ahead < cfg.creep_floor_mps * (2.0 if creep_hold else 1.0)
         if v_ahead < target:
-            target = v_ahead
+            target = 0.0 if creep_hold else v_ahead
             mode = max(mode, Mode.SLOW)
             threat = threat if threat >= 0 and not going else ThreatMarker.CAUTION
         accel = cfg.speed_gain_per_s * (target - speed)
@@ -819,10 +829,10 @@ class CollisionAwareController(LeafSystem):
         if speed > v_caution + 0.02:
             # The caution limit is the fastest speed from which the rover can still stop
             # short of the hidden lane: above it, only full braking keeps that true.
-            return -self._max_decel, mode, threat
+            return -self._max_decel, mode, threat, creep_hold
         if going:
             accel = max(accel, 0.0)  # through the lane at its speed or faster: no braking
-        return accel, mode, threat
+        return accel, mode, threat, creep_hold
 
     def _calc_command(self, context, output):
         x = ControllerState(context.get_discrete_state(self._xd).get_value())

@@ -54,9 +54,10 @@ def test_policy_onboard_cautious_stops_short_of_the_hidden_lane():
     # edge (conflict point less the phantom's half width); 3 cm: the EKF's error (about 1 cm)
     # and the 0.02 m/s the speed may run above the limit. It may stop earlier for the RC car
     # crossing, then creeps on along the limit: from room r the stop-short speed is about
-    # r / (t_d + t_r) (it could learn of a phantom only the pipeline's latency t_d after it came
-    # into view), so the room closes like exp(-t / (t_d + t_r + 1 / speed gain)): from the 0.3 m
-    # it has left once the car is past (t = 3 s), under 0.1 m by the end (5 s).
+    # r / (t_e + t_d + t_r) (it could learn of a phantom only the pipeline's latency t_d after
+    # it came wholly into view), so following it the room would close exponentially, for ever.
+    # Where the limit falls below the creep floor it stops instead, and holds: by the end (5 s)
+    # it stands where the limit is under twice the floor, short of the stop point.
     cfg, ego = s.controller, result.built.ego
     s_stop = ego.path.project(s.occlusion_approaches[0].lane[0])[0] - cfg.phantom_half_width_m - cfg.caution_margin_m
     t, x = result.series["ego_state"]
@@ -65,8 +66,9 @@ def test_policy_onboard_cautious_stops_short_of_the_hidden_lane():
     assert np.any(speed < AT_REST_MPS)
     assert s_front.max() <= s_stop + 0.03
     room = s_stop - s_front[-1]
-    assert -0.03 <= room < 0.1
-    assert speed[-1] <= stop_short_speed(max(room, 0.0), result.built.controller.rover_limits) + 0.02
+    assert 0.0 < room < 0.1 and speed[-1] < AT_REST_MPS
+    controller = result.built.controller
+    assert stop_short_speed(room, controller.rover_limits, controller.phantom.emerging_s) < 2 * cfg.creep_floor_mps
 
 
 def test_policy_connected_brakes_for_the_camera_track():

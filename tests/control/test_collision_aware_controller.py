@@ -427,6 +427,37 @@ def test_from_standstill_the_rover_goes_only_when_it_gets_through_before_a_phant
     assert status.mode == Mode.CRUISE and cmd[0] > 0.0  # 4 s of phantom: goes
 
 
+def _at_caution_speed(v, cfg=ControllerConfig()):
+    """Where the rover's body stands when its caution limit there is ``v`` (the lane seen 0.5 m):
+    room = v (t_e + t_r) + v^2 / (2 a) before its stop point."""
+    room = v * (2 * cfg.phantom_half_length_m / cfg.phantom_speed_mps + 0.15) + v * v / (2 * 2.5)
+    return 2.0 - cfg.phantom_half_width_m - cfg.caution_margin_m - room - EGO.half_length_m
+
+
+def test_below_the_creep_floor_the_rover_stops_and_holds_until_the_limit_is_twice_the_floor():
+    cfg = ControllerConfig()
+    floor, gain = cfg.creep_floor_mps, cfg.speed_gain_per_s
+    # Standing where the limit is 1.5 floors: it drives on at the limit.
+    c, ctx = _cautious("always")
+    cmd, status = _cautious_step(c, ctx, _at_caution_speed(1.5 * floor), visible=0.5, speed=0.0)
+    assert status.threat_id == ThreatMarker.CAUTION and cmd[0] == pytest.approx(gain * 1.5 * floor, rel=1e-6)
+    # Creeping at 0.03 m/s where the limit is half the floor: a stop (towards 0, not the limit).
+    c, ctx = _cautious("always")
+    cmd, status = _cautious_step(c, ctx, _at_caution_speed(0.5 * floor), visible=0.5, speed=0.03)
+    assert status.threat_id == ThreatMarker.CAUTION and cmd[0] == pytest.approx(-gain * 0.03)
+    # Held: standing where the limit is 1.5 floors it stays; at 2.5 floors it drives again.
+    cmd, _ = _cautious_step(c, ctx, _at_caution_speed(1.5 * floor), visible=0.5, speed=0.0, t=0.02)
+    assert cmd[0] == 0.0
+    cmd, _ = _cautious_step(c, ctx, _at_caution_speed(2.5 * floor), visible=0.5, speed=0.0, t=0.04)
+    assert cmd[0] == pytest.approx(gain * 2.5 * floor, rel=1e-6)
+    # From standstill where the limit is half the floor it does not start; without a floor it
+    # drives on at the limit.
+    for creep_floor, accel in ((floor, 0.0), (0.0, gain * 0.5 * floor)):
+        c, ctx = _cautious("always", creep_floor_mps=creep_floor)
+        cmd, _ = _cautious_step(c, ctx, _at_caution_speed(0.5 * floor), visible=0.5, speed=0.0)
+        assert cmd[0] == pytest.approx(accel, rel=1e-6, abs=1e-12)
+
+
 def test_past_its_stop_point_a_moving_rover_is_committed():
     cfg = ControllerConfig()
     x_past = 2.0 - cfg.phantom_half_width_m - 0.1 - 0.3  # front 0.1 m from the lane, inside the margin
