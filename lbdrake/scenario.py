@@ -713,7 +713,8 @@ def _check_placements(s: Scenario) -> None:
 
 @functools.lru_cache(maxsize=256)
 def _placements_checked(world: str, vehicles: tuple, objects: tuple, files: tuple) -> None:
-    """check_placements, once per set of inputs (``files``: the model files and their versions)."""
+    """The placement check (vehicle/placement.py), once per set of inputs (``files``: the model
+    files and their versions)."""
     _placement_checker(world, tuple(v[:4] for v in vehicles), objects, files).check([v[4] for v in vehicles])
 
 

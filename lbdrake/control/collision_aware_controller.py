@@ -987,7 +987,8 @@ def _rectangles_overlap(centres, headings, half, c_b, yaw_b, half_b) -> np.ndarr
     dx, dy = c_b[None, :, 0] - centres[:, None, 0], c_b[None, :, 1] - centres[:, None, 1]
     h0, h1 = half
     hb0, hb1 = half_b[None, :, 0], half_b[None, :, 1]
-    # The dot products of A's axes (u, v) and B's (u, v) with each axis, then the test.
+    # The dot products of A's axes (u, v) and B's (u, v) with each axis, then the test. The
+    # terms that are 1 or 0 on paper (u . u, u . v) stay computed: the stacked form's bits.
     axes = (
         # (A.u, A.v, B.u, B.v, d) . A.u
         (ca * ca + sa * sa, -sa * ca + ca * sa, cb * ca + sb * sa, -sb * ca + cb * sa, dx * ca + dy * sa),

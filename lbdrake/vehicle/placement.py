@@ -27,20 +27,12 @@ PATH_MARGIN_M = 2.0
 TOUCH_M = 0.01
 
 
-def check_placements(world_file: str, vehicles, static_objects) -> None:
-    """``vehicles``: (field prefix, name, model, path, start_s_m) for the rover and each agent;
-    ``static_objects``: (field prefix, name, model, pose [x, y, yaw_deg]). Raises ScenarioError
-    naming the field of the first vehicle or object that overlaps something at its start, or of
-    a path that leaves the world."""
-    checker = PlacementChecker(world_file, [v[:4] for v in vehicles], static_objects)
-    checker.check([v[4] for v in vehicles])
-
-
 class PlacementChecker:
     """The world, the vehicles on their paths and the static objects, loaded once (a sweep's
     trials differ in where the vehicles start, not in what is loaded); ``check`` places the
-    vehicles at their starts. ``vehicles``: (field prefix, name, model, path). Raises
-    ScenarioError naming the path that leaves the world when built."""
+    vehicles at their starts. ``vehicles``: (field prefix, name, model, path) for the rover and
+    each agent; ``static_objects``: (field prefix, name, model, pose [x, y, yaw_deg]). Raises
+    ScenarioError naming the field of a path that leaves the world when built."""
 
     def __init__(self, world_file: str, vehicles, static_objects):
         builder = DiagramBuilder()
