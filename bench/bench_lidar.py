@@ -18,6 +18,7 @@ import numpy as np
 import open3d as o3d
 
 from lbdrake.builder import build
+from lbdrake.geometry import scene_raycaster
 from lbdrake.geometry.scene_raycaster import shape_to_open3d
 from lbdrake.paths import DIAGRAMS_DIR
 from lbdrake.scenario import load_scenario
@@ -49,7 +50,15 @@ def _combined_scene(built, context):
     return scene
 
 
-def run(preset: str, repeat: int, slices_list):
+def run(preset: str, repeat: int, slices_list, threads: int | None = None):
+    """Rows per slice count; ``threads`` sets Open3D's ray-cast threads for both sides (None: the
+    LBDRAKE_RAYCAST_THREADS setting, 0 all cores; sweep workers cast on one)."""
+    if threads is not None:
+        saved, scene_raycaster.RAYCAST_THREADS = scene_raycaster.RAYCAST_THREADS, threads
+        try:
+            return run(preset, repeat, slices_list)
+        finally:
+            scene_raycaster.RAYCAST_THREADS = saved
     rows = []
     for slices in slices_list:
         scenario = load_scenario(
@@ -75,9 +84,7 @@ def run(preset: str, repeat: int, slices_list):
             np.concatenate([np.broadcast_to(X_WS.translation(), d_W.shape), d_W], axis=1).astype(np.float32)
         )
         scene = _combined_scene(built, ctx)
-        from lbdrake.geometry.scene_raycaster import RAYCAST_THREADS
-
-        bare = _median_ms(lambda: scene.cast_rays(rays, nthreads=RAYCAST_THREADS), repeat)
+        bare = _median_ms(lambda: scene.cast_rays(rays, nthreads=scene_raycaster.RAYCAST_THREADS), repeat)
         ours = _median_ms(lambda: lidar.cast_revolution(poses, dynamic, 0), repeat)
         # Where our time goes: the measurement model (noise, intensity, return probability);
         # the rest is building the rays per slice and casting (static scene + moving bodies).

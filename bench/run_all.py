@@ -205,16 +205,18 @@ def main():
 def kernel_rows(repeat):
     """Goal 5: lidar, stereo and scan matcher against their baselines."""
     rows = []
-    ((_, slices, n, bare, ours, ratio, cast, model),) = bench_lidar.run("VLP-16", repeat, (36,))
-    rows.append(
-        (
-            "[5] lidar VLP-16 scan (36 slices, 28,800 rays)",
-            f"{ours:.2f} ms",
-            f"bare cast_rays {bare:.2f} ms",
-            f"{ratio:.2f}x throughput",
-            f">= 0.7x: {_met(ratio >= 0.7)}",
+    # Both sides on all cores (the closed loop's default), then on one (a sweep worker's).
+    for threads, label in ((0, "all cores"), (1, "one thread, as a sweep worker")):
+        ((_, slices, n, bare, ours, ratio, cast, model),) = bench_lidar.run("VLP-16", repeat, (36,), threads)
+        rows.append(
+            (
+                f"[5] lidar VLP-16 scan (36 slices, 28,800 rays), {label}",
+                f"{ours:.2f} ms",
+                f"bare cast_rays {bare:.2f} ms",
+                f"{ratio:.2f}x throughput",
+                f">= 0.7x: {_met(ratio >= 0.7)}",
+            )
         )
-    )
     st = bench_stereo.measure(repeat)
     share = st["full"] * st["rate_hz"] / 10
     rows.append(

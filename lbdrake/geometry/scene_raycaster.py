@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses as dc
 import os
 
+import numba
 import numpy as np
 import open3d as o3d
 from pydrake.geometry import (
@@ -205,50 +206,44 @@ class SceneRaycaster:
         body is only tested against the rays of segments that point at it."""
         res = self._static.cast_rays(o3d.core.Tensor.from_numpy(rays), nthreads=RAYCAST_THREADS)
         t = res["t_hit"].numpy()
-        gid = res["geometry_ids"].numpy()
-        geometry = np.where(np.isfinite(t), self._static_lut[np.minimum(gid, len(self._static_lut) - 1)], -1)
+        geometry = _geometry_index(t, res["geometry_ids"].numpy(), self._static_lut)
         normal = res["primitive_normals"].numpy()  # zeros where nothing was hit
-        o, d = rays[:, :3], rays[:, 3:]
         for frame, (scene, _) in self._dynamic.items():
             if frame not in X_WF:
                 raise KeyError(f"no pose given for moving frame {frame}")
-            M = X_WF[frame]
+            M = np.ascontiguousarray(X_WF[frame], dtype=np.float64)
             centre_F, radius = self._sphere[frame]
-            centres = (M[:, :3, :3] @ centre_F + M[:, :3, 3]).astype(np.float32)
-            segs = np.arange(len(M))
-            if segment_cones is not None:
-                axes, half = segment_cones
-                seg_origin = rays[seg_start[:-1], :3]
-                to_c = centres - seg_origin
-                dist = np.linalg.norm(to_c, axis=1)
-                cos_a = np.einsum("ij,ij->i", to_c, axes) / np.maximum(dist, 1e-9)
-                ang = np.arccos(np.clip(cos_a, -1.0, 1.0))
-                spread = np.arcsin(np.clip(radius / np.maximum(dist, 1e-9), 0.0, 1.0))
-                segs = np.flatnonzero((dist <= radius) | (ang <= half + spread + 1e-3))
-                if not len(segs):
-                    continue
-            idx = np.concatenate([np.arange(seg_start[k], seg_start[k + 1]) for k in segs])
-            seg_of = np.repeat(segs, np.diff(seg_start)[segs])
-            # Only rays that pass the frame's bounding sphere can hit it.
-            w = centres[seg_of] - o[idx]
-            tc = np.einsum("ij,ij->i", w, d[idx])
-            near = (np.einsum("ij,ij->i", w, w) - tc * tc <= radius * radius) & (tc >= -radius) & (tc - radius < t[idx])
-            if not np.any(near):
+            axes, half = segment_cones if segment_cones is not None else (np.zeros((0, 3)), np.zeros(0))
+            # Only rays that pass the frame's bounding sphere ahead of their static hit can hit
+            # it (and with cones, only rays of segments pointing at it); those are cast in the
+            # frame's coordinates.
+            idx, seg_of, rays_F = _rays_into_frame(
+                rays,
+                np.asarray(seg_start, np.int64),
+                M,
+                centre_F,
+                np.float32(radius),
+                np.float32(radius * radius),
+                t,
+                np.asarray(axes, np.float64),
+                np.asarray(half, np.float64),
+                segment_cones is not None,
+            )
+            if not len(idx):
                 continue
-            idx, seg_of = idx[near], seg_of[near]
-            R_FW = M[seg_of, :3, :3].transpose(0, 2, 1).astype(np.float32)
-            p_WF = M[seg_of, :3, 3].astype(np.float32)
-            o_F = np.einsum("nij,nj->ni", R_FW, o[idx] - p_WF)
-            d_F = np.einsum("nij,nj->ni", R_FW, d[idx])
-            hit = scene.cast_rays(o3d.core.Tensor(np.concatenate([o_F, d_F], axis=1)), nthreads=RAYCAST_THREADS)
-            t_f = hit["t_hit"].numpy()
-            closer = t_f < t[idx]
-            if np.any(closer):
-                j = idx[closer]
-                lut = self._dynamic_luts[frame]
-                t[j] = t_f[closer]
-                geometry[j] = lut[np.minimum(hit["geometry_ids"].numpy()[closer], len(lut) - 1)]
-                normal[j] = np.einsum("nji,nj->ni", R_FW[closer], hit["primitive_normals"].numpy()[closer])
+            hit = scene.cast_rays(o3d.core.Tensor.from_numpy(rays_F), nthreads=RAYCAST_THREADS)
+            _merge_frame_hits(
+                idx,
+                seg_of,
+                M,
+                hit["t_hit"].numpy(),
+                hit["geometry_ids"].numpy(),
+                hit["primitive_normals"].numpy(),
+                self._dynamic_luts[frame],
+                t,
+                geometry,
+                normal,
+            )
         return RayHits(t_hit=t, geometry=geometry, normal_W=normal)
 
 
@@ -257,3 +252,88 @@ def _lookup(ids: dict[int, int]) -> np.ndarray:
     for k, v in ids.items():
         lut[k] = v
     return lut
+
+
+@numba.njit(cache=True)
+def _geometry_index(t, o3d_ids, lut):
+    """Index into SceneRaycaster.geometries of each hit, -1 where the ray hit nothing."""
+    out = np.empty(len(t), np.int64)
+    last = len(lut) - 1
+    for i in range(len(t)):
+        out[i] = lut[min(o3d_ids[i], last)] if np.isfinite(t[i]) else -1
+    return out
+
+
+@numba.njit(cache=True)
+def _rays_into_frame(rays, seg_start, M, centre_F, radius, r2, t, axes, half, use_cones):
+    """The rays whose line passes within ``radius`` of the frame's sphere centre, not behind the
+    origin and not beyond their hit so far ``t``: their indices, their segments and the rays in
+    frame F (M[k] = X_WF of segment k). With ``use_cones``, a segment is skipped whole when the
+    sphere lies outside the cone around ``axes[k]`` (half-angle ``half[k]``) from its first
+    ray's origin, widened by the sphere's angular radius and 1 mrad. Each product and sum in
+    float32 in the order numpy's einsum takes them; ``r2`` is radius squared in float64, then
+    rounded."""
+    total = 0
+    for k in range(len(M)):
+        total += seg_start[k + 1] - seg_start[k]
+    idx = np.empty(total, np.int64)
+    seg_of = np.empty(total, np.int64)
+    out = np.empty((total, 6), np.float32)
+    n = 0
+    c = np.empty(3, np.float32)
+    R_FW = np.empty((3, 3), np.float32)
+    p_WF = np.empty(3, np.float32)
+    for k in range(len(M)):
+        lo, hi = seg_start[k], seg_start[k + 1]
+        if lo == hi:
+            continue
+        for a in range(3):
+            c[a] = np.float32(
+                M[k, a, 0] * centre_F[0] + M[k, a, 1] * centre_F[1] + M[k, a, 2] * centre_F[2] + M[k, a, 3]
+            )
+            p_WF[a] = np.float32(M[k, a, 3])
+            for b in range(3):
+                R_FW[a, b] = np.float32(M[k, b, a])
+        if use_cones:
+            w = np.empty(3)
+            for a in range(3):
+                w[a] = np.float64(c[a]) - np.float64(rays[lo, a])
+            dist = np.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
+            if dist > radius:
+                cos_a = (w[0] * axes[k, 0] + w[1] * axes[k, 1] + w[2] * axes[k, 2]) / dist
+                spread = np.arcsin(min(radius / dist, 1.0))
+                if np.arccos(min(max(cos_a, -1.0), 1.0)) > half[k] + spread + 1e-3:
+                    continue
+        for i in range(lo, hi):
+            w0, w1, w2 = c[0] - rays[i, 0], c[1] - rays[i, 1], c[2] - rays[i, 2]
+            tc = w0 * rays[i, 3] + w1 * rays[i, 4] + w2 * rays[i, 5]
+            if not (w0 * w0 + w1 * w1 + w2 * w2 - tc * tc <= r2 and tc >= -radius and tc - radius < t[i]):
+                continue
+            v0, v1, v2 = rays[i, 0] - p_WF[0], rays[i, 1] - p_WF[1], rays[i, 2] - p_WF[2]
+            for a in range(3):
+                out[n, a] = R_FW[a, 0] * v0 + R_FW[a, 1] * v1 + R_FW[a, 2] * v2
+                out[n, 3 + a] = R_FW[a, 0] * rays[i, 3] + R_FW[a, 1] * rays[i, 4] + R_FW[a, 2] * rays[i, 5]
+            idx[n] = i
+            seg_of[n] = k
+            n += 1
+    return idx[:n], seg_of[:n], out[:n]
+
+
+@numba.njit(cache=True)
+def _merge_frame_hits(idx, seg_of, M, t_F, o3d_ids, normal_F, lut, t, geometry, normal_W):
+    """Keeps the frame's hit where it is nearer than the hit so far (in place), its normal
+    rotated back into the world frame."""
+    last = len(lut) - 1
+    for j in range(len(idx)):
+        i = idx[j]
+        if not t_F[j] < t[i]:
+            continue
+        k = seg_of[j]
+        t[i] = t_F[j]
+        geometry[i] = lut[min(o3d_ids[j], last)]
+        for a in range(3):
+            normal_W[i, a] = (
+                np.float32(M[k, a, 0]) * normal_F[j, 0]
+                + np.float32(M[k, a, 1]) * normal_F[j, 1]
+                + np.float32(M[k, a, 2]) * normal_F[j, 2]
+            )

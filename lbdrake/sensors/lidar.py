@@ -24,7 +24,11 @@ import dataclasses as dc
 import fnmatch
 import math
 
+import numba
 import numpy as np
+from llvmlite import ir
+from numba import types
+from numba.extending import intrinsic
 from pydrake.common.value import AbstractValue
 from pydrake.geometry import QueryObject
 from pydrake.math import RigidTransform, RollPitchYaw
@@ -354,19 +358,7 @@ class Lidar(LeafSystem):
         """Casts all slices of one revolution, slice k from sensor pose X_WS[k] (S, 4, 4) with
         every moving frame at X_WF[frame][k]: (xyz_S, intensity, ring, time, range, truth)."""
         p = self._pattern
-        R = X_WS[:, :3, :3].astype(np.float32)
-        rays = np.empty((len(p.time), 6), dtype=np.float32)
-        if self._equal_slices:
-            # Written in place, slice by slice (no temporaries: this is a third of the wrapper).
-            n = len(p.time) // p.slices
-            by_slice = rays.reshape(p.slices, n, 6)
-            np.matmul(p.directions_S.reshape(p.slices, n, 3), R.transpose(0, 2, 1), out=by_slice[:, :, 3:])
-            by_slice[:, :, :3] = X_WS[:, None, :3, 3]
-        else:
-            for k in range(p.slices):
-                lo, hi = p.slice_start[k], p.slice_start[k + 1]
-                rays[lo:hi, :3] = X_WS[k, :3, 3]
-                rays[lo:hi, 3:] = p.directions_S[lo:hi] @ R[k].T
+        rays = _slice_rays(p.directions_S, p.slice_start, np.ascontiguousarray(X_WS, dtype=np.float64))
         axes = np.einsum("kij,kj->ki", X_WS[:, :3, :3], self._cone_axes)
         hits = self._raycaster.cast_prepared(rays, p.slice_start, X_WF, segment_cones=(axes, self._cone_half))
         return self._measure(
@@ -381,29 +373,30 @@ class Lidar(LeafSystem):
     def _measure(self, hits, d_S, d_W, ring, t, rng):
         spec = self._spec
         r = hits.t_hit  # inf where nothing was hit
-        ok = (r >= spec.min_range_m) & (r <= spec.max_range_m)
-        nrm = hits.normal_W
-        cos_inc = np.abs(nrm[:, 0] * d_W[:, 0] + nrm[:, 1] * d_W[:, 1] + nrm[:, 2] * d_W[:, 2])
-        with np.errstate(invalid="ignore"):
-            power = self._rho32[hits.geometry] * cos_inc / (r * r)
         # Return with probability sigmoid((ln P - ln P50) / softness). Far above the threshold
         # (z > 9) that is above 0.9998, so only the weak returns draw a random number.
-        keep = ok & (power > self._p_sure)
-        weak = np.flatnonzero(ok & ~keep)
+        power, keep, weak = _received_power(
+            r,
+            hits.geometry,
+            hits.normal_W,
+            d_W,
+            self._rho32,
+            np.float32(spec.min_range_m),
+            np.float32(spec.max_range_m),
+            np.float32(self._p_sure),
+        )
         if len(weak):
             with np.errstate(divide="ignore", over="ignore"):
                 z = (np.log(np.maximum(power[weak], 1e-30)) - self._log_p50) / self._config.detection_softness
             u = rng.random(len(weak), dtype=np.float32)
             keep[weak] = u < 1.0 / (1.0 + np.exp(-np.clip(z, -50, 50)))
-        idx = np.flatnonzero(keep)
-        truth = r[idx]
-        r_meas = (
-            truth + rng.standard_normal(len(idx), dtype=np.float32) * np.float32(spec.range_sigma_m)
+        n = int(np.count_nonzero(keep))
+        noise = (
+            rng.standard_normal(n, dtype=np.float32) * np.float32(spec.range_sigma_m)
             if self._config.range_noise
-            else truth
+            else np.zeros(n, np.float32)
         )
-        xyz = d_S[idx] * r_meas[:, None]
-        return xyz, power[idx], ring[idx], t[idx], r_meas, truth
+        return _returns(keep, d_S, r, noise, power, ring, t)
 
     def _on_slice(self, context, state):
         """Records the sensor and moving-body poses at a slice's mid time; once a revolution's
@@ -457,6 +450,86 @@ class _Partial:
 
     def __deepcopy__(self, memo):
         return self
+
+
+# The per-ray loops of a scan, compiled: numpy spent as long on its temporaries (a column-wise
+# dot product, gathers of (N, 3) rows) as Open3D on the cast. Each product and sum is in float32
+# in numpy's order, so the scan is the same bit for bit.
+
+
+@intrinsic
+def _fma32(typingctx, a, b, c):
+    """a * b + c in float32 rounded once (LLVM's fma: one instruction where the CPU has it)."""
+
+    def codegen(context, builder, signature, args):
+        f32 = ir.FloatType()
+        return builder.call(builder.module.declare_intrinsic("llvm.fma", [f32], ir.FunctionType(f32, [f32] * 3)), args)
+
+    return types.float32(types.float32, types.float32, types.float32), codegen
+
+
+@numba.njit(cache=True)
+def _slice_rays(d_S, slice_start, X_WS):
+    """(N, 6) float32 [origin, direction] world rays: slice k's directions rotated by X_WS[k]
+    (rounded to float32), as fused multiply-adds: numpy's float32 matmul (BLAS sgemm) here
+    gave the same bits."""
+    rays = np.empty((len(d_S), 6), np.float32)
+    R = np.empty((3, 3), np.float32)
+    for k in range(len(slice_start) - 1):
+        for a in range(3):
+            for b in range(3):
+                R[a, b] = np.float32(X_WS[k, a, b])
+        o0, o1, o2 = np.float32(X_WS[k, 0, 3]), np.float32(X_WS[k, 1, 3]), np.float32(X_WS[k, 2, 3])
+        for i in range(slice_start[k], slice_start[k + 1]):
+            d0, d1, d2 = d_S[i, 0], d_S[i, 1], d_S[i, 2]
+            rays[i, 0], rays[i, 1], rays[i, 2] = o0, o1, o2
+            for a in range(3):
+                rays[i, 3 + a] = _fma32(d2, R[a, 2], _fma32(d1, R[a, 1], d0 * R[a, 0]))
+    return rays
+
+
+@numba.njit(cache=True)
+def _received_power(r, geometry, normal_W, d_W, rho, r_min, r_max, p_sure):
+    """Per ray P = rho cos(theta) / R^2; whether it returns for sure (in range and above
+    ``p_sure``) and the indices of the weak returns (in range, below it) that draw for theirs."""
+    n = len(r)
+    power = np.empty(n, np.float32)
+    keep = np.zeros(n, np.bool_)
+    weak = np.empty(n, np.int64)
+    m = 0
+    for i in range(n):
+        cos_inc = abs(normal_W[i, 0] * d_W[i, 0] + normal_W[i, 1] * d_W[i, 1] + normal_W[i, 2] * d_W[i, 2])
+        power[i] = rho[geometry[i]] * cos_inc / (r[i] * r[i])  # geometry -1 (a miss): rho's last
+        if r[i] >= r_min and r[i] <= r_max:
+            if power[i] > p_sure:
+                keep[i] = True
+            else:
+                weak[m] = i
+                m += 1
+    return power, keep, weak[:m]
+
+
+@numba.njit(cache=True)
+def _returns(keep, d_S, r, noise, power, ring, t):
+    """The kept rays' points in the sensor frame at their noisy ranges: (xyz_S, intensity, ring,
+    time, range, true range)."""
+    n = len(noise)
+    xyz = np.empty((n, 3), np.float32)
+    intensity = np.empty(n, np.float32)
+    rings = np.empty(n, ring.dtype)
+    times = np.empty(n, t.dtype)
+    r_meas = np.empty(n, np.float32)
+    truth = np.empty(n, np.float32)
+    j = 0
+    for i in range(len(keep)):
+        if keep[i]:
+            truth[j] = r[i]
+            r_meas[j] = r[i] + noise[j]
+            for a in range(3):
+                xyz[j, a] = d_S[i, a] * r_meas[j]
+            intensity[j], rings[j], times[j] = power[i], ring[i], t[i]
+            j += 1
+    return xyz, intensity, rings, times, r_meas, truth
 
 
 def add_lidar(

@@ -88,3 +88,46 @@ def test_a_mesh_file_is_read_for_ray_casting_at_its_scale(tmp_path):
     m = shape_to_open3d(Mesh(str(obj), 2.0))
     assert len(m.triangles) == 4
     assert np.allclose(np.asarray(m.vertices).max(axis=0), [2.0, 2.0, 2.0])
+
+
+@pytest.mark.parametrize("cones", [False, True])
+def test_segments_see_a_moving_frame_where_a_scene_holding_it_at_their_pose_does(cones):
+    # Segment k's rays see the mover at X_k; the reference welds it at X_k into a static scene
+    # (cast by Open3D directly, no culling or frame change) and casts that segment alone. It
+    # fails if the bounding-sphere cull drops a ray that hits, or a ray or normal is
+    # transformed wrongly.
+    sg, moving = _scene()
+    inspector = sg.model_inspector()
+    rc = SceneRaycaster(inspector, static_poses={})
+    rng = np.random.default_rng(3)
+    n_seg, per_seg = 12, 400
+    poses = [
+        RigidTransform(RotationMatrix.MakeZRotation(rng.uniform(-3, 3)), [rng.uniform(1, 3), rng.uniform(-1, 1), 0.0])
+        for _ in range(n_seg)
+    ]
+    # Each segment fans around the direction of its mover, from an origin of its own.
+    origins = rng.uniform(-0.5, 0.5, (n_seg, 3))
+    axes = np.array([X.translation() for X in poses]) - origins
+    axes /= np.linalg.norm(axes, axis=1)[:, None]
+    d = axes[:, None, :] + rng.normal(0.0, 0.15, (n_seg, per_seg, 3))
+    d /= np.linalg.norm(d, axis=2)[:, :, None]
+    rays = np.concatenate([np.broadcast_to(origins[:, None, :], d.shape), d], axis=2).reshape(-1, 6)
+    rays = np.ascontiguousarray(rays, dtype=np.float32)
+    seg_start = np.arange(n_seg + 1) * per_seg
+    X_WF = {moving: np.array([X.GetAsMatrix4() for X in poses])}
+    segment_cones = None
+    if cones:
+        half = np.array([np.arccos(np.clip(d[k] @ axes[k], -1, 1)).max() for k in range(n_seg)])
+        segment_cones = (axes, half)
+    hits = rc.cast_prepared(rays.copy(), seg_start, X_WF, segment_cones=segment_cones)
+    on_mover = 0
+    for k, X in enumerate(poses):
+        welded = SceneRaycaster(inspector, static_poses={moving: X})
+        lo, hi = seg_start[k], seg_start[k + 1]
+        ref = welded.cast(rays[lo:hi, :3], rays[lo:hi, 3:])
+        np.testing.assert_allclose(hits.t_hit[lo:hi], ref.t_hit, rtol=1e-5, atol=1e-5)
+        names = [rc.geometries[g].name if g >= 0 else None for g in hits.geometry[lo:hi]]
+        assert names == [welded.geometries[g].name if g >= 0 else None for g in ref.geometry]
+        np.testing.assert_allclose(hits.normal_W[lo:hi], ref.normal_W, atol=1e-5)
+        on_mover += names.count("mover_box")
+    assert on_mover > 0.2 * n_seg * per_seg  # the fans do hit the mover, from every side

@@ -151,6 +151,59 @@ def test_return_probability_falls_with_power(scale, expected):
     assert frac == pytest.approx(expected, abs=0.08)
 
 
+def _measure_in_numpy(lidar, hits, d_S, d_W, ring, t, rng):
+    """The measurement model written out in numpy, as the module docstring states it."""
+    spec, cfg = lidar.spec, lidar._config
+    r = hits.t_hit
+    ok = (r >= spec.min_range_m) & (r <= spec.max_range_m)
+    nrm = hits.normal_W
+    cos_inc = np.abs(nrm[:, 0] * d_W[:, 0] + nrm[:, 1] * d_W[:, 1] + nrm[:, 2] * d_W[:, 2])
+    with np.errstate(invalid="ignore"):
+        power = lidar._rho32[hits.geometry] * cos_inc / (r * r)
+    keep = ok & (power > lidar._p_sure)
+    weak = np.flatnonzero(ok & ~keep)
+    z = (np.log(np.maximum(power[weak], 1e-30)) - lidar._log_p50) / cfg.detection_softness
+    u = rng.random(len(weak), dtype=np.float32)
+    keep[weak] = u < 1.0 / (1.0 + np.exp(-np.clip(z, -50, 50)))
+    idx = np.flatnonzero(keep)
+    truth = r[idx]
+    noise = rng.standard_normal(len(idx), dtype=np.float32) * np.float32(spec.range_sigma_m)
+    r_meas = truth + noise if cfg.range_noise else truth
+    return d_S[idx] * r_meas[:, None], power[idx], ring[idx], t[idx], r_meas, truth
+
+
+@pytest.mark.parametrize("range_noise", [True, False])
+def test_the_compiled_measurement_model_is_its_numpy_form_bit_for_bit(range_noise):
+    # Hits of every kind: misses, inside the minimum range, beyond the maximum, strong returns
+    # and weak ones around the 50 % point (which draw), on two reflectivities and any incidence.
+    from lbdrake.geometry.scene_raycaster import RayHits
+
+    _, lidar, _ = lidar_rig(_cfg(range_noise=range_noise), room())
+    p = lidar.pattern
+    n = len(p.time)
+    rng = np.random.default_rng(11)
+    r = rng.choice([0.2, 3.0, 20.0, 90.0, 99.0, 120.0], n).astype(np.float32) * rng.uniform(0.9, 1.1, n).astype(
+        np.float32
+    )
+    r[rng.random(n) < 0.1] = np.inf
+    geometry = np.where(np.isfinite(r), rng.integers(0, len(lidar._rho) - 1, n), -1)
+    lidar._rho32[:-1] = rng.uniform(0.02, 0.9, len(lidar._rho) - 1)
+    normal = rng.normal(size=(n, 3)).astype(np.float32)
+    normal /= np.linalg.norm(normal, axis=1)[:, None]
+    normal[~np.isfinite(r)] = 0.0
+    hits = RayHits(t_hit=r, geometry=geometry, normal_W=normal)
+    d_W = rng.normal(size=(n, 6)).astype(np.float32)[:, 3:]  # a strided view, as the scan passes
+    d_W /= np.linalg.norm(d_W, axis=1)[:, None]
+    args = (hits, p.directions_S, d_W, p.ring, p.time)
+    ours = lidar._measure(*args, np.random.default_rng(5))
+    ref = _measure_in_numpy(lidar, *args, np.random.default_rng(5))
+    for a, b in zip(ours, ref):
+        assert a.dtype == b.dtype
+        np.testing.assert_array_equal(a, b)
+    weak = (ref[1] < lidar._p_sure).sum()
+    assert weak > 100 and len(ref[0]) < np.isfinite(r).sum()  # some weak kept, some dropped
+
+
 def test_horizontal_fov_sector():
     sim, lidar, _ = lidar_rig(_cfg(horizontal_fov_deg=180.0, range_noise=False), room(half=8.0, height=5.0))
     scan = first_scan(sim, lidar)
