@@ -302,7 +302,6 @@ class Lidar(LeafSystem):
         self._slice_dt = self._pattern.period_s / self._pattern.slices
         # A cone around each slice's directions (sensor frame), to cull moving bodies per slice.
         p = self._pattern
-        self._equal_slices = bool(np.all(np.diff(p.slice_start) == len(p.time) // p.slices))
         self._cone_axes = np.zeros((p.slices, 3))
         self._cone_half = np.zeros(p.slices)
         for k in range(p.slices):
