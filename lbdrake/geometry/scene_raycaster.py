@@ -208,25 +208,27 @@ class SceneRaycaster:
         t = res["t_hit"].numpy()
         geometry = _geometry_index(t, res["geometry_ids"].numpy(), self._static_lut)
         normal = res["primitive_normals"].numpy()  # zeros where nothing was hit
+        seg_start = np.asarray(seg_start, np.int64)
+        axes, half = segment_cones if segment_cones is not None else (np.zeros((0, 3)), np.zeros(0))
+        axes, half = np.asarray(axes, np.float64), np.asarray(half, np.float64)
         for frame, (scene, _) in self._dynamic.items():
             if frame not in X_WF:
                 raise KeyError(f"no pose given for moving frame {frame}")
             M = np.ascontiguousarray(X_WF[frame], dtype=np.float64)
             centre_F, radius = self._sphere[frame]
-            axes, half = segment_cones if segment_cones is not None else (np.zeros((0, 3)), np.zeros(0))
             # Only rays that pass the frame's bounding sphere ahead of their static hit can hit
             # it (and with cones, only rays of segments pointing at it); those are cast in the
             # frame's coordinates.
             idx, seg_of, rays_F = _rays_into_frame(
                 rays,
-                np.asarray(seg_start, np.int64),
+                seg_start,
                 M,
                 centre_F,
                 np.float32(radius),
                 np.float32(radius * radius),
                 t,
-                np.asarray(axes, np.float64),
-                np.asarray(half, np.float64),
+                axes,
+                half,
                 segment_cones is not None,
             )
             if not len(idx):
@@ -295,12 +297,12 @@ def _rays_into_frame(rays, seg_start, M, centre_F, radius, r2, t, axes, half, us
             for b in range(3):
                 R_FW[a, b] = np.float32(M[k, b, a])
         if use_cones:
-            w = np.empty(3)
-            for a in range(3):
-                w[a] = np.float64(c[a]) - np.float64(rays[lo, a])
-            dist = np.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
+            w0 = np.float64(c[0]) - np.float64(rays[lo, 0])
+            w1 = np.float64(c[1]) - np.float64(rays[lo, 1])
+            w2 = np.float64(c[2]) - np.float64(rays[lo, 2])
+            dist = np.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
             if dist > radius:
-                cos_a = (w[0] * axes[k, 0] + w[1] * axes[k, 1] + w[2] * axes[k, 2]) / dist
+                cos_a = (w0 * axes[k, 0] + w1 * axes[k, 1] + w2 * axes[k, 2]) / dist
                 spread = np.arcsin(min(radius / dist, 1.0))
                 if np.arccos(min(max(cos_a, -1.0), 1.0)) > half[k] + spread + 1e-3:
                     continue
