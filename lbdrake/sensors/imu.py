@@ -1,7 +1,8 @@
 """A strapdown IMU: specific force and angular rate of a vehicle body, with a noise model.
 
-True signals come from the plant's kinematics (body spatial velocity and acceleration, shifted
-to the IMU's mount point): f_I = R_WI^T (a_WI - g_W), omega_I = R_WI^T omega_WB. At rest the
+True signals come from the plant's kinematics through Drake's own ``Accelerometer`` and
+``Gyroscope`` (compiled; ``add_imu`` adds them at the mount): f_I = R_WI^T (a_WI - g_W) with the
+body's spatial acceleration shifted to the mount point, omega_I = R_WI^T omega_WB. At rest the
 accelerometer reads -g, i.e. +9.81 m/s^2 along the body z axis.
 
 Noise per axis, at the sample period dt: white noise sigma = N / sqrt(dt) from the noise density
@@ -14,9 +15,8 @@ import dataclasses as dc
 import math
 
 import numpy as np
-from pydrake.common.value import AbstractValue
-from pydrake.multibody.math import SpatialAcceleration, SpatialVelocity
 from pydrake.systems.framework import LeafSystem
+from pydrake.systems.sensors import Accelerometer, Gyroscope
 
 from lbdrake.errors import ScenarioError
 from lbdrake.sensors.lidar import MountConfig
@@ -117,26 +117,17 @@ class ImuConfig:
         return IMU_GRADES[self.grade]
 
 
-def _cross(a, b) -> np.ndarray:
-    """``np.cross`` of two 3-vectors: the same products and differences in the same order (so
-    the same bits), without its general-shape handling, which costs more than the arithmetic
-    (three per sample, every sample of every run)."""
-    a0, a1, a2 = a
-    b0, b1, b2 = b
-    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
-
-
 class Imu(LeafSystem):
-    """Inputs ``body_poses``, ``body_spatial_velocities``, ``body_spatial_accelerations`` (the
-    plant's). Output ``measurement`` [f_x, f_y, f_z, w_x, w_y, w_z, stamp] in the IMU frame,
-    held between samples; ``true_measurement`` the same without errors."""
+    """Inputs ``specific_force`` [f_x, f_y, f_z] and ``angular_velocity`` [w_x, w_y, w_z]: the
+    true signals in the IMU frame (``add_imu`` connects Drake's ``Accelerometer`` and
+    ``Gyroscope`` at the mount). Output ``measurement`` [f_x, f_y, f_z, w_x, w_y, w_z, stamp],
+    sampled at the rate with the errors and held between samples; ``true_measurement`` the same
+    without errors."""
 
-    def __init__(self, config: ImuConfig, body_index: int, seed: int, index: int = 0, name: str = "imu"):
+    def __init__(self, config: ImuConfig, seed: int, index: int = 0, name: str = "imu"):
         super().__init__()
         self.set_name(name)
         self._config = config
-        self._body = int(body_index)
-        self._X_BI = config.mount.transform()
         self._dt = 1.0 / config.rate_hz
         self._seed, self._index = int(seed), int(index)
         spec, k = config.spec, config.noise_scale
@@ -153,13 +144,8 @@ class Imu(LeafSystem):
             * (1.0 if config.turn_on_bias else 0.0)
         )
         self._limit = np.array([config.accel_range_g * G] * 3 + [math.radians(config.gyro_range_dps)] * 3)
-        from pydrake.math import RigidTransform
-
-        self._poses = self.DeclareAbstractInputPort("body_poses", AbstractValue.Make([RigidTransform()]))
-        self._vel = self.DeclareAbstractInputPort("body_spatial_velocities", AbstractValue.Make([SpatialVelocity()]))
-        self._acc = self.DeclareAbstractInputPort(
-            "body_spatial_accelerations", AbstractValue.Make([SpatialAcceleration()])
-        )
+        self._specific_force = self.DeclareVectorInputPort("specific_force", 3)
+        self._angular_velocity = self.DeclareVectorInputPort("angular_velocity", 3)
         # Discrete state: [measurement (6), stamp, bias (6), true (6), sample count].
         self._xd = self.DeclareDiscreteState(
             np.concatenate([[0.0, 0.0, G, 0, 0, 0, -1.0], np.full(6, np.nan), [0.0, 0.0, G, 0, 0, 0], [0.0]])
@@ -184,16 +170,7 @@ class Imu(LeafSystem):
         return self._dt
 
     def true_signals(self, context) -> np.ndarray:
-        X_WB = self._poses.Eval(context)[self._body]
-        V = self._vel.Eval(context)[self._body]
-        A = self._acc.Eval(context)[self._body]
-        R_WB = X_WB.rotation().matrix()
-        p_BI_W = R_WB @ self._X_BI.translation()
-        w, alpha = V.rotational(), A.rotational()
-        a_I = A.translational() + _cross(alpha, p_BI_W) + _cross(w, _cross(w, p_BI_W))
-        R_WI = R_WB @ self._X_BI.rotation().matrix()
-        f = R_WI.T @ (a_I - np.array([0.0, 0.0, -G]))
-        return np.concatenate([f, R_WI.T @ w])
+        return np.concatenate([self._specific_force.Eval(context), self._angular_velocity.Eval(context)])
 
     def _update(self, context, discrete_state):
         x = context.get_discrete_state(self._xd).get_value()
@@ -212,11 +189,21 @@ class Imu(LeafSystem):
 
 
 def add_imu(builder, plant, config: ImuConfig, body, seed: int = 0, index: int = 0) -> Imu:
-    """Adds an ``Imu`` on ``body`` (at ``config.mount``) to any diagram with a MultibodyPlant:
-    connects the plant's body poses, velocities and accelerations; output ``measurement``."""
-    imu = builder.AddSystem(
-        Imu(config, int(body.index()), seed=seed, index=index, name="imu" if index == 0 else f"imu_{index}")
-    )
+    """Adds an ``Imu`` on ``body`` (at ``config.mount``) to any diagram with a MultibodyPlant,
+    fed by Drake's ``Accelerometer`` (gravity G, so that at rest it reads -g) and ``Gyroscope``
+    at the mount, which read the plant's body poses, velocities and accelerations; output
+    ``measurement``."""
+    # The true signals in Drake's compiled sensors: reading the plant's per-body ports into
+    # Python (a list of every body's pose, velocity and acceleration) cost ~120 us a sample.
+    name = "imu" if index == 0 else f"imu_{index}"
+    X_BI = config.mount.transform()
+    accelerometer = builder.AddNamedSystem(f"{name}_accelerometer", Accelerometer(body, X_BI, [0.0, 0.0, -G]))
+    gyroscope = builder.AddNamedSystem(f"{name}_gyroscope", Gyroscope(body, X_BI))
+    imu = builder.AddSystem(Imu(config, seed=seed, index=index, name=name))
     for port in ("body_poses", "body_spatial_velocities", "body_spatial_accelerations"):
-        builder.Connect(plant.GetOutputPort(port), imu.GetInputPort(port))
+        builder.Connect(plant.GetOutputPort(port), accelerometer.GetInputPort(port))
+    for port in ("body_poses", "body_spatial_velocities"):
+        builder.Connect(plant.GetOutputPort(port), gyroscope.GetInputPort(port))
+    builder.Connect(accelerometer.get_measurement_output_port(), imu.GetInputPort("specific_force"))
+    builder.Connect(gyroscope.get_measurement_output_port(), imu.GetInputPort("angular_velocity"))
     return imu

@@ -4,9 +4,8 @@ import math
 
 import numpy as np
 import pytest
-from pydrake.common.value import AbstractValue
-from pydrake.math import RigidTransform, RotationMatrix
-from pydrake.multibody.math import SpatialAcceleration, SpatialVelocity
+from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
+from pydrake.multibody.math import SpatialVelocity
 from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
 from pydrake.multibody.tree import SpatialInertia
 from pydrake.systems.framework import DiagramBuilder
@@ -22,12 +21,12 @@ SEED = 11  # the garage scenario's seed
 
 
 def _imu_at_rest(config: ImuConfig, seed: int = SEED, index: int = 0):
-    """A lone Imu on body 0 at rest at the world origin, its inputs fixed."""
-    imu = Imu(config, body_index=0, seed=seed, index=index)
+    """A lone Imu reading a body at rest: its true-signal inputs fixed to +g up (the specific
+    force at rest, z up) and no rotation. The path from the plant is in the tests below."""
+    imu = Imu(config, seed=seed, index=index)
     ctx = imu.CreateDefaultContext()
-    imu.GetInputPort("body_poses").FixValue(ctx, AbstractValue.Make([RigidTransform()]))
-    imu.GetInputPort("body_spatial_velocities").FixValue(ctx, AbstractValue.Make([SpatialVelocity.Zero()]))
-    imu.GetInputPort("body_spatial_accelerations").FixValue(ctx, AbstractValue.Make([SpatialAcceleration.Zero()]))
+    imu.GetInputPort("specific_force").FixValue(ctx, [0.0, 0.0, G])
+    imu.GetInputPort("angular_velocity").FixValue(ctx, np.zeros(3))
     return imu, ctx
 
 
@@ -129,6 +128,27 @@ def test_ideal_imu_on_a_spinning_body_in_free_fall_reads_the_centripetal_force_a
     np.testing.assert_allclose(meas[:3], R_WI.T @ np.cross(w_W, np.cross(w_W, p_BI_W)), atol=1e-9)
     np.testing.assert_allclose(meas[3:6], R_WI.T @ w_W, atol=1e-12)
     np.testing.assert_allclose(imu.GetOutputPort("true_measurement").Eval(ictx), meas[:6], atol=1e-12)
+
+
+def test_imu_on_a_tilted_body_at_rest_reads_minus_g_in_its_own_frame():
+    """A body welded to the world, tilted, the IMU mounted rolled and yawed on it: at rest the
+    accelerometer reads -g (up, +G) rotated into the IMU frame, f = R_WI^T [0, 0, G]; the gyro 0."""
+    builder = DiagramBuilder()
+    plant, _ = AddMultibodyPlantSceneGraph(builder, 0.0)
+    body = plant.AddRigidBody("base", SpatialInertia.SolidBoxWithMass(1.0, 0.2, 0.2, 0.2))
+    R_WB = RotationMatrix.MakeYRotation(0.4) @ RotationMatrix.MakeZRotation(1.1)
+    plant.WeldFrames(plant.world_frame(), body.body_frame(), RigidTransform(R_WB, [2.0, -1.0, 0.5]))
+    plant.Finalize()
+    cfg = ImuConfig(noise_scale=0.0, mount=MountConfig(xyz=[0.3, 0.1, 0.2], rpy_deg=[20.0, 0.0, -35.0]))
+    imu = add_imu(builder, plant, cfg, body, seed=1)
+    diagram = builder.Build()
+    ictx = imu.GetMyMutableContextFromRoot(diagram.CreateDefaultContext())
+    imu.ExecuteForcedEvents(ictx)
+    meas = imu.GetOutputPort("measurement").Eval(ictx)
+    R_WI = R_WB.matrix() @ RotationMatrix(RollPitchYaw(np.radians([20.0, 0.0, -35.0]))).matrix()
+    np.testing.assert_allclose(meas[:3], R_WI.T @ [0.0, 0.0, G], atol=1e-12)
+    assert np.linalg.norm(meas[:3]) == pytest.approx(G, abs=1e-12) and meas[2] < G  # tilted: not all on z
+    np.testing.assert_allclose(meas[3:6], 0.0, atol=1e-15)
 
 
 def test_bad_imu_rate_names_the_field():
