@@ -85,6 +85,26 @@ def test_every_module_imports_in_a_fresh_interpreter():
     subprocess.run([sys.executable, "-c", code], check=True, cwd=REPO, timeout=300)
 
 
+def test_the_command_line_and_the_scenario_loader_start_without_loading_open3d():
+    """Open3D's package imports its Plotly/Dash viewer (~1.6 s): the modules that use it bind it
+    through ``lazy_import.load_on_first_use``, so that loading a scenario, checking it and
+    ``lbdrake --help`` never pay it. A plain ``import open3d`` anywhere on that path loads it."""
+    code = (
+        "import sys, lbdrake.cli, lbdrake.scenario\n"
+        "from conftest import SCENARIOS\n"
+        "lbdrake.scenario.load_scenario(SCENARIOS / 'blind_corner.yaml', 'condition_3')\n"
+        "print(sorted(m for m in ('open3d.pybind', 'dash', 'plotly') if m in sys.modules))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], check=True, cwd=REPO / "tests", capture_output=True, text=True)
+    assert out.stdout.strip() == "[]"
+    # ... and it loads on its first use.
+    code = "import lbdrake.geometry.scene_raycaster as r, sys; r.o3d.t; print('open3d.pybind' in sys.modules)"
+    assert (
+        subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True).stdout.strip()
+        == "True"
+    )
+
+
 def _functions():
     for p in sorted(PACKAGE.rglob("*.py")):
         for node in ast.walk(ast.parse(p.read_text())):

@@ -8,12 +8,17 @@ same clouds to settle the last centimetre (NDT's voxel grid limits its precision
 """
 
 import dataclasses as dc
+import typing
 
 import numpy as np
-import open3d as o3d
 from pydrake.math import RigidTransform, RollPitchYaw
 
-reg = o3d.pipelines.registration
+from lbdrake.lazy_import import load_on_first_use
+
+if typing.TYPE_CHECKING:
+    import open3d as o3d
+else:
+    o3d = load_on_first_use("open3d")  # loaded on its first use: lbdrake/lazy_import.py
 
 
 @dc.dataclass
@@ -33,7 +38,7 @@ class CalibrationResult:
         )
 
 
-def _cloud(points: np.ndarray, voxel: float) -> o3d.geometry.PointCloud:
+def _cloud(points: np.ndarray, voxel: float) -> "o3d.geometry.PointCloud":
     c = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, float)))
     if voxel > 0:
         c = c.voxel_down_sample(voxel)
@@ -56,23 +61,23 @@ def calibrate_lidar_pair(
     tgt = _cloud(target_points, downsample_m)
     if len(src.points) < 50 or len(tgt.points) < 50:
         raise ValueError("calibration needs at least 50 points in each scan")
-    opt = reg.NormalDistributionsTransformOption()
+    opt = o3d.pipelines.registration.NormalDistributionsTransformOption()
     opt.voxel_size = ndt_voxel_m
     opt.transformation_epsilon = convergence_m
     opt.max_iteration = max_iterations
-    result = reg.registration_ndt(src, tgt, opt, X_TS_guess.GetAsMatrix4())
+    result = o3d.pipelines.registration.registration_ndt(src, tgt, opt, X_TS_guess.GetAsMatrix4())
     T = result.transformation
     ndt_fitness = float(result.fitness)
     if refine:
         tgt.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=0.3, max_nn=30))
         for dist in (0.2, 0.05):
-            icp = reg.registration_icp(
+            icp = o3d.pipelines.registration.registration_icp(
                 src,
                 tgt,
                 dist,
                 T,
-                reg.TransformationEstimationPointToPlane(),
-                reg.ICPConvergenceCriteria(max_iteration=50),
+                o3d.pipelines.registration.TransformationEstimationPointToPlane(),
+                o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=50),
             )
             T = icp.transformation
         result = icp

@@ -16,9 +16,9 @@ import dataclasses as dc
 import math
 import re
 import time
+import typing
 
 import numpy as np
-import open3d as o3d
 from pydrake.common.containers import namedview
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform, RollPitchYaw
@@ -27,10 +27,15 @@ from scipy.spatial import cKDTree
 
 from lbdrake.errors import ScenarioError
 from lbdrake.geometry.open3d_threads import one_thread
+from lbdrake.lazy_import import load_on_first_use
 from lbdrake.mapping.prior_map import PriorMap
 from lbdrake.messages import LidarScan
 
-reg = o3d.pipelines.registration
+if typing.TYPE_CHECKING:
+    import open3d as o3d
+else:
+    o3d = load_on_first_use("open3d")  # loaded on its first use: lbdrake/lazy_import.py
+
 # ndt_icp: NDT from the guess, then point-to-plane ICP from NDT's result (coarse to fine).
 MATCHERS = ("ndt", "icp", "icp_plane", "gicp", "ndt_icp")
 
@@ -119,7 +124,7 @@ class MapIndex:
         self._cached: tuple | None = None  # (centre, radius, cloud)
         self._search: tuple | None = None  # (cloud, its k-d tree)
 
-    def crop(self, center_xy, radius: float) -> o3d.geometry.PointCloud:
+    def crop(self, center_xy, radius: float) -> "o3d.geometry.PointCloud":
         c = np.asarray(center_xy, float)[:2]
         if self._cached is not None:
             c0, r0, cloud = self._cached
@@ -130,14 +135,16 @@ class MapIndex:
         self._cached = (c, radius, cloud)
         return cloud
 
-    def _tree(self, cloud: o3d.geometry.PointCloud) -> cKDTree:
+    def _tree(self, cloud: "o3d.geometry.PointCloud") -> cKDTree:
         if self._search is None or self._search[0] is not cloud:
             # Sliding-midpoint splits: built in 2/3 of the time of a balanced tree, and
             # answer these queries faster.
             self._search = (cloud, cKDTree(np.asarray(cloud.points), balanced_tree=False))
         return self._search[1]
 
-    def correspondences(self, cloud: o3d.geometry.PointCloud, points_W: np.ndarray, max_distance: float) -> np.ndarray:
+    def correspondences(
+        self, cloud: "o3d.geometry.PointCloud", points_W: np.ndarray, max_distance: float
+    ) -> np.ndarray:
         """(K, 2) [point index, nearest point of ``cloud``] for the points within
         ``max_distance`` of it: Open3D's evaluate_registration correspondences, on a k-d tree
         built once per crop (Open3D builds one on every registration call: 10 ms for a car
@@ -148,7 +155,7 @@ class MapIndex:
 
     def point_to_plane_icp(
         self,
-        cloud: o3d.geometry.PointCloud,
+        cloud: "o3d.geometry.PointCloud",
         points: np.ndarray,
         T0: np.ndarray,
         max_distance: float,
@@ -207,7 +214,7 @@ def _register(points_B, map_index, X_WB_guess, config, method, tracking=False) -
         return MatchResult(
             X_WB_guess, np.eye(6) * 1e6, 0.0, math.inf, False, True, "too few points", 1e3 * (time.perf_counter() - t0)
         )
-    crit = reg.ICPConvergenceCriteria(max_iteration=config.max_iterations)
+    crit = o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=config.max_iterations)
     try:
         tracked = _track(src, tgt, map_index, init, config) if tracking and method == "ndt_icp" else None
         result, fitness, main_corr = tracked or _coarse_to_fine(src, tgt, map_index, init, config, crit, method)
@@ -250,7 +257,7 @@ def _plane_icp(map_index, src, tgt, init, max_distance, config):
     T, fitness, rmse, corr = map_index.point_to_plane_icp(
         tgt, np.asarray(src.points), init, max_distance, config.max_iterations
     )
-    result = reg.RegistrationResult()
+    result = o3d.pipelines.registration.RegistrationResult()
     result.transformation, result.fitness, result.inlier_rmse = T, fitness, rmse
     result.correspondence_set = o3d.utility.Vector2iVector(corr.astype(np.int32))
     return result
@@ -266,20 +273,30 @@ def _coarse_to_fine(src, tgt, map_index, init, config, crit, method):
     """(final result, fitness, main-stage correspondences) of ``method`` from ``init``."""
     if method in ("ndt", "ndt_icp"):
         for res in config.ndt_resolutions_m:
-            opt = reg.NormalDistributionsTransformOption()
+            opt = o3d.pipelines.registration.NormalDistributionsTransformOption()
             opt.voxel_size = res
             opt.max_iteration = config.max_iterations
-            result = reg.registration_ndt(src, tgt, opt, init)
+            result = o3d.pipelines.registration.registration_ndt(src, tgt, opt, init)
             init = np.asarray(result.transformation)
     if method in ("ndt_icp", "icp_plane"):
         result = _plane_icp(map_index, src, tgt, init, config.max_correspondence_m, config)
     elif method == "icp":
-        result = reg.registration_icp(
-            src, tgt, config.max_correspondence_m, init, reg.TransformationEstimationPointToPoint(), crit
+        result = o3d.pipelines.registration.registration_icp(
+            src,
+            tgt,
+            config.max_correspondence_m,
+            init,
+            o3d.pipelines.registration.TransformationEstimationPointToPoint(),
+            crit,
         )
     elif method == "gicp":
-        result = reg.registration_generalized_icp(
-            src, tgt, config.max_correspondence_m, init, reg.TransformationEstimationForGeneralizedICP(), crit
+        result = o3d.pipelines.registration.registration_generalized_icp(
+            src,
+            tgt,
+            config.max_correspondence_m,
+            init,
+            o3d.pipelines.registration.TransformationEstimationForGeneralizedICP(),
+            crit,
         )
     elif method != "ndt":
         raise ValueError(f"unknown matcher '{method}'")
@@ -293,12 +310,14 @@ def _coarse_to_fine(src, tgt, map_index, init, config, crit, method):
         )
     elif method != "ndt":
         est = {
-            "icp": reg.TransformationEstimationPointToPoint(),
-            "gicp": reg.TransformationEstimationForGeneralizedICP(),
+            "icp": o3d.pipelines.registration.TransformationEstimationPointToPoint(),
+            "gicp": o3d.pipelines.registration.TransformationEstimationForGeneralizedICP(),
         }[method]
-        fine = (reg.registration_generalized_icp if method == "gicp" else reg.registration_icp)(
-            src, tgt, config.refine_correspondence_m, np.asarray(result.transformation), est, crit
-        )
+        fine = (
+            o3d.pipelines.registration.registration_generalized_icp
+            if method == "gicp"
+            else o3d.pipelines.registration.registration_icp
+        )(src, tgt, config.refine_correspondence_m, np.asarray(result.transformation), est, crit)
     if method != "ndt" and fine.fitness > 0:
         result = fine
     return result, fitness, main_corr
@@ -332,7 +351,11 @@ def _covariance(src, tgt, T, rmse, config, corr=None) -> np.ndarray:
     directions (a corridor's length) and leaves them uncertain. Returned in the EKF's order:
     body position, then body-frame rotation."""
     if corr is None:
-        corr = np.asarray(reg.evaluate_registration(src, tgt, config.max_correspondence_m, T).correspondence_set)
+        corr = np.asarray(
+            o3d.pipelines.registration.evaluate_registration(
+                src, tgt, config.max_correspondence_m, T
+            ).correspondence_set
+        )
     if len(corr) < 10 or not tgt.has_normals():
         return np.eye(6) * 1e6
     p = np.asarray(src.points)[corr[:, 0]] @ T[:3, :3].T + T[:3, 3]

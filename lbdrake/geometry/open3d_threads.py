@@ -2,7 +2,14 @@
 in an order that varies from run to run; on one thread "same scenario + seed => same result"
 holds exactly. Ray casting is per ray and stays parallel."""
 
-import open3d as o3d
+import typing
+
+from lbdrake.lazy_import import load_on_first_use
+
+if typing.TYPE_CHECKING:
+    import open3d as o3d
+else:
+    o3d = load_on_first_use("open3d")  # loaded on its first use: lbdrake/lazy_import.py
 
 
 class one_thread:

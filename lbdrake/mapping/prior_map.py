@@ -10,6 +10,7 @@ points, checked on load: a file that fails it, or cannot be read, is rebuilt (on
 """
 
 import dataclasses as dc
+import functools
 import hashlib
 import inspect
 import json
@@ -19,11 +20,16 @@ import typing
 from pathlib import Path
 
 import numpy as np
-import open3d as o3d
 from pydrake.geometry import Convex, GeometrySet, HalfSpace, Mesh, Role
 
 from lbdrake.errors import ScenarioError
 from lbdrake.geometry.scene_raycaster import shape_to_open3d
+from lbdrake.lazy_import import load_on_first_use
+
+if typing.TYPE_CHECKING:
+    import open3d as o3d
+else:
+    o3d = load_on_first_use("open3d")  # loaded on its first use: lbdrake/lazy_import.py
 
 
 @dc.dataclass
@@ -57,7 +63,7 @@ class PriorMap:
         lo, hi = self.bounds
         return bool(lo[0] - margin <= xy[0] <= hi[0] + margin and lo[1] - margin <= xy[1] <= hi[1] + margin)
 
-    def cloud(self) -> o3d.geometry.PointCloud:
+    def cloud(self) -> "o3d.geometry.PointCloud":
         c = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(self.points))
         c.normals = o3d.utility.Vector3dVector(self.normals)
         return c
@@ -99,7 +105,7 @@ def _shape_bytes(shape) -> bytes:
 def _geometry_key(items, config: PriorMapConfig) -> str:
     h = hashlib.sha256()
     settings = {f.name: getattr(config, f.name) for f in dc.fields(config) if f.name != "use_cache"}
-    h.update(f"{_CODE} {sorted(settings.items())}".encode())
+    h.update(f"{_code_key()} {sorted(settings.items())}".encode())
     for name, shape, X in items:
         h.update(name.encode())
         h.update(_shape_bytes(shape))
@@ -229,8 +235,10 @@ def _sample_map(items, config: PriorMapConfig) -> tuple[np.ndarray, np.ndarray]:
     )
 
 
-# The cache key follows the code that samples (and meshes) and the Open3D that runs it, so that
-# no version number has to be bumped by hand when the sampling changes.
-_CODE = hashlib.sha256(
-    (inspect.getsource(_sample_map) + inspect.getsource(shape_to_open3d) + o3d.__version__).encode()
-).hexdigest()[:16]
+@functools.cache
+def _code_key() -> str:
+    """The cache key follows the code that samples (and meshes) and the Open3D that runs it, so
+    that no version number has to be bumped by hand when the sampling changes."""
+    return hashlib.sha256(
+        (inspect.getsource(_sample_map) + inspect.getsource(shape_to_open3d) + o3d.__version__).encode()
+    ).hexdigest()[:16]

@@ -28,9 +28,9 @@ through, in order; the ``obstacles`` output is the newest released result.
 
 import dataclasses as dc
 import math
+import typing
 
 import numpy as np
-import open3d as o3d
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import LeafSystem
@@ -38,10 +38,16 @@ from scipy.spatial import cKDTree
 
 from lbdrake.errors import ScenarioError
 from lbdrake.geometry.open3d_threads import one_thread
+from lbdrake.lazy_import import load_on_first_use
 from lbdrake.messages import STEREO_RING_OFFSET, LidarScan, Obstacle, ObstacleList
 from lbdrake.perception import tracking
 from lbdrake.perception.euclidean_clusters import cluster_labels
 from lbdrake.perception.latency_queue import LatencyQueue, QueueStats
+
+if typing.TYPE_CHECKING:
+    import open3d as o3d
+else:
+    o3d = load_on_first_use("open3d")  # loaded on its first use: lbdrake/lazy_import.py
 
 _STRUCTURE_ID_BASE = 1_000_000
 _TRACK_ID_BASE = 100_000

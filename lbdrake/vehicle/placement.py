@@ -8,7 +8,7 @@ import math
 import threading
 
 import numpy as np
-from pydrake.geometry import SceneGraph
+from pydrake.geometry import Box, Cylinder, SceneGraph, Sphere
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
@@ -99,7 +99,7 @@ def _world_extent(plant, scene_graph, world) -> tuple[np.ndarray, np.ndarray]:
     """Bounding box of the world model's geometry (collision and visual, e.g. its ground tiles)."""
     inspector = scene_graph.model_inspector()
     ctx = plant.CreateDefaultContext()
-    pts = []
+    los, his = [], []
     for index in plant.GetBodyIndices(world):
         body = plant.get_body(index)
         X_WB = plant.EvalBodyPoseInWorld(ctx, body)
@@ -107,18 +107,36 @@ def _world_extent(plant, scene_graph, world) -> tuple[np.ndarray, np.ndarray]:
         if fid is None:
             continue
         for gid in inspector.GetGeometries(fid):
-            from lbdrake.geometry.scene_raycaster import shape_to_open3d
-
-            try:
-                v = np.asarray(shape_to_open3d(inspector.GetShape(gid)).vertices)
-            except ValueError:
-                continue
-            X = X_WB @ inspector.GetPoseInFrame(gid)
-            pts.append(v @ X.rotation().matrix().T + X.translation())
-    if not pts:
+            box = _shape_extent(inspector.GetShape(gid), X_WB @ inspector.GetPoseInFrame(gid))
+            if box is not None:
+                los.append(box[0])
+                his.append(box[1])
+    if not los:
         return np.full(3, -np.inf), np.full(3, np.inf)
-    allp = np.concatenate(pts)
-    return allp.min(axis=0), allp.max(axis=0)
+    return np.min(los, axis=0), np.max(his, axis=0)
+
+
+def _shape_extent(shape, X_WG) -> tuple[np.ndarray, np.ndarray] | None:
+    """World bounding box of one shape at X_WG; boxes, cylinders and spheres exactly from their
+    size (so that a scenario check loads no Open3D), other shapes from Open3D's mesh of them."""
+    R, p = X_WG.rotation().matrix(), X_WG.translation()
+    if isinstance(shape, Box):
+        half = np.abs(R) @ (0.5 * np.array([shape.width(), shape.depth(), shape.height()]))
+    elif isinstance(shape, Cylinder):
+        # Along world axis k: the axis a's share of the half length plus the rim's r sqrt(1 - a_k^2).
+        a = R[:, 2]
+        half = np.abs(a) * 0.5 * shape.length() + shape.radius() * np.sqrt(np.maximum(0.0, 1.0 - a * a))
+    elif isinstance(shape, Sphere):
+        half = np.full(3, shape.radius())
+    else:
+        from lbdrake.geometry.scene_raycaster import shape_to_open3d
+
+        try:
+            v = np.asarray(shape_to_open3d(shape).vertices) @ R.T + p
+        except ValueError:
+            return None
+        return v.min(axis=0), v.max(axis=0)
+    return p - half, p + half
 
 
 def _report_overlaps(plant, scene_graph, context, owners: dict, world) -> None:

@@ -121,8 +121,8 @@ def test_after_an_accepted_match_the_next_scan_is_tracked_without_ndt(garage_sca
 
     s, built, lidar, scan, X_WB = garage_scan
     ndt_calls = []
-    ndt = sm.reg.registration_ndt
-    monkeypatch.setattr(sm.reg, "registration_ndt", lambda *a: (ndt_calls.append(1), ndt(*a))[1])
+    ndt = sm.o3d.pipelines.registration.registration_ndt
+    monkeypatch.setattr(sm.o3d.pipelines.registration, "registration_ndt", lambda *a: (ndt_calls.append(1), ndt(*a))[1])
     matcher = ScanMatcher(s.scan_matcher, built.localization.prior_map, lidar.X_BS, period_s=0.1, offset_s=0.0)
     near = RigidTransform(RollPitchYaw(0, 0, 1e-3), [0.004, -0.003, 0.0])
     ctx = _matcher_context(matcher, scan, X_WB @ near)

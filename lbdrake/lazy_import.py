@@ -1,0 +1,27 @@
+"""Heavy libraries loaded on their first use, so that the commands that never need them start
+fast. Open3D's package imports its Plotly/Dash viewer with it: 1.6 s of the 3 s every command
+took to start; the commands that never cast a ray or register a scan (help, input checks,
+diagrams, a sweep's coordinator) no longer pay it, the others pay it at their first cast."""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+import types
+
+
+def load_on_first_use(name: str) -> types.ModuleType:
+    """``name``'s module, imported on its first attribute access (importlib's LazyLoader) unless
+    it is imported already. Bind it with ``o3d = load_on_first_use("open3d")``, not with an
+    ``import`` statement: on Python 3.11 an ``import`` of a lazy module reads its ``__spec__``,
+    which loads it."""
+    if name in sys.modules:
+        return sys.modules[name]
+    spec = importlib.util.find_spec(name)
+    if spec is None or spec.loader is None:
+        raise ModuleNotFoundError(f"No module named {name!r}", name=name)
+    spec.loader = importlib.util.LazyLoader(spec.loader)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    spec.loader.exec_module(module)
+    return module
