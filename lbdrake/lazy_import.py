@@ -1,7 +1,7 @@
 """Heavy libraries loaded on their first use, so that the commands that never need them start
-fast. Open3D's package imports its Plotly/Dash viewer with it: 1.6 s of the 3 s every command
-took to start; the commands that never cast a ray or register a scan (help, input checks,
-diagrams, a sweep's coordinator) no longer pay it, the others pay it at their first cast."""
+fast. Open3D's package imports its Plotly/Dash viewer with it, which every command paid at its
+start; the ones that never build a diagram (help, the scenario's checks and their errors) no
+longer pay it, the others pay it when the diagram's lidar or prior map first uses Open3D."""
 
 from __future__ import annotations
 

@@ -57,27 +57,28 @@ def calibrate_lidar_pair(
 ) -> CalibrationResult:
     """X_TS (source lidar frame in target lidar frame) from simultaneous scans, each in its own
     sensor frame."""
+    reg = o3d.pipelines.registration
     src = _cloud(source_points, downsample_m)
     tgt = _cloud(target_points, downsample_m)
     if len(src.points) < 50 or len(tgt.points) < 50:
         raise ValueError("calibration needs at least 50 points in each scan")
-    opt = o3d.pipelines.registration.NormalDistributionsTransformOption()
+    opt = reg.NormalDistributionsTransformOption()
     opt.voxel_size = ndt_voxel_m
     opt.transformation_epsilon = convergence_m
     opt.max_iteration = max_iterations
-    result = o3d.pipelines.registration.registration_ndt(src, tgt, opt, X_TS_guess.GetAsMatrix4())
+    result = reg.registration_ndt(src, tgt, opt, X_TS_guess.GetAsMatrix4())
     T = result.transformation
     ndt_fitness = float(result.fitness)
     if refine:
         tgt.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=0.3, max_nn=30))
         for dist in (0.2, 0.05):
-            icp = o3d.pipelines.registration.registration_icp(
+            icp = reg.registration_icp(
                 src,
                 tgt,
                 dist,
                 T,
-                o3d.pipelines.registration.TransformationEstimationPointToPlane(),
-                o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=50),
+                reg.TransformationEstimationPointToPlane(),
+                reg.ICPConvergenceCriteria(max_iteration=50),
             )
             T = icp.transformation
         result = icp

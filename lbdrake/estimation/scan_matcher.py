@@ -271,31 +271,32 @@ def _open3d_message(e: Exception) -> str:
 
 def _coarse_to_fine(src, tgt, map_index, init, config, crit, method):
     """(final result, fitness, main-stage correspondences) of ``method`` from ``init``."""
+    reg = o3d.pipelines.registration
     if method in ("ndt", "ndt_icp"):
         for res in config.ndt_resolutions_m:
-            opt = o3d.pipelines.registration.NormalDistributionsTransformOption()
+            opt = reg.NormalDistributionsTransformOption()
             opt.voxel_size = res
             opt.max_iteration = config.max_iterations
-            result = o3d.pipelines.registration.registration_ndt(src, tgt, opt, init)
+            result = reg.registration_ndt(src, tgt, opt, init)
             init = np.asarray(result.transformation)
     if method in ("ndt_icp", "icp_plane"):
         result = _plane_icp(map_index, src, tgt, init, config.max_correspondence_m, config)
     elif method == "icp":
-        result = o3d.pipelines.registration.registration_icp(
+        result = reg.registration_icp(
             src,
             tgt,
             config.max_correspondence_m,
             init,
-            o3d.pipelines.registration.TransformationEstimationPointToPoint(),
+            reg.TransformationEstimationPointToPoint(),
             crit,
         )
     elif method == "gicp":
-        result = o3d.pipelines.registration.registration_generalized_icp(
+        result = reg.registration_generalized_icp(
             src,
             tgt,
             config.max_correspondence_m,
             init,
-            o3d.pipelines.registration.TransformationEstimationForGeneralizedICP(),
+            reg.TransformationEstimationForGeneralizedICP(),
             crit,
         )
     elif method != "ndt":
@@ -310,14 +311,12 @@ def _coarse_to_fine(src, tgt, map_index, init, config, crit, method):
         )
     elif method != "ndt":
         est = {
-            "icp": o3d.pipelines.registration.TransformationEstimationPointToPoint(),
-            "gicp": o3d.pipelines.registration.TransformationEstimationForGeneralizedICP(),
+            "icp": reg.TransformationEstimationPointToPoint(),
+            "gicp": reg.TransformationEstimationForGeneralizedICP(),
         }[method]
-        fine = (
-            o3d.pipelines.registration.registration_generalized_icp
-            if method == "gicp"
-            else o3d.pipelines.registration.registration_icp
-        )(src, tgt, config.refine_correspondence_m, np.asarray(result.transformation), est, crit)
+        fine = (reg.registration_generalized_icp if method == "gicp" else reg.registration_icp)(
+            src, tgt, config.refine_correspondence_m, np.asarray(result.transformation), est, crit
+        )
     if method != "ndt" and fine.fitness > 0:
         result = fine
     return result, fitness, main_corr
