@@ -14,7 +14,8 @@ def load_on_first_use(name: str) -> types.ModuleType:
     """``name``'s module, imported on its first attribute access (importlib's LazyLoader) unless
     it is imported already. Bind it with ``o3d = load_on_first_use("open3d")``, not with an
     ``import`` statement: on Python 3.11 an ``import`` of a lazy module reads its ``__spec__``,
-    which loads it."""
+    which loads it. The first use must not race another thread's (Python 3.11's LazyLoader has
+    no lock): lbdrake uses Open3D from one thread per process."""
     if name in sys.modules:
         return sys.modules[name]
     spec = importlib.util.find_spec(name)
