@@ -53,7 +53,7 @@ from lbdrake.evaluation.trials import (  # noqa: F401
 )
 from lbdrake.scenario import apply_override, load_scenario, load_yaml, validate_scenario
 from lbdrake.sim.outcome import RECORD_FIELDS, TIMING_FIELDS, Outcome
-from lbdrake.versions import versions
+from lbdrake.versions import source_hash, versions
 
 SETTINGS = "sweep.json"
 
@@ -258,6 +258,22 @@ def _check_resume(plan: SweepPlan, out: Path, columns: list[str], resume: bool) 
     return old.get("runs", [])
 
 
+def _other_code(earlier_runs: list[dict], out: Path) -> list[str]:
+    """A warning when the trials on disk were run by other lbdrake code than this run's (its
+    source hash, ``versions.source_hash``): resuming mixes rows of both in one results file."""
+    now = source_hash()
+    # A run that ran no trial (a resume with none left) left no rows; a killed one did.
+    ran = [r for r in earlier_runs if r.get("trials_run", 1) > 0]
+    others = sorted({r.get("versions", {}).get("lbdrake_source") or "not recorded" for r in ran} - {now})
+    if not others:
+        return []
+    return [
+        f"warning: {out} holds trials run by other lbdrake code (source {', '.join(others)}; "
+        f"this run's is {now}): the results will mix rows of both. Start in an empty folder to "
+        "compare like with like."
+    ]
+
+
 def read_settings(folder: Path) -> dict:
     """The sweep.json of ``folder`` ({} when there is none); a ScenarioError when it is not JSON."""
     path = Path(folder) / SETTINGS
@@ -304,6 +320,8 @@ def sweep(
     store = CsvFile(out, columns, row_types(), plan.header)
     check_plan(plan)
     earlier_runs = _check_resume(plan, out, columns, resume)
+    for warning in _other_code(earlier_runs, out):
+        log(warning)
     trials = [plan.trial(i) for i in range(plan.trials)]
     on_disk, bad = store.check(trials)
     todo = [t for t in trials if t.key not in on_disk]

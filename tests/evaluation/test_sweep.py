@@ -12,7 +12,9 @@ import pytest
 
 from conftest import REPO, SCENARIOS
 from lbdrake.evaluation.sweep import SweepPlan, outcome_fields, parse_vary, read_rows, sweep
+from lbdrake.evaluation.trials import InProcess
 from lbdrake.scenario import ScenarioError, load_scenario
+from lbdrake.versions import source_hash
 
 FILE = str(SCENARIOS / "blind_corner.yaml")
 # Cheap trials: the oracle reference and ground-truth localization, 2 s of condition 3.
@@ -79,6 +81,22 @@ def test_sweep_killed_midway_and_resumed_gives_the_uninterrupted_file(tmp_path):
     runs = json.loads((killed / "sweep.json").read_text())["runs"]  # one record per invocation
     assert len(runs) == 2 and "finished" not in runs[0]  # the killed one never finished
     assert runs[1]["trials_on_disk"] == len(partial) and runs[1]["trials_run"] == 5 - len(partial)
+
+
+def test_resuming_trials_run_by_other_code_warns_that_the_rows_would_mix(tmp_path):
+    plan, out, logs = _plan(1), tmp_path / "sweep", []
+    sweep(plan, out, executor=InProcess(), progress=False, log=logs.append)
+    sweep(plan, out, executor=InProcess(), progress=False, resume=True, log=logs.append)
+    assert not [m for m in logs if "other lbdrake code" in m]  # the same code: no warning
+    settings = json.loads((out / "sweep.json").read_text())
+    assert settings["runs"][0]["versions"]["lbdrake_source"] == source_hash()
+    settings["runs"][0]["versions"]["lbdrake_source"] = "0123456789abcdef"  # as if the code changed since
+    (out / "sweep.json").write_text(json.dumps(settings))
+    logs.clear()
+    sweep(plan, out, executor=InProcess(), progress=False, resume=True, log=logs.append)
+    warnings = [m for m in logs if "other lbdrake code" in m]
+    assert len(warnings) == 1 and "0123456789abcdef" in warnings[0] and source_hash() in warnings[0]
+    assert str(out) in warnings[0]
 
 
 def test_a_failing_trial_is_recorded_and_the_sweep_goes_on(tmp_path):
