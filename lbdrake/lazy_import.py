@@ -8,12 +8,13 @@ from __future__ import annotations
 import importlib.util
 import sys
 import types
+import typing
 
 
 def load_on_first_use(name: str) -> types.ModuleType:
     """``name``'s module, imported on its first attribute access (importlib's LazyLoader) unless
-    it is imported already. Bind it with ``o3d = load_on_first_use("open3d")``, not with an
-    ``import`` statement: on Python 3.11 an ``import`` of a lazy module reads its ``__spec__``,
+    it is imported already. Bind it with ``name = load_on_first_use(...)`` (or import the name
+    bound below), not with an ``import`` statement: on Python 3.11 an ``import`` of a lazy module reads its ``__spec__``,
     which loads it. The first use must not race another thread's (Python 3.11's LazyLoader has
     no lock): lbdrake uses Open3D from one thread per process."""
     if name in sys.modules:
@@ -26,3 +27,10 @@ def load_on_first_use(name: str) -> types.ModuleType:
     sys.modules[name] = module
     spec.loader.exec_module(module)
     return module
+
+
+# Open3D for every module that uses it: ``from lbdrake.lazy_import import o3d``.
+if typing.TYPE_CHECKING:
+    import open3d as o3d
+else:
+    o3d = load_on_first_use("open3d")

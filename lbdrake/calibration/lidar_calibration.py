@@ -8,17 +8,11 @@ same clouds to settle the last centimetre (NDT's voxel grid limits its precision
 """
 
 import dataclasses as dc
-import typing
 
 import numpy as np
 from pydrake.math import RigidTransform, RollPitchYaw
 
-from lbdrake.lazy_import import load_on_first_use
-
-if typing.TYPE_CHECKING:
-    import open3d as o3d
-else:
-    o3d = load_on_first_use("open3d")  # loaded on its first use: lbdrake/lazy_import.py
+from lbdrake.lazy_import import o3d  # Open3D, loaded on its first use
 
 
 @dc.dataclass

@@ -16,7 +16,6 @@ import dataclasses as dc
 import math
 import re
 import time
-import typing
 
 import numpy as np
 from pydrake.common.containers import namedview
@@ -27,14 +26,9 @@ from scipy.spatial import cKDTree
 
 from lbdrake.errors import ScenarioError
 from lbdrake.geometry.open3d_threads import one_thread
-from lbdrake.lazy_import import load_on_first_use
+from lbdrake.lazy_import import o3d  # Open3D, loaded on its first use
 from lbdrake.mapping.prior_map import PriorMap
 from lbdrake.messages import LidarScan
-
-if typing.TYPE_CHECKING:
-    import open3d as o3d
-else:
-    o3d = load_on_first_use("open3d")  # loaded on its first use: lbdrake/lazy_import.py
 
 # ndt_icp: NDT from the guess, then point-to-plane ICP from NDT's result (coarse to fine).
 MATCHERS = ("ndt", "icp", "icp_plane", "gicp", "ndt_icp")

@@ -2,14 +2,7 @@
 in an order that varies from run to run; on one thread "same scenario + seed => same result"
 holds exactly. Ray casting is per ray and stays parallel."""
 
-import typing
-
-from lbdrake.lazy_import import load_on_first_use
-
-if typing.TYPE_CHECKING:
-    import open3d as o3d
-else:
-    o3d = load_on_first_use("open3d")  # loaded on its first use: lbdrake/lazy_import.py
+from lbdrake.lazy_import import o3d  # Open3D, loaded on its first use
 
 
 class one_thread:

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import dataclasses as dc
 import os
-import typing
 
 import numba
 import numpy as np
@@ -30,12 +29,7 @@ from pydrake.geometry import (
 )
 from pydrake.math import RigidTransform
 
-from lbdrake.lazy_import import load_on_first_use
-
-if typing.TYPE_CHECKING:
-    import open3d as o3d
-else:
-    o3d = load_on_first_use("open3d")  # loaded on its first use: lbdrake/lazy_import.py
+from lbdrake.lazy_import import o3d  # Open3D, loaded on its first use
 
 # A half-space is mirrored as a square this wide (m); far beyond any sensor's range here.
 _HALF_SPACE_EXTENT = 2000.0

@@ -5,19 +5,13 @@ the matcher's covariance need them). The map's key is the file's SHA-256."""
 from __future__ import annotations
 
 import hashlib
-import typing
 from pathlib import Path
 
 import numpy as np
 
 from lbdrake.errors import ScenarioError
-from lbdrake.lazy_import import load_on_first_use
+from lbdrake.lazy_import import o3d  # Open3D, loaded on its first use
 from lbdrake.mapping.prior_map import PriorMap
-
-if typing.TYPE_CHECKING:
-    import open3d as o3d
-else:
-    o3d = load_on_first_use("open3d")  # loaded on its first use: lbdrake/lazy_import.py
 
 MAP_FILES = (".pcd", ".ply", ".xyz", ".xyzn", ".pts")
 NORMAL_RADIUS_M, NORMAL_NEIGHBOURS = 0.5, 30

@@ -99,9 +99,7 @@ def add_bag_recorder(builder, config: BagConfig, src: BagSources) -> BagRecorder
 
 def write_prior_map_pcd(prior_map, path: Path) -> Path:
     """The prior map (world frame, with normals) as a binary PCD, by Open3D."""
-    from lbdrake.lazy_import import load_on_first_use
-
-    o3d = load_on_first_use("open3d")
+    from lbdrake.lazy_import import o3d
 
     if not o3d.io.write_point_cloud(str(path), prior_map.cloud(), write_ascii=False):
         raise OSError(f"Open3D could not write {path}")

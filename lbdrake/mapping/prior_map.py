@@ -24,12 +24,7 @@ from pydrake.geometry import Convex, GeometrySet, HalfSpace, Mesh, Role
 
 from lbdrake.errors import ScenarioError
 from lbdrake.geometry.scene_raycaster import shape_to_open3d
-from lbdrake.lazy_import import load_on_first_use
-
-if typing.TYPE_CHECKING:
-    import open3d as o3d
-else:
-    o3d = load_on_first_use("open3d")  # loaded on its first use: lbdrake/lazy_import.py
+from lbdrake.lazy_import import o3d  # Open3D, loaded on its first use
 
 
 @dc.dataclass

@@ -28,7 +28,6 @@ through, in order; the ``obstacles`` output is the newest released result.
 
 import dataclasses as dc
 import math
-import typing
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -38,16 +37,11 @@ from scipy.spatial import cKDTree
 
 from lbdrake.errors import ScenarioError
 from lbdrake.geometry.open3d_threads import one_thread
-from lbdrake.lazy_import import load_on_first_use
+from lbdrake.lazy_import import o3d  # Open3D, loaded on its first use
 from lbdrake.messages import STEREO_RING_OFFSET, LidarScan, Obstacle, ObstacleList
 from lbdrake.perception import tracking
 from lbdrake.perception.euclidean_clusters import cluster_labels
 from lbdrake.perception.latency_queue import LatencyQueue, QueueStats
-
-if typing.TYPE_CHECKING:
-    import open3d as o3d
-else:
-    o3d = load_on_first_use("open3d")  # loaded on its first use: lbdrake/lazy_import.py
 
 _STRUCTURE_ID_BASE = 1_000_000
 _TRACK_ID_BASE = 100_000

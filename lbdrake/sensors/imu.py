@@ -3,7 +3,7 @@
 True signals come from the plant's kinematics through Drake's own ``Accelerometer`` and
 ``Gyroscope`` (compiled; ``add_imu`` adds them at the mount): f_I = R_WI^T (a_WI - g_W) with the
 body's spatial acceleration shifted to the mount point, omega_I = R_WI^T omega_WB. At rest the
-accelerometer reads -g, i.e. +9.81 m/s^2 along the body z axis.
+accelerometer reads -g, i.e. +G (9.80665 m/s^2) along the body z axis.
 
 Noise per axis, at the sample period dt: white noise sigma = N / sqrt(dt) from the noise density
 N (ARW for gyros, VRW for accelerometers); a turn-on bias drawn once; a bias random walk with
