@@ -86,8 +86,8 @@ def test_every_module_imports_in_a_fresh_interpreter():
 
 
 def test_the_command_line_and_the_scenario_loader_start_without_loading_open3d():
-    """Open3D's package imports its Plotly/Dash viewer (~1.6 s): the modules that use it bind it
-    through ``lazy_import.load_on_first_use``, so that loading a scenario, checking it and
+    """Open3D's package imports its Plotly/Dash viewer (~1.6 s): the modules that use it import
+    ``lazy_import.o3d`` (loaded on its first use), so that loading a scenario, checking it and
     ``lbdrake --help`` never pay it. A plain ``import open3d`` anywhere on that path loads it."""
     code = (
         "import sys, lbdrake.cli, lbdrake.scenario\n"
