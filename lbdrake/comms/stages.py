@@ -59,9 +59,9 @@ def add_infrastructure(
         v2i = _link(builder, v2i_cfg, seed, faults, tracks)
         return Infrastructure(v2i.GetOutputPort("received"), v2i, tracks=tracks)
     check_sees_junction(camera_cfg)
-    pole_camera = add_infrastructure_camera(
-        builder, world.scene_graph, camera_cfg, mover_boxes(world.plant, world.scene_graph)
-    )
+    cameras = world.camera_scene(builder)
+    movers = [(cameras.frame_id(fid), corners) for fid, corners in mover_boxes(world.plant, world.scene_graph)]
+    pole_camera = add_infrastructure_camera(builder, cameras.scene_graph, camera_cfg, movers)
     detector = builder.AddSystem(
         CameraDetector(camera_cfg.detector, camera_cfg.rate_hz, camera_cfg.brightness, camera_cfg.noise_sigma, seed)
     )

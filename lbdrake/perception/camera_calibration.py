@@ -61,7 +61,8 @@ def calibrate(diagram, sensor, plant, cfg, detector_cfg, movers, samples, seed: 
 
     sensor.set_background(None)  # whole renders while calibrating
     empty = render()
-    inspector = sensor.query_object_input_port().Eval(sensor_context).inspector()
+    # The plant's own geometry (the camera may render from a copy of it: geometry/camera_scene.py).
+    inspector = plant.get_geometry_query_input_port().Eval(plant_context).inspector()
     scene_key = (hashlib.sha1(empty).hexdigest(), empty.shape, tuple(cfg.position), tuple(cfg.look_at), cfg.hfov_deg)
 
     # The background model of the empty junction (noise-free: the mean of many frames).

@@ -156,7 +156,15 @@ def add_onboard_perception(
     stereo = stereo_points = None
     if stereo_cfg.enabled:
         # Seed 000: lidar + binocular camera; stereo sees what falls under the lidar's beams.
-        stereo = add_stereo_camera(builder, world.plant, world.scene_graph, stereo_cfg, world.ego.body, seed)
+        stereo = add_stereo_camera(
+            builder,
+            world.plant,
+            world.scene_graph,
+            stereo_cfg,
+            world.ego.body,
+            seed,
+            camera_scene=world.camera_scene(builder),
+        )
         fusion = builder.AddSystem(LidarStereoFusion(FusionConfig(), stereo_cfg, lidar.X_BS.inverse() @ stereo.X_BC))
         stereo_points = faults.stereo_points(builder, stereo.GetOutputPort("points"), LidarScan.empty(stereo_cfg.name))
         builder.Connect(deskew.GetOutputPort("scan"), fusion.GetInputPort("lidar_scan"))

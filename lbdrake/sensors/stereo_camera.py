@@ -27,10 +27,9 @@ from pydrake.systems.framework import LeafSystem
 from pydrake.systems.sensors import CameraInfo, ImageDepth32F, ImageRgba8U, RgbdSensor
 
 from lbdrake.errors import ScenarioError
+from lbdrake.geometry.camera_scene import RENDERER
 from lbdrake.messages import LidarScan
 from lbdrake.sensors.lidar import MountConfig
-
-RENDERER = "lbdrake_vtk"
 
 # Camera frame C (x right, y down, z forward) in a body frame B (x forward, y left, z up).
 R_BC = RotationMatrix(np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]]))
@@ -309,22 +308,20 @@ class _Frame:
         return self
 
 
-def add_stereo_camera(builder, plant, scene_graph, config: StereoCameraConfig, body, seed: int = 0):
+def add_stereo_camera(builder, plant, scene_graph, config: StereoCameraConfig, body, seed: int = 0, camera_scene=None):
     """Adds the stereo camera on ``body`` of a MultibodyPlant to a diagram of one's own: the two
     RgbdSensors, the StereoDepth block and the body's pose for it. Returns the StereoDepth block
-    (outputs ``points`` (LidarScan layout, body frame), ``depth``, ``disparity``)."""
+    (outputs ``points`` (LidarScan layout, body frame), ``depth``, ``disparity``). With a
+    ``camera_scene`` (geometry/camera_scene.py) the cameras render from it instead of from
+    ``scene_graph``."""
     from lbdrake.vehicle.body_pose import BodyPose7
 
     pose7 = builder.AddSystem(BodyPose7(int(body.index()), name=f"{config.name}_body_pose"))
     builder.Connect(plant.get_body_poses_output_port(), pose7.GetInputPort("body_poses"))
-    _, _, stereo = add_stereo_rig(
-        builder,
-        scene_graph,
-        config,
-        plant.GetBodyFrameIdOrThrow(body.index()),
-        seed,
-        pose_port=pose7.GetOutputPort("pose"),
-    )
+    frame = plant.GetBodyFrameIdOrThrow(body.index())
+    if camera_scene is not None:
+        scene_graph, frame = camera_scene.scene_graph, camera_scene.frame_id(frame)
+    _, _, stereo = add_stereo_rig(builder, scene_graph, config, frame, seed, pose_port=pose7.GetOutputPort("pose"))
     return stereo
 
 

@@ -16,6 +16,7 @@ from pydrake.systems.primitives import MatrixGain, Multiplexer
 
 from lbdrake.control.path import Path
 from lbdrake.geometry.bodies import body_samples, footprint, is_world, static_body_poses
+from lbdrake.geometry.camera_scene import CameraScene
 from lbdrake.geometry.scene_raycaster import SceneRaycaster
 from lbdrake.paths import add_lbdrake_package, resolve_model_uri
 from lbdrake.vehicle.path_driver import PathDriver, PathDriverConfig, SpeedProfile
@@ -63,6 +64,7 @@ class World:
     agents: list[Vehicle]
     static_poses: dict  # FrameId -> X_WF of every body welded to the world
     _raycasters: dict = dc.field(default_factory=dict)
+    _camera_scene: CameraScene | None = None
 
     @property
     def inspector(self):
@@ -75,6 +77,13 @@ class World:
     @property
     def vehicles(self) -> list[Vehicle]:
         return [self.ego] + self.agents
+
+    def camera_scene(self, builder) -> CameraScene:
+        """The scene graph the cameras render from (geometry/camera_scene.py), made on first use:
+        the later stages add cameras after the world's geometry is all in."""
+        if self._camera_scene is None:
+            self._camera_scene = CameraScene(builder, self.plant, self.scene_graph, self.static_poses)
+        return self._camera_scene
 
     def raycaster(self, onboard: bool) -> SceneRaycaster:
         """The scene mirrored for ray casting: ``onboard`` leaves out the rover's own bodies (what
