@@ -669,18 +669,19 @@ class CollisionAwareController(LeafSystem):
             by_source.setdefault(o.source, []).append(o)
         # As arrays once per source: every remembered obstacle is checked against them.
         returns = {source: _Returns.of(found) for source, found in by_source.items()}
+        absent = [s for s in memory.sightings if (s.obstacle.source, s.obstacle.id) not in keys]
+        seen_through = self._seen_through(context, absent, returns)
         obstacles = list(current)
-        for s in memory.sightings:
-            o = s.obstacle
-            if (o.source, o.id) in keys or self._forgotten(context, s, returns.get(o.source)):
+        for s, through in zip(absent, seen_through):
+            if through or self._timed_out(context, s):
                 continue
-            obstacles.append(o)
+            obstacles.append(s.obstacle)
             sightings.append(s)
         return obstacles, _Memory(tuple(sightings))
 
     def _sighted(self, before: _Sighting | None, o) -> _Sighting:
         if before is not None and o.stamp == before.obstacle.stamp:
-            return dc.replace(before, obstacle=o)  # the same input again
+            return _Sighting(o, before.anchor, before.since_s, before.count)  # the same input again
         if before is not None and math.dist(o.p_W, before.anchor) <= self._config.static_place_tolerance_m:
             return _Sighting(o, before.anchor, before.since_s, before.count + 1)
         return _Sighting(o, (float(o.p_W[0]), float(o.p_W[1])), o.stamp, 1)
@@ -694,14 +695,30 @@ class CollisionAwareController(LeafSystem):
             and s.obstacle.stamp - s.since_s >= cfg.static_min_span_s - 1e-9
         )
 
-    def _forgotten(self, context, s: _Sighting, returns: "_Returns | None") -> bool:
-        o = s.obstacle
-        if self._at_rest(o) and returns is not None:
-            fresh = returns.newer_than(o.stamp)
-            origin = self._sensor_origin(context, o.source, fresh.latest_stamp)
-            if origin is not None and _sight_lines_through(origin, fresh, o):
-                return True  # the sensor sees through it
-        cfg = self._config
+    def _seen_through(self, context, sightings: list[_Sighting], returns: dict) -> list[bool]:
+        """Per remembered obstacle: is it at rest and does its sensor now see through it (a sight
+        line of a later capture of the same source passes through its footprint)? Tested per
+        source for all its remembered obstacles at once (each control period there are a few to
+        dozens, most from different captures; every test is from the source's latest capture's
+        place, the one a later capture's returns are seen from)."""
+        through = [False] * len(sightings)
+        by_source: dict[str, list[int]] = {}
+        for i, s in enumerate(sightings):
+            o = s.obstacle
+            if o.source in returns and self._at_rest(o):
+                by_source.setdefault(o.source, []).append(i)
+        for source, members in by_source.items():
+            origin = self._sensor_origin(context, source, returns[source].latest_stamp)
+            if origin is None:
+                continue
+            hit = _sight_lines_through_each(origin, returns[source], [sightings[i].obstacle for i in members])
+            for i, h in zip(members, hit.tolist()):
+                through[i] = h
+        return through
+
+    def _timed_out(self, context, s: _Sighting) -> bool:
+        """Not proven static and older than its memory time."""
+        o, cfg = s.obstacle, self._config
         memory = cfg.obstacle_memory_s if (o.static or o.velocity_known) else cfg.unconfirmed_memory_s
         return not self._proven_static(s) and context.get_time() - o.stamp > memory
 
@@ -913,67 +930,73 @@ class _Returns:
             np.array([q.z_range for q in qs], float).reshape(-1, 2),
         )
 
-    def newer_than(self, stamp: float) -> "_Returns":
-        m = self.stamp > stamp
-        k = m[self.known]
-        return _Returns(self.stamp[m], self.known[m], self.p[k], self.radius[k], self.z[k])
-
     @property
     def latest_stamp(self) -> float | None:
         return float(self.stamp.max()) if len(self.stamp) else None
 
 
-def _sight_lines_through(origin, returns: _Returns, r) -> bool:
-    """Does a measured sight line from the sensor at ``origin`` (x, y, z) to any of the
-    ``returns`` (a source's obstacles as ``_Returns``) pass through obstacle ``r``'s footprint,
-    within its height span, before reaching that return? The rays to a return end at its centre
-    and at heights over its z range; returns or obstacles of unknown height (an infinite top)
-    prove nothing. Vectorised over the returns (a scan brings dozens, checked against every
-    remembered obstacle each control period)."""
-    if not math.isfinite(r.z_range[1]):
-        return False
-    if not len(returns.radius):
-        return False
+def _sight_lines_through_each(origin, returns: _Returns, obstacles) -> np.ndarray:
+    """Per obstacle r of ``obstacles``: does a measured sight line from the sensor at ``origin``
+    (x, y, z) to any of the ``returns`` (a source's obstacles as ``_Returns``) captured after r
+    pass through r's footprint, within its height span, before reaching that return? The rays
+    to a return end at its centre and at heights over its z range; returns or obstacles of
+    unknown height (an infinite top) prove nothing, nor does a return of r's own capture (that
+    scan saw both). Vectorised over the obstacles and the returns: (M, N) sight lines, each
+    computed with the same operations in the same order as one at a time."""
+    out = np.zeros(len(obstacles), bool)
+    m = [i for i, r in enumerate(obstacles) if math.isfinite(r.z_range[1])]
+    if not m or not len(returns.radius):
+        return out
+    rs = [obstacles[i] for i in m]
     p_q, rad, zq = returns.p, returns.radius, returns.z
     o = np.asarray(origin[:2], float)
     d = p_q - o
     length = np.hypot(d[:, 0], d[:, 1])
-    # The segment o + lam d in r's frame, clipped to its rectangle (slabs), up to q's near side.
-    c, s = math.cos(r.yaw), math.sin(r.yaw)
-    rot = np.array([[c, s], [-s, c]])
-    a0, a1 = rot @ (o - np.asarray(r.p_W[:2], float)), d @ rot.T
+    # The segment o + lam d in each r's frame, clipped to its rectangle (slabs), up to q's near side.
+    cs = [(math.cos(r.yaw), math.sin(r.yaw)) for r in rs]
+    rot = np.array([[[c, s], [-s, c]] for c, s in cs]).reshape(-1, 2, 2)  # (M, 2, 2)
+    p_r = np.array([r.p_W[:2] for r in rs], float).reshape(-1, 2)
+    half = np.array([r.half_extents for r in rs], float).reshape(-1, 2)
+    a0 = np.matmul(rot, (o - p_r)[:, :, None])[:, :, 0]  # (M, 2): rot @ (o - p_r), per r
+    a1 = np.matmul(d[None], rot.transpose(0, 2, 1))  # (M, N, 2): d @ rot.T, per r
     with np.errstate(divide="ignore", invalid="ignore"):
-        lo = np.zeros(len(rad))
-        hi = 1.0 - rad / np.maximum(length, 1e-12)
-        ok = length > rad + 1e-9
+        lo = np.zeros(a1.shape[:2])
+        hi = np.broadcast_to(1.0 - rad / np.maximum(length, 1e-12), lo.shape)
+        later = returns.stamp[returns.known][None, :] > np.array([r.stamp for r in rs], float)[:, None]
+        ok = later & (length > rad + 1e-9)
         for k in range(2):
-            h = r.half_extents[k]
-            flat = np.abs(a1[:, k]) < 1e-12
-            ok &= ~(flat & (abs(a0[k]) > h))
-            t0, t1 = (-h - a0[k]) / a1[:, k], (h - a0[k]) / a1[:, k]
+            h, a0k, a1k = half[:, k : k + 1], a0[:, k : k + 1], a1[:, :, k]
+            flat = np.abs(a1k) < 1e-12
+            ok = ok & ~(flat & (np.abs(a0k) > h))
+            t0, t1 = (-h - a0k) / a1k, (h - a0k) / a1k
             lo = np.where(flat, lo, np.maximum(lo, np.minimum(t0, t1)))
             hi = np.where(flat, hi, np.minimum(hi, np.maximum(t0, t1)))
-        ok &= (hi - lo) * length >= _MIN_SEE_THROUGH_M
+        ok = ok & ((hi - lo) * length >= _MIN_SEE_THROUGH_M)
         if not ok.any():
-            return False
-        return bool(_heights_meet(float(origin[2]), zq[ok], r.z_range, lo[ok], hi[ok]).any())
+            return out
+        zr = np.array([r.z_range for r in rs], float)  # (M, 2)
+        meets = _heights_meet(float(origin[2]), zq, zr, lo, hi)
+    out[m] = (ok & meets).any(axis=1)
+    return out
 
 
 def _heights_meet(z0: float, zq, zr, lo, hi) -> np.ndarray:
-    """Per sight line: is there a lam in [lo, hi] and a ray height between z0 + (zq[0] - z0) lam
-    and z0 + (zq[1] - z0) lam that lies within [zr[0], zr[1]]? (Both bounds are linear in lam, so
-    checking the interval's ends and the lams where a bound meets zr's ends suffices.)"""
+    """Per sight line (r, q): is there a lam in [lo, hi] and a ray height between
+    z0 + (zq[q, 0] - z0) lam and z0 + (zq[q, 1] - z0) lam that lies within [zr[r, 0], zr[r, 1]]?
+    (Both bounds are linear in lam, so checking the interval's ends and the lams where a bound
+    meets zr's ends suffices.) ``zq`` (N, 2), ``zr`` (M, 2), ``lo``/``hi`` (M, N): (M, N)."""
     slope = zq - z0  # (N, 2)
+    zr0, zr1 = zr[:, :1], zr[:, 1:]  # (M, 1)
     with np.errstate(divide="ignore", invalid="ignore"):
-        meet = [(zr_k - z0) / slope[:, b] for b in range(2) for zr_k in zr]
-    cands = np.column_stack(
-        [lo, hi] + [np.where(np.abs(slope[:, b]) > 1e-12, m, lo) for b, m in zip((0, 0, 1, 1), meet)]
-    )  # (N, 6)
-    valid = (cands >= lo[:, None] - 1e-12) & (cands <= hi[:, None] + 1e-12)
-    z_a = z0 + slope[:, :1] * cands
-    z_b = z0 + slope[:, 1:] * cands
+        meet = [(zr_k - z0) / slope[:, b] for b in range(2) for zr_k in (zr0, zr1)]
+    cands = np.stack(
+        [lo, hi] + [np.where(np.abs(slope[:, b]) > 1e-12, m, lo) for b, m in zip((0, 0, 1, 1), meet)], axis=-1
+    )  # (M, N, 6)
+    valid = (cands >= lo[..., None] - 1e-12) & (cands <= hi[..., None] + 1e-12)
+    z_a = z0 + slope[:, None, 0] * cands
+    z_b = z0 + slope[:, None, 1] * cands
     low, high = np.minimum(z_a, z_b), np.maximum(z_a, z_b)
-    return (valid & (low <= zr[1] + 1e-9) & (high >= zr[0] - 1e-9)).any(axis=1)
+    return (valid & (low <= zr1[..., None] + 1e-9) & (high >= zr0[..., None] - 1e-9)).any(axis=-1)
 
 
 def _rectangles_overlap(centres, headings, half, c_b, yaw_b, half_b) -> np.ndarray:

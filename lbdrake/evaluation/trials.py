@@ -32,7 +32,9 @@ cluster, or an existing scheduler). Every worker runs one trial at a time with t
 settings, ``worker_env()``: one ray-cast thread (``LBDRAKE_RAYCAST_THREADS``, read by
 ``lbdrake/geometry/scene_raycaster.py`` when it is imported) and one OpenMP thread, so that
 workers sharing a machine do not fight over its cores. Ray casting is per ray, so the thread
-count never changes a result. The workers of an external Dask cluster are started by their
+count never changes a result. Each worker also keeps the memory its trials free for their next
+allocations (``reuse_freed_memory``: Dask's nannies start workers with a glibc setting that
+faults every image's pages in afresh, ~20 % of a sensor-stack trial). The workers of an external Dask cluster are started by their
 owner: give them these variables (and ``--nthreads 1``).
 """
 
@@ -125,7 +127,45 @@ def _work_in_dask(trial: Trial, env: dict) -> Done:
     # takes them here, before its first trial loads Open3D and the ray caster.
     for k, v in env.items():
         os.environ.setdefault(k, v)
+    reuse_freed_memory()
     return _work(trial)
+
+
+# glibc's malloc thresholds in a trial worker: the values its own dynamic thresholds grow to on
+# 64-bit Linux (DEFAULT_MMAP_THRESHOLD_MAX, and twice it for the trim).
+MMAP_THRESHOLD_BYTES = 32 << 20
+TRIM_THRESHOLD_BYTES = 64 << 20
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # mallopt's parameter numbers (malloc.h)
+_reusing_freed_memory: bool | None = None
+
+
+def reuse_freed_memory() -> bool:
+    """Lets this worker process keep the memory its trials free for their next allocations
+    instead of handing it back to the kernel at once (once per process; True where glibc took
+    the settings, False where there is no glibc).
+
+    Dask's nanny starts every worker with ``MALLOC_TRIM_THRESHOLD_=65536`` (its
+    ``distributed.nanny.pre-spawn-environ``, to give memory back eagerly). Setting a threshold
+    fixes glibc's thresholds at their minimum: every array over 128 KiB (an image, a scan, a
+    depth map) is then mapped and unmapped afresh and its pages faulted in again, on every frame.
+    Measured on a sensor-stack trial of make sweep-sensors: 1.3 million page faults and 1.7-2 s
+    of kernel time a trial with that setting, 130,000 and 0.3 s with glibc's defaults, 10,000
+    and 0.1 s with these thresholds (the peak memory the same). Results do not depend on it:
+    allocation is not arithmetic (the sweep rows are identical either way)."""
+    global _reusing_freed_memory
+    if _reusing_freed_memory is None:
+        import ctypes
+
+        try:
+            mallopt = ctypes.CDLL(None).mallopt
+        except (OSError, AttributeError):  # not glibc (macOS, musl): nothing to tune
+            _reusing_freed_memory = False
+        else:
+            mallopt.argtypes, mallopt.restype = (ctypes.c_int, ctypes.c_int), ctypes.c_int
+            _reusing_freed_memory = bool(
+                mallopt(_M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES) and mallopt(_M_TRIM_THRESHOLD, TRIM_THRESHOLD_BYTES)
+            )
+    return _reusing_freed_memory
 
 
 def _worker_name() -> str:
@@ -196,7 +236,9 @@ class ProcessPool:
         # anything; the pool spawns them as trials are submitted, inside this block.
         self._settings = worker_settings()
         self._settings.__enter__()
-        self._pool = cf.ProcessPoolExecutor(max_workers=self.workers, mp_context=mp.get_context("spawn"))
+        self._pool = cf.ProcessPoolExecutor(
+            max_workers=self.workers, mp_context=mp.get_context("spawn"), initializer=reuse_freed_memory
+        )
         return self
 
     def __exit__(self, *exc):

@@ -17,6 +17,8 @@ from lbdrake.control.collision_aware_controller import (
     Mode,
     ThreatMarker,
     _rectangles_overlap,
+    _Returns,
+    _sight_lines_through_each,
 )
 from lbdrake.control.path import Path
 from lbdrake.messages import Obstacle, ObstacleList
@@ -798,6 +800,37 @@ def test_a_remembered_obstacle_the_lidar_sees_through_is_forgotten():
     _seen(c, ctx, _cell(X_OBJECT, z_top), times, ego=STANDING)
     _, status = _step(c, ctx, STANDING, [_far_wall(times[-1], wall_bottom, x_wall)], t=t)
     assert status.mode == Mode.STOP and status.threat_id == 11
+
+
+def test_one_capture_sees_through_exactly_the_remembered_footprints_its_sight_lines_cross():
+    # The lidar 0.5 m up at the origin; a later scan returns the far wall at x = 4 (heights 0.1 to
+    # 2 m). Its sight line runs along y = 0 up to the wall's near side (its centre less its
+    # radius), rising from 0.3 to 1.25 m over the carts' footprints at x = 2 (lam = 0.5).
+    origin = (0.0, 0.0, 0.5)
+    wall = _far_wall(1.0, 0.1)
+    end_x = wall.p_W[0] - wall.radius  # where the sight line stops
+    low, high = 0.5 + (0.1 - 0.5) * 0.5, 0.5 + (2.0 - 0.5) * 0.5
+    carts = [
+        (_cell(2.0, 1.7), True),  # on the line, its height span over the rays'
+        (dc.replace(_cell(2.0, 1.7), p_W=(2.0, 3.0)), False),  # beside the line
+        (dc.replace(_cell(2.0, 1.7), z_range=(1.5, 1.7)), False),  # above every ray there
+        (_cell(5.0, 1.7), False),  # beyond the return
+        (_cell(2.0, math.inf), False),  # of unknown height: proves nothing
+        (dc.replace(_cell(2.0, 1.7), yaw=math.pi / 4), True),  # turned, still across the line
+        (_cell(end_x + 0.12, 1.7), False),  # past the line's end (its near face beyond it)
+    ]
+    assert high < 1.5 and low > 0.0  # the rays at x = 2 lie within the first cart's span, below the third's
+    returns = _Returns.of([wall])
+    got = _sight_lines_through_each(origin, returns, [c for c, _ in carts])
+    assert got.tolist() == [want for _, want in carts]
+    # Tested together or one at a time: the same answers (the controller tests a capture's
+    # remembered obstacles together).
+    assert [bool(_sight_lines_through_each(origin, returns, [c])[0]) for c, _ in carts] == got.tolist()
+    # No later return of known height: nothing is seen through.
+    assert not _sight_lines_through_each(origin, _Returns.of([]), [c for c, _ in carts]).any()
+    assert not _sight_lines_through_each(
+        origin, _Returns.of([dc.replace(wall, z_range=(0.1, math.inf))]), [carts[0][0]]
+    ).any()
 
 
 def test_a_passing_cart_reported_static_for_two_scans_does_not_hold_the_rover():

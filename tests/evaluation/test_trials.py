@@ -42,13 +42,25 @@ def _fake_run_trial(calls, error_keys=()):
 
 
 def measure_worker(result) -> dict:
-    """A trial measure that reports the worker's settings (module level: it pickles)."""
+    """A trial measure that reports the worker's settings (module level: it pickles), and the
+    page faults of freeing and making again a 1 MiB array (256 pages; numpy asks for huge pages from 4 MiB): what a sensor frame's
+    images and scans cost when freed memory goes back to the kernel at once."""
+    import resource
+
+    import numpy as np
+
     from lbdrake.geometry import scene_raycaster
 
+    np.ones(1 << 17)  # made and freed once: from here on its memory can be reused
+    before = resource.getrusage(resource.RUSAGE_THREAD).ru_minflt
+    for _ in range(20):
+        np.ones(1 << 17)
+    faults = resource.getrusage(resource.RUSAGE_THREAD).ru_minflt - before
     return dict(
         worker_raycast_env=os.environ.get("LBDRAKE_RAYCAST_THREADS"),
         worker_omp_env=os.environ.get("OMP_NUM_THREADS"),
         worker_raycast_threads=scene_raycaster.RAYCAST_THREADS,
+        worker_faults_per_1mib_array=faults / 20,
         sim_time=result.outcome.sim_time_s,
     )
 
@@ -141,7 +153,9 @@ def test_csv_store_reruns_torn_and_garbled_rows_and_keeps_recorded_ones(tmp_path
 
 
 @pytest.mark.parametrize("executor", ["process_pool", "dask"])
-def test_every_executor_runs_its_workers_on_one_raycast_and_one_openmp_thread(executor, monkeypatch):
+def test_every_executor_runs_its_workers_on_one_raycast_and_one_openmp_thread_reusing_freed_memory(
+    executor, monkeypatch
+):
     monkeypatch.delenv("LBDRAKE_RAYCAST_THREADS", raising=False)
     before = dict(os.environ)
     ex = trials.ProcessPool(1) if executor == "process_pool" else trials.DaskCluster(workers=1)
@@ -150,6 +164,10 @@ def test_every_executor_runs_its_workers_on_one_raycast_and_one_openmp_thread(ex
     rec = done.record
     assert rec["status"] == "ok", rec.get("error")
     assert (rec["worker_raycast_env"], rec["worker_omp_env"], rec["worker_raycast_threads"]) == ("1", "1", 1)
+    # A freed array's memory is reused, not faulted in again page by page (Dask's nanny starts
+    # its workers with MALLOC_TRIM_THRESHOLD_=65536, which without reuse_freed_memory costs
+    # all 256 pages of it every time).
+    assert rec["worker_faults_per_1mib_array"] < 32
     assert rec["sim_time"] == pytest.approx(0.3) and done.wall_s > 0
     # This process's own environment is left as it was (Dask's nannies themselves put their
     # pre-spawn variables, OMP_NUM_THREADS among them, into it: only ours is checked there).
