@@ -11,11 +11,10 @@ finished, so it can be run while make sweep-sensors is still going.
 """
 
 import argparse
-import math
 import sys
 from pathlib import Path
 
-from lbdrake.evaluation.report import _flag, _num
+from lbdrake.evaluation.report import _flag, _num, wilson_interval
 from lbdrake.evaluation.sweep import read_rows
 
 GOAL = 0.95
@@ -25,15 +24,6 @@ def outcome_class(r: dict) -> str:
     if _flag(r["collision"]):
         return "collision"
     return "cleared" if _num(r.get("junction_clear_s")) is not None else "held"
-
-
-def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
-    if n == 0:
-        return 0.0, 1.0
-    p = k / n
-    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
-    return max(0.0, centre - half), min(1.0, centre + half)
 
 
 def pairs(oracle_dir: Path, sensors_dir: Path) -> list[tuple[dict, dict]]:
@@ -63,10 +53,10 @@ def table(ps: list[tuple[dict, dict]]) -> list[str]:
     for name, g in groups:
         n = len(g)
         agree = sum(outcome_class(o) == outcome_class(s) for o, s in g)
-        lo, hi = wilson(agree, n)
+        lo, hi = wilson_interval(agree, n)
         ko = sum(_flag(o["collision"]) for o, _ in g)
         ks = sum(_flag(s["collision"]) for _, s in g)
-        (olo, ohi), (slo, shi) = wilson(ko, n), wilson(ks, n)
+        (olo, ohi), (slo, shi) = wilson_interval(ko, n), wilson_interval(ks, n)
         inside = olo <= ks / max(n, 1) <= ohi and slo <= ko / max(n, 1) <= shi
         met = "met" if agree / max(n, 1) >= GOAL else "**not met**"
         lines.append(

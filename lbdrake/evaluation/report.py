@@ -41,6 +41,19 @@ def _policy(r: dict) -> str:
     return r.get("vary:policy") or r.get("policy") or "-"
 
 
+def wilson_interval(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """The Wilson score interval of a rate of ``k`` in ``n`` (95 % with z = 1.96). Its end at 0
+    (k = 0) and at 1 (k = n) are exact: the formula's difference of two equal terms leaves a
+    rounding residue there (1.7e-18 for 0 in 238), which would put a rate of exactly 0 outside
+    an interval starting at 0."""
+    if n <= 0:
+        return 0.0, 1.0
+    p = k / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return (0.0 if k <= 0 else max(0.0, centre - half)), (1.0 if k >= n else min(1.0, centre + half))
+
+
 def summarize(rows: list[dict]) -> list[dict]:
     out = []
     for policy in sorted({_policy(r) for r in rows}):
@@ -52,10 +65,7 @@ def summarize(rows: list[dict]) -> list[dict]:
         clear = [g for g in (_num(r.get("junction_clear_s")) for r in ok) if g is not None]
         n = max(len(ok), 1)
         p = len(coll) / n
-        # Wilson 95 % interval of the collision rate.
-        z = 1.96
-        centre = (p + z * z / (2 * n)) / (1 + z * z / n)
-        half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+        ci_lo, ci_hi = wilson_interval(len(coll), n)  # of the collision rate
         out.append(
             dict(
                 policy=policy,
@@ -63,8 +73,8 @@ def summarize(rows: list[dict]) -> list[dict]:
                 errors=len(rs) - len(ok),
                 collisions=len(coll),
                 collision_rate=p,
-                ci_lo=max(0.0, centre - half),
-                ci_hi=min(1.0, centre + half),
+                ci_lo=ci_lo,
+                ci_hi=ci_hi,
                 stopped=sum(_flag(r["stopped"]) for r in ok),
                 min_gap_median_m=float(np.median(gaps)) if gaps else None,
                 response_median_s=float(np.median(resp)) if resp else None,
