@@ -34,8 +34,9 @@ settings, ``worker_env()``: one ray-cast thread (``LBDRAKE_RAYCAST_THREADS``, re
 workers sharing a machine do not fight over its cores. Ray casting is per ray, so the thread
 count never changes a result. Each worker also keeps the memory its trials free for their next
 allocations (``reuse_freed_memory``: Dask's nannies start workers with a glibc setting that
-faults every image's pages in afresh, ~20 % of a sensor-stack trial). The workers of an external Dask cluster are started by their
-owner: give them these variables (and ``--nthreads 1``).
+faults every image's pages in afresh, 18 % of a sensor-stack worker's CPU time). The workers of
+an external Dask cluster are started by their owner: give them these variables (and
+``--nthreads 1``).
 """
 
 from __future__ import annotations
@@ -145,9 +146,10 @@ def reuse_freed_memory() -> bool:
     the settings, False where there is no glibc).
 
     Dask's nanny starts every worker with ``MALLOC_TRIM_THRESHOLD_=65536`` (its
-    ``distributed.nanny.pre-spawn-environ``, to give memory back eagerly). Setting a threshold
-    fixes glibc's thresholds at their minimum: every array over 128 KiB (an image, a scan, a
-    depth map) is then mapped and unmapped afresh and its pages faulted in again, on every frame.
+    ``distributed.nanny.pre-spawn-environ``, to give memory back eagerly). Setting any threshold
+    turns off glibc's dynamic thresholds, so the mmap threshold stays at its starting 128 KiB:
+    every array above it (an image, a scan, a depth map) is then mapped and unmapped afresh and
+    its pages faulted in again, on every frame.
     Measured on a sensor-stack trial of make sweep-sensors: 1.3 million page faults and 1.7-2 s
     of kernel time a trial with that setting, 130,000 and 0.3 s with glibc's defaults, 10,000
     and 0.1 s with these thresholds (the peak memory the same). Results do not depend on it:
@@ -158,7 +160,7 @@ def reuse_freed_memory() -> bool:
 
         try:
             mallopt = ctypes.CDLL(None).mallopt
-        except (OSError, AttributeError):  # not glibc (macOS, musl): nothing to tune
+        except (OSError, AttributeError):  # no mallopt (macOS): nothing to tune (musl's returns 0)
             _reusing_freed_memory = False
         else:
             mallopt.argtypes, mallopt.restype = (ctypes.c_int, ctypes.c_int), ctypes.c_int
