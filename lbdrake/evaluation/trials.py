@@ -45,6 +45,7 @@ import concurrent.futures as cf
 import contextlib
 import csv
 import dataclasses as dc
+import functools
 import io
 import json
 import math
@@ -137,9 +138,9 @@ def _work_in_dask(trial: Trial, env: dict) -> Done:
 MMAP_THRESHOLD_BYTES = 32 << 20
 TRIM_THRESHOLD_BYTES = 64 << 20
 _M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # mallopt's parameter numbers (malloc.h)
-_reusing_freed_memory: bool | None = None
 
 
+@functools.cache
 def reuse_freed_memory() -> bool:
     """Lets this worker process keep the memory its trials free for their next allocations
     instead of handing it back to the kernel at once (once per process; True where glibc took
@@ -154,20 +155,14 @@ def reuse_freed_memory() -> bool:
     of kernel time a trial with that setting, 130,000 and 0.3 s with glibc's defaults, 10,000
     and 0.1 s with these thresholds (the peak memory the same). Results do not depend on it:
     allocation is not arithmetic (the sweep rows are identical either way)."""
-    global _reusing_freed_memory
-    if _reusing_freed_memory is None:
-        import ctypes
+    import ctypes
 
-        try:
-            mallopt = ctypes.CDLL(None).mallopt
-        except (OSError, AttributeError):  # no mallopt (macOS): nothing to tune (musl's returns 0)
-            _reusing_freed_memory = False
-        else:
-            mallopt.argtypes, mallopt.restype = (ctypes.c_int, ctypes.c_int), ctypes.c_int
-            _reusing_freed_memory = bool(
-                mallopt(_M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES) and mallopt(_M_TRIM_THRESHOLD, TRIM_THRESHOLD_BYTES)
-            )
-    return _reusing_freed_memory
+    try:
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):  # no mallopt (macOS): nothing to tune (musl's returns 0)
+        return False
+    mallopt.argtypes, mallopt.restype = (ctypes.c_int, ctypes.c_int), ctypes.c_int
+    return bool(mallopt(_M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES) and mallopt(_M_TRIM_THRESHOLD, TRIM_THRESHOLD_BYTES))
 
 
 def _worker_name() -> str:
