@@ -300,6 +300,9 @@ class DaskCluster:
             "distributed.worker.memory.spill": False,
             "distributed.worker.memory.pause": False,
             "distributed.worker.memory.terminate": WORKER_MEMORY_TERMINATE,
+            # Nobody reads the dashboard's statistical profile of a sweep; it samples every
+            # thread's stack every 10 ms (~2 % of a sensor trial, within the machine's noise).
+            "distributed.worker.profile.enabled": False,
         }
         # The scheduler's HTTP endpoint (health, metrics) on a free loopback port: with the
         # dashboard off it would take 8787, which a second sweep on the machine then warns about.

@@ -54,24 +54,23 @@ def fuse(
         if len(zl):
             # Lidar depths binned on an image grid of window_px cells: per cell the nearest and
             # farthest return. A stereo point is vetted by the 3 x 3 cells around it, and kept if
-            # it lies within the gate of that depth span (edges see two surfaces).
+            # it lies within the gate of that depth span (edges see two surfaces). The spans of
+            # every 3 x 3 neighbourhood are taken on the grid at once (it has ~5,000 cells, a
+            # frame ~20,000 stereo points); the grid has two empty cells around the image, where
+            # a stereo point just outside it, or far outside it (clipped), finds no lidar depth.
             w = config.window_px
-            key = lambda iu, iv: (iu.astype(np.int64) << 20) + iv.astype(np.int64)
-            cells, inv = np.unique(key(np.floor(ul / w), np.floor(vl / w)), return_inverse=True)
-            # Per cell the depths' min and max: sorted by cell, reduced per run (ufunc.at is slow).
-            order = np.argsort(inv.ravel(), kind="stable")
-            starts = np.searchsorted(inv.ravel()[order], np.arange(len(cells)))
-            zmin, zmax = np.minimum.reduceat(zl[order], starts), np.maximum.reduceat(zl[order], starts)
-            iu, iv = np.floor(us / w), np.floor(vs / w)
-            lo = np.full(len(zs), np.inf)
-            hi = np.full(len(zs), -np.inf)
-            for du in (-1, 0, 1):
-                for dv in (-1, 0, 1):
-                    k = key(iu + du, iv + dv)
-                    j = np.clip(np.searchsorted(cells, k), 0, len(cells) - 1)
-                    hit = cells[j] == k
-                    lo[hit] = np.minimum(lo[hit], zmin[j[hit]])
-                    hi[hit] = np.maximum(hi[hit], zmax[j[hit]])
+            nu, nv = -(-cam.width // w) + 4, -(-cam.height // w) + 4
+            cell = (np.floor(ul / w).astype(np.intp) + 2) * nv + np.floor(vl / w).astype(np.intp) + 2
+            zmin, zmax = np.full(nu * nv, np.inf), np.full(nu * nv, -np.inf)
+            np.minimum.at(zmin, cell, zl)
+            np.maximum.at(zmax, cell, zl)
+            lo_grid, hi_grid = (
+                _neighbourhood(zmin.reshape(nu, nv), np.minimum),
+                _neighbourhood(zmax.reshape(nu, nv), np.maximum),
+            )
+            iu = np.clip(np.floor(us / w), -2, nu - 3).astype(np.intp) + 2
+            iv = np.clip(np.floor(vs / w), -2, nv - 3).astype(np.intp) + 2
+            lo, hi = lo_grid[iu, iv], hi_grid[iu, iv]
             vetted = np.isfinite(lo)
             sigma = zs**2 * cam.disparity_sigma_px / (cam.fx * cam.baseline_m)
             gate = np.maximum(config.gate_sigma * sigma, config.min_gate_m)
@@ -90,6 +89,19 @@ def fuse(
         period_s=lidar.period_s,
     )
     return fused, keep
+
+
+def _neighbourhood(grid: np.ndarray, reduce) -> np.ndarray:
+    """``reduce`` (np.minimum or np.maximum) of each cell's 3 x 3 neighbourhood; the grid's
+    border cells have only the neighbours inside it."""
+    out = grid.copy()
+    n, m = grid.shape
+    for du in (-1, 0, 1):
+        for dv in (-1, 0, 1):
+            a, b = slice(max(du, 0), n + min(du, 0)), slice(max(dv, 0), m + min(dv, 0))
+            a_, b_ = slice(max(-du, 0), n + min(-du, 0)), slice(max(-dv, 0), m + min(-dv, 0))
+            reduce(out[a_, b_], grid[a, b], out=out[a_, b_])
+    return out
 
 
 class LidarStereoFusion(LeafSystem):

@@ -218,9 +218,9 @@ def segment(
     if len(p) < config.min_points:
         return []
     # DBSCAN on one point per voxel; every point then takes its voxel's label.
-    _, first, inv = np.unique(_cell_keys(p, config.voxel_size_m), return_index=True, return_inverse=True)
+    first, inv = _voxels(_cell_keys(p, config.voxel_size_m))
     labels = cluster_labels(p[first], config.cluster_eps_m)  # DBSCAN, 2 points to a core
-    full_label = labels[inv.ravel()]
+    full_label = labels[inv]
     R = X_WB.rotation().matrix()
     found = []
     for idx, lidar_rings in _clusters_kept(full_label, rings, config):
@@ -425,6 +425,22 @@ def _object(pw: np.ndarray, rings: int, config) -> tuple[Cluster, np.ndarray]:
         ),
         q[:, :2],
     )
+
+
+def _voxels(keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(each occupied cell's first point, each point's cell), the cells in key order: what
+    ``np.unique(keys, return_index=True, return_inverse=True)`` returns, from numpy's default
+    sort, which is faster than the stable one np.unique uses (a cell's first point is then its
+    smallest index)."""
+    order = np.argsort(keys)
+    sorted_keys = keys[order]
+    new_cell = np.empty(len(keys), bool)
+    new_cell[:1] = True
+    np.not_equal(sorted_keys[1:], sorted_keys[:-1], out=new_cell[1:])
+    first = np.minimum.reduceat(order, np.flatnonzero(new_cell)) if len(keys) else order
+    inv = np.empty(len(keys), np.intp)
+    inv[order] = np.cumsum(new_cell) - 1
+    return first, inv
 
 
 def _cell_keys(p: np.ndarray, cell: float) -> np.ndarray:

@@ -189,12 +189,27 @@ def disparity_full(left_grey: np.ndarray, right_grey: np.ndarray, matcher, min_t
 
 def disparity_fast(depth: np.ndarray, config: StereoCameraConfig, rng) -> np.ndarray:
     """Disparity from a rendered depth image: f B / Z + N(0, sigma_d), quantised to 1/16 px."""
+    return disparity_from_depth(depth, *fast_draws(depth.shape, config, rng), config)
+
+
+def fast_draws(shape: tuple, config: StereoCameraConfig, rng) -> tuple[np.ndarray, np.ndarray | None]:
+    """A fast-mode frame's random draws for every pixel: the disparity noise N(0, 1) (float32)
+    and the dropped pixels (None without dropout)."""
+    noise = rng.standard_normal(shape).astype(np.float32)
+    return noise, (rng.random(shape) < config.fast_dropout if config.fast_dropout > 0 else None)
+
+
+def disparity_from_depth(
+    depth: np.ndarray, noise: np.ndarray, dropped: np.ndarray | None, config: StereoCameraConfig
+) -> np.ndarray:
+    """``disparity_fast`` of pixels given with their draws (``fast_draws`` at the same pixels):
+    pixel by pixel, so a subset of the image gets the values the whole image has there."""
     with np.errstate(divide="ignore", invalid="ignore"):
         d = np.where(np.isfinite(depth) & (depth > 0), config.fx * config.baseline_m / depth, 0.0)
-    d = d + rng.standard_normal(d.shape).astype(np.float32) * config.disparity_sigma_px
+    d = d + noise * config.disparity_sigma_px
     d = np.round(d * 16.0) / 16.0
-    if config.fast_dropout > 0:
-        d[rng.random(d.shape) < config.fast_dropout] = 0.0
+    if dropped is not None:
+        d[dropped] = 0.0
     d[d >= config.num_disparities] = 0.0  # beyond SGBM's search range: no match either
     return d.astype(np.float32)
 
@@ -242,7 +257,7 @@ class StereoDepth(LeafSystem):
         self.DeclareAbstractOutputPort(
             "disparity",
             lambda: AbstractValue.Make(np.zeros((h, w), np.float32)),
-            lambda c, o: o.set_value(c.get_abstract_state(self._state).get_value().disparity),
+            lambda c, o: o.set_value(c.get_abstract_state(self._state).get_value().full_disparity(self._config)),
             prerequisites_of_calc={self.xa_ticket()},
         )
 
@@ -256,20 +271,38 @@ class StereoDepth(LeafSystem):
 
     def disparity(self, context) -> tuple[np.ndarray, np.ndarray]:
         """(disparity, left grey image) for the current frame."""
+        frame = self._frame(context)
+        d = frame.full_disparity(self._config)
+        return d, frame.grey if frame.grey is not None else np.full(d.shape, 128, np.uint8)
+
+    def _frame(self, context, points=lambda d, grey: None) -> "_Frame":
+        """The current frame, its points made by ``points(disparity, grey)`` at the output pixels.
+        In fast mode only those pixels' disparities are computed (the whole image's draws are
+        made, so they are the values the whole image has there; it is made when asked for)."""
         cfg = self._config
         n = int(round(context.get_time() * cfg.rate_hz))
         rng = np.random.default_rng([self._seed, 31337, n])
+        u, v = self._uv
         if cfg.mode == "full":
             gl = grey(self._left.Eval(context).data, cfg.image_noise_std, rng)
             gr = grey(self._right.Eval(context).data, cfg.image_noise_std, rng)
-            return disparity_full(gl, gr, self._matcher, cfg.min_texture), gl
-        depth = self._depth.Eval(context).data[:, :, 0]
-        return disparity_fast(depth, cfg, rng), np.full(depth.shape, 128, np.uint8)
+            d = disparity_full(gl, gr, self._matcher, cfg.min_texture)
+            return _Frame(points(d[v, u], gl[v, u]), d, gl)
+        depth = self._depth.Eval(context).data[:, :, 0].copy()  # the render's buffer is reused
+        noise, dropped = fast_draws(depth.shape, cfg, rng)
+        at = (v, u)
+        d = disparity_from_depth(depth[at], noise[at], None if dropped is None else dropped[at], cfg)
+        return _Frame(points(d, np.full(len(u), 128, np.uint8)), None, None, (depth, noise, dropped))
 
     def points_from(self, disparity: np.ndarray, grey: np.ndarray, stamp: float, X_WC) -> LidarScan:
-        cfg = self._config
+        """The points of a whole disparity image and its grey image."""
         u, v = self._uv
-        d = disparity[v, u]
+        return self._points(disparity[v, u], grey[v, u], stamp, X_WC)
+
+    def _points(self, d: np.ndarray, grey_at: np.ndarray, stamp: float, X_WC) -> LidarScan:
+        """The points of the disparities ``d`` and grey levels ``grey_at`` at the output pixels."""
+        cfg = self._config
+        _, v = self._uv
         z = depth_from_disparity(d, cfg.fx, cfg.baseline_m)
         ok = (z >= cfg.min_depth_m) & (z <= cfg.max_depth_m)
         p = self._rays[ok] * z[ok, None].astype(np.float32)
@@ -277,7 +310,7 @@ class StereoDepth(LeafSystem):
             sensor=cfg.name,
             stamp=stamp,
             xyz=p.astype(np.float32),
-            intensity=grey[v[ok], u[ok]].astype(np.float32) / 255.0,
+            intensity=grey_at[ok].astype(np.float32) / 255.0,
             ring=(v[ok] // 16).astype(np.uint16),
             time=np.zeros(int(ok.sum()), np.float32),
             range=z[ok].astype(np.float32),
@@ -288,21 +321,31 @@ class StereoDepth(LeafSystem):
         )
 
     def _update(self, context, state):
-        disparity, grey = self.disparity(context)
         X_WB = RigidTransform()
         if self._pose.HasValue(context):
             from pydrake.common.eigen_geometry import Quaternion
 
             q = self._pose.Eval(context)
             X_WB = RigidTransform(Quaternion(q[3:7] / max(np.linalg.norm(q[3:7]), 1e-12)), q[:3])
-        pts = self.points_from(disparity, grey, context.get_time(), X_WB @ self._X_BC)
-        state.get_mutable_abstract_state(self._state).set_value(_Frame(pts, disparity))
+        stamp, X_WC = context.get_time(), X_WB @ self._X_BC
+        frame = self._frame(context, lambda d, grey_at: self._points(d, grey_at, stamp, X_WC))
+        state.get_mutable_abstract_state(self._state).set_value(frame)
 
 
 @dc.dataclass(frozen=True)
 class _Frame:
     points: LidarScan = dc.field(default_factory=lambda: LidarScan.empty("stereo"))
-    disparity: np.ndarray = dc.field(default_factory=lambda: np.zeros((1, 1), np.float32))
+    # The whole disparity image and grey image (full mode), or None and what makes the disparity
+    # image (fast mode: the depth image and the frame's draws; its grey is a flat 128), for
+    # whoever asks for them.
+    disparity: np.ndarray | None = dc.field(default_factory=lambda: np.zeros((1, 1), np.float32))
+    grey: np.ndarray | None = None
+    fast: tuple | None = None
+
+    def full_disparity(self, config: StereoCameraConfig) -> np.ndarray:
+        if self.disparity is not None:
+            return self.disparity
+        return disparity_from_depth(*self.fast, config)
 
     def __deepcopy__(self, memo):
         return self

@@ -101,6 +101,40 @@ def test_where_the_lidar_sees_an_edge_a_stereo_point_at_either_surface_or_betwee
     assert keep.tolist() == [False, True, True, True, False]
 
 
+def test_a_stereo_point_is_vetted_by_the_lidar_depths_of_the_3_by_3_cells_around_its_own():
+    """One lidar return at 3 m in the image's corner cell; stereo points at 8 m (far outside its
+    gate) are rejected in that cell and in the cells next to it, just outside the image too, and
+    kept (not vetted) two cells away or far outside the image."""
+    cam, config = RIG, FusionConfig()
+    w = config.window_px
+
+    def ray(u, v):
+        return np.array([(u - cam.cx) / cam.fx, (v - cam.cy) / cam.fy, 1.0])
+
+    lidar = _scan("lidar", [3.0 * ray(1.5, 1.5)])
+    pixels = {
+        "same cell": (w - 0.5, 0.5),
+        "next cell across": (w + 0.5, 0.5),
+        "next cell down and across": (w + 0.5, w + 0.5),
+        "just left of the image": (-0.5, 0.5),
+        "just above the image": (0.5, -0.5),
+        "two cells across": (2 * w + 0.5, 0.5),
+        "two cells down": (0.5, 2 * w + 0.5),
+        "two cells left of the image": (-w - 0.5, 0.5),
+        "far outside the image": (-1000.0, -1000.0),
+    }
+    stereo = _scan("stereo", [8.0 * ray(u, v) for u, v in pixels.values()])
+    _, keep = fuse(lidar, stereo, RigidTransform(), cam, config)
+    kept = {name for name, k in zip(pixels, keep) if k}
+    assert kept == {"two cells across", "two cells down", "two cells left of the image", "far outside the image"}
+    # The opposite corner of the image: its cells' neighbours beyond the right and bottom edges.
+    W, H = cam.width, cam.height
+    lidar = _scan("lidar", [3.0 * ray(W - 1.5, H - 1.5)])
+    stereo = _scan("stereo", [8.0 * ray(W + 0.5, H + 0.5), 8.0 * ray(W + w + 0.5 + (-W) % w, H - 1.5)])
+    _, keep = fuse(lidar, stereo, RigidTransform(), cam, config)
+    assert keep.tolist() == [False, True]
+
+
 def _rings_on_block(z_sensor, d_near, d_far, elevations_deg, bottom, top, margin):
     """By hand: the falling beams that meet a block spanning horizontal distances [d_near, d_far]
     and heights [bottom, top] from a level lidar at z_sensor — a beam at height z + d tan(e) meets

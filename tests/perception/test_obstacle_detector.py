@@ -639,3 +639,20 @@ def test_stereo_points_alone_never_make_structure():
     empty, X_BS = _scan_of([])
     obstacles, _, _ = _detect(config, _fused(empty, _stereo_points(stereo)), X_BS)
     assert obstacles and not any(o.static for o in obstacles)
+
+
+def test_voxels_are_numpy_uniques_first_points_and_inverse():
+    # Keys with few and many repeats, negative and large: each cell's first point is its
+    # smallest index, cells in key order, and every point maps to its own cell.
+    from lbdrake.perception.obstacle_detector import _voxels
+
+    rng = np.random.default_rng(0)
+    for n in (0, 1, 7, 5000):
+        for spread in (1, 40, 10**12):
+            keys = rng.integers(-spread, spread + 1, n).astype(np.int64)
+            first, inv = _voxels(keys)
+            _, first_np, inv_np = np.unique(keys, return_index=True, return_inverse=True)
+            np.testing.assert_array_equal(first, first_np)
+            np.testing.assert_array_equal(inv, inv_np.ravel())
+            if n:
+                assert np.all(keys[first][inv] == keys)

@@ -64,6 +64,28 @@ def test_disparity_units_sign_and_pixel():
     assert depth_from_disparity(np.array([RIG.fx * RIG.baseline_m / Z]), RIG.fx, RIG.baseline_m)[0] == pytest.approx(Z)
 
 
+@pytest.mark.parametrize("dropout", [0.0, 0.3])
+def test_fast_mode_points_are_the_disparity_images_pixels(dropout):
+    # Fast mode computes the points' pixels only, and the disparity image when it is asked for:
+    # each point is the image's disparity at its pixel (Z = f B / d), every valid pixel of the
+    # output grid is a point, and the dropped pixels are the configured fraction of the image.
+    cfg = dc.replace(RIG, mode="fast", fast_dropout=dropout)
+    shapes = [("wall", Box(0.02, 20.0, 20.0), RigidTransform([4.0, 0.0, 0.0]), None)]
+    diagram, ctx, stereo = stereo_rig(cfg, shapes, seed=3)
+    sctx = stereo.GetMyMutableContextFromRoot(ctx)
+    stereo.ExecuteForcedEvents(sctx)
+    pts = stereo.GetOutputPort("points").Eval(sctx)
+    d = stereo.GetOutputPort("disparity").Eval(sctx)
+    v, u = np.mgrid[0 : cfg.height : cfg.point_stride, 0 : cfg.width : cfg.point_stride]
+    z = depth_from_disparity(d[v.ravel(), u.ravel()], cfg.fx, cfg.baseline_m)
+    valid = (z >= cfg.min_depth_m) & (z <= cfg.max_depth_m)
+    assert len(pts.xyz) == int(valid.sum()) > 0.5 * (1 - dropout) * z.size
+    np.testing.assert_array_equal(pts.range, z[valid].astype(np.float32))
+    assert np.mean(d == 0) == pytest.approx(dropout, abs=0.01)
+    # The wall is 4 m ahead: f B / Z within the noise.
+    assert np.median(d[d > 0]) == pytest.approx(cfg.fx * cfg.baseline_m / 4.0, abs=3 * cfg.disparity_sigma_px)
+
+
 def test_opencv_fixed_point_is_undone():
     rng = np.random.default_rng(0)
     left = (rng.random((120, 200)) * 255).astype(np.uint8)
