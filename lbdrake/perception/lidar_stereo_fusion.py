@@ -68,8 +68,9 @@ def fuse(
                 _neighbourhood(zmin.reshape(nu, nv), np.minimum),
                 _neighbourhood(zmax.reshape(nu, nv), np.maximum),
             )
-            iu = np.clip(np.floor(us / w), -2, nu - 3).astype(np.intp) + 2
-            iv = np.clip(np.floor(vs / w), -2, nv - 3).astype(np.intp) + 2
+            # (A point that is not finite finds no lidar depth either, as one far outside.)
+            iu = np.clip(np.nan_to_num(np.floor(us / w), nan=-2.0), -2, nu - 3).astype(np.intp) + 2
+            iv = np.clip(np.nan_to_num(np.floor(vs / w), nan=-2.0), -2, nv - 3).astype(np.intp) + 2
             lo, hi = lo_grid[iu, iv], hi_grid[iu, iv]
             vetted = np.isfinite(lo)
             sigma = zs**2 * cam.disparity_sigma_px / (cam.fx * cam.baseline_m)

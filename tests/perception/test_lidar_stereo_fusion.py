@@ -123,10 +123,16 @@ def test_a_stereo_point_is_vetted_by_the_lidar_depths_of_the_3_by_3_cells_around
         "two cells left of the image": (-w - 0.5, 0.5),
         "far outside the image": (-1000.0, -1000.0),
     }
-    stereo = _scan("stereo", [8.0 * ray(u, v) for u, v in pixels.values()])
+    stereo = _scan("stereo", [8.0 * ray(u, v) for u, v in pixels.values()] + [[np.nan, 0.0, 8.0]])
     _, keep = fuse(lidar, stereo, RigidTransform(), cam, config)
-    kept = {name for name, k in zip(pixels, keep) if k}
-    assert kept == {"two cells across", "two cells down", "two cells left of the image", "far outside the image"}
+    kept = {name for name, k in zip([*pixels, "not finite"], keep) if k}
+    assert kept == {
+        "two cells across",
+        "two cells down",
+        "two cells left of the image",
+        "far outside the image",
+        "not finite",
+    }
     # The opposite corner of the image: its cells' neighbours beyond the right and bottom edges.
     W, H = cam.width, cam.height
     lidar = _scan("lidar", [3.0 * ray(W - 1.5, H - 1.5)])
