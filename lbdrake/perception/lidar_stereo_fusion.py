@@ -13,6 +13,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import LeafSystem
+from scipy import ndimage
 
 from lbdrake.messages import STEREO_RING_OFFSET, LidarScan
 from lbdrake.sensors.stereo_camera import StereoCameraConfig
@@ -64,10 +65,9 @@ def fuse(
             zmin, zmax = np.full(nu * nv, np.inf), np.full(nu * nv, -np.inf)
             np.minimum.at(zmin, cell, zl)
             np.maximum.at(zmax, cell, zl)
-            lo_grid, hi_grid = (
-                _neighbourhood(zmin.reshape(nu, nv), np.minimum),
-                _neighbourhood(zmax.reshape(nu, nv), np.maximum),
-            )
+            # Each cell's 3 x 3 neighbourhood (the border cells' neighbours inside the grid).
+            lo_grid = ndimage.minimum_filter(zmin.reshape(nu, nv), size=3, mode="constant", cval=np.inf)
+            hi_grid = ndimage.maximum_filter(zmax.reshape(nu, nv), size=3, mode="constant", cval=-np.inf)
             # (A point that is not finite finds no lidar depth either, as one far outside.)
             iu = np.clip(np.nan_to_num(np.floor(us / w), nan=-2.0), -2, nu - 3).astype(np.intp) + 2
             iv = np.clip(np.nan_to_num(np.floor(vs / w), nan=-2.0), -2, nv - 3).astype(np.intp) + 2
@@ -90,19 +90,6 @@ def fuse(
         period_s=lidar.period_s,
     )
     return fused, keep
-
-
-def _neighbourhood(grid: np.ndarray, reduce) -> np.ndarray:
-    """``reduce`` (np.minimum or np.maximum) of each cell's 3 x 3 neighbourhood; the grid's
-    border cells have only the neighbours inside it."""
-    out = grid.copy()
-    n, m = grid.shape
-    for du in (-1, 0, 1):
-        for dv in (-1, 0, 1):
-            a, b = slice(max(du, 0), n + min(du, 0)), slice(max(dv, 0), m + min(dv, 0))
-            a_, b_ = slice(max(-du, 0), n + min(-du, 0)), slice(max(-dv, 0), m + min(-dv, 0))
-            reduce(out[a_, b_], grid[a, b], out=out[a_, b_])
-    return out
 
 
 class LidarStereoFusion(LeafSystem):

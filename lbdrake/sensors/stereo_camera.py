@@ -269,30 +269,27 @@ class StereoDepth(LeafSystem):
     def X_BC(self) -> RigidTransform:
         return self._X_BC
 
-    def disparity(self, context) -> tuple[np.ndarray, np.ndarray]:
-        """(disparity, left grey image) for the current frame."""
-        frame = self._frame(context)
-        d = frame.full_disparity(self._config)
-        return d, frame.grey if frame.grey is not None else np.full(d.shape, 128, np.uint8)
-
-    def _frame(self, context, points=lambda d, grey: None) -> "_Frame":
-        """The current frame, its points made by ``points(disparity, grey)`` at the output pixels.
-        In fast mode only those pixels' disparities are computed (the whole image's draws are
-        made, so they are the values the whole image has there; it is made when asked for)."""
+    def _frame(self, context, X_WC) -> "_Frame":
+        """The current frame: its points at the output pixels (placed for display with the
+        camera pose X_WC) and the whole disparity image, or in fast mode what makes it. Fast
+        mode computes only the output pixels' disparities; it draws the whole image's noise, so
+        they are the values the whole image has there."""
         cfg = self._config
-        n = int(round(context.get_time() * cfg.rate_hz))
+        stamp = context.get_time()
+        n = int(round(stamp * cfg.rate_hz))
         rng = np.random.default_rng([self._seed, 31337, n])
         u, v = self._uv
         if cfg.mode == "full":
             gl = grey(self._left.Eval(context).data, cfg.image_noise_std, rng)
             gr = grey(self._right.Eval(context).data, cfg.image_noise_std, rng)
             d = disparity_full(gl, gr, self._matcher, cfg.min_texture)
-            return _Frame(points(d[v, u], gl[v, u]), d, gl)
+            return _Frame(self._points(d[v, u], gl[v, u], stamp, X_WC), d)
         depth = self._depth.Eval(context).data[:, :, 0].copy()  # the render's buffer is reused
         noise, dropped = fast_draws(depth.shape, cfg, rng)
         at = (v, u)
         d = disparity_from_depth(depth[at], noise[at], None if dropped is None else dropped[at], cfg)
-        return _Frame(points(d, np.full(len(u), 128, np.uint8)), None, None, (depth, noise, dropped))
+        flat_grey = np.full(len(u), 128, np.uint8)
+        return _Frame(self._points(d, flat_grey, stamp, X_WC), None, (depth, noise, dropped))
 
     def points_from(self, disparity: np.ndarray, grey: np.ndarray, stamp: float, X_WC) -> LidarScan:
         """The points of a whole disparity image and its grey image."""
@@ -327,19 +324,15 @@ class StereoDepth(LeafSystem):
 
             q = self._pose.Eval(context)
             X_WB = RigidTransform(Quaternion(q[3:7] / max(np.linalg.norm(q[3:7]), 1e-12)), q[:3])
-        stamp, X_WC = context.get_time(), X_WB @ self._X_BC
-        frame = self._frame(context, lambda d, grey_at: self._points(d, grey_at, stamp, X_WC))
-        state.get_mutable_abstract_state(self._state).set_value(frame)
+        state.get_mutable_abstract_state(self._state).set_value(self._frame(context, X_WB @ self._X_BC))
 
 
 @dc.dataclass(frozen=True)
 class _Frame:
     points: LidarScan = dc.field(default_factory=lambda: LidarScan.empty("stereo"))
-    # The whole disparity image and grey image (full mode), or None and what makes the disparity
-    # image (fast mode: the depth image and the frame's draws; its grey is a flat 128), for
-    # whoever asks for them.
+    # The whole disparity image (full mode), or None and what makes it (fast mode: the depth
+    # image and the frame's draws), for whoever reads the disparity port.
     disparity: np.ndarray | None = dc.field(default_factory=lambda: np.zeros((1, 1), np.float32))
-    grey: np.ndarray | None = None
     fast: tuple | None = None
 
     def full_disparity(self, config: StereoCameraConfig) -> np.ndarray:
