@@ -192,8 +192,8 @@ def disparity_fast(depth: np.ndarray, config: StereoCameraConfig, rng) -> np.nda
     return disparity_from_depth(depth, *fast_draws(depth.shape, config, rng), config)
 
 
-def fast_draws(shape: tuple, config: StereoCameraConfig, rng) -> tuple[np.ndarray, np.ndarray | None]:
-    """A fast-mode frame's random draws for every pixel: the disparity noise N(0, 1) (float32)
+def fast_draws(shape, config: StereoCameraConfig, rng) -> tuple[np.ndarray, np.ndarray | None]:
+    """Fast mode's random draws for ``shape`` pixels: the disparity noise N(0, 1) (float32)
     and the dropped pixels (None without dropout)."""
     noise = rng.standard_normal(shape).astype(np.float32)
     return noise, (rng.random(shape) < config.fast_dropout if config.fast_dropout > 0 else None)
@@ -272,8 +272,9 @@ class StereoDepth(LeafSystem):
     def _frame(self, context, X_WC) -> "_Frame":
         """The current frame: its points at the output pixels (placed for display with the
         camera pose X_WC) and the whole disparity image, or in fast mode what makes it. Fast
-        mode computes only the output pixels' disparities; it draws the whole image's noise, so
-        they are the values the whole image has there."""
+        mode draws noise for the output pixels only (a sixteenth of the image at stride 4); the
+        rest of the image's draws come from their own stream when the image is asked for, and
+        the output pixels keep theirs (``_Frame.full_disparity``)."""
         cfg = self._config
         stamp = context.get_time()
         n = int(round(stamp * cfg.rate_hz))
@@ -285,11 +286,11 @@ class StereoDepth(LeafSystem):
             d = disparity_full(gl, gr, self._matcher, cfg.min_texture)
             return _Frame(self._points(d[v, u], gl[v, u], stamp, X_WC), d)
         depth = self._depth.Eval(context).data[:, :, 0].copy()  # the render's buffer is reused
-        noise, dropped = fast_draws(depth.shape, cfg, rng)
-        at = (v, u)
-        d = disparity_from_depth(depth[at], noise[at], None if dropped is None else dropped[at], cfg)
+        noise, dropped = fast_draws(len(u), cfg, rng)
+        d = disparity_from_depth(depth[v, u], noise, dropped, cfg)
         flat_grey = np.full(len(u), 128, np.uint8)
-        return _Frame(self._points(d, flat_grey, stamp, X_WC), None, (depth, noise, dropped))
+        rest = [self._seed, 31337, n, 1]  # the seed of the other pixels' draws
+        return _Frame(self._points(d, flat_grey, stamp, X_WC), None, (depth, self._uv, noise, dropped, rest))
 
     def points_from(self, disparity: np.ndarray, grey: np.ndarray, stamp: float, X_WC) -> LidarScan:
         """The points of a whole disparity image and its grey image."""
@@ -331,14 +332,20 @@ class StereoDepth(LeafSystem):
 class _Frame:
     points: LidarScan = dc.field(default_factory=lambda: LidarScan.empty("stereo"))
     # The whole disparity image (full mode), or None and what makes it (fast mode: the depth
-    # image and the frame's draws), for whoever reads the disparity port.
+    # image, the output pixels (u, v) with their draws, and the seed of the other pixels'), for
+    # whoever reads the disparity port.
     disparity: np.ndarray | None = dc.field(default_factory=lambda: np.zeros((1, 1), np.float32))
     fast: tuple | None = None
 
     def full_disparity(self, config: StereoCameraConfig) -> np.ndarray:
         if self.disparity is not None:
             return self.disparity
-        return disparity_from_depth(*self.fast, config)
+        depth, (u, v), noise_at, dropped_at, rest = self.fast
+        noise, dropped = fast_draws(depth.shape, config, np.random.default_rng(rest))
+        noise[v, u] = noise_at  # the points' pixels: the values they were made from
+        if dropped is not None:
+            dropped[v, u] = dropped_at
+        return disparity_from_depth(depth, noise, dropped, config)
 
     def __deepcopy__(self, memo):
         return self
