@@ -4,8 +4,9 @@ Seed 000 §2.3 (its eq. 1) takes depth from disparity, Z = f T / d. ``add_stereo
 ``RgbdSensor`` cameras (RenderEngineVtk) on a body, parallel optical axes a baseline B apart (so the
 pair is rectified by construction), and a ``StereoDepth`` system that, at the camera rate, runs
 ``cv2.StereoSGBM`` on the pair (``mode: full``) or — for sweeps — turns the left camera's rendered
-depth into a disparity with sub-pixel noise sigma_d and OpenCV's 1/16 px quantisation
-(``mode: fast``), so the depth error grows as Z^2 sigma_d / (f B) in both modes. Invalid pixels
+depth at the output pixels (a depth render of those pixels only) into a disparity with sub-pixel
+noise sigma_d and OpenCV's 1/16 px quantisation (``mode: fast``), so the depth error grows as
+Z^2 sigma_d / (f B) in both modes. Invalid pixels
 (no match, too little texture, out of range, sky) are dropped; the texture model of the fast mode
 is that every rendered surface is textured (lbdrake's models are) and the sky is not. Output: a point set in the left camera frame C
 (x right, y down, z forward) in the same ``LidarScan`` layout the lidar uses (intensity = grey
@@ -132,7 +133,18 @@ class StereoCameraConfig:
         return 0.5 * (self.height - 1)
 
     def camera_info(self) -> CameraInfo:
-        return CameraInfo(self.width, self.height, self.fx, self.fy, self.cx, self.cy)
+        """The renderer's camera. Drake's renderer puts pixel k's centre at k + 1/2 from the
+        image's edge, lbdrake (as OpenCV and ROS) at k: its principal point is cx + 1/2, so that
+        pixel (u, v) renders the ray ((u - cx) / fx, (v - cy) / fy, 1) that lbdrake unprojects."""
+        return CameraInfo(self.width, self.height, self.fx, self.fy, self.cx + 0.5, self.cy + 0.5)
+
+    def grid_camera_info(self) -> CameraInfo:
+        """The renderer's camera of the output pixels only (fast mode's depth): its pixel (i, j)
+        renders the ray of pixel (s i, s j), s = ``point_stride`` (a sixteenth of the pixels at
+        stride 4)."""
+        s = self.point_stride
+        w, h = -(-self.width // s), -(-self.height // s)
+        return CameraInfo(w, h, self.fx / s, self.fy / s, self.cx / s + 0.5, self.cy / s + 0.5)
 
     def X_BC_left(self) -> RigidTransform:
         X_BR = self.mount.transform()  # the rig, x forward
@@ -215,9 +227,11 @@ def disparity_from_depth(
 
 
 class StereoDepth(LeafSystem):
-    """Inputs ``left_image``, ``right_image`` (RGBA, full mode), ``left_depth`` (fast mode).
-    Outputs ``points`` (LidarScan layout, left camera frame, stamp = capture time) and
-    ``disparity`` (float32 H x W, px, <= 0 invalid), held between frames."""
+    """Inputs ``left_image``, ``right_image`` (RGBA, full mode), ``left_depth`` (fast mode: the
+    left camera's depth at the output pixels, ``grid_camera_info``). Outputs ``points``
+    (LidarScan layout, left camera frame, stamp = capture time) and ``disparity`` (float32 px,
+    <= 0 invalid; H x W in full mode, the output pixels' ceil(H / s) x ceil(W / s) in fast
+    mode), held between frames."""
 
     def __init__(
         self,
@@ -236,7 +250,10 @@ class StereoDepth(LeafSystem):
         h, w = config.height, config.width
         self._left = self.DeclareAbstractInputPort("left_image", AbstractValue.Make(ImageRgba8U(w, h)))
         self._right = self.DeclareAbstractInputPort("right_image", AbstractValue.Make(ImageRgba8U(w, h)))
-        self._depth = self.DeclareAbstractInputPort("left_depth", AbstractValue.Make(ImageDepth32F(w, h)))
+        grid = config.grid_camera_info()
+        self._depth = self.DeclareAbstractInputPort(
+            "left_depth", AbstractValue.Make(ImageDepth32F(grid.width(), grid.height()))
+        )
         # Optional [x, y, z, qw, qx, qy, qz] of the body, only to place the cloud for display.
         self._pose = self.DeclareVectorInputPort("X_WB", 7)
         s = config.point_stride
@@ -254,10 +271,11 @@ class StereoDepth(LeafSystem):
             lambda c, o: o.set_value(c.get_abstract_state(self._state).get_value().points),
             prerequisites_of_calc={self.xa_ticket()},
         )
+        shape = (h, w) if config.mode == "full" else (grid.height(), grid.width())
         self.DeclareAbstractOutputPort(
             "disparity",
-            lambda: AbstractValue.Make(np.zeros((h, w), np.float32)),
-            lambda c, o: o.set_value(c.get_abstract_state(self._state).get_value().full_disparity(self._config)),
+            lambda: AbstractValue.Make(np.zeros(shape, np.float32)),
+            lambda c, o: o.set_value(c.get_abstract_state(self._state).get_value().disparity_image(self._config)),
             prerequisites_of_calc={self.xa_ticket()},
         )
 
@@ -271,10 +289,8 @@ class StereoDepth(LeafSystem):
 
     def _frame(self, context, X_WC) -> "_Frame":
         """The current frame: its points at the output pixels (placed for display with the
-        camera pose X_WC) and the whole disparity image, or in fast mode what makes it. Fast
-        mode draws noise for the output pixels only (a sixteenth of the image at stride 4); the
-        rest of the image's draws come from their own stream when the image is asked for, and
-        the output pixels keep theirs (``_Frame.full_disparity``)."""
+        camera pose X_WC) and the disparity image, or in fast mode what makes it (the output
+        pixels' depth, rendered at those pixels only, and their draws)."""
         cfg = self._config
         stamp = context.get_time()
         n = int(round(stamp * cfg.rate_hz))
@@ -286,11 +302,11 @@ class StereoDepth(LeafSystem):
             d = disparity_full(gl, gr, self._matcher, cfg.min_texture)
             return _Frame(self._points(d[v, u], gl[v, u], stamp, X_WC), d)
         depth = self._depth.Eval(context).data[:, :, 0].copy()  # the render's buffer is reused
-        noise, dropped = fast_draws(len(u), cfg, rng)
-        d = disparity_from_depth(depth[v, u], noise, dropped, cfg)
+        noise, dropped = fast_draws(depth.shape, cfg, rng)
+        d = disparity_from_depth(depth, noise, dropped, cfg)
         flat_grey = np.full(len(u), 128, np.uint8)
-        rest = [self._seed, 31337, n, 1]  # the seed of the other pixels' draws
-        return _Frame(self._points(d, flat_grey, stamp, X_WC), None, (depth, self._uv, noise, dropped, rest))
+        # Row by row, as the output pixels (u, v) are ordered.
+        return _Frame(self._points(d.ravel(), flat_grey, stamp, X_WC), None, (depth, noise, dropped))
 
     def points_from(self, disparity: np.ndarray, grey: np.ndarray, stamp: float, X_WC) -> LidarScan:
         """The points of a whole disparity image and its grey image."""
@@ -331,21 +347,15 @@ class StereoDepth(LeafSystem):
 @dc.dataclass(frozen=True)
 class _Frame:
     points: LidarScan = dc.field(default_factory=lambda: LidarScan.empty("stereo"))
-    # The whole disparity image (full mode), or None and what makes it (fast mode: the depth
-    # image, the output pixels (u, v) with their draws, and the seed of the other pixels'), for
-    # whoever reads the disparity port.
+    # The disparity image (full mode), or None and what makes it (fast mode: the output pixels'
+    # depth image and draws), for whoever reads the disparity port.
     disparity: np.ndarray | None = dc.field(default_factory=lambda: np.zeros((1, 1), np.float32))
     fast: tuple | None = None
 
-    def full_disparity(self, config: StereoCameraConfig) -> np.ndarray:
+    def disparity_image(self, config: StereoCameraConfig) -> np.ndarray:
         if self.disparity is not None:
             return self.disparity
-        depth, (u, v), noise_at, dropped_at, rest = self.fast
-        noise, dropped = fast_draws(depth.shape, config, np.random.default_rng(rest))
-        noise[v, u] = noise_at  # the points' pixels: the values they were made from
-        if dropped is not None:
-            dropped[v, u] = dropped_at
-        return disparity_from_depth(depth, noise, dropped, config)
+        return disparity_from_depth(*self.fast, config)
 
     def __deepcopy__(self, memo):
         return self
@@ -387,7 +397,16 @@ def add_stereo_rig(builder, scene_graph, config: StereoCameraConfig, body_frame_
     stereo = builder.AddSystem(StereoDepth(config, seed, config.X_BC_left(), name=f"{config.name}_depth"))
     builder.Connect(left.color_image_output_port(), stereo.GetInputPort("left_image"))
     builder.Connect(right.color_image_output_port(), stereo.GetInputPort("right_image"))
-    builder.Connect(left.depth_image_32F_output_port(), stereo.GetInputPort("left_depth"))
+    if config.mode == "fast":
+        # The left camera's depth at the output pixels only: the same rays, a sixteenth of the
+        # render at stride 4 (the pair stays for whoever records its images).
+        grid_core = RenderCameraCore(RENDERER, config.grid_camera_info(), ClippingRange(0.05, 100.0), RigidTransform())
+        grid = builder.AddSystem(
+            RgbdSensor(body_frame_id, config.X_BC_left(), DepthRenderCamera(grid_core, DepthRange(0.1, 50.0)))
+        )
+        grid.set_name(f"{config.name}_grid_depth")
+        builder.Connect(scene_graph.get_query_output_port(), grid.query_object_input_port())
+        builder.Connect(grid.depth_image_32F_output_port(), stereo.GetInputPort("left_depth"))
     if pose_port is not None:
         builder.Connect(pose_port, stereo.GetInputPort("X_WB"))
     return left, right, stereo

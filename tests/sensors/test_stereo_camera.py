@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 from pydrake.geometry import Box
-from pydrake.math import RigidTransform
+from pydrake.math import RigidTransform, RollPitchYaw
 from stereo_scenes import depth_errors, stereo_rig
 
 from conftest import SCENARIOS
@@ -76,14 +76,41 @@ def test_fast_mode_points_are_the_disparity_images_pixels(dropout):
     stereo.ExecuteForcedEvents(sctx)
     pts = stereo.GetOutputPort("points").Eval(sctx)
     d = stereo.GetOutputPort("disparity").Eval(sctx)
-    v, u = np.mgrid[0 : cfg.height : cfg.point_stride, 0 : cfg.width : cfg.point_stride]
-    z = depth_from_disparity(d[v.ravel(), u.ravel()], cfg.fx, cfg.baseline_m)
+    s = cfg.point_stride
+    assert d.shape == (math.ceil(cfg.height / s), math.ceil(cfg.width / s))  # the output pixels'
+    z = depth_from_disparity(d.ravel(), cfg.fx, cfg.baseline_m)
     valid = (z >= cfg.min_depth_m) & (z <= cfg.max_depth_m)
     assert len(pts.xyz) == int(valid.sum()) > 0.5 * (1 - dropout) * z.size
     np.testing.assert_array_equal(pts.range, z[valid].astype(np.float32))
     assert np.mean(d == 0) == pytest.approx(dropout, abs=0.01)
     # The wall is 4 m ahead: f B / Z within the noise.
     assert np.median(d[d > 0]) == pytest.approx(cfg.fx * cfg.baseline_m / 4.0, abs=3 * cfg.disparity_sigma_px)
+
+
+@pytest.mark.parametrize("mode", ["full", "fast"])
+def test_each_rendered_depth_pixel_is_the_depth_along_the_ray_lbdrake_unprojects(mode):
+    # A wall turned 50 deg about z and 30 deg about y: the depth changes by ~1.5 cm a pixel
+    # across the image, so a render sampling another ray than ((u - cx) / fx, (v - cy) / fy, 1)
+    # by half a pixel (Drake's pixel centres are at k + 1/2) is off by ~7 mm. Full mode's left
+    # depth at every pixel; fast mode's at the output pixels (u, v) = (s i, s j) only.
+    cfg = dc.replace(RIG, mode=mode)
+    X_WG = RigidTransform(RollPitchYaw(0.0, math.radians(30), math.radians(50)), [4.0, 0.0, 0.0])
+    diagram, ctx, _ = stereo_rig(cfg, [("wall", Box(0.02, 30.0, 30.0), X_WG, None)])
+    name = f"{cfg.name}_left" if mode == "full" else f"{cfg.name}_grid_depth"
+    camera = diagram.GetSubsystemByName(name)
+    Z = camera.depth_image_32F_output_port().Eval(camera.GetMyContextFromRoot(ctx)).data[:, :, 0]
+    s = 1 if mode == "full" else cfg.point_stride
+    assert Z.shape == (math.ceil(cfg.height / s), math.ceil(cfg.width / s))
+    j, i = np.mgrid[0 : Z.shape[0], 0 : Z.shape[1]]
+    rays_C = np.stack([(s * i - cfg.cx) / cfg.fx, (s * j - cfg.cy) / cfg.fy, np.ones(i.shape)], axis=-1)
+    X_WC = cfg.X_BC_left()  # the rig body is the world frame
+    n_W = X_WG.rotation().matrix()[:, 0]  # the wall's thin axis; its face 1 cm towards the camera
+    face = X_WG.translation() - 0.01 * n_W
+    o = X_WC.translation()
+    along = (face - o) @ n_W / (rays_C @ (X_WC.rotation().matrix().T @ n_W))  # Z, as the rays' z is 1
+    seen = np.isfinite(Z) & (along > 0.1) & (along < 12.0)
+    assert seen.mean() > 0.7  # the rest: beyond 12 m or off the wall
+    np.testing.assert_allclose(Z[seen], along[seen], atol=1e-3)
 
 
 def test_opencv_fixed_point_is_undone():
