@@ -230,9 +230,9 @@ def kernel_rows(repeat):
     )
     rows.append(
         (
-            "    stereo frame, fast (depth + noise law)",
+            "    stereo frame, fast (depth at the output pixels + noise law)",
             f"{st['fast']:.1f} ms",
-            f"render depth {st['render_depth']:.1f} ms",
+            f"its depth render {st['render_depth']:.1f} ms; the whole image's {st['render_whole_depth']:.1f} ms",
             f"{st['fast'] * st['rate_hz'] / 10:.0f} % of real time",
             "",
         )

@@ -199,11 +199,6 @@ def disparity_full(left_grey: np.ndarray, right_grey: np.ndarray, matcher, min_t
     return d
 
 
-def disparity_fast(depth: np.ndarray, config: StereoCameraConfig, rng) -> np.ndarray:
-    """Disparity from a rendered depth image: f B / Z + N(0, sigma_d), quantised to 1/16 px."""
-    return disparity_from_depth(depth, *fast_draws(depth.shape, config, rng), config)
-
-
 def fast_draws(shape, config: StereoCameraConfig, rng) -> tuple[np.ndarray, np.ndarray | None]:
     """Fast mode's random draws for ``shape`` pixels: the disparity noise N(0, 1) (float32)
     and the dropped pixels (None without dropout)."""
@@ -214,8 +209,8 @@ def fast_draws(shape, config: StereoCameraConfig, rng) -> tuple[np.ndarray, np.n
 def disparity_from_depth(
     depth: np.ndarray, noise: np.ndarray, dropped: np.ndarray | None, config: StereoCameraConfig
 ) -> np.ndarray:
-    """``disparity_fast`` of pixels given with their draws (``fast_draws`` at the same pixels):
-    pixel by pixel, so a subset of the image gets the values the whole image has there."""
+    """Fast mode's disparity of rendered depths (m) with their draws (``fast_draws`` of the same
+    shape): f B / Z + N(0, sigma_d), quantised to 1/16 px, pixel by pixel."""
     with np.errstate(divide="ignore", invalid="ignore"):
         d = np.where(np.isfinite(depth) & (depth > 0), config.fx * config.baseline_m / depth, 0.0)
     d = d + noise * config.disparity_sigma_px
