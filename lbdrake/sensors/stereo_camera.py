@@ -132,19 +132,19 @@ class StereoCameraConfig:
     def cy(self) -> float:
         return 0.5 * (self.height - 1)
 
-    def camera_info(self) -> CameraInfo:
-        """The renderer's camera. Drake's renderer puts pixel k's centre at k + 1/2 from the
-        image's edge, lbdrake (as OpenCV and ROS) at k: its principal point is cx + 1/2, so that
-        pixel (u, v) renders the ray ((u - cx) / fx, (v - cy) / fy, 1) that lbdrake unprojects."""
-        return CameraInfo(self.width, self.height, self.fx, self.fy, self.cx + 0.5, self.cy + 0.5)
-
-    def grid_camera_info(self) -> CameraInfo:
-        """The renderer's camera of the output pixels only (fast mode's depth): its pixel (i, j)
-        renders the ray of pixel (s i, s j), s = ``point_stride`` (a sixteenth of the pixels at
-        stride 4)."""
-        s = self.point_stride
+    def camera_info(self, stride: int = 1) -> CameraInfo:
+        """The renderer's camera of every ``stride``-th pixel each way: its pixel (i, j) renders
+        the ray ((s i - cx) / fx, (s j - cy) / fy, 1) that lbdrake unprojects for pixel (s i, s j).
+        Drake's renderer puts pixel k's centre at k + 1/2 from the image's edge, lbdrake (as
+        OpenCV and ROS) at k: hence the principal point cx / s + 1/2."""
+        s = stride
         w, h = -(-self.width // s), -(-self.height // s)
         return CameraInfo(w, h, self.fx / s, self.fy / s, self.cx / s + 0.5, self.cy / s + 0.5)
+
+    def grid_camera_info(self) -> CameraInfo:
+        """The renderer's camera of the output pixels only (fast mode's depth; a sixteenth of
+        the pixels at stride 4)."""
+        return self.camera_info(self.point_stride)
 
     def X_BC_left(self) -> RigidTransform:
         X_BR = self.mount.transform()  # the rig, x forward
@@ -270,7 +270,7 @@ class StereoDepth(LeafSystem):
         self.DeclareAbstractOutputPort(
             "disparity",
             lambda: AbstractValue.Make(np.zeros(shape, np.float32)),
-            lambda c, o: o.set_value(c.get_abstract_state(self._state).get_value().disparity_image(self._config)),
+            lambda c, o: o.set_value(c.get_abstract_state(self._state).get_value().disparity),
             prerequisites_of_calc={self.xa_ticket()},
         )
 
@@ -284,8 +284,8 @@ class StereoDepth(LeafSystem):
 
     def _frame(self, context, X_WC) -> "_Frame":
         """The current frame: its points at the output pixels (placed for display with the
-        camera pose X_WC) and the disparity image, or in fast mode what makes it (the output
-        pixels' depth, rendered at those pixels only, and their draws)."""
+        camera pose X_WC) and the disparity image (in fast mode the output pixels', from their
+        depth rendered at those pixels only)."""
         cfg = self._config
         stamp = context.get_time()
         n = int(round(stamp * cfg.rate_hz))
@@ -296,12 +296,11 @@ class StereoDepth(LeafSystem):
             gr = grey(self._right.Eval(context).data, cfg.image_noise_std, rng)
             d = disparity_full(gl, gr, self._matcher, cfg.min_texture)
             return _Frame(self._points(d[v, u], gl[v, u], stamp, X_WC), d)
-        depth = self._depth.Eval(context).data[:, :, 0].copy()  # the render's buffer is reused
-        noise, dropped = fast_draws(depth.shape, cfg, rng)
-        d = disparity_from_depth(depth, noise, dropped, cfg)
+        depth = self._depth.Eval(context).data[:, :, 0]
+        d = disparity_from_depth(depth, *fast_draws(depth.shape, cfg, rng), cfg)
         flat_grey = np.full(len(u), 128, np.uint8)
         # Row by row, as the output pixels (u, v) are ordered.
-        return _Frame(self._points(d.ravel(), flat_grey, stamp, X_WC), None, (depth, noise, dropped))
+        return _Frame(self._points(d.ravel(), flat_grey, stamp, X_WC), d)
 
     def points_from(self, disparity: np.ndarray, grey: np.ndarray, stamp: float, X_WC) -> LidarScan:
         """The points of a whole disparity image and its grey image."""
@@ -342,15 +341,8 @@ class StereoDepth(LeafSystem):
 @dc.dataclass(frozen=True)
 class _Frame:
     points: LidarScan = dc.field(default_factory=lambda: LidarScan.empty("stereo"))
-    # The disparity image (full mode), or None and what makes it (fast mode: the output pixels'
-    # depth image and draws), for whoever reads the disparity port.
-    disparity: np.ndarray | None = dc.field(default_factory=lambda: np.zeros((1, 1), np.float32))
-    fast: tuple | None = None
-
-    def disparity_image(self, config: StereoCameraConfig) -> np.ndarray:
-        if self.disparity is not None:
-            return self.disparity
-        return disparity_from_depth(*self.fast, config)
+    # The disparity image (fast mode: the output pixels'), for whoever reads the disparity port.
+    disparity: np.ndarray = dc.field(default_factory=lambda: np.zeros((1, 1), np.float32))
 
     def __deepcopy__(self, memo):
         return self
@@ -380,9 +372,15 @@ def add_stereo_rig(builder, scene_graph, config: StereoCameraConfig, body_frame_
 
     if not scene_graph.HasRenderer(RENDERER):
         scene_graph.AddRenderer(RENDERER, MakeRenderEngineVtk(RenderEngineVtkParams()))
-    core = RenderCameraCore(RENDERER, config.camera_info(), ClippingRange(0.05, 100.0), RigidTransform())
-    color = ColorRenderCamera(core, False)
-    depth = DepthRenderCamera(core, DepthRange(0.1, 50.0))
+
+    def core(info):
+        return RenderCameraCore(RENDERER, info, ClippingRange(0.05, 100.0), RigidTransform())
+
+    def depth_camera(info):
+        return DepthRenderCamera(core(info), DepthRange(0.1, 50.0))
+
+    color = ColorRenderCamera(core(config.camera_info()), False)
+    depth = depth_camera(config.camera_info())
     left = builder.AddSystem(RgbdSensor(body_frame_id, config.X_BC_left(), color, depth))
     left.set_name(f"{config.name}_left")
     right = builder.AddSystem(RgbdSensor(body_frame_id, config.X_BC_right(), color, depth))
@@ -395,10 +393,7 @@ def add_stereo_rig(builder, scene_graph, config: StereoCameraConfig, body_frame_
     if config.mode == "fast":
         # The left camera's depth at the output pixels only: the same rays, a sixteenth of the
         # render at stride 4 (the pair stays for whoever records its images).
-        grid_core = RenderCameraCore(RENDERER, config.grid_camera_info(), ClippingRange(0.05, 100.0), RigidTransform())
-        grid = builder.AddSystem(
-            RgbdSensor(body_frame_id, config.X_BC_left(), DepthRenderCamera(grid_core, DepthRange(0.1, 50.0)))
-        )
+        grid = builder.AddSystem(RgbdSensor(body_frame_id, config.X_BC_left(), depth_camera(config.grid_camera_info())))
         grid.set_name(f"{config.name}_grid_depth")
         builder.Connect(scene_graph.get_query_output_port(), grid.query_object_input_port())
         builder.Connect(grid.depth_image_32F_output_port(), stereo.GetInputPort("left_depth"))
