@@ -60,7 +60,15 @@ def lidar_detector_rig(config: LidarConfig, shapes, detector_config, seed=0, gro
     return Simulator(builder.Build()), lidar, detector
 
 
-def _lidar_diagram(config, shapes, p0, v, seed, ground):
+def moving_target_rig(config: LidarConfig, shapes, p0, v, seed=0):
+    """A lidar resting at the world origin and ``shapes`` (list of (name, Shape, X_TG)) fixed to
+    a target frame T at X_WT(t) = p0 + v t. Returns (simulator, lidar, target mover)."""
+    builder, lidar, _ = _lidar_diagram(config, [], (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), seed, False, shapes, p0, v)
+    target = [s for s in builder.GetSystems() if s.get_name() == "target_mover"][0]
+    return Simulator(builder.Build()), lidar, target
+
+
+def _lidar_diagram(config, shapes, p0, v, seed, ground, target_shapes=(), target_p0=None, target_v=None):
     builder = DiagramBuilder()
     sg = builder.AddSystem(SceneGraph())
     src = sg.RegisterSource("rig")
@@ -73,6 +81,15 @@ def _lidar_diagram(config, shapes, p0, v, seed, ground):
     body = sg.RegisterFrame(src, GeometryFrame("sensor_body"))
     mover = builder.AddSystem(MovingFrame(src, body, p0, v))
     builder.Connect(mover.get_output_port(), sg.get_source_pose_port(src))
+    if target_shapes:
+        target_src = sg.RegisterSource("target")
+        frame = sg.RegisterFrame(target_src, GeometryFrame("target"))
+        for name, shape, X in target_shapes:
+            gid = sg.RegisterGeometry(target_src, frame, GeometryInstance(X, shape, name))
+            sg.AssignRole(target_src, gid, PerceptionProperties())
+        target = builder.AddSystem(MovingFrame(target_src, frame, target_p0, target_v))
+        target.set_name("target_mover")
+        builder.Connect(target.get_output_port(), sg.get_source_pose_port(target_src))
     raycaster = SceneRaycaster(sg.model_inspector(), static_poses={}, exclude_frames=[body])
     lidar = builder.AddSystem(Lidar(config, raycaster, body, seed=seed))
     builder.Connect(sg.get_query_output_port(), lidar.GetInputPort("query"))

@@ -43,7 +43,8 @@ PRIOR_MAP_FILE = "prior_map.pcd"
 class LidarSource:
     name: str  # its frame id
     scan: object  # LidarScan port
-    slice_dt: float  # the lidar's update period: a scan is published at a slice
+    period_s: float  # the lidar's revolution
+    offset_s: float  # its second slice's time in a revolution: a scan published at the first is there
     X_BS: RigidTransform
 
 
@@ -117,16 +118,17 @@ def _stream(
 
 
 def _record_lidar(builder, rec: BagRecorder, lidar: LidarSource) -> None:
-    # Checked at the lidar's own slice times: a new scan appears at a slice (the first of the
-    # next revolution). An initial (never cast) scan has no slice times.
+    # Checked once a revolution, at the lidar's own second slice times: a new scan appears at
+    # the first slice of the next revolution, so it is recorded a slice later. An initial
+    # (never cast) scan has no slice times.
     _stream(
         builder,
         rec,
         f"/lidar/{lidar.name}/points",
         "sensor_msgs/msg/PointCloud2",
         {f"{lidar.name}_scan": (lidar.scan, abstract(LidarScan.empty(lidar.name)))},
-        lidar.slice_dt,
-        0.5 * lidar.slice_dt,
+        lidar.period_s,
+        lidar.offset_s,
         lambda v, t: v[0].stamp if len(v[0].slice_times) else None,
         lambda v, stamp: rm.scan_to_pointcloud2(v[0], lidar.name),
     )
@@ -317,8 +319,9 @@ def _mode_marker(stamp: float, status):
 
 def lidar_source(lidar) -> LidarSource:
     """A ``Lidar`` block's raw scans (as the sensor makes them; fault gates act downstream)."""
+    offsets = lidar.slice_offsets_s  # with one slice, the next is the next revolution's first
     return LidarSource(
-        lidar.get_name(), lidar.GetOutputPort("scan"), lidar.pattern.period_s / lidar.pattern.slices, lidar.X_BS
+        lidar.get_name(), lidar.GetOutputPort("scan"), lidar.pattern.period_s, offsets[1 % len(offsets)], lidar.X_BS
     )
 
 

@@ -313,9 +313,25 @@ class Lidar(LeafSystem):
                 self._cone_half[k] = float(np.arccos(np.clip(d @ a, -1, 1)).max())
 
         self._query = self.DeclareAbstractInputPort("query", AbstractValue.Make(QueryObject()))
-        self._partial = self.DeclareAbstractState(AbstractValue.Make(_Partial()))
+        # The slice records are a vector (discrete state), not abstract state: after every
+        # abstract-state update Drake asks each system of the diagram for its witness functions
+        # (~2.6 us a Python system), and the slices are the diagram's most frequent events. A
+        # record: [revolution, t, X_WS (3 x 4), X_WF (3 x 4) of each moving frame]; two
+        # revolutions' rows alternate, so the one being cast is never the one being recorded.
+        self._frames = tuple(raycaster.dynamic_frames)
+        self._record_size = 2 + 12 * (1 + len(self._frames))
+        records = np.zeros((2 * p.slices, self._record_size))
+        records[:, 0] = -1.0  # no revolution recorded
+        self._records = self.DeclareDiscreteState(records.ravel())
         self._scan = self.DeclareAbstractState(AbstractValue.Make(LidarScan.empty(config.name)))
-        self.DeclarePeriodicUnrestrictedUpdateEvent(self._slice_dt, 0.5 * self._slice_dt, self._on_slice)
+        # Slice k of every revolution at offset_k + m period (one event per slice), so that the
+        # publishing event, every period from slice 0's offset, is at slice 0's own times to the
+        # bit (n slices of period / S each need not add up to n / S periods in floating point).
+        self._slice_offsets = tuple((k + 0.5) * self._slice_dt for k in range(p.slices))
+        for offset in self._slice_offsets:
+            self.DeclarePeriodicDiscreteUpdateEvent(p.period_s, offset, self._on_slice)
+        # A revolution is cast and published at the first slice time of the next one.
+        self.DeclarePeriodicUnrestrictedUpdateEvent(p.period_s, self._slice_offsets[0], self._publish)
         self.DeclareAbstractOutputPort(
             "scan",
             lambda: AbstractValue.Make(LidarScan.empty(config.name)),
@@ -397,32 +413,57 @@ class Lidar(LeafSystem):
         )
         return _returns(keep, d_S, r, noise, power, ring, t)
 
-    def _on_slice(self, context, state):
-        """Records the sensor and moving-body poses at a slice's mid time; once a revolution's
-        poses are all in (at the first slice of the next one), casts and publishes it."""
+    @property
+    def slice_offsets_s(self) -> tuple:
+        """Slice k's event times are ``slice_offsets_s[k]`` + m ``pattern.period_s``; a scan is
+        published at slice 0's."""
+        return self._slice_offsets
+
+    def _on_slice(self, context, discrete_state):
+        """Records the sensor and moving-body poses at a slice's mid time, as numbers: the
+        QueryObject's poses are views of SceneGraph's pose cache, which the next steps
+        overwrite (kept as they are, every slice would see the moving bodies where they are
+        when the revolution is cast)."""
         t = context.get_time()
-        p = self._pattern
         n = int(round((t - 0.5 * self._slice_dt) / self._slice_dt))
-        k, scan_index = n % p.slices, n // p.slices
-        partial = state.get_mutable_abstract_state(self._partial).get_value()
-        if k == 0 and len(partial.poses) == p.slices:
-            X_WS_all = np.array([X.GetAsMatrix4() for X in partial.poses])
-            X_WF_all = {
-                f: np.array([d[f].GetAsMatrix4() for d in partial.dynamic]) for f in self._raycaster.dynamic_frames
-            }
-            part = self.cast_revolution(X_WS_all, X_WF_all, scan_index - 1)
-            state.get_mutable_abstract_state(self._scan).set_value(
-                LidarScan.from_parts(
-                    self._config.name, partial.stamp, part, np.asarray(partial.times), partial.poses, p.period_s
-                )
-            )
-        if k == 0:
-            partial = _Partial(stamp=t - 0.5 * self._slice_dt)
+        slices = self._pattern.slices
+        k, revolution = n % slices, n // slices
         query = self._query.Eval(context)
         X_WS = query.GetPoseInWorld(self._body_frame) @ self._X_BS
-        poses = {f: query.GetPoseInWorld(f) for f in self._raycaster.dynamic_frames}
-        state.get_mutable_abstract_state(self._partial).set_value(
-            _Partial(partial.stamp, partial.times + (t,), partial.poses + (X_WS,), partial.dynamic + (poses,))
+        poses = [X_WS] + [query.GetPoseInWorld(f) for f in self._frames]
+        record = np.concatenate([[revolution, t]] + [X.GetAsMatrix4()[:3].ravel() for X in poses])
+        row = (revolution % 2) * slices + k
+        values = discrete_state.get_mutable_vector(self._records).get_mutable_value()
+        values[row * self._record_size : (row + 1) * self._record_size] = record
+
+    def _publish(self, context, state):
+        """Casts the revolution that has just ended, once every one of its slices is recorded
+        (not the first, when a run begins mid-way through it), and publishes it."""
+        p = self._pattern
+        revolution = int(round((context.get_time() - 0.5 * self._slice_dt) / p.period_s)) - 1
+        if revolution < 0:
+            return
+        rows = (revolution % 2) * p.slices
+        records = context.get_discrete_state(self._records).value().reshape(2 * p.slices, self._record_size)
+        records = records[rows : rows + p.slices]
+        if not np.all(records[:, 0] == revolution):
+            return
+        X = np.zeros((p.slices, 1 + len(self._frames), 4, 4))
+        X[:, :, :3, :] = records[:, 2:].reshape(p.slices, 1 + len(self._frames), 3, 4)
+        X[:, :, 3, 3] = 1.0
+        X_WS_all = np.ascontiguousarray(X[:, 0])
+        X_WF_all = {f: np.ascontiguousarray(X[:, 1 + i]) for i, f in enumerate(self._frames)}
+        part = self.cast_revolution(X_WS_all, X_WF_all, revolution)
+        times = records[:, 1].copy()
+        state.get_mutable_abstract_state(self._scan).set_value(
+            LidarScan.from_parts(
+                self._config.name,
+                times[0] - 0.5 * self._slice_dt,
+                part,
+                times,
+                [RigidTransform(M) for M in X_WS_all],
+                p.period_s,
+            )
         )
 
     # -- outputs ---------------------------------------------------------------------------------
@@ -436,19 +477,6 @@ class Lidar(LeafSystem):
 
     def _calc_pose(self, context, output):
         output.set_value(context.get_abstract_state(self._scan).get_value().X_WS_end)
-
-
-@dc.dataclass(frozen=True)
-class _Partial:
-    """The revolution under way: the poses recorded at its slice times so far."""
-
-    stamp: float = 0.0
-    times: tuple = ()
-    poses: tuple = ()  # X_WS per slice
-    dynamic: tuple = ()  # {frame: X_WF} per slice
-
-    def __deepcopy__(self, memo):
-        return self
 
 
 # The per-ray loops of a scan, compiled: numpy spent as long on its temporaries (a column-wise

@@ -45,7 +45,7 @@ def test_policy_onboard_collides():
 
 
 def test_policy_onboard_cautious_stops_short_of_the_hidden_lane():
-    s, result = _simulate("onboard_cautious", 5.0)
+    s, result = _simulate("onboard_cautious", 6.0)
     o = result.outcome
     assert not o.collision
     assert o.slow_onset_s is not None and o.slow_onset_s < 1.5
@@ -56,8 +56,9 @@ def test_policy_onboard_cautious_stops_short_of_the_hidden_lane():
     # crossing, then creeps on along the limit: from room r the stop-short speed is about
     # r / (t_e + t_d + t_r) (it could learn of a phantom only the pipeline's latency t_d after
     # it came wholly into view), so following it the room would close exponentially, for ever.
-    # Where the limit falls below the creep floor it stops instead, and holds: by the end (5 s)
-    # it stands where the limit is under twice the floor, short of the stop point.
+    # Where the limit falls below the creep floor it stops instead, and holds: by the end (6 s;
+    # the creep after a stop for the RC car takes most of a second) it stands where the limit
+    # is under twice the floor, short of the stop point.
     cfg, ego = s.controller, result.built.ego
     s_stop = ego.path.project(s.occlusion_approaches[0].lane[0])[0] - cfg.phantom_half_width_m - cfg.caution_margin_m
     t, x = result.series["ego_state"]

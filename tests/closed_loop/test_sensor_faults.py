@@ -157,7 +157,11 @@ def test_an_imu_noise_burst_makes_the_estimate_noisier(no_fault):
     s, r = _drive(f"{{target: imu, kind: noise_burst, start_s: {START}, end_s: 2.5, factor: 100}}")
     pos0, yaw0 = _errors_in(no_fault[1], START, 2.5)
     pos, yaw = _errors_in(r, START, 2.5)
-    assert yaw > 3 * yaw0 and pos > 2 * pos0
+    # The heading integrates the gyro's noise directly; the position is held by the scan
+    # matches, and one run's error there moves with sub-millimetre changes to the scans (the
+    # no-fault RMSE was 5.1, 6.4 and 7.4 mm with the moving car placed three ways), so its
+    # margin is smaller.
+    assert yaw > 3 * yaw0 and pos > 1.3 * pos0
     assert _errors_in(r, 0.0, START) == _errors_in(no_fault[1], 0.0, START)
 
 

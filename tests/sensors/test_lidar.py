@@ -1,11 +1,12 @@
-"""The Lidar block: analytic ranges, beam tables, noise and seeds, return probability, field of
-view, seed 003's low RC car under the lowest beam, bad configurations."""
+"""The Lidar block: analytic ranges, a moving body at each slice's time, beam tables, noise and
+seeds, return probability, field of view, seed 003's low RC car under the lowest beam, bad
+configurations."""
 
 import math
 
 import numpy as np
 import pytest
-from lidar_scenes import first_scan, lidar_rig, room
+from lidar_scenes import first_scan, lidar_rig, moving_target_rig, room
 from pydrake.geometry import Box, Cylinder
 from pydrake.math import RigidTransform
 from pydrake.systems.analysis import Simulator
@@ -50,6 +51,24 @@ def test_noiseless_ranges_to_plane_box_and_cylinder_are_analytic():
     c = 16.0 - 0.25
     t = (-b - np.sqrt(b * b - 4 * a * c)) / (2 * a)
     np.testing.assert_allclose(r[behind], t, atol=1e-3)
+
+
+def test_a_moving_body_is_cast_at_its_pose_at_each_slices_time():
+    # A wall (face x = 6 at t = 0) coming at a resting lidar at 10 m/s: 1 m in a revolution. A
+    # point of slice k lies on the face where it was at slice k's time, x = 6 - 10 t_k.
+    v = -10.0
+    wall = [("wall", Box(0.2, 40.0, 40.0), RigidTransform([0.1, 0, 0]))]
+    sim, lidar, target = moving_target_rig(_cfg(range_noise=False), wall, p0=(6.0, 0.0, 0.0), v=(v, 0.0, 0.0))
+    scan = first_scan(sim, lidar)
+    p_W = scan.points_world()
+    d = p_W / np.linalg.norm(p_W, axis=1, keepdims=True)
+    on_wall = d[:, 0] > 0.5
+    slices = len(scan.slice_times)
+    k = np.clip((scan.time / (scan.period_s / slices)).astype(int), 0, slices - 1)[on_wall]
+    assert len(np.unique(k)) > slices / 4  # the wall spans many slices ...
+    t_k = scan.slice_times[k]
+    assert np.ptp(t_k) * abs(v) > 0.3  # ... far apart in time
+    np.testing.assert_allclose(p_W[on_wall, 0], 6.0 + v * t_k, atol=1e-3)
 
 
 @pytest.mark.parametrize("preset", list(PRESETS))
