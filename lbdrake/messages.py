@@ -96,13 +96,17 @@ class LidarScan:
     def X_WS_end(self) -> RigidTransform:
         return self.slice_poses[-1] if self.slice_poses else RigidTransform()
 
+    def slice_of_points(self) -> np.ndarray:
+        """The slice (index into ``slice_times`` / ``slice_poses``) each point was fired in."""
+        n = len(self.slice_poses)
+        return np.clip((self.time / (self.period_s / n)).astype(int), 0, n - 1)
+
     def points_world(self) -> np.ndarray:
         """Each point placed with the true pose of its slice (what a perfect deskew gives)."""
         if not self.slice_poses:
             return self.xyz.astype(float)
         out = np.empty((len(self), 3))
-        n = len(self.slice_poses)
-        k = np.clip((self.time / (self.period_s / n)).astype(int), 0, n - 1)
+        k = self.slice_of_points()
         for i, X in enumerate(self.slice_poses):
             m = k == i
             if np.any(m):

@@ -58,13 +58,13 @@ def test_a_moving_body_is_cast_at_its_pose_at_each_slices_time():
     # point of slice k lies on the face where it was at slice k's time, x = 6 - 10 t_k.
     v = -10.0
     wall = [("wall", Box(0.2, 40.0, 40.0), RigidTransform([0.1, 0, 0]))]
-    sim, lidar, target = moving_target_rig(_cfg(range_noise=False), wall, p0=(6.0, 0.0, 0.0), v=(v, 0.0, 0.0))
+    sim, lidar, _ = moving_target_rig(_cfg(range_noise=False), wall, p0=(6.0, 0.0, 0.0), v=(v, 0.0, 0.0))
     scan = first_scan(sim, lidar)
     p_W = scan.points_world()
     d = p_W / np.linalg.norm(p_W, axis=1, keepdims=True)
     on_wall = d[:, 0] > 0.5
     slices = len(scan.slice_times)
-    k = np.clip((scan.time / (scan.period_s / slices)).astype(int), 0, slices - 1)[on_wall]
+    k = scan.slice_of_points()[on_wall]
     assert len(np.unique(k)) > slices / 4  # the wall spans many slices ...
     t_k = scan.slice_times[k]
     assert np.ptp(t_k) * abs(v) > 0.3  # ... far apart in time
