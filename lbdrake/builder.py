@@ -85,7 +85,12 @@ class BuiltScenario:
         runs hundreds): pydrake keeps every diagram that holds a Python LeafSystem alive for
         good through the ref-cycle peer sets it gives the builder, the diagram and each Python
         system (drake#22515, #23161; ~50 MB a sensor-stack trial). Clearing those sets breaks
-        the cycles. Nothing of this scenario may be used afterwards."""
+        the cycles. Each Python system's own object may still be kept by its callbacks, which
+        its C++ side holds, so its attributes are cleared too: what it kept (ray casters, maps,
+        caches) goes with them. (They used to stay: an oracle trial's ray casters kept five Embree
+        devices, each holding one of the process's 1,024 thread-local keys, and after ~200
+        trials a worker had none left and crashed in Open3D.) Nothing of this scenario may be
+        used afterwards."""
         holders, stack = [self.builder, self.diagram], [self.diagram]
         while stack:
             for system in stack.pop().GetSystems():
@@ -96,6 +101,8 @@ class BuiltScenario:
             peers = getattr(h, "__dict__", {}).get(_REF_CYCLE_PEERS)
             if peers is not None:
                 peers.clear()
+            if not type(h).__module__.startswith("pydrake"):
+                h.__dict__.clear()  # a Python system's attributes (see above)
 
     def set_initial_conditions(self, root_context) -> None:
         """Places every vehicle at its start, at its start speed, actuators in steady state."""

@@ -64,7 +64,7 @@ class Coverage:
     """What vouches for the lanes: the rover's sensors (an occlusion monitor), and per approach
     the pole camera's coverage (m along the lane; empty: none) with the data age it may have."""
 
-    monitor: object  # OcclusionMonitor
+    monitor: object  # an OcclusionMonitor, or its LaneVisibility
     camera_coverage_m: tuple[float, ...] = ()
     camera_age_s: float = math.inf
     camera_confirmation_s: float = 0.0

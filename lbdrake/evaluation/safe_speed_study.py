@@ -74,7 +74,8 @@ def policy_profiles(
         raise ScenarioError(f"{file}: scenario '{name}': field 'occlusion_approaches': no hidden approach to analyse")
     built = build(s)
     try:
-        monitor = built.diagram.GetSubsystemByName("occlusion_monitor")
+        # Its geometry, not the system: it is used after the diagram is released (below).
+        monitor = built.diagram.GetSubsystemByName("occlusion_monitor").lanes
         c = built.controller
         connected = policy == "connected"
         coverage = Coverage(

@@ -49,6 +49,7 @@ from lbdrake.evaluation.trials import (  # noqa: F401
     check_rows,
     read_rows,
     record_types,
+    restarts_line,
     run_pending,
 )
 from lbdrake.scenario import apply_override, load_scenario, load_yaml, validate_scenario
@@ -340,19 +341,22 @@ def sweep(
         (out / SETTINGS).write_text(json.dumps(settings, indent=1) + "\n")
         log(f"sweep {plan.file} / {plan.scenario}: {plan.trials} trials, {len(on_disk)} on disk, {len(todo)} to run")
         t0 = time.perf_counter()
+        restarts = 0
         if todo:
             bar = _progress_bar(len(todo), progress)
-            run_pending(todo, store, executor, lambda done: bar.update(1))
+            restarts = run_pending(todo, store, executor, lambda done: bar.update(1))
             bar.close()
     rows = store.finish(trials)
     wall = time.perf_counter() - t0
-    this_run.update(finished=_now(), wall_time_s=wall, trials_run=len(todo))
+    this_run.update(finished=_now(), wall_time_s=wall, trials_run=len(todo), worker_restarts=restarts)
     (out / SETTINGS).write_text(json.dumps(settings, indent=1) + "\n")
     errors = sum(r["status"] != "ok" for r in rows)
     log(
         f"{len(todo)} trials in {wall:.1f} s ({len(todo) / max(wall, 1e-9):.2f} trials/s); {errors} recorded with "
         f"an error; results in {store.results}"
     )
+    if restarts_line(restarts):
+        log(restarts_line(restarts))
     return store.results
 
 

@@ -104,13 +104,14 @@ def run_trial(trial: Trial) -> dict:
 
 @dc.dataclass
 class Done:
-    """A finished trial: its record, the worker that ran it and its wall time there (build and
-    simulation; None when the worker died)."""
+    """A finished trial: its record, the worker that ran it, that worker's process and its wall
+    time there (build and simulation; None when the worker died)."""
 
     trial: Trial
     record: dict
     worker: str | None = None
     wall_s: float | None = None
+    pid: int | None = None
 
 
 def failed(trial: Trial, error: BaseException) -> Done:
@@ -121,7 +122,7 @@ def failed(trial: Trial, error: BaseException) -> Done:
 def _work(trial: Trial) -> Done:
     t0 = time.perf_counter()
     record = run_trial(trial)
-    return Done(trial, record, _worker_name(), time.perf_counter() - t0)
+    return Done(trial, record, _worker_name(), time.perf_counter() - t0, os.getpid())
 
 
 def _work_in_dask(trial: Trial, env: dict) -> Done:
@@ -345,15 +346,39 @@ class DaskCluster:
             yield done
 
 
-def run_pending(todo: list[Trial], store, executor, on_done: Callable[[Done], None] = lambda done: None) -> None:
-    """Runs ``todo`` on the entered ``executor``; each record goes to ``store`` as it arrives."""
+def run_pending(todo: list[Trial], store, executor, on_done: Callable[[Done], None] = lambda done: None) -> int:
+    """Runs ``todo`` on the entered ``executor``; each record goes to ``store`` as it arrives.
+    Returns how many times a worker was restarted (``worker_restarts``)."""
+    processes: dict[str, set[int]] = {}
     store.open()
     try:
         for done in executor.run(todo):
             store.put(done)
+            if done.worker is not None and done.pid is not None:
+                processes.setdefault(done.worker, set()).add(done.pid)
             on_done(done)
     finally:
         store.close()
+    return worker_restarts(processes)
+
+
+def worker_restarts(processes: dict[str, set[int]]) -> int:
+    """Restarts seen, from the processes each named worker ran its trials in: a Dask worker past
+    its memory limit is restarted by its nanny under the same name, in a new process, and the
+    trial it was running runs again there. (Seen from finished trials: a worker restarted before
+    it finished one more is not counted.)"""
+    return sum(len(pids) - 1 for pids in processes.values())
+
+
+def restarts_line(restarts: int) -> str | None:
+    """The run's report of its worker restarts (None: there were none)."""
+    if not restarts:
+        return None
+    return (
+        f"{restarts} worker restart{'s' if restarts > 1 else ''} (a worker that ran on in a new process under "
+        "its name: a Dask nanny restarts a worker past its memory limit, and the trial it was running runs "
+        "again there; the rows do not depend on it, the time spent on that trial is lost)"
+    )
 
 
 def run_into_folder(
@@ -382,7 +407,9 @@ def run_into_folder(
 
     if todo:
         with executor:
-            run_pending(todo, store, executor, finished)
+            line = restarts_line(run_pending(todo, store, executor, finished))
+        if line:
+            progress(line)
     return [records[t.key] for t in trials if t.key in records]
 
 

@@ -194,6 +194,50 @@ class SensorHeartbeat:
         return SILENT_AFTER_PERIODS * self.period_s
 
 
+class LaneVisibility:
+    """How much of each hidden approach a rover's sensors see from a pose: the occlusion
+    monitor's geometry, apart from the Drake system, so that an analysis may keep it after the
+    diagram is released (lbdrake safe-speed). ``coverages`` and ``channel_names`` as
+    OcclusionMonitor takes them."""
+
+    def __init__(self, approaches, raycaster, coverages, channel_names, spacing_m: float):
+        self._rc = raycaster
+        self._coverages = list(coverages)
+        self._names = list(channel_names)
+        self._samples = [_lane_samples(a, spacing_m) for a in approaches]
+
+    @property
+    def coverages(self) -> list:
+        return list(self._coverages)
+
+    @property
+    def channel_names(self) -> list[str]:
+        """Per coverage (the order of ``channel_visible_length``'s entries): whose latency its
+        detections have (perception/pipeline_latency.py's channel names)."""
+        return list(self._names)
+
+    def visible_lengths_from(self, X_WB: RigidTransform, height_m: float | None = None, coverages=None) -> np.ndarray:
+        """What ``visible_length`` outputs with the rover at X_WB, for a phantom of ``height_m``
+        (default: each approach's own); ``coverages``: a subset of the rover's sensors (default
+        all). What lbdrake safe-speed draws along the path (analysis/safe_speed.py)."""
+        return self.channel_visible_lengths_from(X_WB, height_m, coverages)[0]
+
+    def channel_visible_lengths_from(
+        self, X_WB: RigidTransform, height_m: float | None = None, coverages=None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(per approach: the sensors' together, (approaches, coverages): each one's alone) with
+        the rover at X_WB, for a phantom of ``height_m`` (default: each approach's own)."""
+        coverages = self._coverages if coverages is None else list(coverages)
+        union, each = [], []
+        for s, xy, h in self._samples:
+            seen = observed_by_each(self._rc, X_WB, coverages, xy, h if height_m is None else height_m)
+            union.append(_visible_length(s, seen.any(axis=0)))
+            each.append([_visible_length(s, row) if row.any() else 0.0 for row in seen])
+        if not union:
+            return np.zeros(1), np.zeros((1, max(1, len(coverages))))
+        return np.asarray(union), np.asarray(each).reshape(len(union), len(coverages))
+
+
 class OcclusionMonitor(LeafSystem):
     """Input ``query`` (and ``data_<name>`` per heartbeat). Outputs ``visible_length`` (m, one
     per approach: what the sensors together vouch for), ``channel_visible_length`` (m, per
@@ -221,7 +265,6 @@ class OcclusionMonitor(LeafSystem):
     ):
         super().__init__()
         self.set_name(name)
-        self._rc = raycaster
         self._ego = ego_frame_id
         self._coverages = list(coverages)
         self._heartbeats = list(heartbeats) if heartbeats is not None else [None] * len(self._coverages)
@@ -234,7 +277,7 @@ class OcclusionMonitor(LeafSystem):
         )
         if len(self._names) != len(self._coverages):
             raise ValueError(f"{len(self._names)} channel names for {len(self._coverages)} coverages")
-        self._samples = [_lane_samples(a, spacing_m) for a in approaches]
+        self._lanes = LaneVisibility(approaches, raycaster, self._coverages, self._names, spacing_m)
         self._query = self.DeclareAbstractInputPort("query", AbstractValue.Make(QueryObject()))
         self._data = [
             None
@@ -252,36 +295,28 @@ class OcclusionMonitor(LeafSystem):
         self.DeclareStateOutputPort("channel_visible_length", self._per_channel)
         self.DeclareStateOutputPort("silent_sensors", self._silent)
 
+    @property
+    def lanes(self) -> LaneVisibility:
+        """The geometry of what the sensors see of each approach (kept after the diagram)."""
+        return self._lanes
+
     def visible_lengths_from(self, X_WB: RigidTransform, height_m: float | None = None, coverages=None) -> np.ndarray:
-        """What ``visible_length`` outputs with the rover at X_WB, for a phantom of ``height_m``
-        (default: each approach's own); ``coverages``: a subset of the rover's sensors (default
-        all). What lbdrake safe-speed draws along the path (analysis/safe_speed.py)."""
-        return self.channel_visible_lengths_from(X_WB, height_m, coverages)[0]
+        """LaneVisibility.visible_lengths_from."""
+        return self._lanes.visible_lengths_from(X_WB, height_m, coverages)
 
     def channel_visible_lengths_from(
         self, X_WB: RigidTransform, height_m: float | None = None, coverages=None
     ) -> tuple[np.ndarray, np.ndarray]:
-        """(per approach: the sensors' together, (approaches, coverages): each one's alone) with
-        the rover at X_WB, for a phantom of ``height_m`` (default: each approach's own)."""
-        coverages = self._coverages if coverages is None else list(coverages)
-        union, each = [], []
-        for s, xy, h in self._samples:
-            seen = observed_by_each(self._rc, X_WB, coverages, xy, h if height_m is None else height_m)
-            union.append(_visible_length(s, seen.any(axis=0)))
-            each.append([_visible_length(s, row) if row.any() else 0.0 for row in seen])
-        if not union:
-            return np.zeros(1), np.zeros((1, max(1, len(coverages))))
-        return np.asarray(union), np.asarray(each).reshape(len(union), len(coverages))
+        """LaneVisibility.channel_visible_lengths_from."""
+        return self._lanes.channel_visible_lengths_from(X_WB, height_m, coverages)
 
     @property
     def coverages(self) -> list:
-        return list(self._coverages)
+        return self._lanes.coverages
 
     @property
     def channel_names(self) -> list[str]:
-        """Per coverage (the order of ``channel_visible_length``'s entries): whose latency its
-        detections have (perception/pipeline_latency.py's channel names)."""
-        return list(self._names)
+        return self._lanes.channel_names
 
     def silent(self, context) -> np.ndarray:
         """Per coverage: is its sensor silent now (its newest data too old)?"""

@@ -1,5 +1,6 @@
 """Sweeps on Dask: completion, kill + resume, failing trials, the report, and bad input."""
 
+import dataclasses as dc
 import json
 import os
 import signal
@@ -12,7 +13,7 @@ import pytest
 
 from conftest import REPO, SCENARIOS
 from lbdrake.evaluation.sweep import SweepPlan, outcome_fields, parse_vary, read_rows, sweep
-from lbdrake.evaluation.trials import InProcess
+from lbdrake.evaluation.trials import InProcess, restarts_line, worker_restarts
 from lbdrake.scenario import ScenarioError, load_scenario
 from lbdrake.versions import source_hash
 
@@ -81,6 +82,32 @@ def test_sweep_killed_midway_and_resumed_gives_the_uninterrupted_file(tmp_path):
     runs = json.loads((killed / "sweep.json").read_text())["runs"]  # one record per invocation
     assert len(runs) == 2 and "finished" not in runs[0]  # the killed one never finished
     assert runs[1]["trials_on_disk"] == len(partial) and runs[1]["trials_run"] == 5 - len(partial)
+
+
+class _RestartingWorker(InProcess):
+    """Runs the trials here, as one worker named "0" whose process is replaced after each
+    ``every`` trials (what a Dask nanny does to a worker past its memory limit)."""
+
+    def __init__(self, every: int):
+        self.every = every
+
+    def run(self, trials):
+        for k, done in enumerate(super().run(trials)):
+            yield dc.replace(done, worker="0", pid=1000 + k // self.every)
+
+
+def test_worker_restarts_are_reported_and_recorded_with_the_run(tmp_path):
+    # Two restarts among five trials (processes 1000, 1000, 1001, 1001, 1002): one line in the
+    # log and the count in the run's record; the rows are the plan's as always.
+    logs = []
+    sweep(_plan(5), tmp_path, executor=_RestartingWorker(2), progress=False, log=logs.append)
+    lines = [m for m in logs if "worker restart" in m]
+    assert len(lines) == 1 and lines[0].startswith("2 worker restarts ")
+    assert json.loads((tmp_path / "sweep.json").read_text())["runs"][-1]["worker_restarts"] == 2
+    assert [int(r["trial"]) for r in read_rows(tmp_path / "results.csv")[1]] == list(range(5))
+    # None without a restart, and one worker's restarts do not count another's processes.
+    assert restarts_line(0) is None
+    assert worker_restarts({"0": {7}, "1": {8}}) == 0 and worker_restarts({"0": {7, 9}, "1": {8}}) == 1
 
 
 def test_resuming_trials_run_by_other_code_warns_that_the_rows_would_mix(tmp_path):

@@ -186,14 +186,46 @@ def _keep_weak_diagram(result) -> dict:
     return {}
 
 
+def _free_thread_keys() -> int | None:
+    """How many more thread-local keys this process can make (glibc: 1,024 in all), or None
+    where there is no pthread_key_create to ask."""
+    import ctypes
+
+    try:
+        libc = ctypes.CDLL(None)
+        create, delete = libc.pthread_key_create, libc.pthread_key_delete
+    except (OSError, AttributeError):
+        return None
+    keys = []
+    while len(keys) < 100_000:
+        key = ctypes.c_uint()
+        if create(ctypes.byref(key), None) != 0:
+            break
+        keys.append(key.value)
+    for key in keys:
+        delete(key)
+    return len(keys)
+
+
 def test_a_finished_trials_diagram_is_freed():
     # pydrake keeps diagrams with Python systems alive for good (drake#22515): a sweep worker
     # running hundreds of sensor-stack trials grew by ~50 MB a trial until the machine ran out
-    # of memory. run_trial releases each trial's diagram once its record is made.
+    # of memory. run_trial releases each trial's diagram once its record is made, and with it
+    # what its Python systems kept: every ray caster, whose Embree devices each hold one of the
+    # process's thread-local keys (a worker that ran out of them, after ~200 trials, crashed in
+    # Open3D).
     import gc
 
+    from lbdrake.geometry.scene_raycaster import SceneRaycaster
+
+    def alive_raycasters():
+        gc.collect()
+        return sum(isinstance(o, SceneRaycaster) for o in gc.get_objects())
+
     _DIAGRAMS.clear()
-    for k in range(2):
+    before = alive_raycasters()  # other tests' built scenarios in this process keep theirs
+    raycasters, keys = [], []
+    for k in range(3):
         rec = trials.run_trial(
             _trial(
                 f"t{k}",
@@ -202,8 +234,13 @@ def test_a_finished_trials_diagram_is_freed():
             )
         )
         assert rec["status"] == "ok"
-    gc.collect()
-    assert len(_DIAGRAMS) == 2 and all(ref() is None for ref in _DIAGRAMS)
+        raycasters.append(alive_raycasters())
+        keys.append(_free_thread_keys())
+    assert len(_DIAGRAMS) == 3 and all(ref() is None for ref in _DIAGRAMS)
+    assert raycasters == [before] * 3
+    # The first trial may take keys for good (a library's first use); the next take none.
+    if keys[0] is not None:
+        assert keys[1] == keys[2], keys
 
 
 def _hog_once(marker: str, mib: int) -> str:
@@ -242,5 +279,14 @@ def test_a_local_worker_past_its_memory_limit_is_restarted_and_its_trial_run_aga
         # never does: the sweep stalled), never spilling.
         fractions = cluster.client.run(_memory_fractions)
         assert list(fractions.values()) == [(False, False, False)]
+        (before,) = cluster.client.run(_name_and_pid).values()
         fut = cluster.client.submit(_hog_once, str(tmp_path / "marker"), 2500, pure=False)
         assert fut.result(timeout=120) == "rerun on a fresh worker"
+        # Under the same name in a new process: how the trial engine counts restarts.
+        (after,) = cluster.client.run(_name_and_pid).values()
+        assert after[0] == before[0] and after[1] != before[1]
+        assert trials.worker_restarts({before[0]: {before[1], after[1]}}) == 1
+
+
+def _name_and_pid(dask_worker):
+    return dask_worker.name, os.getpid()
