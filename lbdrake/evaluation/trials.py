@@ -363,10 +363,10 @@ def run_pending(todo: list[Trial], store, executor, on_done: Callable[[Done], No
 
 
 def worker_restarts(processes: dict[str, set[int]]) -> int:
-    """Restarts seen, from the processes each named worker ran its trials in: a Dask worker past
-    its memory limit is restarted by its nanny under the same name, in a new process, and the
-    trial it was running runs again there. (Seen from finished trials: a worker restarted before
-    it finished one more is not counted.)"""
+    """Restarts seen, from the processes each named worker ran its trials in: a Dask worker whose
+    process died or passed its memory limit is restarted by its nanny under the same name, in a
+    new process, and the trial it was running runs again. (Seen from finished trials: a worker
+    restarted before it finished one more is not counted.)"""
     return sum(len(pids) - 1 for pids in processes.values())
 
 
@@ -376,8 +376,8 @@ def restarts_line(restarts: int) -> str | None:
         return None
     return (
         f"{restarts} worker restart{'s' if restarts > 1 else ''} (a worker that ran on in a new process under "
-        "its name: a Dask nanny restarts a worker past its memory limit, and the trial it was running runs "
-        "again there; the rows do not depend on it, the time spent on that trial is lost)"
+        "its name: a Dask nanny restarts a worker whose process died or passed its memory limit, and the trial "
+        "it was running runs again; the rows do not depend on it, the time spent on that trial is lost)"
     )
 
 
