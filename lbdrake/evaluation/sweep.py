@@ -355,8 +355,9 @@ def sweep(
         f"{len(todo)} trials in {wall:.1f} s ({len(todo) / max(wall, 1e-9):.2f} trials/s); {errors} recorded with "
         f"an error; results in {store.results}"
     )
-    if restarts_line(restarts):
-        log(restarts_line(restarts))
+    line = restarts_line(restarts)
+    if line:
+        log(line)
     return store.results
 
 

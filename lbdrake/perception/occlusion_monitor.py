@@ -266,18 +266,18 @@ class OcclusionMonitor(LeafSystem):
         super().__init__()
         self.set_name(name)
         self._ego = ego_frame_id
-        self._coverages = list(coverages)
-        self._heartbeats = list(heartbeats) if heartbeats is not None else [None] * len(self._coverages)
-        if len(self._heartbeats) != len(self._coverages):
-            raise ValueError(f"{len(self._heartbeats)} heartbeats for {len(self._coverages)} coverages")
-        self._names = (
+        coverages = list(coverages)
+        self._heartbeats = list(heartbeats) if heartbeats is not None else [None] * len(coverages)
+        if len(self._heartbeats) != len(coverages):
+            raise ValueError(f"{len(self._heartbeats)} heartbeats for {len(coverages)} coverages")
+        names = (
             list(channel_names)
             if channel_names is not None
-            else ["lidar" if isinstance(c, LidarCoverage) else "stereo" for c in self._coverages]
+            else ["lidar" if isinstance(c, LidarCoverage) else "stereo" for c in coverages]
         )
-        if len(self._names) != len(self._coverages):
-            raise ValueError(f"{len(self._names)} channel names for {len(self._coverages)} coverages")
-        self._lanes = LaneVisibility(approaches, raycaster, self._coverages, self._names, spacing_m)
+        if len(names) != len(coverages):
+            raise ValueError(f"{len(names)} channel names for {len(coverages)} coverages")
+        self._lanes = LaneVisibility(approaches, raycaster, coverages, names, spacing_m)
         self._query = self.DeclareAbstractInputPort("query", AbstractValue.Make(QueryObject()))
         self._data = [
             None
@@ -287,8 +287,8 @@ class OcclusionMonitor(LeafSystem):
         ]
         n = max(1, len(approaches))
         self._xd = self.DeclareDiscreteState(np.zeros(n))
-        self._per_channel = self.DeclareDiscreteState(np.zeros(n * max(1, len(self._coverages))))
-        self._silent = self.DeclareDiscreteState(np.zeros(len(self._coverages)))
+        self._per_channel = self.DeclareDiscreteState(np.zeros(n * max(1, len(coverages))))
+        self._silent = self.DeclareDiscreteState(np.zeros(len(coverages)))
         self.DeclarePeriodicDiscreteUpdateEvent(1.0 / rate_hz, 0.0, self._update)
         self.DeclareForcedDiscreteUpdateEvent(self._update)
         self.DeclareStateOutputPort("visible_length", self._xd)
@@ -332,9 +332,10 @@ class OcclusionMonitor(LeafSystem):
     def _update(self, context, discrete_state):
         silent = self.silent(context)
         X_WB = self._query.Eval(context).GetPoseInWorld(self._ego)
-        speaking = [c for c, quiet in zip(self._coverages, silent) if not quiet]
+        coverages = self._lanes.coverages
+        speaking = [c for c, quiet in zip(coverages, silent) if not quiet]
         union, each = self.channel_visible_lengths_from(X_WB, coverages=speaking)
-        per_channel = np.zeros((len(union), max(1, len(self._coverages))))
+        per_channel = np.zeros((len(union), max(1, len(coverages))))
         per_channel[:, np.flatnonzero(~silent)] = each[:, : int(np.sum(~silent))]
         discrete_state.get_mutable_vector(self._xd).SetFromVector(union)
         discrete_state.get_mutable_vector(self._per_channel).SetFromVector(per_channel.ravel())
